@@ -1,0 +1,40 @@
+//! `dreamitate bench`: each stage's standard workload, measured several times after a warm-up.
+
+use dreamitate_core::bench::Figure;
+
+/// Which stage to measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Stage {
+    All,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Stage to measure.
+    #[arg(value_enum, default_value = "all")]
+    stage: Stage,
+    /// Print the figures as a JSON list instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    let figures: Vec<Figure> = match args.stage {
+        Stage::All => Vec::new(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&figures)?);
+    } else {
+        println!(
+            "{:<56} {:>12} {:>12} {:>12} {:>5}  unit",
+            "figure", "median", "min", "max", "runs"
+        );
+        for f in &figures {
+            println!(
+                "{:<56} {:>12.3} {:>12.3} {:>12.3} {:>5}  {}",
+                f.name, f.median, f.min, f.max, f.runs, f.unit
+            );
+        }
+    }
+    Ok(())
+}

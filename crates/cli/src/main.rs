@@ -1,0 +1,68 @@
+//! `dreamitate`: teach a robot a manipulation skill from one RGB-D video.
+//!
+//! The binary is a thin layer over the library crates: each subcommand parses its arguments,
+//! calls one crate, and reports progress. Everything it can do is also a library call.
+
+mod cmd_bank;
+mod cmd_bench;
+mod cmd_detector;
+mod cmd_dream;
+mod cmd_pilqr;
+mod cmd_sim;
+mod progress;
+
+use clap::{Parser, Subcommand};
+
+/// Teach a robot a manipulation skill from a single RGB-D video.
+///
+/// The pipeline: record or simulate episodes (`sim`), cut the objects out of a few frames
+/// (`bank`), dream a labelled synthetic dataset (`dream`), train an instance detector on it
+/// (`detector`), and learn a controller with PILQR (`pilqr`). `bench` measures every stage.
+#[derive(Debug, Parser)]
+#[command(name = "dreamitate", version, propagate_version = true)]
+struct Cli {
+    /// Log verbosity (error, warn, info, debug, trace); `RUST_LOG` overrides it.
+    #[arg(long, global = true, default_value = "info")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulated tabletop: record demonstrations and background episodes.
+    #[command(subcommand)]
+    Sim(cmd_sim::SimCommand),
+    /// Object bank: object masks from background subtraction, and crops added by hand.
+    #[command(subcommand)]
+    Bank(cmd_bank::BankCommand),
+    /// Dream a synthetic COCO dataset from an object bank.
+    Dream(cmd_dream::DreamArgs),
+    /// Instance detector: train on dreamed data, evaluate, run, refine.
+    #[command(subcommand)]
+    Detector(cmd_detector::DetectorCommand),
+    /// PILQR policy learning on its built-in test systems.
+    #[command(subcommand)]
+    Pilqr(cmd_pilqr::PilqrCommand),
+    /// Measure each stage's standard workload (median, min, max over several runs).
+    Bench(cmd_bench::BenchArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(&cli.log))?;
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    match cli.command {
+        Command::Sim(c) => cmd_sim::run(c),
+        Command::Bank(c) => cmd_bank::run(c),
+        Command::Dream(a) => cmd_dream::run(a),
+        Command::Detector(c) => cmd_detector::run(c),
+        Command::Pilqr(c) => cmd_pilqr::run(c),
+        Command::Bench(a) => cmd_bench::run(a),
+    }
+}

@@ -1,0 +1,127 @@
+//! Pinhole camera model with the OpenCV axis convention (x right, y down, z forward).
+
+use crate::pose::Pose;
+use serde::{Deserialize, Serialize};
+
+/// Pinhole intrinsics in pixels, and the image size they belong to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Intrinsics {
+    /// Intrinsics for a vertical field of view in degrees, square pixels, centred principal point.
+    pub fn from_fov_y(width: u32, height: u32, fov_y_deg: f64) -> Self {
+        let fy = 0.5 * height as f64 / (0.5 * fov_y_deg.to_radians()).tan();
+        Self {
+            fx: fy,
+            fy,
+            cx: 0.5 * width as f64,
+            cy: 0.5 * height as f64,
+            width,
+            height,
+        }
+    }
+
+    /// The same field of view at another resolution (used when images are resized).
+    pub fn scaled(&self, width: u32, height: u32) -> Self {
+        let sx = width as f64 / self.width as f64;
+        let sy = height as f64 / self.height as f64;
+        Self {
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: self.cx * sx,
+            cy: self.cy * sy,
+            width,
+            height,
+        }
+    }
+
+    /// Camera-frame point for pixel coordinates `(u, v)` (pixel centres at `+0.5`) and metric
+    /// depth along the optical axis.
+    pub fn back_project(&self, u: f64, v: f64, depth: f64) -> [f64; 3] {
+        [
+            (u - self.cx) / self.fx * depth,
+            (v - self.cy) / self.fy * depth,
+            depth,
+        ]
+    }
+
+    /// Pixel coordinates of a camera-frame point, or `None` behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
+        (p[2] > 1e-9).then(|| {
+            [
+                self.fx * p[0] / p[2] + self.cx,
+                self.fy * p[1] / p[2] + self.cy,
+            ]
+        })
+    }
+
+    /// Unit-less ray direction through pixel `(u, v)` in the camera frame (z = 1).
+    pub fn ray(&self, u: f64, v: f64) -> [f64; 3] {
+        [(u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0]
+    }
+}
+
+/// A calibrated camera: intrinsics, where it is, and how its depth PNGs are scaled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Camera {
+    pub intrinsics: Intrinsics,
+    /// `world_from_camera`.
+    pub pose: Pose,
+    /// Metres per unit of the 16-bit depth PNG (0.001 = millimetres).
+    pub depth_scale: f64,
+}
+
+impl Camera {
+    /// World point seen at pixel `(u, v)` with metric depth `depth`.
+    pub fn back_project_world(&self, u: f64, v: f64, depth: f64) -> [f64; 3] {
+        self.pose
+            .transform_point(self.intrinsics.back_project(u, v, depth))
+    }
+
+    /// Pixel coordinates of a world point, or `None` behind the camera.
+    pub fn project_world(&self, p: [f64; 3]) -> Option<[f64; 2]> {
+        self.intrinsics
+            .project(self.pose.inverse().transform_point(p))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn back_projection_inverts_projection() {
+        let k = Intrinsics::from_fov_y(160, 120, 60.0);
+        let cam = Camera {
+            intrinsics: k,
+            pose: Pose::look_at([0.5, -0.4, 0.8], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        };
+        let p = [0.05, 0.02, 0.03];
+        let uv = cam.project_world(p).unwrap();
+        let local = cam.pose.inverse().transform_point(p);
+        let q = cam.back_project_world(uv[0], uv[1], local[2]);
+        for i in 0..3 {
+            assert!((p[i] - q[i]).abs() < 1e-9, "{p:?} vs {q:?}");
+        }
+    }
+
+    #[test]
+    fn look_at_points_optical_axis_at_target() {
+        let pose = Pose::look_at([1.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]);
+        let ahead = pose.transform_point([0.0, 0.0, 2f64.sqrt()]);
+        for v in ahead {
+            assert!(v.abs() < 1e-9, "{ahead:?}");
+        }
+        // Image "down" (+y) must point towards the world's down side.
+        let down = pose.transform_point([0.0, 1.0, 0.0]);
+        assert!(down[2] < 1.0);
+    }
+}

@@ -1,0 +1,621 @@
+//! The episode format: one recorded RGB-D video (simulated or real) and its robot log.
+//!
+//! ```text
+//! DIR/episode.json
+//! DIR/cam<k>/rgb/NNNNNN.png       8-bit RGB
+//! DIR/cam<k>/depth/NNNNNN.png     16-bit grey, units of `depth_scale` metres, 0 = no reading
+//! DIR/cam<k>/instance/NNNNNN.png  16-bit instance ids (ground truth, optional)
+//! ```
+//!
+//! An [`EpisodeWriter`] builds the episode in `DIR.partial` and renames it into place only once
+//! `episode.json` is written, so an interrupted recording never looks like a finished one.
+
+use crate::bbox::BBox;
+use crate::camera::Camera;
+use crate::error::{CoreError, Result};
+use crate::frame::{DepthImage, Frame, InstanceImage};
+use crate::io;
+use crate::pose::Pose;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+/// Version of `episode.json` this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+const META_FILE: &str = "episode.json";
+
+/// One camera view of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewMeta {
+    /// Human-readable name, e.g. `"default"` or `"random-3"`.
+    pub name: String,
+    pub camera: Camera,
+}
+
+/// Robot state and command at one control step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Seconds since the start of the episode.
+    pub time: f64,
+    /// Joint positions (radians), empty for a demonstrator without an arm.
+    pub joints: Vec<f64>,
+    /// End-effector (or hand) pose in the world frame.
+    pub ee_pose: Pose,
+    /// Gripper opening width in metres.
+    pub gripper: f64,
+    /// Label of the object held at this step, if any.
+    pub holding: Option<String>,
+    /// Action applied after this state: `[dx, dy, dz, dyaw]` (metres, radians).
+    pub action: Option<[f64; 4]>,
+}
+
+/// Ground truth for one object in one frame, where the recorder knows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectRecord {
+    pub label: String,
+    pub instance_id: u16,
+    /// World pose of the object.
+    pub pose: Pose,
+    /// Per view (same order as `views`): the amodal box, i.e. the object rendered alone and
+    /// clipped to the image; `None` where the object is out of view.
+    pub amodal_bbox: Vec<Option<BBox>>,
+}
+
+/// One recorded frame time (all views share it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameRecord {
+    /// Seconds since the start of the episode.
+    pub time: f64,
+    /// Index into `steps` of the control step this frame belongs to.
+    pub step: usize,
+    /// Ground-truth objects; empty for real recordings.
+    #[serde(default)]
+    pub objects: Vec<ObjectRecord>,
+}
+
+/// Contents of `episode.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeMeta {
+    pub format_version: u32,
+    /// Task name, e.g. `block-on-block`.
+    pub task: String,
+    /// Labels of the relevant objects in task order; the first is the anchor object.
+    pub labels: Vec<String>,
+    /// Instance id → name for every id the instance images use (objects, distractors, arm…).
+    #[serde(default)]
+    pub instances: BTreeMap<u16, String>,
+    /// Control steps per second.
+    pub control_rate_hz: f64,
+    /// Recorded frames per second.
+    pub frame_rate_hz: f64,
+    pub views: Vec<ViewMeta>,
+    pub steps: Vec<StepRecord>,
+    pub frames: Vec<FrameRecord>,
+    /// Outcome of the task's success test, where known.
+    pub success: Option<bool>,
+    /// Seed that produced a simulated episode.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Free-form extras (demonstrator kind, disturbances…), kept through round trips.
+    #[serde(default)]
+    pub extra: BTreeMap<String, serde_json::Value>,
+}
+
+impl EpisodeMeta {
+    /// A meta block with the current version and no steps or frames yet.
+    pub fn new(task: impl Into<String>, labels: Vec<String>, views: Vec<ViewMeta>) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            task: task.into(),
+            labels,
+            instances: BTreeMap::new(),
+            control_rate_hz: 2.0,
+            frame_rate_hz: 2.0,
+            views,
+            steps: Vec::new(),
+            frames: Vec::new(),
+            success: None,
+            seed: None,
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// Instance id of a label, if the episode maps one.
+    pub fn instance_id(&self, label: &str) -> Option<u16> {
+        self.instances
+            .iter()
+            .find(|(_, name)| name.as_str() == label)
+            .map(|(id, _)| *id)
+    }
+
+    fn validate(&self, path: &Path) -> Result<()> {
+        if self.format_version != FORMAT_VERSION {
+            return Err(CoreError::UnsupportedVersion {
+                path: path.to_owned(),
+                found: self.format_version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        if self.views.is_empty() {
+            return Err(CoreError::invalid(path, "episode has no camera views"));
+        }
+        for (k, v) in self.views.iter().enumerate() {
+            let i = &v.camera.intrinsics;
+            let ok = [i.fx, i.fy, i.cx, i.cy, v.camera.depth_scale]
+                .iter()
+                .all(|x| x.is_finite())
+                && i.fx > 0.0
+                && i.fy > 0.0
+                && i.width > 0
+                && i.height > 0
+                && v.camera.depth_scale > 0.0
+                && v.camera.pose.is_finite();
+            if !ok {
+                return Err(CoreError::invalid(
+                    path,
+                    format!("view {k} ('{}') has an invalid camera", v.name),
+                ));
+            }
+        }
+        for (f, rec) in self.frames.iter().enumerate() {
+            if !self.steps.is_empty() && rec.step >= self.steps.len() {
+                return Err(CoreError::invalid(
+                    path,
+                    format!(
+                        "frame {f} refers to step {} but there are {} steps",
+                        rec.step,
+                        self.steps.len()
+                    ),
+                ));
+            }
+            if let Some(o) = rec.objects.iter().find(|o| !o.pose.is_finite()) {
+                return Err(CoreError::invalid(
+                    path,
+                    format!("frame {f}: object '{}' has a non-finite pose", o.label),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn view_dir(root: &Path, view: usize) -> PathBuf {
+    root.join(format!("cam{view}"))
+}
+
+fn frame_file(root: &Path, view: usize, kind: &str, index: usize) -> PathBuf {
+    view_dir(root, view)
+        .join(kind)
+        .join(format!("{index:06}.png"))
+}
+
+/// A recorded episode on disk, opened for reading.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    dir: PathBuf,
+    meta: EpisodeMeta,
+}
+
+impl Episode {
+    /// Opens `dir/episode.json`, checking its version and consistency. Frames are read lazily.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
+        let dir = dir.as_ref().to_owned();
+        let path = dir.join(META_FILE);
+        if !path.exists() {
+            return Err(CoreError::invalid(
+                &dir,
+                "not an episode directory (no episode.json)",
+            ));
+        }
+        // Read the version first so a newer file gives a version error, not a field error.
+        let raw: serde_json::Value = io::read_json(&path)?;
+        if let Some(v) = raw.get("format_version").and_then(|v| v.as_u64())
+            && v != FORMAT_VERSION as u64
+        {
+            return Err(CoreError::UnsupportedVersion {
+                path,
+                found: v as u32,
+                supported: FORMAT_VERSION,
+            });
+        }
+        let meta: EpisodeMeta =
+            serde_json::from_value(raw).map_err(|source| CoreError::Json {
+                path: path.clone(),
+                source,
+            })?;
+        meta.validate(&path)?;
+        Ok(Self { dir, meta })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn meta(&self) -> &EpisodeMeta {
+        &self.meta
+    }
+
+    pub fn num_frames(&self) -> usize {
+        self.meta.frames.len()
+    }
+
+    pub fn num_views(&self) -> usize {
+        self.meta.views.len()
+    }
+
+    /// Camera of a view, or an error naming the views that exist.
+    pub fn camera(&self, view: usize) -> Result<&Camera> {
+        self.meta
+            .views
+            .get(view)
+            .map(|v| &v.camera)
+            .ok_or_else(|| {
+                CoreError::invalid(
+                    &self.dir,
+                    format!("view {view} does not exist ({} views)", self.num_views()),
+                )
+            })
+    }
+
+    fn check_index(&self, view: usize, index: usize) -> Result<&Camera> {
+        let cam = self.camera(view)?;
+        if index >= self.num_frames() {
+            return Err(CoreError::invalid(
+                &self.dir,
+                format!(
+                    "frame {index} does not exist ({} frames)",
+                    self.num_frames()
+                ),
+            ));
+        }
+        Ok(cam)
+    }
+
+    pub fn rgb_path(&self, view: usize, index: usize) -> PathBuf {
+        frame_file(&self.dir, view, "rgb", index)
+    }
+
+    pub fn depth_path(&self, view: usize, index: usize) -> PathBuf {
+        frame_file(&self.dir, view, "depth", index)
+    }
+
+    pub fn instance_path(&self, view: usize, index: usize) -> PathBuf {
+        frame_file(&self.dir, view, "instance", index)
+    }
+
+    fn check_size(&self, path: &Path, cam: &Camera, w: u32, h: u32) -> Result<()> {
+        let (ew, eh) = (cam.intrinsics.width, cam.intrinsics.height);
+        if (w, h) != (ew, eh) {
+            return Err(CoreError::SizeMismatch {
+                path: path.to_owned(),
+                expected_w: ew,
+                expected_h: eh,
+                found_w: w,
+                found_h: h,
+            });
+        }
+        Ok(())
+    }
+
+    /// RGB and depth of one frame of one view, checked against the view's image size.
+    pub fn frame(&self, view: usize, index: usize) -> Result<Frame> {
+        let cam = *self.check_index(view, index)?;
+        let rgb_path = self.rgb_path(view, index);
+        let rgb = io::read_rgb_png(&rgb_path)?;
+        self.check_size(&rgb_path, &cam, rgb.width(), rgb.height())?;
+        let depth_path = self.depth_path(view, index);
+        let depth = io::read_depth_png(&depth_path, cam.depth_scale)?;
+        self.check_size(&depth_path, &cam, depth.width(), depth.height())?;
+        Frame::new(rgb, depth)
+    }
+
+    /// Ground-truth instance ids of one frame, `None` where the episode has none (real data).
+    pub fn instance(&self, view: usize, index: usize) -> Result<Option<InstanceImage>> {
+        let cam = *self.check_index(view, index)?;
+        let path = self.instance_path(view, index);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let inst = io::read_instance_png(&path)?;
+        self.check_size(&path, &cam, inst.width(), inst.height())?;
+        Ok(Some(inst))
+    }
+}
+
+/// Builds an episode in a staging directory; [`EpisodeWriter::finish`] makes it visible.
+///
+/// Dropping a writer without finishing removes the staging directory.
+#[derive(Debug)]
+pub struct EpisodeWriter {
+    dest: PathBuf,
+    staging: PathBuf,
+    views: Vec<ViewMeta>,
+    finished: bool,
+}
+
+impl EpisodeWriter {
+    /// Starts an episode at `dest`. An existing `dest` is an error unless `overwrite`, in which
+    /// case it is replaced only when the new episode is finished.
+    pub fn create(dest: impl AsRef<Path>, views: Vec<ViewMeta>, overwrite: bool) -> Result<Self> {
+        let dest = dest.as_ref().to_owned();
+        if dest.exists() && !overwrite {
+            return Err(CoreError::AlreadyExists { path: dest });
+        }
+        if views.is_empty() {
+            return Err(CoreError::invalid(&dest, "an episode needs at least one view"));
+        }
+        let staging = io::staging_dir(&dest);
+        if staging.exists() {
+            fs::remove_dir_all(&staging).map_err(|e| CoreError::io(&staging, e))?;
+        }
+        for k in 0..views.len() {
+            for kind in ["rgb", "depth", "instance"] {
+                let d = view_dir(&staging, k).join(kind);
+                fs::create_dir_all(&d).map_err(|e| CoreError::io(&d, e))?;
+            }
+        }
+        Ok(Self {
+            dest,
+            staging,
+            views,
+            finished: false,
+        })
+    }
+
+    pub fn views(&self) -> &[ViewMeta] {
+        &self.views
+    }
+
+    /// Writes one view's frame. Takes `&self` so frames can be written from several threads.
+    pub fn write_frame(
+        &self,
+        view: usize,
+        index: usize,
+        frame: &Frame,
+        instance: Option<&InstanceImage>,
+    ) -> Result<()> {
+        let cam = self
+            .views
+            .get(view)
+            .ok_or_else(|| CoreError::invalid(&self.dest, format!("view {view} does not exist")))?
+            .camera;
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        let rgb_path = frame_file(&self.staging, view, "rgb", index);
+        if (frame.width(), frame.height()) != (w, h) {
+            return Err(CoreError::SizeMismatch {
+                path: rgb_path,
+                expected_w: w,
+                expected_h: h,
+                found_w: frame.width(),
+                found_h: frame.height(),
+            });
+        }
+        io::write_rgb_png(&rgb_path, frame.rgb())?;
+        io::write_depth_png(
+            &frame_file(&self.staging, view, "depth", index),
+            frame.depth(),
+            cam.depth_scale,
+        )?;
+        if let Some(inst) = instance {
+            let path = frame_file(&self.staging, view, "instance", index);
+            if (inst.width(), inst.height()) != (w, h) {
+                return Err(CoreError::SizeMismatch {
+                    path,
+                    expected_w: w,
+                    expected_h: h,
+                    found_w: inst.width(),
+                    found_h: inst.height(),
+                });
+            }
+            io::write_instance_png(&path, inst)?;
+        }
+        Ok(())
+    }
+
+    /// Checks that every frame of every view was written, writes `episode.json` and moves the
+    /// episode into place.
+    pub fn finish(mut self, mut meta: EpisodeMeta) -> Result<Episode> {
+        meta.format_version = FORMAT_VERSION;
+        meta.views = self.views.clone();
+        let json_path = self.staging.join(META_FILE);
+        meta.validate(&json_path)?;
+        for view in 0..self.views.len() {
+            for index in 0..meta.frames.len() {
+                for kind in ["rgb", "depth"] {
+                    let p = frame_file(&self.staging, view, kind, index);
+                    if !p.exists() {
+                        return Err(CoreError::MissingFrame { path: p });
+                    }
+                }
+            }
+        }
+        io::write_json(&json_path, &meta)?;
+        io::replace_dir(&self.staging, &self.dest)?;
+        self.finished = true;
+        Ok(Episode {
+            dir: self.dest.clone(),
+            meta,
+        })
+    }
+}
+
+impl Drop for EpisodeWriter {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = fs::remove_dir_all(&self.staging);
+        }
+    }
+}
+
+/// Convenience for tests and tools: a depth image filled with one value.
+pub fn constant_depth(width: u32, height: u32, metres: f32) -> DepthImage {
+    let mut d = DepthImage::new(width, height);
+    d.as_raw_mut().fill(metres);
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+    use image::{Rgb, RgbImage};
+
+    fn view() -> ViewMeta {
+        ViewMeta {
+            name: "default".into(),
+            camera: Camera {
+                intrinsics: Intrinsics::from_fov_y(16, 12, 60.0),
+                pose: Pose::look_at([0.6, 0.0, 0.6], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+                depth_scale: 0.001,
+            },
+        }
+    }
+
+    fn frame(seed: u8) -> Frame {
+        let rgb = RgbImage::from_fn(16, 12, |x, y| Rgb([x as u8 * 10, y as u8 * 20, seed]));
+        let mut depth = constant_depth(16, 12, 0.75);
+        depth.set(3, 4, 0.0);
+        Frame::new(rgb, depth).unwrap()
+    }
+
+    fn meta(n: usize) -> EpisodeMeta {
+        let mut m = EpisodeMeta::new("block-on-block", vec!["red".into(), "blue".into()], vec![]);
+        m.instances.insert(1, "red".into());
+        m.instances.insert(2, "blue".into());
+        m.steps.push(StepRecord {
+            time: 0.0,
+            joints: vec![0.1; 7],
+            ee_pose: Pose::IDENTITY,
+            gripper: 0.08,
+            holding: None,
+            action: Some([0.01, 0.0, -0.02, 0.1]),
+        });
+        for i in 0..n {
+            m.frames.push(FrameRecord {
+                time: i as f64 * 0.5,
+                step: 0,
+                objects: vec![ObjectRecord {
+                    label: "red".into(),
+                    instance_id: 1,
+                    pose: Pose::IDENTITY,
+                    amodal_bbox: vec![Some(BBox::new(1.0, 2.0, 3.0, 4.0))],
+                }],
+            });
+        }
+        m.success = Some(true);
+        m
+    }
+
+    fn write(dir: &Path, n: usize) -> Episode {
+        let w = EpisodeWriter::create(dir, vec![view()], false).unwrap();
+        let mut inst = InstanceImage::new(16, 12);
+        inst.set(5, 5, 2);
+        for i in 0..n {
+            w.write_frame(0, i, &frame(i as u8), Some(&inst)).unwrap();
+        }
+        w.finish(meta(n)).unwrap()
+    }
+
+    #[test]
+    fn round_trip() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let written = write(&dir, 3);
+        let ep = Episode::open(&dir).unwrap();
+        assert_eq!(ep.meta(), written.meta());
+        assert_eq!(ep.meta().instance_id("blue"), Some(2));
+        let f = ep.frame(0, 2).unwrap();
+        assert_eq!(f.rgb(), frame(2).rgb());
+        assert_eq!(f.depth().get(3, 4), 0.0);
+        assert!((f.depth().get(0, 0) - 0.75).abs() < 1e-6);
+        let inst = ep.instance(0, 1).unwrap().unwrap();
+        assert_eq!(inst.mask_of(2).area(), 1);
+        assert!(!io::staging_dir(&dir).exists());
+    }
+
+    #[test]
+    fn refuses_to_overwrite_and_drop_cleans_staging() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        write(&dir, 1);
+        assert!(matches!(
+            EpisodeWriter::create(&dir, vec![view()], false),
+            Err(CoreError::AlreadyExists { .. })
+        ));
+        {
+            let w = EpisodeWriter::create(&dir, vec![view()], true).unwrap();
+            w.write_frame(0, 0, &frame(9), None).unwrap();
+        }
+        assert!(!io::staging_dir(&dir).exists());
+        // The old episode is untouched by the abandoned rewrite.
+        assert_eq!(Episode::open(&dir).unwrap().frame(0, 0).unwrap().rgb(), frame(0).rgb());
+    }
+
+    #[test]
+    fn finish_refuses_missing_frames() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let w = EpisodeWriter::create(&dir, vec![view()], false).unwrap();
+        w.write_frame(0, 0, &frame(0), None).unwrap();
+        let err = w.finish(meta(2)).unwrap_err();
+        assert!(matches!(err, CoreError::MissingFrame { .. }), "{err}");
+        assert!(!dir.exists());
+    }
+
+    #[test]
+    fn missing_frame_file_is_named() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let ep = write(&dir, 2);
+        fs::remove_file(ep.depth_path(0, 1)).unwrap();
+        let err = ep.frame(0, 1).unwrap_err();
+        assert!(matches!(err, CoreError::MissingFrame { .. }), "{err}");
+        assert!(err.to_string().contains("000001.png"), "{err}");
+    }
+
+    #[test]
+    fn truncated_png_is_a_clear_error() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let ep = write(&dir, 1);
+        let p = ep.rgb_path(0, 0);
+        let bytes = fs::read(&p).unwrap();
+        fs::write(&p, &bytes[..bytes.len() / 3]).unwrap();
+        let err = ep.frame(0, 0).unwrap_err();
+        assert!(matches!(err, CoreError::Image { .. }), "{err}");
+    }
+
+    #[test]
+    fn rgb_depth_size_mismatch_is_reported() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let ep = write(&dir, 1);
+        let small = constant_depth(8, 6, 0.5);
+        io::write_depth_png(&ep.depth_path(0, 0), &small, 0.001).unwrap();
+        let err = ep.frame(0, 0).unwrap_err();
+        assert!(matches!(err, CoreError::SizeMismatch { .. }), "{err}");
+        assert!(err.to_string().contains("8x6"), "{err}");
+    }
+
+    #[test]
+    fn unknown_version_is_reported() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        write(&dir, 1);
+        let path = dir.join(META_FILE);
+        let mut v: serde_json::Value = io::read_json(&path).unwrap();
+        v["format_version"] = serde_json::json!(99);
+        io::write_json(&path, &v).unwrap();
+        let err = Episode::open(&dir).unwrap_err();
+        assert!(matches!(err, CoreError::UnsupportedVersion { found: 99, .. }), "{err}");
+    }
+
+    #[test]
+    fn not_an_episode_dir() {
+        let tmp = tempfile::tempdir().unwrap();
+        let err = Episode::open(tmp.path()).unwrap_err();
+        assert!(err.to_string().contains("episode.json"), "{err}");
+    }
+}

@@ -1,0 +1,217 @@
+//! In-memory RGB-D frames.
+
+use crate::error::{CoreError, Result};
+use crate::mask::Mask;
+use image::RgbImage;
+
+/// Metric depth image, row-major, metres along the optical axis; `0.0` means "no reading"
+/// (the value a 16-bit depth PNG stores for missing depth).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    width: u32,
+    height: u32,
+    data: Vec<f32>,
+}
+
+impl DepthImage {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0.0; width as usize * height as usize],
+        }
+    }
+
+    pub fn from_raw(width: u32, height: u32, data: Vec<f32>) -> Result<Self> {
+        if data.len() != width as usize * height as usize {
+            return Err(CoreError::Data(format!(
+                "depth image of {width}x{height} needs {} values, got {}",
+                width as usize * height as usize,
+                data.len()
+            )));
+        }
+        if let Some(bad) = data.iter().find(|v| !v.is_finite() || **v < 0.0) {
+            return Err(CoreError::Data(format!(
+                "depth values must be finite and non-negative, found {bad}"
+            )));
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn as_raw(&self) -> &[f32] {
+        &self.data
+    }
+
+    pub fn as_raw_mut(&mut self) -> &mut [f32] {
+        &mut self.data
+    }
+
+    /// Depth in metres at a pixel; `0.0` for no reading.
+    pub fn get(&self, x: u32, y: u32) -> f32 {
+        self.data[y as usize * self.width as usize + x as usize]
+    }
+
+    pub fn set(&mut self, x: u32, y: u32, metres: f32) {
+        self.data[y as usize * self.width as usize + x as usize] = metres;
+    }
+
+    /// Quantised to 16-bit units of `depth_scale` metres; out-of-range depth saturates.
+    pub fn to_u16(&self, depth_scale: f64) -> Vec<u16> {
+        self.data
+            .iter()
+            .map(|&d| (d as f64 / depth_scale).round().clamp(0.0, u16::MAX as f64) as u16)
+            .collect()
+    }
+
+    pub fn from_u16(width: u32, height: u32, raw: &[u16], depth_scale: f64) -> Result<Self> {
+        Self::from_raw(
+            width,
+            height,
+            raw.iter()
+                .map(|&v| (v as f64 * depth_scale) as f32)
+                .collect(),
+        )
+    }
+}
+
+/// Per-pixel instance ids: `0` is background, other ids are mapped to labels by the episode.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct InstanceImage {
+    width: u32,
+    height: u32,
+    data: Vec<u16>,
+}
+
+impl InstanceImage {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![0; width as usize * height as usize],
+        }
+    }
+
+    pub fn from_raw(width: u32, height: u32, data: Vec<u16>) -> Result<Self> {
+        if data.len() != width as usize * height as usize {
+            return Err(CoreError::Data(format!(
+                "instance image of {width}x{height} needs {} values, got {}",
+                width as usize * height as usize,
+                data.len()
+            )));
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn as_raw(&self) -> &[u16] {
+        &self.data
+    }
+
+    pub fn get(&self, x: u32, y: u32) -> u16 {
+        self.data[y as usize * self.width as usize + x as usize]
+    }
+
+    pub fn set(&mut self, x: u32, y: u32, id: u16) {
+        self.data[y as usize * self.width as usize + x as usize] = id;
+    }
+
+    /// The visible mask of one instance.
+    pub fn mask_of(&self, id: u16) -> Mask {
+        Mask::from_raw(
+            self.width,
+            self.height,
+            self.data.iter().map(|&v| u8::from(v == id)).collect(),
+        )
+        .expect("sizes agree by construction")
+    }
+}
+
+/// One RGB-D observation from one camera. RGB and depth always have the same size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    rgb: RgbImage,
+    depth: DepthImage,
+}
+
+impl Frame {
+    pub fn new(rgb: RgbImage, depth: DepthImage) -> Result<Self> {
+        if rgb.dimensions() != (depth.width(), depth.height()) {
+            return Err(CoreError::Data(format!(
+                "RGB is {}x{} but depth is {}x{}",
+                rgb.width(),
+                rgb.height(),
+                depth.width(),
+                depth.height()
+            )));
+        }
+        Ok(Self { rgb, depth })
+    }
+
+    pub fn rgb(&self) -> &RgbImage {
+        &self.rgb
+    }
+
+    pub fn depth(&self) -> &DepthImage {
+        &self.depth
+    }
+
+    pub fn width(&self) -> u32 {
+        self.rgb.width()
+    }
+
+    pub fn height(&self) -> u32 {
+        self.rgb.height()
+    }
+
+    pub fn into_parts(self) -> (RgbImage, DepthImage) {
+        (self.rgb, self.depth)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_rejects_size_mismatch() {
+        let err = Frame::new(RgbImage::new(4, 3), DepthImage::new(3, 4)).unwrap_err();
+        assert!(err.to_string().contains("4x3"), "{err}");
+    }
+
+    #[test]
+    fn depth_rejects_nan() {
+        assert!(DepthImage::from_raw(1, 1, vec![f32::NAN]).is_err());
+    }
+
+    #[test]
+    fn depth_u16_round_trip_is_millimetre_exact() {
+        let d = DepthImage::from_raw(2, 1, vec![0.5126, 0.0]).unwrap();
+        let raw = d.to_u16(0.001);
+        assert_eq!(raw, vec![513, 0]);
+        let back = DepthImage::from_u16(2, 1, &raw, 0.001).unwrap();
+        assert!((back.get(0, 0) - 0.513).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,5 @@
+//! Simulated tabletop world: a 7-DOF arm loaded from URDF, objects under rapier3d physics,
+//! a ray-cast RGB-D camera, the paper's tasks with physical success tests, and scripted
+//! demonstrators that record episodes in the shared format.
+
+pub mod render;
