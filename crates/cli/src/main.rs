@@ -7,7 +7,9 @@ mod cmd_bank;
 mod cmd_bench;
 mod cmd_detector;
 mod cmd_dream;
+mod cmd_embed;
 mod cmd_pilqr;
+mod cmd_reward;
 mod cmd_sim;
 mod progress;
 
@@ -41,6 +43,11 @@ enum Command {
     /// Instance detector: train on dreamed data, evaluate, run, refine.
     #[command(subcommand)]
     Detector(cmd_detector::DetectorCommand),
+    /// Object-centric appearance features: train the time-contrastive network, compute states.
+    #[command(subcommand)]
+    Embed(cmd_embed::EmbedCommand),
+    /// Per-step reward (paper Eq. 1) of a trial against the demonstration.
+    Reward(cmd_reward::RewardArgs),
     /// PILQR policy learning on its built-in test systems.
     #[command(subcommand)]
     Pilqr(cmd_pilqr::PilqrCommand),
@@ -62,6 +69,8 @@ fn main() -> anyhow::Result<()> {
         Command::Bank(c) => cmd_bank::run(c),
         Command::Dream(a) => cmd_dream::run(a),
         Command::Detector(c) => cmd_detector::run(c),
+        Command::Embed(c) => cmd_embed::run(c),
+        Command::Reward(a) => cmd_reward::run(a),
         Command::Pilqr(c) => cmd_pilqr::run(c),
         Command::Bench(a) => cmd_bench::run(a),
     }
