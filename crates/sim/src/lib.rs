@@ -2,4 +2,6 @@
 //! a ray-cast RGB-D camera, the paper's tasks with physical success tests, and scripted
 //! demonstrators that record episodes in the shared format.
 
+pub mod bench;
 pub mod render;
+pub mod views;

@@ -1,0 +1,1 @@
+//! Camera placement: the default view and random views around it (being built).
