@@ -1,0 +1,304 @@
+//! 3D object centroids from a visible mask and the depth image.
+//!
+//! The paper takes "the centroid of the X, Y, Z point cloud" of each object's box. Masks from a
+//! detector (and even ground-truth masks after resizing) bleed over the object's silhouette, and
+//! an edge pixel that hits the table or the wall behind lands centimetres away from the object,
+//! so a plain mean is biased towards the background. We therefore (1) drop pixels without a
+//! depth reading, (2) gate the remaining depths around their median (`max_depth_deviation_m`),
+//! and (3) summarise the back-projected points with a per-axis median or a trimmed mean.
+
+use crate::error::{EmbedError, Result};
+use crate::positive;
+use dreamitate_core::{Camera, DepthImage, Mask};
+use serde::{Deserialize, Serialize};
+
+/// Which frame the centroids are expressed in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidFrame {
+    /// The camera's own frame (x right, y down, z forward): needs no extrinsics, the paper's
+    /// choice.
+    Camera,
+    /// The world frame through the camera's `world_from_camera` pose: offsets then mean the
+    /// same thing in every view, which is what lets several cameras share one state.
+    #[default]
+    World,
+}
+
+/// How the gated point cloud is summarised.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum CentroidEstimator {
+    /// Per-axis median: ignores up to half the points being wrong.
+    Median,
+    /// Per-axis mean after dropping `trim` of the points at each end (0 ≤ trim < 0.5).
+    TrimmedMean { trim: f64 },
+}
+
+/// Centroid settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CentroidConfig {
+    pub frame: CentroidFrame,
+    pub estimator: CentroidEstimator,
+    /// Pixels whose depth differs from the mask's median depth by more than this are treated as
+    /// background hits. Tabletop objects are a few centimetres deep, so 5 cm keeps the whole
+    /// object and drops the table behind a silhouette edge.
+    pub max_depth_deviation_m: f64,
+    /// Moves the surface centroid this far further along the viewing ray. A camera sees only
+    /// the near surface, so the point-cloud centroid lies in front of the object's centre by
+    /// roughly its radius; set this to about half the object size to estimate the centre.
+    pub surface_offset_m: f64,
+    /// Fewer valid pixels than this counts as "no estimate" (a sliver of a mask is noise).
+    pub min_pixels: usize,
+}
+
+impl Default for CentroidConfig {
+    fn default() -> Self {
+        Self {
+            frame: CentroidFrame::World,
+            estimator: CentroidEstimator::TrimmedMean { trim: 0.1 },
+            max_depth_deviation_m: 0.05,
+            surface_offset_m: 0.0,
+            min_pixels: 4,
+        }
+    }
+}
+
+impl CentroidConfig {
+    pub fn validate(&self) -> Result<()> {
+        if let CentroidEstimator::TrimmedMean { trim } = self.estimator
+            && !(0.0..0.5).contains(&trim)
+        {
+            return Err(EmbedError::Config(format!(
+                "trimmed-mean fraction must be in [0, 0.5), got {trim}"
+            )));
+        }
+        if !positive(self.max_depth_deviation_m) || !self.surface_offset_m.is_finite() {
+            return Err(EmbedError::Config(
+                "max_depth_deviation_m must be > 0 and surface_offset_m finite".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
+/// have a usable depth (an object hidden behind another, or out of the depth range).
+pub fn centroid(
+    mask: &Mask,
+    depth: &DepthImage,
+    camera: &Camera,
+    config: &CentroidConfig,
+) -> Result<Option<[f64; 3]>> {
+    if (mask.width(), mask.height()) != (depth.width(), depth.height()) {
+        return Err(EmbedError::Size(format!(
+            "mask is {}x{} but depth is {}x{}",
+            mask.width(),
+            mask.height(),
+            depth.width(),
+            depth.height()
+        )));
+    }
+    let k = camera.intrinsics;
+    if (k.width, k.height) != (depth.width(), depth.height()) {
+        return Err(EmbedError::Size(format!(
+            "camera is {}x{} but depth is {}x{}",
+            k.width,
+            k.height,
+            depth.width(),
+            depth.height()
+        )));
+    }
+    let samples: Vec<(u32, u32, f64)> = mask
+        .pixels()
+        .filter_map(|(x, y)| {
+            let d = depth.get(x, y) as f64;
+            (d.is_finite() && d > 0.0).then_some((x, y, d))
+        })
+        .collect();
+    if samples.len() < config.min_pixels.max(1) {
+        return Ok(None);
+    }
+    let mut depths: Vec<f64> = samples.iter().map(|s| s.2).collect();
+    let med = median(&mut depths);
+    let mut points: [Vec<f64>; 3] = Default::default();
+    for &(x, y, d) in &samples {
+        if (d - med).abs() <= config.max_depth_deviation_m {
+            let p = k.back_project(x as f64 + 0.5, y as f64 + 0.5, d);
+            for a in 0..3 {
+                points[a].push(p[a]);
+            }
+        }
+    }
+    if points[0].len() < config.min_pixels.max(1) {
+        return Ok(None);
+    }
+    let mut c = [0.0; 3];
+    for a in 0..3 {
+        c[a] = match config.estimator {
+            CentroidEstimator::Median => median(&mut points[a]),
+            CentroidEstimator::TrimmedMean { trim } => trimmed_mean(&mut points[a], trim),
+        };
+    }
+    if config.surface_offset_m != 0.0 {
+        let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+        if n > 1e-9 {
+            for v in &mut c {
+                *v += *v / n * config.surface_offset_m;
+            }
+        }
+    }
+    Ok(Some(match config.frame {
+        CentroidFrame::Camera => c,
+        CentroidFrame::World => camera.pose.transform_point(c),
+    }))
+}
+
+/// Median of a non-empty slice (reorders it).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Mean after dropping `trim` of the values at each end (reorders the slice).
+fn trimmed_mean(v: &mut [f64], trim: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let cut = ((v.len() as f64) * trim).floor() as usize;
+    let kept = &v[cut..v.len() - cut];
+    kept.iter().sum::<f64>() / kept.len() as f64
+}
+
+/// φ_spatial: the offset of every non-anchor centroid from the anchor's, in task order.
+pub fn spatial_offsets(anchor: [f64; 3], others: &[[f64; 3]]) -> Vec<f64> {
+    others
+        .iter()
+        .flat_map(|c| (0..3).map(move |a| c[a] - anchor[a]))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_core::{Intrinsics, Pose};
+
+    fn camera() -> Camera {
+        Camera {
+            intrinsics: Intrinsics::from_fov_y(64, 48, 60.0),
+            pose: Pose::look_at([0.5, -0.3, 0.7], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        }
+    }
+
+    /// A fronto-parallel square patch at a known depth, surrounded by a far background.
+    fn plane_patch(
+        cam: &Camera,
+        x0: u32,
+        y0: u32,
+        side: u32,
+        z: f32,
+        bg: f32,
+    ) -> (Mask, DepthImage) {
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        let inside = |x: u32, y: u32| (x0..x0 + side).contains(&x) && (y0..y0 + side).contains(&y);
+        let mut depth = DepthImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                depth.set(x, y, if inside(x, y) { z } else { bg });
+            }
+        }
+        (Mask::from_fn(w, h, inside), depth)
+    }
+
+    #[test]
+    fn plane_patch_centroid_is_exact() {
+        let cam = camera();
+        let (x0, y0, side, z) = (10, 7, 9, 0.8f32);
+        let (mask, depth) = plane_patch(&cam, x0, y0, side, z, 2.0);
+        // The patch is symmetric about its centre pixel, so the exact centroid is that pixel's
+        // back-projection.
+        let uc = x0 as f64 + side as f64 / 2.0;
+        let vc = y0 as f64 + side as f64 / 2.0;
+        let expected_cam = cam.intrinsics.back_project(uc, vc, z as f64);
+        for estimator in [
+            CentroidEstimator::Median,
+            CentroidEstimator::TrimmedMean { trim: 0.0 },
+            CentroidEstimator::TrimmedMean { trim: 0.2 },
+        ] {
+            for (frame, expected) in [
+                (CentroidFrame::Camera, expected_cam),
+                (CentroidFrame::World, cam.pose.transform_point(expected_cam)),
+            ] {
+                let cfg = CentroidConfig {
+                    frame,
+                    estimator,
+                    ..Default::default()
+                };
+                let c = centroid(&mask, &depth, &cam, &cfg).unwrap().unwrap();
+                for a in 0..3 {
+                    assert!(
+                        (c[a] - expected[a]).abs() < 1e-6,
+                        "{estimator:?} {c:?} {expected:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn edge_pixels_on_the_background_are_ignored() {
+        let cam = camera();
+        let (x0, y0, side, z) = (20, 10, 11, 0.6f32);
+        let (_, depth) = plane_patch(&cam, x0, y0, side, z, 1.5);
+        // A mask one pixel too wide on every side: its rim sees the background at 1.5 m.
+        let fat = Mask::from_fn(64, 48, |x, y| {
+            (x0 - 1..x0 + side + 1).contains(&x) && (y0 - 1..y0 + side + 1).contains(&y)
+        });
+        let cfg = CentroidConfig {
+            frame: CentroidFrame::Camera,
+            estimator: CentroidEstimator::TrimmedMean { trim: 0.0 },
+            ..Default::default()
+        };
+        let c = centroid(&fat, &depth, &cam, &cfg).unwrap().unwrap();
+        assert!((c[2] - z as f64).abs() < 1e-6, "{c:?}");
+    }
+
+    #[test]
+    fn no_depth_is_none_and_sizes_are_checked() {
+        let cam = camera();
+        let mask = Mask::from_fn(64, 48, |x, y| x < 5 && y < 5);
+        let depth = DepthImage::new(64, 48);
+        let cfg = CentroidConfig::default();
+        assert_eq!(centroid(&mask, &depth, &cam, &cfg).unwrap(), None);
+        assert_eq!(
+            centroid(&Mask::new(64, 48), &depth, &cam, &cfg).unwrap(),
+            None
+        );
+        let small = DepthImage::new(8, 8);
+        assert!(centroid(&mask, &small, &cam, &cfg).is_err());
+    }
+
+    #[test]
+    fn surface_offset_moves_along_the_ray() {
+        let cam = camera();
+        let (mask, depth) = plane_patch(&cam, 27, 19, 10, 1.0, 3.0);
+        let cfg = CentroidConfig {
+            frame: CentroidFrame::Camera,
+            surface_offset_m: 0.02,
+            ..Default::default()
+        };
+        let c = centroid(&mask, &depth, &cam, &cfg).unwrap().unwrap();
+        let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+        assert!((n - 1.02).abs() < 1e-3, "{c:?}");
+    }
+
+    #[test]
+    fn offsets_are_relative_to_the_anchor() {
+        let o = spatial_offsets([1.0, 2.0, 3.0], &[[1.5, 2.0, 2.0], [0.0, 0.0, 0.0]]);
+        assert_eq!(o, vec![0.5, 0.0, -1.0, -1.0, -2.0, -3.0]);
+    }
+}

@@ -1,0 +1,484 @@
+//! The object-centric state φ(x) = [appearance of each task object, centroid offsets from the
+//! anchor], with a per-object flag for estimates carried over from an earlier frame.
+//!
+//! A detector misses objects (occlusion, motion blur). Zeroing a missed object's features would
+//! tell the reward that the object jumped to the camera centre; instead its last estimate is
+//! kept and `missing` says so, as the authors did with centroids. An object that has never been
+//! seen has no estimate to keep: online that is an error, offline (a whole episode) the first
+//! later estimate is carried backwards, again flagged.
+
+use crate::centroid::{CentroidConfig, centroid, spatial_offsets};
+use crate::error::{EmbedError, Result};
+use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
+use crate::tube::{Crop, CropConfig, crop, frame_box};
+use dreamitate_core::{Camera, Episode, Frame};
+use serde::{Deserialize, Serialize};
+
+/// Anything that maps crops to appearance vectors (the trained TCN, or a test double).
+pub trait AppearanceEncoder {
+    /// How crops must be cut for this encoder.
+    fn crop_config(&self) -> &CropConfig;
+    /// One embedding per crop, in order.
+    fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>>;
+}
+
+/// One named part of the state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Block {
+    /// e.g. `appearance:red_cube`, `spatial:blue_cube-red_cube`, `frame`.
+    pub name: String,
+    /// `appearance`, `spatial` or `frame`: what per-block reward weights refer to.
+    pub kind: String,
+    pub values: Vec<f64>,
+}
+
+impl Block {
+    pub fn new(name: impl Into<String>, kind: impl Into<String>, values: Vec<f64>) -> Self {
+        Self {
+            name: name.into(),
+            kind: kind.into(),
+            values,
+        }
+    }
+}
+
+/// φ(x) for one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    pub blocks: Vec<Block>,
+    /// Per task object (task order): this frame's estimate was carried over from another frame.
+    pub missing: Vec<bool>,
+}
+
+impl State {
+    /// The state as one flat vector (blocks in order), as a policy consumes it.
+    pub fn vector(&self) -> Vec<f64> {
+        self.blocks
+            .iter()
+            .flat_map(|b| b.values.iter().copied())
+            .collect()
+    }
+}
+
+/// Which parts φ has and how its centroids are measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateConfig {
+    pub appearance: bool,
+    pub spatial: bool,
+    pub centroid: CentroidConfig,
+    /// Observations scoring below this are treated as missed.
+    pub min_score: f32,
+}
+
+impl Default for StateConfig {
+    fn default() -> Self {
+        Self {
+            appearance: true,
+            spatial: true,
+            centroid: CentroidConfig::default(),
+            min_score: 0.5,
+        }
+    }
+}
+
+/// What one frame says about one object; `None` parts were not measurable.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectEstimate {
+    pub appearance: Option<Vec<f32>>,
+    pub centroid: Option<[f64; 3]>,
+}
+
+/// Builds φ(x) frame by frame for a fixed list of task objects (the first is the anchor).
+pub struct StateBuilder<'a> {
+    labels: Vec<String>,
+    config: StateConfig,
+    encoder: Option<&'a dyn AppearanceEncoder>,
+    last: Vec<Option<ObjectEstimate>>,
+}
+
+impl<'a> StateBuilder<'a> {
+    pub fn new(
+        labels: Vec<String>,
+        config: StateConfig,
+        encoder: Option<&'a dyn AppearanceEncoder>,
+    ) -> Result<Self> {
+        config.centroid.validate()?;
+        if labels.is_empty() {
+            return Err(EmbedError::Config(
+                "the state needs at least one object".into(),
+            ));
+        }
+        if !config.appearance && !config.spatial {
+            return Err(EmbedError::Config(
+                "the state needs appearance, spatial features or both".into(),
+            ));
+        }
+        if config.appearance && encoder.is_none() {
+            return Err(EmbedError::Config(
+                "appearance features need a trained embedding".into(),
+            ));
+        }
+        if config.spatial && !config.appearance && labels.len() < 2 {
+            return Err(EmbedError::Config(
+                "spatial features alone need at least two objects".into(),
+            ));
+        }
+        let n = labels.len();
+        Ok(Self {
+            labels,
+            config,
+            encoder,
+            last: vec![None; n],
+        })
+    }
+
+    pub fn labels(&self) -> &[String] {
+        &self.labels
+    }
+
+    /// This frame's estimate of each task object, without memory of earlier frames.
+    pub fn estimate(
+        &self,
+        frame: &Frame,
+        camera: &Camera,
+        observations: &[ObjectObservation],
+    ) -> Result<Vec<Option<ObjectEstimate>>> {
+        let found: Vec<Option<&ObjectObservation>> = self
+            .labels
+            .iter()
+            .map(|l| best_of(observations, l, self.config.min_score))
+            .collect();
+        let mut appearance: Vec<Option<Vec<f32>>> = vec![None; self.labels.len()];
+        if let (true, Some(enc)) = (self.config.appearance, self.encoder) {
+            let mut crops = Vec::new();
+            let mut which = Vec::new();
+            for (i, o) in found.iter().enumerate() {
+                if let Some(o) = o {
+                    crops.push(crop(frame, &o.bbox, enc.crop_config())?);
+                    which.push(i);
+                }
+            }
+            if !crops.is_empty() {
+                for (i, e) in which.into_iter().zip(enc.embed(&crops)?) {
+                    appearance[i] = Some(e);
+                }
+            }
+        }
+        found
+            .iter()
+            .zip(appearance)
+            .map(|(o, app)| {
+                let Some(o) = o else { return Ok(None) };
+                let c = if self.config.spatial {
+                    centroid(&o.mask, frame.depth(), camera, &self.config.centroid)?
+                } else {
+                    None
+                };
+                Ok(Some(ObjectEstimate {
+                    appearance: app,
+                    centroid: c,
+                }))
+            })
+            .collect()
+    }
+
+    /// Whether an estimate has every part the state needs.
+    fn complete(&self, e: &ObjectEstimate) -> bool {
+        (!self.config.appearance || e.appearance.is_some())
+            && (!self.config.spatial || e.centroid.is_some())
+    }
+
+    /// The state of the next frame of a live stream: missed parts keep the last estimate and
+    /// raise the object's flag; an object never seen so far is an error.
+    pub fn update(
+        &mut self,
+        frame: &Frame,
+        camera: &Camera,
+        observations: &[ObjectObservation],
+    ) -> Result<State> {
+        let estimates = self.estimate(frame, camera, observations)?;
+        let mut missing = vec![false; self.labels.len()];
+        for (i, e) in estimates.into_iter().enumerate() {
+            let merged = merge(e.as_ref(), self.last[i].as_ref());
+            missing[i] = e.as_ref().is_none_or(|e| !self.complete(e));
+            self.last[i] = merged;
+        }
+        let full: Vec<ObjectEstimate> = self
+            .last
+            .iter()
+            .zip(&self.labels)
+            .map(|(e, l)| match e {
+                Some(e) if self.complete(e) => Ok(e.clone()),
+                _ => Err(EmbedError::NeverObserved {
+                    label: l.clone(),
+                    what: "the frames so far".into(),
+                }),
+            })
+            .collect::<Result<_>>()?;
+        Ok(self.assemble(&full, missing))
+    }
+
+    /// φ from complete per-object estimates.
+    pub fn assemble(&self, estimates: &[ObjectEstimate], missing: Vec<bool>) -> State {
+        let mut blocks = Vec::new();
+        if self.config.appearance {
+            for (l, e) in self.labels.iter().zip(estimates) {
+                let v = e.appearance.as_deref().unwrap_or(&[]);
+                blocks.push(Block::new(
+                    format!("appearance:{l}"),
+                    "appearance",
+                    v.iter().map(|&x| x as f64).collect(),
+                ));
+            }
+        }
+        if self.config.spatial && self.labels.len() > 1 {
+            let anchor = estimates[0].centroid.unwrap_or_default();
+            for (l, e) in self.labels.iter().zip(estimates).skip(1) {
+                blocks.push(Block::new(
+                    format!("spatial:{l}-{}", self.labels[0]),
+                    "spatial",
+                    spatial_offsets(anchor, &[e.centroid.unwrap_or_default()]),
+                ));
+            }
+        }
+        State { blocks, missing }
+    }
+}
+
+/// `now`'s parts where measured, else `last`'s.
+fn merge(now: Option<&ObjectEstimate>, last: Option<&ObjectEstimate>) -> Option<ObjectEstimate> {
+    match (now, last) {
+        (None, None) => None,
+        (Some(n), None) => Some(n.clone()),
+        (None, Some(l)) => Some(l.clone()),
+        (Some(n), Some(l)) => Some(ObjectEstimate {
+            appearance: n.appearance.clone().or_else(|| l.appearance.clone()),
+            centroid: n.centroid.or(l.centroid),
+        }),
+    }
+}
+
+/// φ of one frame of a recorded episode, with where it sits in the episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameState {
+    pub index: usize,
+    pub step: usize,
+    pub time: f64,
+    pub state: State,
+}
+
+/// φ for every frame of one view of an episode. Gaps are filled from the nearest earlier
+/// estimate, leading gaps from the first later one; all filled objects are flagged.
+pub fn episode_states(
+    builder: &StateBuilder<'_>,
+    episode: &Episode,
+    view: usize,
+    perception: &mut dyn Perception,
+) -> Result<Vec<FrameState>> {
+    let camera = *episode.camera(view)?;
+    let n = episode.num_frames();
+    let mut per_frame = Vec::with_capacity(n);
+    for index in 0..n {
+        let frame = episode.frame(view, index)?;
+        let obs = perception.observe(&frame, FrameRef { view, index })?;
+        per_frame.push(builder.estimate(&frame, &camera, &obs)?);
+    }
+    let k = builder.labels.len();
+    let mut filled: Vec<Vec<Option<ObjectEstimate>>> = vec![vec![None; k]; n];
+    let mut missing = vec![vec![false; k]; n];
+    for obj in 0..k {
+        let mut last: Option<ObjectEstimate> = None;
+        for f in 0..n {
+            let now = per_frame[f][obj].as_ref();
+            missing[f][obj] = now.is_none_or(|e| !builder.complete(e));
+            last = merge(now, last.as_ref());
+            filled[f][obj] = last.clone();
+        }
+        // Leading frames: carry the first complete estimate backwards.
+        let first = filled
+            .iter()
+            .map(|row| row[obj].clone())
+            .find(|e| e.as_ref().is_some_and(|e| builder.complete(e)))
+            .flatten()
+            .ok_or_else(|| EmbedError::NeverObserved {
+                label: builder.labels[obj].clone(),
+                what: format!("view {view} of {}", episode.dir().display()),
+            })?;
+        for row in &mut filled {
+            match &mut row[obj] {
+                Some(e) if builder.complete(e) => break,
+                slot => *slot = merge(slot.as_ref(), Some(&first)),
+            }
+        }
+    }
+    let meta = episode.meta();
+    Ok(filled
+        .into_iter()
+        .zip(missing)
+        .enumerate()
+        .map(|(index, (row, miss))| {
+            // Every slot is complete: later gaps merge with a complete earlier estimate and
+            // leading gaps were filled above.
+            let est: Vec<ObjectEstimate> = row.into_iter().flatten().collect();
+            FrameState {
+                index,
+                step: meta.frames[index].step,
+                time: meta.frames[index].time,
+                state: builder.assemble(&est, miss),
+            }
+        })
+        .collect())
+}
+
+/// φ of the frame-wide baseline: the embedding of the whole frame, one block.
+pub fn frame_state(frame: &Frame, encoder: &dyn AppearanceEncoder) -> Result<State> {
+    let full = frame_box(frame.width(), frame.height());
+    let cfg = CropConfig {
+        padding: 0.0,
+        ..*encoder.crop_config()
+    };
+    let c = crop(frame, &full, &cfg)?;
+    let e = encoder.embed(std::slice::from_ref(&c))?;
+    let v = e.into_iter().next().unwrap_or_default();
+    Ok(State {
+        blocks: vec![Block::new(
+            "frame",
+            "frame",
+            v.into_iter().map(|x| x as f64).collect(),
+        )],
+        missing: Vec::new(),
+    })
+}
+
+/// The state at each control step: the first frame recorded for that step (the observation the
+/// step's action was chosen from). Episodes without steps use every frame.
+pub fn step_states(states: &[FrameState]) -> Vec<&FrameState> {
+    let mut out: Vec<&FrameState> = Vec::new();
+    for s in states {
+        if out.last().is_none_or(|l| l.step != s.step) {
+            out.push(s);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::centroid::CentroidFrame;
+    use dreamitate_core::{BBox, DepthImage, Intrinsics, Mask, Pose, RgbImage};
+
+    /// Encodes a crop as its mean red value: enough to see which crop went where.
+    struct MeanRed(CropConfig);
+    impl AppearanceEncoder for MeanRed {
+        fn crop_config(&self) -> &CropConfig {
+            &self.0
+        }
+        fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>> {
+            Ok(crops
+                .iter()
+                .map(|c| {
+                    let n = c.depth.len();
+                    vec![c.rgb[..n].iter().sum::<f32>() / n as f32]
+                })
+                .collect())
+        }
+    }
+
+    fn camera() -> Camera {
+        Camera {
+            intrinsics: Intrinsics::from_fov_y(32, 24, 60.0),
+            pose: Pose::IDENTITY,
+            depth_scale: 0.001,
+        }
+    }
+
+    fn obs(label: &str, x0: u32) -> ObjectObservation {
+        let mask = Mask::from_fn(32, 24, |x, y| {
+            (x0..x0 + 4).contains(&x) && (8..12).contains(&y)
+        });
+        ObjectObservation {
+            label: label.into(),
+            score: 0.9,
+            bbox: BBox::new(x0 as f32, 8.0, 4.0, 4.0),
+            mask,
+        }
+    }
+
+    fn frame(depth_m: f32) -> Frame {
+        let mut d = DepthImage::new(32, 24);
+        d.as_raw_mut().fill(depth_m);
+        Frame::new(
+            RgbImage::from_pixel(32, 24, dreamitate_core::Rgb([200, 0, 0])),
+            d,
+        )
+        .unwrap()
+    }
+
+    fn config() -> StateConfig {
+        StateConfig {
+            centroid: CentroidConfig {
+                frame: CentroidFrame::Camera,
+                ..Default::default()
+            },
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn missed_detection_keeps_last_estimate_with_flag() {
+        let enc = MeanRed(CropConfig {
+            size: 8,
+            ..Default::default()
+        });
+        let labels = vec!["a".to_string(), "b".to_string()];
+        let mut b = StateBuilder::new(labels, config(), Some(&enc)).unwrap();
+        let cam = camera();
+        let s0 = b
+            .update(&frame(1.0), &cam, &[obs("a", 4), obs("b", 20)])
+            .unwrap();
+        assert_eq!(s0.missing, vec![false, false]);
+        assert_eq!(s0.blocks.len(), 3);
+        assert_eq!(s0.blocks[2].name, "spatial:b-a");
+        let off0 = s0.blocks[2].values.clone();
+        assert!(off0[0] > 0.0);
+        // "b" is missed, "a" moves further away: b's centroid is kept, so the offset changes
+        // only through the anchor, and b is flagged.
+        let s1 = b.update(&frame(2.0), &cam, &[obs("a", 4)]).unwrap();
+        assert_eq!(s1.missing, vec![false, true]);
+        assert_eq!(s1.blocks[1].values, s0.blocks[1].values);
+        assert!(s1.blocks[2].values.iter().all(|v| v.is_finite()));
+        assert_ne!(s1.blocks[2].values, off0);
+        // An observation below the score threshold is a miss too.
+        let mut weak = obs("a", 4);
+        weak.score = 0.1;
+        let s2 = b.update(&frame(2.0), &cam, &[weak, obs("b", 20)]).unwrap();
+        assert_eq!(s2.missing, vec![true, false]);
+    }
+
+    #[test]
+    fn never_seen_is_an_error_and_layout_is_named() {
+        let labels = vec!["a".to_string(), "b".to_string()];
+        let cfg = StateConfig {
+            appearance: false,
+            ..config()
+        };
+        let mut b = StateBuilder::new(labels.clone(), cfg.clone(), None).unwrap();
+        let err = b
+            .update(&frame(1.0), &camera(), &[obs("a", 4)])
+            .unwrap_err();
+        assert!(matches!(err, EmbedError::NeverObserved { ref label, .. } if label == "b"));
+        // Appearance without an encoder is refused up front.
+        assert!(StateBuilder::new(labels, config(), None).is_err());
+        // No depth under the mask: the object is flagged, the old centroid kept.
+        let mut b = StateBuilder::new(vec!["a".into(), "b".into()], cfg, None).unwrap();
+        let s = b
+            .update(&frame(1.0), &camera(), &[obs("a", 4), obs("b", 20)])
+            .unwrap();
+        let s2 = b
+            .update(&frame(0.0), &camera(), &[obs("a", 4), obs("b", 20)])
+            .unwrap();
+        assert_eq!(s2.missing, vec![true, true]);
+        assert_eq!(s.blocks, s2.blocks);
+    }
+}
