@@ -5,3 +5,8 @@
 pub mod bench;
 pub mod render;
 pub mod views;
+
+pub mod ik;
+pub mod objects;
+pub mod robot;
+pub mod world;
