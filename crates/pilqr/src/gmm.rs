@@ -1,0 +1,237 @@
+//! Gaussian mixture fitted by EM, warm-started from its previous clusters (GPS `gmm.py`).
+//!
+//! Points are the columns of a D×N matrix so that the Mahalanobis distances of all points to
+//! a cluster are one triangular-inverse × matrix product.
+
+use nalgebra::{DMatrix, DVector};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::error::{PilqrError, Result};
+use crate::linalg::{cholesky, logsumexp, symmetrize};
+
+/// Regularisation added to every cluster covariance after the M-step (as in GPS).
+const SIGMA_REG: f64 = 1e-6;
+
+/// One mixture component with its cached factorisation.
+#[derive(Debug, Clone)]
+struct Cluster {
+    mu: DVector<f64>,
+    sigma: DMatrix<f64>,
+    /// L⁻¹ for Σ = L Lᵀ.
+    l_inv: DMatrix<f64>,
+    /// Σ log diag L = ½ log det Σ.
+    half_logdet: f64,
+}
+
+impl Cluster {
+    /// Factorises Σ. A covariance that round-off made indefinite gets growing multiples of
+    /// the identity added (a documented fallback rather than a failed EM step).
+    fn new(mu: DVector<f64>, mut sigma: DMatrix<f64>) -> Result<Self> {
+        symmetrize(&mut sigma);
+        let d = sigma.nrows();
+        let mut jitter = SIGMA_REG;
+        for _ in 0..20 {
+            if let Some(c) = cholesky(&sigma) {
+                let l = c.l();
+                let half_logdet = l.diagonal().iter().map(|v| v.ln()).sum();
+                let l_inv = l
+                    .solve_lower_triangular(&DMatrix::identity(d, d))
+                    .ok_or_else(|| PilqrError::NotPositiveDefinite("GMM cluster factor".into()))?;
+                return Ok(Self { mu, sigma, l_inv, half_logdet });
+            }
+            if !sigma.iter().all(|v| v.is_finite()) {
+                break;
+            }
+            for i in 0..d {
+                sigma[(i, i)] += jitter;
+            }
+            jitter *= 10.0;
+        }
+        Err(PilqrError::NotPositiveDefinite("GMM cluster covariance".into()))
+    }
+
+    /// log N(x | μ, Σ) for every column of `data`.
+    fn log_density(&self, data: &DMatrix<f64>) -> DVector<f64> {
+        let d = data.nrows() as f64;
+        let mut diff = data.clone();
+        for mut c in diff.column_iter_mut() {
+            c -= &self.mu;
+        }
+        let z = &self.l_inv * diff;
+        let c0 = -0.5 * d * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
+        DVector::from_iterator(z.ncols(), z.column_iter().map(|c| c0 - 0.5 * c.norm_squared()))
+    }
+}
+
+/// The mixture.
+#[derive(Debug, Clone)]
+pub struct Gmm {
+    clusters: Vec<Cluster>,
+    logmass: Vec<f64>,
+    /// Number of points at the (re)initialisation; GPS sets the prior strength from it.
+    n_init: usize,
+}
+
+/// Normal-inverse-Wishart prior parameters from [`Gmm::inference`].
+#[derive(Debug, Clone)]
+pub struct NiwPrior {
+    pub mu0: DVector<f64>,
+    pub phi: DMatrix<f64>,
+    pub m: f64,
+    pub n0: f64,
+}
+
+impl Gmm {
+    /// Number of clusters.
+    pub fn num_clusters(&self) -> usize {
+        self.clusters.len()
+    }
+
+    /// Log observation probabilities log π_k N(x_n | k), N×K.
+    fn estep(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
+        let cols: Vec<DVector<f64>> = self
+            .clusters
+            .par_iter()
+            .zip(self.logmass.par_iter())
+            .map(|(c, lm)| c.log_density(data).add_scalar(*lm))
+            .collect();
+        DMatrix::from_columns(&cols)
+    }
+
+    /// Fits `k` clusters to the columns of `data` by EM (at most `max_iterations`). Warm
+    /// starts from `previous` when it has `k` clusters; otherwise points are assigned to
+    /// clusters at random with `rng`, as GPS does.
+    pub fn fit(
+        previous: Option<&Gmm>,
+        data: &DMatrix<f64>,
+        k: usize,
+        max_iterations: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Gmm> {
+        let (d, n) = data.shape();
+        if k == 0 || n < k {
+            return Err(PilqrError::TooFewSamples(format!("GMM with {k} clusters needs at least {k} points, got {n}")));
+        }
+        let mut gmm = match previous {
+            Some(p) if p.clusters.len() == k && p.clusters[0].mu.len() == d => p.clone(),
+            _ => Self::random_init(data, k, rng)?,
+        };
+        let mut prev_ll = f64::NEG_INFINITY;
+        for _ in 0..max_iterations {
+            let logobs = gmm.estep(data);
+            let row_lse: Vec<f64> = logobs.row_iter().map(|r| logsumexp(r.iter().copied())).collect();
+            let ll: f64 = row_lse.iter().sum();
+            if !ll.is_finite() {
+                return Err(PilqrError::NonFinite("GMM log-likelihood".into()));
+            }
+            if ll < prev_ll {
+                break;
+            }
+            // GPS compares with 1e-5·prevll, which never holds for a negative likelihood; the
+            // magnitude is what was meant.
+            if (ll - prev_ll).abs() < 1e-5 * prev_ll.abs() {
+                break;
+            }
+            prev_ll = ll;
+            // Posterior responsibilities log w_nk, then per-cluster normalised weights.
+            let mut logw = logobs;
+            for (i, mut r) in logw.row_iter_mut().enumerate() {
+                r.add_scalar_mut(-row_lse[i]);
+            }
+            let col_lse: Vec<f64> = logw.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
+            let total = logsumexp(col_lse.iter().copied());
+            gmm.logmass = col_lse.iter().map(|v| v - total).collect();
+            let small = 1e-4 / k as f64;
+            let weights: Vec<DVector<f64>> = (0..k)
+                .map(|j| {
+                    if gmm.logmass[j].exp() < small {
+                        // Reboot a dying cluster on all points equally.
+                        DVector::from_element(n, 1.0 / n as f64)
+                    } else {
+                        logw.column(j).map(|v| (v - col_lse[j]).exp())
+                    }
+                })
+                .collect();
+            gmm.clusters = weights
+                .par_iter()
+                .map(|w| {
+                    let mu = data * w;
+                    let mut centred = data.clone();
+                    for (i, mut c) in centred.column_iter_mut().enumerate() {
+                        c -= &mu;
+                        c *= w[i].sqrt();
+                    }
+                    let mut sigma = &centred * centred.transpose();
+                    for i in 0..d {
+                        sigma[(i, i)] += SIGMA_REG;
+                    }
+                    Cluster::new(mu, sigma)
+                })
+                .collect::<Result<Vec<_>>>()?;
+        }
+        Ok(gmm)
+    }
+
+    fn random_init(data: &DMatrix<f64>, k: usize, rng: &mut ChaCha8Rng) -> Result<Gmm> {
+        let (d, n) = data.shape();
+        let assign: Vec<usize> = (0..n).map(|_| rng.random_range(0..k)).collect();
+        let global_mu = data.column_mean();
+        let mut clusters = Vec::with_capacity(k);
+        for j in 0..k {
+            let idx: Vec<usize> = (0..n).filter(|&i| assign[i] == j).collect();
+            // An empty random cluster starts at the global mean (GPS would produce NaN).
+            let mu = if idx.is_empty() {
+                global_mu.clone()
+            } else {
+                idx.iter().map(|&i| data.column(i).into_owned()).sum::<DVector<f64>>() / idx.len() as f64
+            };
+            let mut sigma = DMatrix::<f64>::zeros(d, d);
+            for &i in &idx {
+                let diff = data.column(i) - &mu;
+                sigma.ger(1.0, &diff, &diff, 1.0);
+            }
+            sigma /= k as f64;
+            for i in 0..d {
+                sigma[(i, i)] += 2e-6;
+            }
+            clusters.push(Cluster::new(mu, sigma)?);
+        }
+        Ok(Gmm { clusters, logmass: vec![-(k as f64).ln(); k], n_init: n })
+    }
+
+    /// The prior for a set of query points (columns of `pts`): moments of the mixture
+    /// weighted by the points' average responsibilities, with m = 1 and
+    /// n0 = (N_fit − 2 − D)/N_fit as in GPS (before the strength multiplier).
+    pub fn inference(&self, pts: &DMatrix<f64>) -> NiwPrior {
+        let logobs = self.estep(pts);
+        let k = self.clusters.len();
+        let npts = pts.ncols() as f64;
+        let mut logwts = vec![f64::NEG_INFINITY; k];
+        let post: Vec<Vec<f64>> = logobs
+            .row_iter()
+            .map(|r| {
+                let lse = logsumexp(r.iter().copied());
+                r.iter().map(|v| v - lse).collect()
+            })
+            .collect();
+        for (j, lw) in logwts.iter_mut().enumerate() {
+            *lw = logsumexp(post.iter().map(|p| p[j])) - npts.ln();
+        }
+        let w: Vec<f64> = logwts.iter().map(|v| v.exp()).collect();
+        let d = self.clusters[0].mu.len();
+        let mut mu = DVector::<f64>::zeros(d);
+        for (c, wj) in self.clusters.iter().zip(&w) {
+            mu.axpy(*wj, &c.mu, 1.0);
+        }
+        let mut phi = DMatrix::<f64>::zeros(d, d);
+        for (c, wj) in self.clusters.iter().zip(&w) {
+            phi += &c.sigma * *wj;
+            let diff = &c.mu - &mu;
+            phi.ger(*wj, &diff, &diff, 1.0);
+        }
+        let n = self.n_init as f64;
+        NiwPrior { mu0: mu, phi, m: 1.0, n0: (n - 2.0 - d as f64) / n }
+    }
+}

@@ -1,0 +1,586 @@
+//! Trajectory optimisers sharing one interface: LQR under a per-step KL bound (GPS
+//! `traj_opt_lqr_python.py` with `cons_per_step`), PI² (`traj_opt_pi2.py`) and PILQR, which
+//! takes the LQR step and then a PI² step on the cost the quadratic model cannot explain
+//! (`traj_opt_pilqr.py`).
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::controller::LinearGaussianController;
+use crate::dynamics::{InitialState, LinearDynamics};
+use crate::error::{PilqrError, Result, dim_err};
+use crate::linalg::{cholesky, logsumexp, symmetrize};
+use crate::sample::SampleList;
+
+/// What the LQR step needs: fitted dynamics, the initial-state distribution and the cost's
+/// quadratic model l ≈ cc + cvᵀ y + ½ yᵀ Cm y in y = [x; u] (averaged over the samples).
+#[derive(Debug, Clone)]
+pub struct TrajInfo {
+    pub dynamics: LinearDynamics,
+    pub x0: InitialState,
+    pub cc: Vec<f64>,
+    pub cv: Vec<DVector<f64>>,
+    pub cm: Vec<DMatrix<f64>>,
+}
+
+impl TrajInfo {
+    fn check(&self, ctrl: &LinearGaussianController) -> Result<()> {
+        let t_len = ctrl.horizon();
+        let (dx, du) = (ctrl.dim_x(), ctrl.dim_u());
+        if self.dynamics.horizon() != t_len || self.cc.len() != t_len || self.cv.len() != t_len || self.cm.len() != t_len {
+            return Err(dim_err("trajectory info horizon", t_len, self.dynamics.horizon()));
+        }
+        if self.dynamics.dim_x() != dx || self.dynamics.dim_u() != du || self.x0.mean.len() != dx {
+            return Err(dim_err(
+                "trajectory info dimensions",
+                format!("dX={dx} dU={du}"),
+                format!("dX={} dU={}", self.dynamics.dim_x(), self.dynamics.dim_u()),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// State marginals N(mean_t, cov_t) of a controller under the fitted dynamics.
+pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>)> {
+    info.check(ctrl)?;
+    let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
+    let mut mu = Vec::with_capacity(t_len);
+    let mut sig = Vec::with_capacity(t_len);
+    let mut m = info.x0.mean.clone();
+    let mut s = info.x0.cov.clone();
+    for t in 0..t_len {
+        mu.push(m.clone());
+        sig.push(s.clone());
+        if t + 1 < t_len {
+            let f = info.dynamics.fm(t);
+            let fx = f.columns(0, dx);
+            let fu = f.columns(dx, du);
+            let a = fx + fu * ctrl.gain(t);
+            let u_mean = ctrl.gain(t) * &m + ctrl.bias(t);
+            let next_m = &fx * &m + &fu * u_mean + info.dynamics.fv(t);
+            let fu_l = &fu * ctrl.chol(t);
+            let mut next_s = &a * &s * a.transpose() + &fu_l * fu_l.transpose() + info.dynamics.dyn_cov(t);
+            symmetrize(&mut next_s);
+            m = next_m;
+            s = next_s;
+        }
+    }
+    Ok((mu, sig))
+}
+
+/// The quadratic cost model's prediction of every sample's per-step cost (N×T) when its
+/// noise is replayed through the fitted dynamics under `ctrl` from the mean initial state
+/// (GPS `approximated_cost`).
+pub fn approximated_cost(samples: &SampleList, ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<DMatrix<f64>> {
+    info.check(ctrl)?;
+    let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
+    if samples.horizon() != t_len || samples.dim_u() != du {
+        return Err(dim_err("samples for approximated cost", format!("T={t_len} dU={du}"), format!("T={} dU={}", samples.horizon(), samples.dim_u())));
+    }
+    let mut out = DMatrix::zeros(samples.len(), t_len);
+    let mut y = DVector::<f64>::zeros(dx + du);
+    for (i, s) in samples.samples().iter().enumerate() {
+        let mut x = info.x0.mean.clone();
+        for t in 0..t_len {
+            let eps = s.noise().row(t).transpose();
+            let u = ctrl.gain(t) * &x + ctrl.bias(t) + ctrl.chol(t) * eps;
+            y.rows_mut(0, dx).copy_from(&x);
+            y.rows_mut(dx, du).copy_from(&u);
+            out[(i, t)] = info.cc[t] + 0.5 * y.dot(&(&info.cm[t] * &y)) + y.dot(&info.cv[t]);
+            if t + 1 < t_len {
+                x = info.dynamics.predict(t, &x, &u);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Hyper-parameters of the KL-constrained LQR step (GPS `TRAJ_OPT_LQR` and the DGD constants).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LqrParams {
+    /// First increment of η_t when the action Hessian is not positive definite.
+    pub del0: f64,
+    /// Lower end of the η bracket.
+    pub min_eta: f64,
+    /// Upper end of the η bracket; reaching it on a Cholesky failure is an error.
+    pub max_eta: f64,
+    /// Geometric bracketing iterations of the dual search.
+    pub max_bracket_iterations: usize,
+    /// Adam iterations on η when bracketing has not converged.
+    pub max_adam_iterations: usize,
+    /// Adam learning rate, β1, β2, ε.
+    pub adam_lr: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+    /// Converged when |KL_t − ε_t| < tolerance · ε_t at every step.
+    pub kl_tolerance: f64,
+}
+
+impl Default for LqrParams {
+    fn default() -> Self {
+        Self {
+            del0: 1e-4,
+            min_eta: 1e-8,
+            max_eta: 1e16,
+            max_bracket_iterations: 20,
+            max_adam_iterations: 200,
+            adam_lr: 0.005,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            kl_tolerance: 0.1,
+        }
+    }
+}
+
+/// LQR backward pass with per-step dual variables η_t against `prev`:
+/// maximises −cost/η_t + log p̄(u|x) per step, i.e. A = Quu/η + Σ̄⁻¹, a = qu/η − Σ̄⁻¹k̄,
+/// B = Qux/η − Σ̄⁻¹K̄; Σ = A⁻¹, k = −A⁻¹a, K = −A⁻¹B. A failed Cholesky of A at step t
+/// raises η_t (δ from `del0`, doubling) and restarts the pass. Returns the controller and
+/// the (possibly raised) η.
+pub fn backward(
+    prev: &LinearGaussianController,
+    info: &TrajInfo,
+    eta: &[f64],
+    params: &LqrParams,
+) -> Result<(LinearGaussianController, Vec<f64>)> {
+    info.check(prev)?;
+    let (t_len, dx, du) = (prev.horizon(), prev.dim_x(), prev.dim_u());
+    if eta.len() != t_len {
+        return Err(dim_err("η", t_len, eta.len()));
+    }
+    let mut eta = eta.to_vec();
+    let mut del = vec![params.del0; t_len];
+    'restart: loop {
+        let mut gain = vec![DMatrix::zeros(du, dx); t_len];
+        let mut bias = vec![DVector::zeros(du); t_len];
+        let mut cov = vec![DMatrix::zeros(du, du); t_len];
+        let mut vxx = DMatrix::<f64>::zeros(dx, dx);
+        let mut vx = DVector::<f64>::zeros(dx);
+        for t in (0..t_len).rev() {
+            let mut qtt = info.cm[t].clone();
+            let mut qt = info.cv[t].clone();
+            if t + 1 < t_len {
+                let f = info.dynamics.fm(t);
+                let ftv = f.transpose() * &vxx;
+                qtt += &ftv * f;
+                qt += f.transpose() * &vx + ftv * info.dynamics.fv(t);
+            }
+            symmetrize(&mut qtt);
+            let inv_eta = 1.0 / eta[t];
+            let ipc = prev.inv_cov(t);
+            let quu = qtt.view((dx, dx), (du, du));
+            let qux = qtt.view((dx, 0), (du, dx));
+            let mut a = quu * inv_eta + ipc;
+            symmetrize(&mut a);
+            let k_term = qt.rows(dx, du) * inv_eta - ipc * prev.bias(t);
+            let big_k_term = qux * inv_eta - ipc * prev.gain(t);
+            let Some(c) = cholesky(&a) else {
+                eta[t] += del[t];
+                del[t] *= 2.0;
+                if eta[t] >= params.max_eta {
+                    return Err(PilqrError::NotPositiveDefinite(format!(
+                        "LQR action Hessian at step {t} even for η = {:.3e} (check that dynamics and cost are well conditioned)",
+                        eta[t]
+                    )));
+                }
+                continue 'restart;
+            };
+            let mut s = c.inverse();
+            symmetrize(&mut s);
+            let k = -c.solve(&k_term);
+            let big_k = -c.solve(&big_k_term);
+            let qxu = qtt.view((0, dx), (dx, du));
+            let qxu_k = qxu * &big_k;
+            let mut new_vxx = qtt.view((0, 0), (dx, dx)) + big_k.transpose() * quu * &big_k + &qxu_k + qxu_k.transpose();
+            symmetrize(&mut new_vxx);
+            vx = qt.rows(0, dx) + big_k.transpose() * qt.rows(dx, du) + big_k.transpose() * (quu * &k) + qxu * &k;
+            vxx = new_vxx;
+            gain[t] = big_k;
+            bias[t] = k;
+            cov[t] = s;
+        }
+        return Ok((LinearGaussianController::new(gain, bias, cov)?, eta));
+    }
+}
+
+/// Result of one trajectory-optimiser update.
+#[derive(Debug, Clone)]
+pub struct UpdateResult {
+    /// The new controller.
+    pub controller: LinearGaussianController,
+    /// Per-step LQR dual variables (carried into the next iteration); empty for PI² alone.
+    pub eta: Vec<f64>,
+    /// Per-step KL of the LQR controller to the previous one; empty for PI² alone.
+    pub kl_lqr: Vec<f64>,
+    /// Per-step KL bound ε_t the LQR step aimed for; empty for PI² alone.
+    pub kl_bound: Vec<f64>,
+    /// Whether every |KL_t − ε_t| ended within tolerance.
+    pub dual_converged: bool,
+    /// Per-step PI² temperatures; empty for LQR alone.
+    pub temperature: Vec<f64>,
+}
+
+/// The KL-constrained LQR step: dual search on η_t so that KL_t ≈ ε_t at every step, first by
+/// geometric bracketing, then by Adam on η if bracketing has not converged.
+pub fn lqr_update(
+    prev: &LinearGaussianController,
+    info: &TrajInfo,
+    eta0: &[f64],
+    kl_bound: &[f64],
+    params: &LqrParams,
+) -> Result<UpdateResult> {
+    let t_len = prev.horizon();
+    if kl_bound.len() != t_len {
+        return Err(dim_err("KL bound", t_len, kl_bound.len()));
+    }
+    let mut eta = eta0.to_vec();
+    let mut lo = vec![params.min_eta; t_len];
+    let mut hi = vec![params.max_eta; t_len];
+    let evaluate = |eta: &[f64]| -> Result<(LinearGaussianController, Vec<f64>, Vec<f64>)> {
+        let (ctrl, eta) = backward(prev, info, eta, params)?;
+        let (mu, sig) = forward(&ctrl, info)?;
+        let kl = ctrl.kl_divergence(prev, &mu, &sig)?;
+        Ok((ctrl, eta, kl))
+    };
+    let converged = |kl: &[f64]| kl.iter().zip(kl_bound).all(|(k, e)| (k - e).abs() < params.kl_tolerance * e);
+    let mut best = None;
+    for _ in 0..params.max_bracket_iterations {
+        let (ctrl, used_eta, kl) = evaluate(&eta)?;
+        if converged(&kl) {
+            return Ok(UpdateResult { controller: ctrl, eta: used_eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: true, temperature: Vec::new() });
+        }
+        eta = used_eta.clone();
+        for t in 0..t_len {
+            if kl[t] < kl_bound[t] {
+                // η too big: the step stays too close to the previous controller.
+                hi[t] = eta[t];
+                eta[t] = (lo[t] * hi[t]).sqrt().max(0.1 * hi[t]);
+            } else {
+                lo[t] = eta[t];
+                eta[t] = (lo[t] * hi[t]).sqrt().min(10.0 * lo[t]);
+            }
+        }
+        best = Some((ctrl, used_eta, kl));
+    }
+    // Adam on η_t for all but the last step, as GPS does.
+    let mut m = vec![0.0; t_len.saturating_sub(1)];
+    let mut v = vec![0.0; t_len.saturating_sub(1)];
+    for itr in 0..params.max_adam_iterations {
+        let (ctrl, used_eta, kl) = evaluate(&eta)?;
+        if converged(&kl) {
+            return Ok(UpdateResult { controller: ctrl, eta: used_eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: true, temperature: Vec::new() });
+        }
+        eta = used_eta.clone();
+        let b1c = 1.0 - params.adam_beta1.powi(itr as i32 + 1);
+        let b2c = 1.0 - params.adam_beta2.powi(itr as i32 + 1);
+        for t in 0..m.len() {
+            let con = kl[t] - kl_bound[t];
+            m[t] = params.adam_beta1 * m[t] + (1.0 - params.adam_beta1) * con;
+            v[t] = params.adam_beta2 * v[t] + (1.0 - params.adam_beta2) * con * con;
+            let step = params.adam_lr * (m[t] / b1c) / ((v[t] / b2c).sqrt() + params.adam_eps);
+            eta[t] = (eta[t] + step).clamp(params.min_eta, params.max_eta);
+        }
+        best = Some((ctrl, used_eta, kl));
+    }
+    let (controller, eta, kl) = match best {
+        Some(b) => b,
+        None => evaluate(&eta)?,
+    };
+    Ok(UpdateResult { controller, eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: false, temperature: Vec::new() })
+}
+
+/// Hyper-parameters of the PI² step (GPS `TRAJ_OPT_PI2`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Pi2Params {
+    /// KL bound between the sample weights and uniform weights, which sets the temperature.
+    pub kl_threshold: f64,
+    /// The new covariance is Σ_old · (tr(Σ_old⁻¹ Σ_w)/dU)^(1/damping): > 1 slows the shrinking
+    /// of exploration noise. 0 disables damping (plain weighted covariance).
+    pub covariance_damping: f64,
+    /// Lower bound of the temperature.
+    pub min_temperature: f64,
+    /// First temperature increment when the new covariance is not positive definite.
+    pub del0: f64,
+}
+
+impl Default for Pi2Params {
+    fn default() -> Self {
+        Self { kl_threshold: 1.0, covariance_damping: 2.0, min_temperature: 0.001, del0: 1e-4 }
+    }
+}
+
+/// Cost-to-go S_{n,t} = Σ_{t' ≥ t} c_{n,t'}.
+fn cost_to_go(costs: &DMatrix<f64>) -> DMatrix<f64> {
+    let (n, t_len) = costs.shape();
+    let mut s = DMatrix::zeros(n, t_len);
+    for i in 0..n {
+        let mut acc = 0.0;
+        for t in (0..t_len).rev() {
+            acc += costs[(i, t)];
+            s[(i, t)] = acc;
+        }
+    }
+    s
+}
+
+/// Temperature η ≥ min that minimises the REPS dual g(η) = η ε + max(−S) + η log mean exp((−S −
+/// max)/η). g is convex in η with g′ increasing, so bisection on g′ in log η finds the same
+/// minimiser GPS gets from L-BFGS-B, without a tolerance set by a generic optimiser.
+pub fn pi2_temperature(costs_to_go: &[f64], kl_threshold: f64, min_temperature: f64) -> f64 {
+    let z_max = costs_to_go.iter().map(|s| -s).fold(f64::NEG_INFINITY, f64::max);
+    let z: Vec<f64> = costs_to_go.iter().map(|s| -s - z_max).collect();
+    let n = z.len() as f64;
+    let grad = |eta: f64| {
+        let lse = logsumexp(z.iter().map(|v| v / eta));
+        let weighted: f64 = z.iter().map(|v| (v / eta - lse).exp() * v).sum();
+        kl_threshold + lse - n.ln() - weighted / eta
+    };
+    if grad(min_temperature) >= 0.0 || z.iter().all(|v| *v == 0.0) {
+        return min_temperature;
+    }
+    let mut hi = min_temperature.max(10.0);
+    let mut guard = 0;
+    while grad(hi) < 0.0 && guard < 200 {
+        hi *= 2.0;
+        guard += 1;
+    }
+    let (mut lo_l, mut hi_l) = (min_temperature.ln(), hi.ln());
+    for _ in 0..100 {
+        let mid = 0.5 * (lo_l + hi_l);
+        if grad(mid.exp()) < 0.0 {
+            lo_l = mid;
+        } else {
+            hi_l = mid;
+        }
+    }
+    (0.5 * (lo_l + hi_l)).exp()
+}
+
+/// PI² on the feed-forward terms: per step, soft-max weights exp(−S/η_t) over the samples'
+/// feed-forward actions give the new mean; the weighted covariance, damped towards the old
+/// one, the new covariance. Feedback gains are kept. A covariance that is not positive
+/// definite (all weight on one sample) raises η_t (δ from `del0`, doubling) until it is.
+///
+/// `ffw[t]` is N×dU; `weight_costs` (N×T) weights the samples; temperatures are given per
+/// step.
+fn pi2_feedforward(
+    ffw: &[DMatrix<f64>],
+    weight_costs: &DMatrix<f64>,
+    temperature: &[f64],
+    old: &LinearGaussianController,
+    params: &Pi2Params,
+) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>, Vec<f64>)> {
+    let t_len = old.horizon();
+    let du = old.dim_u();
+    let s = cost_to_go(weight_costs);
+    let n = s.nrows();
+    let mut means = Vec::with_capacity(t_len);
+    let mut covs = Vec::with_capacity(t_len);
+    let mut temps = temperature.to_vec();
+    for t in 0..t_len {
+        let mut del = params.del0;
+        loop {
+            let eta = temps[t];
+            let z: Vec<f64> = (0..n).map(|i| -s[(i, t)]).collect();
+            let zmax = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = z.iter().map(|v| ((v - zmax) / eta).exp()).collect();
+            let tot: f64 = e.iter().sum();
+            let p: Vec<f64> = e.iter().map(|v| v / tot).collect();
+            let mut mean = DVector::<f64>::zeros(du);
+            for (i, pi) in p.iter().enumerate() {
+                mean.axpy(*pi, &ffw[t].row(i).transpose(), 1.0);
+            }
+            let mut cov = DMatrix::<f64>::zeros(du, du);
+            for (i, pi) in p.iter().enumerate() {
+                let d = ffw[t].row(i).transpose() - &mean;
+                cov.ger(*pi, &d, &d, 1.0);
+            }
+            if params.covariance_damping > 0.0 {
+                let mult = (old.inv_cov(t) * &cov).trace() / du as f64;
+                cov = old.cov(t) * mult.powf(1.0 / params.covariance_damping);
+            }
+            symmetrize(&mut cov);
+            let ok = cholesky(&cov).is_some_and(|c| c.l_dirty().diagonal().iter().all(|d| *d > 1e-150));
+            if ok && mean.iter().all(|v| v.is_finite()) {
+                means.push(mean);
+                covs.push(cov);
+                break;
+            }
+            temps[t] += del;
+            del *= 2.0;
+            if temps[t] >= 1e16 {
+                return Err(PilqrError::NotPositiveDefinite(format!("PI² covariance at step {t}")));
+            }
+        }
+    }
+    Ok((means, covs, temps))
+}
+
+/// Per-step PI² temperatures from the cost-to-go of `costs` (N×T).
+pub fn pi2_temperatures(costs: &DMatrix<f64>, params: &Pi2Params) -> Vec<f64> {
+    let s = cost_to_go(costs);
+    (0..s.ncols())
+        .map(|t| pi2_temperature(&s.column(t).iter().copied().collect::<Vec<_>>(), params.kl_threshold, params.min_temperature))
+        .collect()
+}
+
+/// PI² alone (GPS `AlgorithmTrajOptPI2`): the samples' own feed-forward actions u − K x,
+/// weighted by their true cost.
+pub fn pi2_update(prev: &LinearGaussianController, samples: &SampleList, costs: &DMatrix<f64>, params: &Pi2Params) -> Result<UpdateResult> {
+    check_samples(prev, samples, costs)?;
+    let ffw: Vec<DMatrix<f64>> = (0..prev.horizon())
+        .map(|t| {
+            let mut m = DMatrix::zeros(samples.len(), prev.dim_u());
+            for (i, s) in samples.samples().iter().enumerate() {
+                let u = s.u().row(t).transpose() - prev.gain(t) * s.x().row(t).transpose();
+                m.set_row(i, &u.transpose());
+            }
+            m
+        })
+        .collect();
+    let temps = pi2_temperatures(costs, params);
+    let (k, cov, temps) = pi2_feedforward(&ffw, costs, &temps, prev, params)?;
+    let gain = (0..prev.horizon()).map(|t| prev.gain(t).clone()).collect();
+    Ok(UpdateResult {
+        controller: LinearGaussianController::new(gain, k, cov)?,
+        eta: Vec::new(),
+        kl_lqr: Vec::new(),
+        kl_bound: Vec::new(),
+        dual_converged: true,
+        temperature: temps,
+    })
+}
+
+fn check_samples(prev: &LinearGaussianController, samples: &SampleList, costs: &DMatrix<f64>) -> Result<()> {
+    if samples.horizon() != prev.horizon() || samples.dim_x() != prev.dim_x() || samples.dim_u() != prev.dim_u() {
+        return Err(dim_err(
+            "samples vs controller (T, dX, dU)",
+            format!("{:?}", (prev.horizon(), prev.dim_x(), prev.dim_u())),
+            format!("{:?}", (samples.horizon(), samples.dim_x(), samples.dim_u())),
+        ));
+    }
+    if costs.shape() != (samples.len(), samples.horizon()) {
+        return Err(dim_err("sample costs", format!("{}x{}", samples.len(), samples.horizon()), format!("{:?}", costs.shape())));
+    }
+    if !costs.iter().all(|c| c.is_finite()) {
+        return Err(PilqrError::NonFinite("sample costs".into()));
+    }
+    Ok(())
+}
+
+/// PILQR: the KL-constrained LQR step, then PI² on the residual cost c − ĉ, where ĉ is the
+/// quadratic model's cost of each sample's noise replayed under the previous controller.
+/// The PI² samples are the LQR controller's feed-forward actions k + L ε with each sample's ε
+/// (`use_lqr_actions`), the temperature comes from the full cost, and K stays K_LQR.
+pub fn pilqr_update(
+    prev: &LinearGaussianController,
+    samples: &SampleList,
+    costs: &DMatrix<f64>,
+    info: &TrajInfo,
+    eta0: &[f64],
+    kl_bound: &[f64],
+    lqr: &LqrParams,
+    pi2: &Pi2Params,
+) -> Result<UpdateResult> {
+    check_samples(prev, samples, costs)?;
+    let lqr_res = lqr_update(prev, info, eta0, kl_bound, lqr)?;
+    let c_approx = approximated_cost(samples, prev, info)?;
+    let residual = costs - c_approx;
+    let temps = pi2_temperatures(costs, pi2);
+    let ctrl = &lqr_res.controller;
+    let ffw: Vec<DMatrix<f64>> = (0..ctrl.horizon())
+        .map(|t| {
+            let mut m = DMatrix::zeros(samples.len(), ctrl.dim_u());
+            for (i, s) in samples.samples().iter().enumerate() {
+                let u = ctrl.bias(t) + ctrl.chol(t) * s.noise().row(t).transpose();
+                m.set_row(i, &u.transpose());
+            }
+            m
+        })
+        .collect();
+    let (k, cov, temps) = pi2_feedforward(&ffw, &residual, &temps, ctrl, pi2)?;
+    let gain = (0..ctrl.horizon()).map(|t| ctrl.gain(t).clone()).collect();
+    Ok(UpdateResult {
+        controller: LinearGaussianController::new(gain, k, cov)?,
+        temperature: temps,
+        ..lqr_res
+    })
+}
+
+/// Everything an optimiser may use for one update.
+pub struct UpdateInput<'a> {
+    /// The controller that drew the samples.
+    pub prev: &'a LinearGaussianController,
+    /// This iteration's samples.
+    pub samples: &'a SampleList,
+    /// Their true per-step costs (N×T).
+    pub costs: &'a DMatrix<f64>,
+    /// Fitted dynamics and cost model; `None` for model-free PI².
+    pub info: Option<&'a TrajInfo>,
+    /// Dual variables carried from the previous iteration.
+    pub eta: &'a [f64],
+    /// Per-step KL bound ε_t = kl_step_t · step_mult_t.
+    pub kl_bound: &'a [f64],
+}
+
+/// The common interface of the trajectory optimisers.
+pub trait TrajOptimizer: Send + Sync {
+    /// Whether the optimiser needs fitted dynamics in [`UpdateInput::info`].
+    fn needs_model(&self) -> bool;
+    /// One update of the controller.
+    fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult>;
+}
+
+fn require_model<'a>(input: &UpdateInput<'a>) -> Result<&'a TrajInfo> {
+    input
+        .info
+        .ok_or_else(|| PilqrError::InvalidParameter("this optimiser needs fitted dynamics".into()))
+}
+
+/// LQR under a per-step KL bound.
+#[derive(Debug, Clone, Default)]
+pub struct LqrKl(pub LqrParams);
+
+impl TrajOptimizer for LqrKl {
+    fn needs_model(&self) -> bool {
+        true
+    }
+    fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult> {
+        check_samples(input.prev, input.samples, input.costs)?;
+        lqr_update(input.prev, require_model(input)?, input.eta, input.kl_bound, &self.0)
+    }
+}
+
+/// Model-free PI².
+#[derive(Debug, Clone, Default)]
+pub struct Pi2(pub Pi2Params);
+
+impl TrajOptimizer for Pi2 {
+    fn needs_model(&self) -> bool {
+        false
+    }
+    fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult> {
+        pi2_update(input.prev, input.samples, input.costs, &self.0)
+    }
+}
+
+/// LQR step followed by PI² on the residual cost.
+#[derive(Debug, Clone, Default)]
+pub struct Pilqr {
+    pub lqr: LqrParams,
+    pub pi2: Pi2Params,
+}
+
+impl TrajOptimizer for Pilqr {
+    fn needs_model(&self) -> bool {
+        true
+    }
+    fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult> {
+        pilqr_update(input.prev, input.samples, input.costs, require_model(input)?, input.eta, input.kl_bound, &self.lqr, &self.pi2)
+    }
+}
