@@ -1,0 +1,230 @@
+//! Ranges of the random choices made for each dreamed image, readable from a TOML file.
+//!
+//! Defaults follow the authors' first generator (`REFERENCES.md`): 3 objects, rotation
+//! U(−100°, 100°), scale U(0.4, 1.6), intensity ×U(0.7, 1.0), whole-image brightness
+//! ×U(0.4, 1.0); their later additions (flips, contrast 0.8–1.2) are on too. Gaussian noise and
+//! edge blur are off by default: neither is in the paper's generator, and no blending is the
+//! mode the ~0.7 s-per-image Python reference is timed with. Every field may be omitted:
+//!
+//! ```toml
+//! min_objects = 1
+//! max_objects = 3
+//! rotation_deg = [-30.0, 30.0]
+//! scale = [0.7, 1.3]
+//! edge_blur_probability = 0.5
+//! [per_label_max]
+//! red_block = 2
+//! ```
+
+use crate::error::DreamError;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What happens to an object hidden more than `max_occlusion` by later pastes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum OcclusionPolicy {
+    /// Try another placement for the occluding paste (up to `placement_tries`), as
+    /// Cut-Paste-Learn's rejection of hiding placements; if none works, drop the label.
+    #[default]
+    Replace,
+    /// Keep the pixels but drop the hidden object's label.
+    Drop,
+}
+
+/// Ranges and probabilities of the dreaming augmentations. `[a, b]` means uniform in [a, b].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DreamConfig {
+    /// Labelled objects per image, uniform in `min_objects..=max_objects` (capped by what the
+    /// bank and the per-label limits allow).
+    pub min_objects: usize,
+    pub max_objects: usize,
+    /// Most copies of one label per image. Labels are instances, hence 1.
+    pub max_per_label: usize,
+    /// Per-label override of `max_per_label`.
+    pub per_label_max: BTreeMap<String, usize>,
+    /// Distractor crops per image (only when the bank has distractors). Cut-Paste-Learn: 2–4.
+    pub distractors: [usize; 2],
+    /// Scale factor applied to a crop (relative to its size in its source frame).
+    pub scale: [f32; 2],
+    /// In-plane rotation in degrees.
+    pub rotation_deg: [f32; 2],
+    pub flip_probability: f32,
+    /// Per-object intensity factor.
+    pub intensity: [f32; 2],
+    /// Per-object contrast factor around the crop's mean.
+    pub contrast: [f32; 2],
+    /// Per-object, per-channel colour gain (1 = none).
+    pub colour_gain: [f32; 2],
+    /// Largest fraction of an object's width or height that may lie outside the image.
+    /// 0 keeps objects whole; Cut-Paste-Learn allows 0.25.
+    pub max_truncation: f32,
+    /// Probability that a paste's edge is blended with a Gaussian-blurred alpha.
+    pub edge_blur_probability: f32,
+    /// Sigma in pixels of the edge blur (Cut-Paste-Learn: 5×5 kernel, sigma 2).
+    pub edge_blur_sigma: f32,
+    /// Whole-image brightness factor.
+    pub brightness: [f32; 2],
+    /// Probability of adding Gaussian noise to an image.
+    pub noise_probability: f32,
+    /// Noise standard deviation in 0–255 units.
+    pub noise_std: [f32; 2],
+    /// Objects hidden more than this fraction by later pastes are re-placed or dropped.
+    pub max_occlusion: f32,
+    pub occlusion_policy: OcclusionPolicy,
+    /// Placement attempts per paste under [`OcclusionPolicy::Replace`].
+    pub placement_tries: usize,
+    /// A paste's depth is moved towards the camera until it is at least this far (metres) in
+    /// front of everything it covers, so depth agrees with the paste order.
+    pub depth_margin: f32,
+}
+
+impl Default for DreamConfig {
+    fn default() -> Self {
+        Self {
+            min_objects: 3,
+            max_objects: 3,
+            max_per_label: 1,
+            per_label_max: BTreeMap::new(),
+            distractors: [2, 4],
+            scale: [0.4, 1.6],
+            rotation_deg: [-100.0, 100.0],
+            flip_probability: 0.5,
+            intensity: [0.7, 1.0],
+            contrast: [0.8, 1.2],
+            colour_gain: [0.9, 1.1],
+            max_truncation: 0.0,
+            edge_blur_probability: 0.0,
+            edge_blur_sigma: 2.0,
+            brightness: [0.4, 1.0],
+            noise_probability: 0.0,
+            noise_std: [2.0, 8.0],
+            max_occlusion: 0.9,
+            occlusion_policy: OcclusionPolicy::Replace,
+            placement_tries: 10,
+            depth_margin: 0.005,
+        }
+    }
+}
+
+impl DreamConfig {
+    /// Parses a TOML document; unknown keys are errors so a typo is not silently ignored.
+    pub fn from_toml_str(text: &str) -> Result<Self, DreamError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| DreamError::Config(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and validates a TOML file.
+    pub fn load(path: &Path) -> Result<Self, DreamError> {
+        let text = std::fs::read_to_string(path).map_err(|e| DreamError::io(path, e))?;
+        Self::from_toml_str(&text)
+            .map_err(|e| DreamError::Config(format!("{}: {e}", path.display())))
+    }
+
+    /// Checks every range and probability.
+    pub fn validate(&self) -> Result<(), DreamError> {
+        let err = |m: String| Err(DreamError::Config(m));
+        let range = |name: &str, r: [f32; 2], lo: f32, hi: f32| -> Result<(), DreamError> {
+            if !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1] && r[0] >= lo && r[1] <= hi) {
+                return Err(DreamError::Config(format!(
+                    "{name} = [{}, {}] must be an increasing pair within [{lo}, {hi}]",
+                    r[0], r[1]
+                )));
+            }
+            Ok(())
+        };
+        let prob = |name: &str, p: f32| -> Result<(), DreamError> {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(DreamError::Config(format!(
+                    "{name} = {p} must lie in [0, 1]"
+                )));
+            }
+            Ok(())
+        };
+        if self.min_objects == 0 || self.max_objects < self.min_objects {
+            return err(format!(
+                "objects per image must satisfy 1 <= min_objects ({}) <= max_objects ({})",
+                self.min_objects, self.max_objects
+            ));
+        }
+        if self.max_per_label == 0 && self.per_label_max.values().all(|&v| v == 0) {
+            return err("max_per_label is 0, so no object could ever be pasted".into());
+        }
+        if self.distractors[0] > self.distractors[1] {
+            return err("distractors = [min, max] must be increasing".into());
+        }
+        range("scale", self.scale, 1e-3, 100.0)?;
+        range("rotation_deg", self.rotation_deg, -360.0, 360.0)?;
+        range("intensity", self.intensity, 0.0, 10.0)?;
+        range("contrast", self.contrast, 0.0, 10.0)?;
+        range("colour_gain", self.colour_gain, 0.0, 10.0)?;
+        range("brightness", self.brightness, 0.0, 10.0)?;
+        range("noise_std", self.noise_std, 0.0, 255.0)?;
+        prob("flip_probability", self.flip_probability)?;
+        prob("edge_blur_probability", self.edge_blur_probability)?;
+        prob("noise_probability", self.noise_probability)?;
+        prob("max_occlusion", self.max_occlusion)?;
+        if !(0.0..0.5).contains(&self.max_truncation) {
+            return err(format!(
+                "max_truncation = {} must lie in [0, 0.5)",
+                self.max_truncation
+            ));
+        }
+        if !(self.edge_blur_sigma.is_finite()
+            && self.edge_blur_sigma > 0.0
+            && self.edge_blur_sigma <= 20.0)
+        {
+            return err("edge_blur_sigma must lie in (0, 20] pixels".into());
+        }
+        if self.placement_tries == 0 {
+            return err("placement_tries must be at least 1".into());
+        }
+        if !(self.depth_margin.is_finite() && self.depth_margin >= 0.0) {
+            return err("depth_margin must be non-negative".into());
+        }
+        Ok(())
+    }
+
+    /// Most copies of `label` per image.
+    pub fn max_for(&self, label: &str) -> usize {
+        self.per_label_max
+            .get(label)
+            .copied()
+            .unwrap_or(self.max_per_label)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_some_fields_and_rejects_typos() {
+        let cfg = DreamConfig::from_toml_str(
+            "min_objects = 1\nscale = [0.7, 1.3]\n[per_label_max]\nred = 2\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.min_objects, 1);
+        assert_eq!(cfg.scale, [0.7, 1.3]);
+        assert_eq!(cfg.max_for("red"), 2);
+        assert_eq!(cfg.max_for("blue"), 1);
+        assert_eq!(cfg.rotation_deg, DreamConfig::default().rotation_deg);
+        let err = DreamConfig::from_toml_str("scael = [1.0, 2.0]").unwrap_err();
+        assert!(err.to_string().contains("scael"), "{err}");
+        let err = DreamConfig::from_toml_str("scale = [2.0, 1.0]").unwrap_err();
+        assert!(err.to_string().contains("scale"), "{err}");
+        assert!(DreamConfig::from_toml_str("max_occlusion = 1.5").is_err());
+    }
+
+    #[test]
+    fn default_round_trips_through_toml() {
+        let text = toml::to_string(&DreamConfig::default()).unwrap();
+        assert_eq!(
+            DreamConfig::from_toml_str(&text).unwrap(),
+            DreamConfig::default()
+        );
+    }
+}

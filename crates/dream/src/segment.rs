@@ -1,0 +1,566 @@
+//! Object masks by background subtraction on RGB-D frames.
+//!
+//! The authors' pipeline (see `REFERENCES.md`): blur both images with a 7×7 Gaussian, mark a
+//! pixel as foreground where the colour differs by more than ~25 (of 255) or the depth by more
+//! than a threshold, clean the result up, keep connected components and fill their holes. Depth
+//! is what makes this robust: a block on a table changes depth by centimetres even where its
+//! colour is close to the table's.
+
+use crate::error::DreamError;
+use dreamitate_core::{BBox, Frame, Mask};
+use image::{GrayImage, Luma, RgbImage};
+use imageproc::distance_transform::Norm;
+use imageproc::region_labelling::{Connectivity, connected_components};
+use serde::{Deserialize, Serialize};
+
+/// How the colour and depth tests combine into "foreground".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForegroundRule {
+    /// Colour *or* depth differs: finds flat objects (colour) and objects coloured like the
+    /// table (depth). The default, as in the authors' code.
+    #[default]
+    Either,
+    /// Colour *and* depth differ (depth where it has a reading): ignores shadows and lighting
+    /// changes, which move colour but not depth.
+    Both,
+    /// Colour only (for recordings without usable depth).
+    Colour,
+    /// Depth only (for scenes whose lighting changes between frames).
+    Depth,
+}
+
+/// Parameters of background subtraction. Defaults follow the authors' code (`REFERENCES.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SegmentConfig {
+    /// Largest per-channel absolute difference (0–255) after blurring that still counts as
+    /// background. The authors used 25–30.
+    pub colour_threshold: f32,
+    /// Depth difference in metres beyond which a pixel is foreground (both readings valid).
+    pub depth_threshold: f32,
+    pub rule: ForegroundRule,
+    /// Side of the square Gaussian blur kernel (odd; 1 disables the blur). Authors: 7.
+    pub blur_size: u32,
+    /// Gaussian sigma in pixels; `0` derives it from the size as OpenCV does
+    /// (`0.3·((size−1)/2 − 1) + 0.8`, 1.4 for 7×7), matching the authors' `GaussianBlur`.
+    pub blur_sigma: f32,
+    /// Radius of the morphological opening that removes speckle (0 disables). A square
+    /// element, so box-shaped objects keep their corners.
+    pub open_radius: u8,
+    /// Radius of the morphological closing that bridges thin gaps (0 disables).
+    pub close_radius: u8,
+    /// Components smaller than this fraction of the image are dropped as noise.
+    pub min_area_fraction: f32,
+    /// Fill holes inside each component (a specular highlight or a missing depth reading
+    /// inside an object is still the object).
+    pub fill_holes: bool,
+}
+
+impl Default for SegmentConfig {
+    fn default() -> Self {
+        Self {
+            colour_threshold: 25.0,
+            depth_threshold: 0.01,
+            rule: ForegroundRule::Either,
+            blur_size: 7,
+            blur_sigma: 0.0,
+            open_radius: 1,
+            close_radius: 2,
+            min_area_fraction: 0.001,
+            fill_holes: true,
+        }
+    }
+}
+
+impl SegmentConfig {
+    fn validate(&self) -> Result<(), DreamError> {
+        let bad = |m: &str| Err(DreamError::Config(m.to_string()));
+        if !(self.colour_threshold.is_finite() && self.colour_threshold >= 0.0) {
+            return bad("colour threshold must be a non-negative number");
+        }
+        if !(self.depth_threshold.is_finite() && self.depth_threshold >= 0.0) {
+            return bad("depth threshold must be a non-negative number of metres");
+        }
+        if self.blur_size == 0 || self.blur_size.is_multiple_of(2) || self.blur_size > 31 {
+            return bad("blur size must be odd, between 1 and 31");
+        }
+        if !(self.blur_sigma.is_finite() && self.blur_sigma >= 0.0) {
+            return bad("blur sigma must be non-negative (0 = derive from the size)");
+        }
+        if !(self.min_area_fraction.is_finite() && (0.0..1.0).contains(&self.min_area_fraction)) {
+            return bad("minimum area fraction must lie in [0, 1)");
+        }
+        Ok(())
+    }
+
+    /// Minimum component area in pixels for an image of `width × height` (at least 1).
+    pub fn min_area_px(&self, width: u32, height: u32) -> usize {
+        ((self.min_area_fraction as f64 * width as f64 * height as f64).ceil() as usize).max(1)
+    }
+
+    /// The advice appended to "wrong number of objects" errors.
+    fn hint(&self, too_many: bool, width: u32, height: u32) -> String {
+        if too_many {
+            format!(
+                "raise --colour-threshold (now {}) or --depth-threshold (now {} m) if shadows or \
+                 noise are found, or --min-area-fraction (now {}, i.e. {} px) to drop small \
+                 blobs; or name objects by pixel seeds (--label NAME@X,Y)",
+                self.colour_threshold,
+                self.depth_threshold,
+                self.min_area_fraction,
+                self.min_area_px(width, height)
+            )
+        } else {
+            format!(
+                "lower --colour-threshold (now {}) or --depth-threshold (now {} m) or \
+                 --min-area-fraction (now {}); objects that touch each other merge into one, \
+                 so place them apart",
+                self.colour_threshold, self.depth_threshold, self.min_area_fraction
+            )
+        }
+    }
+}
+
+/// One connected foreground region.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Component {
+    pub mask: Mask,
+    pub bbox: BBox,
+    pub area: usize,
+    /// Mean pixel position (x, y), used to order components left to right.
+    pub centroid: [f32; 2],
+    /// The mask reaches the image border, so the object may be cut off.
+    pub touches_border: bool,
+}
+
+fn gaussian_kernel(size: u32, sigma: f32) -> Vec<f32> {
+    let sigma = if sigma > 0.0 {
+        sigma
+    } else {
+        0.3 * ((size as f32 - 1.0) * 0.5 - 1.0) + 0.8
+    };
+    let r = (size / 2) as i32;
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f32 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= sum);
+    k
+}
+
+fn blur(img: &RgbImage, cfg: &SegmentConfig) -> RgbImage {
+    if cfg.blur_size <= 1 {
+        return img.clone();
+    }
+    imageproc::filter::separable_filter_equal(img, &gaussian_kernel(cfg.blur_size, cfg.blur_sigma))
+}
+
+fn check_sizes(background: &Frame, frame: &Frame) -> Result<(), DreamError> {
+    if (background.width(), background.height()) != (frame.width(), frame.height()) {
+        return Err(DreamError::SizeMismatch(format!(
+            "background frame is {}x{} but the object frame is {}x{}",
+            background.width(),
+            background.height(),
+            frame.width(),
+            frame.height()
+        )));
+    }
+    Ok(())
+}
+
+fn max_diff(a: &[u8], b: &[u8]) -> f32 {
+    (0..3)
+        .map(|c| (a[c] as f32 - b[c] as f32).abs())
+        .fold(0.0f32, f32::max)
+}
+
+/// The cleaned-up foreground of `frame` against `background` (before splitting into objects).
+pub fn foreground(
+    background: &Frame,
+    frame: &Frame,
+    cfg: &SegmentConfig,
+) -> Result<Mask, DreamError> {
+    cfg.validate()?;
+    check_sizes(background, frame)?;
+    let (w, h) = (frame.width(), frame.height());
+    let (bg, fg) = (blur(background.rgb(), cfg), blur(frame.rgb(), cfg));
+    let (bd, fd) = (background.depth().as_raw(), frame.depth().as_raw());
+    let (rgb_b, rgb_f) = (background.rgb().as_raw(), frame.rgb().as_raw());
+    let mut out = GrayImage::new(w, h);
+    for (i, px) in out.as_mut().iter_mut().enumerate() {
+        let (a, b) = (
+            &bg.as_raw()[3 * i..3 * i + 3],
+            &fg.as_raw()[3 * i..3 * i + 3],
+        );
+        let (ra, rb) = (&rgb_b[3 * i..3 * i + 3], &rgb_f[3 * i..3 * i + 3]);
+        // The blurred difference rejects sensor noise; the raw one stops the blur from
+        // spreading a high-contrast object's edge one or two pixels onto the table.
+        let colour =
+            max_diff(a, b) > cfg.colour_threshold && max_diff(ra, rb) > cfg.colour_threshold;
+        // A new reading where the background had none is an object; a missing reading on the
+        // object frame says nothing.
+        let depth = match (bd[i] > 0.0, fd[i] > 0.0) {
+            (true, true) => Some((bd[i] - fd[i]).abs() > cfg.depth_threshold),
+            (false, true) => Some(true),
+            _ => None,
+        };
+        let on = match cfg.rule {
+            ForegroundRule::Either => colour || depth == Some(true),
+            ForegroundRule::Both => colour && depth.unwrap_or(true),
+            ForegroundRule::Colour => colour,
+            ForegroundRule::Depth => depth == Some(true),
+        };
+        *px = if on { 255 } else { 0 };
+    }
+    if cfg.open_radius > 0 {
+        imageproc::morphology::open_mut(&mut out, Norm::LInf, cfg.open_radius);
+    }
+    if cfg.close_radius > 0 {
+        imageproc::morphology::close_mut(&mut out, Norm::L1, cfg.close_radius);
+    }
+    Ok(Mask::from_raw(w, h, out.into_raw())?)
+}
+
+/// Pixels of the component's box (padded by one) not reachable from outside without crossing
+/// the component, restricted to pixels no other component owns: the component with its holes
+/// filled.
+fn fill_holes(
+    labels: &[u32],
+    w: usize,
+    id: u32,
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+) -> Vec<usize> {
+    // Local grid with a one-pixel frame of "outside" around the box.
+    let (lw, lh) = (x1 - x0 + 3, y1 - y0 + 3);
+    let inside = |lx: usize, ly: usize| -> bool {
+        lx >= 1 && ly >= 1 && lx <= x1 - x0 + 1 && ly <= y1 - y0 + 1 && {
+            let (x, y) = (x0 + lx - 1, y0 + ly - 1);
+            labels[y * w + x] == id
+        }
+    };
+    let mut reached = vec![false; lw * lh];
+    let mut stack = vec![(0usize, 0usize)];
+    reached[0] = true;
+    while let Some((x, y)) = stack.pop() {
+        let mut visit = |nx: usize, ny: usize| {
+            if !reached[ny * lw + nx] && !inside(nx, ny) {
+                reached[ny * lw + nx] = true;
+                stack.push((nx, ny));
+            }
+        };
+        if x > 0 {
+            visit(x - 1, y);
+        }
+        if x + 1 < lw {
+            visit(x + 1, y);
+        }
+        if y > 0 {
+            visit(x, y - 1);
+        }
+        if y + 1 < lh {
+            visit(x, y + 1);
+        }
+    }
+    let mut out = Vec::new();
+    for ly in 1..lh - 1 {
+        for lx in 1..lw - 1 {
+            let (x, y) = (x0 + lx - 1, y0 + ly - 1);
+            let l = labels[y * w + x];
+            if !reached[ly * lw + lx] && (l == id || l == 0) {
+                out.push(y * w + x);
+            }
+        }
+    }
+    out
+}
+
+/// Connected components of the foreground, holes filled, small ones dropped, ordered left to
+/// right by centroid. An empty result is not an error here (see [`find_objects`]).
+pub fn components(
+    background: &Frame,
+    frame: &Frame,
+    cfg: &SegmentConfig,
+) -> Result<Vec<Component>, DreamError> {
+    let fg = foreground(background, frame, cfg)?;
+    let (w, h) = (fg.width(), fg.height());
+    let gray = GrayImage::from_raw(w, h, fg.as_raw().to_vec())
+        .ok_or_else(|| DreamError::Invalid("foreground buffer size".into()))?;
+    let labelled = connected_components(&gray, Connectivity::Eight, Luma([0u8]));
+    let labels = labelled.as_raw();
+    let n = labels.iter().copied().max().unwrap_or(0) as usize;
+    // Per label: area and box, to drop small ones before the flood fills.
+    let mut boxes = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); n + 1];
+    for (i, &l) in labels.iter().enumerate() {
+        if l > 0 {
+            let (x, y) = (i % w as usize, i / w as usize);
+            let b = &mut boxes[l as usize];
+            *b = (b.0.min(x), b.1.min(y), b.2.max(x), b.3.max(y), b.4 + 1);
+        }
+    }
+    let min_area = cfg.min_area_px(w, h);
+    let mut out = Vec::new();
+    for (id, &(x0, y0, x1, y1, area)) in boxes.iter().enumerate().skip(1) {
+        if area < min_area {
+            continue;
+        }
+        let pixels: Vec<usize> = if cfg.fill_holes {
+            fill_holes(labels, w as usize, id as u32, x0, y0, x1, y1)
+        } else {
+            (y0..=y1)
+                .flat_map(|y| (x0..=x1).map(move |x| y * w as usize + x))
+                .filter(|&i| labels[i] == id as u32)
+                .collect()
+        };
+        let mut data = vec![0u8; (w * h) as usize];
+        let (mut sx, mut sy) = (0f64, 0f64);
+        for &i in &pixels {
+            data[i] = 1;
+            sx += (i % w as usize) as f64 + 0.5;
+            sy += (i / w as usize) as f64 + 0.5;
+        }
+        let mask = Mask::from_raw(w, h, data)?;
+        out.push(Component {
+            bbox: BBox::from_corners(x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32),
+            area: pixels.len(),
+            centroid: [
+                (sx / pixels.len() as f64) as f32,
+                (sy / pixels.len() as f64) as f32,
+            ],
+            touches_border: x0 == 0 || y0 == 0 || x1 + 1 == w as usize || y1 + 1 == h as usize,
+            mask,
+        });
+    }
+    out.sort_by(|a, b| a.centroid[0].total_cmp(&b.centroid[0]));
+    Ok(out)
+}
+
+/// How the user names the objects of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LabelSpec {
+    /// Components ordered left to right (by centroid) take these names; the counts must match.
+    LeftToRight(Vec<String>),
+    /// Each label names the component under its pixel `(x, y)`; other components are ignored.
+    Seeds(Vec<(String, u32, u32)>),
+}
+
+impl LabelSpec {
+    pub fn labels(&self) -> Vec<String> {
+        match self {
+            LabelSpec::LeftToRight(l) => l.clone(),
+            LabelSpec::Seeds(s) => s.iter().map(|(l, _, _)| l.clone()).collect(),
+        }
+    }
+}
+
+/// Finds the objects of `frame` and names them. Errors (never a partial result) when nothing
+/// is found, the counts disagree, or a seed misses.
+pub fn find_objects(
+    background: &Frame,
+    frame: &Frame,
+    spec: &LabelSpec,
+    cfg: &SegmentConfig,
+) -> Result<Vec<(String, Component)>, DreamError> {
+    let comps = components(background, frame, cfg)?;
+    let (w, h) = (frame.width(), frame.height());
+    if comps.is_empty() {
+        return Err(DreamError::NoObjects {
+            colour_threshold: cfg.colour_threshold,
+            depth_threshold: cfg.depth_threshold,
+            min_area: cfg.min_area_px(w, h),
+        });
+    }
+    match spec {
+        LabelSpec::LeftToRight(labels) => {
+            if labels.len() != comps.len() {
+                return Err(DreamError::LabelCount {
+                    found: comps.len(),
+                    expected: labels.len(),
+                    labels: labels.join(","),
+                    hint: format!(
+                        "{}; found (left to right): {}",
+                        cfg.hint(comps.len() > labels.len(), w, h),
+                        describe(&comps)
+                    ),
+                });
+            }
+            Ok(labels.iter().cloned().zip(comps).collect())
+        }
+        LabelSpec::Seeds(seeds) => {
+            let mut taken = vec![None::<&str>; comps.len()];
+            let mut picked = Vec::new();
+            for (label, x, y) in seeds {
+                let hit = (*x < w && *y < h)
+                    .then(|| comps.iter().position(|c| c.mask.get(*x, *y)))
+                    .flatten();
+                let Some(k) = hit else {
+                    return Err(DreamError::SeedMissed {
+                        label: label.clone(),
+                        x: *x,
+                        y: *y,
+                        hint: format!(
+                            "found {} object(s): {}; {}",
+                            comps.len(),
+                            describe(&comps),
+                            cfg.hint(false, w, h)
+                        ),
+                    });
+                };
+                if let Some(other) = taken[k] {
+                    return Err(DreamError::Invalid(format!(
+                        "seeds for '{other}' and '{label}' fall on the same object (box {:?}); \
+                         objects that touch merge into one, so place them apart",
+                        <[f32; 4]>::from(comps[k].bbox)
+                    )));
+                }
+                taken[k] = Some(label);
+                picked.push((label.clone(), k));
+            }
+            Ok(picked
+                .into_iter()
+                .map(|(l, k)| (l, comps[k].clone()))
+                .collect())
+        }
+    }
+}
+
+fn describe(comps: &[Component]) -> String {
+    comps
+        .iter()
+        .map(|c| {
+            format!(
+                "{} px at ({:.0}, {:.0})",
+                c.area, c.centroid[0], c.centroid[1]
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_core::{DepthImage, Rgb};
+
+    /// `(x0, y0, x1, y1, colour, depth)`.
+    type Rect = (u32, u32, u32, u32, [u8; 3], f32);
+
+    /// A 64×48 grey table at 1 m with rectangles on it.
+    fn scene(rects: &[Rect]) -> Frame {
+        let (w, h) = (64, 48);
+        let mut rgb = RgbImage::from_pixel(w, h, Rgb([120, 120, 120]));
+        let mut depth = DepthImage::new(w, h);
+        depth.as_raw_mut().fill(1.0);
+        for &(x0, y0, x1, y1, c, d) in rects {
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    rgb.put_pixel(x, y, Rgb(c));
+                    depth.set(x, y, d);
+                }
+            }
+        }
+        Frame::new(rgb, depth).unwrap()
+    }
+
+    fn rect_mask(x0: u32, y0: u32, x1: u32, y1: u32) -> Mask {
+        Mask::from_fn(64, 48, |x, y| {
+            (x0..x1).contains(&x) && (y0..y1).contains(&y)
+        })
+    }
+
+    #[test]
+    fn known_rectangles_give_exactly_their_masks() {
+        let bg = scene(&[]);
+        // Colour-only, depth-only and both; the middle one has the table's colour.
+        let f = scene(&[
+            (40, 10, 52, 20, [200, 30, 30], 1.0),
+            (5, 5, 15, 25, [120, 120, 120], 0.95),
+            (20, 30, 34, 40, [30, 30, 200], 0.96),
+        ]);
+        let spec = LabelSpec::LeftToRight(vec!["a".into(), "b".into(), "c".into()]);
+        let found = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap();
+        let want = [
+            ("a", rect_mask(5, 5, 15, 25)),
+            ("b", rect_mask(20, 30, 34, 40)),
+            ("c", rect_mask(40, 10, 52, 20)),
+        ];
+        assert_eq!(found.len(), 3);
+        for ((label, comp), (wl, wm)) in found.iter().zip(&want) {
+            assert_eq!(label, wl);
+            assert_eq!(&comp.mask, wm, "mask of {label}");
+            assert_eq!(comp.area, wm.area());
+            assert_eq!(Some(comp.bbox), wm.bbox());
+            assert!(!comp.touches_border);
+        }
+    }
+
+    #[test]
+    fn holes_are_filled_and_specks_dropped() {
+        let bg = scene(&[]);
+        // A ring (hole of the table's colour and depth) plus a 2×2 speck.
+        let mut f = scene(&[
+            (10, 10, 30, 30, [200, 200, 20], 0.9),
+            (50, 40, 52, 42, [0, 0, 0], 0.5),
+        ]);
+        let (mut rgb, mut depth) = f.clone().into_parts();
+        for y in 16..24 {
+            for x in 16..24 {
+                rgb.put_pixel(x, y, Rgb([120, 120, 120]));
+                depth.set(x, y, 1.0);
+            }
+        }
+        f = Frame::new(rgb, depth).unwrap();
+        let comps = components(&bg, &f, &SegmentConfig::default()).unwrap();
+        assert_eq!(comps.len(), 1, "{comps:?}");
+        assert_eq!(comps[0].mask, rect_mask(10, 10, 30, 30));
+    }
+
+    #[test]
+    fn count_mismatch_and_empty_frame_are_clear_errors() {
+        let bg = scene(&[]);
+        let f = scene(&[
+            (5, 5, 15, 15, [200, 0, 0], 0.9),
+            (30, 5, 40, 15, [0, 200, 0], 0.9),
+        ]);
+        let spec = LabelSpec::LeftToRight(vec!["only".into()]);
+        let err = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("found 2 object(s) but 1 label(s)"), "{msg}");
+        assert!(msg.contains("--colour-threshold"), "{msg}");
+        let err = find_objects(&bg, &bg, &spec, &SegmentConfig::default()).unwrap_err();
+        assert!(matches!(err, DreamError::NoObjects { .. }), "{err}");
+    }
+
+    #[test]
+    fn seeds_name_components_and_misses_are_reported() {
+        let bg = scene(&[]);
+        let f = scene(&[
+            (5, 5, 15, 15, [200, 0, 0], 0.9),
+            (30, 5, 40, 15, [0, 200, 0], 0.9),
+        ]);
+        let spec = LabelSpec::Seeds(vec![("green".into(), 35, 10), ("red".into(), 7, 7)]);
+        let found = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap();
+        assert_eq!(found[0].0, "green");
+        assert_eq!(found[0].1.mask, rect_mask(30, 5, 40, 15));
+        assert_eq!(found[1].1.mask, rect_mask(5, 5, 15, 15));
+        let spec = LabelSpec::Seeds(vec![("x".into(), 60, 40)]);
+        let err = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap_err();
+        assert!(matches!(err, DreamError::SeedMissed { .. }), "{err}");
+    }
+
+    #[test]
+    fn border_objects_are_flagged_and_sizes_checked() {
+        let bg = scene(&[]);
+        let f = scene(&[(0, 10, 10, 20, [200, 0, 0], 0.9)]);
+        let comps = components(&bg, &f, &SegmentConfig::default()).unwrap();
+        assert!(comps[0].touches_border);
+        let small = Frame::new(RgbImage::new(8, 8), DepthImage::new(8, 8)).unwrap();
+        assert!(matches!(
+            components(&bg, &small, &SegmentConfig::default()),
+            Err(DreamError::SizeMismatch(_))
+        ));
+    }
+}
