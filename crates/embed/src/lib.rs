@@ -8,10 +8,13 @@
 
 pub mod centroid;
 pub mod error;
+pub mod model;
 pub mod net;
 pub mod perception;
 pub mod reward;
 pub mod state;
+pub mod train;
+pub mod triplet;
 pub mod tube;
 
 pub use error::{EmbedError, Result};

@@ -1,0 +1,293 @@
+//! Time-contrastive training of the two-stream network on tubes (object tubes, or whole-frame
+//! tubes for the frame-wide baseline), each view's tube separately.
+
+use crate::error::Result;
+use crate::model::{
+    EMBEDDING_FORMAT_VERSION, Embedding, EmbeddingConfig, EmbeddingKind, TrainingSummary,
+    batch_tensors, embed_with,
+};
+use crate::net::{NetConfig, TcnNet, triplet_loss};
+use crate::triplet::{TripletConfig, TripletSampler, time_order_accuracy};
+use crate::tube::{Crop, CropConfig, Tube};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Optimisation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub steps: usize,
+    /// Triplets per step.
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub seed: u64,
+    pub triplet: TripletConfig,
+    /// Triplets drawn to measure time-ordering accuracy after training.
+    pub eval_samples: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 600,
+            batch: 16,
+            learning_rate: 1e-3,
+            seed: 0,
+            triplet: TripletConfig::default(),
+            eval_samples: 2000,
+        }
+    }
+}
+
+/// Progress after each step: (step, loss).
+pub type Progress<'a> = &'a mut dyn FnMut(usize, f32);
+
+/// Everything the training produced: the model and the per-step losses.
+pub struct Trained {
+    pub embedding: Embedding,
+    pub losses: Vec<f32>,
+}
+
+/// Trains a network on `tubes` and measures time ordering on them and on `heldout` tubes.
+#[allow(clippy::too_many_arguments)]
+pub fn train(
+    tubes: &[Tube],
+    heldout: &[Tube],
+    kind: EmbeddingKind,
+    labels: Vec<String>,
+    net_config: NetConfig,
+    crop: CropConfig,
+    config: &TrainConfig,
+    perception: &str,
+    progress: Progress<'_>,
+) -> Result<Trained> {
+    crop.validate()?;
+    let net_config = NetConfig {
+        input_size: crop.size,
+        ..net_config
+    };
+    let sampler = TripletSampler::new(
+        tubes.iter().map(|t| t.frames.clone()).collect(),
+        config.triplet,
+    )?;
+    let start = Instant::now();
+    let device = Device::flex().autodiff();
+    let mut net: TcnNet = net_config.init(&device, config.seed)?;
+    let mut optim = AdamConfig::new().init();
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x7c3a_91e5);
+    let mut losses = Vec::with_capacity(config.steps);
+    let b = config.batch.max(1);
+    for step in 0..config.steps {
+        let triplets: Vec<_> = (0..b).map(|_| sampler.sample(&mut rng)).collect();
+        let mut crops: Vec<&Crop> = Vec::with_capacity(3 * b);
+        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.anchor]));
+        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.positive]));
+        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.negative]));
+        let (rgb, depth) = batch_tensors(&crops, crop.size, &device)?;
+        let e = net.forward(rgb, depth);
+        let loss = triplet_loss(
+            e.clone().narrow(0, 0, b),
+            e.clone().narrow(0, b, b),
+            e.narrow(0, 2 * b, b),
+            config.triplet.margin,
+        );
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        net = optim.step(config.learning_rate, net, grads);
+        losses.push(value);
+        progress(step, value);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let tenth = (losses.len() / 10).max(1);
+    let mean = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len().max(1) as f64;
+    let embedding = Embedding::new(
+        EmbeddingConfig {
+            format_version: EMBEDDING_FORMAT_VERSION,
+            kind,
+            net: net_config,
+            crop,
+            labels,
+            triplet: config.triplet,
+            training: TrainingSummary {
+                steps: config.steps,
+                batch: b,
+                seed: config.seed,
+                tubes: tubes.len(),
+                crops: tubes.iter().map(|t| t.crops.len()).sum(),
+                seconds,
+                first_loss: mean(&losses[..tenth.min(losses.len())]),
+                final_loss: mean(&losses[losses.len().saturating_sub(tenth)..]),
+                train_order_accuracy: 0.0,
+                heldout_order_accuracy: None,
+                perception: perception.to_string(),
+            },
+        },
+        net,
+    );
+    let mut embedding = embedding;
+    let train_acc = order_accuracy(&embedding, tubes, config)?;
+    embedding.config.training.train_order_accuracy = train_acc.unwrap_or(0.0);
+    embedding.config.training.heldout_order_accuracy = order_accuracy(&embedding, heldout, config)?;
+    Ok(Trained { embedding, losses })
+}
+
+/// Time-ordering accuracy of an embedding on some tubes; `None` where no triplet fits.
+pub fn order_accuracy(
+    embedding: &Embedding,
+    tubes: &[Tube],
+    config: &TrainConfig,
+) -> Result<Option<f64>> {
+    net_order_accuracy(
+        embedding.net(),
+        &Device::flex(),
+        embedding.config.crop.size,
+        tubes,
+        config,
+    )
+}
+
+/// [`order_accuracy`] for a bare network (e.g. an untrained one, as a baseline).
+pub fn net_order_accuracy(
+    net: &TcnNet,
+    device: &Device,
+    size: usize,
+    tubes: &[Tube],
+    config: &TrainConfig,
+) -> Result<Option<f64>> {
+    let Ok(sampler) = TripletSampler::new(
+        tubes.iter().map(|t| t.frames.clone()).collect(),
+        config.triplet,
+    ) else {
+        return Ok(None);
+    };
+    let emb = tubes
+        .iter()
+        .map(|t| embed_with(net, &t.crops, size, device))
+        .collect::<Result<Vec<_>>>()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x51ed_270b);
+    Ok(Some(time_order_accuracy(
+        &sampler,
+        &emb,
+        config.eval_samples,
+        &mut rng,
+    )))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tube of a synthetic object that slides and changes colour over `n` frames, with a
+    /// depth bump moving the other way, plus per-frame nuisances (a distractor square at a
+    /// random place, a random brightness offset) that an untrained network cannot tell from
+    /// the signal.
+    fn synthetic_tube(n: usize, view: usize, size: usize) -> Tube {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + view as u64);
+        let mut crops = Vec::new();
+        for f in 0..n {
+            let t = f as f32 / (n - 1) as f32;
+            let cx = 0.3 + 0.4 * t;
+            let (dx, dy): (f32, f32) = (rng.random_range(0.1..0.9), rng.random_range(0.1..0.9));
+            let bright: f32 = rng.random_range(-0.4..0.4);
+            let mut rgb = vec![0.0f32; 3 * size * size];
+            let mut depth = vec![0.0f32; size * size];
+            for j in 0..size {
+                for i in 0..size {
+                    let (x, y) = (
+                        (i as f32 + 0.5) / size as f32,
+                        (j as f32 + 0.5) / size as f32,
+                    );
+                    let inside = (x - cx).abs() < 0.12 && (y - 0.5).abs() < 0.12;
+                    let distractor = (x - dx).abs() < 0.15 && (y - dy).abs() < 0.15;
+                    let o = j * size + i;
+                    let (r, g) = if inside {
+                        (0.6 - 0.6 * t, 0.6 * t)
+                    } else if distractor {
+                        (0.9, 0.9)
+                    } else {
+                        (-0.5, -0.5)
+                    };
+                    rgb[o] = r + bright;
+                    rgb[size * size + o] = g + bright;
+                    rgb[2 * size * size + o] = if distractor { 0.9 } else { -0.5 } + bright;
+                    let dd = ((x - (1.0 - cx)).powi(2) + (y - 0.5).powi(2)).sqrt();
+                    let dist_d = ((x - dy).powi(2) + (y - dx).powi(2)).sqrt();
+                    depth[o] = if dd < 0.15 {
+                        -1.0
+                    } else if dist_d < 0.15 {
+                        -2.0
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            crops.push(Crop { rgb, depth });
+        }
+        Tube {
+            label: "obj".into(),
+            view,
+            frames: (0..n).collect(),
+            crops,
+        }
+    }
+
+    #[test]
+    fn short_training_lowers_loss_and_orders_heldout_frames() {
+        let crop = CropConfig {
+            size: 32,
+            ..Default::default()
+        };
+        let net = NetConfig {
+            rgb_channels: [8, 16, 16],
+            depth_channels: [8, 8, 8],
+            ..Default::default()
+        };
+        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
+        let heldout = vec![synthetic_tube(30, 2, crop.size)];
+        let cfg = TrainConfig {
+            steps: 120,
+            batch: 8,
+            learning_rate: 3e-3,
+            seed: 5,
+            eval_samples: 1000,
+            ..Default::default()
+        };
+        let untrained = net.init(&Device::flex(), cfg.seed).unwrap();
+        let before = net_order_accuracy(&untrained, &Device::flex(), crop.size, &heldout, &cfg)
+            .unwrap()
+            .unwrap();
+        let out = train(
+            &train_tubes,
+            &heldout,
+            EmbeddingKind::ObjectTubes,
+            vec!["obj".into()],
+            net,
+            crop,
+            &cfg,
+            "synthetic",
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let s = &out.embedding.config.training;
+        assert!(s.final_loss < 0.7 * s.first_loss, "{s:?}");
+        let after = s.heldout_order_accuracy.unwrap();
+        assert!(
+            after > 0.8 && after > before + 0.15,
+            "held-out order accuracy {before} → {after}"
+        );
+
+        // The saved model embeds exactly like the trained one.
+        let tmp = tempfile::tempdir().unwrap();
+        out.embedding.save(tmp.path()).unwrap();
+        let loaded = Embedding::load(tmp.path()).unwrap();
+        use crate::state::AppearanceEncoder;
+        let a = out.embedding.embed(&heldout[0].crops[..3]).unwrap();
+        let b = loaded.embed(&heldout[0].crops[..3]).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(loaded.config, out.embedding.config);
+    }
+}
