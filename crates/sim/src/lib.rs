@@ -6,7 +6,11 @@ pub mod bench;
 pub mod render;
 pub mod views;
 
+pub mod demo;
+pub mod env;
 pub mod ik;
 pub mod objects;
+pub mod record;
 pub mod robot;
+pub mod tasks;
 pub mod world;

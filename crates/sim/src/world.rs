@@ -81,6 +81,9 @@ const FINGER_Z: f64 = -0.0185;
 /// Largest gap between the finger pads.
 pub const GRIPPER_OPEN: f64 = 0.09;
 
+/// Angular damping of dynamic objects (1/s).
+const ANGULAR_DAMPING: f32 = 1.0;
+
 /// Step rates of the simulation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PhysicsConfig {
@@ -477,10 +480,12 @@ impl World {
 
     /// Adds an object at `pose` (occluders are fixed, everything else dynamic).
     pub fn add_object(&mut self, spec: ObjectSpec, pose: &Isometry3<f64>) -> usize {
+        // Rapier has no rolling resistance; a little angular damping stands in for it, so a
+        // ring leaning on the pole or a cube rocking on an edge comes to rest.
         let builder = if spec.role == Role::Occluder {
             RigidBodyBuilder::fixed()
         } else {
-            RigidBodyBuilder::dynamic()
+            RigidBodyBuilder::dynamic().angular_damping(ANGULAR_DAMPING)
         };
         let body = self.physics.insert_body(builder.pose(to_pose(pose)));
         let collider = self.physics.insert_collider(

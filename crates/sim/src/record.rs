@@ -1,0 +1,549 @@
+//! Recording episodes in the shared format: demonstrations and background episodes.
+//!
+//! A demonstration episode starts once the grasp primitive holds the object. By default it
+//! has one frame per control step (the state each action is applied to) plus a last frame
+//! after the release has settled; with `fps` it has frames every `1/fps` simulated seconds
+//! instead (plus the same last frame). Every frame of every view has RGB, depth and instance
+//! ids; `episode.json` has per-step robot state and actions, per-frame ground-truth poses and
+//! amodal boxes of every object, the instance map (table, robot or hand, objects, distractors,
+//! occluders) and the success test's outcome. Everything is a function of the seed, so two
+//! recordings with one seed are byte-identical.
+
+use crate::demo;
+use crate::env::{Env, EnvConfig};
+use crate::render::{Renderer, black_out_patches};
+use crate::tasks::{Task, TaskKind};
+use crate::views::{default_view, random_views};
+use crate::world::{EffectorKind, SimError, World};
+use dreamitate_core::{
+    Camera, CoreError, EpisodeMeta, EpisodeWriter, FrameRecord, ObjectRecord, Pose, StepRecord,
+    ViewMeta,
+};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+
+/// What can go wrong while recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    #[error("{0}")]
+    Config(String),
+}
+
+/// Camera and frame settings of a recording.
+#[derive(Debug, Clone)]
+pub struct RecordConfig {
+    /// Number of views: the default view, then random views around it.
+    pub views: usize,
+    pub width: u32,
+    pub height: u32,
+    /// Frames per simulated second; `None` records one frame per control step.
+    pub fps: Option<f64>,
+    pub renderer: Renderer,
+    /// Replace an existing episode directory.
+    pub overwrite: bool,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            views: 1,
+            width: 160,
+            height: 120,
+            fps: None,
+            renderer: Renderer::default(),
+            overwrite: false,
+        }
+    }
+}
+
+impl RecordConfig {
+    fn check(&self) -> Result<(), RecordError> {
+        if self.views == 0 || self.views > 64 {
+            return Err(RecordError::Config(format!(
+                "views must be within 1..=64, got {}",
+                self.views
+            )));
+        }
+        if !(8..=4096).contains(&self.width) || !(8..=4096).contains(&self.height) {
+            return Err(RecordError::Config(format!(
+                "image size {}x{} must be within 8..=4096 on each side",
+                self.width, self.height
+            )));
+        }
+        if let Some(f) = self.fps
+            && !(f.is_finite() && f > 0.0 && f <= 240.0)
+        {
+            return Err(RecordError::Config(format!(
+                "fps must be within (0, 240], got {f}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// The default view and `views - 1` random views around it (seeded).
+    pub fn cameras(&self, seed: u64) -> Vec<ViewMeta> {
+        let main = default_view(self.width, self.height);
+        let mut views = vec![ViewMeta {
+            name: "default".into(),
+            camera: main,
+        }];
+        for (k, c) in random_views(&main, self.views - 1, seed)
+            .into_iter()
+            .enumerate()
+        {
+            views.push(ViewMeta {
+                name: format!("random-{}", k + 1),
+                camera: c,
+            });
+        }
+        views
+    }
+}
+
+/// What a recording produced.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    pub frames: usize,
+    pub views: usize,
+    pub success: Option<bool>,
+    pub detail: Option<String>,
+}
+
+fn pose(iso: &Isometry3<f64>) -> Pose {
+    Pose::from_isometry(iso)
+}
+
+/// Renders every view of the world's current state, writes the images and returns the frame's
+/// ground truth.
+struct FrameSink<'a> {
+    writer: &'a EpisodeWriter,
+    cameras: Vec<Camera>,
+    renderer: &'a Renderer,
+    blackout: Option<crate::tasks::BlackOut>,
+    rng: ChaCha8Rng,
+    frames: Vec<FrameRecord>,
+    error: Option<RecordError>,
+}
+
+impl FrameSink<'_> {
+    fn capture(&mut self, world: &World, time: f64, step: usize) {
+        if self.error.is_some() {
+            return;
+        }
+        let index = self.frames.len();
+        let ids: Vec<u16> = world.objects().iter().map(|o| o.instance_id).collect();
+        let mut boxes = Vec::with_capacity(self.cameras.len());
+        for (v, cam) in self.cameras.iter().enumerate() {
+            let mut r = world.render(self.renderer, cam);
+            if let Some(b) = self.blackout {
+                black_out_patches(&mut r.frame, b.count, b.max_size, &mut self.rng);
+            }
+            if let Err(e) = self.writer.write_frame(v, index, &r.frame, Some(&r.instance)) {
+                self.error = Some(e.into());
+                return;
+            }
+            boxes.push(world.amodal_boxes(self.renderer, cam, &ids));
+        }
+        let objects = world
+            .objects()
+            .iter()
+            .enumerate()
+            .map(|(i, o)| ObjectRecord {
+                label: o.spec.label.clone(),
+                instance_id: o.instance_id,
+                pose: pose(&world.object_pose(i)),
+                amodal_bbox: boxes.iter().map(|b| b[i]).collect(),
+            })
+            .collect();
+        self.frames.push(FrameRecord {
+            time,
+            step,
+            objects,
+        });
+    }
+}
+
+fn step_record(env: &Env, action: Option<[f64; 4]>) -> StepRecord {
+    let s = env.robot_state();
+    StepRecord {
+        time: env.episode_time(),
+        joints: s.joints,
+        ee_pose: pose(&s.ee_pose),
+        gripper: s.gripper,
+        holding: s.holding,
+        action,
+    }
+}
+
+/// Records the scripted demonstrator (arm or hand, per `config.effector`) on one seed.
+pub fn record_demo(
+    kind: TaskKind,
+    config: &EnvConfig,
+    seed: u64,
+    rec: &RecordConfig,
+    out: &Path,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Summary, RecordError> {
+    rec.check()?;
+    let views = rec.cameras(seed);
+    let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+    let writer = EpisodeWriter::create(out, views, rec.overwrite)?;
+    let mut env = Env::new(kind, config.clone())?;
+    env.reset(seed)?;
+    let task = env.task().clone();
+    let control_hz = config.physics.control_hz;
+    let frame_rate = rec.fps.unwrap_or(control_hz);
+    let t0 = env.episode_start_time();
+    let total = task.steps as f64 / control_hz;
+    let n_timed = (total * frame_rate + 1e-9).floor() as usize; // frames at 0..n_timed-1 periods
+    let mut sink = FrameSink {
+        writer: &writer,
+        cameras,
+        renderer: &rec.renderer,
+        blackout: task.blackout,
+        rng: ChaCha8Rng::seed_from_u64(seed ^ 0xB1AC_0u64),
+        frames: Vec::new(),
+        error: None,
+    };
+    let step_of = |t: f64| ((t * control_hz + 1e-6).floor() as usize).min(task.steps);
+    sink.capture(env.world(), 0.0, 0);
+    let mut next = 1usize;
+    let mut steps = Vec::with_capacity(task.steps + 1);
+    let dt = env.world().dt();
+    let progress_total = task.steps as u64 + 1;
+    while !env.done() {
+        let action = demo::scripted_action(&env);
+        let k = env.steps_done();
+        let before = step_record(&env, None);
+        let mut observer = |w: &World| {
+            let t = w.time() - t0;
+            if next < n_timed && t + dt / 2.0 >= next as f64 / frame_rate {
+                let ft = next as f64 / frame_rate;
+                sink.capture(w, ft, step_of(ft));
+                next += 1;
+            }
+        };
+        let r = env.step_observed(action, &mut observer)?;
+        steps.push(StepRecord {
+            action: Some(r.action),
+            ..before
+        });
+        progress(k as u64 + 1, progress_total);
+    }
+    let outcome = env.outcome().cloned();
+    steps.push(step_record(&env, None));
+    sink.capture(env.world(), env.episode_time(), task.steps);
+    if let Some(e) = sink.error.take() {
+        return Err(e);
+    }
+    progress(progress_total, progress_total);
+    let mut meta = EpisodeMeta::new(kind.name(), task.labels(), Vec::new());
+    meta.instances = env.world().instances().clone();
+    meta.control_rate_hz = control_hz;
+    meta.frame_rate_hz = frame_rate;
+    meta.steps = steps;
+    meta.frames = std::mem::take(&mut sink.frames);
+    meta.success = outcome.as_ref().map(|o| o.success);
+    meta.seed = Some(seed);
+    meta.extra = extras(&task, config, rec);
+    if let Some(o) = &outcome {
+        meta.extra
+            .insert("success_detail".into(), serde_json::Value::String(o.detail.clone()));
+    }
+    let n = meta.frames.len();
+    writer.finish(meta)?;
+    Ok(Summary {
+        frames: n,
+        views: rec.views,
+        success: outcome.as_ref().map(|o| o.success),
+        detail: outcome.map(|o| o.detail),
+    })
+}
+
+fn extras(
+    task: &Task,
+    config: &EnvConfig,
+    rec: &RecordConfig,
+) -> std::collections::BTreeMap<String, serde_json::Value> {
+    let mut m = std::collections::BTreeMap::new();
+    let demonstrator = match config.effector {
+        EffectorKind::Robot => "robot",
+        EffectorKind::Hand => "hand",
+    };
+    m.insert("demonstrator".into(), demonstrator.into());
+    m.insert("physics_hz".into(), config.physics.physics_hz.into());
+    m.insert("episode_steps".into(), (task.steps as u64).into());
+    m.insert("release_step".into(), (task.release_step() as u64).into());
+    m.insert("settle_time".into(), task.settle_time.into());
+    m.insert("occluders".into(), task.occluders.into());
+    m.insert(
+        "blackout".into(),
+        serde_json::to_value(task.blackout).unwrap_or(serde_json::Value::Null),
+    );
+    m.insert("distractors".into(), (task.distractors as u64).into());
+    m.insert(
+        "objects".into(),
+        serde_json::to_value(&task.objects).unwrap_or(serde_json::Value::Null),
+    );
+    m.insert("views".into(), (rec.views as u64).into());
+    m
+}
+
+/// Records a background episode: frame 0 shows the empty scene (table and arm), frames
+/// `1..=placements` show the task's objects placed apart and unoccluded at seeded positions
+/// (no distractors or occluders), for background subtraction.
+pub fn record_background(
+    kind: TaskKind,
+    config: &EnvConfig,
+    seed: u64,
+    placements: usize,
+    rec: &RecordConfig,
+    out: &Path,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Summary, RecordError> {
+    rec.check()?;
+    if placements == 0 {
+        return Err(RecordError::Config(
+            "a background episode needs at least one placement of the objects".into(),
+        ));
+    }
+    let task = Task::new(kind, &config.options).map_err(RecordError::Config)?;
+    let views = rec.cameras(seed);
+    let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+    let writer = EpisodeWriter::create(out, views, rec.overwrite)?;
+    let mut sink = FrameSink {
+        writer: &writer,
+        cameras,
+        renderer: &rec.renderer,
+        blackout: None,
+        rng: ChaCha8Rng::seed_from_u64(seed),
+        frames: Vec::new(),
+        error: None,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xBAC6_0000);
+    let mut steps = Vec::new();
+    let mut instances = std::collections::BTreeMap::new();
+    let empty = World::new(config.effector, config.physics)?;
+    let state_record = |w: &World, t: f64| {
+        let s = w.robot_state();
+        StepRecord {
+            time: t,
+            joints: s.joints,
+            ee_pose: pose(&s.ee_pose),
+            gripper: s.gripper,
+            holding: None,
+            action: None,
+        }
+    };
+    steps.push(state_record(&empty, 0.0));
+    sink.capture(&empty, 0.0, 0);
+    instances.extend(empty.instances().clone());
+    progress(1, placements as u64 + 1);
+    for k in 1..=placements {
+        let mut w = World::new(config.effector, config.physics)?;
+        let xy = apart_positions(&task, &mut rng);
+        for (spec, p) in task.objects.iter().zip(&xy) {
+            let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            let iso = Isometry3::from_parts(
+                Translation3::new(p[0], p[1], spec.shape.rest_height()),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+            );
+            w.add_object(spec.clone(), &iso);
+        }
+        w.wait(0.3, &mut |_| {});
+        let t = k as f64;
+        steps.push(state_record(&w, t));
+        sink.capture(&w, t, k);
+        instances.extend(w.instances().clone());
+        progress(k as u64 + 1, placements as u64 + 1);
+    }
+    if let Some(e) = sink.error.take() {
+        return Err(e);
+    }
+    let mut meta = EpisodeMeta::new(kind.name(), task.labels(), Vec::new());
+    meta.instances = instances;
+    meta.control_rate_hz = 1.0;
+    meta.frame_rate_hz = 1.0;
+    meta.steps = steps;
+    meta.frames = std::mem::take(&mut sink.frames);
+    meta.seed = Some(seed);
+    meta.extra.insert("background".into(), true.into());
+    meta.extra.insert(
+        "objects".into(),
+        serde_json::to_value(&task.objects).unwrap_or(serde_json::Value::Null),
+    );
+    let n = meta.frames.len();
+    writer.finish(meta)?;
+    Ok(Summary {
+        frames: n,
+        views: rec.views,
+        success: None,
+        detail: None,
+    })
+}
+
+/// Seeded positions for the task objects, well apart and in front of the arm, where the default
+/// camera sees each of them whole.
+fn apart_positions(task: &Task, rng: &mut ChaCha8Rng) -> Vec<[f64; 2]> {
+    let n = task.objects.len();
+    let mut out: Vec<[f64; 2]> = Vec::with_capacity(n);
+    for i in 0..n {
+        let r_i = task.objects[i].shape.footprint_radius();
+        let mut p = [0.0, 0.0];
+        for _ in 0..10_000 {
+            p = [rng.random_range(-0.05..0.2), rng.random_range(-0.2..0.2)];
+            let free = out.iter().enumerate().all(|(j, q)| {
+                (p[0] - q[0]).hypot(p[1] - q[1])
+                    > r_i + task.objects[j].shape.footprint_radius() + 0.08
+            });
+            if free {
+                break;
+            }
+        }
+        out.push(p);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_core::Episode;
+    use std::collections::BTreeMap;
+
+    fn small(views: usize) -> RecordConfig {
+        RecordConfig {
+            views,
+            width: 64,
+            height: 48,
+            ..RecordConfig::default()
+        }
+    }
+
+    fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+        let mut out = BTreeMap::new();
+        let mut stack = vec![dir.to_owned()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let rel = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                    out.insert(rel, std::fs::read(&p).unwrap());
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn one_seed_gives_byte_identical_episodes() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = EnvConfig::default();
+        let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+        let s = record_demo(TaskKind::BlockInBowl, &cfg, 5, &small(2), &a, &|_, _| {}).unwrap();
+        record_demo(TaskKind::BlockInBowl, &cfg, 5, &small(2), &b, &|_, _| {}).unwrap();
+        assert_eq!(s.success, Some(true), "{:?}", s.detail);
+        let (fa, fb) = (files(&a), files(&b));
+        assert_eq!(fa.len(), 1 + 2 * 3 * 21);
+        assert_eq!(fa, fb);
+        // Another seed differs.
+        let c = tmp.path().join("c");
+        record_demo(TaskKind::BlockInBowl, &cfg, 6, &small(2), &c, &|_, _| {}).unwrap();
+        assert_ne!(fa["episode.json"], files(&c)["episode.json"]);
+    }
+
+    #[test]
+    fn demo_episode_has_ground_truth_and_denser_video() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        let rec = RecordConfig {
+            fps: Some(4.0),
+            ..small(1)
+        };
+        let cfg = EnvConfig::default();
+        record_demo(TaskKind::BlockOnBlock, &cfg, 2, &rec, &dir, &|_, _| {}).unwrap();
+        let ep = Episode::open(&dir).unwrap();
+        let m = ep.meta();
+        assert_eq!(m.labels, vec!["blue_cube", "red_cube"]);
+        assert_eq!(m.frames.len(), 41);
+        assert_eq!(m.steps.len(), 21);
+        assert_eq!(m.frames[3].step, 1);
+        assert_eq!(m.success, Some(true));
+        for name in ["table", "robot", "blue_cube", "red_cube", "distractor_0"] {
+            assert!(m.instance_id(name).is_some(), "{name} missing from {:?}", m.instances);
+        }
+        assert_eq!(m.steps[0].holding.as_deref(), Some("red_cube"));
+        assert!(m.steps[20].holding.is_none());
+        assert_eq!(m.steps[0].joints.len(), 7);
+        // The carried cube is seen, and its visible mask lies inside its amodal box.
+        let red = m.instance_id("red_cube").unwrap();
+        let inst = ep.instance(0, 0).unwrap().unwrap();
+        let mask = inst.mask_of(red);
+        let rec0 = m.frames[0].objects.iter().find(|o| o.label == "red_cube").unwrap();
+        let amodal = rec0.amodal_bbox[0].expect("red cube in view");
+        let visible = mask.bbox().expect("red cube visible");
+        assert!(visible.x >= amodal.x && visible.x1() <= amodal.x1() + 1e-3);
+        assert!(visible.y >= amodal.y && visible.y1() <= amodal.y1() + 1e-3);
+        // Refuses to overwrite.
+        let err = record_demo(TaskKind::BlockOnBlock, &cfg, 2, &rec, &dir, &|_, _| {}).unwrap_err();
+        assert!(err.to_string().contains("exists"), "{err}");
+    }
+
+    #[test]
+    fn hand_demo_has_no_joints_and_names_the_hand() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("hand");
+        let cfg = EnvConfig {
+            effector: EffectorKind::Hand,
+            ..EnvConfig::default()
+        };
+        let s = record_demo(TaskKind::RingOnTower, &cfg, 1, &small(1), &dir, &|_, _| {}).unwrap();
+        assert_eq!(s.success, Some(true), "{:?}", s.detail);
+        let ep = Episode::open(&dir).unwrap();
+        assert!(ep.meta().instance_id("hand").is_some());
+        assert!(ep.meta().instance_id("robot").is_none());
+        assert!(ep.meta().steps.iter().all(|s| s.joints.is_empty()));
+    }
+
+    #[test]
+    fn background_episode_starts_empty_then_shows_each_object() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("bg");
+        let cfg = EnvConfig::default();
+        let rec = RecordConfig {
+            width: 160,
+            height: 120,
+            ..small(1)
+        };
+        record_background(TaskKind::RingOnTower, &cfg, 3, 3, &rec, &dir, &|_, _| {}).unwrap();
+        let ep = Episode::open(&dir).unwrap();
+        assert_eq!(ep.num_frames(), 4);
+        let ids: Vec<u16> = ["tower", "ring"]
+            .iter()
+            .map(|l| ep.meta().instance_id(l).unwrap())
+            .collect();
+        let empty = ep.instance(0, 0).unwrap().unwrap();
+        assert!(ids.iter().all(|&id| empty.mask_of(id).area() == 0));
+        assert!(empty.mask_of(crate::world::TABLE_ID).area() > 0);
+        for f in 1..4 {
+            let inst = ep.instance(0, f).unwrap().unwrap();
+            for &id in &ids {
+                let visible = inst.mask_of(id).area();
+                let rec = ep.meta().frames[f].objects.iter().find(|o| o.instance_id == id).unwrap();
+                let amodal = rec.amodal_bbox[0].unwrap();
+                assert!(visible > 20, "frame {f}: id {id} shows {visible} px");
+                // Unoccluded: the visible mask fills its amodal box.
+                let vb = inst.mask_of(id).bbox().unwrap();
+                assert!(vb.iou(&amodal) > 0.9, "frame {f}: id {id} {vb:?} vs {amodal:?}");
+            }
+        }
+    }
+}
