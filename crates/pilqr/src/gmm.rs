@@ -52,16 +52,16 @@ impl Cluster {
         Err(PilqrError::NotPositiveDefinite("GMM cluster covariance".into()))
     }
 
-    /// log N(x | μ, Σ) for every column of `data`.
-    fn log_density(&self, data: &DMatrix<f64>) -> DVector<f64> {
+    /// log N(x | μ, Σ) for every column of `data`, via z = L⁻¹x − L⁻¹μ (one product with the
+    /// shared data instead of a centred copy per cluster).
+    fn log_density(&self, data: &DMatrix<f64>) -> Vec<f64> {
         let d = data.nrows() as f64;
-        let mut diff = data.clone();
-        for mut c in diff.column_iter_mut() {
-            c -= &self.mu;
-        }
-        let z = &self.l_inv * diff;
+        let z = &self.l_inv * data;
+        let shift = &self.l_inv * &self.mu;
         let c0 = -0.5 * d * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
-        DVector::from_iterator(z.ncols(), z.column_iter().map(|c| c0 - 0.5 * c.norm_squared()))
+        z.column_iter()
+            .map(|c| c0 - 0.5 * c.iter().zip(shift.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f64>())
+            .collect()
     }
 }
 
@@ -89,15 +89,16 @@ impl Gmm {
         self.clusters.len()
     }
 
-    /// Log observation probabilities log π_k N(x_n | k), N×K.
+    /// Log observation probabilities log π_k N(x_n | k), K×N (a column per point, so the
+    /// per-point normalisations run over contiguous memory).
     fn estep(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
-        let cols: Vec<DVector<f64>> = self
+        let rows: Vec<Vec<f64>> = self
             .clusters
             .par_iter()
             .zip(self.logmass.par_iter())
-            .map(|(c, lm)| c.log_density(data).add_scalar(*lm))
+            .map(|(c, lm)| c.log_density(data).into_iter().map(|v| v + lm).collect())
             .collect();
-        DMatrix::from_columns(&cols)
+        DMatrix::from_fn(rows.len(), data.ncols(), |k, n| rows[k][n])
     }
 
     /// Fits `k` clusters to the columns of `data` by EM (at most `max_iterations`). Warm
@@ -121,8 +122,8 @@ impl Gmm {
         let mut prev_ll = f64::NEG_INFINITY;
         for _ in 0..max_iterations {
             let logobs = gmm.estep(data);
-            let row_lse: Vec<f64> = logobs.row_iter().map(|r| logsumexp(r.iter().copied())).collect();
-            let ll: f64 = row_lse.iter().sum();
+            let point_lse: Vec<f64> = logobs.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
+            let ll: f64 = point_lse.iter().sum();
             if !ll.is_finite() {
                 return Err(PilqrError::NonFinite("GMM log-likelihood".into()));
             }
@@ -135,14 +136,14 @@ impl Gmm {
                 break;
             }
             prev_ll = ll;
-            // Posterior responsibilities log w_nk, then per-cluster normalised weights.
+            // Posterior responsibilities log w_kn, then per-cluster normalised weights.
             let mut logw = logobs;
-            for (i, mut r) in logw.row_iter_mut().enumerate() {
-                r.add_scalar_mut(-row_lse[i]);
+            for (i, mut c) in logw.column_iter_mut().enumerate() {
+                c.add_scalar_mut(-point_lse[i]);
             }
-            let col_lse: Vec<f64> = logw.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
-            let total = logsumexp(col_lse.iter().copied());
-            gmm.logmass = col_lse.iter().map(|v| v - total).collect();
+            let cluster_lse: Vec<f64> = logw.row_iter().map(|r| logsumexp(r.iter().copied())).collect();
+            let total = logsumexp(cluster_lse.iter().copied());
+            gmm.logmass = cluster_lse.iter().map(|v| v - total).collect();
             let small = 1e-4 / k as f64;
             let weights: Vec<DVector<f64>> = (0..k)
                 .map(|j| {
@@ -150,7 +151,7 @@ impl Gmm {
                         // Reboot a dying cluster on all points equally.
                         DVector::from_element(n, 1.0 / n as f64)
                     } else {
-                        logw.column(j).map(|v| (v - col_lse[j]).exp())
+                        DVector::from_iterator(n, logw.row(j).iter().map(|v| (v - cluster_lse[j]).exp()))
                     }
                 })
                 .collect();
@@ -208,17 +209,12 @@ impl Gmm {
         let logobs = self.estep(pts);
         let k = self.clusters.len();
         let npts = pts.ncols() as f64;
-        let mut logwts = vec![f64::NEG_INFINITY; k];
-        let post: Vec<Vec<f64>> = logobs
-            .row_iter()
-            .map(|r| {
-                let lse = logsumexp(r.iter().copied());
-                r.iter().map(|v| v - lse).collect()
-            })
-            .collect();
-        for (j, lw) in logwts.iter_mut().enumerate() {
-            *lw = logsumexp(post.iter().map(|p| p[j])) - npts.ln();
+        let mut post = logobs;
+        let point_lse: Vec<f64> = post.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
+        for (mut c, lse) in post.column_iter_mut().zip(point_lse) {
+            c.add_scalar_mut(-lse);
         }
+        let logwts: Vec<f64> = (0..k).map(|j| logsumexp(post.row(j).iter().copied()) - npts.ln()).collect();
         let w: Vec<f64> = logwts.iter().map(|v| v.exp()).collect();
         let d = self.clusters[0].mu.len();
         let mut mu = DVector::<f64>::zeros(d);

@@ -89,6 +89,8 @@ fn mean_final_distance(samples: &SampleList, dims: std::ops::Range<usize>, goal:
 
 const POINT_MASS_GOAL: [f64; 4] = [1.0, 0.5, 0.0, 0.0];
 const DISC_GOAL: [f64; 2] = [3.0, 0.0];
+const DISC_CENTRE: [f64; 2] = [2.5, 0.5];
+const DISC_WEIGHT: f64 = 3.0;
 
 /// Point mass from the origin to (1, 0.5) in T = 100 steps: quadratic position cost and a
 /// small action cost, initial controller by `init_lqr` holding the start.
@@ -111,9 +113,14 @@ pub fn point_mass_problem() -> Result<Problem<PointMass, QuadraticCost>> {
 
 /// GPS's discontinuous-cost point mass (`mjc_disc_cost_pilqr_example`), scaled to this
 /// system: from (1, 0) towards (3, 0) under a smooth-L1 position cost, plus a bonus of −3
-/// (weight 10) per step inside a disc of radius 0.3 at (2.5, 0.5). The bonus has no
+/// (weight 3) per step inside a disc of radius 0.3 at (2.5, 0.5). The bonus has no
 /// gradient, so LQR cannot see it while PI² on the residual can.
 pub fn disc_problem() -> Result<Problem<PointMass, SumCost>> {
+    disc_problem_with(DISC_CENTRE, DISC_WEIGHT)
+}
+
+/// [`disc_problem`] with another disc centre and bonus weight.
+pub fn disc_problem_with(centre: [f64; 2], weight: f64) -> Result<Problem<PointMass, SumCost>> {
     let t_len = 50;
     let agent = PointMass::new(DVector::from_vec(vec![1.0, 0.0, 0.0, 0.0]), 0.1, 0.0)?;
     let target = DMatrix::from_fn(t_len, 2, |_, j| DISC_GOAL[j]);
@@ -126,14 +133,14 @@ pub fn disc_problem() -> Result<Problem<PointMass, SumCost>> {
         DVector::from_element(t_len, 1.0),
         SmoothL1Params { alpha: 1.0, beta: 1.0, gamma: 1e-2 },
     )?;
-    let region = RegionCost::new(4, 2, vec![0, 1], DVector::from_vec(vec![2.5, 0.5]), 0.3, -3.0, 0.0)?;
+    let region = RegionCost::new(4, 2, vec![0, 1], DVector::from_vec(centre.to_vec()), 0.3, -3.0, 0.0)?;
     let action = QuadraticCost::new(
         DMatrix::zeros(4, 4),
         DMatrix::identity(2, 2) * 1e-3,
         DMatrix::zeros(t_len, 4),
         DVector::from_element(t_len, 1.0),
     )?;
-    let cost = SumCost::new(4, 2, vec![(1.0, Arc::new(state)), (10.0, Arc::new(region)), (1.0, Arc::new(action))])?;
+    let cost = SumCost::new(4, 2, vec![(1.0, Arc::new(state)), (weight, Arc::new(region)), (1.0, Arc::new(action))])?;
     let init = LinearGaussianController::init_lqr(
         &InitLqrParams { init_var: 20.0, dt: agent.dt, ..Default::default() },
         &agent.x0,

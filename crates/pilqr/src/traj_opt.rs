@@ -246,8 +246,16 @@ pub fn lqr_update(
         let kl = ctrl.kl_divergence(prev, &mu, &sig)?;
         Ok((ctrl, eta, kl))
     };
-    let converged = |kl: &[f64]| kl.iter().zip(kl_bound).all(|(k, e)| (k - e).abs() < params.kl_tolerance * e);
-    let mut best = None;
+    let violation = |kl: &[f64]| kl.iter().zip(kl_bound).map(|(k, e)| (k - e).abs() / e).fold(0.0, f64::max);
+    let converged = |kl: &[f64]| violation(kl) < params.kl_tolerance;
+    // The search is not monotone (the steps are coupled through the value function and the
+    // state distribution), so the least-violating iterate is kept: GPS returns the last one.
+    let mut best: Option<(LinearGaussianController, Vec<f64>, Vec<f64>)> = None;
+    let mut keep_best = |cand: (LinearGaussianController, Vec<f64>, Vec<f64>)| {
+        if best.as_ref().is_none_or(|b| violation(&cand.2) < violation(&b.2)) {
+            best = Some(cand);
+        }
+    };
     for _ in 0..params.max_bracket_iterations {
         let (ctrl, used_eta, kl) = evaluate(&eta)?;
         if converged(&kl) {
@@ -264,7 +272,7 @@ pub fn lqr_update(
                 eta[t] = (lo[t] * hi[t]).sqrt().min(10.0 * lo[t]);
             }
         }
-        best = Some((ctrl, used_eta, kl));
+        keep_best((ctrl, used_eta, kl));
     }
     // Adam on η_t for all but the last step, as GPS does.
     let mut m = vec![0.0; t_len.saturating_sub(1)];
@@ -284,7 +292,7 @@ pub fn lqr_update(
             let step = params.adam_lr * (m[t] / b1c) / ((v[t] / b2c).sqrt() + params.adam_eps);
             eta[t] = (eta[t] + step).clamp(params.min_eta, params.max_eta);
         }
-        best = Some((ctrl, used_eta, kl));
+        keep_best((ctrl, used_eta, kl));
     }
     let (controller, eta, kl) = match best {
         Some(b) => b,
