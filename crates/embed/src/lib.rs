@@ -6,11 +6,14 @@
 //! objects from the anchor object. Baselines (a frame-wide TCN, a colour-blob detector) plug
 //! into the same state and reward.
 
+pub mod blob;
 pub mod centroid;
 pub mod error;
 pub mod model;
 pub mod net;
 pub mod perception;
+pub mod pipeline;
+pub mod plot;
 pub mod reward;
 pub mod state;
 pub mod train;
