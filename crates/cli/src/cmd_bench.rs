@@ -6,6 +6,8 @@ use dreamitate_core::bench::Figure;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Stage {
     All,
+    /// Ray-cast RGB-D camera of the simulator.
+    Render,
 }
 
 #[derive(Debug, clap::Args)]
@@ -20,7 +22,8 @@ pub struct BenchArgs {
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let figures: Vec<Figure> = match args.stage {
-        Stage::All => Vec::new(),
+        Stage::All => [dreamitate_sim::bench::figures(false)?].concat(),
+        Stage::Render => dreamitate_sim::bench::figures(false)?,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
