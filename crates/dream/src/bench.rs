@@ -83,20 +83,17 @@ pub fn figures() -> Result<Vec<Figure>, DreamError> {
     let mut out = Vec::new();
     for (w, h, n_mem, n_disk) in [(160u32, 120u32, 400u64, 100u64), (640, 480, 100, 20)] {
         let (bank, background) = demo_bank(w, h)?;
-        for (blur, tag) in [(0.0, "no edge blending"), (1.0, "edge blur")] {
+        for (blur, tag) in [(0.0, "in memory"), (1.0, "in memory, edge blur")] {
             let config = DreamConfig {
                 edge_blur_probability: blur,
                 ..DreamConfig::default()
             };
             let dreamer = Dreamer::new(bank.clone(), vec![background.clone()], config, 1)?;
             let mut next = 0u64;
-            let name = if w == 640 && blur == 0.0 {
-                format!(
-                    "dream {w}x{h}, 3 objects, {tag}, in memory, 1 core \
-                     (Python Cut-Paste-Learn: ~1.4)"
-                )
-            } else {
-                format!("dream {w}x{h}, 3 objects, {tag}, in memory, 1 core")
+            // Names fit the 56-column table of `dreamitate bench`.
+            let name = match (w, blur > 0.0) {
+                (640, false) => format!("dream {w}x{h} 3 obj, {tag}, 1 core [Python CPL ~1.4]"),
+                _ => format!("dream {w}x{h} 3 obj, {tag}, 1 core"),
             };
             out.push(rate_per_s(name, "images/s", n_mem as f64, 1, 5, || {
                 for _ in 0..n_mem {
@@ -110,7 +107,7 @@ pub fn figures() -> Result<Vec<Figure>, DreamError> {
         let dir = scratch.join(format!("{w}x{h}"));
         let fig = pool.install(|| {
             rate_per_s(
-                format!("dream {w}x{h}, 3 objects, written as PNG + COCO, 1 core"),
+                format!("dream {w}x{h} 3 obj, written as PNG + COCO, 1 core"),
                 "images/s",
                 n_disk as f64,
                 1,

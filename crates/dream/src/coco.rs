@@ -14,6 +14,7 @@
 use crate::dreamer::{DreamedObject, DreamedSample, Dreamer};
 use crate::error::DreamError;
 use dreamitate_core::{BBox, Frame, Mask, io};
+use image::{ImageBuffer, Luma};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fs;
@@ -114,6 +115,24 @@ struct CocoFile {
     annotations: Vec<CocoAnnotation>,
 }
 
+/// Encodes and writes one PNG inside the staging directory. Unlike `core::io`'s writers it
+/// does not fsync each file: the dataset only becomes visible by renaming the finished staging
+/// directory, which already makes the whole write atomic, and a per-file fsync more than
+/// halved the PNG + COCO throughput here.
+fn write_png<P>(path: &Path, img: &ImageBuffer<P, Vec<P::Subpixel>>) -> Result<(), DreamError>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+{
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, image::ImageFormat::Png)
+        .map_err(|source| dreamitate_core::CoreError::Image {
+            path: path.to_owned(),
+            source,
+        })?;
+    fs::write(path, buf.into_inner()).map_err(|e| DreamError::io(path, e))
+}
+
 /// What [`write_dataset`] wrote.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetSummary {
@@ -198,13 +217,12 @@ fn write_into(
         .map(|i| {
             let (s, dropped) = dreamer.dream(i);
             let name = format!("{i:06}.png");
-            io::write_rgb_png(&root.join("images").join(&name), s.frame.rgb())?;
+            write_png(&root.join("images").join(&name), s.frame.rgb())?;
             let depth_file = format!("depth/{name}");
-            io::write_depth_png(
-                &root.join(&depth_file),
-                s.frame.depth(),
-                DATASET_DEPTH_SCALE,
-            )?;
+            let depth: ImageBuffer<Luma<u16>, Vec<u16>> =
+                ImageBuffer::from_raw(w, h, s.frame.depth().to_u16(DATASET_DEPTH_SCALE))
+                    .expect("depth has the image's size");
+            write_png(&root.join(&depth_file), &depth)?;
             let id = i + 1;
             let anns = s.objects.iter().map(|o| annotation(o, id)).collect();
             progress(done.fetch_add(1, Ordering::Relaxed) + 1);

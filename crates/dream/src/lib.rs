@@ -7,18 +7,24 @@
 //! and occlusion fractions per object, written as a COCO dataset ([`write_dataset`]) or
 //! streamed from memory ([`Dreamer::sample`]).
 
+pub mod background;
 pub mod bank;
 pub mod bench;
 pub mod coco;
 pub mod config;
 pub mod dreamer;
 pub mod error;
+pub mod extract;
 pub mod segment;
 
+pub use background::{load_backgrounds, resize_frame};
 pub use bank::{Crop, CropSource, ObjectBank};
 pub use coco::{Dataset, DatasetSummary, rle_decode, rle_encode, write_dataset};
 pub use config::{DreamConfig, OcclusionPolicy};
 pub use dreamer::{DreamedObject, DreamedSample, Dreamer};
 pub use dreamitate_core::BBox;
 pub use error::DreamError;
+pub use extract::{
+    Extracted, IouReport, MaskIou, add_extracted, extract_from_episode, iou_against_ground_truth,
+};
 pub use segment::{Component, ForegroundRule, LabelSpec, SegmentConfig};

@@ -1,0 +1,113 @@
+//! Loading base images for dreaming: episode frames (RGB-D) or plain PNG images (RGB only).
+
+use crate::error::DreamError;
+use dreamitate_core::{DepthImage, Episode, Frame, io};
+use image::imageops::{self, FilterType};
+use image::{ImageBuffer, Luma};
+use std::path::{Path, PathBuf};
+
+/// Loads backgrounds from each path: an episode directory (frames `frames` of view `view`,
+/// with depth), a directory of PNG images, or one PNG image (plain images have no depth:
+/// every pixel reads 0, "no reading", and pasted objects bring their own depth). All must have
+/// one size: with `resize` they are resized to the first one's size (bilinear colour,
+/// nearest-neighbour depth, so no depth is invented between surfaces); without it a different
+/// size is an error naming the file.
+pub fn load_backgrounds(
+    paths: &[PathBuf],
+    frames: &[usize],
+    view: usize,
+    resize: bool,
+) -> Result<Vec<Frame>, DreamError> {
+    let mut named: Vec<(String, Frame)> = Vec::new();
+    for path in paths {
+        if path.join("episode.json").exists() {
+            let ep = Episode::open(path)?;
+            for &f in frames {
+                named.push((format!("{} frame {f}", path.display()), ep.frame(view, f)?));
+            }
+        } else if path.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+                .map_err(|e| DreamError::io(path, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+                .collect();
+            files.sort();
+            if files.is_empty() {
+                return Err(DreamError::Invalid(format!(
+                    "{}: neither an episode (no episode.json) nor a folder with PNG images",
+                    path.display()
+                )));
+            }
+            for f in files {
+                named.push((f.display().to_string(), plain_image(&f)?));
+            }
+        } else {
+            named.push((path.display().to_string(), plain_image(path)?));
+        }
+    }
+    let Some((_, first)) = named.first() else {
+        return Err(DreamError::Invalid("no background images given".into()));
+    };
+    let (w, h) = (first.width(), first.height());
+    named
+        .into_iter()
+        .map(|(name, f)| {
+            if (f.width(), f.height()) == (w, h) {
+                Ok(f)
+            } else if resize {
+                Ok(resize_frame(&f, w, h))
+            } else {
+                Err(DreamError::SizeMismatch(format!(
+                    "{name} is {}x{} but the first background is {w}x{h}; pass --resize to \
+                     resize every background to the first one's size",
+                    f.width(),
+                    f.height()
+                )))
+            }
+        })
+        .collect()
+}
+
+fn plain_image(path: &Path) -> Result<Frame, DreamError> {
+    let rgb = io::read_rgb_png(path)?;
+    let depth = DepthImage::new(rgb.width(), rgb.height());
+    Ok(Frame::new(rgb, depth)?)
+}
+
+/// `frame` resized to `width × height` (bilinear colour, nearest-neighbour depth).
+pub fn resize_frame(frame: &Frame, width: u32, height: u32) -> Frame {
+    let rgb = imageops::resize(frame.rgb(), width, height, FilterType::Triangle);
+    let (sw, sh) = (frame.width(), frame.height());
+    let d: ImageBuffer<Luma<f32>, Vec<f32>> =
+        ImageBuffer::from_raw(sw, sh, frame.depth().as_raw().to_vec())
+            .expect("depth buffer matches its size");
+    let d = imageops::resize(&d, width, height, FilterType::Nearest);
+    let mut depth = DepthImage::new(width, height);
+    depth.as_raw_mut().copy_from_slice(d.as_raw());
+    Frame::new(rgb, depth).expect("both resized to the same size")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_core::RgbImage;
+
+    #[test]
+    fn png_folder_sizes_are_checked_or_resized() {
+        let tmp = tempfile::tempdir().unwrap();
+        io::write_rgb_png(&tmp.path().join("a.png"), &RgbImage::new(40, 30)).unwrap();
+        io::write_rgb_png(&tmp.path().join("b.png"), &RgbImage::new(20, 10)).unwrap();
+        let paths = vec![tmp.path().to_owned()];
+        let err = load_backgrounds(&paths, &[0], 0, false).unwrap_err();
+        assert!(
+            err.to_string().contains("b.png") && err.to_string().contains("--resize"),
+            "{err}"
+        );
+        let frames = load_backgrounds(&paths, &[0], 0, true).unwrap();
+        assert_eq!(frames.len(), 2);
+        assert!(frames.iter().all(|f| (f.width(), f.height()) == (40, 30)));
+        let missing = vec![tmp.path().join("nope.png")];
+        let err = load_backgrounds(&missing, &[0], 0, false).unwrap_err();
+        assert!(err.to_string().contains("nope.png"), "{err}");
+    }
+}
