@@ -17,8 +17,8 @@ use crate::dynamics::{GmmPrior, GmmPriorParams, fit_dynamics, fit_initial_state}
 use crate::error::{PilqrError, Result, dim_err};
 use crate::sample::{Sample, SampleList};
 use crate::traj_opt::{
-    LqrKl, LqrParams, Pi2, Pi2Params, Pilqr, TrajInfo, TrajOptimizer, UpdateInput, approximated_cost,
-    forward,
+    LqrKl, LqrParams, Pi2, Pi2Params, Pilqr, TrajInfo, TrajOptimizer, UpdateInput,
+    approximated_cost, forward,
 };
 
 /// Which trajectory optimiser an iteration runs.
@@ -47,7 +47,9 @@ impl Schedule {
         if t_len <= 1 {
             return vec![self.start; t_len];
         }
-        (0..t_len).map(|t| self.start + (self.end - self.start) * t as f64 / (t_len - 1) as f64).collect()
+        (0..t_len)
+            .map(|t| self.start + (self.end - self.start) * t as f64 / (t_len - 1) as f64)
+            .collect()
     }
 }
 
@@ -63,7 +65,10 @@ pub struct DynamicsParams {
 
 impl Default for DynamicsParams {
     fn default() -> Self {
-        Self { regularization: 1e-6, prior: Some(GmmPriorParams::default()) }
+        Self {
+            regularization: 1e-6,
+            prior: Some(GmmPriorParams::default()),
+        }
     }
 }
 
@@ -93,9 +98,18 @@ impl Default for Hyperparams {
     fn default() -> Self {
         Self {
             method: Method::Pilqr,
-            kl_step: Schedule { start: 0.4, end: 0.2 },
-            max_step_mult: Schedule { start: 10.0, end: 5.0 },
-            min_step_mult: Schedule { start: 0.01, end: 0.5 },
+            kl_step: Schedule {
+                start: 0.4,
+                end: 0.2,
+            },
+            max_step_mult: Schedule {
+                start: 10.0,
+                end: 5.0,
+            },
+            min_step_mult: Schedule {
+                start: 0.01,
+                end: 0.5,
+            },
             step_rule_res_ratio_dec: 0.2,
             step_rule_res_ratio_inc: 0.05,
             initial_state_var: 1e-6,
@@ -148,16 +162,31 @@ impl<C: Cost> Learner<C> {
     pub fn new(params: Hyperparams, cost: C, controller: LinearGaussianController) -> Result<Self> {
         let t_len = controller.horizon();
         if params.step_rule_res_ratio_inc > params.step_rule_res_ratio_dec {
-            return Err(PilqrError::InvalidParameter("step_rule_res_ratio_inc must not exceed _dec".into()));
+            return Err(PilqrError::InvalidParameter(
+                "step_rule_res_ratio_inc must not exceed _dec".into(),
+            ));
         }
-        if params.kl_step.values(t_len).iter().any(|v| !(*v > 0.0)) {
+        if params
+            .kl_step
+            .values(t_len)
+            .iter()
+            .any(|v| v.is_nan() || *v <= 0.0)
+        {
             return Err(PilqrError::InvalidParameter("kl_step must be > 0".into()));
         }
         let prior = match (&params.dynamics.prior, params.method) {
             (Some(p), Method::Pilqr | Method::Lqr) => Some(GmmPrior::new(p.clone(), params.seed)?),
             _ => None,
         };
-        Ok(Self { cost, controller, prior, eta: vec![1.0; t_len], step_mult: vec![1.0; t_len], iteration: 0, params })
+        Ok(Self {
+            cost,
+            controller,
+            prior,
+            eta: vec![1.0; t_len],
+            step_mult: vec![1.0; t_len],
+            iteration: 0,
+            params,
+        })
     }
 
     /// The current controller (the one the next samples should be drawn from).
@@ -192,15 +221,20 @@ impl<C: Cost> Learner<C> {
             })
             .collect::<Result<Vec<_>>>()?;
         let t_len = samples.horizon();
-        let cs = DMatrix::from_fn(samples.len(), t_len, |i, t| match samples.samples()[i].cost() {
-            Some(c) => c[t],
-            None => exps[i].l[t],
+        let cs = DMatrix::from_fn(samples.len(), t_len, |i, t| {
+            match samples.samples()[i].cost() {
+                Some(c) => c[t],
+                None => exps[i].l[t],
+            }
         });
         Ok((exps, cs))
     }
 
     /// The cost model in absolute coordinates, averaged over the samples (GPS `_eval_cost`).
-    fn cost_model(samples: &SampleList, exps: &[CostExpansion]) -> (Vec<f64>, Vec<DVector<f64>>, Vec<DMatrix<f64>>) {
+    fn cost_model(
+        samples: &SampleList,
+        exps: &[CostExpansion],
+    ) -> (Vec<f64>, Vec<DVector<f64>>, Vec<DMatrix<f64>>) {
         let (t_len, dx, du) = (samples.horizon(), samples.dim_x(), samples.dim_u());
         let n = samples.len() as f64;
         let mut cc = vec![0.0; t_len];
@@ -212,7 +246,8 @@ impl<C: Cost> Learner<C> {
                 m.view_mut((0, 0), (dx, dx)).copy_from(&e.lxx[t]);
                 m.view_mut((dx, dx), (du, du)).copy_from(&e.luu[t]);
                 m.view_mut((dx, 0), (du, dx)).copy_from(&e.lux[t]);
-                m.view_mut((0, dx), (dx, du)).copy_from(&e.lux[t].transpose());
+                m.view_mut((0, dx), (dx, du))
+                    .copy_from(&e.lux[t].transpose());
                 let mut v = DVector::<f64>::zeros(dx + du);
                 v.rows_mut(0, dx).copy_from(&e.lx.row(t).transpose());
                 v.rows_mut(dx, du).copy_from(&e.lu.row(t).transpose());
@@ -237,15 +272,24 @@ impl<C: Cost> Learner<C> {
             return Err(dim_err(
                 "samples (T, dX, dU)",
                 format!("{:?}", (t_len, dx, du)),
-                format!("{:?}", (samples.horizon(), samples.dim_x(), samples.dim_u())),
+                format!(
+                    "{:?}",
+                    (samples.horizon(), samples.dim_x(), samples.dim_u())
+                ),
             ));
         }
         if samples.len() < 2 {
-            return Err(PilqrError::TooFewSamples(format!("an iteration needs at least 2 samples, got {}", samples.len())));
+            return Err(PilqrError::TooFewSamples(format!(
+                "an iteration needs at least 2 samples, got {}",
+                samples.len()
+            )));
         }
         let fit_start = Instant::now();
         let optimizer: Box<dyn TrajOptimizer> = match self.params.method {
-            Method::Pilqr => Box::new(Pilqr { lqr: self.params.lqr.clone(), pi2: self.params.pi2.clone() }),
+            Method::Pilqr => Box::new(Pilqr {
+                lqr: self.params.lqr.clone(),
+                pi2: self.params.pi2.clone(),
+            }),
             Method::Lqr => Box::new(LqrKl(self.params.lqr.clone())),
             Method::Pi2 => Box::new(Pi2(self.params.pi2.clone())),
         };
@@ -255,7 +299,8 @@ impl<C: Cost> Learner<C> {
             if let Some(p) = prior.as_mut() {
                 p.update(samples)?;
             }
-            let dynamics = fit_dynamics(samples, prior.as_ref(), self.params.dynamics.regularization)?;
+            let dynamics =
+                fit_dynamics(samples, prior.as_ref(), self.params.dynamics.regularization)?;
             let x0 = fit_initial_state(samples, prior.as_ref(), self.params.initial_state_var);
             Some((dynamics, x0))
         } else {
@@ -266,7 +311,13 @@ impl<C: Cost> Learner<C> {
         let (exps, cs) = self.evaluate_costs(samples)?;
         let info = model.map(|(dynamics, x0)| {
             let (cc, cv, cm) = Self::cost_model(samples, &exps);
-            TrajInfo { dynamics, x0, cc, cv, cm }
+            TrajInfo {
+                dynamics,
+                x0,
+                cc,
+                cv,
+                cm,
+            }
         });
         let mut step_mult = self.step_mult.clone();
         if let Some(info) = &info
@@ -314,7 +365,11 @@ impl<C: Cost> Learner<C> {
             kl_bound: res.kl_bound.clone(),
             dual_converged: res.dual_converged,
             eta: res.eta.clone(),
-            step_mult: if info.is_some() { step_mult.clone() } else { Vec::new() },
+            step_mult: if info.is_some() {
+                step_mult.clone()
+            } else {
+                Vec::new()
+            },
             temperature_mean,
             fit_ms,
             opt_ms,
@@ -332,14 +387,28 @@ impl<C: Cost> Learner<C> {
     /// The 'res_percent' rule, per step: compare the quadratic model's cost of the samples'
     /// noise replayed through the fitted dynamics with their true cost-to-go; halve the step
     /// where the model explains the cost poorly, double it where it explains it well.
-    fn adjust_step(&self, samples: &SampleList, cs: &DMatrix<f64>, info: &TrajInfo, step_mult: &mut [f64]) -> Result<()> {
+    fn adjust_step(
+        &self,
+        samples: &SampleList,
+        cs: &DMatrix<f64>,
+        info: &TrajInfo,
+        step_mult: &mut [f64],
+    ) -> Result<()> {
         let approx = approximated_cost(samples, &self.controller, info)?;
         let t_len = cs.ncols();
         let max_m = self.params.max_step_mult.values(t_len);
         let min_m = self.params.min_step_mult.values(t_len);
         for t in 0..t_len {
-            let res: f64 = (0..cs.nrows()).map(|i| (t..t_len).map(|s| (approx[(i, s)] - cs[(i, s)]).abs()).sum::<f64>()).sum();
-            let act: f64 = (0..cs.nrows()).map(|i| (t..t_len).map(|s| cs[(i, s)].abs()).sum::<f64>()).sum();
+            let res: f64 = (0..cs.nrows())
+                .map(|i| {
+                    (t..t_len)
+                        .map(|s| (approx[(i, s)] - cs[(i, s)]).abs())
+                        .sum::<f64>()
+                })
+                .sum();
+            let act: f64 = (0..cs.nrows())
+                .map(|i| (t..t_len).map(|s| cs[(i, s)].abs()).sum::<f64>())
+                .sum();
             let ratio = res / act;
             let mult = if ratio > self.params.step_rule_res_ratio_dec {
                 0.5
@@ -363,7 +432,12 @@ fn empirical_states(samples: &SampleList) -> (Vec<DVector<f64>>, Vec<DMatrix<f64
     let mut mu = Vec::with_capacity(t_len);
     let mut sig = Vec::with_capacity(t_len);
     for t in 0..t_len {
-        let m = samples.samples().iter().map(|s| s.x().row(t).transpose()).sum::<DVector<f64>>() / n;
+        let m = samples
+            .samples()
+            .iter()
+            .map(|s| s.x().row(t).transpose())
+            .sum::<DVector<f64>>()
+            / n;
         let mut c = DMatrix::<f64>::zeros(dx, dx);
         for s in samples.samples() {
             let d = s.x().row(t).transpose() - &m;
@@ -390,17 +464,27 @@ pub trait Agent: Clone + Send + Sync {
 /// The seed of rollout `index` of `iteration`: a mix of all three, so results do not depend
 /// on how rollouts are spread over threads.
 pub fn rollout_seed(seed: u64, iteration: u64, index: u64) -> u64 {
-    let mut z = seed ^ iteration.wrapping_mul(0xA076_1D64_78BD_642F) ^ index.wrapping_mul(0xE703_7ED1_A0B4_28DB);
+    let mut z = seed
+        ^ iteration.wrapping_mul(0xA076_1D64_78BD_642F)
+        ^ index.wrapping_mul(0xE703_7ED1_A0B4_28DB);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
 
 /// One rollout of `ctrl` on `agent` with standard-normal noise from `rng`.
-pub fn rollout<A: Agent>(agent: &mut A, ctrl: &LinearGaussianController, rng: &mut ChaCha8Rng) -> Result<Sample> {
+pub fn rollout<A: Agent>(
+    agent: &mut A,
+    ctrl: &LinearGaussianController,
+    rng: &mut ChaCha8Rng,
+) -> Result<Sample> {
     let (dx, du) = agent.dims();
     if (dx, du) != (ctrl.dim_x(), ctrl.dim_u()) {
-        return Err(dim_err("agent vs controller (dX, dU)", format!("{:?}", (ctrl.dim_x(), ctrl.dim_u())), format!("{:?}", (dx, du))));
+        return Err(dim_err(
+            "agent vs controller (dX, dU)",
+            format!("{:?}", (ctrl.dim_x(), ctrl.dim_u())),
+            format!("{:?}", (dx, du)),
+        ));
     }
     let t_len = ctrl.horizon();
     let mut xs = DMatrix::zeros(t_len, dx);
@@ -421,7 +505,13 @@ pub fn rollout<A: Agent>(agent: &mut A, ctrl: &LinearGaussianController, rng: &m
 }
 
 /// `n` rollouts in parallel, rollout i seeded by [`rollout_seed`]`(seed, iteration, i)`.
-pub fn rollouts<A: Agent>(agent: &A, ctrl: &LinearGaussianController, n: usize, seed: u64, iteration: u64) -> Result<SampleList> {
+pub fn rollouts<A: Agent>(
+    agent: &A,
+    ctrl: &LinearGaussianController,
+    n: usize,
+    seed: u64,
+    iteration: u64,
+) -> Result<SampleList> {
     let samples = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -435,8 +525,19 @@ pub fn rollouts<A: Agent>(agent: &A, ctrl: &LinearGaussianController, n: usize, 
 
 /// Draws `n` rollouts from the learner's controller and runs one iteration on them; returns
 /// the statistics and the samples.
-pub fn run_iteration<A: Agent, C: Cost>(learner: &mut Learner<C>, agent: &A, n: usize, seed: u64) -> Result<(IterationStats, SampleList)> {
-    let samples = rollouts(agent, learner.controller(), n, seed, learner.iteration() as u64)?;
+pub fn run_iteration<A: Agent, C: Cost>(
+    learner: &mut Learner<C>,
+    agent: &A,
+    n: usize,
+    seed: u64,
+) -> Result<(IterationStats, SampleList)> {
+    let samples = rollouts(
+        agent,
+        learner.controller(),
+        n,
+        seed,
+        learner.iteration() as u64,
+    )?;
     let stats = learner.iterate(&samples)?;
     Ok((stats, samples))
 }

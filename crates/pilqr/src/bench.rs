@@ -60,5 +60,9 @@ fn time_iteration<A: crate::Agent, C: crate::Cost + Clone>(
         l.iterate(&samples)?;
         values.push(start.elapsed().as_secs_f64() * 1e3);
     }
-    Ok(BenchFigure { name: name.into(), unit: "ms".into(), values })
+    Ok(BenchFigure {
+        name: name.into(),
+        unit: "ms".into(),
+        values,
+    })
 }

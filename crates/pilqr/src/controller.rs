@@ -47,13 +47,21 @@ impl LinearGaussianController {
         let mut inv_cov = Vec::with_capacity(t_len);
         for t in 0..t_len {
             if gain[t].shape() != (du, dx) {
-                return Err(dim_err(format!("K_{t}"), format!("{du}x{dx}"), format!("{:?}", gain[t].shape())));
+                return Err(dim_err(
+                    format!("K_{t}"),
+                    format!("{du}x{dx}"),
+                    format!("{:?}", gain[t].shape()),
+                ));
             }
             if bias[t].len() != du {
                 return Err(dim_err(format!("k_{t}"), du, bias[t].len()));
             }
             if cov[t].shape() != (du, du) {
-                return Err(dim_err(format!("Σ_{t}"), format!("{du}x{du}"), format!("{:?}", cov[t].shape())));
+                return Err(dim_err(
+                    format!("Σ_{t}"),
+                    format!("{du}x{du}"),
+                    format!("{:?}", cov[t].shape()),
+                ));
             }
             if !all_finite_m(&gain[t]) || !all_finite_v(&bias[t]) || !all_finite_m(&cov[t]) {
                 return Err(PilqrError::NonFinite(format!("controller step {t}")));
@@ -66,7 +74,13 @@ impl LinearGaussianController {
             chol.push(c.l());
             inv_cov.push(inv);
         }
-        Ok(Self { gain, bias, cov, chol, inv_cov })
+        Ok(Self {
+            gain,
+            bias,
+            cov,
+            chol,
+            inv_cov,
+        })
     }
 
     /// Number of time steps.
@@ -133,7 +147,12 @@ impl LinearGaussianController {
             return Err(dim_err(
                 "KL horizon",
                 t_len,
-                format!("{} / {} / {}", prev.horizon(), state_mean.len(), state_cov.len()),
+                format!(
+                    "{} / {} / {}",
+                    prev.horizon(),
+                    state_mean.len(),
+                    state_cov.len()
+                ),
             ));
         }
         if prev.dim_x() != self.dim_x() || prev.dim_u() != self.dim_u() {
@@ -146,8 +165,14 @@ impl LinearGaussianController {
         let du = self.dim_u() as f64;
         let mut out = Vec::with_capacity(t_len);
         for t in 0..t_len {
-            if state_mean[t].len() != self.dim_x() || state_cov[t].shape() != (self.dim_x(), self.dim_x()) {
-                return Err(dim_err("KL state distribution", self.dim_x(), state_mean[t].len()));
+            if state_mean[t].len() != self.dim_x()
+                || state_cov[t].shape() != (self.dim_x(), self.dim_x())
+            {
+                return Err(dim_err(
+                    "KL state distribution",
+                    self.dim_x(),
+                    state_mean[t].len(),
+                ));
             }
             let p = &prev.inv_cov[t];
             let dk_gain = &prev.gain[t] - &self.gain[t];
@@ -157,7 +182,8 @@ impl LinearGaussianController {
             let tr_cov = (p * &self.cov[t]).trace();
             let tr_state = (p * (&dk_gain * &state_cov[t] * dk_gain.transpose())).trace();
             let logdet = |l: &DMatrix<f64>| 2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
-            let kl = 0.5 * (logdet(&prev.chol[t]) - logdet(&self.chol[t]) - du + tr_cov + quad + tr_state);
+            let kl = 0.5
+                * (logdet(&prev.chol[t]) - logdet(&self.chol[t]) - du + tr_cov + quad + tr_state);
             out.push(kl.max(0.0));
         }
         Ok(out)
@@ -167,7 +193,9 @@ impl LinearGaussianController {
     /// Σ_t = init_var·I. Useful when a demonstration gives the actions to start from.
     pub fn from_mean_actions(actions: &DMatrix<f64>, dim_x: usize, init_var: f64) -> Result<Self> {
         if !(init_var > 0.0 && init_var.is_finite()) {
-            return Err(PilqrError::InvalidParameter(format!("init_var must be > 0, got {init_var}")));
+            return Err(PilqrError::InvalidParameter(format!(
+                "init_var must be > 0, got {init_var}"
+            )));
         }
         let (t_len, du) = actions.shape();
         let gain = vec![DMatrix::zeros(du, dim_x); t_len];
@@ -180,10 +208,19 @@ impl LinearGaussianController {
     /// (positions in the first dU state entries, velocities in the next dU) and a stiffness
     /// cost that holds `x0`; its covariance is the inverse action Hessian, so `init_var` sets
     /// the exploration noise.
-    pub fn init_lqr(params: &InitLqrParams, x0: &DVector<f64>, dim_u: usize, horizon: usize) -> Result<Self> {
+    pub fn init_lqr(
+        params: &InitLqrParams,
+        x0: &DVector<f64>,
+        dim_u: usize,
+        horizon: usize,
+    ) -> Result<Self> {
         let dx = x0.len();
         if dim_u == 0 || dx < 2 * dim_u {
-            return Err(dim_err("init_lqr state (positions + velocities)", format!(">= {}", 2 * dim_u), dx));
+            return Err(dim_err(
+                "init_lqr state (positions + velocities)",
+                format!(">= {}", 2 * dim_u),
+                dx,
+            ));
         }
         if horizon == 0 {
             return Err(dim_err("init_lqr horizon", ">= 1", 0));
@@ -191,9 +228,15 @@ impl LinearGaussianController {
         if !all_finite_v(x0) {
             return Err(PilqrError::NonFinite("init_lqr x0".into()));
         }
-        for (name, v) in [("init_var", params.init_var), ("dt", params.dt), ("stiffness", params.stiffness)] {
+        for (name, v) in [
+            ("init_var", params.init_var),
+            ("dt", params.dt),
+            ("stiffness", params.stiffness),
+        ] {
             if !(v > 0.0 && v.is_finite()) {
-                return Err(PilqrError::InvalidParameter(format!("init_lqr {name} must be > 0, got {v}")));
+                return Err(PilqrError::InvalidParameter(format!(
+                    "init_lqr {name} must be > 0, got {v}"
+                )));
             }
         }
         let gains = match &params.init_gains {
@@ -237,7 +280,11 @@ impl LinearGaussianController {
         let mut vxx = DMatrix::<f64>::zeros(dx, dx);
         let mut vx = DVector::<f64>::zeros(dx);
         for t in (0..horizon).rev() {
-            let w = if t == horizon - 1 { params.final_weight } else { 1.0 };
+            let w = if t == horizon - 1 {
+                params.final_weight
+            } else {
+                1.0
+            };
             let mut qtt = &ltt * w + fd.transpose() * &vxx * &fd;
             symmetrize(&mut qtt);
             let qt = &lt * w + fd.transpose() * (&vx + &vxx * &fc);

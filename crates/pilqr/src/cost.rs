@@ -55,7 +55,12 @@ impl CostExpansion {
         self.l.iter().all(|v| v.is_finite())
             && all_finite_m(&self.lx)
             && all_finite_m(&self.lu)
-            && self.lxx.iter().chain(&self.luu).chain(&self.lux).all(all_finite_m)
+            && self
+                .lxx
+                .iter()
+                .chain(&self.luu)
+                .chain(&self.lux)
+                .all(all_finite_m)
     }
 }
 
@@ -65,7 +70,13 @@ pub trait Cost: Send + Sync {
     fn eval(&self, x: &DMatrix<f64>, u: &DMatrix<f64>) -> Result<CostExpansion>;
 }
 
-fn check_xu(x: &DMatrix<f64>, u: &DMatrix<f64>, dx: usize, du: usize, t_len: Option<usize>) -> Result<()> {
+fn check_xu(
+    x: &DMatrix<f64>,
+    u: &DMatrix<f64>,
+    dx: usize,
+    du: usize,
+    t_len: Option<usize>,
+) -> Result<()> {
     if x.ncols() != dx {
         return Err(dim_err("cost state", dx, x.ncols()));
     }
@@ -94,21 +105,43 @@ pub struct QuadraticCost {
 
 impl QuadraticCost {
     /// `target` is T×dX; `step_weight` (length T) scales each step's cost.
-    pub fn new(q: DMatrix<f64>, r: DMatrix<f64>, target: DMatrix<f64>, step_weight: DVector<f64>) -> Result<Self> {
+    pub fn new(
+        q: DMatrix<f64>,
+        r: DMatrix<f64>,
+        target: DMatrix<f64>,
+        step_weight: DVector<f64>,
+    ) -> Result<Self> {
         let dx = q.nrows();
         if q.ncols() != dx || r.nrows() != r.ncols() {
-            return Err(dim_err("quadratic cost weights", "square Q and R", format!("{:?}, {:?}", q.shape(), r.shape())));
+            return Err(dim_err(
+                "quadratic cost weights",
+                "square Q and R",
+                format!("{:?}, {:?}", q.shape(), r.shape()),
+            ));
         }
         if target.ncols() != dx {
             return Err(dim_err("quadratic cost target", dx, target.ncols()));
         }
         if step_weight.len() != target.nrows() {
-            return Err(dim_err("quadratic cost step weights", target.nrows(), step_weight.len()));
+            return Err(dim_err(
+                "quadratic cost step weights",
+                target.nrows(),
+                step_weight.len(),
+            ));
         }
-        if !all_finite_m(&q) || !all_finite_m(&r) || !all_finite_m(&target) || !step_weight.iter().all(|v| v.is_finite()) {
+        if !all_finite_m(&q)
+            || !all_finite_m(&r)
+            || !all_finite_m(&target)
+            || !step_weight.iter().all(|v| v.is_finite())
+        {
             return Err(PilqrError::NonFinite("quadratic cost parameters".into()));
         }
-        Ok(Self { q, r, target, step_weight })
+        Ok(Self {
+            q,
+            r,
+            target,
+            step_weight,
+        })
     }
 }
 
@@ -147,7 +180,11 @@ pub struct SmoothL1Params {
 
 impl Default for SmoothL1Params {
     fn default() -> Self {
-        Self { alpha: 1e-3, beta: 1.0, gamma: 1e-6 }
+        Self {
+            alpha: 1e-3,
+            beta: 1.0,
+            gamma: 1e-6,
+        }
     }
 }
 
@@ -181,21 +218,48 @@ impl SmoothL1Cost {
             return Err(dim_err("smooth-L1 dimensions", ">= 1", 0));
         }
         if let Some(&d) = dims.iter().find(|&&d| d >= dim_x) {
-            return Err(dim_err("smooth-L1 dimension index", format!("< {dim_x}"), d));
+            return Err(dim_err(
+                "smooth-L1 dimension index",
+                format!("< {dim_x}"),
+                d,
+            ));
         }
         if weights.len() != dims.len() || target.ncols() != dims.len() {
-            return Err(dim_err("smooth-L1 weights/target", dims.len(), format!("{} / {}", weights.len(), target.ncols())));
+            return Err(dim_err(
+                "smooth-L1 weights/target",
+                dims.len(),
+                format!("{} / {}", weights.len(), target.ncols()),
+            ));
         }
         if step_weight.len() != target.nrows() {
-            return Err(dim_err("smooth-L1 step weights", target.nrows(), step_weight.len()));
+            return Err(dim_err(
+                "smooth-L1 step weights",
+                target.nrows(),
+                step_weight.len(),
+            ));
         }
-        if !(params.gamma > 0.0) || params.alpha < 0.0 || params.beta < 0.0 {
-            return Err(PilqrError::InvalidParameter(format!("smooth-L1 needs γ > 0, α, β >= 0: {params:?}")));
+        if params.gamma.is_nan() || params.gamma <= 0.0 || params.alpha < 0.0 || params.beta < 0.0 {
+            return Err(PilqrError::InvalidParameter(format!(
+                "smooth-L1 needs γ > 0, α, β >= 0: {params:?}"
+            )));
         }
-        if !all_finite_m(&target) || !weights.iter().chain(step_weight.iter()).all(|v| v.is_finite()) {
+        if !all_finite_m(&target)
+            || !weights
+                .iter()
+                .chain(step_weight.iter())
+                .all(|v| v.is_finite())
+        {
             return Err(PilqrError::NonFinite("smooth-L1 parameters".into()));
         }
-        Ok(Self { dims, weights, target, step_weight, params, dim_x, dim_u })
+        Ok(Self {
+            dims,
+            weights,
+            target,
+            step_weight,
+            params,
+            dim_x,
+            dim_u,
+        })
     }
 }
 
@@ -260,10 +324,25 @@ impl RegionCost {
         if let Some(&d) = dims.iter().find(|&&d| d >= dim_x) {
             return Err(dim_err("region dimension index", format!("< {dim_x}"), d));
         }
-        if !(radius > 0.0) || !inside.is_finite() || !outside.is_finite() || !centre.iter().all(|v| v.is_finite()) {
-            return Err(PilqrError::InvalidParameter("region cost needs radius > 0 and finite values".into()));
+        if radius.is_nan()
+            || radius <= 0.0
+            || !inside.is_finite()
+            || !outside.is_finite()
+            || !centre.iter().all(|v| v.is_finite())
+        {
+            return Err(PilqrError::InvalidParameter(
+                "region cost needs radius > 0 and finite values".into(),
+            ));
         }
-        Ok(Self { dims, centre, radius, inside, outside, dim_x, dim_u })
+        Ok(Self {
+            dims,
+            centre,
+            radius,
+            inside,
+            outside,
+            dim_x,
+            dim_u,
+        })
     }
 }
 
@@ -273,8 +352,17 @@ impl Cost for RegionCost {
         let t_len = x.nrows();
         let mut e = CostExpansion::zeros(t_len, self.dim_x, self.dim_u);
         for t in 0..t_len {
-            let d2: f64 = self.dims.iter().zip(self.centre.iter()).map(|(&d, c)| (x[(t, d)] - c).powi(2)).sum();
-            e.l[t] = if d2.sqrt() < self.radius { self.inside } else { self.outside };
+            let d2: f64 = self
+                .dims
+                .iter()
+                .zip(self.centre.iter())
+                .map(|(&d, c)| (x[(t, d)] - c).powi(2))
+                .sum();
+            e.l[t] = if d2.sqrt() < self.radius {
+                self.inside
+            } else {
+                self.outside
+            };
         }
         Ok(e)
     }
@@ -294,7 +382,11 @@ impl SumCost {
         if terms.iter().any(|(w, _)| !w.is_finite()) {
             return Err(PilqrError::NonFinite("cost weights".into()));
         }
-        Ok(Self { terms, dim_x, dim_u })
+        Ok(Self {
+            terms,
+            dim_x,
+            dim_u,
+        })
     }
 }
 

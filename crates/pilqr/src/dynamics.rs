@@ -23,10 +23,18 @@ pub struct LinearDynamics {
 
 impl LinearDynamics {
     /// Dynamics from F_t (dX×(dX+dU)), f_t and the noise covariance per step, checked.
-    pub fn new(fm: Vec<DMatrix<f64>>, fv: Vec<DVector<f64>>, dyn_cov: Vec<DMatrix<f64>>) -> Result<Self> {
+    pub fn new(
+        fm: Vec<DMatrix<f64>>,
+        fv: Vec<DVector<f64>>,
+        dyn_cov: Vec<DMatrix<f64>>,
+    ) -> Result<Self> {
         let t_len = fm.len();
         if t_len == 0 || fv.len() != t_len || dyn_cov.len() != t_len {
-            return Err(dim_err("dynamics horizon", t_len.max(1), format!("{} / {}", fv.len(), dyn_cov.len())));
+            return Err(dim_err(
+                "dynamics horizon",
+                t_len.max(1),
+                format!("{} / {}", fv.len(), dyn_cov.len()),
+            ));
         }
         let (dx, n) = fm[0].shape();
         if n <= dx {
@@ -34,7 +42,11 @@ impl LinearDynamics {
         }
         for t in 0..t_len {
             if fm[t].shape() != (dx, n) || fv[t].len() != dx || dyn_cov[t].shape() != (dx, dx) {
-                return Err(dim_err(format!("dynamics step {t}"), format!("{dx}x{n}"), format!("{:?}", fm[t].shape())));
+                return Err(dim_err(
+                    format!("dynamics step {t}"),
+                    format!("{dx}x{n}"),
+                    format!("{:?}", fm[t].shape()),
+                ));
             }
             if !all_finite_m(&fm[t]) || !all_finite_v(&fv[t]) || !all_finite_m(&dyn_cov[t]) {
                 return Err(PilqrError::NonFinite(format!("dynamics step {t}")));
@@ -98,7 +110,13 @@ pub struct GmmPriorParams {
 
 impl Default for GmmPriorParams {
     fn default() -> Self {
-        Self { max_clusters: 20, min_samples_per_cluster: 40, max_samples: 20, strength: 1.0, max_em_iterations: 100 }
+        Self {
+            max_clusters: 20,
+            min_samples_per_cluster: 40,
+            max_samples: 20,
+            strength: 1.0,
+            max_em_iterations: 100,
+        }
     }
 }
 
@@ -118,15 +136,25 @@ pub struct GmmPrior {
 impl GmmPrior {
     /// An empty prior; `seed` drives the random cluster initialisation.
     pub fn new(params: GmmPriorParams, seed: u64) -> Result<Self> {
-        if params.max_clusters < 2 || params.min_samples_per_cluster == 0 || params.max_samples < 2 {
+        if params.max_clusters < 2 || params.min_samples_per_cluster == 0 || params.max_samples < 2
+        {
             return Err(PilqrError::InvalidParameter(format!(
                 "GMM prior needs max_clusters >= 2, min_samples_per_cluster >= 1, max_samples >= 2: {params:?}"
             )));
         }
-        if !(params.strength > 0.0) {
-            return Err(PilqrError::InvalidParameter("GMM prior strength must be > 0".into()));
+        if params.strength.is_nan() || params.strength <= 0.0 {
+            return Err(PilqrError::InvalidParameter(
+                "GMM prior strength must be > 0".into(),
+            ));
         }
-        Ok(Self { params, xs: Vec::new(), x0s: Vec::new(), gmm: None, seed, updates: 0 })
+        Ok(Self {
+            params,
+            xs: Vec::new(),
+            x0s: Vec::new(),
+            gmm: None,
+            seed,
+            updates: 0,
+        })
     }
 
     /// Adds the samples to the buffer (dropping the oldest beyond `max_samples`) and refits
@@ -137,7 +165,11 @@ impl GmmPrior {
         if let Some(first) = self.xs.first()
             && first.shape() != (dx + du + dx, t_len - 1)
         {
-            return Err(dim_err("GMM prior data", format!("{:?}", first.shape()), format!("{:?}", (2 * dx + du, t_len - 1))));
+            return Err(dim_err(
+                "GMM prior data",
+                format!("{:?}", first.shape()),
+                format!("{:?}", (2 * dx + du, t_len - 1)),
+            ));
         }
         for s in samples.samples() {
             let mut pts = DMatrix::<f64>::zeros(2 * dx + du, t_len - 1);
@@ -145,7 +177,8 @@ impl GmmPrior {
                 let mut c = pts.column_mut(t);
                 c.rows_mut(0, dx).copy_from(&s.x().row(t).transpose());
                 c.rows_mut(dx, du).copy_from(&s.u().row(t).transpose());
-                c.rows_mut(dx + du, dx).copy_from(&s.x().row(t + 1).transpose());
+                c.rows_mut(dx + du, dx)
+                    .copy_from(&s.x().row(t + 1).transpose());
             }
             self.xs.push(pts);
             self.x0s.push(s.x().row(0).transpose());
@@ -162,11 +195,20 @@ impl GmmPrior {
                 d + 2
             )));
         }
-        let data = DMatrix::from_fn(d, npts, |i, j| self.xs[j / (t_len - 1)][(i, j % (t_len - 1))]);
+        let data = DMatrix::from_fn(d, npts, |i, j| {
+            self.xs[j / (t_len - 1)][(i, j % (t_len - 1))]
+        });
         let k = (npts / self.params.min_samples_per_cluster).clamp(2, self.params.max_clusters);
-        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ self.updates.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.seed ^ self.updates.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         self.updates += 1;
-        self.gmm = Some(Gmm::fit(self.gmm.as_ref(), &data, k.min(npts), self.params.max_em_iterations, &mut rng)?);
+        self.gmm = Some(Gmm::fit(
+            self.gmm.as_ref(),
+            &data,
+            k.min(npts),
+            self.params.max_em_iterations,
+            &mut rng,
+        )?);
         Ok(())
     }
 
@@ -177,7 +219,10 @@ impl GmmPrior {
 
     /// Prior for one step's points (columns), scaled by the strength.
     fn eval(&self, pts: &DMatrix<f64>) -> Result<NiwPrior> {
-        let gmm = self.gmm.as_ref().ok_or_else(|| PilqrError::TooFewSamples("the GMM prior has not been fitted".into()))?;
+        let gmm = self
+            .gmm
+            .as_ref()
+            .ok_or_else(|| PilqrError::TooFewSamples("the GMM prior has not been fitted".into()))?;
         let mut p = gmm.inference(pts);
         p.n0 *= self.params.strength;
         p.m *= self.params.strength;
@@ -191,9 +236,19 @@ impl GmmPrior {
         let first = self.x0s.first()?;
         let n = self.x0s.len() as f64;
         let mean = self.x0s.iter().sum::<DVector<f64>>() / n;
-        let var = self.x0s.iter().map(|x| (x - &mean).map(|v| v * v)).sum::<DVector<f64>>() / n;
+        let var = self
+            .x0s
+            .iter()
+            .map(|x| (x - &mean).map(|v| v * v))
+            .sum::<DVector<f64>>()
+            / n;
         let m = first.len() as f64 * self.params.strength;
-        Some(NiwPrior { phi: DMatrix::from_diagonal(&var) * m, mu0: mean, m, n0: m })
+        Some(NiwPrior {
+            phi: DMatrix::from_diagonal(&var) * m,
+            mu0: mean,
+            m,
+            n0: m,
+        })
     }
 }
 
@@ -244,7 +299,9 @@ fn conditional_fit(
         }
         reg = if reg > 0.0 { reg * 10.0 } else { 1e-8 };
     }
-    Err(PilqrError::NotPositiveDefinite("dynamics fit: the (x, u) covariance stays singular".into()))
+    Err(PilqrError::NotPositiveDefinite(
+        "dynamics fit: the (x, u) covariance stays singular".into(),
+    ))
 }
 
 fn step_points(samples: &SampleList, t: usize) -> DMatrix<f64> {
@@ -254,16 +311,24 @@ fn step_points(samples: &SampleList, t: usize) -> DMatrix<f64> {
         let mut c = pts.column_mut(i);
         c.rows_mut(0, dx).copy_from(&s.x().row(t).transpose());
         c.rows_mut(dx, du).copy_from(&s.u().row(t).transpose());
-        c.rows_mut(dx + du, dx).copy_from(&s.x().row(t + 1).transpose());
+        c.rows_mut(dx + du, dx)
+            .copy_from(&s.x().row(t + 1).transpose());
     }
     pts
 }
 
 /// Fits the dynamics per step from the samples, with the GMM prior when given, by plain
 /// (regularised) least squares otherwise. Needs at least 2 samples.
-pub fn fit_dynamics(samples: &SampleList, prior: Option<&GmmPrior>, regularization: f64) -> Result<LinearDynamics> {
+pub fn fit_dynamics(
+    samples: &SampleList,
+    prior: Option<&GmmPrior>,
+    regularization: f64,
+) -> Result<LinearDynamics> {
     if samples.len() < 2 {
-        return Err(PilqrError::TooFewSamples(format!("dynamics fit needs at least 2 samples, got {}", samples.len())));
+        return Err(PilqrError::TooFewSamples(format!(
+            "dynamics fit needs at least 2 samples, got {}",
+            samples.len()
+        )));
     }
     let (t_len, dx, du) = (samples.horizon(), samples.dim_x(), samples.dim_u());
     let fits = (0..t_len - 1)
@@ -290,11 +355,23 @@ pub fn fit_dynamics(samples: &SampleList, prior: Option<&GmmPrior>, regularizati
 
 /// Initial-state distribution: sample mean, diagonal variance floored at `min_var`, widened
 /// by the prior's initial-state term when a prior is given (GPS `_update_dynamics`).
-pub fn fit_initial_state(samples: &SampleList, prior: Option<&GmmPrior>, min_var: f64) -> InitialState {
+pub fn fit_initial_state(
+    samples: &SampleList,
+    prior: Option<&GmmPrior>,
+    min_var: f64,
+) -> InitialState {
     let n = samples.len() as f64;
-    let x0: Vec<DVector<f64>> = samples.samples().iter().map(|s| s.x().row(0).transpose()).collect();
+    let x0: Vec<DVector<f64>> = samples
+        .samples()
+        .iter()
+        .map(|s| s.x().row(0).transpose())
+        .collect();
     let mean = x0.iter().sum::<DVector<f64>>() / n;
-    let var = x0.iter().map(|x| (x - &mean).map(|v| v * v)).sum::<DVector<f64>>() / n;
+    let var = x0
+        .iter()
+        .map(|x| (x - &mean).map(|v| v * v))
+        .sum::<DVector<f64>>()
+        / n;
     let mut cov = DMatrix::from_diagonal(&var.map(|v| v.max(min_var)));
     if let Some(p) = prior.and_then(GmmPrior::initial_state) {
         let diff = &mean - &p.mu0;

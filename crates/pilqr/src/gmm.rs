@@ -39,7 +39,12 @@ impl Cluster {
                 let l_inv = l
                     .solve_lower_triangular(&DMatrix::identity(d, d))
                     .ok_or_else(|| PilqrError::NotPositiveDefinite("GMM cluster factor".into()))?;
-                return Ok(Self { mu, sigma, l_inv, half_logdet });
+                return Ok(Self {
+                    mu,
+                    sigma,
+                    l_inv,
+                    half_logdet,
+                });
             }
             if !sigma.iter().all(|v| v.is_finite()) {
                 break;
@@ -49,7 +54,9 @@ impl Cluster {
             }
             jitter *= 10.0;
         }
-        Err(PilqrError::NotPositiveDefinite("GMM cluster covariance".into()))
+        Err(PilqrError::NotPositiveDefinite(
+            "GMM cluster covariance".into(),
+        ))
     }
 
     /// log N(x | μ, Σ) for every column of `data`, via z = L⁻¹x − L⁻¹μ (one product with the
@@ -60,7 +67,13 @@ impl Cluster {
         let shift = &self.l_inv * &self.mu;
         let c0 = -0.5 * d * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
         z.column_iter()
-            .map(|c| c0 - 0.5 * c.iter().zip(shift.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f64>())
+            .map(|c| {
+                c0 - 0.5
+                    * c.iter()
+                        .zip(shift.iter())
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+            })
             .collect()
     }
 }
@@ -113,7 +126,9 @@ impl Gmm {
     ) -> Result<Gmm> {
         let (d, n) = data.shape();
         if k == 0 || n < k {
-            return Err(PilqrError::TooFewSamples(format!("GMM with {k} clusters needs at least {k} points, got {n}")));
+            return Err(PilqrError::TooFewSamples(format!(
+                "GMM with {k} clusters needs at least {k} points, got {n}"
+            )));
         }
         let mut gmm = match previous {
             Some(p) if p.clusters.len() == k && p.clusters[0].mu.len() == d => p.clone(),
@@ -122,7 +137,10 @@ impl Gmm {
         let mut prev_ll = f64::NEG_INFINITY;
         for _ in 0..max_iterations {
             let logobs = gmm.estep(data);
-            let point_lse: Vec<f64> = logobs.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
+            let point_lse: Vec<f64> = logobs
+                .column_iter()
+                .map(|c| logsumexp(c.iter().copied()))
+                .collect();
             let ll: f64 = point_lse.iter().sum();
             if !ll.is_finite() {
                 return Err(PilqrError::NonFinite("GMM log-likelihood".into()));
@@ -141,7 +159,10 @@ impl Gmm {
             for (i, mut c) in logw.column_iter_mut().enumerate() {
                 c.add_scalar_mut(-point_lse[i]);
             }
-            let cluster_lse: Vec<f64> = logw.row_iter().map(|r| logsumexp(r.iter().copied())).collect();
+            let cluster_lse: Vec<f64> = logw
+                .row_iter()
+                .map(|r| logsumexp(r.iter().copied()))
+                .collect();
             let total = logsumexp(cluster_lse.iter().copied());
             gmm.logmass = cluster_lse.iter().map(|v| v - total).collect();
             let small = 1e-4 / k as f64;
@@ -151,7 +172,10 @@ impl Gmm {
                         // Reboot a dying cluster on all points equally.
                         DVector::from_element(n, 1.0 / n as f64)
                     } else {
-                        DVector::from_iterator(n, logw.row(j).iter().map(|v| (v - cluster_lse[j]).exp()))
+                        DVector::from_iterator(
+                            n,
+                            logw.row(j).iter().map(|v| (v - cluster_lse[j]).exp()),
+                        )
                     }
                 })
                 .collect();
@@ -186,7 +210,10 @@ impl Gmm {
             let mu = if idx.is_empty() {
                 global_mu.clone()
             } else {
-                idx.iter().map(|&i| data.column(i).into_owned()).sum::<DVector<f64>>() / idx.len() as f64
+                idx.iter()
+                    .map(|&i| data.column(i).into_owned())
+                    .sum::<DVector<f64>>()
+                    / idx.len() as f64
             };
             let mut sigma = DMatrix::<f64>::zeros(d, d);
             for &i in &idx {
@@ -199,7 +226,11 @@ impl Gmm {
             }
             clusters.push(Cluster::new(mu, sigma)?);
         }
-        Ok(Gmm { clusters, logmass: vec![-(k as f64).ln(); k], n_init: n })
+        Ok(Gmm {
+            clusters,
+            logmass: vec![-(k as f64).ln(); k],
+            n_init: n,
+        })
     }
 
     /// The prior for a set of query points (columns of `pts`): moments of the mixture
@@ -210,11 +241,16 @@ impl Gmm {
         let k = self.clusters.len();
         let npts = pts.ncols() as f64;
         let mut post = logobs;
-        let point_lse: Vec<f64> = post.column_iter().map(|c| logsumexp(c.iter().copied())).collect();
+        let point_lse: Vec<f64> = post
+            .column_iter()
+            .map(|c| logsumexp(c.iter().copied()))
+            .collect();
         for (mut c, lse) in post.column_iter_mut().zip(point_lse) {
             c.add_scalar_mut(-lse);
         }
-        let logwts: Vec<f64> = (0..k).map(|j| logsumexp(post.row(j).iter().copied()) - npts.ln()).collect();
+        let logwts: Vec<f64> = (0..k)
+            .map(|j| logsumexp(post.row(j).iter().copied()) - npts.ln())
+            .collect();
         let w: Vec<f64> = logwts.iter().map(|v| v.exp()).collect();
         let d = self.clusters[0].mu.len();
         let mut mu = DVector::<f64>::zeros(d);
@@ -228,6 +264,11 @@ impl Gmm {
             phi.ger(*wj, &diff, &diff, 1.0);
         }
         let n = self.n_init as f64;
-        NiwPrior { mu0: mu, phi, m: 1.0, n0: (n - 2.0 - d as f64) / n }
+        NiwPrior {
+            mu0: mu,
+            phi,
+            m: 1.0,
+            n0: (n - 2.0 - d as f64) / n,
+        }
     }
 }

@@ -21,7 +21,11 @@ pub(crate) fn cholesky(m: &DMatrix<f64>) -> Option<Cholesky<f64, Dyn>> {
         return None;
     }
     let c = Cholesky::new(m.clone())?;
-    if c.l_dirty().diagonal().iter().all(|d| d.is_finite() && *d > 0.0) {
+    if c.l_dirty()
+        .diagonal()
+        .iter()
+        .all(|d| d.is_finite() && *d > 0.0)
+    {
         Some(c)
     } else {
         None

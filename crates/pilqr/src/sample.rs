@@ -37,7 +37,11 @@ impl Sample {
             return Err(dim_err("noise columns", u.ncols(), noise.ncols()));
         }
         if x.ncols() == 0 || u.ncols() == 0 {
-            return Err(dim_err("sample dimensions", "dX, dU >= 1", format!("{}, {}", x.ncols(), u.ncols())));
+            return Err(dim_err(
+                "sample dimensions",
+                "dX, dU >= 1",
+                format!("{}, {}", x.ncols(), u.ncols()),
+            ));
         }
         if !all_finite_m(&x) {
             return Err(PilqrError::NonFinite("sample states".into()));
@@ -45,7 +49,12 @@ impl Sample {
         if !all_finite_m(&u) || !all_finite_m(&noise) {
             return Err(PilqrError::NonFinite("sample actions or noise".into()));
         }
-        Ok(Self { x, u, noise, cost: None })
+        Ok(Self {
+            x,
+            u,
+            noise,
+            cost: None,
+        })
     }
 
     /// Attaches a measured per-step cost (length T, finite).
@@ -106,7 +115,11 @@ impl SampleList {
         for (i, s) in samples.iter().enumerate() {
             let got = (s.horizon(), s.dim_x(), s.dim_u());
             if got != shape {
-                return Err(dim_err(format!("sample {i} (T, dX, dU)"), format!("{shape:?}"), format!("{got:?}")));
+                return Err(dim_err(
+                    format!("sample {i} (T, dX, dU)"),
+                    format!("{shape:?}"),
+                    format!("{got:?}"),
+                ));
             }
         }
         Ok(Self { samples })

@@ -32,13 +32,24 @@ impl PointMass {
         if x0.len() != 4 {
             return Err(dim_err("point-mass state", 4, x0.len()));
         }
-        Ok(Self { dt, state: x0.clone(), x0, x0_std })
+        Ok(Self {
+            dt,
+            state: x0.clone(),
+            x0,
+            x0_std,
+        })
     }
 
     /// The linear model x' = A x + B u of this system.
     pub fn matrices(&self) -> (DMatrix<f64>, DMatrix<f64>) {
         let dt = self.dt;
-        let a = DMatrix::from_row_slice(4, 4, &[1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        let a = DMatrix::from_row_slice(
+            4,
+            4,
+            &[
+                1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+            ],
+        );
         let b = DMatrix::from_row_slice(4, 2, &[dt * dt, 0.0, 0.0, dt * dt, dt, 0.0, 0.0, dt]);
         (a, b)
     }
@@ -82,7 +93,13 @@ fn mean_final_distance(samples: &SampleList, dims: std::ops::Range<usize>, goal:
     let total: f64 = samples
         .samples()
         .iter()
-        .map(|s| dims.clone().zip(goal).map(|(d, g)| (s.x()[(t, d)] - g).powi(2)).sum::<f64>().sqrt())
+        .map(|s| {
+            dims.clone()
+                .zip(goal)
+                .map(|(d, g)| (s.x()[(t, d)] - g).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
         .sum();
     total / samples.len() as f64
 }
@@ -103,12 +120,22 @@ pub fn point_mass_problem() -> Result<Problem<PointMass, QuadraticCost>> {
     let r = DMatrix::identity(2, 2) * 1e-4;
     let cost = QuadraticCost::new(q, r, target, DVector::from_element(t_len, 1.0))?;
     let init = LinearGaussianController::init_lqr(
-        &InitLqrParams { init_var: 5.0, dt: agent.dt, ..Default::default() },
+        &InitLqrParams {
+            init_var: 5.0,
+            dt: agent.dt,
+            ..Default::default()
+        },
         &agent.x0,
         2,
         t_len,
     )?;
-    Ok(Problem { agent, cost, init, horizon: t_len, goal_distance: |s| mean_final_distance(s, 0..2, &POINT_MASS_GOAL[..2]) })
+    Ok(Problem {
+        agent,
+        cost,
+        init,
+        horizon: t_len,
+        goal_distance: |s| mean_final_distance(s, 0..2, &POINT_MASS_GOAL[..2]),
+    })
 }
 
 /// GPS's discontinuous-cost point mass (`mjc_disc_cost_pilqr_example`), scaled to this
@@ -131,23 +158,53 @@ pub fn disc_problem_with(centre: [f64; 2], weight: f64) -> Result<Problem<PointM
         DVector::from_element(2, 1.0),
         target,
         DVector::from_element(t_len, 1.0),
-        SmoothL1Params { alpha: 1.0, beta: 1.0, gamma: 1e-2 },
+        SmoothL1Params {
+            alpha: 1.0,
+            beta: 1.0,
+            gamma: 1e-2,
+        },
     )?;
-    let region = RegionCost::new(4, 2, vec![0, 1], DVector::from_vec(centre.to_vec()), 0.3, -3.0, 0.0)?;
+    let region = RegionCost::new(
+        4,
+        2,
+        vec![0, 1],
+        DVector::from_vec(centre.to_vec()),
+        0.3,
+        -3.0,
+        0.0,
+    )?;
     let action = QuadraticCost::new(
         DMatrix::zeros(4, 4),
         DMatrix::identity(2, 2) * 1e-3,
         DMatrix::zeros(t_len, 4),
         DVector::from_element(t_len, 1.0),
     )?;
-    let cost = SumCost::new(4, 2, vec![(1.0, Arc::new(state)), (weight, Arc::new(region)), (1.0, Arc::new(action))])?;
+    let cost = SumCost::new(
+        4,
+        2,
+        vec![
+            (1.0, Arc::new(state)),
+            (weight, Arc::new(region)),
+            (1.0, Arc::new(action)),
+        ],
+    )?;
     let init = LinearGaussianController::init_lqr(
-        &InitLqrParams { init_var: 20.0, dt: agent.dt, ..Default::default() },
+        &InitLqrParams {
+            init_var: 20.0,
+            dt: agent.dt,
+            ..Default::default()
+        },
         &agent.x0,
         2,
         t_len,
     )?;
-    Ok(Problem { agent, cost, init, horizon: t_len, goal_distance: |s| mean_final_distance(s, 0..2, &DISC_GOAL) })
+    Ok(Problem {
+        agent,
+        cost,
+        init,
+        horizon: t_len,
+        goal_distance: |s| mean_final_distance(s, 0..2, &DISC_GOAL),
+    })
 }
 
 /// Number of joints of the arm.
@@ -179,9 +236,19 @@ impl Arm {
             return Err(dim_err("arm joint angles", ARM_JOINTS, q0.len()));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(feature_seed);
-        let w = DMatrix::from_fn(ARM_FEATURES, ARM_JOINTS + 3, |_, _| rng.random_range(-1.0..1.0));
+        let w = DMatrix::from_fn(ARM_FEATURES, ARM_JOINTS + 3, |_, _| {
+            rng.random_range(-1.0..1.0)
+        });
         let b = DVector::from_fn(ARM_FEATURES, |_, _| rng.random_range(-0.5..0.5));
-        Ok(Self { dt, qd: DVector::zeros(ARM_JOINTS), q: q0.clone(), q0, q0_std, w, b })
+        Ok(Self {
+            dt,
+            qd: DVector::zeros(ARM_JOINTS),
+            q: q0.clone(),
+            q0,
+            q0_std,
+            w,
+            b,
+        })
     }
 
     /// End-effector position for joint angles `q`.
@@ -205,7 +272,8 @@ impl Arm {
         x.rows_mut(0, ARM_JOINTS).copy_from(&self.q);
         x.rows_mut(ARM_JOINTS, ARM_JOINTS).copy_from(&self.qd);
         x.rows_mut(2 * ARM_JOINTS, 3).copy_from(&ee);
-        x.rows_mut(2 * ARM_JOINTS + 3, ARM_FEATURES).copy_from(&feats);
+        x.rows_mut(2 * ARM_JOINTS + 3, ARM_FEATURES)
+            .copy_from(&feats);
         x
     }
 }
@@ -256,7 +324,11 @@ pub fn arm_problem() -> Result<Problem<Arm, SumCost>> {
         DVector::from_element(3, 1.0),
         target,
         DVector::from_element(t_len, 1.0),
-        SmoothL1Params { alpha: 1.0, beta: 1.0, gamma: 1e-4 },
+        SmoothL1Params {
+            alpha: 1.0,
+            beta: 1.0,
+            gamma: 1e-4,
+        },
     )?;
     let action = QuadraticCost::new(
         DMatrix::zeros(80, 80),
@@ -264,10 +336,18 @@ pub fn arm_problem() -> Result<Problem<Arm, SumCost>> {
         DMatrix::zeros(t_len, 80),
         DVector::from_element(t_len, 1.0),
     )?;
-    let cost = SumCost::new(80, ARM_JOINTS, vec![(1.0, Arc::new(ee)), (1.0, Arc::new(action))])?;
+    let cost = SumCost::new(
+        80,
+        ARM_JOINTS,
+        vec![(1.0, Arc::new(ee)), (1.0, Arc::new(action))],
+    )?;
     let x0 = agent.state();
     let init = LinearGaussianController::init_lqr(
-        &InitLqrParams { init_var: 1.0, dt: agent.dt, ..Default::default() },
+        &InitLqrParams {
+            init_var: 1.0,
+            dt: agent.dt,
+            ..Default::default()
+        },
         &x0,
         ARM_JOINTS,
         t_len,
@@ -277,6 +357,8 @@ pub fn arm_problem() -> Result<Problem<Arm, SumCost>> {
         cost,
         init,
         horizon: t_len,
-        goal_distance: |s| mean_final_distance(s, 2 * ARM_JOINTS..2 * ARM_JOINTS + 3, arm_goal().as_slice()),
+        goal_distance: |s| {
+            mean_final_distance(s, 2 * ARM_JOINTS..2 * ARM_JOINTS + 3, arm_goal().as_slice())
+        },
     })
 }

@@ -27,8 +27,16 @@ impl TrajInfo {
     fn check(&self, ctrl: &LinearGaussianController) -> Result<()> {
         let t_len = ctrl.horizon();
         let (dx, du) = (ctrl.dim_x(), ctrl.dim_u());
-        if self.dynamics.horizon() != t_len || self.cc.len() != t_len || self.cv.len() != t_len || self.cm.len() != t_len {
-            return Err(dim_err("trajectory info horizon", t_len, self.dynamics.horizon()));
+        if self.dynamics.horizon() != t_len
+            || self.cc.len() != t_len
+            || self.cv.len() != t_len
+            || self.cm.len() != t_len
+        {
+            return Err(dim_err(
+                "trajectory info horizon",
+                t_len,
+                self.dynamics.horizon(),
+            ));
         }
         if self.dynamics.dim_x() != dx || self.dynamics.dim_u() != du || self.x0.mean.len() != dx {
             return Err(dim_err(
@@ -41,8 +49,11 @@ impl TrajInfo {
     }
 }
 
+/// Per-step state means and covariances.
+pub type StateMarginals = (Vec<DVector<f64>>, Vec<DMatrix<f64>>);
+
 /// State marginals N(mean_t, cov_t) of a controller under the fitted dynamics.
-pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>)> {
+pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<StateMarginals> {
     info.check(ctrl)?;
     let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
     let mut mu = Vec::with_capacity(t_len);
@@ -58,9 +69,10 @@ pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<(Vec<
             let fu = f.columns(dx, du);
             let a = fx + fu * ctrl.gain(t);
             let u_mean = ctrl.gain(t) * &m + ctrl.bias(t);
-            let next_m = &fx * &m + &fu * u_mean + info.dynamics.fv(t);
-            let fu_l = &fu * ctrl.chol(t);
-            let mut next_s = &a * &s * a.transpose() + &fu_l * fu_l.transpose() + info.dynamics.dyn_cov(t);
+            let next_m = fx * &m + fu * u_mean + info.dynamics.fv(t);
+            let fu_l = fu * ctrl.chol(t);
+            let mut next_s =
+                &a * &s * a.transpose() + &fu_l * fu_l.transpose() + info.dynamics.dyn_cov(t);
             symmetrize(&mut next_s);
             m = next_m;
             s = next_s;
@@ -72,11 +84,19 @@ pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<(Vec<
 /// The quadratic cost model's prediction of every sample's per-step cost (N×T) when its
 /// noise is replayed through the fitted dynamics under `ctrl` from the mean initial state
 /// (GPS `approximated_cost`).
-pub fn approximated_cost(samples: &SampleList, ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<DMatrix<f64>> {
+pub fn approximated_cost(
+    samples: &SampleList,
+    ctrl: &LinearGaussianController,
+    info: &TrajInfo,
+) -> Result<DMatrix<f64>> {
     info.check(ctrl)?;
     let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
     if samples.horizon() != t_len || samples.dim_u() != du {
-        return Err(dim_err("samples for approximated cost", format!("T={t_len} dU={du}"), format!("T={} dU={}", samples.horizon(), samples.dim_u())));
+        return Err(dim_err(
+            "samples for approximated cost",
+            format!("T={t_len} dU={du}"),
+            format!("T={} dU={}", samples.horizon(), samples.dim_u()),
+        ));
     }
     let mut out = DMatrix::zeros(samples.len(), t_len);
     let mut y = DVector::<f64>::zeros(dx + du);
@@ -195,9 +215,15 @@ pub fn backward(
             let big_k = -c.solve(&big_k_term);
             let qxu = qtt.view((0, dx), (dx, du));
             let qxu_k = qxu * &big_k;
-            let mut new_vxx = qtt.view((0, 0), (dx, dx)) + big_k.transpose() * quu * &big_k + &qxu_k + qxu_k.transpose();
+            let mut new_vxx = qtt.view((0, 0), (dx, dx))
+                + big_k.transpose() * quu * &big_k
+                + &qxu_k
+                + qxu_k.transpose();
             symmetrize(&mut new_vxx);
-            vx = qt.rows(0, dx) + big_k.transpose() * qt.rows(dx, du) + big_k.transpose() * (quu * &k) + qxu * &k;
+            vx = qt.rows(0, dx)
+                + big_k.transpose() * qt.rows(dx, du)
+                + big_k.transpose() * (quu * &k)
+                + qxu * &k;
             vxx = new_vxx;
             gain[t] = big_k;
             bias[t] = k;
@@ -246,20 +272,35 @@ pub fn lqr_update(
         let kl = ctrl.kl_divergence(prev, &mu, &sig)?;
         Ok((ctrl, eta, kl))
     };
-    let violation = |kl: &[f64]| kl.iter().zip(kl_bound).map(|(k, e)| (k - e).abs() / e).fold(0.0, f64::max);
+    let violation = |kl: &[f64]| {
+        kl.iter()
+            .zip(kl_bound)
+            .map(|(k, e)| (k - e).abs() / e)
+            .fold(0.0, f64::max)
+    };
     let converged = |kl: &[f64]| violation(kl) < params.kl_tolerance;
     // The search is not monotone (the steps are coupled through the value function and the
     // state distribution), so the least-violating iterate is kept: GPS returns the last one.
     let mut best: Option<(LinearGaussianController, Vec<f64>, Vec<f64>)> = None;
     let mut keep_best = |cand: (LinearGaussianController, Vec<f64>, Vec<f64>)| {
-        if best.as_ref().is_none_or(|b| violation(&cand.2) < violation(&b.2)) {
+        if best
+            .as_ref()
+            .is_none_or(|b| violation(&cand.2) < violation(&b.2))
+        {
             best = Some(cand);
         }
     };
     for _ in 0..params.max_bracket_iterations {
         let (ctrl, used_eta, kl) = evaluate(&eta)?;
         if converged(&kl) {
-            return Ok(UpdateResult { controller: ctrl, eta: used_eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: true, temperature: Vec::new() });
+            return Ok(UpdateResult {
+                controller: ctrl,
+                eta: used_eta,
+                kl_lqr: kl,
+                kl_bound: kl_bound.to_vec(),
+                dual_converged: true,
+                temperature: Vec::new(),
+            });
         }
         eta = used_eta.clone();
         for t in 0..t_len {
@@ -280,7 +321,14 @@ pub fn lqr_update(
     for itr in 0..params.max_adam_iterations {
         let (ctrl, used_eta, kl) = evaluate(&eta)?;
         if converged(&kl) {
-            return Ok(UpdateResult { controller: ctrl, eta: used_eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: true, temperature: Vec::new() });
+            return Ok(UpdateResult {
+                controller: ctrl,
+                eta: used_eta,
+                kl_lqr: kl,
+                kl_bound: kl_bound.to_vec(),
+                dual_converged: true,
+                temperature: Vec::new(),
+            });
         }
         eta = used_eta.clone();
         let b1c = 1.0 - params.adam_beta1.powi(itr as i32 + 1);
@@ -298,7 +346,14 @@ pub fn lqr_update(
         Some(b) => b,
         None => evaluate(&eta)?,
     };
-    Ok(UpdateResult { controller, eta, kl_lqr: kl, kl_bound: kl_bound.to_vec(), dual_converged: false, temperature: Vec::new() })
+    Ok(UpdateResult {
+        controller,
+        eta,
+        kl_lqr: kl,
+        kl_bound: kl_bound.to_vec(),
+        dual_converged: false,
+        temperature: Vec::new(),
+    })
 }
 
 /// Hyper-parameters of the PI² step (GPS `TRAJ_OPT_PI2`).
@@ -318,7 +373,12 @@ pub struct Pi2Params {
 
 impl Default for Pi2Params {
     fn default() -> Self {
-        Self { kl_threshold: 1.0, covariance_damping: 2.0, min_temperature: 0.001, del0: 1e-4 }
+        Self {
+            kl_threshold: 1.0,
+            covariance_damping: 2.0,
+            min_temperature: 0.001,
+            del0: 1e-4,
+        }
     }
 }
 
@@ -340,7 +400,10 @@ fn cost_to_go(costs: &DMatrix<f64>) -> DMatrix<f64> {
 /// max)/η). g is convex in η with g′ increasing, so bisection on g′ in log η finds the same
 /// minimiser GPS gets from L-BFGS-B, without a tolerance set by a generic optimiser.
 pub fn pi2_temperature(costs_to_go: &[f64], kl_threshold: f64, min_temperature: f64) -> f64 {
-    let z_max = costs_to_go.iter().map(|s| -s).fold(f64::NEG_INFINITY, f64::max);
+    let z_max = costs_to_go
+        .iter()
+        .map(|s| -s)
+        .fold(f64::NEG_INFINITY, f64::max);
     let z: Vec<f64> = costs_to_go.iter().map(|s| -s - z_max).collect();
     let n = z.len() as f64;
     let grad = |eta: f64| {
@@ -382,7 +445,7 @@ fn pi2_feedforward(
     temperature: &[f64],
     old: &LinearGaussianController,
     params: &Pi2Params,
-) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>, Vec<f64>)> {
+) -> Result<Pi2Step> {
     let t_len = old.horizon();
     let du = old.dim_u();
     let s = cost_to_go(weight_costs);
@@ -413,7 +476,8 @@ fn pi2_feedforward(
                 cov = old.cov(t) * mult.powf(1.0 / params.covariance_damping);
             }
             symmetrize(&mut cov);
-            let ok = cholesky(&cov).is_some_and(|c| c.l_dirty().diagonal().iter().all(|d| *d > 1e-150));
+            let ok =
+                cholesky(&cov).is_some_and(|c| c.l_dirty().diagonal().iter().all(|d| *d > 1e-150));
             if ok && mean.iter().all(|v| v.is_finite()) {
                 means.push(mean);
                 covs.push(cov);
@@ -422,24 +486,44 @@ fn pi2_feedforward(
             temps[t] += del;
             del *= 2.0;
             if temps[t] >= 1e16 {
-                return Err(PilqrError::NotPositiveDefinite(format!("PI² covariance at step {t}")));
+                return Err(PilqrError::NotPositiveDefinite(format!(
+                    "PI² covariance at step {t}"
+                )));
             }
         }
     }
-    Ok((means, covs, temps))
+    Ok(Pi2Step { means, covs, temps })
+}
+
+/// New feed-forward terms, covariances and the temperatures finally used.
+struct Pi2Step {
+    means: Vec<DVector<f64>>,
+    covs: Vec<DMatrix<f64>>,
+    temps: Vec<f64>,
 }
 
 /// Per-step PI² temperatures from the cost-to-go of `costs` (N×T).
 pub fn pi2_temperatures(costs: &DMatrix<f64>, params: &Pi2Params) -> Vec<f64> {
     let s = cost_to_go(costs);
     (0..s.ncols())
-        .map(|t| pi2_temperature(&s.column(t).iter().copied().collect::<Vec<_>>(), params.kl_threshold, params.min_temperature))
+        .map(|t| {
+            pi2_temperature(
+                &s.column(t).iter().copied().collect::<Vec<_>>(),
+                params.kl_threshold,
+                params.min_temperature,
+            )
+        })
         .collect()
 }
 
 /// PI² alone (GPS `AlgorithmTrajOptPI2`): the samples' own feed-forward actions u − K x,
 /// weighted by their true cost.
-pub fn pi2_update(prev: &LinearGaussianController, samples: &SampleList, costs: &DMatrix<f64>, params: &Pi2Params) -> Result<UpdateResult> {
+pub fn pi2_update(
+    prev: &LinearGaussianController,
+    samples: &SampleList,
+    costs: &DMatrix<f64>,
+    params: &Pi2Params,
+) -> Result<UpdateResult> {
     check_samples(prev, samples, costs)?;
     let ffw: Vec<DMatrix<f64>> = (0..prev.horizon())
         .map(|t| {
@@ -452,28 +536,42 @@ pub fn pi2_update(prev: &LinearGaussianController, samples: &SampleList, costs: 
         })
         .collect();
     let temps = pi2_temperatures(costs, params);
-    let (k, cov, temps) = pi2_feedforward(&ffw, costs, &temps, prev, params)?;
+    let step = pi2_feedforward(&ffw, costs, &temps, prev, params)?;
     let gain = (0..prev.horizon()).map(|t| prev.gain(t).clone()).collect();
     Ok(UpdateResult {
-        controller: LinearGaussianController::new(gain, k, cov)?,
+        controller: LinearGaussianController::new(gain, step.means, step.covs)?,
         eta: Vec::new(),
         kl_lqr: Vec::new(),
         kl_bound: Vec::new(),
         dual_converged: true,
-        temperature: temps,
+        temperature: step.temps,
     })
 }
 
-fn check_samples(prev: &LinearGaussianController, samples: &SampleList, costs: &DMatrix<f64>) -> Result<()> {
-    if samples.horizon() != prev.horizon() || samples.dim_x() != prev.dim_x() || samples.dim_u() != prev.dim_u() {
+fn check_samples(
+    prev: &LinearGaussianController,
+    samples: &SampleList,
+    costs: &DMatrix<f64>,
+) -> Result<()> {
+    if samples.horizon() != prev.horizon()
+        || samples.dim_x() != prev.dim_x()
+        || samples.dim_u() != prev.dim_u()
+    {
         return Err(dim_err(
             "samples vs controller (T, dX, dU)",
             format!("{:?}", (prev.horizon(), prev.dim_x(), prev.dim_u())),
-            format!("{:?}", (samples.horizon(), samples.dim_x(), samples.dim_u())),
+            format!(
+                "{:?}",
+                (samples.horizon(), samples.dim_x(), samples.dim_u())
+            ),
         ));
     }
     if costs.shape() != (samples.len(), samples.horizon()) {
-        return Err(dim_err("sample costs", format!("{}x{}", samples.len(), samples.horizon()), format!("{:?}", costs.shape())));
+        return Err(dim_err(
+            "sample costs",
+            format!("{}x{}", samples.len(), samples.horizon()),
+            format!("{:?}", costs.shape()),
+        ));
     }
     if !costs.iter().all(|c| c.is_finite()) {
         return Err(PilqrError::NonFinite("sample costs".into()));
@@ -486,17 +584,21 @@ fn check_samples(prev: &LinearGaussianController, samples: &SampleList, costs: &
 /// The PI² samples are the LQR controller's feed-forward actions k + L ε with each sample's ε
 /// (`use_lqr_actions`), the temperature comes from the full cost, and K stays K_LQR.
 pub fn pilqr_update(
-    prev: &LinearGaussianController,
-    samples: &SampleList,
-    costs: &DMatrix<f64>,
-    info: &TrajInfo,
-    eta0: &[f64],
-    kl_bound: &[f64],
+    input: &UpdateInput<'_>,
     lqr: &LqrParams,
     pi2: &Pi2Params,
 ) -> Result<UpdateResult> {
+    let UpdateInput {
+        prev,
+        samples,
+        costs,
+        eta,
+        kl_bound,
+        ..
+    } = *input;
+    let info = require_model(input)?;
     check_samples(prev, samples, costs)?;
-    let lqr_res = lqr_update(prev, info, eta0, kl_bound, lqr)?;
+    let lqr_res = lqr_update(prev, info, eta, kl_bound, lqr)?;
     let c_approx = approximated_cost(samples, prev, info)?;
     let residual = costs - c_approx;
     let temps = pi2_temperatures(costs, pi2);
@@ -511,16 +613,17 @@ pub fn pilqr_update(
             m
         })
         .collect();
-    let (k, cov, temps) = pi2_feedforward(&ffw, &residual, &temps, ctrl, pi2)?;
+    let step = pi2_feedforward(&ffw, &residual, &temps, ctrl, pi2)?;
     let gain = (0..ctrl.horizon()).map(|t| ctrl.gain(t).clone()).collect();
     Ok(UpdateResult {
-        controller: LinearGaussianController::new(gain, k, cov)?,
-        temperature: temps,
+        controller: LinearGaussianController::new(gain, step.means, step.covs)?,
+        temperature: step.temps,
         ..lqr_res
     })
 }
 
 /// Everything an optimiser may use for one update.
+#[derive(Clone, Copy)]
 pub struct UpdateInput<'a> {
     /// The controller that drew the samples.
     pub prev: &'a LinearGaussianController,
@@ -560,7 +663,13 @@ impl TrajOptimizer for LqrKl {
     }
     fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult> {
         check_samples(input.prev, input.samples, input.costs)?;
-        lqr_update(input.prev, require_model(input)?, input.eta, input.kl_bound, &self.0)
+        lqr_update(
+            input.prev,
+            require_model(input)?,
+            input.eta,
+            input.kl_bound,
+            &self.0,
+        )
     }
 }
 
@@ -589,6 +698,6 @@ impl TrajOptimizer for Pilqr {
         true
     }
     fn update(&self, input: &UpdateInput<'_>) -> Result<UpdateResult> {
-        pilqr_update(input.prev, input.samples, input.costs, require_model(input)?, input.eta, input.kl_bound, &self.lqr, &self.pi2)
+        pilqr_update(input, &self.lqr, &self.pi2)
     }
 }

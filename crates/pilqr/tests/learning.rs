@@ -5,8 +5,18 @@ use dreamitate_pilqr::algorithm::{Hyperparams, IterationStats, Learner, Method, 
 use dreamitate_pilqr::systems::{Problem, arm_problem, disc_problem, point_mass_problem};
 use dreamitate_pilqr::{Agent, Cost};
 
-fn run<A: Agent, C: Cost>(p: Problem<A, C>, method: Method, n: usize, batches: usize, seed: u64) -> (Vec<IterationStats>, Vec<f64>) {
-    let params = Hyperparams { method, seed, ..Hyperparams::default() };
+fn run<A: Agent, C: Cost>(
+    p: Problem<A, C>,
+    method: Method,
+    n: usize,
+    batches: usize,
+    seed: u64,
+) -> (Vec<IterationStats>, Vec<f64>) {
+    let params = Hyperparams {
+        method,
+        seed,
+        ..Hyperparams::default()
+    };
     let mut learner = Learner::new(params, p.cost, p.init).expect("learner");
     let mut stats = Vec::new();
     let mut dist = Vec::new();
@@ -33,7 +43,11 @@ fn point_mass_cost_falls_tenfold_in_five_iterations() {
     let (stats, dist) = run(point_mass_problem().unwrap(), Method::Pilqr, 20, 6, 3);
     let c = costs(&stats);
     println!("point mass PILQR mean cost per batch: {c:.3?}, final distance {dist:.3?}");
-    assert!(c[5] * 10.0 <= c[0], "cost fell only {:.1}x: {c:?}", c[0] / c[5]);
+    assert!(
+        c[5] * 10.0 <= c[0],
+        "cost fell only {:.1}x: {c:?}",
+        c[0] / c[5]
+    );
 }
 
 #[test]
@@ -41,9 +55,17 @@ fn kl_after_dual_search_is_within_ten_percent_of_the_bound() {
     let (stats, _) = run(arm_problem().unwrap(), Method::Lqr, 15, 3, 1);
     let (pm, _) = run(point_mass_problem().unwrap(), Method::Lqr, 20, 1, 1);
     for s in stats.iter().chain(&pm) {
-        assert!(s.dual_converged, "iteration {} did not converge", s.iteration);
+        assert!(
+            s.dual_converged,
+            "iteration {} did not converge",
+            s.iteration
+        );
         for (t, (kl, eps)) in s.kl_lqr.iter().zip(&s.kl_bound).enumerate() {
-            assert!((kl - eps).abs() <= 0.1 * eps, "iteration {} step {t}: KL {kl} vs bound {eps}", s.iteration);
+            assert!(
+                (kl - eps).abs() <= 0.1 * eps,
+                "iteration {} step {t}: KL {kl} vs bound {eps}",
+                s.iteration
+            );
         }
     }
 }
@@ -51,16 +73,30 @@ fn kl_after_dual_search_is_within_ten_percent_of_the_bound() {
 #[test]
 fn arm_cost_falls_every_iteration_and_reaches_the_goal() {
     let seeds = [1u64, 2];
-    let runs: Vec<_> = seeds.iter().map(|&s| run(arm_problem().unwrap(), Method::Pilqr, 15, 6, s)).collect();
-    let avg: Vec<f64> = (0..6).map(|i| runs.iter().map(|(st, _)| st[i].mean_cost).sum::<f64>() / seeds.len() as f64).collect();
-    let dist: Vec<f64> = (0..6).map(|i| runs.iter().map(|(_, d)| d[i]).sum::<f64>() / seeds.len() as f64).collect();
-    println!("arm PILQR mean cost per batch (avg of {} seeds): {avg:.3?}", seeds.len());
+    let runs: Vec<_> = seeds
+        .iter()
+        .map(|&s| run(arm_problem().unwrap(), Method::Pilqr, 15, 6, s))
+        .collect();
+    let avg: Vec<f64> = (0..6)
+        .map(|i| runs.iter().map(|(st, _)| st[i].mean_cost).sum::<f64>() / seeds.len() as f64)
+        .collect();
+    let dist: Vec<f64> = (0..6)
+        .map(|i| runs.iter().map(|(_, d)| d[i]).sum::<f64>() / seeds.len() as f64)
+        .collect();
+    println!(
+        "arm PILQR mean cost per batch (avg of {} seeds): {avg:.3?}",
+        seeds.len()
+    );
     println!("arm final end-effector distance to goal: {dist:.3?}");
     for i in 1..avg.len() {
         assert!(avg[i] < avg[i - 1], "cost rose at batch {i}: {avg:?}");
     }
     // The goal counts as reached within 5 cm (arm reach 0.9 m, start 0.6 m away).
-    assert!(dist[5] < 0.05, "end effector {:.3} m from the goal after 5 iterations", dist[5]);
+    assert!(
+        dist[5] < 0.05,
+        "end effector {:.3} m from the goal after 5 iterations",
+        dist[5]
+    );
 }
 
 #[test]
@@ -69,7 +105,10 @@ fn pi2_lowers_the_cost_and_pilqr_learns_fastest() {
     let batches = 10;
     let mut area = [Vec::new(), Vec::new(), Vec::new()];
     let mut last = [Vec::new(), Vec::new(), Vec::new()];
-    for (k, m) in [Method::Pilqr, Method::Lqr, Method::Pi2].into_iter().enumerate() {
+    for (k, m) in [Method::Pilqr, Method::Lqr, Method::Pi2]
+        .into_iter()
+        .enumerate()
+    {
         for &seed in &seeds {
             let (stats, _) = run(disc_problem().unwrap(), m, 20, batches, seed);
             let c = costs(&stats);
@@ -77,13 +116,28 @@ fn pi2_lowers_the_cost_and_pilqr_learns_fastest() {
             area[k].push(c.iter().sum::<f64>());
             last[k].push(c[batches - 1]);
             if m == Method::Pi2 {
-                assert!(c[batches - 1] < 0.5 * c[0], "PI² did not lower the cost: {c:?}");
+                assert!(
+                    c[batches - 1] < 0.5 * c[0],
+                    "PI² did not lower the cost: {c:?}"
+                );
             }
         }
     }
     let (a, l) = (area.map(median), last.map(median));
-    println!("median area under the cost curve: PILQR {:.1}, LQR {:.1}, PI² {:.1}", a[0], a[1], a[2]);
-    println!("median final cost: PILQR {:.2}, LQR {:.2}, PI² {:.2}", l[0], l[1], l[2]);
-    assert!(a[0] < a[1] && a[0] < a[2], "PILQR is not the fastest: {a:?}");
-    assert!(l[0] < l[1] && l[0] < l[2], "PILQR does not end lowest: {l:?}");
+    println!(
+        "median area under the cost curve: PILQR {:.1}, LQR {:.1}, PI² {:.1}",
+        a[0], a[1], a[2]
+    );
+    println!(
+        "median final cost: PILQR {:.2}, LQR {:.2}, PI² {:.2}",
+        l[0], l[1], l[2]
+    );
+    assert!(
+        a[0] < a[1] && a[0] < a[2],
+        "PILQR is not the fastest: {a:?}"
+    );
+    assert!(
+        l[0] < l[1] && l[0] < l[2],
+        "PILQR does not end lowest: {l:?}"
+    );
 }
