@@ -103,7 +103,10 @@ impl Texture {
 
 /// Index of the cell of size `size` that holds coordinate `v` (saturating for absurd values).
 fn cell_index(v: f32, size: f32) -> i64 {
-    (v / size).floor() as i64
+    // Truncate and correct for negatives: `floor` is a libm call on baseline x86-64.
+    let q = v / size;
+    let t = q as i64;
+    if (t as f32) > q { t - 1 } else { t }
 }
 
 /// SplitMix64-style mix of a seed and a 3D cell index: cheap, stateless and the same on every
@@ -246,6 +249,7 @@ impl Renderer {
     }
 
     /// Lambertian shading of a hit, linear RGB.
+    #[inline(always)]
     fn shade(&self, item: &Item<'_>, ray: &Ray, hit: &Hit, light: Vector) -> [f32; 3] {
         // Normals face the viewer: a ray that starts inside a shape sees its inner side lit.
         let n = if hit.normal.dot(ray.dir) > 0.0 {
@@ -323,7 +327,8 @@ fn srgb_lut() -> &'static [u8; SRGB_LUT_SIZE] {
 
 /// Linear 0..1 (clamped; NaN reads as 0) to 8-bit sRGB.
 fn encode_srgb(lut: &[u8; SRGB_LUT_SIZE], linear: f32) -> u8 {
-    let i = (linear.clamp(0.0, 1.0) * (SRGB_LUT_SIZE - 1) as f32).round() as usize;
+    // Adding 0.5 and truncating rounds a non-negative value without a libm call.
+    let i = (linear.clamp(0.0, 1.0) * (SRGB_LUT_SIZE - 1) as f32 + 0.5) as usize;
     lut[i.min(SRGB_LUT_SIZE - 1)]
 }
 
@@ -333,6 +338,8 @@ struct View {
     world: Basis,
     fx: f32,
     fy: f32,
+    inv_fx: f32,
+    inv_fy: f32,
     cx: f32,
     cy: f32,
     width: u32,
@@ -356,6 +363,8 @@ impl View {
             },
             fx: k.fx as f32,
             fy: k.fy as f32,
+            inv_fx: (1.0 / k.fx) as f32,
+            inv_fy: (1.0 / k.fy) as f32,
             cx: k.cx as f32,
             cy: k.cy as f32,
             width: k.width,
@@ -367,8 +376,8 @@ impl View {
     /// of pixel `(x, y)`; with the forward axis at 1, the ray's time of impact is the depth.
     fn pixel(&self, x: u32, y: u32) -> (f32, f32) {
         (
-            (x as f32 + 0.5 - self.cx) / self.fx,
-            (y as f32 + 0.5 - self.cy) / self.fy,
+            (x as f32 + 0.5 - self.cx) * self.inv_fx,
+            (y as f32 + 0.5 - self.cy) * self.inv_fy,
         )
     }
 
@@ -417,6 +426,10 @@ impl Rect {
 /// A visible collider prepared for one frame.
 struct Item<'a> {
     shape: &'a dyn Shape,
+    /// Half extents when the shape is a cuboid (table, cubes, links), which is cast with an
+    /// inlined slab test instead of parry's general one; profiling showed parry's box ray cast
+    /// (through `clip_aabb_line`) at a third of the frame time.
+    cuboid: Option<Vector>,
     pose: Pose,
     appearance: Appearance,
     /// Screen pixels whose centre ray can hit the collider (conservative).
@@ -488,6 +501,7 @@ impl<'a> Scene<'a> {
                 let (rect, z_min) = screen_bounds(&view, shape, &pose, max_depth)?;
                 Some(Item {
                     shape,
+                    cuboid: shape.as_cuboid().map(|c| c.half_extents),
                     pose,
                     appearance: app,
                     rect,
@@ -543,6 +557,7 @@ impl<'a> Scene<'a> {
     }
 
     /// The nearest hit through pixel `(x, y)`, and the ray that found it.
+    #[inline(always)]
     fn trace(&self, x: u32, y: u32) -> (Ray, Option<Hit>) {
         let (a, b) = self.view.pixel(x, y);
         let ray = self.view.world.ray(a, b);
@@ -560,17 +575,23 @@ impl<'a> Scene<'a> {
                 continue;
             }
             // Rotations preserve lengths, so the local ray's time of impact is the depth too.
-            if let Some(h) =
-                item.shape
-                    .cast_local_ray_and_get_normal(&item.local.ray(a, b), best, false)
-                && h.time_of_impact > 0.0
-                && h.time_of_impact < best
+            let ray = item.local.ray(a, b);
+            let found = match item.cuboid {
+                Some(half) => cast_box(half, &ray),
+                None => item
+                    .shape
+                    .cast_local_ray_and_get_normal(&ray, best, false)
+                    .map(|h| (h.time_of_impact, h.normal)),
+            };
+            if let Some((depth, normal)) = found
+                && depth > 0.0
+                && depth < best
             {
-                best = h.time_of_impact;
+                best = depth;
                 hit = Some(Hit {
                     item: i as usize,
-                    depth: h.time_of_impact,
-                    normal: h.normal,
+                    depth,
+                    normal,
                 });
             }
         }
@@ -608,6 +629,37 @@ impl<'a> Scene<'a> {
             r.y1 as f32,
         ))
     }
+}
+
+/// Ray against the box `[-half, half]` in its own frame: time of impact and outward normal of
+/// the face hit, the exit face when the ray starts inside (parry's `solid = false`).
+fn cast_box(half: Vector, ray: &Ray) -> Option<(f32, Vector)> {
+    let inv = Vector::ONE / ray.dir;
+    let t0 = (-half - ray.origin) * inv;
+    let t1 = (half - ray.origin) * inv;
+    let near = t0.min(t1);
+    let far = t0.max(t1);
+    let t_near = near.max_element();
+    let t_far = far.min_element();
+    if !(t_near <= t_far && t_far > 0.0) {
+        return None;
+    }
+    // The face is on the axis that sets the bound; along it the ray runs against (entry) or
+    // with (exit) the outward normal.
+    let (t, axis_t, sign) = if t_near > 0.0 {
+        (t_near, near, -1.0)
+    } else {
+        (t_far, far, 1.0)
+    };
+    let axis = if axis_t.x == t {
+        Vector::X
+    } else if axis_t.y == t {
+        Vector::Y
+    } else {
+        Vector::Z
+    };
+    let normal = axis * (sign * (axis * ray.dir).element_sum().signum());
+    Some((t, normal))
 }
 
 /// Conservative screen rectangle and depth lower bound of a collider, or `None` when it cannot
