@@ -1,7 +1,45 @@
 //! Instance detector for dreamitate: learns only from dreamed data and turns every RGB-D frame
 //! into an ordered set of (label, score, amodal box, visible mask), one entry per task label.
+//!
+//! * [`model`]: the network and why it is shaped as it is (a per-label centre/box/mask
+//!   encoder–decoder instead of Mask R-CNN: labels are instances, so no anchors or NMS);
+//! * [`train`]: AdamW with warm-up and cosine decay, on-line augmentation ([`data`]), budgets in
+//!   steps or minutes, checkpoints and exact `--resume` ([`store`] for the directory layout);
+//! * [`sources`]: training data from the dreaming stream (default) or a dreamed COCO dataset;
+//! * [`infer`]: [`Detector::load`] / [`Detector::detect`] / [`Detector::detect_batch`];
+//! * [`eval`]: COCO box and mask AP per label against episodes' ground truth.
+
+pub mod data;
+pub mod error;
+pub mod eval;
+pub mod infer;
+pub mod model;
+pub mod sources;
+pub mod store;
+pub mod synthetic;
+pub mod train;
+
+pub use data::{Augment, SampleObject, SampleSource, TrainSample};
+pub use error::DetectError;
+pub use infer::Detector;
+pub use model::ModelConfig;
+pub use sources::{DatasetSource, DreamSource};
+pub use train::{Budget, Progress, Start, TrainConfig, TrainReport, train};
 
 use dreamitate_core::{BBox, Mask};
+
+/// The device the network runs on: the pure-Rust flex CPU backend, or with the `cuda` feature
+/// the first NVIDIA GPU.
+pub fn device() -> burn::tensor::Device {
+    #[cfg(feature = "cuda")]
+    {
+        burn::tensor::Device::cuda(0)
+    }
+    #[cfg(not(feature = "cuda"))]
+    {
+        burn::tensor::Device::flex()
+    }
+}
 
 /// One relevant object in one frame, as the detector sees it.
 ///

@@ -1,0 +1,408 @@
+//! Training samples, on-line augmentation and the encoding of samples into network inputs and
+//! dense targets.
+//!
+//! A sample is a frame plus, per object, its label, amodal box and visible mask — exactly what the
+//! dreaming stage produces. Everything random here is drawn from a generator seeded by the run
+//! seed and the sample's index, so a sample looks the same however many threads prepare it and
+//! whether or not the run was resumed.
+
+use crate::error::DetectError;
+use crate::model::{BOX_CHANNELS, HEAD_STRIDE, MASK_STRIDE, ModelConfig};
+use dreamitate_core::{BBox, DepthImage, Frame, Mask, RgbImage};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// An object in a training sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleObject {
+    /// Index of the label in the model's label list.
+    pub label: usize,
+    /// Amodal box (whole object, hidden parts included), image coordinates, not yet clipped.
+    pub amodal_bbox: BBox,
+    /// Visible pixels, frame size.
+    pub visible_mask: Mask,
+    /// Fraction of the object hidden by other things, in `[0, 1]`.
+    pub occluded_fraction: f32,
+}
+
+/// One labelled training image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSample {
+    pub frame: Frame,
+    pub objects: Vec<SampleObject>,
+}
+
+/// Where training samples come from: the dreaming stream, a dreamed dataset on disk, or (in
+/// tests) a synthetic generator. `sample(i)` must be a pure function of `i`, which is what makes
+/// resumed runs identical to uninterrupted ones.
+pub trait SampleSource: Sync {
+    /// Labels in task order; sample objects index into this list.
+    fn labels(&self) -> &[String];
+    /// The `index`-th sample of the stream.
+    fn sample(&self, index: u64) -> Result<TrainSample, DetectError>;
+}
+
+/// An object is taught as "present" (a heatmap peak and a box) only when this much of it can be
+/// seen; fainter traces still teach the mask but are not forced to fire the detector.
+pub const MIN_VISIBLE_PIXELS: usize = 12;
+/// Objects hidden more than this are taught as absent, like the paper's missed detections.
+pub const MAX_OCCLUDED_FRACTION: f32 = 0.9;
+
+/// On-line augmentation applied to every training sample. Geometry changes (flip, shift)
+/// move masks and boxes with the pixels; photometric ones (gain, bias, noise, depth noise)
+/// bridge the gap between dreamed and real frames.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Augment {
+    /// Probability of a horizontal flip.
+    pub flip: f32,
+    /// Maximum shift as a fraction of the image size.
+    pub shift: f32,
+    /// Maximum relative per-channel colour gain change.
+    pub gain: f32,
+    /// Maximum brightness offset (0–255 units).
+    pub bias: f32,
+    /// Standard deviation of per-pixel noise (0–255 units).
+    pub noise: f32,
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Self {
+            flip: 0.5,
+            shift: 0.08,
+            gain: 0.15,
+            bias: 20.0,
+            noise: 4.0,
+        }
+    }
+}
+
+impl Augment {
+    /// No augmentation (evaluation, or tests that need exact pixels).
+    pub fn none() -> Self {
+        Self {
+            flip: 0.0,
+            shift: 0.0,
+            gain: 0.0,
+            bias: 0.0,
+            noise: 0.0,
+        }
+    }
+
+    /// Applies the augmentation to a sample with a generator seeded from `(seed, index)`.
+    pub fn apply(&self, sample: &TrainSample, seed: u64, index: u64) -> TrainSample {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let (w, h) = (sample.frame.width(), sample.frame.height());
+        let flip = rng.random::<f32>() < self.flip;
+        let max_dx = (self.shift * w as f32).round() as i64;
+        let max_dy = (self.shift * h as f32).round() as i64;
+        let dx = if max_dx > 0 {
+            rng.random_range(-max_dx..=max_dx)
+        } else {
+            0
+        };
+        let dy = if max_dy > 0 {
+            rng.random_range(-max_dy..=max_dy)
+        } else {
+            0
+        };
+        // The output is the source flipped, then shifted by (dx, dy): output pixel (x, y) shows
+        // source pixel (unflip(x - dx), y - dy); outside the source, edges are replicated.
+        let unflip = |x: i64| if flip { w as i64 - 1 - x } else { x };
+        let src = |x: u32, y: u32| -> (u32, u32) {
+            let sx = unflip(x as i64 - dx);
+            let sy = y as i64 - dy;
+            (
+                sx.clamp(0, w as i64 - 1) as u32,
+                sy.clamp(0, h as i64 - 1) as u32,
+            )
+        };
+        let inside = |x: u32, y: u32| -> bool {
+            let sx = unflip(x as i64 - dx);
+            let sy = y as i64 - dy;
+            sx >= 0 && sy >= 0 && sx < w as i64 && sy < h as i64
+        };
+        let gains: [f32; 3] =
+            std::array::from_fn(|_| 1.0 + self.gain * (2.0 * rng.random::<f32>() - 1.0));
+        let bias = self.bias * (2.0 * rng.random::<f32>() - 1.0);
+        let noise = self.noise;
+        let rgb_in = sample.frame.rgb();
+        let mut rgb = RgbImage::new(w, h);
+        let mut depth = DepthImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (sx, sy) = src(x, y);
+                let p = rgb_in.get_pixel(sx, sy).0;
+                let mut q = [0u8; 3];
+                for c in 0..3 {
+                    let n = if noise > 0.0 {
+                        noise * (rng.random::<f32>() + rng.random::<f32>() - 1.0) * 1.7
+                    } else {
+                        0.0
+                    };
+                    q[c] = (p[c] as f32 * gains[c] + bias + n)
+                        .round()
+                        .clamp(0.0, 255.0) as u8;
+                }
+                rgb.put_pixel(x, y, dreamitate_core::Rgb(q));
+                depth.set(x, y, sample.frame.depth().get(sx, sy));
+            }
+        }
+        let frame = Frame::new(rgb, depth).expect("sizes agree by construction");
+        let objects = sample
+            .objects
+            .iter()
+            .map(|o| {
+                let m = &o.visible_mask;
+                let visible_mask = Mask::from_fn(w, h, |x, y| {
+                    inside(x, y) && {
+                        let (sx, sy) = src(x, y);
+                        m.get(sx, sy)
+                    }
+                });
+                let b = o.amodal_bbox;
+                let x0 = if flip { w as f32 - b.x1() } else { b.x } + dx as f32;
+                let amodal_bbox = BBox::new(x0, b.y + dy as f32, b.w, b.h);
+                SampleObject {
+                    label: o.label,
+                    amodal_bbox,
+                    visible_mask,
+                    occluded_fraction: o.occluded_fraction,
+                }
+            })
+            .collect();
+        TrainSample { frame, objects }
+    }
+}
+
+/// Normalised network input of one frame, `[C, H, W]` row-major, resized to the model's input
+/// size with bilinear interpolation.
+pub fn encode_input(config: &ModelConfig, frame: &Frame) -> Vec<f32> {
+    let (w, h) = (config.input_width as usize, config.input_height as usize);
+    let c = config.in_channels();
+    let mut out = vec![0f32; c * w * h];
+    let (fw, fh) = (frame.width() as usize, frame.height() as usize);
+    let same = fw == w && fh == h;
+    let rgb = frame.rgb().as_raw();
+    let depth = frame.depth().as_raw();
+    let sx = fw as f32 / w as f32;
+    let sy = fh as f32 / h as f32;
+    for y in 0..h {
+        for x in 0..w {
+            let (px, d) = if same {
+                let i = y * fw + x;
+                (
+                    [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]].map(f32::from),
+                    depth[i],
+                )
+            } else {
+                bilinear(
+                    rgb,
+                    depth,
+                    fw,
+                    fh,
+                    (x as f32 + 0.5) * sx - 0.5,
+                    (y as f32 + 0.5) * sy - 0.5,
+                )
+            };
+            let o = y * w + x;
+            for ch in 0..3 {
+                out[ch * w * h + o] = (px[ch] / 255.0 - config.rgb_mean[ch]) / config.rgb_std[ch];
+            }
+            if config.use_depth {
+                out[3 * w * h + o] = if d > 0.0 {
+                    (d - config.depth_mean) / config.depth_std
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+    out
+}
+
+fn bilinear(rgb: &[u8], depth: &[f32], w: usize, h: usize, fx: f32, fy: f32) -> ([f32; 3], f32) {
+    let fx = fx.clamp(0.0, (w - 1) as f32);
+    let fy = fy.clamp(0.0, (h - 1) as f32);
+    let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (ax, ay) = (fx - x0 as f32, fy - y0 as f32);
+    let wts = [
+        ((1.0 - ax) * (1.0 - ay), y0 * w + x0),
+        (ax * (1.0 - ay), y0 * w + x1),
+        ((1.0 - ax) * ay, y1 * w + x0),
+        (ax * ay, y1 * w + x1),
+    ];
+    let mut px = [0f32; 3];
+    for (wt, i) in wts {
+        for c in 0..3 {
+            px[c] += wt * rgb[3 * i + c] as f32;
+        }
+    }
+    // Depth is taken from the nearest pixel: blending across an object edge would invent depth
+    // that is on neither surface.
+    let (_, nearest) = wts.iter().copied().fold(
+        (-1.0, 0),
+        |best, cur| if cur.0 > best.0 { cur } else { best },
+    );
+    (px, depth[nearest])
+}
+
+/// Dense training targets of one sample at the model's head and mask resolutions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Targets {
+    /// Gaussian centre heatmap `[K, Hh, Wh]`.
+    pub heat: Vec<f32>,
+    /// 1 at each present object's peak cell `[K, Hh, Wh]`.
+    pub peak: Vec<f32>,
+    /// Box regression targets `[4K, Hh, Wh]`.
+    pub boxes: Vec<f32>,
+    /// Box loss weights `[4K, Hh, Wh]` (non-zero around present objects' centres).
+    pub box_weight: Vec<f32>,
+    /// Soft visible-mask targets `[K, Hm, Wm]` (fraction of each cell covered).
+    pub mask: Vec<f32>,
+}
+
+/// Whether an object is taught (and evaluated) as present.
+pub fn is_present(visible_pixels: usize, occluded_fraction: f32, scale: f32) -> bool {
+    visible_pixels as f32 * scale >= MIN_VISIBLE_PIXELS as f32
+        && occluded_fraction <= MAX_OCCLUDED_FRACTION
+}
+
+/// Encodes a sample's objects as dense targets.
+pub fn encode_targets(config: &ModelConfig, sample: &TrainSample) -> Targets {
+    let k = config.labels.len();
+    let [hh, wh] = config.head_size();
+    let [hm, wm] = config.mask_size();
+    let (fw, fh) = (sample.frame.width(), sample.frame.height());
+    let sx = config.input_width as f32 / fw as f32;
+    let sy = config.input_height as f32 / fh as f32;
+    let mut t = Targets {
+        heat: vec![0.0; k * hh * wh],
+        peak: vec![0.0; k * hh * wh],
+        boxes: vec![0.0; BOX_CHANNELS * k * hh * wh],
+        box_weight: vec![0.0; BOX_CHANNELS * k * hh * wh],
+        mask: vec![0.0; k * hm * wm],
+    };
+    let cell = hh * wh;
+    for o in &sample.objects {
+        if o.label >= k {
+            continue;
+        }
+        let l = o.label;
+        // Visible mask, averaged over the mask cells (input coordinates: stride × scale).
+        let mut area = 0usize;
+        for (x, y) in o.visible_mask.pixels() {
+            area += 1;
+            let mx = ((x as f32 + 0.5) * sx / MASK_STRIDE as f32) as usize;
+            let my = ((y as f32 + 0.5) * sy / MASK_STRIDE as f32) as usize;
+            if mx < wm && my < hm {
+                t.mask[l * hm * wm + my * wm + mx] += sx * sy / (MASK_STRIDE * MASK_STRIDE) as f32;
+            }
+        }
+        let b = o.amodal_bbox.clip(fw, fh);
+        if b.is_empty() || !is_present(area, o.occluded_fraction, sx * sy) {
+            continue;
+        }
+        let s = HEAD_STRIDE as f32;
+        let cx = (b.x + 0.5 * b.w) * sx / s;
+        let cy = (b.y + 0.5 * b.h) * sy / s;
+        let bw = (b.w * sx / s).max(0.25);
+        let bh = (b.h * sy / s).max(0.25);
+        let (ix, iy) = (
+            (cx.floor() as usize).min(wh - 1),
+            (cy.floor() as usize).min(hh - 1),
+        );
+        let sig_x = (bw / 6.0).max(0.5);
+        let sig_y = (bh / 6.0).max(0.5);
+        for y in 0..hh {
+            for x in 0..wh {
+                let dx = x as f32 - ix as f32;
+                let dy = y as f32 - iy as f32;
+                let g =
+                    (-(dx * dx) / (2.0 * sig_x * sig_x) - (dy * dy) / (2.0 * sig_y * sig_y)).exp();
+                let i = l * cell + y * wh + x;
+                t.heat[i] = t.heat[i].max(g);
+                // Box targets on the 3×3 cells around the peak, weighted by the heatmap, so a
+                // peak found one cell off still reads a box pointing at the right centre.
+                if dx.abs() <= 1.0 && dy.abs() <= 1.0 {
+                    let vals = [cx - x as f32, cy - y as f32, bw.ln(), bh.ln()];
+                    for (c, v) in vals.into_iter().enumerate() {
+                        let j = (BOX_CHANNELS * l + c) * cell + y * wh + x;
+                        t.boxes[j] = v;
+                        t.box_weight[j] = g;
+                    }
+                }
+            }
+        }
+        let i = l * cell + iy * wh + ix;
+        t.heat[i] = 1.0;
+        t.peak[i] = 1.0;
+    }
+    for v in &mut t.mask {
+        *v = v.min(1.0);
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::Synthetic;
+
+    #[test]
+    fn augmentation_moves_masks_and_boxes_together_and_is_seeded() {
+        let src = Synthetic::new(3, 48, 32, 4).unwrap();
+        let aug = Augment {
+            flip: 1.0,
+            ..Augment::default()
+        };
+        for i in 0..20 {
+            let s = src.sample(i).unwrap();
+            let a = aug.apply(&s, 7, i);
+            assert_eq!(a, aug.apply(&s, 7, i), "same seed, same sample");
+            for (o, t) in s.objects.iter().zip(&a.objects) {
+                if let Some(vb) = t.visible_mask.bbox() {
+                    // Pixels cut by the box's fractional edges count whole: one pixel of slack.
+                    let b = t.amodal_bbox;
+                    let grown = BBox::new(b.x - 1.0, b.y - 1.0, b.w + 2.0, b.h + 2.0);
+                    let inside = grown.intersection(&vb).area();
+                    assert!(
+                        (inside - vb.area()).abs() < 1e-3,
+                        "mask {vb:?} left its box {b:?} (sample {i})"
+                    );
+                }
+                assert!((o.amodal_bbox.w - t.amodal_bbox.w).abs() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn targets_peak_at_the_box_centre() {
+        let config = ModelConfig::new(vec!["a".into(), "b".into()], 32, 24);
+        let frame = Frame::new(RgbImage::new(32, 24), DepthImage::new(32, 24)).unwrap();
+        let b = BBox::new(8.0, 4.0, 12.0, 8.0);
+        let mask = Mask::from_fn(32, 24, |x, y| (8..20).contains(&x) && (4..12).contains(&y));
+        let sample = TrainSample {
+            frame,
+            objects: vec![SampleObject {
+                label: 1,
+                amodal_bbox: b,
+                visible_mask: mask,
+                occluded_fraction: 0.0,
+            }],
+        };
+        let t = encode_targets(&config, &sample);
+        let [hh, wh] = config.head_size();
+        // Centre (14, 8) px is cell (3, 2) at stride 4, in label 1's channel only.
+        assert_eq!(t.peak.iter().sum::<f32>(), 1.0);
+        assert_eq!(t.peak[hh * wh + 2 * wh + 3], 1.0);
+        let at = |c: usize| t.boxes[(4 + c) * hh * wh + 2 * wh + 3];
+        assert!((at(0) - 0.5).abs() < 1e-6 && (at(1) - 0.0).abs() < 1e-6);
+        assert!((at(2) - 3.0f32.ln()).abs() < 1e-6 && (at(3) - 2.0f32.ln()).abs() < 1e-6);
+        let [hm, wm] = config.mask_size();
+        let covered: f32 = t.mask[hm * wm..].iter().sum();
+        assert!((covered - 96.0 / 4.0).abs() < 1e-3, "{covered}");
+        assert!(t.mask[..hm * wm].iter().all(|v| *v == 0.0));
+    }
+}

@@ -1,0 +1,29 @@
+//! Errors of the detector: each names the file or the step involved, so a failed run says what
+//! to look at.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while training, loading, running or evaluating a detector.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    #[error(transparent)]
+    Core(#[from] dreamitate_core::CoreError),
+    #[error("{}: not a model directory ({message})", path.display())]
+    NotAModel { path: PathBuf, message: String },
+    #[error("{}: invalid model config: {message}", path.display())]
+    BadConfig { path: PathBuf, message: String },
+    #[error("{}: weights do not match the model config ({message})", path.display())]
+    BadWeights { path: PathBuf, message: String },
+    #[error("{}: cannot resume: {message}", path.display())]
+    Resume { path: PathBuf, message: String },
+    #[error("training loss became {value} at step {step}; the last good checkpoint is kept")]
+    NonFiniteLoss { step: u64, value: f32 },
+    #[error("invalid training setup: {0}")]
+    Setup(String),
+    #[error("sample source: {0}")]
+    Source(String),
+    #[error("evaluation: {0}")]
+    Eval(String),
+    #[error("{}: {message}", path.display())]
+    Io { path: PathBuf, message: String },
+}

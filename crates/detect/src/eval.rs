@@ -1,0 +1,382 @@
+//! COCO evaluation: box and mask AP, AP50, AP75 per label (computed by `hotcoco`, whose
+//! matching and interpolation follow pycocotools), plus the amodal box IoU of objects by how
+//! much of them is hidden.
+//!
+//! Ground truth comes from episodes: the amodal box of each object per view from
+//! `episode.json`, the visible mask from the instance image. An object with only a trace in
+//! view (fewer than [`MIN_VISIBLE_PIXELS`](crate::data::MIN_VISIBLE_PIXELS) pixels) is an
+//! "ignore" region, as COCO treats crowds: finding it is not rewarded and not punished.
+
+use crate::Detection;
+use crate::data::MIN_VISIBLE_PIXELS;
+use crate::error::DetectError;
+use crate::infer::Detector;
+use dreamitate_core::{BBox, Episode, Mask};
+use hotcoco::params::IouType;
+use hotcoco::types::{Annotation, Category, Dataset, Image, Segmentation};
+use hotcoco::{COCO, COCOeval};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One ground-truth object in one image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GtObject {
+    /// Index of the image in the evaluation set.
+    pub image: usize,
+    /// Index of the label.
+    pub label: usize,
+    /// Amodal box, clipped to the image.
+    pub bbox: BBox,
+    /// Visible pixels.
+    pub mask: Mask,
+    /// Estimated fraction of the object that is hidden (see [`from_episodes`]).
+    pub occluded_fraction: f32,
+}
+
+/// Ground truth and detections of an evaluation set, in memory.
+#[derive(Debug, Clone, Default)]
+pub struct EvalSet {
+    pub labels: Vec<String>,
+    /// `(width, height)` per image.
+    pub images: Vec<(u32, u32)>,
+    pub gt: Vec<GtObject>,
+    /// One detection list per image (in label order, as the detector returns them).
+    pub detections: Vec<Vec<Detection>>,
+}
+
+/// AP figures of one label (or of all labels together).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ApRow {
+    pub label: String,
+    /// Ground-truth objects of this label (ignore regions not counted).
+    pub objects: usize,
+    pub box_ap: f64,
+    pub box_ap50: f64,
+    pub box_ap75: f64,
+    pub mask_ap: f64,
+    pub mask_ap50: f64,
+    pub mask_ap75: f64,
+    /// Mean IoU of the predicted box with the amodal box, over objects at most half hidden.
+    pub amodal_iou_half_occluded: f64,
+    /// Objects that entered the amodal IoU mean.
+    pub amodal_objects: usize,
+}
+
+/// The evaluation of a detector on a set of images.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub images: usize,
+    pub per_label: Vec<ApRow>,
+    pub overall: ApRow,
+}
+
+fn rle_of(mask: &Mask) -> Result<Segmentation, DetectError> {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let raw = mask.as_raw();
+    let mut col_major = vec![0u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            col_major[x * h + y] = raw[y * w + x];
+        }
+    }
+    let rle = hotcoco::mask::encode(&col_major, mask.height(), mask.width())
+        .map_err(|e| DetectError::Eval(e.to_string()))?;
+    Ok(Segmentation::CompressedRle {
+        size: [mask.height(), mask.width()],
+        counts: hotcoco::mask::rle_to_string(&rle),
+    })
+}
+
+fn bbox_f64(b: &BBox) -> [f64; 4] {
+    [b.x as f64, b.y as f64, b.w as f64, b.h as f64]
+}
+
+impl EvalSet {
+    fn check(&self) -> Result<(), DetectError> {
+        if self.detections.len() != self.images.len() {
+            return Err(DetectError::Eval(format!(
+                "{} images but {} detection lists",
+                self.images.len(),
+                self.detections.len()
+            )));
+        }
+        if let Some(g) = self
+            .gt
+            .iter()
+            .find(|g| g.image >= self.images.len() || g.label >= self.labels.len())
+        {
+            return Err(DetectError::Eval(format!(
+                "ground truth refers to image {} / label {} outside the set",
+                g.image, g.label
+            )));
+        }
+        Ok(())
+    }
+
+    /// The ground truth as a COCO dataset (category ids are label index + 1, image ids image
+    /// index + 1).
+    pub fn coco_ground_truth(&self) -> Result<Dataset, DetectError> {
+        self.check()?;
+        let mut annotations = Vec::new();
+        for (i, g) in self.gt.iter().enumerate() {
+            let visible = g.mask.area();
+            let ignore = visible < MIN_VISIBLE_PIXELS;
+            annotations.push(Annotation {
+                id: i as u64 + 1,
+                image_id: g.image as u64 + 1,
+                category_id: g.label as u64 + 1,
+                bbox: Some(bbox_f64(&g.bbox)),
+                area: Some(if ignore {
+                    g.bbox.area() as f64
+                } else {
+                    visible as f64
+                }),
+                segmentation: Some(rle_of(&g.mask)?),
+                iscrowd: ignore,
+                ..Default::default()
+            });
+        }
+        Ok(Dataset {
+            images: self
+                .images
+                .iter()
+                .enumerate()
+                .map(|(i, &(width, height))| Image {
+                    id: i as u64 + 1,
+                    file_name: format!("{i:06}.png"),
+                    width,
+                    height,
+                    ..Default::default()
+                })
+                .collect(),
+            annotations,
+            categories: self
+                .labels
+                .iter()
+                .enumerate()
+                .map(|(i, l)| Category {
+                    id: i as u64 + 1,
+                    name: l.clone(),
+                    ..Default::default()
+                })
+                .collect(),
+            ..Default::default()
+        })
+    }
+
+    /// The detections as COCO results (one per label per image, with score and RLE mask).
+    pub fn coco_results(&self) -> Result<Vec<Annotation>, DetectError> {
+        self.check()?;
+        let mut out = Vec::new();
+        for (i, dets) in self.detections.iter().enumerate() {
+            for d in dets {
+                let Some(label) = self.labels.iter().position(|l| *l == d.label) else {
+                    return Err(DetectError::Eval(format!("unknown label '{}'", d.label)));
+                };
+                out.push(Annotation {
+                    id: out.len() as u64 + 1,
+                    image_id: i as u64 + 1,
+                    category_id: label as u64 + 1,
+                    bbox: Some(bbox_f64(&d.bbox)),
+                    area: Some(d.mask.area() as f64),
+                    segmentation: Some(rle_of(&d.mask)?),
+                    score: Some(d.score as f64),
+                    ..Default::default()
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Box and mask AP per label and overall, and the amodal IoU of lightly occluded objects.
+    pub fn evaluate(&self) -> Result<EvalReport, DetectError> {
+        let gt = COCO::from_dataset(self.coco_ground_truth()?);
+        let results = self.coco_results()?;
+        let dt = if results.is_empty() {
+            COCO::from_dataset(Dataset {
+                images: gt.dataset.images.clone(),
+                categories: gt.dataset.categories.clone(),
+                ..Default::default()
+            })
+        } else {
+            gt.load_res_anns(results)
+                .map_err(|e| DetectError::Eval(e.to_string()))?
+        };
+        let gt = std::sync::Arc::new(gt);
+        let dt = std::sync::Arc::new(dt);
+        let stats = |iou: IouType, cats: Vec<u64>| -> Result<[f64; 3], DetectError> {
+            let mut ev = COCOeval::new(gt.clone(), dt.clone(), iou);
+            ev.params.cat_ids = cats;
+            ev.evaluate()
+                .map_err(|e| DetectError::Eval(e.to_string()))?;
+            ev.accumulate();
+            ev.summarize_lines();
+            let s = ev
+                .stats()
+                .ok_or_else(|| DetectError::Eval("no statistics computed".into()))?;
+            // COCO reports -1 where a category has no ground truth; keep it as "not computed".
+            Ok([s[0], s[1], s[2]])
+        };
+        let row = |name: &str, cats: Vec<u64>, filter: &dyn Fn(&GtObject) -> bool| {
+            let b = stats(IouType::Bbox, cats.clone())?;
+            let m = stats(IouType::Segm, cats)?;
+            let counted: Vec<&GtObject> = self
+                .gt
+                .iter()
+                .filter(|g| filter(g) && g.mask.area() >= MIN_VISIBLE_PIXELS)
+                .collect();
+            let half: Vec<f64> = counted
+                .iter()
+                .filter(|g| g.occluded_fraction <= 0.5)
+                .map(|g| {
+                    self.detections[g.image]
+                        .iter()
+                        .find(|d| d.label == self.labels[g.label])
+                        .map_or(0.0, |d| d.bbox.iou(&g.bbox) as f64)
+                })
+                .collect();
+            Ok::<_, DetectError>(ApRow {
+                label: name.to_owned(),
+                objects: counted.len(),
+                box_ap: b[0],
+                box_ap50: b[1],
+                box_ap75: b[2],
+                mask_ap: m[0],
+                mask_ap50: m[1],
+                mask_ap75: m[2],
+                amodal_iou_half_occluded: if half.is_empty() {
+                    f64::NAN
+                } else {
+                    half.iter().sum::<f64>() / half.len() as f64
+                },
+                amodal_objects: half.len(),
+            })
+        };
+        let per_label = (0..self.labels.len())
+            .map(|l| {
+                row(&self.labels[l], vec![l as u64 + 1], &|g: &GtObject| {
+                    g.label == l
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let overall = row("all", Vec::new(), &|_| true)?;
+        Ok(EvalReport {
+            images: self.images.len(),
+            per_label,
+            overall,
+        })
+    }
+
+    /// Writes the detections as a COCO results JSON file.
+    pub fn write_results(&self, path: &Path) -> Result<(), DetectError> {
+        let results: Vec<serde_json::Value> = self
+            .coco_results()?
+            .into_iter()
+            .map(|a| {
+                serde_json::json!({
+                    "image_id": a.image_id,
+                    "category_id": a.category_id,
+                    "bbox": a.bbox,
+                    "score": a.score,
+                    "segmentation": a.segmentation,
+                })
+            })
+            .collect();
+        dreamitate_core::io::write_json(path, &results)?;
+        Ok(())
+    }
+}
+
+/// Runs `detector` over every frame of every view of the episodes and collects the ground
+/// truth of its labels.
+///
+/// Episodes do not record how much of an object is hidden, so the occluded fraction is
+/// estimated per episode, view and label as one minus the visible area over the largest
+/// visible area of that object in the episode (the camera is fixed, so an unoccluded view of
+/// the object is about its largest).
+pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet, DetectError> {
+    let labels = detector.labels().to_vec();
+    let mut set = EvalSet {
+        labels: labels.clone(),
+        ..Default::default()
+    };
+    for dir in episodes {
+        let ep = Episode::open(dir)?;
+        let meta = ep.meta();
+        for view in 0..ep.num_views() {
+            let mut view_gt: Vec<GtObject> = Vec::new();
+            for i in 0..ep.num_frames() {
+                let Some(inst) = ep.instance(view, i)? else {
+                    continue;
+                };
+                let frame = ep.frame(view, i)?;
+                let image = set.images.len();
+                set.images.push((frame.width(), frame.height()));
+                set.detections.push(detector.detect(&frame));
+                for (l, label) in labels.iter().enumerate() {
+                    let Some(rec) = meta.frames[i].objects.iter().find(|o| o.label == *label)
+                    else {
+                        continue;
+                    };
+                    let Some(bbox) = rec.amodal_bbox.get(view).copied().flatten() else {
+                        continue;
+                    };
+                    let id = meta.instance_id(label).unwrap_or(rec.instance_id);
+                    view_gt.push(GtObject {
+                        image,
+                        label: l,
+                        bbox: bbox.clip(frame.width(), frame.height()),
+                        mask: inst.mask_of(id),
+                        occluded_fraction: 0.0,
+                    });
+                }
+            }
+            for l in 0..labels.len() {
+                let full = view_gt
+                    .iter()
+                    .filter(|g| g.label == l)
+                    .map(|g| g.mask.area())
+                    .max()
+                    .unwrap_or(0)
+                    .max(1) as f32;
+                for g in view_gt.iter_mut().filter(|g| g.label == l) {
+                    g.occluded_fraction = 1.0 - g.mask.area() as f32 / full;
+                }
+            }
+            set.gt.extend(view_gt);
+        }
+    }
+    if set.images.is_empty() {
+        return Err(DetectError::Eval(
+            "no frames with ground-truth instance images in the episodes".into(),
+        ));
+    }
+    Ok(set)
+}
+
+/// A fixed-width table of the report, for the terminal.
+pub fn format_table(report: &EvalReport) -> String {
+    let mut s = format!(
+        "{:<16} {:>5} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9}\n",
+        "label", "objs", "boxAP", "AP50", "AP75", "maskAP", "AP50", "AP75", "amodalIoU"
+    );
+    for r in report
+        .per_label
+        .iter()
+        .chain(std::iter::once(&report.overall))
+    {
+        s.push_str(&format!(
+            "{:<16} {:>5} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>9.3}\n",
+            r.label,
+            r.objects,
+            r.box_ap,
+            r.box_ap50,
+            r.box_ap75,
+            r.mask_ap,
+            r.mask_ap50,
+            r.mask_ap75,
+            r.amodal_iou_half_occluded
+        ));
+    }
+    s
+}

@@ -1,0 +1,348 @@
+//! The network: a small fully convolutional encoder–decoder with per-label centre, box and mask
+//! heads.
+//!
+//! # Why this design and not Mask R-CNN
+//!
+//! In dreamitate every label names exactly one object instance, and a frame holds at most one of
+//! each. That removes the two problems Mask R-CNN's machinery exists for — an unknown number of
+//! instances per class, and assigning proposals to them — so region proposals, anchors, RoI
+//! align and non-maximum suppression are all dead weight. What is left is, per label:
+//!
+//! * a **centre heatmap** at stride 4 whose peak is the object (CenterNet-style, trained with the
+//!   penalty-reduced focal loss on a Gaussian target); its value at the peak is the object's
+//!   score, and a low peak everywhere says "not in view", which is what the re-dreaming loop
+//!   needs;
+//! * the **amodal box** read at the peak: sub-cell offset of the box centre and log width /
+//!   height in cells. Because the box belongs to the label, not to the visible pixels, the head
+//!   learns from dreamed occlusions to extend a half-hidden object to its full size;
+//! * a **visible-mask logit map** at stride 2 (half resolution), from the decoder features
+//!   upsampled and fused with the stride-2 encoder features so mask edges stay sharp.
+//!
+//! The encoder has three stride-2 stages (16, 32, 64 channels, the last one dilated for context
+//! wide enough to see a whole block and the gripper around it) and one decoder stage back to
+//! stride 4. The whole net is about 60 k parameters and ~0.1 GMAC per 160×120 frame, which is
+//! what lets it run in milliseconds on one CPU core and train in minutes on two, where Mask
+//! R-CNN with a ResNet-50 backbone needs ~100× the compute per frame.
+
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Output stride of the centre and box heads.
+pub const HEAD_STRIDE: usize = 4;
+/// Output stride of the mask head.
+pub const MASK_STRIDE: usize = 2;
+/// Box channels per label: centre offset x, y (cells) and log width, log height (cells).
+pub const BOX_CHANNELS: usize = 4;
+/// Initial heatmap bias: sigmoid(-2.19) ≈ 0.1, the usual CenterNet prior, so the focal loss
+/// does not start by shouting down millions of easy negatives.
+const HEAT_PRIOR_BIAS: f32 = -2.19;
+
+/// Everything needed to rebuild the network; stored as `config.json` beside the weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Architecture name, checked on load so a file from another network is refused clearly.
+    pub architecture: String,
+    /// Task labels in order; one heatmap/box/mask channel group per label.
+    pub labels: Vec<String>,
+    /// Network input width in pixels (frames of other sizes are resized).
+    pub input_width: u32,
+    /// Network input height in pixels.
+    pub input_height: u32,
+    /// Whether depth is fed as a fourth input channel.
+    pub use_depth: bool,
+    /// Per-channel RGB mean subtracted after scaling to `[0, 1]`.
+    pub rgb_mean: [f32; 3],
+    /// Per-channel RGB standard deviation.
+    pub rgb_std: [f32; 3],
+    /// Depth (metres) mapped to 0; missing depth (0 m) stays 0 after normalisation.
+    pub depth_mean: f32,
+    /// Depth scale (metres per unit).
+    pub depth_std: f32,
+    /// Encoder widths of the three stride-2 stages.
+    pub widths: [usize; 3],
+}
+
+/// Name of the only architecture this build knows.
+pub const ARCHITECTURE: &str = "dreamitate-centre-mask-v1";
+
+impl ModelConfig {
+    /// The default small network for `labels` at `width × height`.
+    pub fn new(labels: Vec<String>, width: u32, height: u32) -> Self {
+        Self {
+            architecture: ARCHITECTURE.to_owned(),
+            labels,
+            input_width: width,
+            input_height: height,
+            use_depth: false,
+            rgb_mean: [0.45, 0.45, 0.45],
+            rgb_std: [0.25, 0.25, 0.25],
+            depth_mean: 0.8,
+            depth_std: 0.3,
+            widths: [16, 32, 64],
+        }
+    }
+
+    /// Number of input channels.
+    pub fn in_channels(&self) -> usize {
+        if self.use_depth { 4 } else { 3 }
+    }
+
+    /// Size of the heatmap grid `[h, w]`.
+    pub fn head_size(&self) -> [usize; 2] {
+        [
+            (self.input_height as usize).div_ceil(HEAD_STRIDE),
+            (self.input_width as usize).div_ceil(HEAD_STRIDE),
+        ]
+    }
+
+    /// Size of the mask grid `[h, w]`.
+    pub fn mask_size(&self) -> [usize; 2] {
+        [
+            (self.input_height as usize).div_ceil(MASK_STRIDE),
+            (self.input_width as usize).div_ceil(MASK_STRIDE),
+        ]
+    }
+
+    /// Checks what the network needs: a known architecture, labels, an input size the strides
+    /// divide, and finite normalisation.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.architecture != ARCHITECTURE {
+            return Err(format!(
+                "architecture '{}' is not supported (this build knows '{ARCHITECTURE}')",
+                self.architecture
+            ));
+        }
+        if self.labels.is_empty() {
+            return Err("a detector needs at least one label".into());
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(dup) = self.labels.iter().find(|l| !seen.insert(l.as_str())) {
+            return Err(format!("label '{dup}' appears twice"));
+        }
+        let stride = 8;
+        if self.input_width == 0
+            || self.input_height == 0
+            || !(self.input_width as usize).is_multiple_of(stride)
+            || !(self.input_height as usize).is_multiple_of(stride)
+        {
+            return Err(format!(
+                "input size {}x{} must be a positive multiple of {stride}",
+                self.input_width, self.input_height
+            ));
+        }
+        if self.widths.contains(&0) {
+            return Err("layer widths must be positive".into());
+        }
+        let norm = self
+            .rgb_mean
+            .iter()
+            .chain(&self.rgb_std)
+            .chain([&self.depth_mean, &self.depth_std]);
+        if norm.clone().any(|v| !v.is_finite()) || self.rgb_std.iter().any(|s| *s <= 0.0) {
+            return Err("normalisation constants must be finite with positive deviations".into());
+        }
+        if self.depth_std <= 0.0 {
+            return Err("depth_std must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// Convolution + batch norm + ReLU, the network's only building block.
+#[derive(Module, Debug)]
+pub struct ConvBn {
+    conv: Conv2d,
+    bn: BatchNorm,
+}
+
+impl ConvBn {
+    fn new(cin: usize, cout: usize, stride: usize, dilation: usize, device: &Device) -> Self {
+        Self {
+            conv: Conv2dConfig::new([cin, cout], [3, 3])
+                .with_stride([stride, stride])
+                .with_dilation([dilation, dilation])
+                .with_padding(PaddingConfig2d::Explicit(
+                    dilation, dilation, dilation, dilation,
+                ))
+                .with_bias(false)
+                .init(device),
+            bn: BatchNormConfig::new(cout).init(device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        relu(self.bn.forward(self.conv.forward(x)))
+    }
+}
+
+/// Raw network outputs for a batch.
+#[derive(Debug, Clone)]
+pub struct NetOutput {
+    /// Centre heatmap logits `[B, K, H/4, W/4]`.
+    pub heat: Tensor<4>,
+    /// Box regression `[B, 4K, H/4, W/4]`: per label offset x, offset y, log w, log h.
+    pub boxes: Tensor<4>,
+    /// Visible-mask logits `[B, K, H/2, W/2]`.
+    pub mask: Tensor<4>,
+}
+
+/// The detector network.
+#[derive(Module, Debug)]
+pub struct Net {
+    enc1: ConvBn,
+    enc2: ConvBn,
+    enc2b: ConvBn,
+    enc3: ConvBn,
+    enc3b: ConvBn,
+    lateral3: Conv2d,
+    dec2: ConvBn,
+    heat: Conv2d,
+    boxes: Conv2d,
+    mask_reduce: Conv2d,
+    mask_fuse: ConvBn,
+    mask: Conv2d,
+}
+
+fn conv1x1(cin: usize, cout: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([cin, cout], [1, 1]).init(device)
+}
+
+fn upsample(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> {
+    interpolate(
+        x,
+        InterpolateOptions::new(mode)
+            .with_output_size(size)
+            .with_align_corners(false),
+    )
+}
+
+impl Net {
+    /// A freshly initialised network. Weights come from `seed` alone (not from the backend's
+    /// global generator), so the same seed gives the same network in any thread or process.
+    pub fn new(config: &ModelConfig, seed: u64, device: &Device) -> Self {
+        let [c1, c2, c3] = config.widths;
+        let k = config.labels.len();
+        let net = Self {
+            enc1: ConvBn::new(config.in_channels(), c1, 2, 1, device),
+            enc2: ConvBn::new(c1, c2, 2, 1, device),
+            enc2b: ConvBn::new(c2, c2, 1, 1, device),
+            enc3: ConvBn::new(c2, c3, 2, 1, device),
+            enc3b: ConvBn::new(c3, c3, 1, 2, device),
+            lateral3: conv1x1(c3, c2, device),
+            dec2: ConvBn::new(c2, c2, 1, 1, device),
+            heat: conv1x1(c2, k, device),
+            boxes: conv1x1(c2, BOX_CHANNELS * k, device),
+            mask_reduce: conv1x1(c2, c1, device),
+            mask_fuse: ConvBn::new(c1, c1, 1, 1, device),
+            mask: conv1x1(c1, k, device),
+        };
+        let mut init = SeededInit {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            next_id: 1,
+            path: Vec::new(),
+            device: device.clone(),
+        };
+        net.map(&mut init)
+    }
+
+    /// Runs the network on a normalised batch `[B, C, H, W]`.
+    pub fn forward(&self, x: Tensor<4>) -> NetOutput {
+        let e1 = self.enc1.forward(x);
+        let e2 = self.enc2b.forward(self.enc2.forward(e1.clone()));
+        let e3 = self.enc3b.forward(self.enc3.forward(e2.clone()));
+        let [_, _, h4, w4] = e2.dims();
+        // FPN-style top-down path: project, upsample and add rather than concatenate, which
+        // keeps the stride-4 convolution at 32 input channels (a third of the cost).
+        let up = upsample(
+            self.lateral3.forward(e3),
+            [h4, w4],
+            InterpolateMode::Nearest,
+        );
+        let d2 = self.dec2.forward(up + e2);
+        let heat = self.heat.forward(d2.clone());
+        let boxes = self.boxes.forward(d2.clone());
+        let [_, _, h2, w2] = e1.dims();
+        let m = upsample(
+            self.mask_reduce.forward(d2),
+            [h2, w2],
+            InterpolateMode::Bilinear,
+        );
+        let m = self.mask_fuse.forward(m + e1);
+        let mask = self.mask.forward(m);
+        NetOutput { heat, boxes, mask }
+    }
+}
+
+/// Re-initialises convolution weights (Kaiming-uniform over the fan-in; biases zero, the
+/// heatmap's at the prior) from a
+/// seeded generator and gives every parameter an id from its position in the network.
+///
+/// Position-based ids matter for `--resume`: optimizer state is keyed by parameter id, and
+/// safetensors files carry no ids, so a network rebuilt from a checkpoint must get the same ids
+/// as the one that was saved.
+struct SeededInit {
+    rng: ChaCha8Rng,
+    next_id: u64,
+    path: Vec<String>,
+    device: Device,
+}
+
+impl ModuleMapper for SeededInit {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_owned());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let mut param = param;
+        param.id = ParamId::from(self.next_id);
+        self.next_id += 1;
+        let field = self.path.last().map(String::as_str).unwrap_or("");
+        let in_conv = self.path.iter().rev().nth(1).is_some_and(|p| {
+            matches!(
+                p.as_str(),
+                "conv" | "lateral3" | "heat" | "boxes" | "mask_reduce" | "mask"
+            )
+        });
+        if !in_conv {
+            return param;
+        }
+        let is_weight = field == "weight" && D == 4;
+        let bias_value = if self.path.iter().rev().nth(1).is_some_and(|p| p == "heat") {
+            HEAT_PRIOR_BIAS
+        } else {
+            0.0
+        };
+        let device = self.device.clone();
+        let rng = &mut self.rng;
+        param.map(|old| {
+            let dims = old.dims();
+            let n: usize = dims.iter().product();
+            let values: Vec<f32> = if is_weight {
+                let fan_in = (dims[1] * dims[2] * dims[3]).max(1) as f32;
+                let bound = (6.0 / fan_in).sqrt();
+                (0..n).map(|_| rng.random_range(-bound..bound)).collect()
+            } else {
+                vec![bias_value; n]
+            };
+            let require_grad = old.is_require_grad();
+            Tensor::from_data(TensorData::new(values, dims), &device).set_require_grad(require_grad)
+        })
+    }
+}
+
+/// Number of scalar weights in a network (reported in logs and the model card).
+pub fn num_params(net: &Net) -> usize {
+    net.num_params()
+}

@@ -1,0 +1,460 @@
+//! Training: AdamW with warm-up and cosine decay, on-line augmentation, a budget in steps or
+//! minutes, checkpoints that a run can be resumed from exactly.
+//!
+//! # Exact resume
+//!
+//! A run's randomness is a pure function of `(seed, sample index)`: the sample source draws
+//! sample `step × batch + j`, and augmentation reseeds per sample. So "the RNG position" is the
+//! step counter, and a checkpoint (weights + AdamW moments + step + the fixed total step count)
+//! is everything needed for the resumed run to compute bit-for-bit what the uninterrupted run
+//! would have. The flex backend runs single-threaded here, so the arithmetic is deterministic
+//! too.
+//!
+//! # Checkpoint layout
+//!
+//! `config.json` (the [`ModelConfig`]), `model.safetensors` (weights, batch-norm statistics
+//! included), `optimizer.bpk` (AdamW state, burnpack), `train.json` ([`TrainState`]). The
+//! directory is written next to its destination and renamed into place, so a killed run leaves
+//! the previous checkpoint or the new one, never a mix.
+
+use crate::data::{Augment, SampleSource, Targets, encode_input, encode_targets};
+use crate::error::DetectError;
+use crate::model::{BOX_CHANNELS, ModelConfig, Net, NetOutput};
+use crate::store;
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::{log_sigmoid, sigmoid};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Instant;
+
+/// How long to train.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Budget {
+    /// A fixed number of optimizer steps.
+    Steps(u64),
+    /// Wall-clock minutes; the step count is fixed after a few timed steps so the learning-rate
+    /// schedule still ends where it should.
+    Minutes(f64),
+}
+
+/// Hyper-parameters of a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub budget: Budget,
+    pub batch_size: usize,
+    /// Peak learning rate, reached after `warmup_steps`.
+    pub learning_rate: f64,
+    /// Decoupled AdamW weight decay.
+    pub weight_decay: f32,
+    pub warmup_steps: u64,
+    /// Write a checkpoint every this many steps (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Seed of the weights, the sample stream and the augmentation.
+    pub seed: u64,
+    pub augment: Augment,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            budget: Budget::Steps(2000),
+            batch_size: 12,
+            learning_rate: 4e-3,
+            weight_decay: 1e-4,
+            warmup_steps: 50,
+            checkpoint_every: 250,
+            seed: 0,
+            augment: Augment::default(),
+        }
+    }
+}
+
+/// Where a run starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start<'a> {
+    /// New weights from the seed; an existing output directory is replaced at the first
+    /// checkpoint.
+    Fresh,
+    /// Continue the checkpoint in the output directory exactly where it stopped.
+    Resume,
+    /// Start from another model's weights with a fresh optimizer (fine-tuning, re-dreaming).
+    FineTune(&'a Path),
+}
+
+/// Progress of the run as stored in `train.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Optimizer steps done.
+    pub step: u64,
+    /// Steps the run will take in all (fixed once known, so the schedule survives a resume).
+    pub total_steps: Option<u64>,
+    pub config: TrainConfig,
+    /// Mean loss of each block of steps between checkpoints, for a quick look at convergence.
+    pub loss_history: Vec<f32>,
+    /// Wall-clock seconds spent training so far, over all sessions of the run.
+    pub elapsed_s: f64,
+}
+
+/// One step's report to the progress callback.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    pub step: u64,
+    /// Total steps, once known.
+    pub total_steps: Option<u64>,
+    pub loss: f32,
+    pub heat_loss: f32,
+    pub box_loss: f32,
+    pub mask_loss: f32,
+    pub learning_rate: f64,
+    pub elapsed_s: f64,
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainReport {
+    pub steps: u64,
+    /// Mean loss over the first and the last tenth of this session's steps.
+    pub first_loss: f32,
+    pub last_loss: f32,
+    pub elapsed_s: f64,
+}
+
+/// One batch ready for the network: inputs and dense targets, flattened.
+struct Batch {
+    size: usize,
+    input: Vec<f32>,
+    heat: Vec<f32>,
+    peak: Vec<f32>,
+    boxes: Vec<f32>,
+    box_weight: Vec<f32>,
+    mask: Vec<f32>,
+}
+
+fn make_batch(
+    source: &dyn SampleSource,
+    config: &ModelConfig,
+    train: &TrainConfig,
+    step: u64,
+) -> Result<Batch, DetectError> {
+    let b = train.batch_size as u64;
+    let items: Vec<(Vec<f32>, Targets)> = (0..b)
+        .into_par_iter()
+        .map(|j| {
+            let index = step * b + j;
+            let sample = source.sample(index)?;
+            let sample = train.augment.apply(&sample, train.seed, index);
+            Ok((
+                encode_input(config, &sample.frame),
+                encode_targets(config, &sample),
+            ))
+        })
+        .collect::<Result<_, DetectError>>()?;
+    let mut batch = Batch {
+        size: items.len(),
+        input: Vec::new(),
+        heat: Vec::new(),
+        peak: Vec::new(),
+        boxes: Vec::new(),
+        box_weight: Vec::new(),
+        mask: Vec::new(),
+    };
+    for (input, t) in items {
+        batch.input.extend(input);
+        batch.heat.extend(t.heat);
+        batch.peak.extend(t.peak);
+        batch.boxes.extend(t.boxes);
+        batch.box_weight.extend(t.box_weight);
+        batch.mask.extend(t.mask);
+    }
+    Ok(batch)
+}
+
+/// The loss terms of one batch.
+struct Loss {
+    total: Tensor<1>,
+    heat: Tensor<1>,
+    boxes: Tensor<1>,
+    mask: Tensor<1>,
+}
+
+/// Loss of the network outputs against a batch's targets:
+///
+/// * heatmap: CenterNet's penalty-reduced focal loss, normalised by the number of objects;
+/// * box: L1 on offsets and log sizes around each centre, weighted by the Gaussian target;
+/// * mask: binary cross-entropy plus a soft Dice term, which keeps small objects from being
+///   drowned by the background.
+fn loss(out: &NetOutput, batch: &Batch, config: &ModelConfig, device: &Device) -> Loss {
+    let k = config.labels.len();
+    let b = batch.size;
+    let [hh, wh] = config.head_size();
+    let [hm, wm] = config.mask_size();
+    let t = |v: &Vec<f32>, c: usize, h: usize, w: usize| {
+        Tensor::<4>::from_data(TensorData::new(v.clone(), [b, c, h, w]), device)
+    };
+    let heat_t = t(&batch.heat, k, hh, wh);
+    let peak_t = t(&batch.peak, k, hh, wh);
+    let n_pos = batch.peak.iter().sum::<f32>().max(1.0);
+    let x = out.heat.clone();
+    let p = sigmoid(x.clone());
+    let pos =
+        log_sigmoid(x.clone()).neg() * (p.clone().neg() + 1.0).powi_scalar(2) * peak_t.clone();
+    let neg = log_sigmoid(x.neg()).neg()
+        * p.powi_scalar(2)
+        * (heat_t.neg() + 1.0).powi_scalar(4)
+        * (peak_t.neg() + 1.0);
+    let heat_loss = (pos.sum() + neg.sum()) / n_pos;
+
+    let box_t = t(&batch.boxes, BOX_CHANNELS * k, hh, wh);
+    let box_w = t(&batch.box_weight, BOX_CHANNELS * k, hh, wh);
+    let box_norm = (batch.box_weight.iter().sum::<f32>() / BOX_CHANNELS as f32).max(1.0);
+    let box_loss = ((out.boxes.clone() - box_t).abs() * box_w).sum() / box_norm;
+
+    let mask_t = t(&batch.mask, k, hm, wm);
+    let x = out.mask.clone();
+    // softplus(x) - x·t, the numerically stable form of binary cross-entropy on logits.
+    let bce = (log_sigmoid(x.clone().neg()).neg() - x.clone() * mask_t.clone()).mean();
+    let p = sigmoid(x);
+    let inter = (p.clone() * mask_t.clone()).sum_dim(3).sum_dim(2);
+    let denom = p.sum_dim(3).sum_dim(2) + mask_t.sum_dim(3).sum_dim(2) + 1.0;
+    let dice = (inter.mul_scalar(2.0).add_scalar(1.0) / denom)
+        .neg()
+        .add_scalar(1.0)
+        .mean();
+    let mask_loss = bce + dice.mul_scalar(0.5);
+
+    Loss {
+        total: heat_loss.clone() + box_loss.clone() + mask_loss.clone(),
+        heat: heat_loss,
+        boxes: box_loss,
+        mask: mask_loss,
+    }
+}
+
+/// Learning rate at `step`: linear warm-up, then cosine decay to 5 % of the peak at `total`.
+pub fn learning_rate(config: &TrainConfig, step: u64, total: Option<u64>) -> f64 {
+    let peak = config.learning_rate;
+    if step < config.warmup_steps {
+        return peak * (step + 1) as f64 / config.warmup_steps as f64;
+    }
+    match total {
+        Some(total) if total > config.warmup_steps => {
+            let t = ((step - config.warmup_steps) as f64 / (total - config.warmup_steps) as f64)
+                .clamp(0.0, 1.0);
+            peak * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+        }
+        _ => peak,
+    }
+}
+
+fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
+    AdamWConfig::new()
+        .with_weight_decay(config.weight_decay)
+        .with_epsilon(1e-8)
+        .init()
+}
+
+fn check(config: &TrainConfig) -> Result<(), DetectError> {
+    if config.batch_size == 0 {
+        return Err(DetectError::Setup("batch size must be positive".into()));
+    }
+    match config.budget {
+        Budget::Steps(0) => return Err(DetectError::Setup("a run needs at least one step".into())),
+        Budget::Minutes(m) if !(m.is_finite() && m > 0.0) => {
+            return Err(DetectError::Setup(format!(
+                "minutes must be positive, not {m}"
+            )));
+        }
+        _ => {}
+    }
+    if !(config.learning_rate.is_finite() && config.learning_rate > 0.0) {
+        return Err(DetectError::Setup("learning rate must be positive".into()));
+    }
+    Ok(())
+}
+
+/// Trains a detector on `source` and writes it to `out`.
+///
+/// With [`Start::Resume`], `model` and `train` are taken from the checkpoint in `out` (the
+/// arguments only have to agree on the labels), and the run continues at its saved step.
+/// `progress` is called after every step; returning `Break` stops the run at once without
+/// writing anything, as a kill would (the last checkpoint stays, and `Resume` continues it).
+pub fn train(
+    source: &dyn SampleSource,
+    model: ModelConfig,
+    train: TrainConfig,
+    out: &Path,
+    start: Start<'_>,
+    progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
+) -> Result<TrainReport, DetectError> {
+    let device = crate::device().autodiff();
+    let (model, mut state, mut net, mut optim) = match start {
+        Start::Resume => {
+            let (saved_model, saved_state) = store::read_train_state(out)?;
+            if saved_model.labels != source.labels() {
+                return Err(DetectError::Resume {
+                    path: out.to_owned(),
+                    message: format!(
+                        "the checkpoint's labels {:?} differ from the data's {:?}",
+                        saved_model.labels,
+                        source.labels()
+                    ),
+                });
+            }
+            let net = store::load_weights(out, &saved_model, saved_state.config.seed, &device)?;
+            let optim = optimizer(&saved_state.config).load_record(store::read_optimizer(out)?);
+            (saved_model, saved_state, net, optim)
+        }
+        Start::Fresh | Start::FineTune(_) => {
+            check(&train)?;
+            model.validate().map_err(DetectError::Setup)?;
+            if model.labels != source.labels() {
+                return Err(DetectError::Setup(format!(
+                    "model labels {:?} differ from the data's {:?}",
+                    model.labels,
+                    source.labels()
+                )));
+            }
+            let net = match start {
+                Start::FineTune(from) => {
+                    let (from_model, _) = store::read_config(from)?;
+                    if from_model != model {
+                        return Err(DetectError::BadConfig {
+                            path: from.to_owned(),
+                            message: "fine-tuning needs the same architecture, labels and input \
+                                      size as the model it starts from"
+                                .into(),
+                        });
+                    }
+                    store::load_weights(from, &model, train.seed, &device)?
+                }
+                _ => Net::new(&model, train.seed, &device),
+            };
+            let state = TrainState {
+                step: 0,
+                total_steps: match train.budget {
+                    Budget::Steps(s) => Some(s),
+                    Budget::Minutes(_) => None,
+                },
+                config: train.clone(),
+                loss_history: Vec::new(),
+                elapsed_s: 0.0,
+            };
+            (model, state, net, optimizer(&train))
+        }
+    };
+    let train = state.config.clone();
+    let first_step = state.step;
+    if state.total_steps.is_some_and(|t| first_step >= t) {
+        return Ok(TrainReport {
+            steps: first_step,
+            first_loss: f32::NAN,
+            last_loss: f32::NAN,
+            elapsed_s: state.elapsed_s,
+        });
+    }
+    let session_start = Instant::now();
+    let elapsed_before = state.elapsed_s;
+    let mut losses: Vec<f32> = Vec::new();
+    let mut block: Vec<f32> = Vec::new();
+
+    std::thread::scope(|scope| -> Result<TrainReport, DetectError> {
+        // Batches are prepared on another thread while the network trains on this one: the
+        // flex backend uses one core, dreaming and augmentation the other.
+        let (tx, rx) = mpsc::sync_channel::<Result<Batch, DetectError>>(2);
+        let producer_model = model.clone();
+        let producer_train = train.clone();
+        scope.spawn(move || {
+            let mut step = first_step;
+            loop {
+                let batch = make_batch(source, &producer_model, &producer_train, step);
+                let failed = batch.is_err();
+                if tx.send(batch).is_err() || failed {
+                    break;
+                }
+                step += 1;
+            }
+        });
+        let mut step = first_step;
+        loop {
+            if let Some(total) = state.total_steps
+                && step >= total
+            {
+                break;
+            }
+            let batch = rx
+                .recv()
+                .map_err(|_| DetectError::Source("the data thread stopped".into()))??;
+            let lr = learning_rate(&train, step, state.total_steps);
+            let input = Tensor::<4>::from_data(
+                TensorData::new(
+                    batch.input.clone(),
+                    [
+                        batch.size,
+                        model.in_channels(),
+                        model.input_height as usize,
+                        model.input_width as usize,
+                    ],
+                ),
+                &device,
+            );
+            let output = net.forward(input);
+            let l = loss(&output, &batch, &model, &device);
+            let value = l.total.clone().into_scalar::<f32>();
+            if !value.is_finite() {
+                return Err(DetectError::NonFiniteLoss { step, value });
+            }
+            let grads = GradientsParams::from_grads(l.total.backward(), &net);
+            net = optim.step(lr, net, grads);
+            step += 1;
+            losses.push(value);
+            block.push(value);
+            let elapsed = elapsed_before + session_start.elapsed().as_secs_f64();
+            if let (Budget::Minutes(m), None) = (train.budget, state.total_steps) {
+                // After a few steps, fix the run length from the measured pace.
+                let done = step - first_step;
+                if done >= 5 {
+                    let per_step = session_start.elapsed().as_secs_f64() / done as f64;
+                    let remaining = (m * 60.0 - elapsed).max(0.0);
+                    state.total_steps = Some(step + (remaining / per_step) as u64);
+                }
+            }
+            let flow = progress(&Progress {
+                step,
+                total_steps: state.total_steps,
+                loss: value,
+                heat_loss: l.heat.into_scalar::<f32>(),
+                box_loss: l.boxes.into_scalar::<f32>(),
+                mask_loss: l.mask.into_scalar::<f32>(),
+                learning_rate: lr,
+                elapsed_s: elapsed,
+            });
+            if flow.is_break() {
+                break;
+            }
+            let last = state.total_steps.is_some_and(|t| step >= t);
+            if last || (train.checkpoint_every > 0 && step % train.checkpoint_every == 0) {
+                state.step = step;
+                state.elapsed_s = elapsed;
+                state
+                    .loss_history
+                    .push(block.iter().sum::<f32>() / block.len() as f32);
+                block.clear();
+                store::save_checkpoint(out, &model, &net.valid(), Some((&optim, &state)))?;
+            }
+        }
+        drop(rx);
+        let tenth = (losses.len() / 10).max(1);
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len().max(1) as f32;
+        Ok(TrainReport {
+            steps: step,
+            first_loss: mean(&losses[..tenth.min(losses.len())]),
+            last_loss: mean(&losses[losses.len().saturating_sub(tenth)..]),
+            elapsed_s: elapsed_before + session_start.elapsed().as_secs_f64(),
+        })
+    })
+}

@@ -1,0 +1,215 @@
+//! Checkpoints: round trips, exact resume, clear errors for corrupt or mismatched files, and a
+//! NaN loss that stops the run while keeping the last good checkpoint.
+
+use dreamitate_detect::data::SampleSource;
+use dreamitate_detect::store::{CONFIG_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
+use dreamitate_detect::synthetic::Synthetic;
+use dreamitate_detect::*;
+use std::fs;
+use std::ops::ControlFlow;
+use std::path::Path;
+
+const W: u32 = 32;
+const H: u32 = 24;
+
+fn source() -> Synthetic {
+    Synthetic::new(2, W, H, 11).unwrap()
+}
+
+fn config(steps: u64) -> TrainConfig {
+    TrainConfig {
+        budget: Budget::Steps(steps),
+        batch_size: 2,
+        warmup_steps: 2,
+        checkpoint_every: 3,
+        seed: 9,
+        ..TrainConfig::default()
+    }
+}
+
+fn run(
+    out: &Path,
+    steps: u64,
+    start: Start<'_>,
+    stop_after: Option<u64>,
+) -> Result<TrainReport, DetectError> {
+    let src = source();
+    let model = ModelConfig::new(src.labels().to_vec(), W, H);
+    train(&src, model, config(steps), out, start, &mut |p| {
+        if stop_after.is_some_and(|s| p.step >= s) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    })
+}
+
+#[test]
+fn saved_model_gives_identical_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    run(&out, 3, Start::Fresh, None).unwrap();
+    let a = Detector::load(&out).unwrap();
+    let copy = dir.path().join("copy");
+    a.save(&copy).unwrap();
+    let b = Detector::load(&copy).unwrap();
+    let frames: Vec<_> = (0..3)
+        .map(|i| source().sample(100 + i).unwrap().frame)
+        .collect();
+    for f in &frames {
+        let (da, db) = (a.detect(f), b.detect(f));
+        assert_eq!(da.len(), 2);
+        for (x, y) in da.iter().zip(&db) {
+            assert_eq!(x.label, y.label);
+            assert_eq!(x.score.to_bits(), y.score.to_bits());
+            assert_eq!(x.bbox, y.bbox);
+            assert_eq!(x.mask, y.mask);
+        }
+    }
+    // Batch inference agrees with one-at-a-time inference.
+    let batch = a.detect_batch(&frames);
+    for (f, dets) in frames.iter().zip(&batch) {
+        let single = a.detect(f);
+        for (x, y) in single.iter().zip(dets) {
+            assert!(
+                (x.score - y.score).abs() < 1e-4,
+                "{} vs {}",
+                x.score,
+                y.score
+            );
+        }
+    }
+    assert!(
+        a.weights().unwrap() == b.weights().unwrap(),
+        "weights changed in the round trip"
+    );
+}
+
+#[test]
+fn resume_gives_the_same_weights_as_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    run(&whole, 6, Start::Fresh, None).unwrap();
+    let cut = dir.path().join("cut");
+    // Stopped at step 4: the checkpoint on disk is step 3's.
+    let stopped = run(&cut, 6, Start::Fresh, Some(4)).unwrap();
+    assert_eq!(stopped.steps, 4);
+    let resumed = run(&cut, 6, Start::Resume, None).unwrap();
+    assert_eq!(resumed.steps, 6);
+    assert!(
+        weights(&whole) == weights(&cut),
+        "resumed weights differ from the uninterrupted run's"
+    );
+    // A fresh run with another seed really does give other weights, so the check can fail.
+    let other = dir.path().join("other");
+    let src = source();
+    let model = ModelConfig::new(src.labels().to_vec(), W, H);
+    let cfg = TrainConfig {
+        seed: 10,
+        ..config(6)
+    };
+    train(&src, model, cfg, &other, Start::Fresh, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert!(weights(&whole) != weights(&other));
+}
+
+#[test]
+fn corrupt_or_mismatched_checkpoints_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    run(&out, 3, Start::Fresh, None).unwrap();
+
+    let err = Detector::load(dir.path().join("nothing")).unwrap_err();
+    assert!(matches!(err, DetectError::NotAModel { .. }), "{err}");
+
+    // Truncated weights.
+    let bad = dir.path().join("truncated");
+    copy_dir(&out, &bad);
+    let bytes = fs::read(bad.join(WEIGHTS_FILE)).unwrap();
+    fs::write(bad.join(WEIGHTS_FILE), &bytes[..bytes.len() / 2]).unwrap();
+    let err = Detector::load(&bad).unwrap_err();
+    assert!(matches!(err, DetectError::BadWeights { .. }), "{err}");
+    assert!(err.to_string().contains(WEIGHTS_FILE), "{err}");
+
+    // A config with another label count than the weights were trained for.
+    let bad = dir.path().join("mismatch");
+    copy_dir(&out, &bad);
+    let mut cfg: ModelConfig = dreamitate_core::io::read_json(&bad.join(CONFIG_FILE)).unwrap();
+    cfg.labels.push("extra".into());
+    dreamitate_core::io::write_json(&bad.join(CONFIG_FILE), &cfg).unwrap();
+    let err = Detector::load(&bad).unwrap_err();
+    assert!(matches!(err, DetectError::BadWeights { .. }), "{err}");
+
+    // Another architecture, and a config that is not JSON.
+    let bad = dir.path().join("arch");
+    copy_dir(&out, &bad);
+    let mut cfg: ModelConfig = dreamitate_core::io::read_json(&bad.join(CONFIG_FILE)).unwrap();
+    cfg.architecture = "mask-rcnn".into();
+    dreamitate_core::io::write_json(&bad.join(CONFIG_FILE), &cfg).unwrap();
+    let err = Detector::load(&bad).unwrap_err();
+    assert!(
+        matches!(err, DetectError::BadConfig { .. }) && err.to_string().contains("mask-rcnn"),
+        "{err}"
+    );
+    fs::write(bad.join(CONFIG_FILE), b"{ not json").unwrap();
+    assert!(matches!(
+        Detector::load(&bad).unwrap_err(),
+        DetectError::BadConfig { .. }
+    ));
+
+    // Resuming: a corrupt optimizer state, and data with other labels.
+    let bad = dir.path().join("optim");
+    copy_dir(&out, &bad);
+    fs::write(bad.join(OPTIMIZER_FILE), b"garbage").unwrap();
+    let err = run(&bad, 6, Start::Resume, None).unwrap_err();
+    assert!(matches!(err, DetectError::Resume { .. }), "{err}");
+    let three = Synthetic::new(3, W, H, 1).unwrap();
+    let model = ModelConfig::new(three.labels().to_vec(), W, H);
+    let err = train(&three, model, config(6), &out, Start::Resume, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap_err();
+    assert!(
+        matches!(err, DetectError::Resume { .. }) && err.to_string().contains("labels"),
+        "{err}"
+    );
+}
+
+#[test]
+fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    let src = source();
+    let model = ModelConfig::new(src.labels().to_vec(), W, H);
+    let cfg = TrainConfig {
+        learning_rate: 1e30,
+        warmup_steps: 0,
+        checkpoint_every: 1,
+        ..config(50)
+    };
+    let err = train(&src, model, cfg, &out, Start::Fresh, &mut |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap_err();
+    let DetectError::NonFiniteLoss { step, .. } = err else {
+        panic!("expected a non-finite loss, got {err}");
+    };
+    assert!(step >= 1, "the first step already failed; nothing to keep");
+    let (_, state) = dreamitate_detect::store::read_train_state(&out).unwrap();
+    assert_eq!(state.step, step, "the checkpoint is not the last good step");
+    Detector::load(&out).unwrap();
+}
+
+fn weights(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    Detector::load(dir).unwrap().weights().unwrap()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    fs::create_dir_all(to).unwrap();
+    for e in fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
