@@ -1,10 +1,326 @@
-//! `dreamitate bank`: not built yet.
+//! `dreamitate bank`: build an object bank from episode frames, or add one crop to it.
 
-use clap::Subcommand;
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use dreamitate_core::{Episode, Frame, Mask, io};
+use dreamitate_dream::{
+    CropSource, ForegroundRule, LabelSpec, ObjectBank, SegmentConfig, add_extracted,
+    extract_from_episode, iou_against_ground_truth, segment,
+};
+use std::path::PathBuf;
 
 #[derive(Debug, Subcommand)]
-pub enum BankCommand {}
+pub enum BankCommand {
+    /// Cut the objects out of episode frames by background subtraction and save them as a bank.
+    ///
+    /// Frame I of the episode is the empty scene; in frames J, K, … the objects stand apart.
+    /// Each object frame must give exactly the named objects, else nothing is written and the
+    /// message says how many were found and which threshold to change.
+    Create(CreateArgs),
+    /// Add one crop (a frame and the object's mask) to a bank, creating the bank if needed.
+    ///
+    /// The mask is a PNG (non-zero = object), or found by background subtraction against a
+    /// background frame and picked with a pixel seed (--at X,Y).
+    Add(AddArgs),
+}
+
+/// How colour and depth differences combine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Rule {
+    /// Colour or depth differs (default).
+    Either,
+    /// Colour and depth differ (ignores shadows).
+    Both,
+    /// Colour only.
+    Colour,
+    /// Depth only.
+    Depth,
+}
+
+/// Background-subtraction thresholds (defaults follow the authors' code).
+#[derive(Debug, Args)]
+struct SegmentArgs {
+    /// Per-channel colour difference (0-255) above which a pixel is foreground.
+    #[arg(long, default_value_t = SegmentConfig::default().colour_threshold)]
+    colour_threshold: f32,
+    /// Depth difference in metres above which a pixel is foreground.
+    #[arg(long, default_value_t = SegmentConfig::default().depth_threshold)]
+    depth_threshold: f32,
+    /// How the colour and depth tests combine.
+    #[arg(long, value_enum, default_value = "either")]
+    rule: Rule,
+    /// Side of the Gaussian blur applied before comparing colours (odd; 1 = none).
+    #[arg(long, default_value_t = SegmentConfig::default().blur_size)]
+    blur_size: u32,
+    /// Radius of the opening that removes speckle (0 = none).
+    #[arg(long, default_value_t = SegmentConfig::default().open_radius)]
+    open_radius: u8,
+    /// Radius of the closing that bridges thin gaps (0 = none).
+    #[arg(long, default_value_t = SegmentConfig::default().close_radius)]
+    close_radius: u8,
+    /// Components smaller than this fraction of the image are dropped.
+    #[arg(long, default_value_t = SegmentConfig::default().min_area_fraction)]
+    min_area_fraction: f32,
+    /// Keep holes inside objects instead of filling them.
+    #[arg(long)]
+    no_fill_holes: bool,
+}
+
+impl SegmentArgs {
+    fn config(&self) -> SegmentConfig {
+        SegmentConfig {
+            colour_threshold: self.colour_threshold,
+            depth_threshold: self.depth_threshold,
+            rule: match self.rule {
+                Rule::Either => ForegroundRule::Either,
+                Rule::Both => ForegroundRule::Both,
+                Rule::Colour => ForegroundRule::Colour,
+                Rule::Depth => ForegroundRule::Depth,
+            },
+            blur_size: self.blur_size,
+            blur_sigma: 0.0,
+            open_radius: self.open_radius,
+            close_radius: self.close_radius,
+            min_area_fraction: self.min_area_fraction,
+            fill_holes: !self.no_fill_holes,
+        }
+    }
+}
+
+/// `NAME@X,Y`: the object under pixel (X, Y) is NAME.
+fn parse_seed(s: &str) -> Result<(String, u32, u32), String> {
+    let (name, at) = s
+        .rsplit_once('@')
+        .ok_or_else(|| format!("'{s}' is not NAME@X,Y"))?;
+    let (x, y) = parse_xy(at)?;
+    if name.is_empty() {
+        return Err(format!("'{s}' has an empty name"));
+    }
+    Ok((name.to_string(), x, y))
+}
+
+fn parse_xy(s: &str) -> Result<(u32, u32), String> {
+    let (x, y) = s
+        .split_once(',')
+        .ok_or_else(|| format!("'{s}' is not X,Y"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|_| format!("'{v}' is not a pixel coordinate"))
+    };
+    Ok((p(x)?, p(y)?))
+}
+
+#[derive(Debug, Args)]
+pub struct CreateArgs {
+    /// Episode directory (a simulated background episode or a real recording).
+    #[arg(long)]
+    episode: PathBuf,
+    /// Camera view to use.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Frame showing the empty scene.
+    #[arg(long, default_value_t = 0)]
+    background_frame: usize,
+    /// Frames in which the objects stand apart (default: every other frame).
+    #[arg(long, value_delimiter = ',')]
+    frames: Vec<usize>,
+    /// Object names, given to the objects found in each frame from left to right.
+    #[arg(long, value_delimiter = ',', required_unless_present = "label", conflicts_with = "label")]
+    labels: Vec<String>,
+    /// Name the object under a pixel: NAME@X,Y (repeat for each object; others are ignored).
+    #[arg(long, value_parser = parse_seed)]
+    label: Vec<(String, u32, u32)>,
+    /// Accept masks that touch the image border (their objects may be cut off).
+    #[arg(long)]
+    allow_border: bool,
+    /// Print each mask's IoU against the episode's instance ground truth (simulated episodes).
+    #[arg(long)]
+    report_iou: bool,
+    /// Output bank directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace an existing bank at --out (only once the new one is complete).
+    #[arg(long)]
+    overwrite: bool,
+    #[command(flatten)]
+    segment: SegmentArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct AddArgs {
+    /// Bank directory (created if it does not exist).
+    #[arg(long)]
+    bank: PathBuf,
+    /// Object label (a new label becomes the last category).
+    #[arg(long)]
+    label: String,
+    /// Add the crop as a distractor: pasted into dreamed images but never labelled.
+    #[arg(long)]
+    distractor: bool,
+    /// Take the frame from this episode...
+    #[arg(long, requires = "frame", conflicts_with_all = ["rgb", "depth"])]
+    episode: Option<PathBuf>,
+    /// ...at this frame index...
+    #[arg(long)]
+    frame: Option<usize>,
+    /// ...of this view.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Or take the colour from this 8-bit PNG...
+    #[arg(long, requires = "depth")]
+    rgb: Option<PathBuf>,
+    /// ...and depth from this 16-bit PNG.
+    #[arg(long, requires = "rgb")]
+    depth: Option<PathBuf>,
+    /// Metres per unit of the --depth PNG.
+    #[arg(long, default_value_t = 0.001)]
+    depth_scale: f64,
+    /// The object's mask: a PNG of the frame's size, non-zero = object.
+    #[arg(long, required_unless_present = "background_frame")]
+    mask: Option<PathBuf>,
+    /// Or find the mask by background subtraction against this episode frame...
+    #[arg(long, requires_all = ["episode", "at"], conflicts_with = "mask")]
+    background_frame: Option<usize>,
+    /// ...taking the object under pixel X,Y.
+    #[arg(long, value_parser = parse_xy)]
+    at: Option<(u32, u32)>,
+    /// Accept a mask that touches the image border.
+    #[arg(long)]
+    allow_border: bool,
+    #[command(flatten)]
+    segment: SegmentArgs,
+}
 
 pub fn run(command: BankCommand) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        BankCommand::Create(a) => create(a),
+        BankCommand::Add(a) => add(a),
+    }
+}
+
+fn create(a: CreateArgs) -> anyhow::Result<()> {
+    if a.out.exists() && !a.overwrite {
+        bail!("{} already exists (pass --overwrite to replace it)", a.out.display());
+    }
+    let episode = Episode::open(&a.episode)?;
+    let frames: Vec<usize> = if a.frames.is_empty() {
+        (0..episode.num_frames())
+            .filter(|&f| f != a.background_frame)
+            .collect()
+    } else {
+        a.frames.clone()
+    };
+    let spec = if a.label.is_empty() {
+        LabelSpec::LeftToRight(a.labels.clone())
+    } else {
+        LabelSpec::Seeds(a.label.clone())
+    };
+    let cfg = a.segment.config();
+    let found = extract_from_episode(&episode, a.view, a.background_frame, &frames, &spec, &cfg)?;
+    let mut bank = ObjectBank::new();
+    add_extracted(&mut bank, &episode, a.view, &found, a.allow_border)?;
+    bank.save(&a.out)?;
+    println!(
+        "bank {}: {} crop(s) of {} label(s) from {} frame(s)",
+        a.out.display(),
+        bank.crops().len(),
+        bank.labels().len(),
+        frames.len()
+    );
+    for e in &found {
+        println!(
+            "  frame {:>4}  {:<20} {:>7} px  box [{:.0}, {:.0}, {:.0}, {:.0}]",
+            e.frame,
+            e.label,
+            e.component.area,
+            e.component.bbox.x,
+            e.component.bbox.y,
+            e.component.bbox.w,
+            e.component.bbox.h
+        );
+    }
+    if a.report_iou {
+        let report = iou_against_ground_truth(&episode, a.view, &found)?;
+        println!("mask IoU against instance ground truth:");
+        for o in &report.objects {
+            println!(
+                "  frame {:>4}  {:<20} IoU {:.4}  ({} px found, {} px true)",
+                o.frame, o.label, o.iou, o.area, o.truth_area
+            );
+        }
+        println!("  mean {:.4}  min {:.4}", report.mean, report.min);
+    }
+    Ok(())
+}
+
+fn add(a: AddArgs) -> anyhow::Result<()> {
+    let (frame, source, episode): (Frame, CropSource, Option<Episode>) =
+        match (&a.episode, a.frame, &a.rgb, &a.depth) {
+            (Some(dir), Some(f), _, _) => {
+                let ep = Episode::open(dir)?;
+                (ep.frame(a.view, f)?, CropSource::episode_frame(dir, a.view, f), Some(ep))
+            }
+            (None, _, Some(rgb), Some(depth)) => {
+                let frame = Frame::new(
+                    io::read_rgb_png(rgb)?,
+                    io::read_depth_png(depth, a.depth_scale)?,
+                )
+                .with_context(|| format!("{} and {}", rgb.display(), depth.display()))?;
+                (frame, CropSource::new(rgb.display().to_string()), None)
+            }
+            _ => bail!("give the frame as --episode DIR --frame I, or as --rgb PNG --depth PNG"),
+        };
+    let mask = match (&a.mask, a.background_frame, a.at, &episode) {
+        (Some(path), _, _, _) => {
+            let img = io::read_rgba_png(path)?;
+            let m = Mask::from_raw(
+                img.width(),
+                img.height(),
+                img.pixels()
+                    .map(|p| u8::from(p.0[..3].iter().any(|&v| v > 0) && p.0[3] > 0))
+                    .collect(),
+            )?;
+            if (m.width(), m.height()) != (frame.width(), frame.height()) {
+                bail!(
+                    "{}: mask is {}x{} but the frame is {}x{}",
+                    path.display(),
+                    m.width(),
+                    m.height(),
+                    frame.width(),
+                    frame.height()
+                );
+            }
+            m
+        }
+        (None, Some(b), Some((x, y)), Some(ep)) => {
+            let bg = ep.frame(a.view, b)?;
+            let spec = LabelSpec::Seeds(vec![(a.label.clone(), x, y)]);
+            let mut found = segment::find_objects(&bg, &frame, &spec, &a.segment.config())?;
+            found.remove(0).1.mask
+        }
+        _ => bail!("give the mask as --mask PNG, or as --background-frame B --at X,Y"),
+    };
+    let mut bank = if a.bank.exists() {
+        ObjectBank::load(&a.bank)?
+    } else {
+        ObjectBank::new()
+    };
+    if a.distractor {
+        bank.add_distractor(&a.label, &frame, &mask, source)?;
+    } else if a.allow_border {
+        bank.add_crop_allowing_border(&a.label, &frame, &mask, source)?;
+    } else {
+        bank.add_crop(&a.label, &frame, &mask, source)?;
+    }
+    bank.save(&a.bank)?;
+    println!(
+        "bank {}: added a {} px crop of '{}' ({} crop(s), labels: {})",
+        a.bank.display(),
+        mask.area(),
+        a.label,
+        bank.crops().len(),
+        bank.labels().join(", ")
+    );
+    Ok(())
 }

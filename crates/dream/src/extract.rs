@@ -16,7 +16,10 @@ pub struct Extracted {
 }
 
 /// Finds and names the objects of each of `frames` (of view `view`) against frame
-/// `background`. Fails on the first frame that does not give exactly the named objects, so a
+/// `background`. `spec` names the objects of the first object frame (left to right, or by
+/// pixel seeds); in later frames, where the objects stand elsewhere, each object takes the
+/// name of the first-frame object it looks most like (colour histograms, best one-to-one
+/// assignment). Fails on the first frame that does not give exactly the named objects, so a
 /// caller never builds a bank from a partial result.
 pub fn extract_from_episode(
     episode: &Episode,
@@ -26,27 +29,117 @@ pub fn extract_from_episode(
     spec: &LabelSpec,
     cfg: &SegmentConfig,
 ) -> Result<Vec<Extracted>, DreamError> {
-    if frames.is_empty() {
+    let Some((&first, rest)) = frames.split_first() else {
         return Err(DreamError::Invalid("no object frames given".into()));
-    }
+    };
     if frames.contains(&background) {
         return Err(DreamError::Invalid(format!(
             "frame {background} is the background frame; pick other frames for the objects"
         )));
     }
     let bg = episode.frame(view, background)?;
-    let mut out = Vec::new();
-    for &f in frames {
-        let frame = episode.frame(view, f)?;
-        let found = find_objects(&bg, &frame, spec, cfg)
-            .map_err(|e| DreamError::Invalid(format!("frame {f}: {e}")))?;
-        out.extend(found.into_iter().map(|(label, component)| Extracted {
-            frame: f,
+    let frame = episode.frame(view, first)?;
+    let named = find_objects(&bg, &frame, spec, cfg)
+        .map_err(|e| DreamError::Invalid(format!("frame {first}: {e}")))?;
+    if named.len() > MAX_MATCHED {
+        return Err(DreamError::Invalid(format!(
+            "{} objects named; matching across frames supports at most {MAX_MATCHED}, so \
+             build the bank from one frame at a time",
+            named.len()
+        )));
+    }
+    let reference: Vec<Histogram> = named
+        .iter()
+        .map(|(_, c)| histogram(&frame, &c.mask))
+        .collect();
+    let labels: Vec<String> = named.iter().map(|(l, _)| l.clone()).collect();
+    let mut out: Vec<Extracted> = named
+        .into_iter()
+        .map(|(label, component)| Extracted {
+            frame: first,
             label,
             component,
-        }));
+        })
+        .collect();
+    for &f in rest {
+        let frame = episode.frame(view, f)?;
+        // Same object count as the first frame, checked with the same clear error.
+        let anonymous = LabelSpec::LeftToRight(labels.clone());
+        let found = find_objects(&bg, &frame, &anonymous, cfg)
+            .map_err(|e| DreamError::Invalid(format!("frame {f}: {e}")))?;
+        let hists: Vec<Histogram> = found
+            .iter()
+            .map(|(_, c)| histogram(&frame, &c.mask))
+            .collect();
+        let assignment = best_assignment(&reference, &hists);
+        for (k, (_, component)) in found.into_iter().enumerate() {
+            out.push(Extracted {
+                frame: f,
+                label: labels[assignment[k]].clone(),
+                component,
+            });
+        }
     }
     Ok(out)
+}
+
+/// Most objects matched across frames (the assignment tries every permutation: 8! = 40 320).
+const MAX_MATCHED: usize = 8;
+
+/// Normalised 4×4×4 RGB histogram of the masked pixels.
+type Histogram = [f32; 64];
+
+fn histogram(frame: &Frame, mask: &dreamitate_core::Mask) -> Histogram {
+    let mut h = [0.0f32; 64];
+    let mut n = 0.0f32;
+    for (x, y) in mask.pixels() {
+        let p = frame.rgb().get_pixel(x, y).0;
+        h[(p[0] as usize >> 6) * 16 + (p[1] as usize >> 6) * 4 + (p[2] as usize >> 6)] += 1.0;
+        n += 1.0;
+    }
+    h.iter_mut().for_each(|v| *v /= n.max(1.0));
+    h
+}
+
+/// Bhattacharyya distance-like dissimilarity in [0, 1].
+fn dissimilarity(a: &Histogram, b: &Histogram) -> f32 {
+    1.0 - a.iter().zip(b).map(|(p, q)| (p * q).sqrt()).sum::<f32>()
+}
+
+/// For each of `found`, the index of its reference, minimising the total dissimilarity over
+/// one-to-one assignments (both lists have the same length).
+fn best_assignment(reference: &[Histogram], found: &[Histogram]) -> Vec<usize> {
+    let n = found.len();
+    let cost: Vec<Vec<f32>> = found
+        .iter()
+        .map(|f| reference.iter().map(|r| dissimilarity(f, r)).collect())
+        .collect();
+    let total = |p: &[usize]| p.iter().enumerate().map(|(i, &r)| cost[i][r]).sum::<f32>();
+    let mut perm: Vec<usize> = (0..n).collect();
+    let (mut best_cost, mut best) = (total(&perm), perm.clone());
+    // Heap's algorithm over all permutations.
+    let mut c = vec![0usize; n];
+    let mut i = 0;
+    while i < n {
+        if c[i] < i {
+            if i % 2 == 0 {
+                perm.swap(0, i);
+            } else {
+                perm.swap(c[i], i);
+            }
+            let t = total(&perm);
+            if t < best_cost {
+                best_cost = t;
+                best.clone_from(&perm);
+            }
+            c[i] += 1;
+            i = 0;
+        } else {
+            c[i] = 0;
+            i += 1;
+        }
+    }
+    best
 }
 
 /// Adds every extracted object to `bank` as a crop from its episode frame.
@@ -172,12 +265,25 @@ mod tests {
         w.write_frame(0, 0, &bg, Some(&InstanceImage::new(160, 120)))
             .unwrap();
         w.write_frame(0, 1, &objects, Some(&inst)).unwrap();
+        // Frame 2: the objects mirrored left-right, so left-to-right order is reversed and
+        // only appearance can name them.
+        let (mut rgb2, mut depth2) = bg.clone().into_parts();
+        let mut inst2 = InstanceImage::new(160, 120);
+        for (k, (_, m)) in masks.iter().enumerate() {
+            for (x, y) in m.pixels() {
+                rgb2.put_pixel(159 - x, y, *objects.rgb().get_pixel(x, y));
+                depth2.set(159 - x, y, objects.depth().get(x, y));
+                inst2.set(159 - x, y, k as u16 + 1);
+            }
+        }
+        let mirrored = Frame::new(rgb2, depth2).unwrap();
+        w.write_frame(0, 2, &mirrored, Some(&inst2)).unwrap();
         let labels: Vec<String> = masks.iter().map(|(l, _)| l.clone()).collect();
         let mut meta = EpisodeMeta::new("background", labels.clone(), vec![]);
         for (k, l) in labels.iter().enumerate() {
             meta.instances.insert(k as u16 + 1, l.clone());
         }
-        for i in 0..2 {
+        for i in 0..3 {
             meta.frames.push(FrameRecord {
                 time: i as f64,
                 step: 0,
@@ -187,13 +293,19 @@ mod tests {
         let ep = w.finish(meta).unwrap();
         let spec = LabelSpec::LeftToRight(labels.clone());
         let found =
-            extract_from_episode(&ep, 0, 0, &[1], &spec, &SegmentConfig::default()).unwrap();
+            extract_from_episode(&ep, 0, 0, &[1, 2], &spec, &SegmentConfig::default()).unwrap();
         let report = iou_against_ground_truth(&ep, 0, &found).unwrap();
-        assert_eq!(report.objects.len(), 3);
+        assert_eq!(report.objects.len(), 6);
+        assert_eq!(found[3].frame, 2);
+        assert_eq!(
+            found[3].label, labels[2],
+            "leftmost in frame 2 is the rightmost of frame 1"
+        );
         assert!(report.min > 0.97, "{report:?}");
         let mut bank = ObjectBank::new();
         add_extracted(&mut bank, &ep, 0, &found, false).unwrap();
         assert_eq!(bank.labels(), labels.as_slice());
+        assert_eq!(bank.crops().len(), 6);
         assert_eq!(
             bank.crops()[1].source,
             CropSource::episode_frame(&dir, 0, 1)

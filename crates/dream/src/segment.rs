@@ -46,14 +46,18 @@ pub struct SegmentConfig {
     /// (`0.3·((size−1)/2 − 1) + 0.8`, 1.4 for 7×7), matching the authors' `GaussianBlur`.
     pub blur_sigma: f32,
     /// Radius of the morphological opening that removes speckle (0 disables). A square
-    /// element, so box-shaped objects keep their corners.
+    /// element, so box-shaped objects keep their corners. Off by default: on the simulated
+    /// background episodes it erased thin objects (a ring 1–2 px wide) while the minimum area
+    /// already removes speckle; noisy real depth may want 1.
     pub open_radius: u8,
-    /// Radius of the morphological closing that bridges thin gaps (0 disables).
+    /// Radius of the morphological closing that bridges thin gaps (0 disables). Off by
+    /// default: it only cost IoU on the simulated episodes (blocks grew by a pixel).
     pub close_radius: u8,
     /// Components smaller than this fraction of the image are dropped as noise.
     pub min_area_fraction: f32,
     /// Fill holes inside each component (a specular highlight or a missing depth reading
-    /// inside an object is still the object).
+    /// inside an object is still the object), except holes through which the background's
+    /// depth is seen, such as the middle of a ring.
     pub fill_holes: bool,
 }
 
@@ -65,8 +69,8 @@ impl Default for SegmentConfig {
             rule: ForegroundRule::Either,
             blur_size: 7,
             blur_sigma: 0.0,
-            open_radius: 1,
-            close_radius: 2,
+            open_radius: 0,
+            close_radius: 0,
             min_area_fraction: 0.001,
             fill_holes: true,
         }
@@ -194,10 +198,12 @@ pub fn foreground(
             &fg.as_raw()[3 * i..3 * i + 3],
         );
         let (ra, rb) = (&rgb_b[3 * i..3 * i + 3], &rgb_f[3 * i..3 * i + 3]);
-        // The blurred difference rejects sensor noise; the raw one stops the blur from
-        // spreading a high-contrast object's edge one or two pixels onto the table.
+        // The raw difference decides, so the blur neither spreads a high-contrast edge onto
+        // the table nor eats a low-contrast one; the blurred difference, at a quarter of the
+        // threshold (which an object's corner pixel still reaches, while a lone noisy pixel
+        // keeps only ~8 % of its difference after a 7×7 blur), rejects isolated noise.
         let colour =
-            max_diff(a, b) > cfg.colour_threshold && max_diff(ra, rb) > cfg.colour_threshold;
+            max_diff(a, b) > 0.25 * cfg.colour_threshold && max_diff(ra, rb) > cfg.colour_threshold;
         // A new reading where the background had none is an object; a missing reading on the
         // object frame says nothing.
         let depth = match (bd[i] > 0.0, fd[i] > 0.0) {
@@ -222,59 +228,100 @@ pub fn foreground(
     Ok(Mask::from_raw(w, h, out.into_raw())?)
 }
 
-/// Pixels of the component's box (padded by one) not reachable from outside without crossing
-/// the component, restricted to pixels no other component owns: the component with its holes
-/// filled.
-fn fill_holes(
-    labels: &[u32],
-    w: usize,
-    id: u32,
+/// Pixel box `[x0, x1] × [y0, y1]` (inclusive) of one component.
+#[derive(Clone, Copy)]
+struct PixelBox {
     x0: usize,
     y0: usize,
     x1: usize,
     y1: usize,
+}
+
+/// The component's pixels with its holes filled: pixels of its box not reachable from
+/// outside without crossing it, and owned by no other component. A hole through which the
+/// background's own depth is seen (a ring's middle) is real and stays open; a hole without
+/// that evidence (a highlight, missing depth, a colour like the table's) is filled.
+fn fill_holes(
+    labels: &[u32],
+    w: usize,
+    id: u32,
+    b: PixelBox,
+    see_through: &dyn Fn(usize) -> Option<bool>,
 ) -> Vec<usize> {
     // Local grid with a one-pixel frame of "outside" around the box.
-    let (lw, lh) = (x1 - x0 + 3, y1 - y0 + 3);
-    let inside = |lx: usize, ly: usize| -> bool {
-        lx >= 1 && ly >= 1 && lx <= x1 - x0 + 1 && ly <= y1 - y0 + 1 && {
-            let (x, y) = (x0 + lx - 1, y0 + ly - 1);
-            labels[y * w + x] == id
-        }
+    let (bw, bh) = (b.x1 - b.x0 + 1, b.y1 - b.y0 + 1);
+    let (lw, lh) = (bw + 2, bh + 2);
+    let global = |lx: usize, ly: usize| (b.y0 + ly - 1) * w + b.x0 + lx - 1;
+    let interior = |lx: usize, ly: usize| lx >= 1 && ly >= 1 && lx <= bw && ly <= bh;
+    let is_comp = |lx: usize, ly: usize| interior(lx, ly) && labels[global(lx, ly)] == id;
+    let neighbours = |x: usize, y: usize| {
+        [
+            (x.wrapping_sub(1), y),
+            (x + 1, y),
+            (x, y.wrapping_sub(1)),
+            (x, y + 1),
+        ]
+        .into_iter()
+        .filter(move |&(nx, ny)| nx < lw && ny < lh)
     };
     let mut reached = vec![false; lw * lh];
     let mut stack = vec![(0usize, 0usize)];
     reached[0] = true;
     while let Some((x, y)) = stack.pop() {
-        let mut visit = |nx: usize, ny: usize| {
-            if !reached[ny * lw + nx] && !inside(nx, ny) {
+        for (nx, ny) in neighbours(x, y) {
+            if !reached[ny * lw + nx] && !is_comp(nx, ny) {
                 reached[ny * lw + nx] = true;
                 stack.push((nx, ny));
             }
-        };
-        if x > 0 {
-            visit(x - 1, y);
-        }
-        if x + 1 < lw {
-            visit(x + 1, y);
-        }
-        if y > 0 {
-            visit(x, y - 1);
-        }
-        if y + 1 < lh {
-            visit(x, y + 1);
         }
     }
     let mut out = Vec::new();
-    for ly in 1..lh - 1 {
-        for lx in 1..lw - 1 {
-            let (x, y) = (x0 + lx - 1, y0 + ly - 1);
-            let l = labels[y * w + x];
-            if !reached[ly * lw + lx] && (l == id || l == 0) {
-                out.push(y * w + x);
+    for ly in 1..=bh {
+        for lx in 1..=bw {
+            if is_comp(lx, ly) {
+                out.push(global(lx, ly));
             }
         }
     }
+    // Each enclosed region: fill it unless the background shows through.
+    let mut seen = reached;
+    for ly in 1..=bh {
+        for lx in 1..=bw {
+            if seen[ly * lw + lx] || is_comp(lx, ly) {
+                continue;
+            }
+            let mut region = vec![(lx, ly)];
+            seen[ly * lw + lx] = true;
+            let mut k = 0;
+            while k < region.len() {
+                let (x, y) = region[k];
+                k += 1;
+                for (nx, ny) in neighbours(x, y) {
+                    if !seen[ny * lw + nx] && !is_comp(nx, ny) {
+                        seen[ny * lw + nx] = true;
+                        region.push((nx, ny));
+                    }
+                }
+            }
+            let (mut valid, mut agree) = (0usize, 0usize);
+            for &(x, y) in &region {
+                if let Some(same) = see_through(global(x, y)) {
+                    valid += 1;
+                    agree += usize::from(same);
+                }
+            }
+            let open = valid * 2 >= region.len() && agree * 2 > valid;
+            if !open {
+                out.extend(
+                    region
+                        .iter()
+                        .map(|&(x, y)| global(x, y))
+                        .filter(|&g| labels[g] == 0),
+                );
+            }
+        }
+    }
+    out.sort_unstable();
     out
 }
 
@@ -287,6 +334,12 @@ pub fn components(
 ) -> Result<Vec<Component>, DreamError> {
     let fg = foreground(background, frame, cfg)?;
     let (w, h) = (fg.width(), fg.height());
+    let (bd, fd) = (background.depth().as_raw(), frame.depth().as_raw());
+    // Whether a pixel shows the background's depth (None: no reading, or depth unused).
+    let see_through = |i: usize| -> Option<bool> {
+        (cfg.rule != ForegroundRule::Colour && bd[i] > 0.0 && fd[i] > 0.0)
+            .then(|| (bd[i] - fd[i]).abs() <= cfg.depth_threshold)
+    };
     let gray = GrayImage::from_raw(w, h, fg.as_raw().to_vec())
         .ok_or_else(|| DreamError::Invalid("foreground buffer size".into()))?;
     let labelled = connected_components(&gray, Connectivity::Eight, Luma([0u8]));
@@ -308,7 +361,8 @@ pub fn components(
             continue;
         }
         let pixels: Vec<usize> = if cfg.fill_holes {
-            fill_holes(labels, w as usize, id as u32, x0, y0, x1, y1)
+            let b = PixelBox { x0, y0, x1, y1 };
+            fill_holes(labels, w as usize, id as u32, b, &see_through)
         } else {
             (y0..=y1)
                 .flat_map(|y| (x0..=x1).map(move |x| y * w as usize + x))
@@ -497,25 +551,57 @@ mod tests {
         }
     }
 
-    #[test]
-    fn holes_are_filled_and_specks_dropped() {
-        let bg = scene(&[]);
-        // A ring (hole of the table's colour and depth) plus a 2×2 speck.
-        let mut f = scene(&[
+    /// A 20×20 ring with an 8×8 middle, whose depth is `hole_depth` and colour the table's.
+    fn ring(hole_depth: f32, speck: (u32, u32)) -> Frame {
+        let f = scene(&[
             (10, 10, 30, 30, [200, 200, 20], 0.9),
-            (50, 40, 52, 42, [0, 0, 0], 0.5),
+            (50, 40, 50 + speck.0, 40 + speck.1, [0, 0, 0], 0.5),
         ]);
-        let (mut rgb, mut depth) = f.clone().into_parts();
+        let (mut rgb, mut depth) = f.into_parts();
         for y in 16..24 {
             for x in 16..24 {
                 rgb.put_pixel(x, y, Rgb([120, 120, 120]));
-                depth.set(x, y, 1.0);
+                depth.set(x, y, hole_depth);
             }
         }
-        f = Frame::new(rgb, depth).unwrap();
-        let comps = components(&bg, &f, &SegmentConfig::default()).unwrap();
-        assert_eq!(comps.len(), 1, "{comps:?}");
+        Frame::new(rgb, depth).unwrap()
+    }
+
+    #[test]
+    fn holes_are_filled_unless_the_background_shows_through() {
+        let bg = scene(&[]);
+        let cfg = SegmentConfig::default();
+        let areas = |c: &[Component]| c.iter().map(|c| c.area).collect::<Vec<_>>();
+        // No depth reading in the middle: a defect of the mask, filled.
+        let comps = components(&bg, &ring(0.0, (1, 1)), &cfg).unwrap();
+        assert_eq!(
+            comps.len(),
+            1,
+            "the 1-pixel speck is below the minimum area: {:?}",
+            areas(&comps)
+        );
         assert_eq!(comps[0].mask, rect_mask(10, 10, 30, 30));
+        // The table's depth in the middle: a real hole (a ring), kept open.
+        let comps = components(&bg, &ring(1.0, (1, 1)), &cfg).unwrap();
+        let ring_mask = rect_mask(10, 10, 30, 30)
+            .subtract(&rect_mask(16, 16, 24, 24))
+            .unwrap();
+        assert_eq!(comps[0].mask, ring_mask);
+        // Colour alone cannot tell, so it fills.
+        let colour = SegmentConfig {
+            rule: ForegroundRule::Colour,
+            ..SegmentConfig::default()
+        };
+        let comps = components(&bg, &ring(1.0, (1, 1)), &colour).unwrap();
+        assert_eq!(comps[0].mask, rect_mask(10, 10, 30, 30));
+        // An opening removes a 2×2 speck that the minimum area (4 px here) keeps.
+        assert_eq!(components(&bg, &ring(0.0, (2, 2)), &cfg).unwrap().len(), 2);
+        let opened = SegmentConfig {
+            open_radius: 1,
+            ..SegmentConfig::default()
+        };
+        let comps = components(&bg, &ring(0.0, (2, 2)), &opened).unwrap();
+        assert_eq!(areas(&comps), vec![400]);
     }
 
     #[test]
