@@ -8,6 +8,8 @@ pub enum Stage {
     All,
     /// Ray-cast RGB-D camera of the simulator.
     Render,
+    /// Data dreaming: synthetic images per second, in memory and written as PNG + COCO.
+    Dream,
 }
 
 #[derive(Debug, clap::Args)]
@@ -22,8 +24,13 @@ pub struct BenchArgs {
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let figures: Vec<Figure> = match args.stage {
-        Stage::All => [dreamitate_sim::bench::figures(false)?].concat(),
+        Stage::All => [
+            dreamitate_sim::bench::figures(false)?,
+            dreamitate_dream::bench::figures()?,
+        ]
+        .concat(),
         Stage::Render => dreamitate_sim::bench::figures(false)?,
+        Stage::Dream => dreamitate_dream::bench::figures()?,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
