@@ -1,10 +1,451 @@
-//! `dreamitate embed`: not built yet.
+//! `dreamitate embed`: train the time-contrastive network on object tubes (or whole frames),
+//! compute φ for every frame of an episode, and measure centroid accuracy.
 
-use clap::Subcommand;
+use crate::progress;
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use dreamitate_core::{Episode, io};
+use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
+use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame};
+use dreamitate_embed::measure::{centroid_errors, median_error};
+use dreamitate_embed::model::{Embedding, EmbeddingKind};
+use dreamitate_embed::net::NetConfig;
+use dreamitate_embed::perception::{GroundTruth, Perception};
+use dreamitate_embed::pipeline::{collect_tubes, states_of_episode};
+use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::train::{TrainConfig, train};
+use dreamitate_embed::triplet::TripletConfig;
+use dreamitate_embed::tube::CropConfig;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
-pub enum EmbedCommand {}
+pub enum EmbedCommand {
+    /// Train the time-contrastive network on the object tubes of some episodes.
+    ///
+    /// Each task object's amodal-box crops (RGB + depth) in each view form one tube; triplets
+    /// (anchor, positive within the positive window, negative beyond the negative gap) are
+    /// drawn inside one tube. `--frame-wide` trains the frame-wide baseline on whole frames.
+    ///
+    /// Example: dreamitate embed train --episodes runs/demo --out runs/emb
+    Train(TrainArgs),
+    /// Compute φ for every frame of one view of an episode and write it as JSON.
+    ///
+    /// Example: dreamitate embed run --embedding runs/emb --episode runs/demo --out states.json
+    Run(RunArgs),
+    /// Measure 3D centroids (from ground-truth masks) against a simulated episode's true object
+    /// positions: median error for unoccluded and partly occluded objects.
+    ///
+    /// Example: dreamitate embed centroids --episode runs/demo
+    Centroids(CentroidsArgs),
+}
+
+/// Where object boxes and masks come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PerceptionKind {
+    /// The episode's ground-truth instance masks and amodal boxes (simulation).
+    Gt,
+    /// Colour thresholding + connected components (the no-learning baseline).
+    Blob,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct PerceptionArgs {
+    /// Perception source for boxes and masks.
+    #[arg(long, value_enum, default_value = "gt")]
+    pub perception: PerceptionKind,
+    /// Reference colour of an object for `--perception blob`: LABEL=R,G,B in 8-bit sRGB
+    /// (repeatable). Without any, the colours a simulated episode records are used.
+    #[arg(long = "colour", value_name = "LABEL=R,G,B")]
+    pub colours: Vec<String>,
+    /// Observations scoring below this count as missed.
+    #[arg(long, default_value_t = 0.5)]
+    pub min_score: f32,
+}
+
+impl PerceptionArgs {
+    pub fn name(&self) -> &'static str {
+        match self.perception {
+            PerceptionKind::Gt => "gt",
+            PerceptionKind::Blob => "blob",
+        }
+    }
+
+    fn blob_colours(
+        &self,
+        episode: &Episode,
+        labels: &[String],
+    ) -> anyhow::Result<Vec<BlobColour>> {
+        if self.colours.is_empty() {
+            return Ok(colours_from_meta(episode.meta(), labels)?);
+        }
+        self.colours
+            .iter()
+            .map(|c| {
+                let (label, v) = c
+                    .split_once('=')
+                    .with_context(|| format!("--colour '{c}': expected LABEL=R,G,B"))?;
+                let parts: Vec<u8> = v
+                    .split(',')
+                    .map(|x| x.trim().parse::<u8>())
+                    .collect::<Result<_, _>>()
+                    .with_context(|| format!("--colour '{c}': R,G,B must be 0..=255"))?;
+                let [r, g, b] = parts[..] else {
+                    bail!("--colour '{c}': expected three numbers R,G,B");
+                };
+                Ok(BlobColour {
+                    label: label.to_owned(),
+                    rgb: [r, g, b],
+                })
+            })
+            .collect()
+    }
+
+    /// The perception source for one episode.
+    pub fn make(
+        &self,
+        episode: &Episode,
+        labels: &[String],
+    ) -> anyhow::Result<Box<dyn Perception>> {
+        Ok(match self.perception {
+            PerceptionKind::Gt => Box::new(GroundTruth::new(episode.clone())),
+            PerceptionKind::Blob => Box::new(ColourBlobs::new(
+                self.blob_colours(episode, labels)?,
+                BlobConfig::default(),
+            )?),
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Part {
+    Appearance,
+    Spatial,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Estimator {
+    /// Per-axis median of the masked points.
+    Median,
+    /// Per-axis trimmed mean (the paper's point-cloud centroid, made robust).
+    Trimmed,
+    /// Centre of the trimmed extent of the points (world frame: the centre of a resting object).
+    Box,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct CentroidArgs {
+    /// How the masked point cloud is summarised.
+    #[arg(long, value_enum, default_value = "box")]
+    pub estimator: Estimator,
+    /// Fraction of the points trimmed at each end (trimmed mean) or quantile of the extent
+    /// (box); the depth gate already drops background hits.
+    #[arg(long, default_value_t = 0.0)]
+    pub trim: f64,
+    /// Push the surface centroid this far along the viewing ray (about half an object's size
+    /// estimates its centre rather than its visible surface).
+    #[arg(long, default_value_t = 0.0, value_name = "METRES")]
+    pub surface_offset: f64,
+    /// Express centroids in the camera frame instead of the world frame.
+    #[arg(long)]
+    pub camera_frame: bool,
+}
+
+impl CentroidArgs {
+    pub fn config(&self) -> CentroidConfig {
+        CentroidConfig {
+            frame: if self.camera_frame {
+                CentroidFrame::Camera
+            } else {
+                CentroidFrame::World
+            },
+            estimator: match self.estimator {
+                Estimator::Median => CentroidEstimator::Median,
+                Estimator::Trimmed => CentroidEstimator::TrimmedMean { trim: self.trim },
+                Estimator::Box => CentroidEstimator::BoxCentre { trim: self.trim },
+            },
+            surface_offset_m: self.surface_offset,
+            ..CentroidConfig::default()
+        }
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct StateArgs {
+    /// Which parts φ has (comma-separated).
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "appearance,spatial"
+    )]
+    pub parts: Vec<Part>,
+    /// Camera view whose frames give the state.
+    #[arg(long, default_value_t = 0)]
+    pub view: usize,
+    #[command(flatten)]
+    pub centroid: CentroidArgs,
+}
+
+impl StateArgs {
+    pub fn config(&self, min_score: f32) -> StateConfig {
+        StateConfig {
+            appearance: self.parts.contains(&Part::Appearance),
+            spatial: self.parts.contains(&Part::Spatial),
+            centroid: self.centroid.config(),
+            min_score,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Episodes to train on (the demonstration and any extra videos), every view of each.
+    #[arg(long, num_args = 1.., required = true, value_name = "DIR")]
+    episodes: Vec<PathBuf>,
+    /// Model directory to write (embedding.json + model.safetensors).
+    #[arg(long, value_name = "EMB")]
+    out: PathBuf,
+    #[command(flatten)]
+    perception: PerceptionArgs,
+    /// Train the frame-wide baseline on whole frames instead of object tubes.
+    #[arg(long)]
+    frame_wide: bool,
+    /// Views left out of training and used to measure time ordering (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    holdout_views: Vec<usize>,
+    #[arg(long, default_value_t = 600)]
+    steps: usize,
+    /// Triplets per step.
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Positives lie within this many frames of the anchor.
+    #[arg(long, default_value_t = 4)]
+    positive_window: usize,
+    /// Negatives lie at least this many frames from the anchor.
+    #[arg(long, default_value_t = 8)]
+    negative_gap: usize,
+    /// Triplet margin on squared L2 distances.
+    #[arg(long, default_value_t = 2.0)]
+    margin: f32,
+    /// Side of the square network input.
+    #[arg(long, default_value_t = 48)]
+    crop_size: usize,
+    /// Crop padding around the amodal box, as a fraction of its size.
+    #[arg(long, default_value_t = 0.15)]
+    padding: f32,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Model directory from `embed train`; leave out for spatial features only.
+    #[arg(long, value_name = "EMB")]
+    embedding: Option<PathBuf>,
+    #[arg(long, value_name = "DIR")]
+    episode: PathBuf,
+    /// Where to write the per-frame states (JSON).
+    #[arg(long, value_name = "STATES.json")]
+    out: PathBuf,
+    #[command(flatten)]
+    perception: PerceptionArgs,
+    #[command(flatten)]
+    state: StateArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct CentroidsArgs {
+    #[arg(long, num_args = 1.., required = true, value_name = "DIR")]
+    episode: Vec<PathBuf>,
+    #[command(flatten)]
+    centroid: CentroidArgs,
+    /// Print a JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
 
 pub fn run(command: EmbedCommand) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        EmbedCommand::Train(a) => cmd_train(a),
+        EmbedCommand::Run(a) => cmd_run(a),
+        EmbedCommand::Centroids(a) => cmd_centroids(a),
+    }
+}
+
+fn open(dir: &Path) -> anyhow::Result<Episode> {
+    Episode::open(dir).with_context(|| format!("opening episode {}", dir.display()))
+}
+
+fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
+    let episodes: Vec<Episode> = a
+        .episodes
+        .iter()
+        .map(|d| open(d))
+        .collect::<Result<_, _>>()?;
+    let kind = if a.frame_wide {
+        EmbeddingKind::FrameWide
+    } else {
+        EmbeddingKind::ObjectTubes
+    };
+    let labels = episodes[0].meta().labels.clone();
+    let crop = CropConfig {
+        size: a.crop_size,
+        padding: a.padding,
+        ..CropConfig::default()
+    };
+    let perception = a.perception.clone();
+    let tubes = collect_tubes(
+        &episodes,
+        kind,
+        if a.frame_wide { &[] } else { &labels },
+        &crop,
+        a.perception.min_score,
+        &mut |ep| {
+            perception
+                .make(ep, &labels)
+                .map_err(|e| dreamitate_embed::EmbedError::Config(format!("{e:#}")))
+        },
+    )?;
+    let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
+        .into_iter()
+        .partition(|t| a.holdout_views.contains(&t.view));
+    if train_tubes.is_empty() {
+        bail!("no training tubes left (every view is held out, or no object was observed)");
+    }
+    tracing::info!(
+        "{} training tubes ({} crops), {} held-out tubes",
+        train_tubes.len(),
+        train_tubes.iter().map(|t| t.crops.len()).sum::<usize>(),
+        heldout.len()
+    );
+    let config = TrainConfig {
+        steps: a.steps,
+        batch: a.batch,
+        learning_rate: a.lr,
+        seed: a.seed,
+        triplet: TripletConfig {
+            positive_window: a.positive_window,
+            negative_min_gap: a.negative_gap,
+            margin: a.margin,
+        },
+        ..TrainConfig::default()
+    };
+    let bar = progress::bar(a.steps as u64, "training");
+    let trained = train(
+        &train_tubes,
+        &heldout,
+        kind,
+        if a.frame_wide { Vec::new() } else { labels },
+        NetConfig::default(),
+        crop,
+        &config,
+        a.perception.name(),
+        &mut |step, loss| {
+            bar.set_position(step as u64 + 1);
+            if step % 50 == 0 {
+                bar.set_message(format!("loss {loss:.3}"));
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    trained.embedding.save(&a.out)?;
+    let s = &trained.embedding.config.training;
+    println!(
+        "trained {} steps in {:.1} s: loss {:.3} → {:.3}; time-order accuracy {:.3} (train){}",
+        s.steps,
+        s.seconds,
+        s.first_loss,
+        s.final_loss,
+        s.train_order_accuracy,
+        s.heldout_order_accuracy
+            .map(|h| format!(", {h:.3} (held-out views)"))
+            .unwrap_or_default()
+    );
+    println!("model written to {}", a.out.display());
+    Ok(())
+}
+
+fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
+    let episode = open(&a.episode)?;
+    let embedding = a.embedding.as_deref().map(Embedding::load).transpose()?;
+    let labels = match &embedding {
+        Some(e) if !e.config.labels.is_empty() => e.config.labels.clone(),
+        _ => episode.meta().labels.clone(),
+    };
+    let mut perception = a.perception.make(&episode, &labels)?;
+    let states = states_of_episode(
+        embedding.as_ref(),
+        &episode,
+        a.state.view,
+        &labels,
+        &a.state.config(a.perception.min_score),
+        perception.as_mut(),
+    )?;
+    let missed: usize = states
+        .iter()
+        .map(|s| s.state.missing.iter().filter(|m| **m).count())
+        .sum();
+    let out = serde_json::json!({
+        "episode": a.episode,
+        "view": a.state.view,
+        "labels": labels,
+        "perception": a.perception.name(),
+        "frames": states,
+    });
+    io::write_json(&a.out, &out)?;
+    println!(
+        "{} frames, φ of {} values, {} carried-over object estimates; written to {}",
+        states.len(),
+        states.first().map_or(0, |s| s.state.vector().len()),
+        missed,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
+    let config = a.centroid.config();
+    let mut samples = Vec::new();
+    for dir in &a.episode {
+        samples.extend(centroid_errors(&open(dir)?, &config)?);
+    }
+    let failed = samples.iter().filter(|s| s.error_m.is_none()).count();
+    let rows = [
+        ("resting, unoccluded (< 10 %)", 0.0..0.1, Some(false)),
+        ("resting, partly occluded (10–35 %)", 0.1..0.35, Some(false)),
+        (
+            "resting, about half occluded (35–65 %)",
+            0.35..0.65,
+            Some(false),
+        ),
+        ("resting, mostly occluded (≥ 65 %)", 0.65..1.01, Some(false)),
+        ("held by the gripper", 0.0..1.01, Some(true)),
+        ("all", 0.0..1.01, None),
+    ];
+    let table: Vec<(String, f64, usize)> = rows
+        .iter()
+        .map(|(name, r, held)| {
+            let (m, n) = median_error(&samples, r.clone(), *held);
+            (name.to_string(), m * 1e3, n)
+        })
+        .collect();
+    if a.json {
+        let rows: Vec<_> = table
+            .iter()
+            .map(|(n, m, c)| serde_json::json!({"occlusion": n, "median_mm": m, "samples": c}))
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"rows": rows, "failed": failed}))?
+        );
+    } else {
+        println!("{:<40} {:>10} {:>8}", "objects", "median mm", "samples");
+        for (n, m, c) in &table {
+            println!("{n:<40} {m:>10.2} {c:>8}");
+        }
+        println!("{failed} estimates failed (no depth under the mask)");
+    }
+    Ok(())
 }

@@ -151,6 +151,55 @@ pub fn mean_colour(crop: &RgbaImage) -> Option<[u8; 3]> {
     (n > 0).then(|| sum.map(|s| (s / n) as u8))
 }
 
+/// 8-bit sRGB of a linear intensity in [0, 1] (the encoding the renderer and cameras use).
+pub fn linear_to_srgb8(l: f32) -> u8 {
+    let l = l.clamp(0.0, 1.0);
+    let s = if l <= 0.003_130_8 {
+        12.92 * l
+    } else {
+        1.055 * l.powf(1.0 / 2.4) - 0.055
+    };
+    (s * 255.0).round() as u8
+}
+
+/// Reference colours of `labels` from a simulated episode's record of its objects
+/// (`extra.objects[*].colour`, linear RGB): the colours a user would otherwise give by hand.
+pub fn colours_from_meta(
+    meta: &dreamitate_core::EpisodeMeta,
+    labels: &[String],
+) -> Result<Vec<BlobColour>> {
+    let objects = meta.extra.get("objects").and_then(|v| v.as_array());
+    labels
+        .iter()
+        .map(|label| {
+            let rgb = objects
+                .and_then(|objs| {
+                    objs.iter()
+                        .find(|o| o.get("label").and_then(|l| l.as_str()) == Some(label))
+                })
+                .and_then(|o| o.get("colour")?.as_array().cloned())
+                .and_then(|c| {
+                    let v: Vec<f32> = c
+                        .iter()
+                        .filter_map(|x| x.as_f64())
+                        .map(|x| x as f32)
+                        .collect();
+                    (v.len() == 3).then(|| [v[0], v[1], v[2]].map(linear_to_srgb8))
+                })
+                .ok_or_else(|| {
+                    EmbedError::Config(format!(
+                        "no reference colour for '{label}': the episode does not record one, \
+                         give it as LABEL=R,G,B"
+                    ))
+                })?;
+            Ok(BlobColour {
+                label: label.clone(),
+                rgb,
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -33,6 +33,12 @@ pub enum CentroidEstimator {
     Median,
     /// Per-axis mean after dropping `trim` of the points at each end (0 ≤ trim < 0.5).
     TrimmedMean { trim: f64 },
+    /// Per-axis midpoint between the `trim` and `1 − trim` quantiles: the centre of the
+    /// visible points' box. In the world frame this recovers the centre of a resting object
+    /// whose top and sides are in view (a camera above the table sees the whole top face, which
+    /// spans the object's x–y extent, and the sides down to the table), where the mean of the
+    /// visible surface sits in front of and above the centre by about half the object's size.
+    BoxCentre { trim: f64 },
 }
 
 /// Centroid settings.
@@ -56,7 +62,9 @@ impl Default for CentroidConfig {
     fn default() -> Self {
         Self {
             frame: CentroidFrame::World,
-            estimator: CentroidEstimator::TrimmedMean { trim: 0.1 },
+            // Measured on simulated block-on-block (3 views, 101 frames): median error 1.8 mm
+            // for resting unoccluded cubes, against 16 mm for the trimmed mean of the surface.
+            estimator: CentroidEstimator::BoxCentre { trim: 0.0 },
             max_depth_deviation_m: 0.05,
             surface_offset_m: 0.0,
             min_pixels: 4,
@@ -66,7 +74,8 @@ impl Default for CentroidConfig {
 
 impl CentroidConfig {
     pub fn validate(&self) -> Result<()> {
-        if let CentroidEstimator::TrimmedMean { trim } = self.estimator
+        if let CentroidEstimator::TrimmedMean { trim } | CentroidEstimator::BoxCentre { trim } =
+            self.estimator
             && !(0.0..0.5).contains(&trim)
         {
             return Err(EmbedError::Config(format!(
@@ -121,10 +130,21 @@ pub fn centroid(
     }
     let mut depths: Vec<f64> = samples.iter().map(|s| s.2).collect();
     let med = median(&mut depths);
+    // Each kept pixel's point, pushed along its viewing ray by the surface offset, in the
+    // output frame.
     let mut points: [Vec<f64>; 3] = Default::default();
     for &(x, y, d) in &samples {
         if (d - med).abs() <= config.max_depth_deviation_m {
-            let p = k.back_project(x as f64 + 0.5, y as f64 + 0.5, d);
+            let mut p = k.back_project(x as f64 + 0.5, y as f64 + 0.5, d);
+            if config.surface_offset_m != 0.0 {
+                let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                for v in &mut p {
+                    *v += *v / n * config.surface_offset_m;
+                }
+            }
+            if config.frame == CentroidFrame::World {
+                p = camera.pose.transform_point(p);
+            }
             for a in 0..3 {
                 points[a].push(p[a]);
             }
@@ -138,20 +158,19 @@ pub fn centroid(
         c[a] = match config.estimator {
             CentroidEstimator::Median => median(&mut points[a]),
             CentroidEstimator::TrimmedMean { trim } => trimmed_mean(&mut points[a], trim),
+            CentroidEstimator::BoxCentre { trim } => box_centre(&mut points[a], trim),
         };
     }
-    if config.surface_offset_m != 0.0 {
-        let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-        if n > 1e-9 {
-            for v in &mut c {
-                *v += *v / n * config.surface_offset_m;
-            }
-        }
-    }
-    Ok(Some(match config.frame {
-        CentroidFrame::Camera => c,
-        CentroidFrame::World => camera.pose.transform_point(c),
-    }))
+    Ok(Some(c))
+}
+
+/// Midpoint of the `trim` and `1 − trim` quantiles (reorders the slice).
+fn box_centre(v: &mut [f64], trim: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let last = v.len() - 1;
+    let lo = ((last as f64) * trim).round() as usize;
+    let hi = ((last as f64) * (1.0 - trim)).round() as usize;
+    0.5 * (v[lo] + v[hi])
 }
 
 /// Median of a non-empty slice (reorders it).
@@ -228,6 +247,8 @@ mod tests {
             CentroidEstimator::Median,
             CentroidEstimator::TrimmedMean { trim: 0.0 },
             CentroidEstimator::TrimmedMean { trim: 0.2 },
+            CentroidEstimator::BoxCentre { trim: 0.0 },
+            CentroidEstimator::BoxCentre { trim: 0.05 },
         ] {
             for (frame, expected) in [
                 (CentroidFrame::Camera, expected_cam),

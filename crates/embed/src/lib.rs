@@ -9,6 +9,7 @@
 pub mod blob;
 pub mod centroid;
 pub mod error;
+pub mod measure;
 pub mod model;
 pub mod net;
 pub mod perception;

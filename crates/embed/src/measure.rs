@@ -1,0 +1,109 @@
+//! Accuracy of the 3D centroids against a simulated episode's true object positions.
+//!
+//! The occluded fraction of an object is estimated as 1 − (visible box area / amodal box
+//! area): the episode stores amodal boxes, not amodal masks, so this is a proxy that is exact
+//! for an occluder covering whole rows or columns of a box-shaped object.
+
+use crate::centroid::{CentroidConfig, CentroidFrame, centroid};
+use crate::error::Result;
+use crate::perception::{FrameRef, GroundTruth, Perception};
+use dreamitate_core::Episode;
+use serde::{Deserialize, Serialize};
+
+/// One object in one frame of one view.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CentroidErrorSample {
+    pub label: String,
+    pub view: usize,
+    pub frame: usize,
+    pub occluded_fraction: f64,
+    /// Held by the gripper or hand in this frame (which then covers part of it).
+    pub held: bool,
+    /// Distance between the estimated centroid and the true position (metres); `None` where the
+    /// estimate failed (no depth under the mask).
+    pub error_m: Option<f64>,
+}
+
+/// Centroid errors of every task object with a visible mask, in every view and frame, using
+/// ground-truth masks (so only the centroid step is measured). Centroids are compared in the
+/// world frame whatever `config.frame` says.
+pub fn centroid_errors(
+    episode: &Episode,
+    config: &CentroidConfig,
+) -> Result<Vec<CentroidErrorSample>> {
+    let cfg = CentroidConfig {
+        frame: CentroidFrame::World,
+        ..*config
+    };
+    cfg.validate()?;
+    let labels = &episode.meta().labels;
+    let mut gt = GroundTruth::new(episode.clone());
+    let mut out = Vec::new();
+    for view in 0..episode.num_views() {
+        let camera = *episode.camera(view)?;
+        for index in 0..episode.num_frames() {
+            let frame = episode.frame(view, index)?;
+            let obs = gt.observe(&frame, FrameRef { view, index })?;
+            for o in obs.iter().filter(|o| labels.contains(&o.label)) {
+                let Some(truth) = episode.meta().frames[index]
+                    .objects
+                    .iter()
+                    .find(|r| r.label == o.label)
+                else {
+                    continue;
+                };
+                let visible = o.mask.bbox().map_or(0.0, |b| b.area() as f64);
+                let amodal = o.bbox.area() as f64;
+                let occluded_fraction = if amodal > 0.0 {
+                    (1.0 - visible / amodal).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let c = centroid(&o.mask, frame.depth(), &camera, &cfg)?;
+                let step = episode.meta().frames[index].step;
+                let held = episode
+                    .meta()
+                    .steps
+                    .get(step)
+                    .and_then(|s| s.holding.as_deref())
+                    == Some(o.label.as_str());
+                let t = truth.pose.translation;
+                out.push(CentroidErrorSample {
+                    label: o.label.clone(),
+                    view,
+                    frame: index,
+                    occluded_fraction,
+                    held,
+                    error_m: c.map(|c| {
+                        ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2))
+                            .sqrt()
+                    }),
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Median error (metres) of the samples whose occluded fraction lies in `range` and whose
+/// `held` flag is `held` (any when `None`), and how many there were (failed estimates
+/// excluded).
+pub fn median_error(
+    samples: &[CentroidErrorSample],
+    range: std::ops::Range<f64>,
+    held: Option<bool>,
+) -> (f64, usize) {
+    let mut v: Vec<f64> = samples
+        .iter()
+        .filter(|s| range.contains(&s.occluded_fraction) && held.is_none_or(|h| s.held == h))
+        .filter_map(|s| s.error_m)
+        .collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let m = match n {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    };
+    (m, n)
+}
