@@ -1,10 +1,350 @@
-//! `dreamitate sim`: not built yet.
+//! `dreamitate sim`: record demonstrations and background episodes in the simulated world,
+//! and measure the scripted demonstrator.
 
-use clap::Subcommand;
+use crate::progress;
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::robot::Robot;
+use dreamitate_sim::tasks::{BlackOut, ObjectOverride, TaskKind, TaskOptions};
+use dreamitate_sim::world::{EffectorKind, PhysicsConfig};
+use std::path::PathBuf;
+use std::sync::Arc;
 
 #[derive(Debug, Subcommand)]
-pub enum SimCommand {}
+pub enum SimCommand {
+    /// Record a scripted demonstration of a task as an episode.
+    ///
+    /// The grasp primitive picks up the task's object first; the episode then shows the
+    /// demonstrator carrying it to the goal along a smooth path and releasing it in the last
+    /// 3 of 20 control steps, and records whether the physical success test passed. Every view
+    /// gets RGB, depth (millimetre PNG) and instance ids; `episode.json` holds the robot state
+    /// and action per step and ground-truth poses and amodal boxes per frame.
+    ///
+    /// Example: dreamitate sim demo --task block-in-bowl --seed 3 --views 4 --out runs/demo
+    Demo(DemoArgs),
+    /// Record a background episode for background subtraction.
+    ///
+    /// Frame 0 is the empty scene (table and arm, no objects); frames 1..=N show the task's
+    /// objects placed apart and unoccluded at seeded positions.
+    ///
+    /// Example: dreamitate sim background --task ring-on-tower --out runs/bg
+    Background(BackgroundArgs),
+    /// Run the scripted demonstrator on many seeds (no rendering) and report its success rate.
+    ///
+    /// Example: dreamitate sim eval --task all --seeds 50
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Demonstrator {
+    /// The URDF arm with its parallel gripper.
+    Robot,
+    /// A floating hand (no arm), standing in for a human demonstrator.
+    Hand,
+}
+
+impl From<Demonstrator> for EffectorKind {
+    fn from(d: Demonstrator) -> Self {
+        match d {
+            Demonstrator::Robot => EffectorKind::Robot,
+            Demonstrator::Hand => EffectorKind::Hand,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Switch {
+    /// The task's default (occluders are on for block-in-bowl only).
+    Default,
+    On,
+    Off,
+}
+
+/// Options shared by every `sim` command.
+#[derive(Debug, Args)]
+pub struct WorldArgs {
+    /// Physics steps per simulated second.
+    #[arg(long, default_value_t = 240.0)]
+    physics_hz: f64,
+    /// Control steps (actions) per simulated second.
+    #[arg(long, default_value_t = 2.0)]
+    control_hz: f64,
+    /// Number of distractor objects on the table.
+    #[arg(long, default_value_t = 2)]
+    distractors: usize,
+    /// Occluder panels between the default camera and the objects.
+    #[arg(long, value_enum, default_value = "default")]
+    occluders: Switch,
+    /// Black out random RGB patches in every frame: COUNT or COUNT,MAX_SIZE (pixels, default 24).
+    #[arg(long, value_name = "COUNT[,MAX_SIZE]")]
+    blackout: Option<String>,
+    /// Change an object's colour: LABEL=R,G,B with linear RGB in 0..1 (repeatable), e.g.
+    /// `--colour ring=0.1,0.7,0.1`.
+    #[arg(long = "colour", value_name = "LABEL=R,G,B")]
+    colours: Vec<String>,
+    /// Scale an object's size: LABEL=FACTOR within 0.5..1.5 (repeatable), e.g. `--scale ring=1.2`.
+    #[arg(long = "scale", value_name = "LABEL=FACTOR")]
+    scales: Vec<String>,
+    /// Use this 7-DOF serial-chain URDF instead of the shipped iiwa 14.
+    #[arg(long, value_name = "FILE")]
+    urdf: Option<PathBuf>,
+    /// Tip link of the URDF's chain (default: the deepest leaf).
+    #[arg(long, value_name = "LINK", requires = "urdf")]
+    tip: Option<String>,
+}
+
+/// Camera and output options.
+#[derive(Debug, Args)]
+pub struct OutputArgs {
+    /// Number of camera views: the default view plus random views around it.
+    #[arg(long, default_value_t = 1)]
+    views: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 160)]
+    width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 120)]
+    height: u32,
+    /// Episode directory to create.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Replace DIR if it exists (the old episode stays until the new one is complete).
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Task: block-on-block, block-in-bowl or ring-on-tower.
+    #[arg(long)]
+    task: TaskKind,
+    /// Seed of the start positions, distractors and random views.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Who carries the object.
+    #[arg(long, value_enum, default_value = "robot")]
+    demonstrator: Demonstrator,
+    /// Frames per simulated second (default: one per control step).
+    #[arg(long, value_name = "F")]
+    fps: Option<f64>,
+    #[command(flatten)]
+    output: OutputArgs,
+    #[command(flatten)]
+    world: WorldArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct BackgroundArgs {
+    /// Task whose objects are shown.
+    #[arg(long)]
+    task: TaskKind,
+    /// Seed of the object placements and random views.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frames with the objects placed (after the empty frame 0).
+    #[arg(long, default_value_t = 4)]
+    placements: usize,
+    #[command(flatten)]
+    output: OutputArgs,
+    #[command(flatten)]
+    world: WorldArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Task, or `all`.
+    #[arg(long, default_value = "all")]
+    task: String,
+    /// Number of seeds per task.
+    #[arg(long, default_value_t = 50)]
+    seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Who carries the object.
+    #[arg(long, value_enum, default_value = "robot")]
+    demonstrator: Demonstrator,
+    /// Print the reports as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    world: WorldArgs,
+}
+
+fn parse_pair(s: &str, what: &str) -> anyhow::Result<(String, String)> {
+    match s.split_once('=') {
+        Some((l, v)) if !l.is_empty() && !v.is_empty() => Ok((l.to_owned(), v.to_owned())),
+        _ => bail!("--{what} '{s}': expected LABEL=VALUE"),
+    }
+}
+
+impl WorldArgs {
+    fn env_config(&self, effector: EffectorKind) -> anyhow::Result<EnvConfig> {
+        let mut options = TaskOptions {
+            distractors: self.distractors,
+            occluders: match self.occluders {
+                Switch::Default => None,
+                Switch::On => Some(true),
+                Switch::Off => Some(false),
+            },
+            ..TaskOptions::default()
+        };
+        if let Some(b) = &self.blackout {
+            let (count, size) = b.split_once(',').unwrap_or((b.as_str(), "24"));
+            let count: usize = count
+                .trim()
+                .parse()
+                .with_context(|| format!("--blackout '{b}': COUNT must be a whole number"))?;
+            let max_size: u32 = size
+                .trim()
+                .parse()
+                .with_context(|| format!("--blackout '{b}': MAX_SIZE must be a whole number"))?;
+            options.blackout = Some(BlackOut { count, max_size });
+        }
+        for c in &self.colours {
+            let (label, v) = parse_pair(c, "colour")?;
+            let parts: Vec<f32> = v
+                .split(',')
+                .map(|x| x.trim().parse::<f32>())
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("--colour '{c}': R,G,B must be numbers"))?;
+            let [r, g, b] = parts[..] else {
+                bail!("--colour '{c}': expected three numbers R,G,B");
+            };
+            options.overrides.entry(label).or_insert_with(ObjectOverride::default).colour =
+                Some([r, g, b]);
+        }
+        for s in &self.scales {
+            let (label, v) = parse_pair(s, "scale")?;
+            let f: f64 = v
+                .parse()
+                .with_context(|| format!("--scale '{s}': FACTOR must be a number"))?;
+            options.overrides.entry(label).or_insert_with(ObjectOverride::default).scale =
+                Some(f);
+        }
+        let robot = match &self.urdf {
+            Some(path) => Some(Arc::new(Robot::from_urdf_file(path, self.tip.as_deref())?)),
+            None => None,
+        };
+        Ok(EnvConfig {
+            physics: PhysicsConfig {
+                physics_hz: self.physics_hz,
+                control_hz: self.control_hz,
+                ..PhysicsConfig::default()
+            },
+            effector,
+            options,
+            robot,
+        })
+    }
+}
+
+impl OutputArgs {
+    fn record_config(&self, fps: Option<f64>) -> anyhow::Result<RecordConfig> {
+        if self.out.exists() && !self.force {
+            bail!(
+                "{} already exists; choose another --out or pass --force to replace it",
+                self.out.display()
+            );
+        }
+        Ok(RecordConfig {
+            views: self.views,
+            width: self.width,
+            height: self.height,
+            fps,
+            overwrite: self.force,
+            ..RecordConfig::default()
+        })
+    }
+}
 
 pub fn run(command: SimCommand) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        SimCommand::Demo(a) => {
+            let cfg = a.world.env_config(a.demonstrator.into())?;
+            let rec = a.output.record_config(a.fps)?;
+            let bar = progress::bar(1, "demo");
+            let summary = record::record_demo(a.task, &cfg, a.seed, &rec, &a.output.out, &|d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?;
+            bar.finish_and_clear();
+            let ok = summary.success == Some(true);
+            tracing::info!(
+                "{}: {} frames x {} views, success: {} ({})",
+                a.output.out.display(),
+                summary.frames,
+                summary.views,
+                ok,
+                summary.detail.unwrap_or_default()
+            );
+            println!("{}", a.output.out.display());
+        }
+        SimCommand::Background(a) => {
+            let cfg = a.world.env_config(EffectorKind::Robot)?;
+            let rec = a.output.record_config(None)?;
+            let bar = progress::bar(1, "background");
+            let summary = record::record_background(
+                a.task,
+                &cfg,
+                a.seed,
+                a.placements,
+                &rec,
+                &a.output.out,
+                &|d, t| {
+                    bar.set_length(t);
+                    bar.set_position(d);
+                },
+            )?;
+            bar.finish_and_clear();
+            tracing::info!(
+                "{}: {} frames x {} views (frame 0 empty)",
+                a.output.out.display(),
+                summary.frames,
+                summary.views
+            );
+            println!("{}", a.output.out.display());
+        }
+        SimCommand::Eval(a) => {
+            let tasks: Vec<TaskKind> = if a.task == "all" {
+                TaskKind::ALL.to_vec()
+            } else {
+                vec![a.task.parse().map_err(anyhow::Error::msg)?]
+            };
+            if a.seeds == 0 {
+                bail!("--seeds must be at least 1");
+            }
+            let cfg = a.world.env_config(a.demonstrator.into())?;
+            let mut reports = Vec::new();
+            for t in tasks {
+                let bar = progress::bar(a.seeds as u64, t.name());
+                let start = std::time::Instant::now();
+                let r = dreamitate_sim::demo::evaluate(t, &cfg, a.first_seed, a.seeds, &|| {
+                    bar.inc(1)
+                })?;
+                bar.finish_and_clear();
+                if !a.json {
+                    println!(
+                        "{:<16} {:>6}: {:>3}/{:<3} = {:5.1} % success  ({:.1} s)",
+                        r.task,
+                        r.effector,
+                        r.successes,
+                        r.seeds,
+                        100.0 * r.rate(),
+                        start.elapsed().as_secs_f64()
+                    );
+                    for (seed, why) in &r.failures {
+                        println!("    seed {seed}: {why}");
+                    }
+                }
+                reports.push(r);
+            }
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&reports)?);
+            }
+        }
+    }
+    Ok(())
 }

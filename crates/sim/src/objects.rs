@@ -74,6 +74,63 @@ pub fn from_pose(p: &rapier3d::math::Pose) -> Isometry3<f64> {
     )
 }
 
+/// Sides of the polygonal prisms that stand in for flat cylinders.
+const PRISM_SIDES: usize = 32;
+
+/// An upright `PRISM_SIDES`-gon prism around the local z axis (round parts that stand upright).
+pub fn prism(radius: f64, half_height: f64) -> SharedShape {
+    let mut pts = Vec::with_capacity(2 * PRISM_SIDES);
+    for k in 0..PRISM_SIDES {
+        let a = 2.0 * PI * (k as f64 + 0.5) / PRISM_SIDES as f64;
+        // Circumscribe the circle, so the prism is never thinner than the nominal cylinder.
+        let r = radius / (PI / PRISM_SIDES as f64).cos();
+        for z in [-half_height, half_height] {
+            pts.push(Vector::new((r * a.cos()) as f32, (r * a.sin()) as f32, z as f32));
+        }
+    }
+    SharedShape::convex_hull(&pts).expect("a prism has a proper hull")
+}
+
+/// A wide flat disc of thickness `2 half_height` centred at height `z`, as boxes: four squares
+/// inscribed in its circle, turned by 22.5° each, and a ring of tiles along the rim.
+///
+/// Why not a cylinder or a polygonal prism: face-on-face contact of a wide thin round convex
+/// shape with a box comes out of rapier's general convex contact generator with too few points,
+/// so a bowl rocks onto a tilt of a few degrees and a cube dropped in sinks into its floor.
+/// Box–box contacts get full manifolds.
+fn flat_disc(radius: f64, half_height: f64, z: f64) -> Vec<(Isometry3<f64>, SharedShape)> {
+    let side = radius * std::f64::consts::FRAC_1_SQRT_2;
+    let mut parts: Vec<_> = (0..4)
+        .map(|k| {
+            (
+                iso(
+                    [0.0, 0.0, z],
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), k as f64 * PI / 8.0),
+                ),
+                SharedShape::cuboid(side as f32, side as f32, half_height as f32),
+            )
+        })
+        .collect();
+    // The squares reach 0.85 r everywhere; a ring of flat tiles fills the rest to the rim.
+    let width = 0.2 * radius;
+    let half_chord = radius * (PI / RIM_TILES as f64).tan() * 1.05;
+    for k in 0..RIM_TILES {
+        let a = 2.0 * PI * k as f64 / RIM_TILES as f64;
+        let r = radius - width / 2.0;
+        parts.push((
+            iso(
+                [r * a.cos(), r * a.sin(), z],
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a),
+            ),
+            SharedShape::cuboid((width / 2.0) as f32, half_chord as f32, half_height as f32),
+        ));
+    }
+    parts
+}
+
+/// Tiles around the rim of a flat disc.
+const RIM_TILES: usize = 24;
+
 /// A rapier cylinder is along y; URDF and our objects want z.
 pub fn z_up() -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI / 2.0)
@@ -91,10 +148,9 @@ impl ObjectShape {
                 Isometry3::identity(),
                 SharedShape::cuboid(half[0] as f32, half[1] as f32, half[2] as f32),
             )],
-            ObjectShape::Cylinder { radius, height } => vec![(
-                iso([0.0; 3], z_up()),
-                SharedShape::cylinder((height / 2.0) as f32, radius as f32),
-            )],
+            ObjectShape::Cylinder { radius, height } => {
+                vec![(Isometry3::identity(), prism(radius, height / 2.0))]
+            }
             ObjectShape::Bowl {
                 radius,
                 height,
@@ -102,10 +158,7 @@ impl ObjectShape {
                 flare_deg,
             } => {
                 let flare = flare_deg.to_radians();
-                let mut parts = vec![(
-                    iso([0.0, 0.0, wall / 2.0], z_up()),
-                    SharedShape::cylinder((wall / 2.0) as f32, (radius + wall) as f32),
-                )];
+                let mut parts = flat_disc(radius + wall, wall / 2.0, wall / 2.0);
                 // Each plate leans outwards by `flare`; its inner face starts at the floor's
                 // rim. Plates are sized for the wider top, so they overlap lower down.
                 let slant = (height - wall) / flare.cos();
@@ -144,16 +197,14 @@ impl ObjectShape {
                 height,
                 base_radius,
                 base_height,
-            } => vec![
-                (
-                    iso([0.0, 0.0, base_height / 2.0], z_up()),
-                    SharedShape::cylinder((base_height / 2.0) as f32, base_radius as f32),
-                ),
-                (
+            } => {
+                let mut parts = flat_disc(base_radius, base_height / 2.0, base_height / 2.0);
+                parts.push((
                     iso([0.0, 0.0, base_height + height / 2.0], z_up()),
                     SharedShape::cylinder((height / 2.0) as f32, radius as f32),
-                ),
-            ],
+                ));
+                parts
+            }
         }
     }
 
@@ -351,6 +402,6 @@ mod tests {
         };
         let rim = b.rim_radius().unwrap();
         assert!(rim > 0.055 && rim < b.footprint_radius());
-        assert_eq!(b.parts().len(), BOWL_SEGMENTS + 1);
+        assert_eq!(b.parts().len(), BOWL_SEGMENTS + 4 + RIM_TILES);
     }
 }

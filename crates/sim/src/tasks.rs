@@ -477,10 +477,12 @@ impl Task {
                     ),
                 )
             }
-            (bowl @ ObjectShape::Bowl { height, .. }, _) => {
+            (bowl @ ObjectShape::Bowl { height, wall, .. }, _) => {
                 let rim = bowl.rim_radius().unwrap_or(0.0);
                 let rim_z = a.z + height;
-                let ok = xy < rim && h.z < rim_z && h.z > a.z && still;
+                // Held up by the bowl's floor, not lying under or through it.
+                let floor = a.z + wall + self.objects[self.held].shape.rest_height();
+                let ok = xy < rim && h.z < rim_z && h.z > floor - 0.005 && still;
                 (
                     ok,
                     format!(
