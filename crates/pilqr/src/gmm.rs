@@ -14,6 +14,25 @@ use crate::linalg::{cholesky, logsumexp, symmetrize};
 /// Regularisation added to every cluster covariance after the M-step (as in GPS).
 const SIGMA_REG: f64 = 1e-6;
 
+/// Inverse of a lower-triangular matrix by recursive 2×2 blocking, so that most of the work
+/// is matrix products (nalgebra's triangular solve is unblocked and dominates EM at D ≈ 160).
+fn lower_triangular_inverse(l: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = l.nrows();
+    if n <= 32 {
+        return l.solve_lower_triangular(&DMatrix::identity(n, n));
+    }
+    let h = n / 2;
+    let a_inv = lower_triangular_inverse(&l.view((0, 0), (h, h)).into_owned())?;
+    let b_inv = lower_triangular_inverse(&l.view((h, h), (n - h, n - h)).into_owned())?;
+    let c = l.view((h, 0), (n - h, h));
+    let lower_left = -(&b_inv * c) * &a_inv;
+    let mut out = DMatrix::zeros(n, n);
+    out.view_mut((0, 0), (h, h)).copy_from(&a_inv);
+    out.view_mut((h, h), (n - h, n - h)).copy_from(&b_inv);
+    out.view_mut((h, 0), (n - h, h)).copy_from(&lower_left);
+    Some(out)
+}
+
 /// One mixture component with its cached factorisation.
 #[derive(Debug, Clone)]
 struct Cluster {
@@ -36,8 +55,7 @@ impl Cluster {
             if let Some(c) = cholesky(&sigma) {
                 let l = c.l();
                 let half_logdet = l.diagonal().iter().map(|v| v.ln()).sum();
-                let l_inv = l
-                    .solve_lower_triangular(&DMatrix::identity(d, d))
+                let l_inv = lower_triangular_inverse(&l)
                     .ok_or_else(|| PilqrError::NotPositiveDefinite("GMM cluster factor".into()))?;
                 return Ok(Self {
                     mu,

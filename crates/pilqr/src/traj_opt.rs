@@ -272,24 +272,13 @@ pub fn lqr_update(
         let kl = ctrl.kl_divergence(prev, &mu, &sig)?;
         Ok((ctrl, eta, kl))
     };
-    let violation = |kl: &[f64]| {
+    let converged = |kl: &[f64]| {
         kl.iter()
             .zip(kl_bound)
-            .map(|(k, e)| (k - e).abs() / e)
-            .fold(0.0, f64::max)
+            .all(|(k, e)| (k - e).abs() < params.kl_tolerance * e)
     };
-    let converged = |kl: &[f64]| violation(kl) < params.kl_tolerance;
-    // The search is not monotone (the steps are coupled through the value function and the
-    // state distribution), so the least-violating iterate is kept: GPS returns the last one.
-    let mut best: Option<(LinearGaussianController, Vec<f64>, Vec<f64>)> = None;
-    let mut keep_best = |cand: (LinearGaussianController, Vec<f64>, Vec<f64>)| {
-        if best
-            .as_ref()
-            .is_none_or(|b| violation(&cand.2) < violation(&b.2))
-        {
-            best = Some(cand);
-        }
-    };
+    // As in GPS, an unconverged search returns its last iterate.
+    let mut last: Option<(LinearGaussianController, Vec<f64>, Vec<f64>)> = None;
     for _ in 0..params.max_bracket_iterations {
         let (ctrl, used_eta, kl) = evaluate(&eta)?;
         if converged(&kl) {
@@ -313,7 +302,7 @@ pub fn lqr_update(
                 eta[t] = (lo[t] * hi[t]).sqrt().min(10.0 * lo[t]);
             }
         }
-        keep_best((ctrl, used_eta, kl));
+        last = Some((ctrl, used_eta, kl));
     }
     // Adam on η_t for all but the last step, as GPS does.
     let mut m = vec![0.0; t_len.saturating_sub(1)];
@@ -340,9 +329,9 @@ pub fn lqr_update(
             let step = params.adam_lr * (m[t] / b1c) / ((v[t] / b2c).sqrt() + params.adam_eps);
             eta[t] = (eta[t] + step).clamp(params.min_eta, params.max_eta);
         }
-        keep_best((ctrl, used_eta, kl));
+        last = Some((ctrl, used_eta, kl));
     }
-    let (controller, eta, kl) = match best {
+    let (controller, eta, kl) = match last {
         Some(b) => b,
         None => evaluate(&eta)?,
     };
