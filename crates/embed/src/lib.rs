@@ -6,6 +6,7 @@
 //! objects from the anchor object. Baselines (a frame-wide TCN, a colour-blob detector) plug
 //! into the same state and reward.
 
+pub mod bench;
 pub mod blob;
 pub mod centroid;
 pub mod error;
