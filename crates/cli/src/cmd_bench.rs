@@ -10,6 +10,9 @@ pub enum Stage {
     Render,
     /// Data dreaming: synthetic images per second, in memory and written as PNG + COCO.
     Dream,
+    /// Object-centric state: one crop's embedding and φ of a 2-object frame on one core, and a
+    /// TCN training step.
+    Embed,
 }
 
 #[derive(Debug, clap::Args)]
@@ -27,10 +30,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Stage::All => [
             dreamitate_sim::bench::figures(false)?,
             dreamitate_dream::bench::figures()?,
+            dreamitate_embed::bench::figures()?,
         ]
         .concat(),
         Stage::Render => dreamitate_sim::bench::figures(false)?,
         Stage::Dream => dreamitate_dream::bench::figures()?,
+        Stage::Embed => dreamitate_embed::bench::figures()?,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
