@@ -917,4 +917,64 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn occlusion_policies_drop_or_replace_hidden_objects() {
+        let (bank, bg) = demo_bank(96, 72).unwrap();
+        let strict = |policy| DreamConfig {
+            max_occlusion: 0.0,
+            occlusion_policy: policy,
+            scale: [1.2, 1.6],
+            ..DreamConfig::default()
+        };
+        let mut drops = Vec::new();
+        for policy in [OcclusionPolicy::Drop, OcclusionPolicy::Replace] {
+            let d = Dreamer::new(bank.clone(), vec![bg.clone()], strict(policy), 9).unwrap();
+            let mut dropped = 0;
+            for i in 0..60 {
+                let (s, n) = d.dream(i);
+                dropped += n;
+                assert!(s.objects.iter().all(|o| o.occluded_fraction == 0.0));
+                assert_eq!(s.objects.len() + n, 3, "every paste is labelled or dropped");
+            }
+            drops.push(dropped);
+        }
+        assert!(drops[0] > 0, "large overlapping pastes must hide something");
+        assert!(
+            drops[1] < drops[0],
+            "re-placing hides less than dropping: {drops:?}"
+        );
+    }
+
+    #[test]
+    fn distractors_occlude_but_are_never_labelled() {
+        let (mut bank, bg) = demo_bank(96, 72).unwrap();
+        let (_, objects, masks) = crate::bench::demo_scene(96, 72);
+        bank.add_distractor("cup", &objects, &masks[1].1, crate::CropSource::new("t"))
+            .unwrap();
+        let cfg = DreamConfig {
+            min_objects: 1,
+            max_objects: 1,
+            distractors: [4, 4],
+            max_occlusion: 1.0,
+            occlusion_policy: OcclusionPolicy::Drop,
+            ..DreamConfig::default()
+        };
+        let d = Dreamer::new(bank, vec![bg], cfg, 2).unwrap();
+        assert_eq!(d.labels().len(), 3);
+        let mut occluded = 0;
+        for s in d.samples(0).take(40) {
+            assert!(s.objects.len() <= 1);
+            assert!(s.objects.iter().all(|o| o.label != "cup"));
+            occluded += s
+                .objects
+                .iter()
+                .filter(|o| o.occluded_fraction > 0.0)
+                .count();
+        }
+        assert!(
+            occluded > 0,
+            "only distractors can hide the single labelled object"
+        );
+    }
 }

@@ -50,7 +50,7 @@ pub enum DreamError {
     /// An object mask reaches the image border, so its crop is probably cut off.
     #[error(
         "the mask of '{label}' touches the image border (box {bbox:?}), so the object is \
-         probably cut off; move it into view, or allow truncated crops explicitly"
+         probably cut off; move it into view, or accept truncated crops explicitly (--allow-border)"
     )]
     TouchesBorder { label: String, bbox: [f32; 4] },
     #[error("the object bank is empty (no labelled crops)")]

@@ -447,9 +447,7 @@ pub fn find_objects(
             let mut taken = vec![None::<&str>; comps.len()];
             let mut picked = Vec::new();
             for (label, x, y) in seeds {
-                let hit = (*x < w && *y < h)
-                    .then(|| comps.iter().position(|c| c.mask.get(*x, *y)))
-                    .flatten();
+                let hit = seed_hit(&comps, *x, *y, w, h);
                 let Some(k) = hit else {
                     return Err(DreamError::SeedMissed {
                         label: label.clone(),
@@ -479,6 +477,44 @@ pub fn find_objects(
                 .collect())
         }
     }
+}
+
+/// Pixels a seed may miss its object by (a click just beside a thin object).
+const SEED_SLACK: f32 = 3.0;
+
+/// The component a seed names: the one under it; else the only one whose box holds it (a
+/// click in a ring's middle); else the nearest within [`SEED_SLACK`] pixels.
+fn seed_hit(comps: &[Component], x: u32, y: u32, w: u32, h: u32) -> Option<usize> {
+    if x >= w || y >= h {
+        return None;
+    }
+    if let Some(k) = comps.iter().position(|c| c.mask.get(x, y)) {
+        return Some(k);
+    }
+    let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+    let boxed: Vec<usize> = (0..comps.len())
+        .filter(|&k| {
+            let b = comps[k].bbox;
+            px >= b.x && px < b.x1() && py >= b.y && py < b.y1()
+        })
+        .collect();
+    if let [k] = boxed[..] {
+        return Some(k);
+    }
+    comps
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let d2 = c
+                .mask
+                .pixels()
+                .map(|(mx, my)| (mx as f32 + 0.5 - px).powi(2) + (my as f32 + 0.5 - py).powi(2))
+                .fold(f32::INFINITY, f32::min);
+            (k, d2)
+        })
+        .filter(|&(_, d2)| d2 <= SEED_SLACK * SEED_SLACK)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(k, _)| k)
 }
 
 fn describe(comps: &[Component]) -> String {
@@ -632,6 +668,10 @@ mod tests {
         assert_eq!(found[0].0, "green");
         assert_eq!(found[0].1.mask, rect_mask(30, 5, 40, 15));
         assert_eq!(found[1].1.mask, rect_mask(5, 5, 15, 15));
+        // Just beside an object still names it; far away does not.
+        let spec = LabelSpec::Seeds(vec![("near".into(), 16, 10)]);
+        let found = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap();
+        assert_eq!(found[0].1.mask, rect_mask(5, 5, 15, 15));
         let spec = LabelSpec::Seeds(vec![("x".into(), 60, 40)]);
         let err = find_objects(&bg, &f, &spec, &SegmentConfig::default()).unwrap_err();
         assert!(matches!(err, DreamError::SeedMissed { .. }), "{err}");
