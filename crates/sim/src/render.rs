@@ -67,7 +67,8 @@ impl Texture {
                 if !(cell > 0.0 && cell.is_finite()) {
                     return base;
                 }
-                let parity = cell_index(p.x, cell) + cell_index(p.y, cell) + cell_index(p.z, cell);
+                let q = p / cell;
+                let parity = floor_i64(q.x) + floor_i64(q.y) + floor_i64(q.z);
                 if parity.rem_euclid(2) == 1 {
                     colour
                 } else {
@@ -79,19 +80,15 @@ impl Texture {
                     return base;
                 }
                 let along = (p.x + p.y + p.z) * FRAC_1_SQRT_3;
-                if cell_index(along, width).rem_euclid(2) == 1 {
+                if floor_i64(along / width).rem_euclid(2) == 1 {
                     colour
                 } else {
                     base
                 }
             }
             Texture::Speckle { amount, seed } => {
-                let h = hash_cell(
-                    seed,
-                    cell_index(p.x, SPECKLE_CELL),
-                    cell_index(p.y, SPECKLE_CELL),
-                    cell_index(p.z, SPECKLE_CELL),
-                );
+                let q = p * (1.0 / SPECKLE_CELL);
+                let h = hash_cell(seed, floor_i64(q.x), floor_i64(q.y), floor_i64(q.z));
                 // The top 24 bits give a uniform value in [0, 1) exactly representable in f32.
                 let u = (h >> 40) as f32 / (1u64 << 24) as f32;
                 let factor = (1.0 + amount * (2.0 * u - 1.0)).max(0.0);
@@ -101,12 +98,11 @@ impl Texture {
     }
 }
 
-/// Index of the cell of size `size` that holds coordinate `v` (saturating for absurd values).
-fn cell_index(v: f32, size: f32) -> i64 {
-    // Truncate and correct for negatives: `floor` is a libm call on baseline x86-64.
-    let q = v / size;
-    let t = q as i64;
-    if (t as f32) > q { t - 1 } else { t }
+/// `v.floor()` as an integer (saturating for absurd values): truncate and correct negatives,
+/// since `floor` is a libm call on baseline x86-64 and textures need three per pixel.
+fn floor_i64(v: f32) -> i64 {
+    let t = v as i64;
+    if (t as f32) > v { t - 1 } else { t }
 }
 
 /// SplitMix64-style mix of a seed and a 3D cell index: cheap, stateless and the same on every
@@ -180,28 +176,36 @@ impl Renderer {
         appearance: &HashMap<ColliderHandle, Appearance>,
     ) -> Rendered {
         let scene = Scene::new(camera, colliders, appearance, |_| true, self.max_depth);
-        let (w, h) = (scene.view.width as usize, scene.view.height as usize);
-        let mut rgb = vec![0u8; 3 * w * h];
-        let mut depth = vec![0f32; w * h];
+        let (width, height) = (scene.view.width, scene.view.height);
+        let (w, h) = (width as usize, height as usize);
+        let mut rgb = RgbImage::new(width, height);
+        let mut depth = DepthImage::new(width, height);
         let mut ids = vec![0u16; w * h];
         if w > 0 && h > 0 {
+            // The light in each collider's frame, so shading needs no per-pixel rotation.
             let light = normalised(Vector::from(self.light_dir));
+            let local_light: Vec<Vector> = scene
+                .items
+                .iter()
+                .map(|i| i.pose.inverse_transform_vector(light))
+                .collect();
             let lut = srgb_lut();
             let background = self.background.map(|c| encode_srgb(lut, c));
-            rgb.par_chunks_mut(3 * w)
-                .zip(depth.par_chunks_mut(w))
+            let rgb_buf: &mut [u8] = &mut rgb;
+            rgb_buf
+                .par_chunks_mut(3 * w)
+                .zip(depth.as_raw_mut().par_chunks_mut(w))
                 .zip(ids.par_chunks_mut(w))
                 .enumerate()
                 .for_each(|(y, ((rgb_row, depth_row), id_row))| {
                     for x in 0..w {
-                        let (ray, hit) = scene.trace(x as u32, y as u32);
                         let px = &mut rgb_row[3 * x..3 * x + 3];
-                        match hit {
+                        match scene.trace(x as u32, y as u32) {
                             Some(hit) => {
                                 let item = &scene.items[hit.item];
                                 depth_row[x] = hit.depth;
                                 id_row[x] = item.appearance.instance_id;
-                                let colour = self.shade(item, &ray, &hit, light);
+                                let colour = self.shade(item, &hit, local_light[hit.item]);
                                 px.copy_from_slice(&colour.map(|c| encode_srgb(lut, c)));
                             }
                             None => px.copy_from_slice(&background),
@@ -209,13 +213,10 @@ impl Renderer {
                     }
                 });
         }
-        let (w, h) = (scene.view.width, scene.view.height);
-        let rgb = RgbImage::from_raw(w, h, rgb).expect("buffer sized for the image");
-        let depth =
-            DepthImage::from_raw(w, h, depth).expect("depths are finite hit distances or 0");
         Rendered {
             frame: Frame::new(rgb, depth).expect("RGB and depth share the camera's size"),
-            instance: InstanceImage::from_raw(w, h, ids).expect("buffer sized for the image"),
+            instance: InstanceImage::from_raw(width, height, ids)
+                .expect("buffer sized for the image"),
         }
     }
 
@@ -248,21 +249,24 @@ impl Renderer {
             .collect()
     }
 
-    /// Lambertian shading of a hit, linear RGB.
+    /// Lambertian shading of a hit, linear RGB; everything in the collider's frame, where the
+    /// texture lives too (`light` is the light direction in that frame).
     #[inline(always)]
-    fn shade(&self, item: &Item<'_>, ray: &Ray, hit: &Hit, light: Vector) -> [f32; 3] {
+    fn shade(&self, item: &Item<'_>, hit: &Hit, light: Vector) -> [f32; 3] {
         // Normals face the viewer: a ray that starts inside a shape sees its inner side lit.
-        let n = if hit.normal.dot(ray.dir) > 0.0 {
+        let n = if hit.normal.dot(hit.ray.dir) > 0.0 {
             -hit.normal
         } else {
             hit.normal
         };
-        let point = ray.point_at(hit.depth) - n * TEXTURE_INSET;
-        let local = item.pose.inverse_transform_point(point);
-        let albedo = item
-            .appearance
-            .texture
-            .albedo(item.appearance.colour, local);
+        let app = &item.appearance;
+        let albedo = match app.texture {
+            Texture::Plain => app.colour,
+            texture => {
+                let local = hit.ray.point_at(hit.depth) - n * TEXTURE_INSET;
+                texture.albedo(app.colour, local)
+            }
+        };
         let intensity = self.ambient + self.light * n.dot(light).max(0.0);
         albedo.map(|c| c * intensity)
     }
@@ -457,10 +461,14 @@ impl Basis {
     }
 }
 
+/// The nearest hit of a pixel's ray, in the frame of the collider hit.
 struct Hit {
     item: usize,
     depth: f32,
+    /// Outward surface normal, collider frame.
     normal: Vector,
+    /// The ray in the collider frame (time of impact = depth).
+    ray: Ray,
 }
 
 /// The visible colliders of one frame, culled and binned for one camera.
@@ -556,11 +564,10 @@ impl<'a> Scene<'a> {
         }
     }
 
-    /// The nearest hit through pixel `(x, y)`, and the ray that found it.
+    /// The nearest hit through pixel `(x, y)`.
     #[inline(always)]
-    fn trace(&self, x: u32, y: u32) -> (Ray, Option<Hit>) {
+    fn trace(&self, x: u32, y: u32) -> Option<Hit> {
         let (a, b) = self.view.pixel(x, y);
-        let ray = self.view.world.ray(a, b);
         let t = ((y / TILE) * self.tiles_x + x / TILE) as usize;
         let candidates =
             &self.tile_items[self.tile_start[t] as usize..self.tile_start[t + 1] as usize];
@@ -592,15 +599,11 @@ impl<'a> Scene<'a> {
                     item: i as usize,
                     depth,
                     normal,
+                    ray,
                 });
             }
         }
-        // The normal was found in the collider's frame.
-        let hit = hit.map(|h| Hit {
-            normal: self.items[h.item].pose.rotation * h.normal,
-            ..h
-        });
-        (ray, hit)
+        hit
     }
 
     /// Box around every pixel whose ray hits any of the scene's colliders, or `None`.
@@ -611,7 +614,7 @@ impl<'a> Scene<'a> {
             .map(|i| i.rect)
             .reduce(|a, b| a.union(&b))?;
         let rows = (area.y0..area.y1).into_par_iter().filter_map(|y| {
-            let hits = |x: &u32| self.trace(*x, y).1.is_some();
+            let hits = |x: &u32| self.trace(*x, y).is_some();
             let first = (area.x0..area.x1).find(hits)?;
             let last = (first..area.x1).rev().find(hits).unwrap_or(first);
             Some(Rect {
@@ -633,6 +636,7 @@ impl<'a> Scene<'a> {
 
 /// Ray against the box `[-half, half]` in its own frame: time of impact and outward normal of
 /// the face hit, the exit face when the ray starts inside (parry's `solid = false`).
+#[inline(always)]
 fn cast_box(half: Vector, ray: &Ray) -> Option<(f32, Vector)> {
     let inv = Vector::ONE / ray.dir;
     let t0 = (-half - ray.origin) * inv;
