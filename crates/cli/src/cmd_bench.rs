@@ -13,6 +13,10 @@ pub enum Stage {
     /// Object-centric state: one crop's embedding and φ of a 2-object frame on one core, and a
     /// TCN training step.
     Embed,
+    /// PILQR: one iteration (fit + optimise) at dX=80/T=20/N=15 and dX=4/T=100/N=20.
+    Pilqr,
+    /// Instance detector: inference per 160x120 frame and one training step, one core.
+    Detect,
 }
 
 #[derive(Debug, clap::Args)]
@@ -31,11 +35,15 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             dreamitate_sim::bench::figures(false)?,
             dreamitate_dream::bench::figures()?,
             dreamitate_embed::bench::figures()?,
+            crate::cmd_pilqr::bench_figures()?,
+            dreamitate_detect::bench::figures()?,
         ]
         .concat(),
         Stage::Render => dreamitate_sim::bench::figures(false)?,
         Stage::Dream => dreamitate_dream::bench::figures()?,
         Stage::Embed => dreamitate_embed::bench::figures()?,
+        Stage::Pilqr => crate::cmd_pilqr::bench_figures()?,
+        Stage::Detect => dreamitate_detect::bench::figures()?,
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&figures)?);
