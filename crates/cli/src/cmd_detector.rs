@@ -1,10 +1,377 @@
-//! `dreamitate detector`: not built yet.
+//! `dreamitate detector`: train on dreamed data, evaluate against ground truth, run on an
+//! episode, refine by re-dreaming.
 
+use anyhow::{Context, bail};
 use clap::Subcommand;
+use dreamitate_core::{Episode, io};
+use dreamitate_detect::eval::{self, EvalSet};
+use dreamitate_detect::refine::{RefineConfig, refine};
+use dreamitate_detect::{
+    Budget, DatasetSource, Detector, DreamSource, ModelConfig, Start, TrainConfig, overlay, train,
+};
+use dreamitate_dream::{Dataset, DreamConfig, Dreamer, ObjectBank, load_backgrounds};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
-pub enum DetectorCommand {}
+pub enum DetectorCommand {
+    /// Train a detector on dreamed images (dreamed on the fly by default, or a dataset).
+    ///
+    /// Example: dreamitate detector train --bank runs/bank --backgrounds runs/bg --out runs/det
+    /// --minutes 8
+    Train(TrainArgs),
+    /// Box and mask AP per label against the episodes' ground truth (prints a table).
+    ///
+    /// Example: dreamitate detector eval --model runs/det --episodes runs/demo1 runs/demo2
+    Eval(EvalArgs),
+    /// Detect the task's objects in every frame of an episode (COCO results JSON).
+    ///
+    /// Example: dreamitate detector run --model runs/det --episode runs/demo --out dets.json
+    /// --overlay runs/overlay
+    Run(RunArgs),
+    /// Re-dreaming: where an object is lost, crop it from its last confident frame, add the
+    /// crop to the bank, dream, fine-tune, and repeat.
+    ///
+    /// Example: dreamitate detector refine --model runs/det --episode runs/demo --bank runs/bank
+    /// --backgrounds runs/bg --out runs/det2
+    Refine(RefineArgs),
+}
+
+/// Where dreamed images come from and how they look.
+#[derive(Debug, clap::Args)]
+pub struct DreamArgs {
+    /// Object bank directory (its labels, in order, are the detector's labels).
+    #[arg(long)]
+    bank: PathBuf,
+    /// Backgrounds to dream on: episode directories, PNG folders or PNG files (repeatable).
+    #[arg(long)]
+    backgrounds: Vec<PathBuf>,
+    /// Frames taken from background episodes (default: frame 0, the empty scene).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    background_frames: Vec<usize>,
+    /// Camera view taken from background episodes.
+    #[arg(long, default_value_t = 0)]
+    background_view: usize,
+    /// TOML file overriding the dreaming ranges (see `dreamitate dream`).
+    #[arg(long)]
+    dream_config: Option<PathBuf>,
+}
+
+impl DreamArgs {
+    fn load(&self) -> anyhow::Result<(ObjectBank, Vec<dreamitate_core::Frame>, DreamConfig)> {
+        let bank = ObjectBank::load(&self.bank)?;
+        if self.backgrounds.is_empty() {
+            bail!("--backgrounds is needed to dream images");
+        }
+        let backgrounds = load_backgrounds(
+            &self.backgrounds,
+            &self.background_frames,
+            self.background_view,
+            true,
+        )?;
+        let config = match &self.dream_config {
+            Some(p) => DreamConfig::load(p)?,
+            None => DreamConfig::default(),
+        };
+        Ok((bank, backgrounds, config))
+    }
+}
+
+/// Optimisation settings shared by `train` and `refine`.
+#[derive(Debug, clap::Args)]
+pub struct OptimArgs {
+    /// Images per step.
+    #[arg(long, default_value_t = 12)]
+    batch: usize,
+    /// Peak learning rate (AdamW, warm-up then cosine decay).
+    #[arg(long, default_value_t = 4e-3)]
+    lr: f64,
+    /// Write a checkpoint every N steps.
+    #[arg(long, default_value_t = 250)]
+    checkpoint_every: u64,
+    /// Seed of weights, dreaming and augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+impl OptimArgs {
+    fn config(&self, budget: Budget) -> TrainConfig {
+        TrainConfig {
+            budget,
+            batch_size: self.batch,
+            learning_rate: self.lr,
+            checkpoint_every: self.checkpoint_every,
+            seed: self.seed,
+            ..TrainConfig::default()
+        }
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    dream: DreamArgs,
+    /// Train on this dreamed COCO dataset instead of dreaming on the fly.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Model directory to write (config.json, model.safetensors, training state).
+    #[arg(long)]
+    out: PathBuf,
+    /// Budget in wall-clock minutes.
+    #[arg(long, conflicts_with = "steps")]
+    minutes: Option<f64>,
+    /// Budget in optimizer steps (default 2000).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Continue the interrupted run in --out exactly where its last checkpoint left it.
+    #[arg(long)]
+    resume: bool,
+    /// Network input width (default: the backgrounds' width).
+    #[arg(long)]
+    width: Option<u32>,
+    /// Network input height (default: the backgrounds' height).
+    #[arg(long)]
+    height: Option<u32>,
+    /// Feed depth to the network as a fourth channel.
+    #[arg(long)]
+    depth: bool,
+    #[command(flatten)]
+    optim: OptimArgs,
+}
+
+fn progress_bar(total: Option<u64>) -> indicatif::ProgressBar {
+    crate::progress::bar(total.unwrap_or(0), "training")
+}
+
+fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
+    if a.out.exists() && !a.resume && a.out.join("config.json").exists() {
+        tracing::warn!("{} holds a model; it is replaced at the first checkpoint", a.out.display());
+    }
+    let budget = match (a.minutes, a.steps) {
+        (Some(m), _) => Budget::Minutes(m),
+        (None, Some(s)) => Budget::Steps(s),
+        (None, None) => Budget::Steps(2000),
+    };
+    let cfg = a.optim.config(budget);
+    let bar = progress_bar(match budget {
+        Budget::Steps(s) => Some(s),
+        Budget::Minutes(_) => None,
+    });
+    let mut on_step = |p: &dreamitate_detect::Progress| {
+        if let Some(t) = p.total_steps {
+            bar.set_length(t);
+        }
+        bar.set_position(p.step);
+        bar.set_message(format!("loss {:.3}", p.loss));
+        ControlFlow::Continue(())
+    };
+    let start = if a.resume { Start::Resume } else { Start::Fresh };
+    let report = if let Some(data) = &a.data {
+        let dataset = Dataset::open(data)?;
+        let first = dataset.get(0)?;
+        let (w, h) = (first.frame.width(), first.frame.height());
+        let source = DatasetSource::new(dataset, a.optim.seed)?;
+        let model = model_config(&a, source_labels(&source), w, h);
+        train(&source, model, cfg, &a.out, start, &mut on_step)?
+    } else {
+        let (bank, backgrounds, dream) = a.dream.load()?;
+        let (w, h) = (backgrounds[0].width(), backgrounds[0].height());
+        let source = DreamSource::new(Dreamer::new(bank, backgrounds, dream, a.optim.seed)?);
+        let model = model_config(&a, source_labels(&source), w, h);
+        train(&source, model, cfg, &a.out, start, &mut on_step)?
+    };
+    bar.finish_and_clear();
+    println!(
+        "model {}: {} steps in {:.1} min, loss {:.3} -> {:.3}",
+        a.out.display(),
+        report.steps,
+        report.elapsed_s / 60.0,
+        report.first_loss,
+        report.last_loss
+    );
+    Ok(())
+}
+
+fn source_labels(s: &dyn dreamitate_detect::SampleSource) -> Vec<String> {
+    s.labels().to_vec()
+}
+
+/// The network for the run: the input size rounded down to a multiple of 8 (the network's
+/// total stride), frames are resized to it.
+fn model_config(a: &TrainArgs, labels: Vec<String>, w: u32, h: u32) -> ModelConfig {
+    let round = |v: u32| (v / 8 * 8).max(8);
+    let mut m = ModelConfig::new(labels, round(a.width.unwrap_or(w)), round(a.height.unwrap_or(h)));
+    m.use_depth = a.depth;
+    m
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Episodes with ground truth (instance images).
+    #[arg(long, num_args = 1.., required = true)]
+    episodes: Vec<PathBuf>,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write the detections as COCO results JSON here.
+    #[arg(long)]
+    results: Option<PathBuf>,
+}
+
+fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
+    let detector = Detector::load(&a.model)?;
+    let dirs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
+    let set = eval::from_episodes(&detector, &dirs)?;
+    let report = set.evaluate()?;
+    println!("{} frames", report.images);
+    print!("{}", eval::format_table(&report));
+    if let Some(p) = &a.out {
+        io::write_json(p, &report)?;
+    }
+    if let Some(p) = &a.results {
+        set.write_results(p)?;
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[arg(long)]
+    model: PathBuf,
+    #[arg(long)]
+    episode: PathBuf,
+    /// COCO results JSON (image id = frame index + 1 of the view).
+    #[arg(long)]
+    out: PathBuf,
+    /// Camera view.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Folder for overlay PNGs (boxes, masks, labels, scores).
+    #[arg(long)]
+    overlay: Option<PathBuf>,
+}
+
+fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
+    let detector = Detector::load(&a.model)?;
+    let ep = Episode::open(&a.episode)?;
+    let labels = detector.labels().to_vec();
+    let mut set = EvalSet {
+        labels: labels.clone(),
+        ..Default::default()
+    };
+    let bar = crate::progress::bar(ep.num_frames() as u64, "detecting");
+    for i in 0..ep.num_frames() {
+        let frame = ep.frame(a.view, i)?;
+        let dets = detector.detect(&frame);
+        if let Some(dir) = &a.overlay {
+            let img = overlay::draw(frame.rgb(), &dets, &labels);
+            io::write_rgb_png(&dir.join(format!("{i:06}.png")), &img)?;
+        }
+        set.images.push((frame.width(), frame.height()));
+        set.detections.push(dets);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    set.write_results(&a.out)?;
+    for (l, label) in labels.iter().enumerate() {
+        let confident = set.detections.iter().filter(|d| d[l].score >= 0.5).count();
+        println!("{label}: score >= 0.5 in {confident} of {} frames", set.images.len());
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RefineArgs {
+    #[arg(long)]
+    model: PathBuf,
+    /// The demonstration to cover.
+    #[arg(long)]
+    episode: PathBuf,
+    #[command(flatten)]
+    dream: DreamArgs,
+    /// Refined model directory (the grown bank goes to OUT/bank).
+    #[arg(long)]
+    out: PathBuf,
+    /// Score below which an object counts as lost.
+    #[arg(long, default_value_t = 0.5)]
+    threshold: f32,
+    /// Most rounds.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Fine-tuning steps per round.
+    #[arg(long, default_value_t = 300)]
+    steps: u64,
+    /// Camera view of the episode.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Write the report (coverage per round) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    #[command(flatten)]
+    optim: OptimArgs,
+}
+
+fn refine_cmd(a: RefineArgs) -> anyhow::Result<()> {
+    let (bank, backgrounds, dream) = a.dream.load()?;
+    let mut train = a.optim.config(Budget::Steps(a.steps));
+    train.warmup_steps = 20;
+    train.learning_rate = a.optim.lr / 4.0;
+    let config = RefineConfig {
+        threshold: a.threshold,
+        rounds: a.rounds,
+        crops_per_label: 2,
+        view: a.view,
+        train,
+        dream,
+        seed: a.optim.seed,
+    };
+    let bar = crate::progress::bar(a.steps, "refining");
+    let report = refine(
+        &a.model,
+        &a.episode,
+        bank,
+        backgrounds,
+        &config,
+        &a.out,
+        &mut |round, p| {
+            bar.set_position(p.step);
+            bar.set_message(format!("r{} loss {:.3}", round + 1, p.loss));
+        },
+    )
+    .context("re-dreaming failed")?;
+    bar.finish_and_clear();
+    let show = |c: &dreamitate_detect::refine::Coverage| {
+        format!(
+            "{}: confident {}/{}{}",
+            c.label,
+            c.confident_frames,
+            c.frames,
+            c.recall.map(|r| format!(", recall {r:.3}")).unwrap_or_default()
+        )
+    };
+    for (i, r) in report.rounds.iter().enumerate() {
+        println!("round {}: {} crops added", i + 1, r.crops.len());
+        for c in &r.coverage {
+            println!("  before: {}", show(c));
+        }
+    }
+    for c in &report.final_coverage {
+        println!("after: {}", show(c));
+    }
+    if let Some(p) = &a.report {
+        io::write_json(p, &report)?;
+    }
+    Ok(())
+}
 
 pub fn run(command: DetectorCommand) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        DetectorCommand::Train(a) => train_cmd(a),
+        DetectorCommand::Eval(a) => eval_cmd(a),
+        DetectorCommand::Run(a) => run_cmd(a),
+        DetectorCommand::Refine(a) => refine_cmd(a),
+    }
 }

@@ -63,6 +63,12 @@ pub struct Augment {
     pub bias: f32,
     /// Standard deviation of per-pixel noise (0–255 units).
     pub noise: f32,
+    /// Most random flat-coloured bars pasted over the image (uniform 0..=n): stand-ins for the
+    /// arm, the hand and the occluder panels that dreamed images lack. They hide parts of
+    /// objects, whose visible masks shrink while their amodal boxes stay, which is what teaches
+    /// the box head to see through occlusion.
+    #[serde(default)]
+    pub occluders: u32,
 }
 
 impl Default for Augment {
@@ -73,6 +79,7 @@ impl Default for Augment {
             gain: 0.15,
             bias: 20.0,
             noise: 4.0,
+            occluders: 2,
         }
     }
 }
@@ -86,6 +93,7 @@ impl Augment {
             gain: 0.0,
             bias: 0.0,
             noise: 0.0,
+            occluders: 0,
         }
     }
 
@@ -148,6 +156,37 @@ impl Augment {
                 depth.set(x, y, sample.frame.depth().get(sx, sy));
             }
         }
+        // Occluding bars: long thin rectangles of one colour, nearer than the scene.
+        let n_bars = if self.occluders > 0 {
+            rng.random_range(0..=self.occluders)
+        } else {
+            0
+        };
+        let mut hidden = Mask::new(w, h);
+        for _ in 0..n_bars {
+            let (bw, bh) = if rng.random::<bool>() {
+                (
+                    rng.random_range(0.05..0.15) * w as f32,
+                    rng.random_range(0.2..0.7) * h as f32,
+                )
+            } else {
+                (
+                    rng.random_range(0.2..0.7) * w as f32,
+                    rng.random_range(0.05..0.15) * h as f32,
+                )
+            };
+            let x0 = rng.random_range(-0.5 * bw..w as f32 - 0.5 * bw);
+            let y0 = rng.random_range(-0.5 * bh..h as f32 - 0.5 * bh);
+            let colour: [u8; 3] = std::array::from_fn(|_| rng.random_range(20..235));
+            for y in (y0.max(0.0) as u32)..((y0 + bh).min(h as f32) as u32) {
+                for x in (x0.max(0.0) as u32)..((x0 + bw).min(w as f32) as u32) {
+                    rgb.put_pixel(x, y, dreamitate_core::Rgb(colour));
+                    let d = depth.get(x, y);
+                    depth.set(x, y, if d > 0.1 { d - 0.1 } else { d });
+                    hidden.set(x, y, true);
+                }
+            }
+        }
         let frame = Frame::new(rgb, depth).expect("sizes agree by construction");
         let objects = sample
             .objects
@@ -155,11 +194,13 @@ impl Augment {
             .map(|o| {
                 let m = &o.visible_mask;
                 let visible_mask = Mask::from_fn(w, h, |x, y| {
-                    inside(x, y) && {
+                    inside(x, y) && !hidden.get(x, y) && {
                         let (sx, sy) = src(x, y);
                         m.get(sx, sy)
                     }
                 });
+                let before = m.area().max(1) as f32;
+                let kept = visible_mask.area() as f32 / before;
                 let b = o.amodal_bbox;
                 let x0 = if flip { w as f32 - b.x1() } else { b.x } + dx as f32;
                 let amodal_bbox = BBox::new(x0, b.y + dy as f32, b.w, b.h);
@@ -167,7 +208,7 @@ impl Augment {
                     label: o.label,
                     amodal_bbox,
                     visible_mask,
-                    occluded_fraction: o.occluded_fraction,
+                    occluded_fraction: 1.0 - (1.0 - o.occluded_fraction) * kept.min(1.0),
                 }
             })
             .collect();

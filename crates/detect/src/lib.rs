@@ -7,13 +7,19 @@
 //!   steps or minutes, checkpoints and exact `--resume` ([`store`] for the directory layout);
 //! * [`sources`]: training data from the dreaming stream (default) or a dreamed COCO dataset;
 //! * [`infer`]: [`Detector::load`] / [`Detector::detect`] / [`Detector::detect_batch`];
-//! * [`eval`]: COCO box and mask AP per label against episodes' ground truth.
+//! * [`eval`]: COCO box and mask AP per label against episodes' ground truth;
+//! * [`refine`]: the paper's re-dreaming loop (crop the last confident view of an object the
+//!   detector lost, add it to the bank, dream, fine-tune, repeat);
+//! * [`overlay`]: pictures of detections; [`bench`]: the `detect` benchmark stage.
 
+pub mod bench;
 pub mod data;
 pub mod error;
 pub mod eval;
 pub mod infer;
 pub mod model;
+pub mod overlay;
+pub mod refine;
 pub mod sources;
 pub mod store;
 pub mod synthetic;

@@ -1,0 +1,90 @@
+//! The `detect` stage of `dreamitate bench`: inference and training speed of the standard
+//! network at the simulator's 160×120 on one core (the flex backend is single-threaded).
+//!
+//! Weights are freshly initialised: speed does not depend on what the network has learnt.
+
+use crate::data::SampleSource;
+use crate::error::DetectError;
+use crate::infer::Detector;
+use crate::model::{ModelConfig, Net};
+use crate::synthetic::Synthetic;
+use crate::train::{Budget, TrainConfig, train};
+use dreamitate_core::bench::{Figure, time_ms};
+use std::ops::ControlFlow;
+
+const W: u32 = 160;
+const H: u32 = 120;
+const LABELS: usize = 3;
+
+/// Inference per frame (single and batched) and one training step, median of several runs.
+pub fn figures() -> Result<Vec<Figure>, DetectError> {
+    let source = Synthetic::new(LABELS, W, H, 1)?;
+    let config = ModelConfig::new(source.labels().to_vec(), W, H);
+    let detector = Detector::from_net(config.clone(), &Net::new(&config, 0, &crate::device()));
+    let frames: Vec<_> = (0..16)
+        .map(|i| source.sample(i).map(|s| s.frame))
+        .collect::<Result<_, _>>()?;
+    let mut out = Vec::new();
+    let mut i = 0;
+    out.push(time_ms(
+        "detect: inference per 160x120 frame, 3 labels (1 core)",
+        5,
+        30,
+        || {
+            detector.detect(&frames[i % frames.len()]);
+            i += 1;
+        },
+    ));
+    let batch = time_ms(
+        "detect: inference, batch of 16 frames (1 core)",
+        1,
+        5,
+        || {
+            detector.detect_batch(&frames);
+        },
+    );
+    out.push(Figure {
+        name: "detect: inference per frame in a batch of 16 (1 core)".into(),
+        median: batch.median / 16.0,
+        min: batch.min / 16.0,
+        max: batch.max / 16.0,
+        ..batch
+    });
+    let dir = std::env::temp_dir().join(format!("dreamitate-detect-bench-{}", std::process::id()));
+    let steps = 4;
+    let run = || -> Result<(), DetectError> {
+        let cfg = TrainConfig {
+            budget: Budget::Steps(steps),
+            checkpoint_every: 0,
+            ..TrainConfig::default()
+        };
+        train(
+            &source,
+            config.clone(),
+            cfg,
+            &dir,
+            crate::Start::Fresh,
+            &mut |_| ControlFlow::Continue(()),
+        )?;
+        Ok(())
+    };
+    let mut failure = None;
+    let step = time_ms("detect: training step", 1, 3, || {
+        if let Err(e) = run() {
+            failure = Some(e);
+        }
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let b = TrainConfig::default().batch_size;
+    out.push(Figure {
+        name: format!("detect: training step, batch {b} at 160x120 (forward+backward+AdamW)"),
+        median: step.median / steps as f64,
+        min: step.min / steps as f64,
+        max: step.max / steps as f64,
+        ..step
+    });
+    Ok(out)
+}
