@@ -19,10 +19,12 @@ pub struct RewardArgs {
     /// The demonstration episode.
     #[arg(long, value_name = "DIR")]
     demo: PathBuf,
-    /// The trial episode (a robot execution).
-    #[arg(long, value_name = "DIR")]
-    trial: PathBuf,
-    /// Write the reward curve as an SVG plot.
+    /// Trial episodes (robot executions); with several, the first is taken as the reference
+    /// and each other's discrimination from it is printed: the gap between mean rewards over
+    /// the mean spread (standard deviation over steps) within the two executions.
+    #[arg(long, value_name = "DIR", num_args = 1.., required = true)]
+    trial: Vec<PathBuf>,
+    /// Write the reward curves as an SVG plot.
     #[arg(long, value_name = "FILE.svg")]
     plot: Option<PathBuf>,
     /// Weight α of the squared term.
@@ -65,76 +67,119 @@ pub fn run(a: RewardArgs) -> anyhow::Result<()> {
     config.validate()?;
     let embedding = a.embedding.as_deref().map(Embedding::load).transpose()?;
     let demo = Episode::open(&a.demo).with_context(|| format!("opening {}", a.demo.display()))?;
-    let trial =
-        Episode::open(&a.trial).with_context(|| format!("opening {}", a.trial.display()))?;
     let labels = match &embedding {
         Some(e) if !e.config.labels.is_empty() => e.config.labels.clone(),
         _ => demo.meta().labels.clone(),
     };
     let state_config = a.state.config(a.perception.min_score);
-    let mut states = Vec::new();
-    for ep in [&demo, &trial] {
+    let states_of = |ep: &Episode| -> anyhow::Result<_> {
         let mut p = a.perception.make(ep, &labels)?;
-        states.push(states_of_episode(
+        Ok(states_of_episode(
             embedding.as_ref(),
             ep,
             a.state.view,
             &labels,
             &state_config,
             p.as_mut(),
-        )?);
+        )?)
+    };
+    let demo_states = states_of(&demo)?;
+    let mut curves: Vec<(String, Vec<f64>)> = Vec::new();
+    let mut reports = Vec::new();
+    for dir in &a.trial {
+        let trial = Episode::open(dir).with_context(|| format!("opening {}", dir.display()))?;
+        let steps = step_rewards(&config, &labels, &demo_states, &states_of(&trial)?)?;
+        let name = dir
+            .file_name()
+            .map_or("trial".into(), |n| n.to_string_lossy().into_owned());
+        if !a.json {
+            print_table(&name, &steps);
+        }
+        curves.push((name.clone(), steps.iter().map(|s| s.reward).collect()));
+        reports.push(serde_json::json!({"trial": dir, "steps": steps}));
     }
-    let steps = step_rewards(&config, &labels, &states[0], &states[1])?;
-    let mean = steps.iter().map(|s| s.reward).sum::<f64>() / steps.len() as f64;
+    let stats: Vec<(f64, f64)> = curves.iter().map(|(_, v)| mean_std(v)).collect();
+    let discrimination: Vec<_> = curves
+        .iter()
+        .zip(&stats)
+        .skip(1)
+        .map(|((name, _), (m, s))| {
+            let (m0, s0) = stats[0];
+            let spread = 0.5 * (s0 + s);
+            let d = if spread > 0.0 {
+                (m0 - m) / spread
+            } else {
+                f64::INFINITY
+            };
+            (name.clone(), d)
+        })
+        .collect();
     if a.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({"steps": steps, "mean": mean}))?
+            serde_json::to_string_pretty(&serde_json::json!({
+                "trials": reports,
+                "mean": stats.iter().map(|s| s.0).collect::<Vec<_>>(),
+                "std": stats.iter().map(|s| s.1).collect::<Vec<_>>(),
+                "discrimination": discrimination,
+            }))?
         );
     } else {
-        println!(
-            "{:>4} {:>6} {:>6} {:>14}  per-block ‖Δ‖²   (missed in trial)",
-            "step", "demo", "trial", "reward"
-        );
-        for s in &steps {
-            let blocks: Vec<String> = s
-                .block_sq_dist
-                .iter()
-                .map(|(n, d)| format!("{n}={d:.3e}"))
-                .collect();
-            println!(
-                "{:>4} {:>6} {:>6} {:>14.6}  {}{}",
-                s.step,
-                s.demo_frame,
-                s.trial_frame,
-                s.reward,
-                blocks.join(" "),
-                if s.trial_missing.is_empty() {
-                    String::new()
-                } else {
-                    format!("   ({})", s.trial_missing.join(", "))
-                }
-            );
+        for ((name, _), (m, s)) in curves.iter().zip(&stats) {
+            println!("{name}: mean reward {m:.6}, std over steps {s:.6}");
         }
-        println!("mean reward {mean:.6} over {} steps", steps.len());
+        for (name, d) in &discrimination {
+            println!("discrimination of {name} from {}: {d:.3}", curves[0].0);
+        }
     }
     if let Some(path) = &a.plot {
-        let values: Vec<f64> = steps.iter().map(|s| s.reward).collect();
-        let name = a
-            .trial
-            .file_name()
-            .map_or("trial".into(), |n| n.to_string_lossy().into_owned());
+        let series: Vec<Series> = curves
+            .iter()
+            .map(|(n, v)| Series { name: n, values: v })
+            .collect();
         let svg = line_plot_svg(
             "reward against the demonstration (Eq. 1)",
             "control step",
             "reward",
-            &[Series {
-                name: &name,
-                values: &values,
-            }],
+            &series,
         );
         io::write_atomic(path, svg.as_bytes())?;
         println!("plot written to {}", path.display());
     }
     Ok(())
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+fn print_table(name: &str, steps: &[dreamitate_embed::pipeline::StepReward]) {
+    println!("trial {name}");
+    println!(
+        "{:>4} {:>6} {:>6} {:>14}  per-block ‖Δ‖²   (missed in trial)",
+        "step", "demo", "trial", "reward"
+    );
+    for s in steps {
+        let blocks: Vec<String> = s
+            .block_sq_dist
+            .iter()
+            .map(|(n, d)| format!("{n}={d:.3e}"))
+            .collect();
+        println!(
+            "{:>4} {:>6} {:>6} {:>14.6}  {}{}",
+            s.step,
+            s.demo_frame,
+            s.trial_frame,
+            s.reward,
+            blocks.join(" "),
+            if s.trial_missing.is_empty() {
+                String::new()
+            } else {
+                format!("   ({})", s.trial_missing.join(", "))
+            }
+        );
+    }
 }
