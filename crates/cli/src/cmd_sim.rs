@@ -7,7 +7,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_sim::env::EnvConfig;
 use dreamitate_sim::record::{self, RecordConfig};
 use dreamitate_sim::robot::Robot;
-use dreamitate_sim::tasks::{BlackOut, ObjectOverride, TaskKind, TaskOptions};
+use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
 use dreamitate_sim::world::{EffectorKind, PhysicsConfig};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -213,16 +213,14 @@ impl WorldArgs {
             let [r, g, b] = parts[..] else {
                 bail!("--colour '{c}': expected three numbers R,G,B");
             };
-            options.overrides.entry(label).or_insert_with(ObjectOverride::default).colour =
-                Some([r, g, b]);
+            options.overrides.entry(label).or_default().colour = Some([r, g, b]);
         }
         for s in &self.scales {
             let (label, v) = parse_pair(s, "scale")?;
             let f: f64 = v
                 .parse()
                 .with_context(|| format!("--scale '{s}': FACTOR must be a number"))?;
-            options.overrides.entry(label).or_insert_with(ObjectOverride::default).scale =
-                Some(f);
+            options.overrides.entry(label).or_default().scale = Some(f);
         }
         let robot = match &self.urdf {
             Some(path) => Some(Arc::new(Robot::from_urdf_file(path, self.tip.as_deref())?)),
@@ -266,10 +264,11 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             let cfg = a.world.env_config(a.demonstrator.into())?;
             let rec = a.output.record_config(a.fps)?;
             let bar = progress::bar(1, "demo");
-            let summary = record::record_demo(a.task, &cfg, a.seed, &rec, &a.output.out, &|d, t| {
-                bar.set_length(t);
-                bar.set_position(d);
-            })?;
+            let summary =
+                record::record_demo(a.task, &cfg, a.seed, &rec, &a.output.out, &|d, t| {
+                    bar.set_length(t);
+                    bar.set_position(d);
+                })?;
             bar.finish_and_clear();
             let ok = summary.success == Some(true);
             tracing::info!(
@@ -321,9 +320,8 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             for t in tasks {
                 let bar = progress::bar(a.seeds as u64, t.name());
                 let start = std::time::Instant::now();
-                let r = dreamitate_sim::demo::evaluate(t, &cfg, a.first_seed, a.seeds, &|| {
-                    bar.inc(1)
-                })?;
+                let r =
+                    dreamitate_sim::demo::evaluate(t, &cfg, a.first_seed, a.seeds, &|| bar.inc(1))?;
                 bar.finish_and_clear();
                 if !a.json {
                     println!(

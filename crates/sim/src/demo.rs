@@ -51,8 +51,7 @@ pub fn scripted_action(env: &Env) -> [f64; 4] {
     let dx = err.x * scale;
     let dy = err.y * scale;
     let remaining = (err.x - dx).hypot(err.y - dy);
-    let carry_tcp_z =
-        tcp.translation.z + (task.carry_height() - obj.translation.z);
+    let carry_tcp_z = tcp.translation.z + (task.carry_height() - obj.translation.z);
     let want_z = if remaining < descent_tolerance(env) {
         goal_tcp.translation.z
     } else {

@@ -181,7 +181,8 @@ impl Env {
         let state = self.world.robot_state();
         let cur = state.ee_pose;
         let yaw = wrap_angle(yaw_of(&cur.rotation) + action[3]);
-        let mut p = cur.translation.vector + nalgebra::Vector3::new(action[0], action[1], action[2]);
+        let mut p =
+            cur.translation.vector + nalgebra::Vector3::new(action[0], action[1], action[2]);
         for k in 0..3 {
             p[k] = p[k].clamp(WORKSPACE[k][0], WORKSPACE[k][1]);
         }
@@ -266,7 +267,12 @@ impl Env {
     /// World pose of each task object, in label order.
     pub fn object_poses(&self) -> Vec<(String, Isometry3<f64>)> {
         (0..self.task.objects.len())
-            .map(|i| (self.task.objects[i].label.clone(), self.world.object_pose(i)))
+            .map(|i| {
+                (
+                    self.task.objects[i].label.clone(),
+                    self.world.object_pose(i),
+                )
+            })
             .collect()
     }
 
@@ -320,10 +326,16 @@ mod tests {
         assert_eq!(r.action, [0.03, -0.03, 0.02, MAX_STEP_YAW]);
         let after = env.robot_state();
         let d = after.ee_pose.translation.vector - before.ee_pose.translation.vector;
-        assert!((d - nalgebra::Vector3::new(0.03, -0.03, 0.02)).norm() < 2e-3, "{d:?}");
+        assert!(
+            (d - nalgebra::Vector3::new(0.03, -0.03, 0.02)).norm() < 2e-3,
+            "{d:?}"
+        );
         let dyaw = wrap_angle(yaw_of(&after.ee_pose.rotation) - yaw_of(&before.ee_pose.rotation));
         assert!((dyaw - MAX_STEP_YAW).abs() < 0.01, "{dyaw}");
-        assert_eq!(clip_action([f64::NAN, 0.0, 0.0, -1.0]), [0.0, 0.0, 0.0, -MAX_STEP_YAW]);
+        assert_eq!(
+            clip_action([f64::NAN, 0.0, 0.0, -1.0]),
+            [0.0, 0.0, 0.0, -MAX_STEP_YAW]
+        );
     }
 
     #[test]

@@ -149,10 +149,8 @@ fn solve_from(
         // Null-space projector of the (damped) pseudo-inverse.
         let j_pinv = jac.transpose() * chol.inverse();
         let proj = DMatrix::<f64>::identity(n, n) - &j_pinv * &jac;
-        let pull = DVector::from_iterator(
-            n,
-            (0..n).map(|i| cfg.null_space_gain * (rest[i] - q[i])),
-        );
+        let pull =
+            DVector::from_iterator(n, (0..n).map(|i| cfg.null_space_gain * (rest[i] - q[i])));
         dq += proj * pull;
         let biggest = dq.amax();
         if biggest > cfg.max_step {
@@ -185,7 +183,8 @@ fn solve_from(
     let position_error = e.fixed_rows::<3>(0).norm();
     let rotation_error = e.fixed_rows::<3>(3).norm() / w;
     IkSolution {
-        converged: position_error < cfg.position_tolerance && rotation_error < cfg.rotation_tolerance,
+        converged: position_error < cfg.position_tolerance
+            && rotation_error < cfg.rotation_tolerance,
         q,
         position_error,
         rotation_error,
@@ -218,19 +217,34 @@ mod tests {
             let yaw = rng.random_range(-1.5..1.5);
             let target = Isometry3::from_parts(Translation3::from(p), gripper_down(yaw));
             // Alternate cold starts from the rest pose and warm starts from the last answer.
-            let start = if k % 2 == 0 { REST_POSE.to_vec() } else { q.clone() };
+            let start = if k % 2 == 0 {
+                REST_POSE.to_vec()
+            } else {
+                q.clone()
+            };
             let sol = solve(&robot, &base, &target, &start, &REST_POSE, &cfg);
             for (i, j) in robot.joints.iter().enumerate() {
                 assert!(sol.q[i] >= j.lower - 1e-12 && sol.q[i] <= j.upper + 1e-12);
             }
             let reached = robot.tip_pose(&base, &sol.q);
             let err = (reached.translation.vector - p).norm();
-            assert!(err < 2e-3, "target {p:?} yaw {yaw}: {err} m after {} its", sol.iterations);
-            assert!(sol.rotation_error < 0.01, "rotation error {}", sol.rotation_error);
+            assert!(
+                err < 2e-3,
+                "target {p:?} yaw {yaw}: {err} m after {} its",
+                sol.iterations
+            );
+            assert!(
+                sol.rotation_error < 0.01,
+                "rotation error {}",
+                sol.rotation_error
+            );
             worst = worst.max(err);
             q = sol.q;
         }
-        eprintln!("IK worst position error over 200 targets: {:.3} mm", worst * 1e3);
+        eprintln!(
+            "IK worst position error over 200 targets: {:.3} mm",
+            worst * 1e3
+        );
     }
 
     #[test]
@@ -238,7 +252,14 @@ mod tests {
         let robot = Robot::iiwa14();
         let base = arm_base();
         let target = Isometry3::from_parts(Translation3::new(1.5, 0.0, 0.2), gripper_down(0.0));
-        let sol = solve(&robot, &base, &target, &REST_POSE, &REST_POSE, &IkConfig::default());
+        let sol = solve(
+            &robot,
+            &base,
+            &target,
+            &REST_POSE,
+            &REST_POSE,
+            &IkConfig::default(),
+        );
         assert!(!sol.converged);
         for (i, j) in robot.joints.iter().enumerate() {
             assert!(sol.q[i] >= j.lower && sol.q[i] <= j.upper);

@@ -85,7 +85,11 @@ pub fn prism(radius: f64, half_height: f64) -> SharedShape {
         // Circumscribe the circle, so the prism is never thinner than the nominal cylinder.
         let r = radius / (PI / PRISM_SIDES as f64).cos();
         for z in [-half_height, half_height] {
-            pts.push(Vector::new((r * a.cos()) as f32, (r * a.sin()) as f32, z as f32));
+            pts.push(Vector::new(
+                (r * a.cos()) as f32,
+                (r * a.sin()) as f32,
+                z as f32,
+            ));
         }
     }
     SharedShape::convex_hull(&pts).expect("a prism has a proper hull")
@@ -185,7 +189,9 @@ impl ObjectShape {
                 .map(|k| {
                     let a0 = 2.0 * PI * k as f64 / RING_SEGMENTS as f64;
                     let a1 = 2.0 * PI * (k + 1) as f64 / RING_SEGMENTS as f64;
-                    let p = |a: f64| Vector::new((major * a.cos()) as f32, (major * a.sin()) as f32, 0.0);
+                    let p = |a: f64| {
+                        Vector::new((major * a.cos()) as f32, (major * a.sin()) as f32, 0.0)
+                    };
                     (
                         Isometry3::identity(),
                         SharedShape::capsule(p(a0), p(a1), minor as f32),

@@ -144,7 +144,10 @@ impl FrameSink<'_> {
             if let Some(b) = self.blackout {
                 black_out_patches(&mut r.frame, b.count, b.max_size, &mut self.rng);
             }
-            if let Err(e) = self.writer.write_frame(v, index, &r.frame, Some(&r.instance)) {
+            if let Err(e) = self
+                .writer
+                .write_frame(v, index, &r.frame, Some(&r.instance))
+            {
                 self.error = Some(e.into());
                 return;
             }
@@ -207,7 +210,7 @@ pub fn record_demo(
         cameras,
         renderer: &rec.renderer,
         blackout: task.blackout,
-        rng: ChaCha8Rng::seed_from_u64(seed ^ 0xB1AC_0u64),
+        rng: ChaCha8Rng::seed_from_u64(seed ^ 0x000B_1AC0_u64),
         frames: Vec::new(),
         error: None,
     };
@@ -253,8 +256,10 @@ pub fn record_demo(
     meta.seed = Some(seed);
     meta.extra = extras(&task, config, rec);
     if let Some(o) = &outcome {
-        meta.extra
-            .insert("success_detail".into(), serde_json::Value::String(o.detail.clone()));
+        meta.extra.insert(
+            "success_detail".into(),
+            serde_json::Value::String(o.detail.clone()),
+        );
     }
     let n = meta.frames.len();
     writer.finish(meta)?;
@@ -478,7 +483,11 @@ mod tests {
         assert_eq!(m.frames[3].step, 1);
         assert_eq!(m.success, Some(true));
         for name in ["table", "robot", "blue_cube", "red_cube", "distractor_0"] {
-            assert!(m.instance_id(name).is_some(), "{name} missing from {:?}", m.instances);
+            assert!(
+                m.instance_id(name).is_some(),
+                "{name} missing from {:?}",
+                m.instances
+            );
         }
         assert_eq!(m.steps[0].holding.as_deref(), Some("red_cube"));
         assert!(m.steps[20].holding.is_none());
@@ -487,7 +496,11 @@ mod tests {
         let red = m.instance_id("red_cube").unwrap();
         let inst = ep.instance(0, 0).unwrap().unwrap();
         let mask = inst.mask_of(red);
-        let rec0 = m.frames[0].objects.iter().find(|o| o.label == "red_cube").unwrap();
+        let rec0 = m.frames[0]
+            .objects
+            .iter()
+            .find(|o| o.label == "red_cube")
+            .unwrap();
         let amodal = rec0.amodal_bbox[0].expect("red cube in view");
         let visible = mask.bbox().expect("red cube visible");
         assert!(visible.x >= amodal.x && visible.x1() <= amodal.x1() + 1e-3);
@@ -537,12 +550,19 @@ mod tests {
             let inst = ep.instance(0, f).unwrap().unwrap();
             for &id in &ids {
                 let visible = inst.mask_of(id).area();
-                let rec = ep.meta().frames[f].objects.iter().find(|o| o.instance_id == id).unwrap();
+                let rec = ep.meta().frames[f]
+                    .objects
+                    .iter()
+                    .find(|o| o.instance_id == id)
+                    .unwrap();
                 let amodal = rec.amodal_bbox[0].unwrap();
                 assert!(visible > 20, "frame {f}: id {id} shows {visible} px");
                 // Unoccluded: the visible mask fills its amodal box.
                 let vb = inst.mask_of(id).bbox().unwrap();
-                assert!(vb.iou(&amodal) > 0.9, "frame {f}: id {id} {vb:?} vs {amodal:?}");
+                assert!(
+                    vb.iou(&amodal) > 0.9,
+                    "frame {f}: id {id} {vb:?} vs {amodal:?}"
+                );
             }
         }
     }

@@ -58,14 +58,26 @@ pub struct ChainJoint {
 #[derive(Debug, Clone)]
 pub enum Geom {
     /// Half extents along x, y, z.
-    Box { half: [f64; 3] },
+    Box {
+        half: [f64; 3],
+    },
     /// Axis along local z (the URDF convention).
-    Cylinder { radius: f64, half_length: f64 },
+    Cylinder {
+        radius: f64,
+        half_length: f64,
+    },
     /// Axis along local z.
-    Capsule { radius: f64, half_length: f64 },
-    Sphere { radius: f64 },
+    Capsule {
+        radius: f64,
+        half_length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
     /// Points of a mesh (already scaled); the simulator uses their convex hull.
-    Mesh { points: Vec<[f64; 3]> },
+    Mesh {
+        points: Vec<[f64; 3]>,
+    },
 }
 
 /// A collision shape placed in its body's frame.
@@ -189,9 +201,7 @@ impl Robot {
                 )));
             }
         };
-        let movable = |j: &urdf_rs::Joint| {
-            !matches!(j.joint_type, urdf_rs::JointType::Fixed)
-        };
+        let movable = |j: &urdf_rs::Joint| !matches!(j.joint_type, urdf_rs::JointType::Fixed);
         // Path from the root to every link (cycles were excluded above: one parent each and a
         // single root means a tree, but guard against a detached cycle).
         let path_to = |link: &str| -> Result<Vec<&urdf_rs::Joint>, RobotError> {
@@ -200,7 +210,9 @@ impl Robot {
             let mut seen = BTreeSet::new();
             while let Some(j) = parent_joint.get(cur) {
                 if !seen.insert(cur.to_owned()) {
-                    return Err(structure(format!("the joints form a cycle through '{cur}'")));
+                    return Err(structure(format!(
+                        "the joints form a cycle through '{cur}'"
+                    )));
                 }
                 path.push(*j);
                 cur = j.parent.link.as_str();
@@ -234,7 +246,8 @@ impl Robot {
                         best = Some((key.0, key.1, l.name.as_str()));
                     }
                 }
-                best.map(|b| b.2.to_owned()).unwrap_or_else(|| root.to_owned())
+                best.map(|b| b.2.to_owned())
+                    .unwrap_or_else(|| root.to_owned())
             }
         };
         let chain = path_to(&tip_link)?;
@@ -308,7 +321,7 @@ impl Robot {
                 }
             };
             let a = Vector3::from(j.axis.xyz.0);
-            if !(a.norm() > 1e-9) || !a.iter().all(|v| v.is_finite()) {
+            if a.norm() <= 1e-9 || !a.iter().all(|v| v.is_finite()) {
                 return Err(structure(format!("joint '{}' has a zero axis", j.name)));
             }
             let (lower, upper) = if matches!(j.joint_type, urdf_rs::JointType::Continuous) {
@@ -316,7 +329,7 @@ impl Robot {
             } else {
                 (j.limit.lower, j.limit.upper)
             };
-            if !(lower < upper) {
+            if lower.is_nan() || upper.is_nan() || lower >= upper {
                 return Err(structure(format!(
                     "joint '{}' has no usable <limit> (lower {lower}, upper {upper})",
                     j.name
@@ -519,7 +532,11 @@ fn resolve_mesh(name: &str, base_dir: Option<&Path>) -> Option<PathBuf> {
         return None;
     }
     let p = Path::new(name);
-    let p = if p.is_absolute() { p.to_owned() } else { base.join(p) };
+    let p = if p.is_absolute() {
+        p.to_owned()
+    } else {
+        base.join(p)
+    };
     p.exists().then_some(p)
 }
 
@@ -583,7 +600,11 @@ mod tests {
         assert!((flange - z(6) - 0.126).abs() < 1e-9);
         let tip = r.tip_pose(&Isometry3::identity(), &[0.0; 7]);
         assert!((tip.translation.z - (flange + 0.07)).abs() < 1e-9);
-        let deg: Vec<f64> = r.upper_limits().iter().map(|v| v.to_degrees().round()).collect();
+        let deg: Vec<f64> = r
+            .upper_limits()
+            .iter()
+            .map(|v| v.to_degrees().round())
+            .collect();
         assert_eq!(deg, vec![170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0]);
         // The gripper palm is folded into the last body.
         assert!(r.bodies[7].shapes.iter().any(|s| s.link == "gripper_base"));
@@ -637,10 +658,16 @@ mod tests {
                 "names child link 'zz', which does not exist",
             ),
             (
-                &TWO_LINK.replace("<limit lower=\"-1\" upper=\"1\"", "<limit lower=\"0\" upper=\"0\""),
+                &TWO_LINK.replace(
+                    "<limit lower=\"-1\" upper=\"1\"",
+                    "<limit lower=\"0\" upper=\"0\"",
+                ),
                 "joint 'j1' has no usable <limit>",
             ),
-            (&TWO_LINK.replace("type=\"revolute\"", "type=\"floating\""), "type Floating"),
+            (
+                &TWO_LINK.replace("type=\"revolute\"", "type=\"floating\""),
+                "type Floating",
+            ),
             (
                 &TWO_LINK.replace("<sphere radius=\"0.05\"/>", "<mesh filename=\"nope.stl\"/>"),
                 "mesh 'nope.stl': file not found",
@@ -651,7 +678,9 @@ mod tests {
             ),
         ];
         for (text, want) in cases {
-            let err = Robot::from_urdf_str(text, None, None).unwrap_err().to_string();
+            let err = Robot::from_urdf_str(text, None, None)
+                .unwrap_err()
+                .to_string();
             assert!(err.contains(want), "expected '{want}' in: {err}");
         }
     }

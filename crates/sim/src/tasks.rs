@@ -271,9 +271,7 @@ impl Task {
             release_steps: 3,
             start_radius: 0.10,
             settle_time: 2.0,
-            occluders: options
-                .occluders
-                .unwrap_or(kind == TaskKind::BlockInBowl),
+            occluders: options.occluders.unwrap_or(kind == TaskKind::BlockInBowl),
             blackout: options.blackout,
             distractors: options.distractors,
         })
@@ -307,7 +305,8 @@ impl Task {
                 yaw[i] = rng.random_range(-PI / 4.0..PI / 4.0);
             }
             let inside = xy.iter().all(|p| {
-                (START_X[0]..=START_X[1]).contains(&p[0]) && (START_Y[0]..=START_Y[1]).contains(&p[1])
+                (START_X[0]..=START_X[1]).contains(&p[0])
+                    && (START_Y[0]..=START_Y[1]).contains(&p[1])
             });
             let apart = (0..n).all(|i| {
                 (0..i).all(|j| {
@@ -337,15 +336,21 @@ impl Task {
             .collect();
         let path = (xy[self.held], xy[0]);
         let palette: [([f32; 3], Texture); 4] = [
-            ([0.9, 0.8, 0.1], Texture::Stripes {
-                width: 0.012,
-                colour: [0.5, 0.4, 0.05],
-            }),
+            (
+                [0.9, 0.8, 0.1],
+                Texture::Stripes {
+                    width: 0.012,
+                    colour: [0.5, 0.4, 0.05],
+                },
+            ),
             ([0.5, 0.15, 0.6], Texture::Plain),
-            ([0.1, 0.6, 0.6], Texture::Checker {
-                cell: 0.015,
-                colour: [0.9, 0.9, 0.9],
-            }),
+            (
+                [0.1, 0.6, 0.6],
+                Texture::Checker {
+                    cell: 0.015,
+                    colour: [0.9, 0.9, 0.9],
+                },
+            ),
             ([0.95, 0.45, 0.6], Texture::Plain),
         ];
         for k in 0..self.distractors {
@@ -560,7 +565,10 @@ mod tests {
     }
 
     /// Drops the held object at `pose` (a little above where it should rest) and settles.
-    fn outcome_of_drop(kind: TaskKind, place: impl Fn(&Task, &Isometry3<f64>) -> Isometry3<f64>) -> Outcome {
+    fn outcome_of_drop(
+        kind: TaskKind,
+        place: impl Fn(&Task, &Isometry3<f64>) -> Isometry3<f64>,
+    ) -> Outcome {
         let task = Task::new(kind, &TaskOptions::default()).unwrap();
         let anchor = upright(0.05, 0.05, task.objects[0].shape.rest_height(), 0.3);
         let far = upright(0.0, -0.15, task.objects[1].shape.rest_height(), 0.0);
@@ -654,7 +662,9 @@ mod tests {
                     let d = (p.translation.x - n[0]).hypot(p.translation.y - n[1]);
                     assert!(d <= task.start_radius + 1e-12, "{kind} seed {seed}: {d}");
                 }
-                let d = (s.poses[0].translation.vector - s.poses[1].translation.vector).xy().norm();
+                let d = (s.poses[0].translation.vector - s.poses[1].translation.vector)
+                    .xy()
+                    .norm();
                 assert!(d > 0.1, "{kind} seed {seed}: objects {d} apart");
             }
         }
@@ -683,6 +693,11 @@ mod tests {
         let err = Task::new(TaskKind::BlockOnBlock, &o).unwrap_err();
         assert!(err.contains("not an object of block-on-block"), "{err}");
         assert!("ring-on-tower".parse::<TaskKind>().is_ok());
-        assert!("stack".parse::<TaskKind>().unwrap_err().contains("block-in-bowl"));
+        assert!(
+            "stack"
+                .parse::<TaskKind>()
+                .unwrap_err()
+                .contains("block-in-bowl")
+        );
     }
 }

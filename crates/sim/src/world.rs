@@ -188,7 +188,11 @@ pub struct World {
 }
 
 fn robot_groups() -> InteractionGroups {
-    InteractionGroups::new(Group::GROUP_2, Group::ALL ^ Group::GROUP_2, InteractionTestMode::And)
+    InteractionGroups::new(
+        Group::GROUP_2,
+        Group::ALL ^ Group::GROUP_2,
+        InteractionTestMode::And,
+    )
 }
 
 fn lerp_iso(a: &Isometry3<f64>, b: &Isometry3<f64>, u: f64) -> Isometry3<f64> {
@@ -281,9 +285,13 @@ impl World {
             next_id: FIRST_OBJECT_ID,
         };
         // Table.
-        let table = w.physics.insert_body(
-            RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -TABLE_HALF[2] as f32)),
-        );
+        let table = w
+            .physics
+            .insert_body(RigidBodyBuilder::fixed().translation(Vector::new(
+                0.0,
+                0.0,
+                -TABLE_HALF[2] as f32,
+            )));
         let c = w.physics.insert_collider(
             ColliderBuilder::cuboid(
                 TABLE_HALF[0] as f32,
@@ -313,9 +321,17 @@ impl World {
         Ok(w)
     }
 
-    fn robot_collider(&mut self, builder: ColliderBuilder, body: RigidBodyHandle, colour: [f32; 3]) {
+    fn robot_collider(
+        &mut self,
+        builder: ColliderBuilder,
+        body: RigidBodyHandle,
+        colour: [f32; 3],
+    ) {
         let c = self.physics.insert_collider(
-            builder.collision_groups(robot_groups()).friction(0.8).density(1.0),
+            builder
+                .collision_groups(robot_groups())
+                .friction(0.8)
+                .density(1.0),
             Some(body),
         );
         self.appearance.insert(
@@ -370,7 +386,14 @@ impl World {
             self.fingers.push(h);
         }
         let rest = REST_POSE.to_vec();
-        let sol = ik::solve(&robot, &base, &home_tcp(), &rest, &rest, &IkConfig::default());
+        let sol = ik::solve(
+            &robot,
+            &base,
+            &home_tcp(),
+            &rest,
+            &rest,
+            &IkConfig::default(),
+        );
         self.tcp = robot.tip_pose(&base, &sol.q);
         self.arm = Some(Arm {
             robot,
@@ -526,17 +549,22 @@ impl World {
 
     /// Linear speed of an object (m/s).
     pub fn object_speed(&self, index: usize) -> f64 {
-        self.physics.bodies[self.objects[index].body].linvel().length() as f64
+        self.physics.bodies[self.objects[index].body]
+            .linvel()
+            .length() as f64
     }
 
     /// Angular speed of an object (rad/s).
     pub fn object_spin(&self, index: usize) -> f64 {
-        self.physics.bodies[self.objects[index].body].angvel().length() as f64
+        self.physics.bodies[self.objects[index].body]
+            .angvel()
+            .length() as f64
     }
 
     /// Puts the effector's bodies where its state says, without sweeping (used at start-up).
     fn place_effector_now(&mut self) {
-        let poses = self.effector_poses(self.arm.as_ref().map(|a| a.q.clone()), &self.tcp, self.gap);
+        let poses =
+            self.effector_poses(self.arm.as_ref().map(|a| a.q.clone()), &self.tcp, self.gap);
         for (h, p) in poses {
             if let Some(b) = self.physics.bodies.get_mut(h) {
                 b.set_position(to_pose(&p), true);
@@ -645,13 +673,12 @@ impl World {
             let x = u * segments as f64;
             let seg = (x.floor() as usize).min(segments - 1);
             let f = x - seg as f64;
-            let (q, tcp) = if self.arm.is_some() {
+            let (q, tcp) = if let Some(arm) = &self.arm {
                 let q: Vec<f64> = qs[seg]
                     .iter()
                     .zip(&qs[seg + 1])
                     .map(|(a, b)| a + (b - a) * f)
                     .collect();
-                let arm = self.arm.as_ref().expect("checked");
                 let tcp = arm.robot.tip_pose(&arm.base, &q);
                 (Some(q), tcp)
             } else {
@@ -689,7 +716,8 @@ impl World {
         let o = &self.objects[index];
         let pose = self.object_pose(index);
         let p = pose.translation.vector;
-        let yaw_obj = yaw_of(&(pose.rotation * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), PI)));
+        let yaw_obj =
+            yaw_of(&(pose.rotation * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), PI)));
         // Lowest tool height that keeps the finger tips off the table.
         let min_z = FINGER_Z + FINGER_HALF[2] + 0.004;
         match o.spec.shape {
@@ -750,7 +778,11 @@ impl World {
         }
         let (grasp, width) = self.grasp_pose(index)?;
         let above = Isometry3::from_parts(
-            Translation3::new(grasp.translation.x, grasp.translation.y, grasp.translation.z + 0.12),
+            Translation3::new(
+                grasp.translation.x,
+                grasp.translation.y,
+                grasp.translation.z + 0.12,
+            ),
             grasp.rotation,
         );
         let travel = (above.translation.vector - self.tcp.translation.vector).norm();
@@ -790,7 +822,12 @@ impl World {
     }
 
     /// Amodal boxes of the given instance ids in one camera.
-    pub fn amodal_boxes(&self, renderer: &Renderer, camera: &Camera, ids: &[u16]) -> Vec<Option<BBox>> {
+    pub fn amodal_boxes(
+        &self,
+        renderer: &Renderer,
+        camera: &Camera,
+        ids: &[u16],
+    ) -> Vec<Option<BBox>> {
         renderer.amodal_boxes(camera, &self.physics.colliders, &self.appearance, ids)
     }
 
@@ -826,7 +863,11 @@ mod tests {
         let i = w.add_object(cube_spec(), &start);
         w.wait(1.5, &mut |_| {});
         let p = w.object_pose(i);
-        assert!((p.translation.z - 0.025).abs() < 2e-3, "rests at {}", p.translation.z);
+        assert!(
+            (p.translation.z - 0.025).abs() < 2e-3,
+            "rests at {}",
+            p.translation.z
+        );
         assert!((p.translation.x - 0.05).abs() < 5e-3 && p.translation.y.abs() < 5e-3);
         assert!(w.object_speed(i) < 1e-2);
     }
@@ -853,7 +894,11 @@ mod tests {
         w.release();
         w.wait(1.5, &mut |_| {});
         let p = w.object_pose(i);
-        assert!((p.translation.z - 0.025).abs() < 3e-3, "fell to {}", p.translation.z);
+        assert!(
+            (p.translation.z - 0.025).abs() < 3e-3,
+            "fell to {}",
+            p.translation.z
+        );
     }
 
     #[test]
@@ -867,7 +912,10 @@ mod tests {
         let through = Isometry3::from_parts(Translation3::new(0.05, 0.1, 0.03), gripper_down(0.0));
         w.move_tool(&through, 0.0, 1.0, &mut |_| {});
         w.wait(0.5, &mut |_| {});
-        assert!(w.object_pose(i).translation.y > 0.03, "cube was pushed along +y");
+        assert!(
+            w.object_pose(i).translation.y > 0.03,
+            "cube was pushed along +y"
+        );
         // No contact pair between two robot colliders.
         let robot: std::collections::HashSet<_> = w
             .appearance
