@@ -589,3 +589,46 @@ fn exploding_agent_is_an_error_not_a_nan_sample() {
         Err(PilqrError::NonFinite(_))
     ));
 }
+
+#[test]
+fn controller_from_mean_actions_replays_them() {
+    let actions = DMatrix::from_row_slice(3, 2, &[1.0, -1.0, 0.5, 0.0, -0.2, 2.0]);
+    let c = LinearGaussianController::from_mean_actions(&actions, 4, 0.25).unwrap();
+    for t in 0..3 {
+        let u = c
+            .act(t, &DVector::from_element(4, 7.0), &DVector::zeros(2))
+            .unwrap();
+        assert_eq!(u, actions.row(t).transpose());
+        assert!((c.chol(t)[(0, 0)] - 0.5).abs() < 1e-12);
+    }
+    assert!(matches!(
+        LinearGaussianController::from_mean_actions(&actions, 4, 0.0),
+        Err(PilqrError::InvalidParameter(_))
+    ));
+    assert!(matches!(
+        c.act(0, &DVector::zeros(3), &DVector::zeros(2)),
+        Err(PilqrError::Dimension { .. })
+    ));
+}
+
+#[test]
+fn measured_sample_costs_override_the_cost_model() {
+    let p = point_mass_problem().unwrap();
+    let mut l = Learner::new(Hyperparams::default(), p.cost, p.init).unwrap();
+    let s = rollouts(&p.agent, l.controller(), 10, 0, 0).unwrap();
+    let measured: Vec<Sample> = s
+        .samples()
+        .iter()
+        .map(|x| {
+            x.clone()
+                .with_cost(DVector::from_element(100, 0.01))
+                .unwrap()
+        })
+        .collect();
+    let stats = l.iterate(&SampleList::new(measured).unwrap()).unwrap();
+    assert!(
+        (stats.mean_cost - 1.0).abs() < 1e-9,
+        "mean cost {}",
+        stats.mean_cost
+    );
+}
