@@ -406,14 +406,18 @@ impl Dreamer {
                 continue;
             }
             let mut vmask = Mask::new(w, h);
+            // The visible box is tracked here: `Mask::bbox` would scan the whole image.
+            let (mut vx0, mut vy0, mut vx1, mut vy1) = (u32::MAX, u32::MAX, 0, 0);
             for y in my0..=my1 {
                 for x in mx0..=mx1 {
                     if canvas.owner[(y * w + x) as usize] == p.owner {
                         vmask.set(x, y, true);
+                        (vx0, vy0, vx1, vy1) = (vx0.min(x), vy0.min(y), vx1.max(x), vy1.max(y));
                     }
                 }
             }
-            let visible_bbox = vmask.bbox().unwrap_or_default();
+            let visible_bbox =
+                BBox::from_corners(vx0 as f32, vy0 as f32, (vx1 + 1) as f32, (vy1 + 1) as f32);
             objects.push(DreamedObject {
                 label: self.labels()[category].clone(),
                 category,
