@@ -1,6 +1,19 @@
 //! Simulated tabletop world: a 7-DOF arm loaded from URDF, objects under rapier3d physics,
 //! a ray-cast RGB-D camera, the paper's tasks with physical success tests, and scripted
 //! demonstrators that record episodes in the shared format.
+//!
+//! - [`robot`]: URDF → serial chain, collision shapes, forward kinematics, Jacobian.
+//! - [`ik`]: damped-least-squares inverse kinematics with limits and a null-space rest pull.
+//! - [`objects`]: cubes, bowl, ring, tower, distractors as rapier colliders.
+//! - [`world`]: the table, the arm (kinematic links) or floating hand, the grasp primitive.
+//! - [`tasks`]: block-on-block, block-in-bowl, ring-on-tower: starts and success tests.
+//! - [`env`](mod@env): the rollout API (reset to a seed, step with `[dx, dy, dz, dyaw]`, observe).
+//! - [`demo`]: the scripted demonstrator and its success-rate evaluation.
+//! - [`record`]: demonstration and background episodes on disk.
+//! - [`render`], [`views`], [`bench`](mod@bench): the camera, its placements, the render benchmark.
+//!
+//! World frame: z up, table top at z = 0, table centred on the origin, the arm's base at the
+//! table's −x edge, the default camera looking from +x.
 
 pub mod bench;
 pub mod render;
