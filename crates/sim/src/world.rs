@@ -127,7 +127,7 @@ pub enum SimError {
     NotGraspable(String),
     #[error("already holding '{0}'")]
     AlreadyHolding(String),
-    #[error("physics config: {0}")]
+    #[error("{0}")]
     Config(String),
 }
 
@@ -854,6 +854,50 @@ mod tests {
     fn world_is_send() {
         fn send<T: Send>() {}
         send::<World>();
+    }
+
+    #[test]
+    fn a_user_urdf_with_mesh_links_drives_the_world() {
+        // The shipped arm with link 7's cylinder swapped for an OBJ mesh (a box of points).
+        let dir = tempfile::tempdir().unwrap();
+        let mut obj = String::new();
+        for x in [-0.04, 0.04] {
+            for y in [-0.04, 0.04] {
+                for z in [0.0, 0.045] {
+                    obj.push_str(&format!("v {x} {y} {z}\n"));
+                }
+            }
+        }
+        obj.push_str("f 1 2 3\nf 5 6 7\nf 1 5 8\n");
+        std::fs::write(dir.path().join("link7.obj"), obj).unwrap();
+        let text = include_str!("../../../assets/iiwa14.urdf").replace(
+            "<geometry><cylinder radius=\"0.04\" length=\"0.045\"/></geometry>",
+            "<geometry><mesh filename=\"link7.obj\"/></geometry>",
+        );
+        assert!(text.contains("link7.obj"));
+        let file = dir.path().join("arm.urdf");
+        std::fs::write(&file, text).unwrap();
+        let robot = Arc::new(Robot::from_urdf_file(&file, None).unwrap());
+        let mut w =
+            World::with_robot(EffectorKind::Robot, PhysicsConfig::default(), robot).unwrap();
+        let target = Isometry3::from_parts(Translation3::new(0.1, 0.1, 0.1), gripper_down(0.3));
+        w.move_tool(&target, GRIPPER_OPEN, 1.0, &mut |_| {});
+        let got = w.robot_state().ee_pose;
+        assert!((got.translation.vector - target.translation.vector).norm() < 2e-3);
+        // A robot with the wrong number of joints is refused with a clear error.
+        let two = r#"<robot name="two"><link name="a"/><link name="b"/>
+          <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
+          <limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>"#;
+        let r = Arc::new(Robot::from_urdf_str(two, None, None).unwrap());
+        let err = World::with_robot(EffectorKind::Robot, PhysicsConfig::default(), r)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("has 1 joints"), "{err}");
+        let bad = PhysicsConfig {
+            physics_hz: 30.0,
+            ..PhysicsConfig::default()
+        };
+        assert!(World::new(EffectorKind::Robot, bad).is_err());
     }
 
     #[test]
