@@ -31,7 +31,7 @@ pub fn figures(runs: usize) -> Result<Vec<BenchFigure>> {
     )?);
     let pm = point_mass_problem()?;
     out.push(time_iteration(
-        "pilqr iteration dX=4 dU=2 T=100 N=20 (fit+optimise; GPS numpy ~8000 ms)",
+        "pilqr iteration dX=4 dU=2 T=100 N=20 (fit+optimise; GPS numpy ~8000 ms, not re-measured)",
         &pm.agent,
         pm.cost,
         pm.init,
