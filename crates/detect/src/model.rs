@@ -19,10 +19,10 @@
 //!   upsampled and fused with the stride-2 encoder features so mask edges stay sharp.
 //!
 //! The encoder has three stride-2 stages (16, 32, 64 channels, the last one dilated for context
-//! wide enough to see a whole block and the gripper around it) and one decoder stage back to
-//! stride 4. The whole net is about 60 k parameters and ~0.1 GMAC per 160×120 frame, which is
-//! what lets it run in milliseconds on one CPU core and train in minutes on two, where Mask
-//! R-CNN with a ResNet-50 backbone needs ~100× the compute per frame.
+//! wide enough to see a whole object and the gripper around it) and an FPN-style top-down step
+//! back to stride 4. The whole net is about 85 k parameters and 60 M multiply-adds per 160×120
+//! frame (Mask R-CNN with a ResNet-50 FPN needs on the order of 100 G at its usual input size):
+//! that is what lets it run in a few milliseconds on one CPU core and train in minutes on two.
 
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::nn::conv::{Conv2d, Conv2dConfig};

@@ -436,6 +436,13 @@ pub fn train(
             if flow.is_break() {
                 break;
             }
+            // A time budget is a deadline: if the machine got slower than the first steps
+            // promised, the run ends at the deadline rather than at the planned step.
+            if let Budget::Minutes(m) = train.budget
+                && elapsed >= m * 60.0
+            {
+                state.total_steps = Some(step);
+            }
             let last = state.total_steps.is_some_and(|t| step >= t);
             if last || (train.checkpoint_every > 0 && step % train.checkpoint_every == 0) {
                 state.step = step;
