@@ -424,26 +424,32 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         ("held by the gripper", 0.0..1.01, Some(true)),
         ("all", 0.0..1.01, None),
     ];
-    let table: Vec<(String, f64, usize)> = rows
+    let table: Vec<(String, f64, f64, usize)> = rows
         .iter()
         .map(|(name, r, held)| {
-            let (m, n) = median_error(&samples, r.clone(), *held);
-            (name.to_string(), m * 1e3, n)
+            let (m, n) = median_error(&samples, r.clone(), *held, false);
+            let (mxy, _) = median_error(&samples, r.clone(), *held, true);
+            (name.to_string(), m * 1e3, mxy * 1e3, n)
         })
         .collect();
     if a.json {
         let rows: Vec<_> = table
             .iter()
-            .map(|(n, m, c)| serde_json::json!({"occlusion": n, "median_mm": m, "samples": c}))
+            .map(|(n, m, mxy, c)| {
+                serde_json::json!({"objects": n, "median_mm": m, "median_xy_mm": mxy, "samples": c})
+            })
             .collect();
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({"rows": rows, "failed": failed}))?
         );
     } else {
-        println!("{:<40} {:>10} {:>8}", "objects", "median mm", "samples");
-        for (n, m, c) in &table {
-            println!("{n:<40} {m:>10.2} {c:>8}");
+        println!(
+            "{:<40} {:>10} {:>12} {:>8}",
+            "objects", "median mm", "median xy mm", "samples"
+        );
+        for (n, m, mxy, c) in &table {
+            println!("{n:<40} {m:>10.2} {mxy:>12.2} {c:>8}");
         }
         println!("{failed} estimates failed (no depth under the mask)");
     }

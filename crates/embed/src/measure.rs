@@ -22,6 +22,10 @@ pub struct CentroidErrorSample {
     /// Distance between the estimated centroid and the true position (metres); `None` where the
     /// estimate failed (no depth under the mask).
     pub error_m: Option<f64>,
+    /// The same in the table plane only: objects whose model origin is at their base (a bowl,
+    /// a tower) have a constant vertical offset between "position" and visible centre, which
+    /// cancels in φ_spatial's comparison with the demonstration but not in `error_m`.
+    pub error_xy_m: Option<f64>,
 }
 
 /// Centroid errors of every task object with a visible mask, in every view and frame, using
@@ -78,6 +82,7 @@ pub fn centroid_errors(
                         ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2))
                             .sqrt()
                     }),
+                    error_xy_m: c.map(|c| (c[0] - t[0]).hypot(c[1] - t[1])),
                 });
             }
         }
@@ -87,16 +92,17 @@ pub fn centroid_errors(
 
 /// Median error (metres) of the samples whose occluded fraction lies in `range` and whose
 /// `held` flag is `held` (any when `None`), and how many there were (failed estimates
-/// excluded).
+/// excluded); `xy` selects the table-plane error.
 pub fn median_error(
     samples: &[CentroidErrorSample],
     range: std::ops::Range<f64>,
     held: Option<bool>,
+    xy: bool,
 ) -> (f64, usize) {
     let mut v: Vec<f64> = samples
         .iter()
         .filter(|s| range.contains(&s.occluded_fraction) && held.is_none_or(|h| s.held == h))
-        .filter_map(|s| s.error_m)
+        .filter_map(|s| if xy { s.error_xy_m } else { s.error_m })
         .collect();
     v.sort_by(f64::total_cmp);
     let n = v.len();
