@@ -8,7 +8,7 @@
 //! warning. Collision geometry may be boxes, cylinders, capsules, spheres, or STL/OBJ meshes
 //! (used through their convex hull).
 
-use nalgebra::{Isometry3, Matrix6xX, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -574,11 +574,6 @@ fn load_mesh_points(file: &Path) -> Result<Vec<[f64; 3]>, String> {
             "unsupported mesh format '.{other}' (use STL or OBJ, or a primitive)"
         )),
     }
-}
-
-/// The world point `p` expressed as a nalgebra point (helper for tests and callers).
-pub fn point(p: [f64; 3]) -> Point3<f64> {
-    Point3::from(p)
 }
 
 #[cfg(test)]

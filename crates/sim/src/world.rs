@@ -531,17 +531,6 @@ impl World {
         self.objects.len() - 1
     }
 
-    /// Hides an object from the cameras (it still takes part in physics).
-    pub fn set_visible(&mut self, index: usize, visible: bool) {
-        let o = &self.objects[index];
-        if visible {
-            self.appearance
-                .insert(o.collider, o.spec.appearance(o.instance_id));
-        } else {
-            self.appearance.remove(&o.collider);
-        }
-    }
-
     /// World pose of an object.
     pub fn object_pose(&self, index: usize) -> Isometry3<f64> {
         from_pose(self.physics.bodies[self.objects[index].body].position())
@@ -837,17 +826,12 @@ impl World {
     }
 }
 
-/// Shapes of the common objects (5 cm cubes etc.), so tasks and tests agree.
-pub fn cube(size: f64) -> ObjectShape {
-    ObjectShape::Cube { size }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn cube_spec() -> ObjectSpec {
-        ObjectSpec::new("cube", cube(0.05), [0.8, 0.1, 0.1])
+        ObjectSpec::new("cube", ObjectShape::Cube { size: 0.05 }, [0.8, 0.1, 0.1])
     }
 
     #[test]
