@@ -3,8 +3,9 @@
 //! The scene is built here from colliders directly (not from the task code) so the figure
 //! measures the renderer alone and stays comparable as the tasks evolve: a table, five 5 cm
 //! cubes, a bowl made of 13 convex parts, and a 7-link arm of boxes and capsules with a gripper,
-//! seen from the default view. The reference is PyBullet's TinyRenderer on a similar scene
-//! (`bench/reference/pybullet_render.py`), ~70 fps at 160×120 on one core of this machine.
+//! seen from the default view. The reference is PyBullet's TinyRenderer on the same scene and
+//! view (`bench/reference/pybullet_render.py`, optional, run by hand): it renders RGB, depth and
+//! segmentation on one core, like the figures here.
 
 use crate::render::{Appearance, Renderer, Texture};
 use crate::views::default_view;
@@ -189,12 +190,11 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
                 }
             })
         };
-        let reference = if w == 160 {
-            " (PyBullet TinyRenderer: ~70 fps)"
-        } else {
-            ""
-        };
-        figures.push(one.install(|| measure(format!("render {w}x{h}, 1 core{reference}"))));
+        figures.push(one.install(|| {
+            measure(format!(
+                "render {w}x{h}, 1 core (ref. PyBullet TinyRenderer)"
+            ))
+        }));
         if all > 1 {
             figures.push(measure(format!("render {w}x{h}, {all} cores")));
         }

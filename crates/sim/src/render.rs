@@ -36,6 +36,9 @@ const TEXTURE_INSET: f32 = 1e-4;
 /// Corners closer to the camera plane than this (metres) make a collider's screen rectangle
 /// unbounded, since the perspective projection of such points is meaningless.
 const NEAR_PLANE: f32 = 1e-4;
+/// Local boxes wider than this (metres) count as unbounded: parry gives half-spaces a box of
+/// ±`f32::MAX / 2`, whose projected corners would be meaningless.
+const UNBOUNDED: f32 = 1.0e6;
 /// Entries of the linear → sRGB lookup table.
 const SRGB_LUT_SIZE: usize = 4096;
 /// 1/√3, the length scale of the stripe diagonal (the std constant is not stable yet).
@@ -685,7 +688,7 @@ fn screen_bounds(
     }
     let aabb = shape.compute_local_aabb();
     let (lo, hi) = (aabb.mins, aabb.maxs);
-    if !(lo.is_finite() && hi.is_finite()) {
+    if !(lo.is_finite() && hi.is_finite()) || (hi - lo).max_element() > UNBOUNDED {
         // Unbounded shapes (half-spaces) can cover any pixel at any depth.
         return Some((full, 0.0));
     }
@@ -977,6 +980,17 @@ mod tests {
         assert!(colours_of(5).iter().any(|c| c[0] > c[2]));
         assert!(colours_of(5).iter().any(|c| c[2] > c[0]));
         assert!(colours_of(6).len() > 10);
+        // Stripes alternate along the local diagonal: 1 cm bands, both colours.
+        let stripes = Texture::Stripes {
+            width: 0.01,
+            colour: [1.0, 1.0, 1.0],
+        };
+        let base = [0.0, 0.0, 0.0];
+        let d = Vector::ONE * FRAC_1_SQRT_3;
+        assert_eq!(stripes.albedo(base, d * 0.005), base);
+        assert_eq!(stripes.albedo(base, d * 0.015), [1.0; 3]);
+        assert_eq!(stripes.albedo(base, d * -0.005), [1.0; 3]);
+        assert_eq!(stripes.albedo(base, Vector::new(0.015, -0.015, 0.0)), base);
     }
 
     #[test]
@@ -1046,6 +1060,89 @@ mod tests {
             b.x > 20.0 && b.x < 32.0 && b.y > 0.0 && b.y1() < 48.0,
             "{b:?}"
         );
+    }
+
+    #[test]
+    fn inlined_box_cast_agrees_with_parry() {
+        use rand::Rng;
+        use rapier3d::parry::query::RayCast;
+        use rapier3d::parry::shape::Cuboid;
+        let half = Vector::new(0.3, 0.05, 0.12);
+        let cuboid = Cuboid::new(half);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut hits = 0;
+        for i in 0..2000 {
+            // Origins outside and (every fourth) inside the box, directions anywhere.
+            let scale = if i % 4 == 0 { 0.9 } else { 3.0 };
+            let o = Vector::new(
+                rng.random_range(-1.0..1.0) * half.x * scale,
+                rng.random_range(-1.0..1.0) * half.y * scale,
+                rng.random_range(-1.0..1.0) * half.z * scale,
+            );
+            let target = Vector::new(
+                rng.random_range(-1.0..1.0) * half.x,
+                rng.random_range(-1.0..1.0) * half.y,
+                rng.random_range(-1.0..1.0) * half.z,
+            ) * 1.5;
+            let ray = Ray::new(o, target - o);
+            let ours = cast_box(half, &ray);
+            let theirs = cuboid
+                .cast_local_ray_and_get_normal(&ray, f32::MAX, false)
+                .map(|h| (h.time_of_impact, h.normal));
+            match (ours, theirs) {
+                (Some((t, n)), Some((u, m))) => {
+                    assert!((t - u).abs() < 1e-5, "ray {ray:?}: {t} vs {u}");
+                    // From inside, parry's normal faces the ray; shading flips it either way.
+                    let inside = o.abs().cmplt(half).all();
+                    let m = if inside && n.dot(m) < 0.0 { -m } else { m };
+                    assert!((n - m).length() < 1e-5, "ray {ray:?}: {n} vs {m}");
+                    hits += 1;
+                }
+                (None, None) => {}
+                other => panic!("ray {ray:?}: {other:?}"),
+            }
+        }
+        assert!(hits > 500, "{hits}");
+    }
+
+    #[test]
+    fn unbounded_shapes_and_cameras_inside_shapes_render() {
+        // A ground half-space seen from 1 m: depth 1 on the optical axis, more off it.
+        let mut set = ColliderSet::new();
+        let mut looks = HashMap::new();
+        add(
+            &mut set,
+            &mut looks,
+            ColliderBuilder::new(rapier3d::prelude::SharedShape::halfspace(Vector::Z)),
+            Some(look(1)),
+        );
+        let cam = top_down();
+        let r = Renderer::default().render(&cam, &set, &looks);
+        assert!(r.instance.as_raw().iter().all(|&id| id == 1));
+        assert!((r.frame.depth().get(32, 24) - 1.0).abs() < 1e-3);
+        // A camera inside a closed room (a box) sees its inner walls: the wall ahead is 2 m away.
+        let mut set = ColliderSet::new();
+        let mut looks = HashMap::new();
+        add(
+            &mut set,
+            &mut looks,
+            ColliderBuilder::cuboid(2.0, 3.0, 1.5),
+            Some(look(9)),
+        );
+        let cam = camera([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 32, 24);
+        let r = Renderer::default().render(&cam, &set, &looks);
+        assert!(r.instance.as_raw().iter().all(|&id| id == 9));
+        assert!((r.frame.depth().get(16, 12) - 2.0).abs() < 1e-3);
+        // Degenerate cameras give empty or blank images, not panics.
+        let mut empty = cam;
+        empty.intrinsics.width = 0;
+        let r = Renderer::default().render(&empty, &set, &looks);
+        assert_eq!((r.frame.width(), r.instance.as_raw().len()), (0, 0));
+        let mut broken = cam;
+        broken.pose.translation[0] = f64::NAN;
+        let r = Renderer::default().render(&broken, &set, &looks);
+        assert!(r.frame.depth().as_raw().iter().all(|&d| d == 0.0));
+        assert!(r.instance.as_raw().iter().all(|&id| id == 0));
     }
 
     #[test]
