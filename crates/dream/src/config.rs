@@ -21,6 +21,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// Most pastes of any kind per image that a configuration may ask for.
+pub const MAX_PASTES: usize = 1000;
+
 /// What happens to an object hidden more than `max_occlusion` by later pastes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -47,7 +50,8 @@ pub struct DreamConfig {
     pub per_label_max: BTreeMap<String, usize>,
     /// Distractor crops per image (only when the bank has distractors). Cut-Paste-Learn: 2–4.
     pub distractors: [usize; 2],
-    /// Scale factor applied to a crop (relative to its size in its source frame).
+    /// Scale factor applied to a crop, relative to its size in its source frame (and to the
+    /// background's resolution when that differs from the source frame's).
     pub scale: [f32; 2],
     /// In-plane rotation in degrees.
     pub rotation_deg: [f32; 2],
@@ -120,8 +124,10 @@ impl DreamConfig {
     /// Reads and validates a TOML file.
     pub fn load(path: &Path) -> Result<Self, DreamError> {
         let text = std::fs::read_to_string(path).map_err(|e| DreamError::io(path, e))?;
-        Self::from_toml_str(&text)
-            .map_err(|e| DreamError::Config(format!("{}: {e}", path.display())))
+        Self::from_toml_str(&text).map_err(|e| match e {
+            DreamError::Config(m) => DreamError::Config(format!("{}: {m}", path.display())),
+            other => other,
+        })
     }
 
     /// Checks every range and probability.
@@ -148,6 +154,19 @@ impl DreamConfig {
             return err(format!(
                 "objects per image must satisfy 1 <= min_objects ({}) <= max_objects ({})",
                 self.min_objects, self.max_objects
+            ));
+        }
+        // Bounds that keep a typo from asking for millions of pastes per image.
+        let most = self
+            .per_label_max
+            .values()
+            .chain([&self.max_per_label, &self.max_objects, &self.distractors[1]])
+            .copied()
+            .max()
+            .unwrap_or(0);
+        if most > MAX_PASTES {
+            return err(format!(
+                "at most {MAX_PASTES} objects, distractors or copies of a label per image (got {most})"
             ));
         }
         if self.max_per_label == 0 && self.per_label_max.values().all(|&v| v == 0) {
@@ -217,6 +236,7 @@ mod tests {
         let err = DreamConfig::from_toml_str("scale = [2.0, 1.0]").unwrap_err();
         assert!(err.to_string().contains("scale"), "{err}");
         assert!(DreamConfig::from_toml_str("max_occlusion = 1.5").is_err());
+        assert!(DreamConfig::from_toml_str("max_objects = 5000").is_err());
     }
 
     #[test]

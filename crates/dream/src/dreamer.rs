@@ -97,7 +97,11 @@ struct Canvas {
 
 /// Random parameters of one paste.
 struct Pose2 {
+    /// Size in the image relative to the crop's pixels.
     scale: f32,
+    /// The drawn scale factor alone, without the resolution change between the crop's source
+    /// image and the background: only this one means "nearer or farther" for depth.
+    distance_scale: f32,
     cos: f32,
     sin: f32,
     flip: bool,
@@ -349,7 +353,7 @@ impl Dreamer {
                 continue;
             };
             self.jitter(&mut rng, &mut p, self.crop_mean[crop_idx]);
-            self.paste(&mut canvas, p, pose.scale);
+            self.paste(&mut canvas, p, pose.distance_scale);
         }
         self.photometric(&mut rng, &mut canvas.rgb);
         let (objects, dropped) = self.finish_labels(&canvas);
@@ -365,7 +369,7 @@ impl Dreamer {
         )
     }
 
-    /// Pastes `p` (resampled at `scale`) on top of everything on the canvas.
+    /// Pastes `p` on top of everything on the canvas; `scale` is its distance scale.
     fn paste(&self, canvas: &mut Canvas, mut p: Placed, scale: f32) {
         // Depth of a crop scaled by s is as if it stood 1/s times as far away; then pull it
         // forward until it is in front of everything it covers, so that depth agrees with the
@@ -437,7 +441,15 @@ impl Dreamer {
 
     fn random_pose(&self, rng: &mut ChaCha8Rng, crop: &Crop) -> Pose2 {
         let cfg = &self.config;
-        let mut scale = uniform(rng, cfg.scale);
+        let mut distance_scale = uniform(rng, cfg.scale);
+        // A crop cut from a 160×120 frame pasted on a 640×480 background keeps its apparent
+        // size relative to the image.
+        let resolution = if crop.image_size[0] > 0 {
+            self.width as f32 / crop.image_size[0] as f32
+        } else {
+            1.0
+        };
+        let mut scale = distance_scale * resolution;
         let angle = uniform(rng, cfg.rotation_deg).to_radians();
         let flip = rng.random_bool(cfg.flip_probability as f64);
         let (sin, cos) = angle.sin_cos();
@@ -455,6 +467,7 @@ impl Dreamer {
         let fit = (w / (2.0 * half[0] * keep)).min(h / (2.0 * half[1] * keep));
         if fit < 1.0 {
             scale *= fit * 0.999;
+            distance_scale *= fit * 0.999;
             half = half_at(scale);
         }
         let span = |size: f32, half: f32| {
@@ -476,6 +489,7 @@ impl Dreamer {
         };
         Pose2 {
             scale,
+            distance_scale,
             cos,
             sin,
             flip,
@@ -757,6 +771,7 @@ mod tests {
     fn pose(cx: f32, cy: f32, crop: &Crop) -> Pose2 {
         Pose2 {
             scale: 1.0,
+            distance_scale: 1.0,
             cos: 1.0,
             sin: 0.0,
             flip: false,
@@ -904,10 +919,9 @@ mod tests {
 
     #[test]
     fn oversized_crops_are_shrunk_to_fit_and_blur_keeps_masks_binary() {
-        let (bank, _) = demo_bank(160, 120).unwrap();
-        let (_, tiny) = demo_bank(40, 30).unwrap();
+        let (bank, tiny) = demo_bank(40, 30).unwrap();
         let cfg = DreamConfig {
-            scale: [1.5, 1.6],
+            scale: [8.0, 10.0],
             edge_blur_probability: 1.0,
             noise_probability: 1.0,
             ..DreamConfig::default()
@@ -918,6 +932,28 @@ mod tests {
             for o in &s.objects {
                 let a = o.amodal_bbox;
                 assert!(a.x >= 0.0 && a.y >= 0.0 && a.x1() <= 40.0 && a.y1() <= 30.0);
+            }
+        }
+    }
+
+    #[test]
+    fn crops_keep_their_size_relative_to_the_image_on_larger_backgrounds() {
+        let (bank, _) = demo_bank(160, 120).unwrap();
+        let (_, big) = demo_bank(640, 480).unwrap();
+        let widths: Vec<u32> = bank.crops().iter().map(|c| c.rgba.width()).collect();
+        let d = Dreamer::new(bank, vec![big.clone()], plain(), 4).unwrap();
+        for s in d.samples(0).take(5) {
+            for o in &s.objects {
+                let want = 4.0 * widths[o.category] as f32;
+                assert!(
+                    (o.amodal_bbox.w - want).abs() <= 3.0,
+                    "{} vs {want}",
+                    o.amodal_bbox.w
+                );
+                // Same distance, so the pasted depth keeps the crop's depth (or moves nearer).
+                for (x, y) in o.visible_mask.pixels() {
+                    assert!(s.frame.depth().get(x, y) < big.depth().get(x, y));
+                }
             }
         }
     }
