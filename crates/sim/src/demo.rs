@@ -5,7 +5,7 @@
 //! task objects towards the goal, descends once it is above the goal, and holds still until the
 //! environment releases the object; then it lifts the empty gripper away. Actions are plain
 //! task-space deltas within the controller's limits, so the same episode could be produced by
-//! any policy; the first steps ramp up, so the path starts smoothly from rest.
+//! any policy; a minimum-jerk profile makes the path start and end smoothly at rest.
 
 use crate::env::{Env, MAX_STEP_TRANSLATION, MAX_STEP_YAW, StepResult};
 use crate::tasks::Outcome;
@@ -20,7 +20,25 @@ fn descent_tolerance(env: &Env) -> f64 {
     }
 }
 
+/// Control steps of the transfer to above the goal, and of the descent onto it; with the
+/// default 20-step episode this leaves one step to settle before the release at step 17.
+const TRANSFER_STEPS: usize = 13;
+const DESCENT_STEPS: usize = 3;
+
+/// Minimum-jerk time scaling: position 0 → 1 with zero velocity and acceleration at both ends.
+fn min_jerk(u: f64) -> f64 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+}
+
 /// The demonstrator's next action for the current state of `env`.
+///
+/// The plan is a function of the episode's start tool pose and the goal, so it needs no state
+/// of its own: the tool follows a minimum-jerk profile in the plane (and in yaw) from the start
+/// to above the goal over [`TRANSFER_STEPS`] steps, then a minimum-jerk descent over
+/// [`DESCENT_STEPS`]. Each action is the step from where the tool *is* to where the plan says
+/// it should be next, clipped to the controller's limits (long transfers lag, then catch up),
+/// and the descent waits until the object is above the goal.
 pub fn scripted_action(env: &Env) -> [f64; 4] {
     let task = env.task();
     let world: &World = env.world();
@@ -30,36 +48,40 @@ pub fn scripted_action(env: &Env) -> [f64; 4] {
     }
     let held = task.held;
     let tcp = world.robot_state().ee_pose;
+    let start = env.episode_start_tcp();
     let obj = world.object_pose(held);
     let tcp_from_obj = tcp.inverse() * obj;
     let goal_obj = task.goal_pose(world);
-    // Keep the object's orientation relative to the tool: where must the tool be?
+    // Keep the object's pose relative to the tool: where must the tool be?
     let goal_tcp = goal_obj * tcp_from_obj.inverse();
-    let err = goal_tcp.translation.vector - tcp.translation.vector;
-    let ramp = match k {
-        0 => 0.4,
-        1 => 0.75,
-        _ => 1.0,
-    };
-    let limit = MAX_STEP_TRANSLATION * ramp;
+    let (p, s0, g) = (
+        tcp.translation.vector,
+        start.translation.vector,
+        goal_tcp.translation.vector,
+    );
+    let s = min_jerk((k + 1) as f64 / TRANSFER_STEPS as f64);
+    let plan = s0 + (g - s0) * s;
+    let (ex, ey) = (plan.x - p.x, plan.y - p.y);
     // Move in a straight line in the plane: scale both axes together.
-    let scale = if err.x != 0.0 || err.y != 0.0 {
-        (limit / err.x.abs().max(err.y.abs())).min(1.0)
+    let biggest = ex.abs().max(ey.abs());
+    let scale = if biggest > MAX_STEP_TRANSLATION {
+        MAX_STEP_TRANSLATION / biggest
     } else {
         1.0
     };
-    let dx = err.x * scale;
-    let dy = err.y * scale;
-    let remaining = (err.x - dx).hypot(err.y - dy);
-    let carry_tcp_z = tcp.translation.z + (task.carry_height() - obj.translation.z);
-    let want_z = if remaining < descent_tolerance(env) {
-        goal_tcp.translation.z
+    let (dx, dy) = (ex * scale, ey * scale);
+    let remaining = (g.x - p.x - dx).hypot(g.y - p.y - dy);
+    let carry_z = p.z + (task.carry_height() - obj.translation.z);
+    let want_z = if k + 1 > TRANSFER_STEPS && remaining < descent_tolerance(env) {
+        let u = (k + 1 - TRANSFER_STEPS) as f64 / DESCENT_STEPS as f64;
+        carry_z.max(g.z) + (g.z - carry_z.max(g.z)) * min_jerk(u)
     } else {
-        carry_tcp_z.max(goal_tcp.translation.z)
+        carry_z.max(g.z)
     };
-    let dz = (want_z - tcp.translation.z).clamp(-limit, limit);
-    let dyaw = wrap_angle(yaw_of(&goal_tcp.rotation) - yaw_of(&tcp.rotation))
-        .clamp(-MAX_STEP_YAW, MAX_STEP_YAW);
+    let dz = (want_z - p.z).clamp(-MAX_STEP_TRANSLATION, MAX_STEP_TRANSLATION);
+    let yaw0 = yaw_of(&start.rotation);
+    let plan_yaw = yaw0 + wrap_angle(yaw_of(&goal_tcp.rotation) - yaw0) * s;
+    let dyaw = wrap_angle(plan_yaw - yaw_of(&tcp.rotation)).clamp(-MAX_STEP_YAW, MAX_STEP_YAW);
     [dx, dy, dz, dyaw]
 }
 

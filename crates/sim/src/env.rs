@@ -94,6 +94,8 @@ pub struct Env {
     steps_done: usize,
     /// Time at which the episode's first step started (after reset and grasp).
     t0: f64,
+    /// Tool pose when the first step began.
+    start_tcp: Isometry3<f64>,
     outcome: Option<Outcome>,
 }
 
@@ -110,6 +112,7 @@ impl Env {
             seed: 0,
             steps_done: 0,
             t0: 0.0,
+            start_tcp: Isometry3::identity(),
             outcome: None,
         })
     }
@@ -144,6 +147,7 @@ impl Env {
         world.wait(0.25, observer);
         world.grasp(self.task.held, self.task.carry_height(), observer)?;
         self.t0 = world.time();
+        self.start_tcp = world.robot_state().ee_pose;
         self.world = world;
         self.start = Some(start);
         self.seed = seed;
@@ -238,6 +242,11 @@ impl Env {
     }
 
     /// World time at which the first step began.
+    /// Tool pose at the start of the first step (after the grasp primitive).
+    pub fn episode_start_tcp(&self) -> Isometry3<f64> {
+        self.start_tcp
+    }
+
     pub fn episode_start_time(&self) -> f64 {
         self.t0
     }
