@@ -546,7 +546,9 @@ impl Dreamer {
                 if qx <= -1.0 || qy <= -1.0 || qx >= cw as f32 || qy >= ch as f32 {
                     continue;
                 }
-                let (ix, iy) = (qx.floor() as i32, qy.floor() as i32);
+                // q > −1 here, so truncating q + 1 floors q without a libm call (this loop is
+                // most of the time spent dreaming).
+                let (ix, iy) = ((qx + 1.0) as i32 - 1, (qy + 1.0) as i32 - 1);
                 let (tx, ty) = (qx - ix as f32, qy - iy as f32);
                 let mut acc = [0.0f32; 3];
                 let mut asum = 0.0f32;
@@ -565,7 +567,7 @@ impl Dreamer {
                     }
                     let si = (sy * cw + sx) as usize;
                     let px4 = &raw[4 * si..4 * si + 4];
-                    let a = px4[3] as f32 / 255.0 * wgt;
+                    let a = px4[3] as f32 * (wgt / 255.0);
                     for c in 0..3 {
                         acc[c] += a * px4[c] as f32;
                         plain[c] += wgt * px4[c] as f32;
@@ -696,7 +698,8 @@ impl Dreamer {
                 let (x, y) = (p.x0 + lx, p.y0 + ly);
                 let px = rgb.get_pixel_mut(x, y);
                 for c in 0..3 {
-                    px.0[c] = (a * p.colour[li][c] + (1.0 - a) * px.0[c] as f32).round() as u8;
+                    // Non-negative, so adding ½ and truncating rounds.
+                    px.0[c] = (a * p.colour[li][c] + (1.0 - a) * px.0[c] as f32 + 0.5) as u8;
                 }
                 if p.mask[li] {
                     let gi = (y * w + x) as usize;
