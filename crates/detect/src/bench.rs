@@ -80,7 +80,7 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
     }
     let b = TrainConfig::default().batch_size;
     out.push(Figure {
-        name: format!("detect: training step, batch {b} at 160x120 (forward+backward+AdamW)"),
+        name: format!("detect: training step (fwd+bwd+AdamW), batch {b}, 160x120"),
         median: step.median / steps as f64,
         min: step.min / steps as f64,
         max: step.max / steps as f64,

@@ -37,8 +37,8 @@ use std::time::Instant;
 pub enum Budget {
     /// A fixed number of optimizer steps.
     Steps(u64),
-    /// Wall-clock minutes; the step count is fixed after a few timed steps so the learning-rate
-    /// schedule still ends where it should.
+    /// Wall-clock minutes: a deadline. The step count (which the learning-rate schedule needs)
+    /// is estimated from the measured pace and re-estimated as the run goes.
     Minutes(f64),
 }
 
@@ -414,10 +414,11 @@ pub fn train(
             losses.push(value);
             block.push(value);
             let elapsed = elapsed_before + session_start.elapsed().as_secs_f64();
-            if let (Budget::Minutes(m), None) = (train.budget, state.total_steps) {
-                // After a few steps, fix the run length from the measured pace.
+            if let Budget::Minutes(m) = train.budget {
+                // The run length follows the measured pace: first after a few steps, then
+                // every 25 steps, since the pace on a shared machine drifts.
                 let done = step - first_step;
-                if done >= 5 {
+                if done >= 5 && (state.total_steps.is_none() || done.is_multiple_of(25)) {
                     let per_step = session_start.elapsed().as_secs_f64() / done as f64;
                     let remaining = (m * 60.0 - elapsed).max(0.0);
                     state.total_steps = Some(step + (remaining / per_step) as u64);
