@@ -130,12 +130,15 @@ pub enum Estimator {
     Trimmed,
     /// Centre of the trimmed extent of the points (world frame: the centre of a resting object).
     Box,
+    /// Ray through the amodal box centre at the median visible depth (the authors' choice;
+    /// set --surface-offset to about half the object size).
+    Amodal,
 }
 
 #[derive(Debug, Clone, Args)]
 pub struct CentroidArgs {
     /// How the masked point cloud is summarised.
-    #[arg(long, value_enum, default_value = "box")]
+    #[arg(long, value_enum, default_value = "amodal")]
     pub estimator: Estimator,
     /// Fraction of the points trimmed at each end (trimmed mean) or quantile of the extent
     /// (box); the depth gate already drops background hits.
@@ -143,7 +146,7 @@ pub struct CentroidArgs {
     pub trim: f64,
     /// Push the surface centroid this far along the viewing ray (about half an object's size
     /// estimates its centre rather than its visible surface).
-    #[arg(long, default_value_t = 0.0, value_name = "METRES")]
+    #[arg(long, default_value_t = 0.02, value_name = "METRES")]
     pub surface_offset: f64,
     /// Express centroids in the camera frame instead of the world frame.
     #[arg(long)]
@@ -162,6 +165,7 @@ impl CentroidArgs {
                 Estimator::Median => CentroidEstimator::Median,
                 Estimator::Trimmed => CentroidEstimator::TrimmedMean { trim: self.trim },
                 Estimator::Box => CentroidEstimator::BoxCentre { trim: self.trim },
+                Estimator::Amodal => CentroidEstimator::AmodalRay,
             },
             surface_offset_m: self.surface_offset,
             ..CentroidConfig::default()

@@ -9,7 +9,7 @@
 
 use crate::error::{EmbedError, Result};
 use crate::positive;
-use dreamitate_core::{Camera, DepthImage, Mask};
+use dreamitate_core::{BBox, Camera, DepthImage, Mask};
 use serde::{Deserialize, Serialize};
 
 /// Which frame the centroids are expressed in.
@@ -39,6 +39,11 @@ pub enum CentroidEstimator {
     /// spans the object's x–y extent, and the sides down to the table), where the mean of the
     /// visible surface sits in front of and above the centre by about half the object's size.
     BoxCentre { trim: f64 },
+    /// The authors' choice: the ray through the centre of the *amodal* box, at the median
+    /// visible depth (plus `surface_offset_m` along the ray). The amodal box still spans the
+    /// whole object when an occluder hides part of it, so this degrades least under occlusion;
+    /// without an amodal box it falls back to [`CentroidEstimator::BoxCentre`].
+    AmodalRay,
 }
 
 /// Centroid settings.
@@ -62,11 +67,13 @@ impl Default for CentroidConfig {
     fn default() -> Self {
         Self {
             frame: CentroidFrame::World,
-            // Measured on simulated block-on-block (3 views, 101 frames): median error 1.8 mm
-            // for resting unoccluded cubes, against 16 mm for the trimmed mean of the surface.
-            estimator: CentroidEstimator::BoxCentre { trim: 0.0 },
+            // Measured on simulated block-on-block (5 cm cubes, 3 episodes × 3 views × 101
+            // frames, ground-truth masks): median error 3.7 mm over all objects, 3.2 mm for
+            // partly occluded and 3.6 mm for held cubes, where the box centre has 1.7 mm for
+            // unoccluded but 12–28 mm for occluded ones and the surface mean 17–22 mm.
+            estimator: CentroidEstimator::AmodalRay,
             max_depth_deviation_m: 0.05,
-            surface_offset_m: 0.0,
+            surface_offset_m: 0.02,
             min_pixels: 4,
         }
     }
@@ -92,9 +99,11 @@ impl CentroidConfig {
 }
 
 /// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
-/// have a usable depth (an object hidden behind another, or out of the depth range).
+/// have a usable depth (an object hidden behind another, or out of the depth range). `amodal`
+/// is the object's amodal box, used by [`CentroidEstimator::AmodalRay`].
 pub fn centroid(
     mask: &Mask,
+    amodal: Option<&BBox>,
     depth: &DepthImage,
     camera: &Camera,
     config: &CentroidConfig,
@@ -130,6 +139,29 @@ pub fn centroid(
     }
     let mut depths: Vec<f64> = samples.iter().map(|s| s.2).collect();
     let med = median(&mut depths);
+    if let (CentroidEstimator::AmodalRay, Some(b)) = (config.estimator, amodal)
+        && b.is_finite()
+        && !b.is_empty()
+    {
+        let kept: Vec<f64> = depths
+            .iter()
+            .copied()
+            .filter(|d| (d - med).abs() <= config.max_depth_deviation_m)
+            .collect();
+        if kept.len() < config.min_pixels.max(1) {
+            return Ok(None);
+        }
+        let [u, v] = b.centre();
+        let mut p = k.back_project(u as f64, v as f64, med);
+        let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        for x in &mut p {
+            *x += *x / n * config.surface_offset_m;
+        }
+        return Ok(Some(match config.frame {
+            CentroidFrame::Camera => p,
+            CentroidFrame::World => camera.pose.transform_point(p),
+        }));
+    }
     // Each kept pixel's point, pushed along its viewing ray by the surface offset, in the
     // output frame.
     let mut points: [Vec<f64>; 3] = Default::default();
@@ -159,6 +191,7 @@ pub fn centroid(
             CentroidEstimator::Median => median(&mut points[a]),
             CentroidEstimator::TrimmedMean { trim } => trimmed_mean(&mut points[a], trim),
             CentroidEstimator::BoxCentre { trim } => box_centre(&mut points[a], trim),
+            CentroidEstimator::AmodalRay => box_centre(&mut points[a], 0.0),
         };
     }
     Ok(Some(c))
@@ -257,9 +290,10 @@ mod tests {
                 let cfg = CentroidConfig {
                     frame,
                     estimator,
+                    surface_offset_m: 0.0,
                     ..Default::default()
                 };
-                let c = centroid(&mask, &depth, &cam, &cfg).unwrap().unwrap();
+                let c = centroid(&mask, None, &depth, &cam, &cfg).unwrap().unwrap();
                 for a in 0..3 {
                     assert!(
                         (c[a] - expected[a]).abs() < 1e-6,
@@ -267,6 +301,30 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn amodal_ray_uses_the_box_centre_even_when_half_hidden() {
+        let cam = camera();
+        let (x0, y0, side, z) = (10, 7, 9, 0.8f32);
+        let (mask, depth) = plane_patch(&cam, x0, y0, side, z, 2.0);
+        // Only the left half is visible; the amodal box still covers the whole patch.
+        let half = Mask::from_fn(64, 48, |x, y| mask.get(x, y) && x < x0 + side / 2);
+        let amodal = BBox::new(x0 as f32, y0 as f32, side as f32, side as f32);
+        let cfg = CentroidConfig {
+            frame: CentroidFrame::Camera,
+            estimator: CentroidEstimator::AmodalRay,
+            surface_offset_m: 0.0,
+            ..Default::default()
+        };
+        let c = centroid(&half, Some(&amodal), &depth, &cam, &cfg)
+            .unwrap()
+            .unwrap();
+        let [u, v] = amodal.centre();
+        let expected = cam.intrinsics.back_project(u as f64, v as f64, z as f64);
+        for a in 0..3 {
+            assert!((c[a] - expected[a]).abs() < 1e-6, "{c:?} vs {expected:?}");
         }
     }
 
@@ -282,9 +340,10 @@ mod tests {
         let cfg = CentroidConfig {
             frame: CentroidFrame::Camera,
             estimator: CentroidEstimator::TrimmedMean { trim: 0.0 },
+            surface_offset_m: 0.0,
             ..Default::default()
         };
-        let c = centroid(&fat, &depth, &cam, &cfg).unwrap().unwrap();
+        let c = centroid(&fat, None, &depth, &cam, &cfg).unwrap().unwrap();
         assert!((c[2] - z as f64).abs() < 1e-6, "{c:?}");
     }
 
@@ -294,13 +353,13 @@ mod tests {
         let mask = Mask::from_fn(64, 48, |x, y| x < 5 && y < 5);
         let depth = DepthImage::new(64, 48);
         let cfg = CentroidConfig::default();
-        assert_eq!(centroid(&mask, &depth, &cam, &cfg).unwrap(), None);
+        assert_eq!(centroid(&mask, None, &depth, &cam, &cfg).unwrap(), None);
         assert_eq!(
-            centroid(&Mask::new(64, 48), &depth, &cam, &cfg).unwrap(),
+            centroid(&Mask::new(64, 48), None, &depth, &cam, &cfg).unwrap(),
             None
         );
         let small = DepthImage::new(8, 8);
-        assert!(centroid(&mask, &small, &cam, &cfg).is_err());
+        assert!(centroid(&mask, None, &small, &cam, &cfg).is_err());
     }
 
     #[test]
@@ -312,7 +371,7 @@ mod tests {
             surface_offset_m: 0.02,
             ..Default::default()
         };
-        let c = centroid(&mask, &depth, &cam, &cfg).unwrap().unwrap();
+        let c = centroid(&mask, None, &depth, &cam, &cfg).unwrap().unwrap();
         let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
         assert!((n - 1.02).abs() < 1e-3, "{c:?}");
     }

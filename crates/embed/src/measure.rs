@@ -63,7 +63,7 @@ pub fn centroid_errors(
                 } else {
                     0.0
                 };
-                let c = centroid(&o.mask, frame.depth(), &camera, &cfg)?;
+                let c = centroid(&o.mask, Some(&o.bbox), frame.depth(), &camera, &cfg)?;
                 let step = episode.meta().frames[index].step;
                 let held = episode
                     .meta()

@@ -170,7 +170,13 @@ impl<'a> StateBuilder<'a> {
             .map(|(o, app)| {
                 let Some(o) = o else { return Ok(None) };
                 let c = if self.config.spatial {
-                    centroid(&o.mask, frame.depth(), camera, &self.config.centroid)?
+                    centroid(
+                        &o.mask,
+                        Some(&o.bbox),
+                        frame.depth(),
+                        camera,
+                        &self.config.centroid,
+                    )?
                 } else {
                     None
                 };

@@ -87,6 +87,7 @@ fn spatial_config() -> StateConfig {
         centroid: CentroidConfig {
             frame: CentroidFrame::Camera,
             estimator: CentroidEstimator::Median,
+            surface_offset_m: 0.0,
             ..Default::default()
         },
         min_score: 0.5,
