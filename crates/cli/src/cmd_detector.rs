@@ -43,8 +43,9 @@ pub struct DreamArgs {
     /// Object bank directory (its labels, in order, are the detector's labels).
     #[arg(long)]
     bank: PathBuf,
-    /// Backgrounds to dream on: episode directories, PNG folders or PNG files (repeatable).
-    #[arg(long)]
+    /// Backgrounds to dream on: episode directories, PNG folders or PNG files (one or more,
+    /// or the option repeated).
+    #[arg(long, num_args = 1..)]
     backgrounds: Vec<PathBuf>,
     /// Frames taken from background episodes (default: frame 0, the empty scene).
     #[arg(long, value_delimiter = ',', default_value = "0")]
