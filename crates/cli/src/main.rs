@@ -9,6 +9,7 @@ mod cmd_detector;
 mod cmd_dream;
 mod cmd_embed;
 mod cmd_pilqr;
+mod cmd_quickstart;
 mod cmd_reward;
 mod cmd_sim;
 mod progress;
@@ -53,6 +54,9 @@ enum Command {
     Pilqr(cmd_pilqr::PilqrCommand),
     /// Measure each stage's standard workload (median, min, max over several runs).
     Bench(cmd_bench::BenchArgs),
+    /// Run the paper on Block-on-Block from nothing (record, bank, dream, detect, embed,
+    /// reward) and write a report with the time of every stage.
+    Quickstart(cmd_quickstart::QuickstartArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -73,5 +77,6 @@ fn main() -> anyhow::Result<()> {
         Command::Reward(a) => cmd_reward::run(a),
         Command::Pilqr(c) => cmd_pilqr::run(c),
         Command::Bench(a) => cmd_bench::run(a),
+        Command::Quickstart(a) => cmd_quickstart::run(a),
     }
 }
