@@ -55,11 +55,12 @@ pub struct QuickstartArgs {
     /// Seed of every random choice (the demonstration uses SEED, the trials SEED + 1).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Detector training budget in wall-clock minutes (keeps the whole run near 15 minutes).
-    #[arg(long, default_value_t = 4.0)]
+    /// Detector training budget in wall-clock minutes: the largest share of the run, sized so
+    /// the whole quickstart stays within 15 minutes on a loaded 2-core machine.
+    #[arg(long, default_value_t = 8.0)]
     detector_minutes: f64,
     /// Dreamed images in the dataset.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 2000)]
     dream_images: u64,
     /// Training steps of the time-contrastive network.
     #[arg(long, default_value_t = 300)]
@@ -490,7 +491,7 @@ fn stage_detector(l: &Layout, a: &QuickstartArgs) -> anyhow::Result<serde_json::
 // Stage 5: detector evaluation on held-out simulated frames.
 
 fn stage_eval(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::Value> {
-    let detector = Detector::load(&l.detector())?;
+    let detector = Detector::load(l.detector())?;
     let dirs = [l.trial_ok(), l.trial_wrong()];
     let paths: Vec<&Path> = dirs.iter().map(PathBuf::as_path).collect();
     let set = eval::from_episodes(&detector, &paths)?;
@@ -620,7 +621,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 fn stage_reward(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::Value> {
-    let detector = Detector::load(&l.detector())?;
+    let detector = Detector::load(l.detector())?;
     let embedding = Embedding::load(&l.embedding())?;
     let demo = Episode::open(l.demo())?;
     let trials = [
@@ -768,6 +769,12 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         r,
         "| **all stages** | **{sum:.1}** | this invocation's wall time: {total_s:.1} s |\n"
     );
+    let _ = writeln!(
+        r,
+        "Target: the whole quickstart within 15 minutes; the stages took {:.1} min ({}).\n",
+        sum / 60.0,
+        if sum <= 900.0 { "met" } else { "NOT met" }
+    );
     if let Some(f) = get("1-record") {
         let _ = writeln!(
             r,
@@ -852,18 +859,21 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         let _ = writeln!(
             r,
             "## 7. State and reward (Eq. 1)\n\nφ has {} values per frame. Mean reward per step \
-             against the demonstration:\n\n| perception | correct | wrong | gap | gap / spread \
-             | plot |\n|---|---:|---:|---:|---:|---|",
+             against the demonstration (and at the last step, where the placement shows):\n\n\
+             | perception | correct | wrong | gap | gap / spread | last step: correct | wrong \
+             | plot |\n|---|---:|---:|---:|---:|---:|---:|---|",
             fig(f, &["detector", "state_dims"]),
         );
         for p in ["detector", "gt"] {
             let _ = writeln!(
                 r,
-                "| {p} | {} | {} | {} | {} | [svg]({}) |",
+                "| {p} | {} | {} | {} | {} | {} | {} | [svg]({}) |",
                 fig(f, &[p, "correct", "mean"]),
                 fig(f, &[p, "wrong", "mean"]),
                 fig(f, &[p, "gap"]),
                 fig(f, &[p, "discrimination"]),
+                fig(f, &[p, "correct", "final"]),
+                fig(f, &[p, "wrong", "final"]),
                 fig(f, &[p, "plot"]),
             );
         }
@@ -884,4 +894,74 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
          landed in the build yet.\n"
     );
     r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> QuickstartArgs {
+        QuickstartArgs {
+            out: PathBuf::from("unused"),
+            resume: true,
+            seed: 3,
+            detector_minutes: 1.0,
+            dream_images: 1,
+            embed_steps: 1,
+        }
+    }
+
+    #[test]
+    fn figures_print_whole_numbers_plain_and_missing_ones_as_a_dash() {
+        let v = serde_json::json!({"a": {"b": 0.123456}, "n": 7, "s": "x"});
+        assert_eq!(fig(&v, &["a", "b"]), "0.1235");
+        assert_eq!(fig(&v, &["n"]), "7");
+        assert_eq!(fig(&v, &["s"]), "x");
+        assert_eq!(fig(&v, &["nothing", "here"]), "–");
+    }
+
+    #[test]
+    fn report_names_resumed_stages_and_the_time_target() {
+        let records = vec![
+            (
+                StageRecord {
+                    name: "2-bank".into(),
+                    seconds: 1.5,
+                    figures: serde_json::json!({"crops": 8, "labels": ["a"], "iou_mean": 0.97,
+                        "iou_min": 0.9}),
+                },
+                true,
+            ),
+            (
+                StageRecord {
+                    name: "7-reward".into(),
+                    seconds: 1000.0,
+                    figures: serde_json::json!({
+                        "detector": {"state_dims": 67, "gap": -1.0},
+                        "gt": {"gap": 2.0}}),
+                },
+                false,
+            ),
+        ];
+        let r = render_report(&args(), &records, 1001.5);
+        assert!(r.contains("| 2-bank | 1.5 | from an earlier run (--resume) |"));
+        assert!(r.contains("mean 0.97"));
+        assert!(r.contains("NOT met"));
+        assert!(r.contains("does NOT separate"));
+        assert!(r.contains("seed 3"));
+    }
+
+    #[test]
+    fn a_nonempty_output_folder_needs_resume() {
+        let dir = std::env::temp_dir().join(format!("qs-test-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("1-record")).unwrap();
+        let a = QuickstartArgs {
+            out: dir.clone(),
+            resume: false,
+            ..args()
+        };
+        let e = run(a).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(e.contains("--resume"), "{e}");
+    }
 }
