@@ -5,6 +5,16 @@
 //! state concatenates the appearance of each task object and the centroid offsets of the other
 //! objects from the anchor object. Baselines (a frame-wide TCN, a colour-blob detector) plug
 //! into the same state and reward.
+//!
+//! - [`perception`]: the [`perception::Perception`] trait every box-and-mask source implements
+//!   (ground truth, [`blob::ColourBlobs`]; the detector gets an adapter that maps its
+//!   detections to [`perception::ObjectObservation`]s).
+//! - [`centroid`]: robust 3D centroids and φ_spatial; [`measure`]: their error against a
+//!   simulated episode's true positions.
+//! - [`tube`], [`net`], [`triplet`], [`train`], [`model`]: crops, the two-stream network with its
+//!   spatial soft-argmax, triplet sampling and training, the saved model.
+//! - [`state`]: φ(x) with per-object "carried over" flags; [`reward`]: Eq. 1;
+//!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves as SVG.
 
 pub mod bench;
 pub mod blob;
