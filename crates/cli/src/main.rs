@@ -8,6 +8,8 @@ mod cmd_bench;
 mod cmd_detector;
 mod cmd_dream;
 mod cmd_embed;
+mod cmd_evaluate;
+mod cmd_learn;
 mod cmd_pilqr;
 mod cmd_quickstart;
 mod cmd_reward;
@@ -52,6 +54,10 @@ enum Command {
     /// PILQR policy learning on its built-in test systems.
     #[command(subcommand)]
     Pilqr(cmd_pilqr::PilqrCommand),
+    /// Learn a controller from one demonstration episode (PILQR on the object-centric state).
+    Learn(cmd_learn::LearnArgs),
+    /// Run a learned controller from held-out starts and report its success rate.
+    Evaluate(cmd_evaluate::EvaluateArgs),
     /// Measure each stage's standard workload (median, min, max over several runs).
     Bench(cmd_bench::BenchArgs),
     /// Run the paper on Block-on-Block from nothing (record, bank, dream, detect, embed,
@@ -76,6 +82,8 @@ fn main() -> anyhow::Result<()> {
         Command::Embed(c) => cmd_embed::run(c),
         Command::Reward(a) => cmd_reward::run(a),
         Command::Pilqr(c) => cmd_pilqr::run(c),
+        Command::Learn(a) => cmd_learn::run(a),
+        Command::Evaluate(a) => cmd_evaluate::run(a),
         Command::Bench(a) => cmd_bench::run(a),
         Command::Quickstart(a) => cmd_quickstart::run(a),
     }

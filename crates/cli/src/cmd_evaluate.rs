@@ -1,0 +1,65 @@
+//! `dreamitate evaluate`: run a learned controller's mean from fresh held-out starts and report
+//! the success rate.
+
+use anyhow::Context;
+use clap::Args;
+use dreamitate_core::io;
+use dreamitate_imitate::agent::evaluate;
+use dreamitate_imitate::run::{EVALUATION_FILE, load_run, setup};
+use std::path::PathBuf;
+
+/// Example: dreamitate evaluate --run runs/learn --starts 20
+#[derive(Debug, Args)]
+pub struct EvaluateArgs {
+    /// Run directory written by `dreamitate learn`.
+    #[arg(long)]
+    run: PathBuf,
+    /// Number of held-out starts.
+    #[arg(long, default_value_t = 20)]
+    starts: usize,
+    /// Seed of the held-out starts.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(serde::Serialize)]
+struct Evaluation {
+    starts: usize,
+    successes: usize,
+    success_rate: f64,
+    rollouts: Vec<dreamitate_imitate::agent::RolloutRecord>,
+}
+
+pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
+    let (spec, file) = load_run(&args.run)?;
+    let controller = file.to_controller()?;
+    let s = setup(&spec).with_context(|| format!("setting up run {}", args.run.display()))?;
+    anyhow::ensure!(
+        controller.dim_x() == s.layout.dim() && controller.horizon() == s.horizon,
+        "the controller ({} states, {} steps) does not fit this setup ({} states, {} steps)",
+        controller.dim_x(),
+        controller.horizon(),
+        s.layout.dim(),
+        s.horizon
+    );
+    let rollouts = evaluate(&s.agent, &controller, args.starts, args.seed)?;
+    let successes = rollouts
+        .iter()
+        .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+        .count();
+    let e = Evaluation {
+        starts: args.starts,
+        successes,
+        success_rate: successes as f64 / args.starts.max(1) as f64,
+        rollouts,
+    };
+    io::write_json(&args.run.join(EVALUATION_FILE), &e)?;
+    println!(
+        "{}: {}/{} held-out starts succeeded ({:.0} %)",
+        spec.task,
+        successes,
+        args.starts,
+        100.0 * e.success_rate
+    );
+    Ok(())
+}

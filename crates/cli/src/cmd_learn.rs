@@ -1,0 +1,176 @@
+//! `dreamitate learn`: learn a controller for a task from one demonstration episode with PILQR
+//! on the object-centric state, and write the run directory.
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use dreamitate_embed::state::StateConfig;
+use dreamitate_imitate::agent::Starts;
+use dreamitate_imitate::learn::{
+    ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller, learn,
+};
+use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
+use dreamitate_imitate::state::Tracking;
+use dreamitate_imitate::track::TrackerConfig;
+use dreamitate_pilqr::algorithm::Schedule;
+use dreamitate_sim::tasks::TaskKind;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TrackingArg {
+    /// Keep a missed object's last estimate (the paper).
+    Hold,
+    /// Constant-velocity Kalman filter through gaps.
+    Kalman,
+}
+
+/// Example: dreamitate learn --task block-on-block --demo runs/demo --perception gt
+/// --iterations 3 --samples 15 --out runs/learn
+#[derive(Debug, Args)]
+pub struct LearnArgs {
+    /// Task: block-on-block, block-in-bowl or ring-on-tower.
+    #[arg(long)]
+    task: TaskKind,
+    /// Demonstration episode directory (recorded by `dreamitate sim demo`).
+    #[arg(long)]
+    demo: PathBuf,
+    /// Where object masks come from: gt (simulator segmentation), blob or detector.
+    #[arg(long, default_value = "gt")]
+    perception: PerceptionKind,
+    /// Detector model directory (for --perception detector).
+    #[arg(long)]
+    detector: Option<PathBuf>,
+    /// Appearance embedding directory; without one φ is spatial only.
+    #[arg(long)]
+    embedding: Option<PathBuf>,
+    /// How a missed object is bridged.
+    #[arg(long, value_enum, default_value = "kalman")]
+    tracking: TrackingArg,
+    /// Frames the Kalman filter extrapolates through a gap.
+    #[arg(long, default_value_t = 5)]
+    max_coast: usize,
+    /// PILQR iterations.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    /// Rollouts per iteration.
+    #[arg(long, default_value_t = 15)]
+    samples: usize,
+    /// Seed of starts, exploration noise and the dynamics prior.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Starts lie within this distance of the demonstration's (metres).
+    #[arg(long, default_value_t = 0.10)]
+    start_radius: f64,
+    /// Draw a new start for every rollout instead of learning from one start (the paper's
+    /// protocol; the start is drawn from --seed).
+    #[arg(long)]
+    random_starts: bool,
+    /// Stiffness of init_lqr's hold on the start pose.
+    #[arg(long)]
+    init_stiffness: Option<f64>,
+    /// Initial exploration variance per action entry.
+    #[arg(long)]
+    init_var: Option<f64>,
+    /// Per-step KL bound at the first and last step.
+    #[arg(long, num_args = 2, value_names = ["START", "END"])]
+    kl_step: Option<Vec<f64>>,
+    /// Run directory to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl LearnArgs {
+    fn spec(&self) -> RunSpec {
+        let mut learn = LearnConfig {
+            iterations: self.iterations,
+            samples: self.samples,
+            seed: self.seed,
+            ..LearnConfig::default()
+        };
+        if let Some(v) = self.init_stiffness {
+            learn.init.stiffness = v;
+        }
+        if let Some(v) = self.init_var {
+            learn.init.init_var = v;
+        }
+        if let Some(k) = &self.kl_step {
+            learn.hyper.kl_step = Schedule {
+                start: k[0],
+                end: k[1],
+            };
+        }
+        RunSpec {
+            task: self.task,
+            demo: self.demo.clone(),
+            view: 0,
+            perception: self.perception,
+            detector: self.detector.clone(),
+            embedding: self.embedding.clone(),
+            state: StateConfig {
+                appearance: self.embedding.is_some(),
+                ..StateConfig::default()
+            },
+            tracking: match self.tracking {
+                TrackingArg::Hold => Tracking::HoldLast,
+                TrackingArg::Kalman => Tracking::Kalman(TrackerConfig {
+                    max_coast: self.max_coast,
+                    ..TrackerConfig::default()
+                }),
+            },
+            start_radius: self.start_radius,
+            starts: if self.random_starts {
+                Starts::Random
+            } else {
+                Starts::Fixed(self.seed)
+            },
+            learn,
+        }
+    }
+}
+
+pub fn run(args: LearnArgs) -> anyhow::Result<()> {
+    let spec = args.spec();
+    let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
+    let cfg = &spec.learn;
+    let cost = imitation_cost(
+        &s.layout,
+        &s.demo.aligned_phi(s.horizon),
+        &cfg.reward,
+        cfg.action_penalty,
+    )?;
+    // init_lqr holds the tool where a start leaves it: take one start's state.
+    let x0 = s.agent.reset_to(spec.learn.seed)?;
+    let init = initial_controller(&cfg.init, &x0, s.horizon)?;
+    eprintln!(
+        "learning {} from {}: state {} dims (φ {}), horizon {}, {} rollouts x {} iterations",
+        spec.task,
+        args.demo.display(),
+        s.layout.dim(),
+        s.layout.phi_kinds.len(),
+        s.horizon,
+        cfg.samples,
+        cfg.iterations
+    );
+    let bar = crate::progress::bar(cfg.iterations as u64, "learn");
+    let (mut tried, mut passed) = (0usize, 0usize);
+    let (controller, records) =
+        learn(&s.agent, cost, init, cfg, &mut |r: &IterationRecord| {
+            tried += r.rollouts;
+            passed += r.successes;
+            bar.suspend(|| {
+            eprintln!(
+            "iteration {}: mean cost {:.4} ± {:.4}, success {}/{} ({} of {} so far), {:.1} s",
+            r.iteration, r.mean_cost, r.std_cost, r.successes, r.rollouts, passed, tried, r.seconds
+        )
+        });
+            bar.inc(1);
+        })?;
+    bar.finish_and_clear();
+    save_run(
+        &args.out,
+        &spec,
+        &ControllerFile::from_controller(&controller),
+        &records,
+    )?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,275 @@
+//! PILQR's agent over a [`Robot`]: every step renders (or captures) frames, runs perception,
+//! updates φ and returns x_t. The robot's success verdict is kept per rollout for the record;
+//! the learner never sees it.
+
+use crate::error::{ImitateError, Result};
+use crate::perceive::ObjectSource;
+use crate::robot::{Observation, Robot, Verdict};
+use crate::state::{PhiModel, PhiTracker, StateLayout, tool_pose};
+use crate::track::TrackStatus;
+use dreamitate_pilqr::algorithm::{rollout, rollout_seed};
+use dreamitate_pilqr::{Agent, LinearGaussianController, Sample, SampleList};
+use nalgebra::DVector;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
+
+/// Makes a robot for one rollout (a simulator instance; for hardware, a handle to the arm).
+pub type RobotFactory = dyn Fn() -> Result<Box<dyn Robot>> + Send + Sync;
+
+/// Start numbers of learning rollouts have the top bit clear, evaluation starts have it set:
+/// held-out starts are disjoint from training starts by construction.
+pub const HELD_OUT_BIT: u64 = 1 << 63;
+
+struct Shared {
+    factory: Box<RobotFactory>,
+    source: Box<dyn ObjectSource>,
+    phi: PhiModel,
+    layout: StateLayout,
+    /// Step at which to open the gripper (the demonstration's).
+    release_step: Option<usize>,
+    starts: Starts,
+}
+
+/// Where learning rollouts start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "start")]
+pub enum Starts {
+    /// Every rollout resets to this start number (the paper's protocol: one learning run per
+    /// initial condition).
+    Fixed(u64),
+    /// Each rollout draws its own start number.
+    Random,
+}
+
+struct Live {
+    robot: Box<dyn Robot>,
+    tracker: PhiTracker,
+    prev_pose: [f64; 4],
+    steps: usize,
+    start: u64,
+    coasting: usize,
+}
+
+/// The imitation agent. Cloning gives a fresh agent on the same robot factory and perception
+/// (PILQR clones once per parallel rollout and resets the clone); the live episode is not
+/// shared.
+pub struct ImitationAgent {
+    shared: Arc<Shared>,
+    live: Mutex<Option<Live>>,
+}
+
+impl Clone for ImitationAgent {
+    fn clone(&self) -> Self {
+        Self {
+            shared: self.shared.clone(),
+            live: Mutex::new(None),
+        }
+    }
+}
+
+/// What one rollout did, beyond its states and actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutRecord {
+    pub start: u64,
+    /// The robot's success test (recorded, never used for learning).
+    pub verdict: Option<Verdict>,
+    /// Object-frames whose centroid came from the tracker instead of a measurement.
+    pub tracked_frames: usize,
+}
+
+impl ImitationAgent {
+    pub fn new(
+        factory: Box<RobotFactory>,
+        source: Box<dyn ObjectSource>,
+        phi: PhiModel,
+        layout: StateLayout,
+        release_step: Option<usize>,
+        starts: Starts,
+    ) -> Self {
+        Self {
+            shared: Arc::new(Shared {
+                factory,
+                source,
+                phi,
+                layout,
+                release_step,
+                starts,
+            }),
+            live: Mutex::new(None),
+        }
+    }
+
+    pub fn layout(&self) -> &StateLayout {
+        &self.shared.layout
+    }
+
+    fn lock(&self) -> Result<std::sync::MutexGuard<'_, Option<Live>>> {
+        self.live
+            .lock()
+            .map_err(|_| ImitateError::Robot("a rollout panicked while holding the robot".into()))
+    }
+
+    fn state_of(
+        &self,
+        live: &mut Live,
+        obs: &Observation,
+        prev: Option<[f64; 4]>,
+    ) -> Result<DVector<f64>> {
+        let view = obs
+            .views
+            .first()
+            .ok_or_else(|| ImitateError::Robot("the robot returned no camera view".into()))?;
+        let f = self
+            .shared
+            .phi
+            .observe(&mut live.tracker, self.shared.source.as_ref(), view)?;
+        live.coasting += f
+            .status
+            .iter()
+            .filter(|s| **s != TrackStatus::Measured)
+            .count();
+        self.shared
+            .layout
+            .assemble(&obs.arm, prev, &f.state.vector())
+    }
+
+    /// Starts an episode at start number `start` and returns x_0.
+    pub fn reset_to(&mut self, start: u64) -> Result<DVector<f64>> {
+        let mut guard = self.lock()?;
+        let mut robot = match guard.take() {
+            Some(l) => l.robot,
+            None => (self.shared.factory)()?,
+        };
+        robot.reset(start)?;
+        robot.grasp()?;
+        let obs = robot.observe()?;
+        let mut live = Live {
+            robot,
+            tracker: self.shared.phi.tracker()?,
+            prev_pose: tool_pose(&obs.arm),
+            steps: 0,
+            start,
+            coasting: 0,
+        };
+        let x = self.state_of(&mut live, &obs, None)?;
+        *guard = Some(live);
+        Ok(x)
+    }
+
+    /// Applies one action and returns the next state.
+    pub fn step_with(&mut self, u: &[f64; 4]) -> Result<DVector<f64>> {
+        let mut guard = self.lock()?;
+        let mut live = guard
+            .take()
+            .ok_or_else(|| ImitateError::Robot("step before reset".into()))?;
+        if self.shared.release_step == Some(live.steps) {
+            live.robot.release()?;
+        }
+        live.robot.apply(*u)?;
+        live.steps += 1;
+        let obs = live.robot.observe()?;
+        let prev = live.prev_pose;
+        live.prev_pose = tool_pose(&obs.arm);
+        let x = self.state_of(&mut live, &obs, Some(prev))?;
+        *guard = Some(live);
+        Ok(x)
+    }
+
+    /// The record of the current (or last) episode.
+    pub fn record(&self) -> Result<RolloutRecord> {
+        let guard = self.lock()?;
+        let live = guard
+            .as_ref()
+            .ok_or_else(|| ImitateError::Robot("no episode has run".into()))?;
+        Ok(RolloutRecord {
+            start: live.start,
+            verdict: live.robot.verdict(),
+            tracked_frames: live.coasting,
+        })
+    }
+}
+
+fn to_action(u: &DVector<f64>) -> dreamitate_pilqr::Result<[f64; 4]> {
+    if u.len() != 4 {
+        return Err(dreamitate_pilqr::PilqrError::Agent(format!(
+            "actions are [dx, dy, dz, dyaw], got {} values",
+            u.len()
+        )));
+    }
+    Ok([u[0], u[1], u[2], u[3]])
+}
+
+impl Agent for ImitationAgent {
+    fn dims(&self) -> (usize, usize) {
+        (self.shared.layout.dim(), 4)
+    }
+
+    fn reset(&mut self, rng: &mut ChaCha8Rng) -> dreamitate_pilqr::Result<DVector<f64>> {
+        let start = match self.shared.starts {
+            Starts::Fixed(s) => s,
+            Starts::Random => rng.random::<u64>() & !HELD_OUT_BIT,
+        };
+        Ok(self.reset_to(start)?)
+    }
+
+    fn step(&mut self, u: &DVector<f64>) -> dreamitate_pilqr::Result<DVector<f64>> {
+        Ok(self.step_with(&to_action(u)?)?)
+    }
+}
+
+/// `n` rollouts of `ctrl` in parallel (rollout i seeded by PILQR's
+/// [`rollout_seed`]`(seed, iteration, i)`, so results do not depend on the thread count), each
+/// with its record.
+pub fn rollouts_with_records(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    n: usize,
+    seed: u64,
+    iteration: u64,
+) -> Result<(SampleList, Vec<RolloutRecord>)> {
+    let out: Vec<(Sample, RolloutRecord)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut a = agent.clone();
+            let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(seed, iteration, i as u64));
+            let s = rollout(&mut a, ctrl, &mut rng)?;
+            Ok((s, a.record()?))
+        })
+        .collect::<Result<_>>()?;
+    let (samples, records) = out.into_iter().unzip();
+    Ok((SampleList::new(samples)?, records))
+}
+
+/// Runs the controller's mean (no exploration noise) from start number `start`.
+pub fn run_mean(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    start: u64,
+) -> Result<RolloutRecord> {
+    let mut a = agent.clone();
+    let mut x = a.reset_to(start)?;
+    let zero = DVector::zeros(ctrl.dim_u());
+    for t in 0..ctrl.horizon() {
+        let u = ctrl.act(t, &x, &zero)?;
+        if t + 1 < ctrl.horizon() {
+            x = a.step_with(&to_action(&u)?)?;
+        }
+    }
+    a.record()
+}
+
+/// [`run_mean`] from `count` held-out starts derived from `seed`, in parallel.
+pub fn evaluate(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<RolloutRecord>> {
+    (0..count as u64)
+        .into_par_iter()
+        .map(|i| run_mean(agent, ctrl, rollout_seed(seed, u64::MAX, i) | HELD_OUT_BIT))
+        .collect()
+}

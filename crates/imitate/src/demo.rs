@@ -1,0 +1,172 @@
+//! The demonstration as the learner needs it: φ at every control step, measured once from the
+//! recorded video with the same perception the rollouts use, and stretched to any horizon.
+
+use crate::error::{ImitateError, Result};
+use crate::perceive::{ObjectSource, episode_view};
+use crate::state::PhiModel;
+use dreamitate_core::{Camera, Episode};
+use nalgebra::DMatrix;
+use std::path::{Path, PathBuf};
+
+/// What the learner takes from one demonstration episode.
+#[derive(Debug, Clone)]
+pub struct Demonstration {
+    pub dir: PathBuf,
+    /// Task name as recorded (`block-on-block`, …).
+    pub task: String,
+    /// The camera of the view φ was measured in; rollouts must look through the same one.
+    pub camera: Camera,
+    /// φ at each control step 0..=steps (the frame each action was chosen from, then the last
+    /// frame after the release settled), one row per step.
+    pub phi: DMatrix<f64>,
+    /// Kind of each φ entry.
+    pub phi_kinds: Vec<String>,
+    /// The control step at whose start the demonstrator let go, if it did.
+    pub release_step: Option<usize>,
+    /// (x, y) of each task object in the first frame, where the recording has ground truth.
+    pub start_xy: Option<Vec<[f64; 2]>>,
+}
+
+fn demo_err(dir: &Path, message: impl Into<String>) -> ImitateError {
+    ImitateError::Demo {
+        path: dir.to_owned(),
+        message: message.into(),
+    }
+}
+
+impl Demonstration {
+    /// Reads the episode in `dir` and measures φ in `view` with `source`.
+    pub fn load(
+        dir: &Path,
+        view: usize,
+        model: &PhiModel,
+        source: &dyn ObjectSource,
+    ) -> Result<Self> {
+        let episode = Episode::open(dir)?;
+        let meta = episode.meta();
+        if view >= episode.num_views() {
+            return Err(demo_err(
+                dir,
+                format!("has {} views, not view {view}", episode.num_views()),
+            ));
+        }
+        let labels = &model.config().labels;
+        if &meta.labels != labels {
+            return Err(demo_err(
+                dir,
+                format!(
+                    "objects {:?} differ from the task's {:?}",
+                    meta.labels, labels
+                ),
+            ));
+        }
+        // The first frame recorded for each step is what that step's action was chosen from.
+        let mut step_frames: Vec<usize> = Vec::new();
+        for (i, f) in meta.frames.iter().enumerate() {
+            if step_frames
+                .last()
+                .is_none_or(|&j| meta.frames[j].step != f.step)
+            {
+                step_frames.push(i);
+            }
+        }
+        if step_frames.len() < 2 {
+            return Err(demo_err(
+                dir,
+                "needs frames from at least two control steps",
+            ));
+        }
+        let mut tracker = model.tracker()?;
+        let mut rows: Vec<Vec<f64>> = Vec::with_capacity(step_frames.len());
+        let mut kinds = Vec::new();
+        for &i in &step_frames {
+            let v = episode_view(&episode, view, i)?;
+            let f = model.observe(&mut tracker, source, &v)?;
+            if kinds.is_empty() {
+                kinds = f
+                    .state
+                    .blocks
+                    .iter()
+                    .flat_map(|b| std::iter::repeat_n(b.kind.clone(), b.values.len()))
+                    .collect();
+            }
+            rows.push(f.state.vector());
+        }
+        let phi = DMatrix::from_fn(rows.len(), kinds.len(), |r, c| rows[r][c]);
+        let release_step = meta
+            .steps
+            .iter()
+            .position(|s| s.holding.is_none())
+            .and_then(|k| k.checked_sub(1))
+            .filter(|_| meta.steps.first().is_some_and(|s| s.holding.is_some()));
+        let start_xy = meta.frames.first().and_then(|f| {
+            labels
+                .iter()
+                .map(|l| {
+                    f.objects
+                        .iter()
+                        .find(|o| &o.label == l)
+                        .map(|o| [o.pose.translation[0], o.pose.translation[1]])
+                })
+                .collect::<Option<Vec<_>>>()
+        });
+        Ok(Self {
+            dir: dir.to_owned(),
+            task: meta.task.clone(),
+            camera: *episode.camera(view)?,
+            phi,
+            phi_kinds: kinds,
+            release_step,
+            start_xy,
+        })
+    }
+
+    /// Number of recorded control-step states.
+    pub fn len(&self) -> usize {
+        self.phi.nrows()
+    }
+
+    /// Always false: a loaded demonstration has at least two steps.
+    pub fn is_empty(&self) -> bool {
+        self.phi.nrows() == 0
+    }
+
+    /// φ stretched to `horizon` rows by linear interpolation in normalised time, so a
+    /// demonstration of a different length still gives one target per learner step.
+    pub fn aligned_phi(&self, horizon: usize) -> DMatrix<f64> {
+        resample(&self.phi, horizon)
+    }
+}
+
+/// `m` resampled to `rows` rows, first and last rows kept.
+pub fn resample(m: &DMatrix<f64>, rows: usize) -> DMatrix<f64> {
+    let n = m.nrows();
+    if n == rows || n == 0 {
+        return m.clone();
+    }
+    DMatrix::from_fn(rows, m.ncols(), |r, c| {
+        if rows == 1 || n == 1 {
+            return m[(0, c)];
+        }
+        let s = r as f64 * (n - 1) as f64 / (rows - 1) as f64;
+        let lo = (s.floor() as usize).min(n - 1);
+        let hi = (lo + 1).min(n - 1);
+        let w = s - lo as f64;
+        m[(lo, c)] * (1.0 - w) + m[(hi, c)] * w
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_keeps_ends_and_interpolates() {
+        let m = DMatrix::from_row_slice(3, 1, &[0.0, 1.0, 4.0]);
+        let r = resample(&m, 5);
+        assert_eq!(r.as_slice(), &[0.0, 0.5, 1.0, 2.5, 4.0]);
+        assert_eq!(resample(&m, 3), m);
+        let d = resample(&m, 2);
+        assert_eq!(d.as_slice(), &[0.0, 4.0]);
+    }
+}

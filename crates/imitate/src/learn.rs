@@ -1,0 +1,336 @@
+//! Learning from one demonstration: the cost −R(φ(x_t), φ(x_d,t)) of Eq. 1 plus a small action
+//! penalty as a PILQR cost, the initial controller, the iteration loop with per-iteration
+//! statistics, and the controller's file format.
+
+use crate::agent::{ImitationAgent, RolloutRecord, rollouts_with_records};
+use crate::error::{ImitateError, Result};
+use crate::state::StateLayout;
+use dreamitate_embed::reward::RewardConfig;
+use dreamitate_pilqr::cost::SumCost;
+use dreamitate_pilqr::{
+    Cost, Hyperparams, InitLqrParams, Learner, LinearGaussianController, QuadraticCost,
+    SmoothL1Cost, SmoothL1Params,
+};
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The learner's cost: Eq. 1's −R on the φ entries of x_t against the demonstration's φ at the
+/// same (aligned) step, plus `action_penalty`·½‖u‖², which keeps PILQR from buying tiny
+/// reward gains with large moves the fitted dynamics cannot predict.
+pub fn imitation_cost(
+    layout: &StateLayout,
+    target_phi: &DMatrix<f64>,
+    reward: &RewardConfig,
+    action_penalty: f64,
+) -> Result<SumCost> {
+    reward.validate()?;
+    if !(action_penalty.is_finite() && action_penalty >= 0.0) {
+        return Err(ImitateError::Config(format!(
+            "action penalty must be finite and >= 0, got {action_penalty}"
+        )));
+    }
+    let m = layout.phi_kinds.len();
+    if target_phi.ncols() != m {
+        return Err(ImitateError::Config(format!(
+            "demonstration φ has {} entries, the state {m}",
+            target_phi.ncols()
+        )));
+    }
+    let (dx, du, t_len) = (layout.dim(), 4, target_phi.nrows());
+    let weights = DVector::from_iterator(
+        m,
+        layout
+            .phi_kinds
+            .iter()
+            .map(|k| reward.block_weights.get(k).copied().unwrap_or(1.0)),
+    );
+    let phi = SmoothL1Cost::new(
+        dx,
+        du,
+        (layout.phi_start()..layout.phi_start() + m).collect(),
+        weights,
+        target_phi.clone(),
+        DVector::from_element(t_len, 1.0),
+        SmoothL1Params {
+            alpha: reward.alpha,
+            beta: reward.beta,
+            gamma: reward.gamma,
+        },
+    )?;
+    let actions = QuadraticCost::new(
+        DMatrix::zeros(dx, dx),
+        DMatrix::identity(du, du) * action_penalty,
+        DMatrix::zeros(t_len, dx),
+        DVector::from_element(t_len, 1.0),
+    )?;
+    Ok(SumCost::new(
+        dx,
+        du,
+        vec![
+            (1.0, Arc::new(phi) as Arc<dyn Cost>),
+            (1.0, Arc::new(actions)),
+        ],
+    )?)
+}
+
+/// Settings of a learning run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnConfig {
+    pub iterations: usize,
+    /// Rollouts per iteration.
+    pub samples: usize,
+    pub seed: u64,
+    pub reward: RewardConfig,
+    pub action_penalty: f64,
+    pub init: InitLqrParams,
+    pub hyper: Hyperparams,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 5,
+            samples: 15,
+            seed: 0,
+            // The authors' simulation values: the square-root term dominates at centimetre
+            // distances, so the cost is about the distance in metres per step.
+            reward: RewardConfig {
+                alpha: 1e-3,
+                beta: 1.0,
+                gamma: 1e-6,
+                ..RewardConfig::default()
+            },
+            action_penalty: 1e-2,
+            init: InitLqrParams {
+                // Exploration of about 1.5 cm per step, half the per-step limit.
+                init_var: 2e-4,
+                // Measured: with GPS's stiffness of 1 the hold on the start pose also shrinks
+                // the exploration (Σ = Quu⁻¹) and a Block-on-Block run did not learn in 4
+                // iterations; at 1e-3 the initial controller is nearly pure exploration.
+                stiffness: 1e-3,
+                stiffness_vel: 0.5,
+                final_weight: 1.0,
+                dt: 1.0,
+                init_acc: None,
+                init_gains: None,
+            },
+            hyper: Hyperparams::default(),
+        }
+    }
+}
+
+/// One iteration's record, as written to `iterations.json` / `iterations.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    pub iteration: usize,
+    /// Mean and spread over the rollouts of the summed per-step cost.
+    pub mean_cost: f64,
+    pub std_cost: f64,
+    /// Rollouts that passed the success test (recorded only).
+    pub successes: usize,
+    pub rollouts: usize,
+    pub kl_mean: f64,
+    pub seconds: f64,
+    pub records: Vec<RolloutRecord>,
+}
+
+impl IterationRecord {
+    pub fn success_rate(&self) -> f64 {
+        self.successes as f64 / self.rollouts.max(1) as f64
+    }
+
+    pub const CSV_HEADER: &'static str =
+        "iteration,mean_cost,std_cost,successes,rollouts,success_rate,kl_mean,seconds";
+
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{},{:.3}",
+            self.iteration,
+            self.mean_cost,
+            self.std_cost,
+            self.successes,
+            self.rollouts,
+            self.success_rate(),
+            self.kl_mean,
+            self.seconds
+        )
+    }
+}
+
+/// The initial controller: GPS's `init_lqr` holding the tool where it starts (`x0`), with
+/// exploration noise `init.init_var`.
+pub fn initial_controller(
+    init: &InitLqrParams,
+    x0: &DVector<f64>,
+    horizon: usize,
+) -> Result<LinearGaussianController> {
+    Ok(LinearGaussianController::init_lqr(init, x0, 4, horizon)?)
+}
+
+/// Runs `config.iterations` PILQR iterations from `controller`. Each iteration draws
+/// `config.samples` rollouts of the current controller, then updates it; `progress` sees each
+/// iteration's record. Returns the final controller and all records (iteration k's record
+/// describes the rollouts of the controller after k updates).
+pub fn learn(
+    agent: &ImitationAgent,
+    cost: SumCost,
+    controller: LinearGaussianController,
+    config: &LearnConfig,
+    progress: &mut dyn FnMut(&IterationRecord),
+) -> Result<(LinearGaussianController, Vec<IterationRecord>)> {
+    if config.samples < 2 {
+        return Err(ImitateError::Config(
+            "PILQR needs at least 2 rollouts per iteration".into(),
+        ));
+    }
+    let hyper = Hyperparams {
+        seed: config.seed,
+        ..config.hyper.clone()
+    };
+    let mut learner = Learner::new(hyper, cost, controller)?;
+    let mut records = Vec::with_capacity(config.iterations);
+    for it in 0..config.iterations {
+        let t0 = Instant::now();
+        let (samples, rollouts) = rollouts_with_records(
+            agent,
+            learner.controller(),
+            config.samples,
+            config.seed,
+            it as u64,
+        )?;
+        let stats = learner.iterate(&samples)?;
+        let successes = rollouts
+            .iter()
+            .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+            .count();
+        let rec = IterationRecord {
+            iteration: it,
+            mean_cost: stats.mean_cost,
+            std_cost: stats.std_cost,
+            successes,
+            rollouts: rollouts.len(),
+            kl_mean: stats.kl_mean,
+            seconds: t0.elapsed().as_secs_f64(),
+            records: rollouts,
+        };
+        progress(&rec);
+        records.push(rec);
+    }
+    Ok((learner.controller().clone(), records))
+}
+
+/// A controller as JSON: per step K_t (row-major dU×dX), k_t and Σ_t (row-major dU×dU).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerFile {
+    pub dim_x: usize,
+    pub dim_u: usize,
+    pub gain: Vec<Vec<f64>>,
+    pub bias: Vec<Vec<f64>>,
+    pub cov: Vec<Vec<f64>>,
+}
+
+fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+impl ControllerFile {
+    pub fn from_controller(c: &LinearGaussianController) -> Self {
+        let t = c.horizon();
+        Self {
+            dim_x: c.dim_x(),
+            dim_u: c.dim_u(),
+            gain: (0..t).map(|k| row_major(c.gain(k))).collect(),
+            bias: (0..t).map(|k| c.bias(k).as_slice().to_vec()).collect(),
+            cov: (0..t).map(|k| row_major(c.cov(k))).collect(),
+        }
+    }
+
+    /// The controller, with every shape checked.
+    pub fn to_controller(&self) -> Result<LinearGaussianController> {
+        let (dx, du) = (self.dim_x, self.dim_u);
+        let bad = |what: &str| ImitateError::Config(format!("controller file: {what}"));
+        let mat = |v: &Vec<f64>, r: usize, c: usize, what: &str| {
+            if v.len() == r * c {
+                Ok(DMatrix::from_row_slice(r, c, v))
+            } else {
+                Err(bad(what))
+            }
+        };
+        let gain = self
+            .gain
+            .iter()
+            .map(|g| mat(g, du, dx, "gain size"))
+            .collect::<Result<Vec<_>>>()?;
+        let bias = self
+            .bias
+            .iter()
+            .map(|b| {
+                if b.len() == du {
+                    Ok(DVector::from_column_slice(b))
+                } else {
+                    Err(bad("bias size"))
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let cov = self
+            .cov
+            .iter()
+            .map(|c| mat(c, du, du, "covariance size"))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(LinearGaussianController::new(gain, bias, cov)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_file_round_trips_and_rejects_bad_shapes() {
+        let c = LinearGaussianController::new(
+            vec![DMatrix::from_row_slice(1, 2, &[1.0, 2.0]); 3],
+            vec![DVector::from_element(1, 0.5); 3],
+            vec![DMatrix::identity(1, 1) * 0.1; 3],
+        )
+        .unwrap();
+        let f = ControllerFile::from_controller(&c);
+        let back = f.to_controller().unwrap();
+        assert_eq!(back.gain(2), c.gain(2));
+        assert_eq!(back.bias(1), c.bias(1));
+        let mut broken = f.clone();
+        broken.gain[1].pop();
+        assert!(broken.to_controller().is_err());
+    }
+
+    #[test]
+    fn cost_is_smallest_on_the_demonstration() {
+        let layout = StateLayout {
+            n_joints: 1,
+            phi_kinds: vec!["spatial".into(); 3],
+        };
+        let target = DMatrix::from_fn(4, 3, |r, c| 0.01 * (r + c) as f64);
+        let cost = imitation_cost(&layout, &target, &LearnConfig::default().reward, 1e-2).unwrap();
+        let mut x = DMatrix::zeros(4, layout.dim());
+        for r in 0..4 {
+            for c in 0..3 {
+                x[(r, layout.phi_start() + c)] = target[(r, c)];
+            }
+        }
+        let u = DMatrix::zeros(4, 4);
+        let on = cost.eval(&x, &u).unwrap().l.sum();
+        x[(2, layout.phi_start())] += 0.05;
+        let off = cost.eval(&x, &u).unwrap().l.sum();
+        assert!(off > on + 0.04, "{on} {off}");
+        assert!(
+            imitation_cost(
+                &layout,
+                &target.columns(0, 2).into_owned(),
+                &RewardConfig::default(),
+                0.0
+            )
+            .is_err()
+        );
+    }
+}

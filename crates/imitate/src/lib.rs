@@ -1,0 +1,25 @@
+//! Visual imitation end to end: shown one demonstration video, a robot learns the task with
+//! PILQR on the object-centric state.
+//!
+//! - [`robot`]: the [`robot::Robot`] trait (RGB-D frames, proprioception, Cartesian steps,
+//!   gripper, reset) and its simulator implementation; nothing above it knows which it drives.
+//! - [`perceive`]: per-object observations from segmentation, colour blobs or the detector.
+//! - [`track`]: a constant-velocity Kalman filter that carries a centroid through occlusion.
+//! - [`state`]: x_t = [tool pose, its change, joints, φ(x_t)] (paper III.D).
+//! - [`demo`]: the demonstration's φ trajectory, measured once and aligned to the horizon.
+//! - [`agent`]: PILQR's agent over a robot; parallel rollouts with success records;
+//!   evaluation of a controller's mean from held-out starts.
+//! - [`learn`]: the cost (Eq. 1 plus an action penalty), initial controller, iteration loop.
+//! - [`run`]: a run's files and the wiring from its settings to the simulated robot.
+
+pub mod agent;
+pub mod demo;
+pub mod error;
+pub mod learn;
+pub mod perceive;
+pub mod robot;
+pub mod run;
+pub mod state;
+pub mod track;
+
+pub use error::{ImitateError, Result};

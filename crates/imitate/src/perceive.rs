@@ -1,0 +1,107 @@
+//! Where per-object boxes and masks come from during imitation: the sensor's own segmentation
+//! (ground truth in simulation), the colour-blob baseline, or the trained detector. One
+//! interface serves both the live robot and the recorded demonstration, so the demonstration's
+//! φ and the rollouts' φ are measured the same way.
+
+use crate::error::{ImitateError, Result};
+use crate::robot::{Segmentation, View};
+use dreamitate_core::Episode;
+use dreamitate_detect::Detector;
+use dreamitate_embed::blob::ColourBlobs;
+use dreamitate_embed::perception::{FrameRef, ObjectObservation, Perception};
+use std::sync::Arc;
+
+/// A source of object observations for one view. `Sync`, so parallel rollouts share one.
+pub trait ObjectSource: Send + Sync {
+    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>>;
+    /// Short name for logs and run files (`gt`, `blob`, `detector`).
+    fn name(&self) -> &'static str;
+}
+
+/// Visible masks from the view's segmentation; boxes are the masks' (visible) extents.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SegmentationTruth;
+
+impl ObjectSource for SegmentationTruth {
+    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
+        let Some(Segmentation { image, labels }) = &view.segmentation else {
+            return Err(ImitateError::Config(
+                "ground-truth perception needs a sensor with instance segmentation".into(),
+            ));
+        };
+        Ok(labels
+            .iter()
+            .filter_map(|(&id, label)| {
+                let mask = image.mask_of(id);
+                let bbox = mask.bbox()?;
+                Some(ObjectObservation {
+                    label: label.clone(),
+                    score: 1.0,
+                    bbox,
+                    mask,
+                })
+            })
+            .collect())
+    }
+
+    fn name(&self) -> &'static str {
+        "gt"
+    }
+}
+
+/// The colour-blob baseline.
+#[derive(Debug, Clone)]
+pub struct Blobs(pub ColourBlobs);
+
+impl ObjectSource for Blobs {
+    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
+        // `Perception::observe` takes `&mut self` for stateful sources; blobs have no state,
+        // so a clone (a few colours) keeps this source shareable.
+        let mut b = self.0.clone();
+        Ok(b.observe(&view.frame, FrameRef { view: 0, index: 0 })?)
+    }
+
+    fn name(&self) -> &'static str {
+        "blob"
+    }
+}
+
+/// The trained detector: one detection per task label, amodal box and visible mask.
+#[derive(Debug, Clone)]
+pub struct Detected(pub Arc<Detector>);
+
+impl ObjectSource for Detected {
+    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
+        Ok(self
+            .0
+            .detect(&view.frame)
+            .into_iter()
+            .map(|d| ObjectObservation {
+                label: d.label,
+                score: d.score,
+                bbox: d.bbox,
+                mask: d.mask,
+            })
+            .collect())
+    }
+
+    fn name(&self) -> &'static str {
+        "detector"
+    }
+}
+
+/// One recorded frame of an episode as a [`View`]: the frame, its camera and, where the
+/// episode has them, its instance image and instance names.
+pub fn episode_view(episode: &Episode, view: usize, index: usize) -> Result<View> {
+    let camera = *episode.camera(view)?;
+    let frame = episode.frame(view, index)?;
+    let segmentation = episode.instance(view, index)?.map(|image| Segmentation {
+        image,
+        labels: episode.meta().instances.clone(),
+    });
+    Ok(View {
+        camera,
+        frame,
+        segmentation,
+    })
+}

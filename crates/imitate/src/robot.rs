@@ -1,0 +1,254 @@
+//! The robot interface the imitation loop drives, and its implementation by the simulator.
+//!
+//! Everything above [`Robot`] (state building, the PILQR agent, learning and evaluation) sees
+//! only RGB-D frames, the arm's proprioception and a success verdict; it never learns whether
+//! it talks to the simulator or to hardware.
+//!
+//! ## Implementing [`Robot`] for a real arm and camera
+//! - [`Robot::reset`]: move the arm to its home pose, have the objects placed for start
+//!   number `start` (an operator prompt, or a scripted placement), then run the grasp
+//!   primitive, so the episode begins as the demonstration did: holding the object at carrying
+//!   height. `start` numbers must map to distinct placements within the start region the
+//!   experiment uses (10 cm around the demonstration's in the paper).
+//! - [`Robot::observe`]: one synchronised RGB-D frame per calibrated camera (depth in metres,
+//!   registered to the colour image, [`Camera`] with intrinsics and `world_from_camera` pose);
+//!   `segmentation` stays `None` unless a sensor really provides instance ids.
+//! - [`Robot::apply`]: a Cartesian move of the tool by `[dx, dy, dz, dyaw]` in the world frame
+//!   with the gripper pointing down, clipped to the paper's 3 cm / 10° per step, that returns
+//!   once the move (one control period) is complete.
+//! - [`Robot::grasp`] / [`Robot::release`]: close / open the gripper.
+//! - [`Robot::verdict`]: the experimenter's success judgement after the episode. It is
+//!   recorded next to learning statistics and never feeds the learner.
+
+use crate::error::{ImitateError, Result};
+use dreamitate_core::{Camera, Frame, InstanceImage};
+use dreamitate_sim::env::{Env, EnvConfig};
+use dreamitate_sim::render::Renderer;
+use dreamitate_sim::tasks::TaskKind;
+use dreamitate_sim::world::yaw_of;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Proprioception: what the arm reports about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmState {
+    /// Joint positions (radians); empty for an effector without joints.
+    pub joints: Vec<f64>,
+    /// Tool centre point in the world frame (metres).
+    pub ee_position: [f64; 3],
+    /// Rotation of the downward-pointing tool about the vertical (radians).
+    pub ee_yaw: f64,
+    /// Finger gap (metres).
+    pub gripper: f64,
+    /// Whether the gripper holds an object.
+    pub holding: bool,
+}
+
+/// Per-pixel instance ids with their names, where a sensor can provide them (the simulator
+/// can; a real camera normally cannot, and then perception must detect the objects).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segmentation {
+    pub image: InstanceImage,
+    /// Instance id → object label.
+    pub labels: BTreeMap<u16, String>,
+}
+
+/// One camera's frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    pub camera: Camera,
+    pub frame: Frame,
+    pub segmentation: Option<Segmentation>,
+}
+
+/// Everything the robot senses at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    pub views: Vec<View>,
+    pub arm: ArmState,
+}
+
+/// The experimenter's success judgement of a finished episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Verdict {
+    pub success: bool,
+    /// Why, with measured numbers where the judge has them.
+    pub detail: String,
+}
+
+/// A manipulator with cameras that runs one episode at a time (see the module docs for what a
+/// real implementation must do).
+pub trait Robot: Send {
+    /// Brings arm and objects to start number `start`, holding the object to carry.
+    fn reset(&mut self, start: u64) -> Result<()>;
+    /// Current frames and proprioception.
+    fn observe(&mut self) -> Result<Observation>;
+    /// One control step: moves the tool by `[dx, dy, dz, dyaw]`; returns the action as applied
+    /// (after the robot's limits).
+    fn apply(&mut self, action: [f64; 4]) -> Result<[f64; 4]>;
+    /// Closes the gripper on the object between the fingers.
+    fn grasp(&mut self) -> Result<()>;
+    /// Opens the gripper.
+    fn release(&mut self) -> Result<()>;
+    /// The success judgement once the episode is over; `None` before.
+    fn verdict(&self) -> Option<Verdict>;
+}
+
+/// Where simulated starts may lie: each task object within `radius` of its position in a
+/// reference start (the demonstration's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartRegion {
+    /// Reference (x, y) of each task object, in task order (metres).
+    pub centres: Vec<[f64; 2]>,
+    pub radius: f64,
+}
+
+/// How many simulator seeds a start number may try before its region counts as unreachable.
+const MAX_START_TRIES: usize = 20_000;
+
+/// The simulator as a [`Robot`]: an [`Env`] rendered through fixed cameras.
+///
+/// Episode protocol of the simulated tabletop: [`Env::reset`] runs the grasp primitive, so
+/// [`Robot::grasp`] confirms the hold, and the environment lets go when `release_steps` steps
+/// remain, so [`Robot::release`] is accepted at exactly that step (or once the object is free)
+/// and refused elsewhere rather than silently ignored.
+pub struct SimRobot {
+    env: Env,
+    renderer: Renderer,
+    cameras: Vec<Camera>,
+    region: Option<StartRegion>,
+}
+
+impl SimRobot {
+    /// A simulated robot for `kind`, seen by `cameras`; starts are drawn in `region` when given,
+    /// else anywhere the task's own start distribution puts them.
+    pub fn new(
+        kind: TaskKind,
+        config: EnvConfig,
+        cameras: Vec<Camera>,
+        region: Option<StartRegion>,
+    ) -> Result<Self> {
+        if cameras.is_empty() {
+            return Err(ImitateError::Config(
+                "the robot needs at least one camera".into(),
+            ));
+        }
+        let env = Env::new(kind, config)?;
+        if let Some(r) = &region
+            && (r.centres.len() != env.task().objects.len()
+                || !(r.radius.is_finite() && r.radius > 0.0))
+        {
+            return Err(ImitateError::Config(format!(
+                "start region needs one centre per task object ({}) and a radius > 0",
+                env.task().objects.len()
+            )));
+        }
+        Ok(Self {
+            env,
+            renderer: Renderer::default(),
+            cameras,
+            region,
+        })
+    }
+
+    /// The simulator seed of start number `start`: the first seed, in a sequence derived from
+    /// `start`, whose task objects all lie inside the start region.
+    pub fn seed_of_start(&self, start: u64) -> Result<u64> {
+        let Some(region) = &self.region else {
+            return Ok(start);
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(start);
+        for _ in 0..MAX_START_TRIES {
+            let seed: u64 = rng.random();
+            let s = self.env.task().sample_start(seed);
+            let inside = s.poses.iter().zip(&region.centres).all(|(p, c)| {
+                (p.translation.x - c[0]).hypot(p.translation.y - c[1]) <= region.radius
+            });
+            if inside {
+                return Ok(seed);
+            }
+        }
+        Err(ImitateError::Robot(format!(
+            "no start within {} m of {:?} after {MAX_START_TRIES} tries",
+            region.radius, region.centres
+        )))
+    }
+
+    /// The simulator underneath (for recording what the robot saw, never for learning).
+    pub fn env(&self) -> &Env {
+        &self.env
+    }
+}
+
+impl Robot for SimRobot {
+    fn reset(&mut self, start: u64) -> Result<()> {
+        let seed = self.seed_of_start(start)?;
+        self.env.reset(seed)?;
+        Ok(())
+    }
+
+    fn observe(&mut self) -> Result<Observation> {
+        let labels = self.env.world().instances().clone();
+        let views = self
+            .env
+            .observe(&self.renderer, &self.cameras)
+            .into_iter()
+            .zip(&self.cameras)
+            .map(|(r, c)| View {
+                camera: *c,
+                frame: r.frame,
+                segmentation: Some(Segmentation {
+                    image: r.instance,
+                    labels: labels.clone(),
+                }),
+            })
+            .collect();
+        let s = self.env.robot_state();
+        let p = s.ee_pose.translation.vector;
+        Ok(Observation {
+            views,
+            arm: ArmState {
+                joints: s.joints,
+                ee_position: [p.x, p.y, p.z],
+                ee_yaw: yaw_of(&s.ee_pose.rotation),
+                gripper: s.gripper,
+                holding: s.holding.is_some(),
+            },
+        })
+    }
+
+    fn apply(&mut self, action: [f64; 4]) -> Result<[f64; 4]> {
+        Ok(self.env.step(action)?.action)
+    }
+
+    fn grasp(&mut self) -> Result<()> {
+        if self.env.robot_state().holding.is_some() {
+            Ok(())
+        } else {
+            Err(ImitateError::Robot(
+                "the simulated arm grasps only in its reset primitive".into(),
+            ))
+        }
+    }
+
+    fn release(&mut self) -> Result<()> {
+        let at = self.env.task().release_step();
+        if self.env.robot_state().holding.is_none() || self.env.steps_done() == at {
+            Ok(())
+        } else {
+            Err(ImitateError::Robot(format!(
+                "the simulated episode lets go at step {at}, not at step {}",
+                self.env.steps_done()
+            )))
+        }
+    }
+
+    fn verdict(&self) -> Option<Verdict> {
+        self.env.outcome().map(|o| Verdict {
+            success: o.success,
+            detail: o.detail.clone(),
+        })
+    }
+}

@@ -1,0 +1,213 @@
+//! A learning run as files: what it was set up with (`run.json`), the learned controller
+//! (`controller.json`), per-iteration statistics (`iterations.json`, `iterations.csv`) and
+//! held-out evaluations (`evaluation.json`); and the wiring from those settings to a simulated
+//! robot, a perception source, φ and the PILQR agent.
+
+use crate::agent::{HELD_OUT_BIT, ImitationAgent, RobotFactory, Starts};
+use crate::demo::Demonstration;
+use crate::error::{ImitateError, Result};
+use crate::learn::{ControllerFile, IterationRecord, LearnConfig};
+use crate::perceive::{Blobs, Detected, ObjectSource, SegmentationTruth};
+use crate::robot::{Robot, SimRobot, StartRegion};
+use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
+use dreamitate_core::{Episode, io};
+use dreamitate_detect::Detector;
+use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
+use dreamitate_embed::model::Embedding;
+use dreamitate_embed::state::StateConfig;
+use dreamitate_sim::env::{Env, EnvConfig};
+use dreamitate_sim::tasks::TaskKind;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Where object observations come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PerceptionKind {
+    /// The sensor's instance segmentation (simulation ground truth).
+    Gt,
+    /// Colour thresholding with the demonstration's recorded object colours.
+    Blob,
+    /// The trained detector.
+    Detector,
+}
+
+impl std::str::FromStr for PerceptionKind {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "gt" => Ok(Self::Gt),
+            "blob" => Ok(Self::Blob),
+            "detector" => Ok(Self::Detector),
+            _ => Err(format!("unknown perception '{s}' (gt, blob, detector)")),
+        }
+    }
+}
+
+/// Everything a run was set up with (`run.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub task: TaskKind,
+    pub demo: PathBuf,
+    /// View of the demonstration that φ is measured in.
+    pub view: usize,
+    pub perception: PerceptionKind,
+    pub detector: Option<PathBuf>,
+    /// Appearance embedding; without one φ is spatial only.
+    pub embedding: Option<PathBuf>,
+    pub state: StateConfig,
+    pub tracking: Tracking,
+    /// Starts lie within this radius of the demonstration's (metres).
+    pub start_radius: f64,
+    /// Learn from one start (the paper's protocol) or from a new start per rollout.
+    pub starts: Starts,
+    pub learn: LearnConfig,
+}
+
+/// A ready-to-run imitation problem.
+pub struct Setup {
+    pub agent: ImitationAgent,
+    pub demo: Demonstration,
+    pub layout: StateLayout,
+    /// Learner steps: the episode's control steps plus the final state.
+    pub horizon: usize,
+}
+
+fn source_of(spec: &RunSpec, episode: &Episode) -> Result<Box<dyn ObjectSource>> {
+    Ok(match spec.perception {
+        PerceptionKind::Gt => Box::new(SegmentationTruth),
+        PerceptionKind::Blob => {
+            let colours = colours_from_meta(episode.meta(), &episode.meta().labels)?;
+            Box::new(Blobs(ColourBlobs::new(colours, BlobConfig::default())?))
+        }
+        PerceptionKind::Detector => {
+            let dir = spec.detector.as_ref().ok_or_else(|| {
+                ImitateError::Config("detector perception needs --detector MODEL".into())
+            })?;
+            Box::new(Detected(Arc::new(Detector::load(dir)?)))
+        }
+    })
+}
+
+/// Builds demonstration, perception, φ and agent for `spec`.
+pub fn setup(spec: &RunSpec) -> Result<Setup> {
+    let episode = Episode::open(&spec.demo)?;
+    let labels = episode.meta().labels.clone();
+    let encoder = spec
+        .embedding
+        .as_ref()
+        .map(|p| Embedding::load(p).map(Arc::new))
+        .transpose()?;
+    let state = StateConfig {
+        appearance: spec.state.appearance && encoder.is_some(),
+        ..spec.state.clone()
+    };
+    let phi = PhiModel::new(
+        PhiConfig {
+            labels,
+            state,
+            tracking: spec.tracking,
+        },
+        encoder,
+    )?;
+    let source = source_of(spec, &episode)?;
+    let demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
+    if demo.task != spec.task.name() {
+        return Err(ImitateError::Demo {
+            path: spec.demo.clone(),
+            message: format!("is a {} demonstration, not {}", demo.task, spec.task),
+        });
+    }
+    let region = demo.start_xy.clone().map(|centres| StartRegion {
+        centres,
+        radius: spec.start_radius,
+    });
+    let cameras = vec![demo.camera];
+    let kind = spec.task;
+    let factory = move || -> Result<Box<dyn Robot>> {
+        Ok(Box::new(SimRobot::new(
+            kind,
+            EnvConfig::default(),
+            cameras.clone(),
+            region.clone(),
+        )?))
+    };
+    let probe = Env::new(kind, EnvConfig::default())?;
+    let horizon = probe.task().steps + 1;
+    let n_joints = factory_joints(&factory)?;
+    let layout = StateLayout {
+        n_joints,
+        phi_kinds: demo.phi_kinds.clone(),
+    };
+    let agent = ImitationAgent::new(
+        Box::new(factory) as Box<RobotFactory>,
+        source,
+        phi,
+        layout.clone(),
+        demo.release_step,
+        match spec.starts {
+            Starts::Fixed(s) => Starts::Fixed(s & !HELD_OUT_BIT),
+            Starts::Random => Starts::Random,
+        },
+    );
+    Ok(Setup {
+        agent,
+        demo,
+        layout,
+        horizon,
+    })
+}
+
+/// Number of joints the robot reports (one probe episode).
+fn factory_joints(factory: &dyn Fn() -> Result<Box<dyn Robot>>) -> Result<usize> {
+    let mut r = factory()?;
+    r.reset(0)?;
+    Ok(r.observe()?.arm.joints.len())
+}
+
+pub const SPEC_FILE: &str = "run.json";
+pub const CONTROLLER_FILE: &str = "controller.json";
+pub const ITERATIONS_FILE: &str = "iterations.json";
+pub const ITERATIONS_CSV: &str = "iterations.csv";
+pub const EVALUATION_FILE: &str = "evaluation.json";
+
+/// Writes the spec, the controller and the iteration statistics of a run, each atomically.
+pub fn save_run(
+    dir: &Path,
+    spec: &RunSpec,
+    controller: &ControllerFile,
+    iterations: &[IterationRecord],
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ImitateError::Run {
+        path: dir.to_owned(),
+        message: e.to_string(),
+    })?;
+    io::write_json(&dir.join(SPEC_FILE), spec)?;
+    io::write_json(&dir.join(CONTROLLER_FILE), controller)?;
+    io::write_json(&dir.join(ITERATIONS_FILE), &iterations)?;
+    let mut csv = String::from(IterationRecord::CSV_HEADER);
+    csv.push('\n');
+    for r in iterations {
+        csv.push_str(&r.csv_row());
+        csv.push('\n');
+    }
+    io::write_atomic(&dir.join(ITERATIONS_CSV), csv.as_bytes())?;
+    Ok(())
+}
+
+/// Reads a run's spec and controller.
+pub fn load_run(dir: &Path) -> Result<(RunSpec, ControllerFile)> {
+    for f in [SPEC_FILE, CONTROLLER_FILE] {
+        if !dir.join(f).exists() {
+            return Err(ImitateError::Run {
+                path: dir.to_owned(),
+                message: format!("no {f}: not a learning run"),
+            });
+        }
+    }
+    Ok((
+        io::read_json(&dir.join(SPEC_FILE))?,
+        io::read_json(&dir.join(CONTROLLER_FILE))?,
+    ))
+}

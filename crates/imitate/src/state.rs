@@ -1,0 +1,245 @@
+//! The learner's state x_t: the arm's proprioception followed by the object-centric φ(x_t).
+//!
+//! Layout (paper III.D, plus what PILQR's initial controller needs):
+//! `[tcp x, y, z, yaw, Δx, Δy, Δz, Δyaw, joints…, φ…]`. The paper's state is joint angles,
+//! end-effector position and φ; the tool yaw and the per-step change of the tool pose are
+//! added because [`dreamitate_pilqr::LinearGaussianController::init_lqr`] expects the
+//! controlled positions in the first dU entries and their velocities in the next dU (GPS's
+//! convention), and our actions are changes of exactly those four quantities.
+
+use crate::error::{ImitateError, Result};
+use crate::perceive::ObjectSource;
+use crate::robot::{ArmState, View};
+use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
+use dreamitate_embed::model::Embedding;
+use dreamitate_embed::perception::ObjectObservation;
+use dreamitate_embed::state::{
+    AppearanceEncoder, ObjectEstimate, State, StateBuilder, StateConfig,
+};
+use dreamitate_sim::world::wrap_angle;
+use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Entries before the joints: tool position and yaw, then their change since the last step.
+pub const POSE_DIMS: usize = 8;
+
+/// Where each part of x_t lives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateLayout {
+    pub n_joints: usize,
+    /// Kind of each φ entry (`appearance`, `spatial`), in order, for per-kind reward weights.
+    pub phi_kinds: Vec<String>,
+}
+
+impl StateLayout {
+    pub fn dim(&self) -> usize {
+        POSE_DIMS + self.n_joints + self.phi_kinds.len()
+    }
+
+    /// Index of the first φ entry.
+    pub fn phi_start(&self) -> usize {
+        POSE_DIMS + self.n_joints
+    }
+
+    /// x_t from proprioception, the previous tool pose (`None` at the first step: at rest) and φ.
+    pub fn assemble(
+        &self,
+        arm: &ArmState,
+        prev: Option<[f64; 4]>,
+        phi: &[f64],
+    ) -> Result<DVector<f64>> {
+        if arm.joints.len() != self.n_joints || phi.len() != self.phi_kinds.len() {
+            return Err(ImitateError::Config(format!(
+                "state layout expects {} joints and {} φ entries, got {} and {}",
+                self.n_joints,
+                self.phi_kinds.len(),
+                arm.joints.len(),
+                phi.len()
+            )));
+        }
+        let pose = tool_pose(arm);
+        let vel = prev.map_or([0.0; 4], |p| {
+            [
+                pose[0] - p[0],
+                pose[1] - p[1],
+                pose[2] - p[2],
+                wrap_angle(pose[3] - p[3]),
+            ]
+        });
+        let x = DVector::from_iterator(
+            self.dim(),
+            pose.into_iter()
+                .chain(vel)
+                .chain(arm.joints.iter().copied())
+                .chain(phi.iter().copied()),
+        );
+        if x.iter().all(|v| v.is_finite()) {
+            Ok(x)
+        } else {
+            Err(ImitateError::Config("non-finite state".into()))
+        }
+    }
+}
+
+/// `[x, y, z, yaw]` of the tool.
+pub fn tool_pose(arm: &ArmState) -> [f64; 4] {
+    let p = arm.ee_position;
+    [p[0], p[1], p[2], arm.ee_yaw]
+}
+
+/// What bridges a missed detection.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Tracking {
+    /// The paper's rule: keep the last estimate.
+    HoldLast,
+    /// Constant-velocity Kalman filter on each centroid.
+    Kalman(TrackerConfig),
+}
+
+/// Settings of φ: which objects, which parts, how gaps are bridged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhiConfig {
+    /// Task objects in task order (the first is the anchor).
+    pub labels: Vec<String>,
+    pub state: StateConfig,
+    pub tracking: Tracking,
+}
+
+/// φ's measurement model: the configuration and the appearance encoder, shared by rollouts.
+#[derive(Clone)]
+pub struct PhiModel {
+    config: PhiConfig,
+    encoder: Option<Arc<Embedding>>,
+}
+
+/// φ of one frame and how each object's centroid was obtained (`state.missing` also flags a
+/// carried-over appearance).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhiFrame {
+    pub state: State,
+    pub status: Vec<TrackStatus>,
+}
+
+/// Per-episode memory of φ: one track and the last appearance per object.
+#[derive(Debug, Clone)]
+pub struct PhiTracker {
+    tracks: Vec<CentroidTrack>,
+    last_centroid: Vec<Option<[f64; 3]>>,
+    gaps: Vec<usize>,
+    appearance: Vec<Option<Vec<f32>>>,
+}
+
+impl PhiModel {
+    /// Checks the configuration (appearance needs an encoder; see [`StateBuilder::new`]).
+    pub fn new(config: PhiConfig, encoder: Option<Arc<Embedding>>) -> Result<Self> {
+        let model = Self { config, encoder };
+        model.builder()?;
+        if let Tracking::Kalman(t) = model.config.tracking {
+            t.validate()?;
+        }
+        Ok(model)
+    }
+
+    pub fn config(&self) -> &PhiConfig {
+        &self.config
+    }
+
+    fn builder(&self) -> Result<StateBuilder<'_>> {
+        let enc = self.encoder.as_deref().map(|e| e as &dyn AppearanceEncoder);
+        Ok(StateBuilder::new(
+            self.config.labels.clone(),
+            self.config.state.clone(),
+            enc,
+        )?)
+    }
+
+    /// Fresh memory for a new episode.
+    pub fn tracker(&self) -> Result<PhiTracker> {
+        let n = self.config.labels.len();
+        let cfg = match self.config.tracking {
+            Tracking::Kalman(c) => c,
+            Tracking::HoldLast => TrackerConfig::default(),
+        };
+        Ok(PhiTracker {
+            tracks: (0..n)
+                .map(|_| CentroidTrack::new(cfg))
+                .collect::<Result<_>>()?,
+            last_centroid: vec![None; n],
+            gaps: vec![0; n],
+            appearance: vec![None; n],
+        })
+    }
+
+    /// φ of the next frame: this frame's estimates where measured, the tracker's otherwise.
+    pub fn step(
+        &self,
+        tracker: &mut PhiTracker,
+        view: &View,
+        observations: &[ObjectObservation],
+    ) -> Result<PhiFrame> {
+        let builder = self.builder()?;
+        let estimates = builder.estimate(&view.frame, &view.camera, observations)?;
+        let spatial = self.config.state.spatial;
+        let appearance = self.config.state.appearance;
+        let mut full = Vec::with_capacity(estimates.len());
+        let mut status = Vec::with_capacity(estimates.len());
+        let mut missing = Vec::with_capacity(estimates.len());
+        for (i, e) in estimates.into_iter().enumerate() {
+            let label = &self.config.labels[i];
+            let never = || ImitateError::NeverObserved {
+                label: label.clone(),
+            };
+            let measured = e.as_ref().and_then(|e| e.centroid);
+            let (centroid, st) = if !spatial {
+                (None, TrackStatus::Measured)
+            } else {
+                let (c, st) = match self.config.tracking {
+                    Tracking::Kalman(_) => tracker.tracks[i].step(measured).ok_or_else(never)?,
+                    Tracking::HoldLast => {
+                        if let Some(c) = measured {
+                            tracker.gaps[i] = 0;
+                            tracker.last_centroid[i] = Some(c);
+                            (c, TrackStatus::Measured)
+                        } else {
+                            tracker.gaps[i] += 1;
+                            let c = tracker.last_centroid[i].ok_or_else(never)?;
+                            (c, TrackStatus::Held(tracker.gaps[i]))
+                        }
+                    }
+                };
+                (Some(c), st)
+            };
+            let app_now = e.and_then(|e| e.appearance);
+            let app_missing = appearance && app_now.is_none();
+            if let Some(a) = app_now {
+                tracker.appearance[i] = Some(a);
+            }
+            if appearance && tracker.appearance[i].is_none() {
+                return Err(never());
+            }
+            missing.push(st.missing() || app_missing);
+            status.push(st);
+            full.push(ObjectEstimate {
+                appearance: tracker.appearance[i].clone(),
+                centroid,
+            });
+        }
+        Ok(PhiFrame {
+            state: builder.assemble(&full, missing),
+            status,
+        })
+    }
+
+    /// φ of a view straight from a source (what one rollout step does).
+    pub fn observe(
+        &self,
+        tracker: &mut PhiTracker,
+        source: &dyn ObjectSource,
+        view: &View,
+    ) -> Result<PhiFrame> {
+        let obs = source.observe(view)?;
+        self.step(tracker, view, &obs)
+    }
+}

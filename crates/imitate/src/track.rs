@@ -1,0 +1,205 @@
+//! Per-object tracking of the 3D centroid through missed detections.
+//!
+//! The paper keeps a missed object's last estimate. That is right for an object at rest but
+//! wrong for the carried one: while an occluder hides it, the arm keeps moving it, and a frozen
+//! centroid tells the reward the object stopped. A constant-velocity Kalman filter instead
+//! extrapolates for up to `max_coast` frames, then holds its last extrapolation (a long gap
+//! makes velocity guesses worse than standing still). Every output says whether it was
+//! measured, is coasting, or is held.
+//!
+//! The filter runs per axis: with isotropic noise the three axes are independent, so three
+//! 2-state filters are exactly the 6-state filter, without a 6×6 inverse.
+
+use crate::error::{ImitateError, Result};
+use serde::{Deserialize, Serialize};
+
+/// Filter settings, in metres and frames.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackerConfig {
+    /// Standard deviation of a centroid measurement.
+    pub measurement_std: f64,
+    /// Standard deviation of the velocity change per frame (the unmodelled acceleration).
+    pub acceleration_std: f64,
+    /// Frames the filter extrapolates through a gap before it holds still.
+    pub max_coast: usize,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            // Centroids from masks and depth are good to a few millimetres on resting objects.
+            measurement_std: 0.005,
+            // The arm changes velocity by up to one 3 cm step per frame.
+            acceleration_std: 0.01,
+            max_coast: 5,
+        }
+    }
+}
+
+impl TrackerConfig {
+    pub fn validate(&self) -> Result<()> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if ok(self.measurement_std) && ok(self.acceleration_std) {
+            Ok(())
+        } else {
+            Err(ImitateError::Config(format!(
+                "tracker noise levels must be finite and > 0: {self:?}"
+            )))
+        }
+    }
+}
+
+/// Where a track's estimate for this frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "frames")]
+pub enum TrackStatus {
+    /// Updated with this frame's measurement.
+    Measured,
+    /// Predicted without a measurement, this many frames into the gap.
+    Coasting(usize),
+    /// The gap is longer than `max_coast`: the last extrapolation is held.
+    Held(usize),
+}
+
+impl TrackStatus {
+    /// Whether this frame had no measurement of the object.
+    pub fn missing(&self) -> bool {
+        !matches!(self, TrackStatus::Measured)
+    }
+}
+
+/// One axis: position and velocity with their 2×2 covariance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Axis {
+    x: [f64; 2],
+    p: [[f64; 2]; 2],
+}
+
+impl Axis {
+    fn predict(&mut self, q: f64) {
+        let [x, v] = self.x;
+        self.x = [x + v, v];
+        let [[a, b], [c, d]] = self.p;
+        // F P Fᵀ + Q with F = [[1, 1], [0, 1]], Q the white-acceleration model over one frame.
+        self.p = [
+            [a + b + c + d + q / 4.0, b + d + q / 2.0],
+            [c + d + q / 2.0, d + q],
+        ];
+    }
+
+    fn update(&mut self, z: f64, r: f64) {
+        let s = self.p[0][0] + r;
+        let k = [self.p[0][0] / s, self.p[1][0] / s];
+        let y = z - self.x[0];
+        self.x = [self.x[0] + k[0] * y, self.x[1] + k[1] * y];
+        let [[a, b], [c, d]] = self.p;
+        self.p = [
+            [(1.0 - k[0]) * a, (1.0 - k[0]) * b],
+            [c - k[1] * a, d - k[1] * b],
+        ];
+    }
+}
+
+/// A constant-velocity track of one object's centroid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CentroidTrack {
+    config: TrackerConfig,
+    axes: Option<[Axis; 3]>,
+    gap: usize,
+}
+
+impl CentroidTrack {
+    pub fn new(config: TrackerConfig) -> Result<Self> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            axes: None,
+            gap: 0,
+        })
+    }
+
+    /// Advances one frame with this frame's measurement, if any; `None` until the object has
+    /// been measured once.
+    pub fn step(&mut self, measurement: Option<[f64; 3]>) -> Option<([f64; 3], TrackStatus)> {
+        let r = self.config.measurement_std.powi(2);
+        let q = self.config.acceleration_std.powi(2);
+        match (&mut self.axes, measurement) {
+            (None, None) => None,
+            (slot @ None, Some(z)) => {
+                // Unknown velocity: a wide prior that the next measurements pin down.
+                let v0 = (10.0 * self.config.acceleration_std).powi(2);
+                *slot = Some(z.map(|z| Axis {
+                    x: [z, 0.0],
+                    p: [[r, 0.0], [0.0, v0]],
+                }));
+                self.gap = 0;
+                Some((z, TrackStatus::Measured))
+            }
+            (Some(axes), Some(z)) => {
+                for (a, z) in axes.iter_mut().zip(z) {
+                    a.predict(q);
+                    a.update(z, r);
+                }
+                self.gap = 0;
+                Some((axes.map(|a| a.x[0]), TrackStatus::Measured))
+            }
+            (Some(axes), None) => {
+                self.gap += 1;
+                let status = if self.gap <= self.config.max_coast {
+                    for a in axes.iter_mut() {
+                        a.predict(q);
+                    }
+                    TrackStatus::Coasting(self.gap)
+                } else {
+                    TrackStatus::Held(self.gap)
+                };
+                Some((axes.map(|a| a.x[0]), status))
+            }
+        }
+    }
+
+    /// Current velocity estimate (metres per frame).
+    pub fn velocity(&self) -> Option<[f64; 3]> {
+        self.axes.map(|axes| axes.map(|a| a.x[1]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_noise_levels_are_refused() {
+        let c = TrackerConfig {
+            measurement_std: f64::NAN,
+            ..TrackerConfig::default()
+        };
+        assert!(CentroidTrack::new(c).is_err());
+    }
+
+    #[test]
+    fn a_gap_longer_than_max_coast_is_held() {
+        let mut t = CentroidTrack::new(TrackerConfig {
+            max_coast: 2,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        assert_eq!(t.step(None), None);
+        for k in 0..10 {
+            t.step(Some([0.01 * k as f64, 0.0, 0.0]));
+        }
+        let (p1, s1) = t.step(None).unwrap();
+        let (p2, s2) = t.step(None).unwrap();
+        let (p3, s3) = t.step(None).unwrap();
+        assert_eq!(
+            (s1, s2, s3),
+            (
+                TrackStatus::Coasting(1),
+                TrackStatus::Coasting(2),
+                TrackStatus::Held(3)
+            )
+        );
+        assert!(p2[0] > p1[0] && (p3[0] - p2[0]).abs() < 1e-12);
+        assert!(s3.missing() && !TrackStatus::Measured.missing());
+    }
+}

@@ -1,0 +1,135 @@
+//! The imitation loop on the simulated Block-on-Block task with ground-truth segmentation and
+//! spatial φ: a demonstration is recorded, a hand-built feedback controller and a zero
+//! controller are evaluated from held-out starts, and a short PILQR run must lower the cost.
+
+use dreamitate_embed::state::StateConfig;
+use dreamitate_imitate::agent::{Starts, evaluate};
+use dreamitate_imitate::learn::{LearnConfig, imitation_cost, initial_controller, learn};
+use dreamitate_imitate::run::{PerceptionKind, RunSpec, Setup, setup};
+use dreamitate_imitate::state::Tracking;
+use dreamitate_imitate::track::TrackerConfig;
+use dreamitate_pilqr::LinearGaussianController;
+use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::{RecordConfig, record_demo};
+use dreamitate_sim::tasks::TaskKind;
+use nalgebra::{DMatrix, DVector};
+use std::path::Path;
+
+fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
+    RunSpec {
+        task: TaskKind::BlockOnBlock,
+        demo: demo.to_owned(),
+        view: 0,
+        perception: PerceptionKind::Gt,
+        detector: None,
+        embedding: None,
+        state: StateConfig {
+            appearance: false,
+            ..StateConfig::default()
+        },
+        tracking: Tracking::Kalman(TrackerConfig::default()),
+        start_radius: 0.10,
+        starts: Starts::Fixed(3),
+        learn,
+    }
+}
+
+fn record(dir: &Path) {
+    let s = record_demo(
+        TaskKind::BlockOnBlock,
+        &EnvConfig::default(),
+        0,
+        &RecordConfig::default(),
+        dir,
+        &|_, _| {},
+    )
+    .unwrap();
+    assert_eq!(s.success, Some(true));
+}
+
+/// The controller that moves the tool so that the carried object's offset from the anchor
+/// (φ's spatial block) reaches the demonstration's next offset: u = φ_d,t+1 − φ_t, clipped by
+/// the robot. It uses the state only through φ, as a learned controller must.
+fn follow_demo(s: &Setup) -> LinearGaussianController {
+    let target = s.demo.aligned_phi(s.horizon);
+    let p = s.layout.phi_start();
+    let dx = s.layout.dim();
+    let mut gain = Vec::new();
+    let mut bias = Vec::new();
+    for t in 0..s.horizon {
+        let next = (t + 1).min(s.horizon - 1);
+        let mut k = DMatrix::zeros(4, dx);
+        let mut b = DVector::zeros(4);
+        for a in 0..3 {
+            k[(a, p + a)] = -1.0;
+            b[a] = target[(next, a)];
+        }
+        gain.push(k);
+        bias.push(b);
+    }
+    LinearGaussianController::new(gain, bias, vec![DMatrix::identity(4, 4) * 1e-6; s.horizon])
+        .unwrap()
+}
+
+#[test]
+fn evaluate_passes_a_good_controller_and_fails_a_zero_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
+    assert_eq!(s.layout.phi_kinds, vec!["spatial"; 3]);
+    assert_eq!(s.demo.release_step, Some(17));
+    let good = evaluate(&s.agent, &follow_demo(&s), 4, 11).unwrap();
+    let ok = good
+        .iter()
+        .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+        .count();
+    assert!(ok >= 3, "{good:?}");
+    let zero = LinearGaussianController::from_mean_actions(
+        &DMatrix::zeros(s.horizon, 4),
+        s.layout.dim(),
+        1e-6,
+    )
+    .unwrap();
+    let bad = evaluate(&s.agent, &zero, 4, 11).unwrap();
+    assert!(
+        bad.iter()
+            .all(|r| r.verdict.as_ref().is_some_and(|v| !v.success)),
+        "{bad:?}"
+    );
+    // Held-out starts differ from each other (the start region is sampled, not fixed).
+    let starts: std::collections::BTreeSet<u64> = good.iter().map(|r| r.start).collect();
+    assert_eq!(starts.len(), 4);
+}
+
+#[test]
+fn a_short_pilqr_run_lowers_the_imitation_cost() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let config = LearnConfig {
+        iterations: 3,
+        samples: 6,
+        seed: 5,
+        ..LearnConfig::default()
+    };
+    let mut s = setup(&spec(&demo, config.clone())).unwrap();
+    let cost = imitation_cost(
+        &s.layout,
+        &s.demo.aligned_phi(s.horizon),
+        &config.reward,
+        config.action_penalty,
+    )
+    .unwrap();
+    let x0 = s.agent.reset_to(0).unwrap();
+    let init = initial_controller(&config.init, &x0, s.horizon).unwrap();
+    let mut seen = Vec::new();
+    let (_, records) = learn(&s.agent, cost, init, &config, &mut |r| {
+        seen.push(r.mean_cost)
+    })
+    .unwrap();
+    assert_eq!(seen.len(), 3);
+    let first = records[0].mean_cost;
+    let last = records[2].mean_cost;
+    assert!(last < 0.9 * first, "cost per iteration: {seen:?}");
+}
