@@ -288,6 +288,13 @@ mod tests {
         let a = out.embedding.embed(&heldout[0].crops[..3]).unwrap();
         let b = loaded.embed(&heldout[0].crops[..3]).unwrap();
         assert_eq!(a, b);
-        assert_eq!(loaded.config, out.embedding.config);
+        // (serde_json's float parsing may differ in the last bit, so compare what rebuilds the
+        // network rather than the timing record.)
+        let (l, o) = (&loaded.config, &out.embedding.config);
+        assert_eq!(
+            (l.kind, l.net, l.crop, &l.labels),
+            (o.kind, o.net, o.crop, &o.labels)
+        );
+        assert_eq!(l.training.steps, o.training.steps);
     }
 }
