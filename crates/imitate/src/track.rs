@@ -202,4 +202,59 @@ mod tests {
         assert!(p2[0] > p1[0] && (p3[0] - p2[0]).abs() < 1e-12);
         assert!(s3.missing() && !TrackStatus::Measured.missing());
     }
+
+    /// A centroid carried at 2 cm per frame (like a carried cube), measured with 3 mm noise,
+    /// filtered for a smooth carry,
+    /// fully occluded for frames 20..25. Measured: the velocity estimate is good to ~3 mm per
+    /// frame, so after 5 blind frames the filter is off by at most 2.1 cm (bound: 3 cm) where
+    /// holding the last estimate is 10 cm off; with measurements it stays under 1 cm.
+    #[test]
+    fn kalman_carries_a_moving_object_through_full_occlusion() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let noise = Normal::new(0.0, 0.003).unwrap();
+        let truth = |k: usize| [0.02 * k as f64, 0.1 - 0.01 * k as f64, 0.05];
+        // A smooth carry: the velocity changes by about 2 mm per frame.
+        let mut t = CentroidTrack::new(TrackerConfig {
+            measurement_std: 0.003,
+            acceleration_std: 0.002,
+            max_coast: 5,
+        })
+        .unwrap();
+        let mut held = [0.0; 3];
+        let mut worst_coast: f64 = 0.0;
+        let mut worst_hold: f64 = 0.0;
+        for k in 0..40 {
+            let occluded = (20..25).contains(&k);
+            let z = truth(k).map(|v| v + noise.sample(&mut rng));
+            let (p, status) = t.step((!occluded).then_some(z)).unwrap();
+            let err = |e: [f64; 3]| {
+                let g = truth(k);
+                ((e[0] - g[0]).powi(2) + (e[1] - g[1]).powi(2) + (e[2] - g[2]).powi(2)).sqrt()
+            };
+            if occluded {
+                assert!(
+                    matches!(status, TrackStatus::Coasting(_)),
+                    "{k}: {status:?}"
+                );
+                worst_coast = worst_coast.max(err(p));
+                worst_hold = worst_hold.max(err(held));
+            } else {
+                assert_eq!(status, TrackStatus::Measured);
+                held = z;
+                if k >= 10 {
+                    assert!(err(p) < 0.01, "frame {k}: {} m", err(p));
+                }
+            }
+        }
+        assert!(worst_coast < 0.03, "coasting error {worst_coast} m");
+        assert!(worst_hold > 0.09, "holding error {worst_hold} m");
+        assert!(worst_coast < worst_hold / 3.0);
+        let v = t.velocity().unwrap();
+        assert!(
+            (v[0] - 0.02).abs() < 0.005 && (v[1] + 0.01).abs() < 0.005,
+            "{v:?}"
+        );
+    }
 }
