@@ -77,23 +77,52 @@ impl Cluster {
         ))
     }
 
-    /// log N(x | μ, Σ) for every column of `data`, via z = L⁻¹x − L⁻¹μ (one product with the
-    /// shared data instead of a centred copy per cluster).
-    fn log_density(&self, data: &DMatrix<f64>) -> Vec<f64> {
-        let d = data.nrows() as f64;
+    /// log N(x | μ, Σ) + `logmass` for every column of `data` into `out`, via
+    /// z = L⁻¹x − L⁻¹μ (one product with the shared data instead of a centred copy per
+    /// cluster).
+    fn log_density_into(&self, data: &DMatrix<f64>, logmass: f64, out: &mut [f64]) {
+        let d = data.nrows();
         let z = &self.l_inv * data;
         let shift = &self.l_inv * &self.mu;
-        let c0 = -0.5 * d * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
-        z.column_iter()
-            .map(|c| {
-                c0 - 0.5
-                    * c.iter()
-                        .zip(shift.iter())
-                        .map(|(a, b)| (a - b) * (a - b))
-                        .sum::<f64>()
-            })
-            .collect()
+        let c0 = -0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
+        for (o, c) in out.iter_mut().zip(z.as_slice().chunks_exact(d)) {
+            let q: f64 = c
+                .iter()
+                .zip(shift.iter())
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
+            *o = c0 - 0.5 * q + logmass;
+        }
     }
+}
+
+/// The M-step for one cluster: weighted mean and covariance (+ [`SIGMA_REG`]·I) of the
+/// columns of `data`. The centred, √w-scaled points are written in one pass over the raw
+/// column-major data, and Σ = C Cᵀ is one matrix product against a strided transposed view
+/// of C (no copied transpose).
+fn weighted_moments(data: &DMatrix<f64>, w: &[f64]) -> Result<Cluster> {
+    let (d, n) = data.shape();
+    let mut mu = DVector::<f64>::zeros(d);
+    mu.gemv(1.0, data, &DVector::from_column_slice(w), 0.0);
+    let mut centred = DMatrix::<f64>::zeros(d, n);
+    for ((c, x), wi) in centred
+        .as_mut_slice()
+        .chunks_exact_mut(d)
+        .zip(data.as_slice().chunks_exact(d))
+        .zip(w)
+    {
+        let sw = wi.sqrt();
+        for ((ci, xi), mi) in c.iter_mut().zip(x).zip(mu.iter()) {
+            *ci = (xi - mi) * sw;
+        }
+    }
+    let ct = nalgebra::DMatrixView::from_slice_with_strides(centred.as_slice(), n, d, d, 1);
+    let mut sigma = DMatrix::<f64>::zeros(d, d);
+    sigma.gemm(1.0, &centred, &ct, 0.0);
+    for i in 0..d {
+        sigma[(i, i)] += SIGMA_REG;
+    }
+    Cluster::new(mu, sigma)
 }
 
 /// The mixture.
@@ -120,16 +149,44 @@ impl Gmm {
         self.clusters.len()
     }
 
-    /// Log observation probabilities log π_k N(x_n | k), K×N (a column per point, so the
-    /// per-point normalisations run over contiguous memory).
+    /// Log observation probabilities log π_k N(x_n | k), N×K: a column per cluster, so that
+    /// every cluster writes its own contiguous block in parallel without a gather.
     fn estep(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
-        let rows: Vec<Vec<f64>> = self
-            .clusters
-            .par_iter()
-            .zip(self.logmass.par_iter())
-            .map(|(c, lm)| c.log_density(data).into_iter().map(|v| v + lm).collect())
-            .collect();
-        DMatrix::from_fn(rows.len(), data.ncols(), |k, n| rows[k][n])
+        let n = data.ncols();
+        let mut out = DMatrix::zeros(n, self.clusters.len());
+        out.as_mut_slice()
+            .par_chunks_mut(n.max(1))
+            .zip(self.clusters.par_iter().zip(self.logmass.par_iter()))
+            .for_each(|(o, (c, lm))| c.log_density_into(data, *lm, o));
+        out
+    }
+
+    /// Per-point log Σ_k exp(logobs_nk) of an N×K [`Gmm::estep`] matrix, accumulated over
+    /// the cluster columns in place of a gather of each point's strided row.
+    fn point_logsumexp(logobs: &DMatrix<f64>) -> Vec<f64> {
+        let n = logobs.nrows();
+        let mut max = vec![f64::NEG_INFINITY; n];
+        for c in logobs.column_iter() {
+            for (m, v) in max.iter_mut().zip(c.iter()) {
+                *m = m.max(*v);
+            }
+        }
+        let mut sum = vec![0.0; n];
+        for c in logobs.column_iter() {
+            for ((s, v), m) in sum.iter_mut().zip(c.iter()).zip(&max) {
+                *s += (v - m).exp();
+            }
+        }
+        max.iter()
+            .zip(sum)
+            .map(|(m, s)| {
+                if *m == f64::NEG_INFINITY {
+                    f64::NEG_INFINITY
+                } else {
+                    m + s.ln()
+                }
+            })
+            .collect()
     }
 
     /// Fits `k` clusters to the columns of `data` by EM (at most `max_iterations`). Warm
@@ -155,10 +212,7 @@ impl Gmm {
         let mut prev_ll = f64::NEG_INFINITY;
         for _ in 0..max_iterations {
             let logobs = gmm.estep(data);
-            let point_lse: Vec<f64> = logobs
-                .column_iter()
-                .map(|c| logsumexp(c.iter().copied()))
-                .collect();
+            let point_lse = Self::point_logsumexp(&logobs);
             let ll: f64 = point_lse.iter().sum();
             if !ll.is_finite() {
                 return Err(PilqrError::NonFinite("GMM log-likelihood".into()));
@@ -172,45 +226,36 @@ impl Gmm {
                 break;
             }
             prev_ll = ll;
-            // Posterior responsibilities log w_kn, then per-cluster normalised weights.
+            // Posterior responsibilities log w_nk (in place), then per-cluster normalised
+            // weights.
             let mut logw = logobs;
-            for (i, mut c) in logw.column_iter_mut().enumerate() {
-                c.add_scalar_mut(-point_lse[i]);
+            for mut c in logw.column_iter_mut() {
+                for (v, l) in c.iter_mut().zip(&point_lse) {
+                    *v -= l;
+                }
             }
             let cluster_lse: Vec<f64> = logw
-                .row_iter()
-                .map(|r| logsumexp(r.iter().copied()))
+                .column_iter()
+                .map(|c| logsumexp(c.iter().copied()))
                 .collect();
             let total = logsumexp(cluster_lse.iter().copied());
             gmm.logmass = cluster_lse.iter().map(|v| v - total).collect();
             let small = 1e-4 / k as f64;
-            let weights: Vec<DVector<f64>> = (0..k)
+            let logmass = &gmm.logmass;
+            let logw = &logw;
+            gmm.clusters = (0..k)
+                .into_par_iter()
                 .map(|j| {
-                    if gmm.logmass[j].exp() < small {
+                    let w: Vec<f64> = if logmass[j].exp() < small {
                         // Reboot a dying cluster on all points equally.
-                        DVector::from_element(n, 1.0 / n as f64)
+                        vec![1.0 / n as f64; n]
                     } else {
-                        DVector::from_iterator(
-                            n,
-                            logw.row(j).iter().map(|v| (v - cluster_lse[j]).exp()),
-                        )
-                    }
-                })
-                .collect();
-            gmm.clusters = weights
-                .par_iter()
-                .map(|w| {
-                    let mu = data * w;
-                    let mut centred = data.clone();
-                    for (i, mut c) in centred.column_iter_mut().enumerate() {
-                        c -= &mu;
-                        c *= w[i].sqrt();
-                    }
-                    let mut sigma = &centred * centred.transpose();
-                    for i in 0..d {
-                        sigma[(i, i)] += SIGMA_REG;
-                    }
-                    Cluster::new(mu, sigma)
+                        logw.column(j)
+                            .iter()
+                            .map(|v| (v - cluster_lse[j]).exp())
+                            .collect()
+                    };
+                    weighted_moments(data, &w)
                 })
                 .collect::<Result<Vec<_>>>()?;
         }
@@ -259,15 +304,14 @@ impl Gmm {
         let k = self.clusters.len();
         let npts = pts.ncols() as f64;
         let mut post = logobs;
-        let point_lse: Vec<f64> = post
-            .column_iter()
-            .map(|c| logsumexp(c.iter().copied()))
-            .collect();
-        for (mut c, lse) in post.column_iter_mut().zip(point_lse) {
-            c.add_scalar_mut(-lse);
+        let point_lse = Self::point_logsumexp(&post);
+        for mut c in post.column_iter_mut() {
+            for (v, l) in c.iter_mut().zip(&point_lse) {
+                *v -= l;
+            }
         }
         let logwts: Vec<f64> = (0..k)
-            .map(|j| logsumexp(post.row(j).iter().copied()) - npts.ln())
+            .map(|j| logsumexp(post.column(j).iter().copied()) - npts.ln())
             .collect();
         let w: Vec<f64> = logwts.iter().map(|v| v.exp()).collect();
         let d = self.clusters[0].mu.len();

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::controller::LinearGaussianController;
 use crate::dynamics::{InitialState, LinearDynamics};
 use crate::error::{PilqrError, Result, dim_err};
-use crate::linalg::{cholesky, logsumexp, symmetrize};
+use crate::linalg::{all_finite_m, all_finite_v, cholesky, logsumexp, symmetrize};
 use crate::sample::SampleList;
 
 /// What the LQR step needs: fitted dynamics, the initial-state distribution and the cost's
@@ -173,63 +173,330 @@ pub fn backward(
         return Err(dim_err("η", t_len, eta.len()));
     }
     let mut eta = eta.to_vec();
-    let mut del = vec![params.del0; t_len];
-    'restart: loop {
-        let mut gain = vec![DMatrix::zeros(du, dx); t_len];
-        let mut bias = vec![DVector::zeros(du); t_len];
-        let mut cov = vec![DMatrix::zeros(du, du); t_len];
-        let mut vxx = DMatrix::<f64>::zeros(dx, dx);
-        let mut vx = DVector::<f64>::zeros(dx);
-        for t in (0..t_len).rev() {
-            let mut qtt = info.cm[t].clone();
-            let mut qt = info.cv[t].clone();
-            if t + 1 < t_len {
-                let f = info.dynamics.fm(t);
-                let ftv = f.transpose() * &vxx;
-                qtt += &ftv * f;
-                qt += f.transpose() * &vx + ftv * info.dynamics.fv(t);
-            }
-            symmetrize(&mut qtt);
-            let inv_eta = 1.0 / eta[t];
-            let ipc = prev.inv_cov(t);
-            let quu = qtt.view((dx, dx), (du, du));
-            let qux = qtt.view((dx, 0), (du, dx));
-            let mut a = quu * inv_eta + ipc;
-            symmetrize(&mut a);
-            let k_term = qt.rows(dx, du) * inv_eta - ipc * prev.bias(t);
-            let big_k_term = qux * inv_eta - ipc * prev.gain(t);
-            let Some(c) = cholesky(&a) else {
-                eta[t] += del[t];
-                del[t] *= 2.0;
-                if eta[t] >= params.max_eta {
-                    return Err(PilqrError::NotPositiveDefinite(format!(
-                        "LQR action Hessian at step {t} even for η = {:.3e} (check that dynamics and cost are well conditioned)",
-                        eta[t]
-                    )));
-                }
-                continue 'restart;
-            };
-            let mut s = c.inverse();
-            symmetrize(&mut s);
-            let k = -c.solve(&k_term);
-            let big_k = -c.solve(&big_k_term);
-            let qxu = qtt.view((0, dx), (dx, du));
-            let qxu_k = qxu * &big_k;
-            let mut new_vxx = qtt.view((0, 0), (dx, dx))
-                + big_k.transpose() * quu * &big_k
-                + &qxu_k
-                + qxu_k.transpose();
-            symmetrize(&mut new_vxx);
-            vx = qt.rows(0, dx)
-                + big_k.transpose() * qt.rows(dx, du)
-                + big_k.transpose() * (quu * &k)
-                + qxu * &k;
-            vxx = new_vxx;
-            gain[t] = big_k;
-            bias[t] = k;
-            cov[t] = s;
+    let mut ws = LqrWorkspace::new(t_len, dx, du);
+    ws.backward(prev, info, &mut eta, params)?;
+    Ok((ws.controller()?, eta))
+}
+
+/// Cholesky factor of the small symmetric matrix `a` into the lower triangle of `l`; `false`
+/// when `a` has a non-finite entry or a pivot that is not a finite positive number (the
+/// same acceptance as [`cholesky`]).
+///
+/// Hand-written because the dual search factorises a dU×dU matrix at every step of every
+/// evaluation (up to 220 × T times per iteration) and nalgebra's `Cholesky::new` takes an
+/// owned copy each time; this one works in a reused buffer.
+fn small_cholesky(a: &DMatrix<f64>, l: &mut DMatrix<f64>) -> bool {
+    let n = a.nrows();
+    if !a.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    l.fill(0.0);
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= l[(j, k)] * l[(j, k)];
         }
-        return Ok((LinearGaussianController::new(gain, bias, cov)?, eta));
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        l[(j, j)] = d;
+        for i in j + 1..n {
+            let mut s = a[(i, j)];
+            for k in 0..j {
+                s -= l[(i, k)] * l[(j, k)];
+            }
+            l[(i, j)] = s / d;
+        }
+    }
+    true
+}
+
+/// Overwrites the columns of `b` (column-major, n rows) by A⁻¹ b for A = L Lᵀ with `l` from
+/// [`small_cholesky`].
+fn small_chol_solve(l: &DMatrix<f64>, b: &mut [f64]) {
+    let n = l.nrows();
+    for col in b.chunks_exact_mut(n) {
+        for i in 0..n {
+            let mut s = col[i];
+            for k in 0..i {
+                s -= l[(i, k)] * col[k];
+            }
+            col[i] = s / l[(i, i)];
+        }
+        for i in (0..n).rev() {
+            let mut s = col[i];
+            for k in i + 1..n {
+                s -= l[(k, i)] * col[k];
+            }
+            col[i] = s / l[(i, i)];
+        }
+    }
+}
+
+/// Everything one evaluation of the dual search produces, in buffers reused across
+/// evaluations: the backward pass's controller terms, the factor of each step's action
+/// Hessian, and the forward pass's state marginals.
+///
+/// The dual search runs up to 20 + 200 backward/forward/KL evaluations per iteration on
+/// small matrices (dU×dU, (dX+dU)², T of each); building a [`LinearGaussianController`]
+/// (with its own factorisations and checks) and allocating every temporary per step cost
+/// more than the arithmetic at dX = 4, so the controller is built once, for the iterate the
+/// search returns.
+struct LqrWorkspace {
+    gain: Vec<DMatrix<f64>>,
+    bias: Vec<DVector<f64>>,
+    cov: Vec<DMatrix<f64>>,
+    /// log det Σ_t = −2 Σ log diag L_A for A = Σ_t⁻¹.
+    logdet_cov: Vec<f64>,
+    mu: Vec<DVector<f64>>,
+    sig: Vec<DMatrix<f64>>,
+    kl: Vec<f64>,
+    // Scratch of the backward pass.
+    qtt: DMatrix<f64>,
+    qt: DVector<f64>,
+    ftv: DMatrix<f64>,
+    vxx: DMatrix<f64>,
+    vx: DVector<f64>,
+    a: DMatrix<f64>,
+    l: DMatrix<f64>,
+    k: DVector<f64>,
+    big_k: DMatrix<f64>,
+    quu_k: DMatrix<f64>,
+    quu_kv: DVector<f64>,
+    qxu_k: DMatrix<f64>,
+    // Scratch of the forward pass and the KL.
+    cl: DMatrix<f64>,
+    ss: DMatrix<f64>,
+    fu_s: DMatrix<f64>,
+    xm: DVector<f64>,
+    dk_gain: DMatrix<f64>,
+    dk: DVector<f64>,
+    pm: DVector<f64>,
+    gs: DMatrix<f64>,
+}
+
+impl LqrWorkspace {
+    fn new(t_len: usize, dx: usize, du: usize) -> Self {
+        let n = dx + du;
+        Self {
+            gain: vec![DMatrix::zeros(du, dx); t_len],
+            bias: vec![DVector::zeros(du); t_len],
+            cov: vec![DMatrix::zeros(du, du); t_len],
+            logdet_cov: vec![0.0; t_len],
+            mu: vec![DVector::zeros(dx); t_len],
+            sig: vec![DMatrix::zeros(dx, dx); t_len],
+            kl: vec![0.0; t_len],
+            qtt: DMatrix::zeros(n, n),
+            qt: DVector::zeros(n),
+            ftv: DMatrix::zeros(n, dx),
+            vxx: DMatrix::zeros(dx, dx),
+            vx: DVector::zeros(dx),
+            a: DMatrix::zeros(du, du),
+            l: DMatrix::zeros(du, du),
+            k: DVector::zeros(du),
+            big_k: DMatrix::zeros(du, dx),
+            quu_k: DMatrix::zeros(du, dx),
+            quu_kv: DVector::zeros(du),
+            qxu_k: DMatrix::zeros(dx, dx),
+            cl: DMatrix::zeros(dx, dx),
+            ss: DMatrix::zeros(dx, dx),
+            fu_s: DMatrix::zeros(dx, du),
+            xm: DVector::zeros(du),
+            dk_gain: DMatrix::zeros(du, dx),
+            dk: DVector::zeros(du),
+            pm: DVector::zeros(du),
+            gs: DMatrix::zeros(du, dx),
+        }
+    }
+
+    /// The backward pass of [`backward`] into the buffers; `eta` is raised in place where
+    /// an action Hessian is not positive definite.
+    fn backward(
+        &mut self,
+        prev: &LinearGaussianController,
+        info: &TrajInfo,
+        eta: &mut [f64],
+        params: &LqrParams,
+    ) -> Result<()> {
+        let (t_len, dx, du) = (prev.horizon(), prev.dim_x(), prev.dim_u());
+        let mut del = vec![params.del0; t_len];
+        'restart: loop {
+            self.vxx.fill(0.0);
+            self.vx.fill(0.0);
+            for t in (0..t_len).rev() {
+                self.qtt.copy_from(&info.cm[t]);
+                self.qt.copy_from(&info.cv[t]);
+                if t + 1 < t_len {
+                    let f = info.dynamics.fm(t);
+                    self.ftv.gemm_tr(1.0, f, &self.vxx, 0.0);
+                    self.qtt.gemm(1.0, &self.ftv, f, 1.0);
+                    self.qt.gemv_tr(1.0, f, &self.vx, 1.0);
+                    self.qt.gemv(1.0, &self.ftv, info.dynamics.fv(t), 1.0);
+                }
+                symmetrize(&mut self.qtt);
+                let inv_eta = 1.0 / eta[t];
+                let ipc = prev.inv_cov(t);
+                // A = Quu/η + Σ̄⁻¹ (symmetric since both terms are).
+                self.a.copy_from(&self.qtt.view((dx, dx), (du, du)));
+                self.a *= inv_eta;
+                self.a += ipc;
+                symmetrize(&mut self.a);
+                if !small_cholesky(&self.a, &mut self.l) {
+                    eta[t] += del[t];
+                    del[t] *= 2.0;
+                    if eta[t] >= params.max_eta {
+                        return Err(PilqrError::NotPositiveDefinite(format!(
+                            "LQR action Hessian at step {t} even for η = {:.3e} (check that dynamics and cost are well conditioned)",
+                            eta[t]
+                        )));
+                    }
+                    continue 'restart;
+                }
+                // k = −A⁻¹(qu/η − Σ̄⁻¹k̄), K = −A⁻¹(Qux/η − Σ̄⁻¹K̄).
+                self.k.copy_from(&self.qt.rows(dx, du));
+                self.k.gemv(1.0, ipc, prev.bias(t), -inv_eta);
+                small_chol_solve(&self.l, self.k.as_mut_slice());
+                self.big_k.copy_from(&self.qtt.view((dx, 0), (du, dx)));
+                self.big_k.gemm(1.0, ipc, prev.gain(t), -inv_eta);
+                small_chol_solve(&self.l, self.big_k.as_mut_slice());
+                // Σ = A⁻¹.
+                let s = &mut self.cov[t];
+                s.fill_with_identity();
+                small_chol_solve(&self.l, s.as_mut_slice());
+                symmetrize(s);
+                self.logdet_cov[t] = -2.0 * self.l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+                let quu = self.qtt.view((dx, dx), (du, du));
+                let qxu = self.qtt.view((0, dx), (dx, du));
+                // Vxx = Qxx + KᵀQuuK + QxuK + (QxuK)ᵀ; Vx = qx + Kᵀqu + KᵀQuu k + Qxu k.
+                self.quu_k.gemm(1.0, &quu, &self.big_k, 0.0);
+                self.qxu_k.gemm(1.0, &qxu, &self.big_k, 0.0);
+                self.vxx.copy_from(&self.qtt.view((0, 0), (dx, dx)));
+                self.vxx.gemm_tr(1.0, &self.big_k, &self.quu_k, 1.0);
+                for j in 0..dx {
+                    for i in 0..dx {
+                        self.vxx[(i, j)] += self.qxu_k[(i, j)] + self.qxu_k[(j, i)];
+                    }
+                }
+                symmetrize(&mut self.vxx);
+                self.quu_kv.gemv(1.0, &quu, &self.k, 0.0);
+                self.quu_kv += self.qt.rows(dx, du);
+                self.vx.copy_from(&self.qt.rows(0, dx));
+                self.vx.gemv_tr(1.0, &self.big_k, &self.quu_kv, 1.0);
+                self.vx.gemv(1.0, &qxu, &self.k, 1.0);
+                if !all_finite_m(&self.big_k) || !all_finite_v(&self.k) || !all_finite_m(s) {
+                    return Err(PilqrError::NonFinite(format!("controller step {t}")));
+                }
+                self.gain[t].copy_from(&self.big_k);
+                self.bias[t].copy_from(&self.k);
+            }
+            return Ok(());
+        }
+    }
+}
+
+impl LqrWorkspace {
+    /// State marginals of the controller in the buffers under the fitted dynamics (as
+    /// [`forward`], with Fu Σ Fuᵀ for (Fu L)(Fu L)ᵀ).
+    fn forward(&mut self, info: &TrajInfo) {
+        let t_len = self.gain.len();
+        let (du, dx) = self.gain[0].shape();
+        self.mu[0].copy_from(&info.x0.mean);
+        self.sig[0].copy_from(&info.x0.cov);
+        for t in 0..t_len - 1 {
+            let f = info.dynamics.fm(t);
+            let fx = f.columns(0, dx);
+            let fu = f.columns(dx, du);
+            let (mu_now, mu_next) = self.mu.split_at_mut(t + 1);
+            let (sig_now, sig_next) = self.sig.split_at_mut(t + 1);
+            let (m, s) = (&mu_now[t], &sig_now[t]);
+            let (next_m, next_s) = (&mut mu_next[0], &mut sig_next[0]);
+            // A = Fx + Fu K.
+            self.cl.copy_from(&fx);
+            self.cl.gemm(1.0, &fu, &self.gain[t], 1.0);
+            // E[u] = K m + k; m' = Fx m + Fu E[u] + f.
+            self.xm.copy_from(&self.bias[t]);
+            self.xm.gemv(1.0, &self.gain[t], m, 1.0);
+            next_m.copy_from(info.dynamics.fv(t));
+            next_m.gemv(1.0, &fx, m, 1.0);
+            next_m.gemv(1.0, &fu, &self.xm, 1.0);
+            // S' = A S Aᵀ + Fu Σ Fuᵀ + W.
+            next_s.copy_from(info.dynamics.dyn_cov(t));
+            self.ss.gemm(1.0, &self.cl, s, 0.0);
+            for j in 0..dx {
+                for i in 0..dx {
+                    let mut v = 0.0;
+                    for k in 0..dx {
+                        v += self.ss[(i, k)] * self.cl[(j, k)];
+                    }
+                    next_s[(i, j)] += v;
+                }
+            }
+            self.fu_s.gemm(1.0, &fu, &self.cov[t], 0.0);
+            for j in 0..dx {
+                for i in 0..dx {
+                    let mut v = 0.0;
+                    for k in 0..du {
+                        v += self.fu_s[(i, k)] * fu[(j, k)];
+                    }
+                    next_s[(i, j)] += v;
+                }
+            }
+            symmetrize(next_s);
+        }
+    }
+
+    /// Per-step KL to `prev` under the marginals in the buffers (as
+    /// [`LinearGaussianController::kl_divergence`]); `prev_logdet[t]` = log det Σ̄_t.
+    fn kl(&mut self, prev: &LinearGaussianController, prev_logdet: &[f64]) {
+        let (du, dx) = self.gain[0].shape();
+        for (t, prev_ld) in prev_logdet.iter().enumerate() {
+            let p = prev.inv_cov(t);
+            self.dk_gain.copy_from(prev.gain(t));
+            self.dk_gain -= &self.gain[t];
+            self.dk.copy_from(prev.bias(t));
+            self.dk -= &self.bias[t];
+            self.dk.gemv(1.0, &self.dk_gain, &self.mu[t], 1.0);
+            self.pm.gemv(1.0, p, &self.dk, 0.0);
+            let quad = self.dk.dot(&self.pm);
+            // tr(P Σ) and tr(P G S Gᵀ) for G = K̄ − K.
+            self.gs.gemm(1.0, &self.dk_gain, &self.sig[t], 0.0);
+            let mut tr_cov = 0.0;
+            let mut tr_state = 0.0;
+            for j in 0..du {
+                for i in 0..du {
+                    let mut gsg = 0.0;
+                    for k in 0..dx {
+                        gsg += self.gs[(i, k)] * self.dk_gain[(j, k)];
+                    }
+                    tr_cov += p[(j, i)] * self.cov[t][(i, j)];
+                    tr_state += p[(j, i)] * gsg;
+                }
+            }
+            let kl = 0.5 * (prev_ld - self.logdet_cov[t] - du as f64 + tr_cov + quad + tr_state);
+            self.kl[t] = kl.max(0.0);
+        }
+    }
+
+    /// One evaluation of the dual search: backward pass (raising `eta` where needed), state
+    /// marginals and per-step KL.
+    fn evaluate(
+        &mut self,
+        prev: &LinearGaussianController,
+        info: &TrajInfo,
+        eta: &mut [f64],
+        params: &LqrParams,
+        prev_logdet: &[f64],
+    ) -> Result<()> {
+        self.backward(prev, info, eta, params)?;
+        self.forward(info);
+        self.kl(prev, prev_logdet);
+        Ok(())
+    }
+
+    /// The controller in the buffers.
+    fn controller(&self) -> Result<LinearGaussianController> {
+        LinearGaussianController::new(self.gain.clone(), self.bias.clone(), self.cov.clone())
     }
 }
 
@@ -263,35 +530,42 @@ pub fn lqr_update(
     if kl_bound.len() != t_len {
         return Err(dim_err("KL bound", t_len, kl_bound.len()));
     }
+    info.check(prev)?;
+    if eta0.len() != t_len {
+        return Err(dim_err("η", t_len, eta0.len()));
+    }
+    let mut ws = LqrWorkspace::new(t_len, prev.dim_x(), prev.dim_u());
+    let prev_logdet: Vec<f64> = (0..t_len)
+        .map(|t| 2.0 * prev.chol(t).diagonal().iter().map(|d| d.ln()).sum::<f64>())
+        .collect();
     let mut eta = eta0.to_vec();
     let mut lo = vec![params.min_eta; t_len];
     let mut hi = vec![params.max_eta; t_len];
-    let evaluate = |eta: &[f64]| -> Result<(LinearGaussianController, Vec<f64>, Vec<f64>)> {
-        let (ctrl, eta) = backward(prev, info, eta, params)?;
-        let (mu, sig) = forward(&ctrl, info)?;
-        let kl = ctrl.kl_divergence(prev, &mu, &sig)?;
-        Ok((ctrl, eta, kl))
-    };
     let converged = |kl: &[f64]| {
         kl.iter()
             .zip(kl_bound)
             .all(|(k, e)| (k - e).abs() < params.kl_tolerance * e)
     };
-    // As in GPS, an unconverged search returns its last iterate.
-    let mut last: Option<(LinearGaussianController, Vec<f64>, Vec<f64>)> = None;
+    let finish = |ws: &LqrWorkspace, used_eta: Vec<f64>, dual_converged: bool| {
+        Ok(UpdateResult {
+            controller: ws.controller()?,
+            eta: used_eta,
+            kl_lqr: ws.kl.clone(),
+            kl_bound: kl_bound.to_vec(),
+            dual_converged,
+            temperature: Vec::new(),
+        })
+    };
+    // As in GPS, an unconverged search returns its last iterate: the one in `ws`, evaluated
+    // with `last_eta`.
+    let mut last_eta: Option<Vec<f64>> = None;
     for _ in 0..params.max_bracket_iterations {
-        let (ctrl, used_eta, kl) = evaluate(&eta)?;
-        if converged(&kl) {
-            return Ok(UpdateResult {
-                controller: ctrl,
-                eta: used_eta,
-                kl_lqr: kl,
-                kl_bound: kl_bound.to_vec(),
-                dual_converged: true,
-                temperature: Vec::new(),
-            });
+        ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
+        if converged(&ws.kl) {
+            return finish(&ws, eta, true);
         }
-        eta = used_eta.clone();
+        last_eta = Some(eta.clone());
+        let kl = &ws.kl;
         for t in 0..t_len {
             if kl[t] < kl_bound[t] {
                 // η too big: the step stays too close to the previous controller.
@@ -302,24 +576,17 @@ pub fn lqr_update(
                 eta[t] = (lo[t] * hi[t]).sqrt().min(10.0 * lo[t]);
             }
         }
-        last = Some((ctrl, used_eta, kl));
     }
     // Adam on η_t for all but the last step, as GPS does.
     let mut m = vec![0.0; t_len.saturating_sub(1)];
     let mut v = vec![0.0; t_len.saturating_sub(1)];
     for itr in 0..params.max_adam_iterations {
-        let (ctrl, used_eta, kl) = evaluate(&eta)?;
-        if converged(&kl) {
-            return Ok(UpdateResult {
-                controller: ctrl,
-                eta: used_eta,
-                kl_lqr: kl,
-                kl_bound: kl_bound.to_vec(),
-                dual_converged: true,
-                temperature: Vec::new(),
-            });
+        ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
+        if converged(&ws.kl) {
+            return finish(&ws, eta, true);
         }
-        eta = used_eta.clone();
+        last_eta = Some(eta.clone());
+        let kl = &ws.kl;
         let b1c = 1.0 - params.adam_beta1.powi(itr as i32 + 1);
         let b2c = 1.0 - params.adam_beta2.powi(itr as i32 + 1);
         for t in 0..m.len() {
@@ -329,20 +596,15 @@ pub fn lqr_update(
             let step = params.adam_lr * (m[t] / b1c) / ((v[t] / b2c).sqrt() + params.adam_eps);
             eta[t] = (eta[t] + step).clamp(params.min_eta, params.max_eta);
         }
-        last = Some((ctrl, used_eta, kl));
     }
-    let (controller, eta, kl) = match last {
-        Some(b) => b,
-        None => evaluate(&eta)?,
+    let used_eta = match last_eta {
+        Some(e) => e,
+        None => {
+            ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
+            eta
+        }
     };
-    Ok(UpdateResult {
-        controller,
-        eta,
-        kl_lqr: kl,
-        kl_bound: kl_bound.to_vec(),
-        dual_converged: false,
-        temperature: Vec::new(),
-    })
+    finish(&ws, used_eta, false)
 }
 
 /// Hyper-parameters of the PI² step (GPS `TRAJ_OPT_PI2`).
