@@ -64,6 +64,9 @@ pub struct LearnArgs {
     /// protocol; the start is drawn from --seed).
     #[arg(long)]
     random_starts: bool,
+    /// Weight of the last 4 steps of the imitation cost relative to the others.
+    #[arg(long, default_value_t = 1.0)]
+    final_weight: f64,
     /// Stiffness of init_lqr's hold on the start pose.
     #[arg(long)]
     init_stiffness: Option<f64>,
@@ -86,6 +89,7 @@ impl LearnArgs {
             seed: self.seed,
             ..LearnConfig::default()
         };
+        learn.final_weight = self.final_weight;
         if let Some(v) = self.init_stiffness {
             learn.init.stiffness = v;
         }
@@ -136,6 +140,7 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
         &s.demo.aligned_phi(s.horizon),
         &cfg.reward,
         cfg.action_penalty,
+        (cfg.final_weight, cfg.final_steps),
     )?;
     // init_lqr holds the tool where a start leaves it: take one start's state.
     let x0 = s.agent.reset_to(spec.learn.seed)?;

@@ -19,13 +19,23 @@ use std::time::Instant;
 /// The learner's cost: Eq. 1's −R on the φ entries of x_t against the demonstration's φ at the
 /// same (aligned) step, plus `action_penalty`·½‖u‖², which keeps PILQR from buying tiny
 /// reward gains with large moves the fitted dynamics cannot predict.
+///
+/// `final_weight` multiplies the cost of the last `final_steps` steps (GPS's final-step ramp):
+/// success is decided by where the object ends, which a uniform weighting treats as one step
+/// among many.
 pub fn imitation_cost(
     layout: &StateLayout,
     target_phi: &DMatrix<f64>,
     reward: &RewardConfig,
     action_penalty: f64,
+    (final_weight, final_steps): (f64, usize),
 ) -> Result<SumCost> {
     reward.validate()?;
+    if !(final_weight.is_finite() && final_weight > 0.0) {
+        return Err(ImitateError::Config(format!(
+            "final-step weight must be finite and > 0, got {final_weight}"
+        )));
+    }
     if !(action_penalty.is_finite() && action_penalty >= 0.0) {
         return Err(ImitateError::Config(format!(
             "action penalty must be finite and >= 0, got {action_penalty}"
@@ -52,7 +62,13 @@ pub fn imitation_cost(
         (layout.phi_start()..layout.phi_start() + m).collect(),
         weights,
         target_phi.clone(),
-        DVector::from_element(t_len, 1.0),
+        DVector::from_fn(t_len, |t, _| {
+            if t + final_steps >= t_len {
+                final_weight
+            } else {
+                1.0
+            }
+        }),
         SmoothL1Params {
             alpha: reward.alpha,
             beta: reward.beta,
@@ -84,6 +100,9 @@ pub struct LearnConfig {
     pub seed: u64,
     pub reward: RewardConfig,
     pub action_penalty: f64,
+    /// Weight of the last `final_steps` steps of the φ cost relative to the others.
+    pub final_weight: f64,
+    pub final_steps: usize,
     pub init: InitLqrParams,
     pub hyper: Hyperparams,
 }
@@ -103,6 +122,8 @@ impl Default for LearnConfig {
                 ..RewardConfig::default()
             },
             action_penalty: 1e-2,
+            final_weight: 1.0,
+            final_steps: 4,
             init: InitLqrParams {
                 // Exploration of about 1.5 cm per step, half the per-step limit.
                 init_var: 2e-4,
@@ -311,7 +332,14 @@ mod tests {
             phi_kinds: vec!["spatial".into(); 3],
         };
         let target = DMatrix::from_fn(4, 3, |r, c| 0.01 * (r + c) as f64);
-        let cost = imitation_cost(&layout, &target, &LearnConfig::default().reward, 1e-2).unwrap();
+        let cost = imitation_cost(
+            &layout,
+            &target,
+            &LearnConfig::default().reward,
+            1e-2,
+            (1.0, 1),
+        )
+        .unwrap();
         let mut x = DMatrix::zeros(4, layout.dim());
         for r in 0..4 {
             for c in 0..3 {
@@ -323,12 +351,29 @@ mod tests {
         x[(2, layout.phi_start())] += 0.05;
         let off = cost.eval(&x, &u).unwrap().l.sum();
         assert!(off > on + 0.04, "{on} {off}");
+        // Weighting the final step makes the same miss there cost more.
+        let heavy = imitation_cost(
+            &layout,
+            &target,
+            &LearnConfig::default().reward,
+            1e-2,
+            (5.0, 1),
+        )
+        .unwrap();
+        let mut late = x.clone();
+        late[(2, layout.phi_start())] -= 0.05;
+        late[(3, layout.phi_start())] += 0.05;
+        let l_light = cost.eval(&late, &u).unwrap().l.sum();
+        let l_heavy = heavy.eval(&late, &u).unwrap().l.sum();
+        assert!(l_heavy > l_light + 0.15, "{l_light} {l_heavy}");
+        assert!(imitation_cost(&layout, &target, &RewardConfig::default(), 0.0, (0.0, 1)).is_err());
         assert!(
             imitation_cost(
                 &layout,
                 &target.columns(0, 2).into_owned(),
                 &RewardConfig::default(),
-                0.0
+                0.0,
+                (1.0, 1)
             )
             .is_err()
         );

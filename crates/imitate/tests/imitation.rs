@@ -119,6 +119,7 @@ fn a_short_pilqr_run_lowers_the_imitation_cost() {
         &s.demo.aligned_phi(s.horizon),
         &config.reward,
         config.action_penalty,
+        (config.final_weight, config.final_steps),
     )
     .unwrap();
     let x0 = s.agent.reset_to(0).unwrap();
