@@ -3,7 +3,7 @@
 //! Points are the columns of a D×N matrix so that the Mahalanobis distances of all points to
 //! a cluster are one triangular-inverse × matrix product.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -76,49 +76,33 @@ impl Cluster {
             "GMM cluster covariance".into(),
         ))
     }
-
-    /// log N(x | μ, Σ) + `logmass` for every column of `data` into `out`, via
-    /// z = L⁻¹x − L⁻¹μ (one product with the shared data instead of a centred copy per
-    /// cluster).
-    fn log_density_into(&self, data: &DMatrix<f64>, logmass: f64, out: &mut [f64]) {
-        let d = data.nrows();
-        let z = &self.l_inv * data;
-        let shift = &self.l_inv * &self.mu;
-        let c0 = -0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln() - self.half_logdet;
-        for (o, c) in out.iter_mut().zip(z.as_slice().chunks_exact(d)) {
-            let q: f64 = c
-                .iter()
-                .zip(shift.iter())
-                .map(|(a, b)| (a - b) * (a - b))
-                .sum();
-            *o = c0 - 0.5 * q + logmass;
-        }
-    }
 }
 
 /// The M-step for one cluster: weighted mean and covariance (+ [`SIGMA_REG`]·I) of the
-/// columns of `data`. The centred, √w-scaled points are written in one pass over the raw
-/// column-major data, and Σ = C Cᵀ is one matrix product against a strided transposed view
-/// of C (no copied transpose).
-fn weighted_moments(data: &DMatrix<f64>, w: &[f64]) -> Result<Cluster> {
-    let (d, n) = data.shape();
+/// rows of `data_t` (points as rows, N×D). With the points as rows every step runs over
+/// contiguous columns of N values: μ_d = w · x_d, the centred √w-scaled columns, and
+/// Σ = Cᵀ C as one matrix product against a strided transposed view of C (no copied
+/// transpose).
+fn weighted_moments(data_t: &DMatrix<f64>, w: &[f64]) -> Result<Cluster> {
+    let (n, d) = data_t.shape();
+    let sw: Vec<f64> = w.iter().map(|v| v.sqrt()).collect();
     let mut mu = DVector::<f64>::zeros(d);
-    mu.gemv(1.0, data, &DVector::from_column_slice(w), 0.0);
-    let mut centred = DMatrix::<f64>::zeros(d, n);
-    for ((c, x), wi) in centred
+    let mut centred = DMatrix::<f64>::zeros(n, d);
+    for (j, (c, x)) in centred
         .as_mut_slice()
-        .chunks_exact_mut(d)
-        .zip(data.as_slice().chunks_exact(d))
-        .zip(w)
+        .chunks_exact_mut(n)
+        .zip(data_t.as_slice().chunks_exact(n))
+        .enumerate()
     {
-        let sw = wi.sqrt();
-        for ((ci, xi), mi) in c.iter_mut().zip(x).zip(mu.iter()) {
-            *ci = (xi - mi) * sw;
+        let m: f64 = x.iter().zip(w).map(|(a, b)| a * b).sum();
+        mu[j] = m;
+        for ((ci, xi), si) in c.iter_mut().zip(x).zip(&sw) {
+            *ci = (xi - m) * si;
         }
     }
-    let ct = nalgebra::DMatrixView::from_slice_with_strides(centred.as_slice(), n, d, d, 1);
+    let ct = DMatrixView::from_slice_with_strides(centred.as_slice(), d, n, n, 1);
     let mut sigma = DMatrix::<f64>::zeros(d, d);
-    sigma.gemm(1.0, &centred, &ct, 0.0);
+    sigma.gemm(1.0, &ct, &centred, 0.0);
     for i in 0..d {
         sigma[(i, i)] += SIGMA_REG;
     }
@@ -149,15 +133,58 @@ impl Gmm {
         self.clusters.len()
     }
 
-    /// Log observation probabilities log π_k N(x_n | k), N×K: a column per cluster, so that
-    /// every cluster writes its own contiguous block in parallel without a gather.
-    fn estep(&self, data: &DMatrix<f64>) -> DMatrix<f64> {
-        let n = data.ncols();
-        let mut out = DMatrix::zeros(n, self.clusters.len());
-        out.as_mut_slice()
-            .par_chunks_mut(n.max(1))
-            .zip(self.clusters.par_iter().zip(self.logmass.par_iter()))
-            .for_each(|(o, (c, lm))| c.log_density_into(data, *lm, o));
+    /// Log observation probabilities log π_k N(x_n | k), N×K (a column per cluster) for
+    /// the points as rows of `data_t` (N×D).
+    ///
+    /// All clusters are evaluated by one matrix product per block of points,
+    /// Z = X [L₁⁻ᵀ … L_K⁻ᵀ] − 1 [L₁⁻¹μ₁; …]ᵀ, instead of one product per cluster: at D = 10
+    /// the per-cluster products spent as long packing X as multiplying. Blocks of a fixed
+    /// size run in parallel, so the result does not depend on the thread count.
+    fn estep(&self, data_t: &DMatrix<f64>) -> DMatrix<f64> {
+        const BLOCK: usize = 256;
+        let (n, d) = data_t.shape();
+        let k = self.clusters.len();
+        let mut b = DMatrix::<f64>::zeros(d, k * d);
+        let mut shift = DVector::<f64>::zeros(k * d);
+        let mut c0 = Vec::with_capacity(k);
+        for (j, (c, lm)) in self.clusters.iter().zip(&self.logmass).enumerate() {
+            b.columns_mut(j * d, d).tr_copy_from(&c.l_inv);
+            shift.rows_mut(j * d, d).copy_from(&(&c.l_inv * &c.mu));
+            c0.push((
+                -0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln() - c.half_logdet,
+                *lm,
+            ));
+        }
+        let blocks: Vec<DMatrix<f64>> = (0..n.div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|bi| {
+                let r0 = bi * BLOCK;
+                let nb = BLOCK.min(n - r0);
+                let mut z = DMatrix::<f64>::from_fn(nb, k * d, |_, col| -shift[col]);
+                z.gemm(1.0, &data_t.rows(r0, nb), &b, 1.0);
+                let mut out = DMatrix::<f64>::zeros(nb, k);
+                for (j, (o, zc)) in out
+                    .as_mut_slice()
+                    .chunks_exact_mut(nb)
+                    .zip(z.as_slice().chunks_exact(nb * d))
+                    .enumerate()
+                {
+                    for c in zc.chunks_exact(nb) {
+                        for (oi, v) in o.iter_mut().zip(c) {
+                            *oi += v * v;
+                        }
+                    }
+                    for oi in o.iter_mut() {
+                        *oi = c0[j].0 - 0.5 * *oi + c0[j].1;
+                    }
+                }
+                out
+            })
+            .collect();
+        let mut out = DMatrix::zeros(n, k);
+        for (bi, blk) in blocks.iter().enumerate() {
+            out.rows_mut(bi * BLOCK, blk.nrows()).copy_from(blk);
+        }
         out
     }
 
@@ -209,9 +236,10 @@ impl Gmm {
             Some(p) if p.clusters.len() == k && p.clusters[0].mu.len() == d => p.clone(),
             _ => Self::random_init(data, k, rng)?,
         };
+        let data_t = data.transpose();
         let mut prev_ll = f64::NEG_INFINITY;
         for _ in 0..max_iterations {
-            let logobs = gmm.estep(data);
+            let logobs = gmm.estep(&data_t);
             let point_lse = Self::point_logsumexp(&logobs);
             let ll: f64 = point_lse.iter().sum();
             if !ll.is_finite() {
@@ -255,7 +283,7 @@ impl Gmm {
                             .map(|v| (v - cluster_lse[j]).exp())
                             .collect()
                     };
-                    weighted_moments(data, &w)
+                    weighted_moments(&data_t, &w)
                 })
                 .collect::<Result<Vec<_>>>()?;
         }
@@ -300,7 +328,7 @@ impl Gmm {
     /// weighted by the points' average responsibilities, with m = 1 and
     /// n0 = (N_fit − 2 − D)/N_fit as in GPS (before the strength multiplier).
     pub fn inference(&self, pts: &DMatrix<f64>) -> NiwPrior {
-        let logobs = self.estep(pts);
+        let logobs = self.estep(&pts.transpose());
         let k = self.clusters.len();
         let npts = pts.ncols() as f64;
         let mut post = logobs;
