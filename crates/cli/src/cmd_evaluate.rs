@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::Args;
 use dreamitate_core::io;
-use dreamitate_imitate::agent::evaluate;
+use dreamitate_imitate::agent::{Starts, evaluate, run_mean};
 use dreamitate_imitate::run::{EVALUATION_FILE, load_run, setup};
 use std::path::PathBuf;
 
@@ -20,6 +20,10 @@ pub struct EvaluateArgs {
     /// Seed of the held-out starts.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Also run the controller's mean once from the start it was learned at (a diagnostic:
+    /// separates imprecision from failure to generalise).
+    #[arg(long)]
+    training_start: bool,
 }
 
 #[derive(serde::Serialize)]
@@ -42,6 +46,20 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         s.layout.dim(),
         s.horizon
     );
+    if args.training_start {
+        let Starts::Fixed(start) = spec.starts else {
+            anyhow::bail!(
+                "this run learned from a new start per rollout; there is no one training start"
+            );
+        };
+        let r = run_mean(&s.agent, &controller, start)?;
+        let v = r.verdict.as_ref();
+        println!(
+            "training start {start}: success {} ({})",
+            v.is_some_and(|v| v.success),
+            v.map_or("no verdict", |v| v.detail.as_str())
+        );
+    }
     let rollouts = evaluate(&s.agent, &controller, args.starts, args.seed)?;
     let successes = rollouts
         .iter()
