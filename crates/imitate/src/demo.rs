@@ -121,16 +121,6 @@ impl Demonstration {
         })
     }
 
-    /// Number of recorded control-step states.
-    pub fn len(&self) -> usize {
-        self.phi.nrows()
-    }
-
-    /// Always false: a loaded demonstration has at least two steps.
-    pub fn is_empty(&self) -> bool {
-        self.phi.nrows() == 0
-    }
-
     /// φ stretched to `horizon` rows by linear interpolation in normalised time, so a
     /// demonstration of a different length still gives one target per learner step.
     pub fn aligned_phi(&self, horizon: usize) -> DMatrix<f64> {

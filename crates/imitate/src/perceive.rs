@@ -14,8 +14,6 @@ use std::sync::Arc;
 /// A source of object observations for one view. `Sync`, so parallel rollouts share one.
 pub trait ObjectSource: Send + Sync {
     fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>>;
-    /// Short name for logs and run files (`gt`, `blob`, `detector`).
-    fn name(&self) -> &'static str;
 }
 
 /// Visible masks from the view's segmentation; boxes are the masks' (visible) extents.
@@ -43,10 +41,6 @@ impl ObjectSource for SegmentationTruth {
             })
             .collect())
     }
-
-    fn name(&self) -> &'static str {
-        "gt"
-    }
 }
 
 /// The colour-blob baseline.
@@ -59,10 +53,6 @@ impl ObjectSource for Blobs {
         // so a clone (a few colours) keeps this source shareable.
         let mut b = self.0.clone();
         Ok(b.observe(&view.frame, FrameRef { view: 0, index: 0 })?)
-    }
-
-    fn name(&self) -> &'static str {
-        "blob"
     }
 }
 
@@ -83,10 +73,6 @@ impl ObjectSource for Detected {
                 mask: d.mask,
             })
             .collect())
-    }
-
-    fn name(&self) -> &'static str {
-        "detector"
     }
 }
 

@@ -175,11 +175,6 @@ impl SimRobot {
             region.radius, region.centres
         )))
     }
-
-    /// The simulator underneath (for recording what the robot saw, never for learning).
-    pub fn env(&self) -> &Env {
-        &self.env
-    }
 }
 
 impl Robot for SimRobot {
