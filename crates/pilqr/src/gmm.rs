@@ -100,9 +100,15 @@ fn weighted_moments(data_t: &DMatrix<f64>, w: &[f64]) -> Result<Cluster> {
             *ci = (xi - m) * si;
         }
     }
-    let ct = DMatrixView::from_slice_with_strides(centred.as_slice(), d, n, n, 1);
     let mut sigma = DMatrix::<f64>::zeros(d, d);
-    sigma.gemm(1.0, &ct, &centred, 0.0);
+    if d > 5 {
+        // Only where nalgebra takes its blocked kernel (every dimension > 5): its small-size
+        // fallback assumes unit row stride, which the transposed view does not have.
+        let ct = DMatrixView::from_slice_with_strides(centred.as_slice(), d, n, n, 1);
+        sigma.gemm(1.0, &ct, &centred, 0.0);
+    } else {
+        sigma.gemm_tr(1.0, &centred, &centred, 0.0);
+    }
     for i in 0..d {
         sigma[(i, i)] += SIGMA_REG;
     }

@@ -3,7 +3,7 @@
 //! takes the LQR step and then a PI² step on the cost the quadratic model cannot explain
 //! (`traj_opt_pilqr.py`).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 use serde::{Deserialize, Serialize};
 
 use crate::controller::LinearGaussianController;
@@ -329,7 +329,17 @@ impl LqrWorkspace {
                 self.qt.copy_from(&info.cv[t]);
                 if t + 1 < t_len {
                     let f = info.dynamics.fm(t);
-                    self.ftv.gemm_tr(1.0, f, &self.vxx, 0.0);
+                    if dx > 5 {
+                        // Fᵀ as a strided view: one blocked product rather than `gemm_tr`'s
+                        // dot per entry, which is slow at dX = 80. Only where nalgebra takes
+                        // its blocked kernel (every dimension > 5): its small-size fallback
+                        // assumes unit row stride, which the view does not have.
+                        let ft =
+                            DMatrixView::from_slice_with_strides(f.as_slice(), dx + du, dx, dx, 1);
+                        self.ftv.gemm(1.0, &ft, &self.vxx, 0.0);
+                    } else {
+                        self.ftv.gemm_tr(1.0, f, &self.vxx, 0.0);
+                    }
                     self.qtt.gemm(1.0, &self.ftv, f, 1.0);
                     self.qt.gemv_tr(1.0, f, &self.vx, 1.0);
                     self.qt.gemv(1.0, &self.ftv, info.dynamics.fv(t), 1.0);
@@ -423,13 +433,19 @@ impl LqrWorkspace {
             // S' = A S Aᵀ + Fu Σ Fuᵀ + W.
             next_s.copy_from(info.dynamics.dyn_cov(t));
             self.ss.gemm(1.0, &self.cl, s, 0.0);
-            for j in 0..dx {
-                for i in 0..dx {
-                    let mut v = 0.0;
-                    for k in 0..dx {
-                        v += self.ss[(i, k)] * self.cl[(j, k)];
+            if dx > 5 {
+                // Aᵀ as a strided view: the blocked product for S A Aᵀ at dX = 80.
+                let cl_t = DMatrixView::from_slice_with_strides(self.cl.as_slice(), dx, dx, dx, 1);
+                next_s.gemm(1.0, &self.ss, &cl_t, 1.0);
+            } else {
+                for j in 0..dx {
+                    for i in 0..dx {
+                        let mut v = 0.0;
+                        for k in 0..dx {
+                            v += self.ss[(i, k)] * self.cl[(j, k)];
+                        }
+                        next_s[(i, j)] += v;
                     }
-                    next_s[(i, j)] += v;
                 }
             }
             self.fu_s.gemm(1.0, &fu, &self.cov[t], 0.0);
