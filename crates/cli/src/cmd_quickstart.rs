@@ -40,7 +40,8 @@ use std::time::Instant;
 /// network), a background episode and two trials (a correct one and one that sets the cube
 /// beside the other); cut the objects out by background subtraction (mask IoU against ground
 /// truth); dream a dataset; train the detector; evaluate it on held-out simulated frames (AP);
-/// train the embedding; compute φ along the demonstration and the reward of both trials.
+/// train the embedding; compute φ along the demonstration and the reward of both trials;
+/// learn with PILQR (perception in the loop) and evaluate on held-out starts.
 /// Everything goes to OUT/<stage>/ and OUT/report.md.
 ///
 /// Example: dreamitate quickstart --out runs/quickstart
@@ -65,6 +66,16 @@ pub struct QuickstartArgs {
     /// Training steps of the time-contrastive network.
     #[arg(long, default_value_t = 300)]
     embed_steps: usize,
+    /// PILQR iterations (each runs --samples rollouts with perception in the loop).
+    #[arg(long, default_value_t = 10)]
+    iterations: usize,
+    /// Rollouts per PILQR iteration: the dynamics prior needs more (state, action) points
+    /// than the state has dimensions (15 × 20 steps for a state of about 170 values).
+    #[arg(long, default_value_t = 15)]
+    samples: usize,
+    /// Held-out starts the learned controller is evaluated on.
+    #[arg(long, default_value_t = 10)]
+    eval_starts: usize,
 }
 
 /// What a finished stage leaves in its `stage.json`: the marker of completion and the
@@ -148,7 +159,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     };
     let total = Instant::now();
     let mut records = Vec::new();
-    let stages: [(&str, &str, StageFn); 7] = [
+    let stages: [(&str, &str, StageFn); 8] = [
         ("1-record", "record episodes", stage_record as StageFn),
         ("2-bank", "object bank", stage_bank as StageFn),
         ("3-dream", "dream dataset", stage_dream as StageFn),
@@ -156,8 +167,9 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         ("5-eval", "evaluate detector", stage_eval as StageFn),
         ("6-embed", "train embedding", stage_embed as StageFn),
         ("7-reward", "state and reward", stage_reward as StageFn),
+        ("8-learn", "learn with PILQR", stage_learn as StageFn),
     ];
-    let n = stages.len() + 1;
+    let n = stages.len();
     for (i, (dir, title, f)) in stages.iter().enumerate() {
         let marker = l.stage(dir).join(MARKER);
         if a.resume && marker.exists() {
@@ -180,9 +192,6 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         tracing::info!("[{}/{n}] {title}: done in {:.1} s", i + 1, rec.seconds);
         records.push((rec, false));
     }
-    tracing::info!(
-        "[{n}/{n}] learn with PILQR: skipped (the imitation crate is not part of the build yet)"
-    );
     let report = render_report(&a, &records, total.elapsed().as_secs_f64());
     io::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
     println!("{}", a.out.join("report.md").display());
@@ -715,6 +724,114 @@ fn stage_reward(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::V
 }
 
 // ---------------------------------------------------------------------------------------------
+// Stage 8: imitation with PILQR, perception in the loop.
+
+/// Learns with the detector in the loop; where the detector loses an object that the
+/// imitation crate needs from the first frame (it then refuses the rollout), learns again with
+/// ground-truth perception so the stage still shows PILQR, and the report says which was used.
+fn stage_learn(l: &Layout, a: &QuickstartArgs) -> anyhow::Result<serde_json::Value> {
+    use dreamitate_imitate::run::PerceptionKind;
+    match learn_with(l, a, PerceptionKind::Detector) {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            tracing::warn!(
+                "learning with the detector failed ({e:#}); learning with ground-truth \
+                 perception instead"
+            );
+            let mut v = learn_with(l, a, PerceptionKind::Gt)?;
+            v["detector_failure"] = serde_json::json!(format!("{e:#}"));
+            Ok(v)
+        }
+    }
+}
+
+fn learn_with(
+    l: &Layout,
+    a: &QuickstartArgs,
+    perception: dreamitate_imitate::run::PerceptionKind,
+) -> anyhow::Result<serde_json::Value> {
+    use dreamitate_imitate::agent::{Starts, evaluate};
+    use dreamitate_imitate::learn::{
+        ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller, learn,
+    };
+    use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
+    let name = match perception {
+        PerceptionKind::Detector => "detector",
+        PerceptionKind::Gt => "gt",
+        _ => "other",
+    };
+    use dreamitate_imitate::state::Tracking;
+    use dreamitate_imitate::track::TrackerConfig;
+    if a.iterations == 0 || a.samples == 0 || a.eval_starts == 0 {
+        bail!("--iterations, --samples and --eval-starts must be at least 1");
+    }
+    let spec = RunSpec {
+        task: TASK,
+        demo: l.demo(),
+        view: 0,
+        perception,
+        detector: Some(l.detector()),
+        embedding: Some(l.embedding()),
+        state: StateConfig::default(),
+        tracking: Tracking::Kalman(TrackerConfig::default()),
+        start_radius: 0.10,
+        starts: Starts::Fixed(a.seed),
+        learn: LearnConfig {
+            iterations: a.iterations,
+            samples: a.samples,
+            seed: a.seed,
+            ..LearnConfig::default()
+        },
+    };
+    let mut s = setup(&spec)?;
+    let cfg = &spec.learn;
+    let cost = imitation_cost(
+        &s.layout,
+        &s.demo.aligned_phi(s.horizon),
+        &cfg.reward,
+        cfg.action_penalty,
+        (cfg.final_weight, cfg.final_steps),
+    )?;
+    let x0 = s.agent.reset_to(a.seed)?;
+    let init = initial_controller(&cfg.init, &x0, s.horizon)?;
+    let bar = progress::bar(cfg.iterations as u64, "pilqr");
+    let mut per_iteration = Vec::new();
+    let (controller, records) = learn(&s.agent, cost, init, cfg, &mut |r: &IterationRecord| {
+        bar.set_message(format!("cost {:.3}", r.mean_cost));
+        bar.inc(1);
+        per_iteration.push(format!(
+            "{}: {:.3}, {}/{}",
+            r.iteration, r.mean_cost, r.successes, r.rollouts
+        ));
+    })?;
+    bar.finish_and_clear();
+    let run_dir = l.stage("8-learn").join("run");
+    save_run(
+        &run_dir,
+        &spec,
+        &ControllerFile::from_controller(&controller),
+        &records,
+    )?;
+    // Held-out starts: seeds far from the training start's.
+    let rollouts = evaluate(&s.agent, &controller, a.eval_starts, a.seed + 1000)?;
+    let successes = rollouts
+        .iter()
+        .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+        .count();
+    io::write_json(&run_dir.join("quickstart-evaluation.json"), &rollouts)?;
+    tracing::info!("  held-out starts: {successes}/{} succeeded", a.eval_starts);
+    Ok(serde_json::json!({
+        "iterations": a.iterations,
+        "samples": a.samples,
+        "starts": a.eval_starts,
+        "successes": successes,
+        "success_rate": successes as f64 / a.eval_starts as f64,
+        "per_iteration": per_iteration.join("; "),
+        "perception": name,
+    }))
+}
+
+// ---------------------------------------------------------------------------------------------
 // Report.
 
 fn fig(v: &serde_json::Value, path: &[&str]) -> String {
@@ -761,10 +878,6 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         };
         let _ = writeln!(r, "| {} | {:.1} | {note} |", s.name, s.seconds);
     }
-    let _ = writeln!(
-        r,
-        "| 8-learn | – | skipped: the imitation crate is not in the build |"
-    );
     let _ = writeln!(
         r,
         "| **all stages** | **{sum:.1}** | this invocation's wall time: {total_s:.1} s |\n"
@@ -888,11 +1001,29 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
             }
         );
     }
-    let _ = writeln!(
-        r,
-        "## 8. Imitation (PILQR)\n\nSkipped: the imitation crate (`learn`, `evaluate`) has not \
-         landed in the build yet.\n"
-    );
+    if let Some(f) = get("8-learn") {
+        let _ = writeln!(
+            r,
+            "## 8. Imitation (PILQR, {} perception + embedding)\n\n{} iterations × {} \
+             rollouts from the training start; held-out starts (seed {}+): **{} / {} succeeded** \
+             ({}). Per iteration (mean cost, successes): {}. Run: `8-learn/run/`.\n",
+            fig(f, &["perception"]),
+            fig(f, &["iterations"]),
+            fig(f, &["samples"]),
+            a.seed + 1000,
+            fig(f, &["successes"]),
+            fig(f, &["starts"]),
+            fig(f, &["success_rate"]),
+            fig(f, &["per_iteration"]),
+        );
+        if let Some(why) = f["detector_failure"].as_str() {
+            let _ = writeln!(
+                r,
+                "Learning with the detector in the loop failed: {why}. The figures above use \
+                 ground-truth perception.\n"
+            );
+        }
+    }
     r
 }
 
@@ -908,6 +1039,9 @@ mod tests {
             detector_minutes: 1.0,
             dream_images: 1,
             embed_steps: 1,
+            iterations: 1,
+            samples: 1,
+            eval_starts: 1,
         }
     }
 

@@ -61,7 +61,7 @@ enum Command {
     /// Measure each stage's standard workload (median, min, max over several runs).
     Bench(cmd_bench::BenchArgs),
     /// Run the paper on Block-on-Block from nothing (record, bank, dream, detect, embed,
-    /// reward) and write a report with the time of every stage.
+    /// reward, learn) and write a report with the time of every stage.
     Quickstart(cmd_quickstart::QuickstartArgs),
 }
 
