@@ -126,7 +126,12 @@ pub struct CreateArgs {
     #[arg(long, value_delimiter = ',')]
     frames: Vec<usize>,
     /// Object names, given to the objects found in each frame from left to right.
-    #[arg(long, value_delimiter = ',', required_unless_present = "label", conflicts_with = "label")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        required_unless_present = "label",
+        conflicts_with = "label"
+    )]
     labels: Vec<String>,
     /// Name the object under a pixel: NAME@X,Y (repeat for each object; others are ignored).
     #[arg(long, value_parser = parse_seed)]
@@ -201,7 +206,10 @@ pub fn run(command: BankCommand) -> anyhow::Result<()> {
 
 fn create(a: CreateArgs) -> anyhow::Result<()> {
     if a.out.exists() && !a.overwrite {
-        bail!("{} already exists (pass --overwrite to replace it)", a.out.display());
+        bail!(
+            "{} already exists (pass --overwrite to replace it)",
+            a.out.display()
+        );
     }
     let episode = Episode::open(&a.episode)?;
     let frames: Vec<usize> = if a.frames.is_empty() {
@@ -259,7 +267,11 @@ fn add(a: AddArgs) -> anyhow::Result<()> {
         match (&a.episode, a.frame, &a.rgb, &a.depth) {
             (Some(dir), Some(f), _, _) => {
                 let ep = Episode::open(dir)?;
-                (ep.frame(a.view, f)?, CropSource::episode_frame(dir, a.view, f), Some(ep))
+                (
+                    ep.frame(a.view, f)?,
+                    CropSource::episode_frame(dir, a.view, f),
+                    Some(ep),
+                )
             }
             (None, _, Some(rgb), Some(depth)) => {
                 let frame = Frame::new(

@@ -146,7 +146,10 @@ fn progress_bar(total: Option<u64>) -> indicatif::ProgressBar {
 
 fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     if a.out.exists() && !a.resume && a.out.join("config.json").exists() {
-        tracing::warn!("{} holds a model; it is replaced at the first checkpoint", a.out.display());
+        tracing::warn!(
+            "{} holds a model; it is replaced at the first checkpoint",
+            a.out.display()
+        );
     }
     let budget = match (a.minutes, a.steps) {
         (Some(m), _) => Budget::Minutes(m),
@@ -166,7 +169,11 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         bar.set_message(format!("loss {:.3}", p.loss));
         ControlFlow::Continue(())
     };
-    let start = if a.resume { Start::Resume } else { Start::Fresh };
+    let start = if a.resume {
+        Start::Resume
+    } else {
+        Start::Fresh
+    };
     let report = if let Some(data) = &a.data {
         let dataset = Dataset::open(data)?;
         let first = dataset.get(0)?;
@@ -201,7 +208,11 @@ fn source_labels(s: &dyn dreamitate_detect::SampleSource) -> Vec<String> {
 /// total stride), frames are resized to it.
 fn model_config(a: &TrainArgs, labels: Vec<String>, w: u32, h: u32) -> ModelConfig {
     let round = |v: u32| (v / 8 * 8).max(8);
-    let mut m = ModelConfig::new(labels, round(a.width.unwrap_or(w)), round(a.height.unwrap_or(h)));
+    let mut m = ModelConfig::new(
+        labels,
+        round(a.width.unwrap_or(w)),
+        round(a.height.unwrap_or(h)),
+    );
     m.use_depth = a.depth;
     m
 }
@@ -279,7 +290,10 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     set.write_results(&a.out)?;
     for (l, label) in labels.iter().enumerate() {
         let confident = set.detections.iter().filter(|d| d[l].score >= 0.5).count();
-        println!("{label}: score >= 0.5 in {confident} of {} frames", set.images.len());
+        println!(
+            "{label}: score >= 0.5 in {confident} of {} frames",
+            set.images.len()
+        );
     }
     Ok(())
 }
@@ -350,7 +364,9 @@ fn refine_cmd(a: RefineArgs) -> anyhow::Result<()> {
             c.label,
             c.confident_frames,
             c.frames,
-            c.recall.map(|r| format!(", recall {r:.3}")).unwrap_or_default()
+            c.recall
+                .map(|r| format!(", recall {r:.3}"))
+                .unwrap_or_default()
         )
     };
     for (i, r) in report.rounds.iter().enumerate() {

@@ -54,7 +54,10 @@ pub struct DreamArgs {
 
 pub fn run(a: DreamArgs) -> anyhow::Result<()> {
     if a.out.exists() && !a.overwrite {
-        bail!("{} already exists (pass --overwrite to replace it)", a.out.display());
+        bail!(
+            "{} already exists (pass --overwrite to replace it)",
+            a.out.display()
+        );
     }
     let config = match &a.config {
         Some(p) => DreamConfig::load(p)?,
@@ -74,9 +77,8 @@ pub fn run(a: DreamArgs) -> anyhow::Result<()> {
     let pool = builder.build().context("cannot start the worker threads")?;
     let bar = crate::progress::bar(a.count, "dreaming");
     let start = Instant::now();
-    let summary = pool.install(|| {
-        write_dataset(&a.out, &dreamer, a.count, &|done| bar.set_position(done))
-    })?;
+    let summary =
+        pool.install(|| write_dataset(&a.out, &dreamer, a.count, &|done| bar.set_position(done)))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     println!(

@@ -72,7 +72,11 @@ fn run_problem<A: Agent, C: Cost>(
         MethodArg::Lqr => Method::Lqr,
         MethodArg::Pi2 => Method::Pi2,
     };
-    let params = Hyperparams { method, seed: args.seed, ..Hyperparams::default() };
+    let params = Hyperparams {
+        method,
+        seed: args.seed,
+        ..Hyperparams::default()
+    };
     let n = args.samples.unwrap_or(default_samples);
     let mut learner = Learner::new(params, p.cost, p.init)?;
     let bar = crate::progress::bar(args.iterations as u64, "pilqr");
@@ -100,9 +104,24 @@ fn run_problem<A: Agent, C: Cost>(
     }
     println!(
         "{:>4} {:>12} {:>10} {:>8} {:>10} {:>10} {:>9} {:>8} {:>8} {:>9}",
-        "iter", "mean cost", "std", "KL", "eta", "step mult", "temp", "fit ms", "opt ms", "goal dist"
+        "iter",
+        "mean cost",
+        "std",
+        "KL",
+        "eta",
+        "step mult",
+        "temp",
+        "fit ms",
+        "opt ms",
+        "goal dist"
     );
-    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
     for (s, d) in &rows {
         println!(
             "{:>4} {:>12.4} {:>10.4} {:>8.4} {:>10.3e} {:>10.3} {:>9.3e} {:>8.1} {:>8.1} {:>9.4}",

@@ -97,7 +97,9 @@ impl BBox {
     }
 
     pub fn is_finite(&self) -> bool {
-        [self.x, self.y, self.w, self.h].iter().all(|v| v.is_finite())
+        [self.x, self.y, self.w, self.h]
+            .iter()
+            .all(|v| v.is_finite())
     }
 }
 

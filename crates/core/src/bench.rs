@@ -41,7 +41,12 @@ impl Figure {
 
 /// Runs `work` `warmup` times unmeasured, then `runs` times, and reports each run's wall time
 /// in milliseconds.
-pub fn time_ms(name: impl Into<String>, warmup: usize, runs: usize, mut work: impl FnMut()) -> Figure {
+pub fn time_ms(
+    name: impl Into<String>,
+    warmup: usize,
+    runs: usize,
+    mut work: impl FnMut(),
+) -> Figure {
     for _ in 0..warmup {
         work();
     }

@@ -220,11 +220,10 @@ impl Episode {
                 supported: FORMAT_VERSION,
             });
         }
-        let meta: EpisodeMeta =
-            serde_json::from_value(raw).map_err(|source| CoreError::Json {
-                path: path.clone(),
-                source,
-            })?;
+        let meta: EpisodeMeta = serde_json::from_value(raw).map_err(|source| CoreError::Json {
+            path: path.clone(),
+            source,
+        })?;
         meta.validate(&path)?;
         Ok(Self { dir, meta })
     }
@@ -247,16 +246,12 @@ impl Episode {
 
     /// Camera of a view, or an error naming the views that exist.
     pub fn camera(&self, view: usize) -> Result<&Camera> {
-        self.meta
-            .views
-            .get(view)
-            .map(|v| &v.camera)
-            .ok_or_else(|| {
-                CoreError::invalid(
-                    &self.dir,
-                    format!("view {view} does not exist ({} views)", self.num_views()),
-                )
-            })
+        self.meta.views.get(view).map(|v| &v.camera).ok_or_else(|| {
+            CoreError::invalid(
+                &self.dir,
+                format!("view {view} does not exist ({} views)", self.num_views()),
+            )
+        })
     }
 
     fn check_index(&self, view: usize, index: usize) -> Result<&Camera> {
@@ -344,7 +339,10 @@ impl EpisodeWriter {
             return Err(CoreError::AlreadyExists { path: dest });
         }
         if views.is_empty() {
-            return Err(CoreError::invalid(&dest, "an episode needs at least one view"));
+            return Err(CoreError::invalid(
+                &dest,
+                "an episode needs at least one view",
+            ));
         }
         let staging = io::staging_dir(&dest);
         if staging.exists() {
@@ -550,7 +548,10 @@ mod tests {
         }
         assert!(!io::staging_dir(&dir).exists());
         // The old episode is untouched by the abandoned rewrite.
-        assert_eq!(Episode::open(&dir).unwrap().frame(0, 0).unwrap().rgb(), frame(0).rgb());
+        assert_eq!(
+            Episode::open(&dir).unwrap().frame(0, 0).unwrap().rgb(),
+            frame(0).rgb()
+        );
     }
 
     #[test]
@@ -609,7 +610,10 @@ mod tests {
         v["format_version"] = serde_json::json!(99);
         io::write_json(&path, &v).unwrap();
         let err = Episode::open(&dir).unwrap_err();
-        assert!(matches!(err, CoreError::UnsupportedVersion { found: 99, .. }), "{err}");
+        assert!(
+            matches!(err, CoreError::UnsupportedVersion { found: 99, .. }),
+            "{err}"
+        );
     }
 
     #[test]

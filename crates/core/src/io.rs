@@ -118,10 +118,7 @@ pub fn read_depth_png(path: &Path, depth_scale: f64) -> Result<DepthImage> {
         other => {
             return Err(CoreError::invalid(
                 path,
-                format!(
-                    "depth must be a 16-bit grey PNG, found {:?}",
-                    other.color()
-                ),
+                format!("depth must be a 16-bit grey PNG, found {:?}", other.color()),
             ));
         }
     };
@@ -143,10 +140,7 @@ pub fn read_instance_png(path: &Path) -> Result<InstanceImage> {
         other => {
             return Err(CoreError::invalid(
                 path,
-                format!(
-                    "instance ids must be a grey PNG, found {:?}",
-                    other.color()
-                ),
+                format!("instance ids must be a grey PNG, found {:?}", other.color()),
             ));
         }
     };

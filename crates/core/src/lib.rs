@@ -18,8 +18,8 @@ pub mod pose;
 pub use bbox::BBox;
 pub use camera::{Camera, Intrinsics};
 pub use episode::{
-    Episode, EpisodeMeta, EpisodeWriter, FrameRecord, ObjectRecord, StepRecord, ViewMeta,
-    FORMAT_VERSION,
+    Episode, EpisodeMeta, EpisodeWriter, FORMAT_VERSION, FrameRecord, ObjectRecord, StepRecord,
+    ViewMeta,
 };
 pub use error::{CoreError, Result};
 pub use frame::{DepthImage, Frame, InstanceImage};

@@ -92,9 +92,8 @@ impl Mask {
                 }
             }
         }
-        (x0 != u32::MAX).then(|| {
-            BBox::from_corners(x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32)
-        })
+        (x0 != u32::MAX)
+            .then(|| BBox::from_corners(x0 as f32, y0 as f32, (x1 + 1) as f32, (y1 + 1) as f32))
     }
 
     fn check_same_size(&self, other: &Mask) -> Result<()> {

@@ -71,6 +71,9 @@ impl Pose {
 
     /// Whether every component is finite (a NaN pose is a corrupt file, not a position).
     pub fn is_finite(&self) -> bool {
-        self.translation.iter().chain(&self.rotation).all(|v| v.is_finite())
+        self.translation
+            .iter()
+            .chain(&self.rotation)
+            .all(|v| v.is_finite())
     }
 }
