@@ -5,9 +5,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::Starts;
-use dreamitate_imitate::learn::{
-    ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller, learn,
-};
+use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::track::TrackerConfig;
@@ -135,16 +133,8 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     let spec = args.spec();
     let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
     let cfg = &spec.learn;
-    let cost = imitation_cost(
-        &s.layout,
-        &s.demo.aligned_phi(s.horizon),
-        &cfg.reward,
-        cfg.action_penalty,
-        (cfg.final_weight, cfg.final_steps),
-    )?;
     // init_lqr holds the tool where a start leaves it: take one start's state.
-    let x0 = s.agent.reset_to(spec.learn.seed)?;
-    let init = initial_controller(&cfg.init, &x0, s.horizon)?;
+    let (cost, init) = s.problem(cfg, spec.learn.seed)?;
     eprintln!(
         "learning {} from {}: state {} dims (φ {}), horizon {}, {} rollouts x {} iterations",
         spec.task,

@@ -612,12 +612,7 @@ impl Perception for DetectorPerception<'_> {
             .0
             .detect(frame)
             .into_iter()
-            .map(|d| ObjectObservation {
-                label: d.label,
-                score: d.score,
-                bbox: d.bbox,
-                mask: d.mask,
-            })
+            .map(dreamitate_imitate::perceive::observation_of)
             .collect())
     }
 }
@@ -751,9 +746,7 @@ fn learn_with(
     perception: dreamitate_imitate::run::PerceptionKind,
 ) -> anyhow::Result<serde_json::Value> {
     use dreamitate_imitate::agent::{Starts, evaluate};
-    use dreamitate_imitate::learn::{
-        ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller, learn,
-    };
+    use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
     use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
     let name = match perception {
         PerceptionKind::Detector => "detector",
@@ -785,15 +778,7 @@ fn learn_with(
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;
-    let cost = imitation_cost(
-        &s.layout,
-        &s.demo.aligned_phi(s.horizon),
-        &cfg.reward,
-        cfg.action_penalty,
-        (cfg.final_weight, cfg.final_steps),
-    )?;
-    let x0 = s.agent.reset_to(a.seed)?;
-    let init = initial_controller(&cfg.init, &x0, s.horizon)?;
+    let (cost, init) = s.problem(cfg, a.seed)?;
     let bar = progress::bar(cfg.iterations as u64, "pilqr");
     let mut per_iteration = Vec::new();
     let (controller, records) = learn(&s.agent, cost, init, cfg, &mut |r: &IterationRecord| {

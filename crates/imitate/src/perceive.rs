@@ -6,7 +6,7 @@
 use crate::error::{ImitateError, Result};
 use crate::robot::{Segmentation, View};
 use dreamitate_core::Episode;
-use dreamitate_detect::Detector;
+use dreamitate_detect::{Detection, Detector};
 use dreamitate_embed::blob::ColourBlobs;
 use dreamitate_embed::perception::{FrameRef, ObjectObservation, Perception};
 use std::sync::Arc;
@@ -66,13 +66,19 @@ impl ObjectSource for Detected {
             .0
             .detect(&view.frame)
             .into_iter()
-            .map(|d| ObjectObservation {
-                label: d.label,
-                score: d.score,
-                bbox: d.bbox,
-                mask: d.mask,
-            })
+            .map(observation_of)
             .collect())
+    }
+}
+
+/// A detection as the embedding stage's observation. Lives here because the imitation crate
+/// is the first that knows both the detector and the embedding.
+pub fn observation_of(d: Detection) -> ObjectObservation {
+    ObjectObservation {
+        label: d.label,
+        score: d.score,
+        bbox: d.bbox,
+        mask: d.mask,
     }
 }
 

@@ -6,7 +6,9 @@
 use crate::agent::{HELD_OUT_BIT, ImitationAgent, RobotFactory, Starts};
 use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
-use crate::learn::{ControllerFile, IterationRecord, LearnConfig};
+use crate::learn::{
+    ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller,
+};
 use crate::perceive::{Blobs, Detected, ObjectSource, SegmentationTruth};
 use crate::robot::{Robot, SimRobot, StartRegion};
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
@@ -15,6 +17,8 @@ use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::state::StateConfig;
+use dreamitate_pilqr::LinearGaussianController;
+use dreamitate_pilqr::cost::SumCost;
 use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::tasks::TaskKind;
 use serde::{Deserialize, Serialize};
@@ -72,6 +76,28 @@ pub struct Setup {
     pub layout: StateLayout,
     /// Learner steps: the episode's control steps plus the final state.
     pub horizon: usize,
+}
+
+impl Setup {
+    /// The imitation cost against the demonstration and the initial controller holding the
+    /// tool where `start` leaves it: what every learning run derives from a setup, in one
+    /// place so `learn` and the quickstart cannot drift apart.
+    pub fn problem(
+        &mut self,
+        cfg: &LearnConfig,
+        start: u64,
+    ) -> Result<(SumCost, LinearGaussianController)> {
+        let cost = imitation_cost(
+            &self.layout,
+            &self.demo.aligned_phi(self.horizon),
+            &cfg.reward,
+            cfg.action_penalty,
+            (cfg.final_weight, cfg.final_steps),
+        )?;
+        let x0 = self.agent.reset_to(start)?;
+        let init = initial_controller(&cfg.init, &x0, self.horizon)?;
+        Ok((cost, init))
+    }
 }
 
 fn source_of(spec: &RunSpec, episode: &Episode) -> Result<Box<dyn ObjectSource>> {
