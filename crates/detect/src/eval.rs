@@ -70,21 +70,13 @@ pub struct EvalReport {
     pub overall: ApRow,
 }
 
-fn rle_of(mask: &Mask) -> Result<Segmentation, DetectError> {
-    let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let raw = mask.as_raw();
-    let mut col_major = vec![0u8; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            col_major[x * h + y] = raw[y * w + x];
-        }
-    }
-    let rle = hotcoco::mask::encode(&col_major, mask.height(), mask.width())
-        .map_err(|e| DetectError::Eval(e.to_string()))?;
-    Ok(Segmentation::CompressedRle {
+/// The mask in COCO compressed RLE, by the dataset writer's encoder so ground truth, dreamed
+/// labels and predictions share one codec.
+fn rle_of(mask: &Mask) -> Segmentation {
+    Segmentation::CompressedRle {
         size: [mask.height(), mask.width()],
-        counts: hotcoco::mask::rle_to_string(&rle),
-    })
+        counts: dreamitate_dream::rle_encode(mask),
+    }
 }
 
 fn bbox_f64(b: &BBox) -> [f64; 4] {
@@ -131,7 +123,7 @@ impl EvalSet {
                 } else {
                     visible as f64
                 }),
-                segmentation: Some(rle_of(&g.mask)?),
+                segmentation: Some(rle_of(&g.mask)),
                 iscrowd: ignore,
                 ..Default::default()
             });
@@ -179,7 +171,7 @@ impl EvalSet {
                     category_id: label as u64 + 1,
                     bbox: Some(bbox_f64(&d.bbox)),
                     area: Some(d.mask.area() as f64),
-                    segmentation: Some(rle_of(&d.mask)?),
+                    segmentation: Some(rle_of(&d.mask)),
                     score: Some(d.score as f64),
                     ..Default::default()
                 });
