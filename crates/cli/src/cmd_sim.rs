@@ -4,8 +4,9 @@
 use crate::progress;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use dreamitate_sim::env::EnvConfig;
-use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::demo::{Mistake, MistakePolicy};
+use dreamitate_sim::env::{Env, EnvConfig};
+use dreamitate_sim::record::{self, Policy, RecordConfig};
 use dreamitate_sim::robot::Robot;
 use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
 use dreamitate_sim::world::{EffectorKind, PhysicsConfig};
@@ -21,6 +22,9 @@ pub enum SimCommand {
     /// 3 of 20 control steps, and records whether the physical success test passed. Every view
     /// gets RGB, depth (millimetre PNG) and instance ids; `episode.json` holds the robot state
     /// and action per step and ground-truth poses and amodal boxes per frame.
+    ///
+    /// With `--mistake` the same recording shows a scripted wrong execution instead (for the
+    /// reward experiments).
     ///
     /// Example: dreamitate sim demo --task block-in-bowl --seed 3 --views 4 --out runs/demo
     Demo(DemoArgs),
@@ -129,6 +133,11 @@ pub struct DemoArgs {
     /// Frames per simulated second (default: one per control step).
     #[arg(long, value_name = "F")]
     fps: Option<f64>,
+    /// Record a scripted wrong execution instead of the demonstration: `beside` (the object
+    /// set down on the table beside the anchor; every task) or `dropped-off` (ring-on-tower:
+    /// the ring released above the tower's top, off its axis). The success test fails.
+    #[arg(long, value_name = "KIND")]
+    mistake: Option<Mistake>,
     #[command(flatten)]
     output: OutputArgs,
     #[command(flatten)]
@@ -264,11 +273,28 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             let cfg = a.world.env_config(a.demonstrator.into())?;
             let rec = a.output.record_config(a.fps)?;
             let bar = progress::bar(1, "demo");
-            let summary =
-                record::record_demo(a.task, &cfg, a.seed, &rec, &a.output.out, &|d, t| {
-                    bar.set_length(t);
-                    bar.set_position(d);
-                })?;
+            let progress = |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            };
+            let summary = match a.mistake {
+                None => record::record_demo(a.task, &cfg, a.seed, &rec, &a.output.out, &progress)?,
+                Some(m) => {
+                    let mut mistake = MistakePolicy::new(m, a.task)?;
+                    let name = mistake.name();
+                    let mut act = |env: &Env| mistake.action(env);
+                    let mut policy = Policy::new(name, &mut act);
+                    record::record_policy(
+                        a.task,
+                        &cfg,
+                        a.seed,
+                        &rec,
+                        &a.output.out,
+                        &mut policy,
+                        &progress,
+                    )?
+                }
+            };
             bar.finish_and_clear();
             let ok = summary.success == Some(true);
             tracing::info!(

@@ -184,13 +184,56 @@ fn step_record(env: &Env, action: Option<[f64; 4]>) -> StepRecord {
     }
 }
 
-/// Records the scripted demonstrator (arm or hand, per `config.effector`) on one seed.
+/// Records the scripted demonstrator (arm or hand, per `config.effector`) on one seed: the
+/// policy-driven recorder with [`demo::scripted_action`] as the policy.
 pub fn record_demo(
     kind: TaskKind,
     config: &EnvConfig,
     seed: u64,
     rec: &RecordConfig,
     out: &Path,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Summary, RecordError> {
+    let mut policy = demo::scripted_action;
+    record_policy(
+        kind,
+        config,
+        seed,
+        rec,
+        out,
+        &mut Policy::new(demo::SCRIPTED_POLICY, &mut policy),
+        progress,
+    )
+}
+
+/// A policy to record: its name (written to `episode.json` as `policy`) and the function from
+/// the environment's current state to the next action `[dx, dy, dz, dyaw]` (clipped by the
+/// environment).
+pub struct Policy<'a> {
+    pub name: String,
+    pub act: &'a mut dyn FnMut(&Env) -> [f64; 4],
+}
+
+impl<'a> Policy<'a> {
+    pub fn new(name: impl Into<String>, act: &'a mut dyn FnMut(&Env) -> [f64; 4]) -> Self {
+        Self {
+            name: name.into(),
+            act,
+        }
+    }
+}
+
+/// Records one episode of `kind` on `seed` while `policy` drives the arm (or hand): every view,
+/// ground truth and the shared episode format, exactly as a demonstration (see the module
+/// documentation). This is the one recording loop: demonstrations, scripted mistakes and
+/// learned controllers all go through it, so their episodes are directly comparable.
+pub fn record_policy(
+    kind: TaskKind,
+    config: &EnvConfig,
+    seed: u64,
+    rec: &RecordConfig,
+    out: &Path,
+    policy: &mut Policy<'_>,
     progress: &dyn Fn(u64, u64),
 ) -> Result<Summary, RecordError> {
     rec.check()?;
@@ -221,7 +264,7 @@ pub fn record_demo(
     let dt = env.world().dt();
     let progress_total = task.steps as u64 + 1;
     while !env.done() {
-        let action = demo::scripted_action(&env);
+        let action = (policy.act)(&env);
         let k = env.steps_done();
         let before = step_record(&env, None);
         let mut observer = |w: &World| {
@@ -255,6 +298,10 @@ pub fn record_demo(
     meta.success = outcome.as_ref().map(|o| o.success);
     meta.seed = Some(seed);
     meta.extra = extras(&task, config, rec);
+    meta.extra.insert(
+        "policy".into(),
+        serde_json::Value::String(policy.name.clone()),
+    );
     if let Some(o) = &outcome {
         meta.extra.insert(
             "success_detail".into(),
@@ -508,6 +555,32 @@ mod tests {
         // Refuses to overwrite.
         let err = record_demo(TaskKind::BlockOnBlock, &cfg, 2, &rec, &dir, &|_, _| {}).unwrap_err();
         assert!(err.to_string().contains("exists"), "{err}");
+    }
+
+    #[test]
+    fn policy_recorder_records_a_scripted_mistake_as_a_failed_episode() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("wrong");
+        let cfg = EnvConfig::default();
+        let kind = TaskKind::BlockOnBlock;
+        let mut mistake = demo::MistakePolicy::new(demo::Mistake::Beside, kind).unwrap();
+        let mut act = |env: &Env| mistake.action(env);
+        let mut policy = Policy::new("mistake-beside", &mut act);
+        let s = record_policy(kind, &cfg, 4, &small(2), &dir, &mut policy, &|_, _| {}).unwrap();
+        assert_eq!(s.success, Some(false), "{:?}", s.detail);
+        let ep = Episode::open(&dir).unwrap();
+        let m = ep.meta();
+        assert_eq!((m.frames.len(), m.steps.len()), (21, 21));
+        assert_eq!(m.success, Some(false));
+        assert_eq!(m.extra["policy"], "mistake-beside");
+        // The carried cube ends on the table, not on the anchor cube.
+        let last = m.frames.last().unwrap();
+        let z_of = |l: &str| last.objects.iter().find(|o| o.label == l).unwrap().pose;
+        let (red, blue) = (z_of("red_cube"), z_of("blue_cube"));
+        assert!(
+            (red.translation[2] - blue.translation[2]).abs() < 0.01,
+            "{red:?} {blue:?}"
+        );
     }
 
     #[test]
