@@ -1,16 +1,19 @@
 //! `dreamitate embed`: train the time-contrastive network on object tubes (or whole frames),
 //! compute φ for every frame of an episode, and measure centroid accuracy.
 
+mod discriminate;
+
 use crate::progress;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_core::{Episode, io};
+use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame};
 use dreamitate_embed::measure::{centroid_errors, median_error};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::net::NetConfig;
-use dreamitate_embed::perception::{GroundTruth, Perception};
+use dreamitate_embed::perception::{FrameRef, GroundTruth, ObjectObservation, Perception};
 use dreamitate_embed::pipeline::{collect_tubes, states_of_episode};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::train::{TrainConfig, train};
@@ -33,10 +36,20 @@ pub enum EmbedCommand {
     /// Example: dreamitate embed run --embedding runs/emb --episode runs/demo --out states.json
     Run(RunArgs),
     /// Measure 3D centroids (from ground-truth masks) against a simulated episode's true object
-    /// positions: median error for unoccluded and partly occluded objects.
+    /// positions: median error binned by visible fraction (visible mask area over the area of
+    /// the object's whole silhouette), for resting and for held objects.
     ///
     /// Example: dreamitate embed centroids --episode runs/demo
     Centroids(CentroidsArgs),
+    /// The paper's reward experiments (Fig. 3 and 4) on one task: a demonstration, a correct
+    /// execution and the task's scripted mistakes, scored against the demonstration with
+    /// object-centric appearance only, spatial only, full φ (equal and balanced part weights),
+    /// the frame-wide TCN and colour blobs; per-step reward plots (PNG) and a discrimination
+    /// table (gap between the correct and the wrong execution's mean reward over the pooled
+    /// spread of the per-step rewards within each).
+    ///
+    /// Example: dreamitate embed discriminate --task ring-on-tower --out runs/fig4
+    Discriminate(discriminate::DiscriminateArgs),
 }
 
 /// Where object boxes and masks come from.
@@ -46,6 +59,8 @@ pub enum PerceptionKind {
     Gt,
     /// Colour thresholding + connected components (the no-learning baseline).
     Blob,
+    /// The trained instance detector given by `--detector`.
+    Detector,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -57,6 +72,9 @@ pub struct PerceptionArgs {
     /// (repeatable). Without any, the colours a simulated episode records are used.
     #[arg(long = "colour", value_name = "LABEL=R,G,B")]
     pub colours: Vec<String>,
+    /// Detector model directory for `--perception detector` (from `detector train`).
+    #[arg(long, value_name = "MODEL")]
+    pub detector: Option<PathBuf>,
     /// Observations scoring below this count as missed.
     #[arg(long, default_value_t = 0.5)]
     pub min_score: f32,
@@ -67,6 +85,7 @@ impl PerceptionArgs {
         match self.perception {
             PerceptionKind::Gt => "gt",
             PerceptionKind::Blob => "blob",
+            PerceptionKind::Detector => "detector",
         }
     }
 
@@ -112,7 +131,40 @@ impl PerceptionArgs {
                 self.blob_colours(episode, labels)?,
                 BlobConfig::default(),
             )?),
+            PerceptionKind::Detector => {
+                let dir = self
+                    .detector
+                    .as_deref()
+                    .context("--perception detector needs --detector MODEL")?;
+                Box::new(DetectorPerception::load(dir)?)
+            }
         })
+    }
+}
+
+/// The trained detector as a perception source: its detections as observations.
+pub struct DetectorPerception(Detector);
+
+impl DetectorPerception {
+    pub fn load(dir: &Path) -> anyhow::Result<Self> {
+        Ok(Self(Detector::load(dir).with_context(|| {
+            format!("loading the detector {}", dir.display())
+        })?))
+    }
+}
+
+impl Perception for DetectorPerception {
+    fn observe(
+        &mut self,
+        frame: &dreamitate_core::Frame,
+        _at: FrameRef,
+    ) -> dreamitate_embed::Result<Vec<ObjectObservation>> {
+        Ok(self
+            .0
+            .detect(frame)
+            .into_iter()
+            .map(dreamitate_imitate::perceive::observation_of)
+            .collect())
     }
 }
 
@@ -275,6 +327,7 @@ pub fn run(command: EmbedCommand) -> anyhow::Result<()> {
         EmbedCommand::Train(a) => cmd_train(a),
         EmbedCommand::Run(a) => cmd_run(a),
         EmbedCommand::Centroids(a) => cmd_centroids(a),
+        EmbedCommand::Discriminate(a) => discriminate::run(a),
     }
 }
 
@@ -416,26 +469,53 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         samples.extend(centroid_errors(&open(dir)?, &config)?);
     }
     let failed = samples.iter().filter(|s| s.error_m.is_none()).count();
+    let from_masks = samples.iter().filter(|s| s.fraction_from_masks).count();
+    // Bins of the visible fraction (visible mask area / whole silhouette area).
     let rows = [
-        ("resting, unoccluded (< 10 %)", 0.0..0.1, Some(false)),
-        ("resting, partly occluded (10–35 %)", 0.1..0.35, Some(false)),
         (
-            "resting, about half occluded (35–65 %)",
-            0.35..0.65,
+            "resting, unoccluded (visible ≥ 0.9)",
+            0.9..1.01,
             Some(false),
         ),
-        ("resting, mostly occluded (≥ 65 %)", 0.65..1.01, Some(false)),
-        ("held by the gripper", 0.0..1.01, Some(true)),
+        ("resting, visible 0.6–0.9", 0.6..0.9, Some(false)),
+        (
+            "resting, about half occluded (visible 0.4–0.6)",
+            0.4..0.6,
+            Some(false),
+        ),
+        (
+            "resting, mostly occluded (visible < 0.4)",
+            0.0..0.4,
+            Some(false),
+        ),
+        ("held, visible ≥ 0.9", 0.9..1.01, Some(true)),
+        ("held, visible 0.4–0.6", 0.4..0.6, Some(true)),
+        ("held, any visibility", 0.0..1.01, Some(true)),
         ("all", 0.0..1.01, None),
     ];
-    let table: Vec<(String, f64, f64, usize)> = rows
-        .iter()
-        .map(|(name, r, held)| {
-            let (m, n) = median_error(&samples, r.clone(), *held, false);
-            let (mxy, _) = median_error(&samples, r.clone(), *held, true);
-            (name.to_string(), m * 1e3, mxy * 1e3, n)
-        })
-        .collect();
+    let mut labels: Vec<&str> = samples.iter().map(|s| s.label.as_str()).collect();
+    labels.sort_unstable();
+    labels.dedup();
+    // The same bins over every object, then per object (held or not): a bowl or a tower has
+    // its model origin at its base, so its 3D error mixes in a constant offset.
+    let mut table: Vec<(String, f64, f64, usize)> = Vec::new();
+    let mut add = |name: String, of: &[_], r: std::ops::Range<f64>, held| {
+        let (m, n) = median_error(of, r.clone(), held, false);
+        let (mxy, _) = median_error(of, r, held, true);
+        table.push((name, m * 1e3, mxy * 1e3, n));
+    };
+    for (name, r, held) in &rows {
+        add(name.to_string(), &samples, r.clone(), *held);
+    }
+    for label in &labels {
+        let of: Vec<_> = samples
+            .iter()
+            .filter(|s| s.label == *label)
+            .cloned()
+            .collect();
+        add(format!("{label}, visible ≥ 0.9"), &of, 0.9..1.01, None);
+        add(format!("{label}, visible 0.4–0.6"), &of, 0.4..0.6, None);
+    }
     if a.json {
         let rows: Vec<_> = table
             .iter()
@@ -445,17 +525,27 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
             .collect();
         println!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({"rows": rows, "failed": failed}))?
+            serde_json::to_string_pretty(&serde_json::json!({
+                "rows": rows,
+                "failed": failed,
+                "samples": samples.len(),
+                "visible_fraction_from_masks": from_masks,
+            }))?
         );
     } else {
         println!(
-            "{:<40} {:>10} {:>12} {:>8}",
+            "{:<48} {:>10} {:>12} {:>8}",
             "objects", "median mm", "median xy mm", "samples"
         );
         for (n, m, mxy, c) in &table {
-            println!("{n:<40} {m:>10.2} {mxy:>12.2} {c:>8}");
+            println!("{n:<48} {m:>10.2} {mxy:>12.2} {c:>8}");
         }
         println!("{failed} estimates failed (no depth under the mask)");
+        println!(
+            "visible fraction from whole-silhouette masks for {from_masks} of {} samples \
+             (the rest: box-area proxy, episodes recorded before masks were stored)",
+            samples.len()
+        );
     }
     Ok(())
 }

@@ -2,15 +2,16 @@
 
 use crate::cmd_embed::{PerceptionArgs, StateArgs};
 use anyhow::Context;
-use dreamitate_core::{Episode, io};
+use dreamitate_core::Episode;
+use dreamitate_embed::discriminate::{curve_stats, discrimination as discriminate};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
-use dreamitate_embed::plot::{Series, line_plot_svg};
+use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
 use std::path::PathBuf;
 
 /// Example: dreamitate reward --embedding runs/emb --demo runs/demo --trial runs/trial
-///          --plot reward.svg
+///          --plot reward.png
 #[derive(Debug, clap::Args)]
 pub struct RewardArgs {
     /// Model directory from `embed train`; leave out for spatial features only.
@@ -19,13 +20,14 @@ pub struct RewardArgs {
     /// The demonstration episode.
     #[arg(long, value_name = "DIR")]
     demo: PathBuf,
-    /// Trial episodes (robot executions); with several, the first is taken as the reference
-    /// and each other's discrimination from it is printed: the gap between mean rewards over
-    /// the mean spread (standard deviation over steps) within the two executions.
+    /// Trial episodes (robot executions); with several, the first is taken as the correct one
+    /// and each other's discrimination from it is printed: the gap between the mean rewards
+    /// over the pooled spread sqrt((σ₁² + σ₂²) / 2), σ the standard deviation of one
+    /// execution's per-step rewards.
     #[arg(long, value_name = "DIR", num_args = 1.., required = true)]
     trial: Vec<PathBuf>,
-    /// Write the reward curves as an SVG plot.
-    #[arg(long, value_name = "FILE.svg")]
+    /// Write the reward curves as a plot: PNG, or SVG when FILE ends in `.svg`.
+    #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
     /// Weight α of the squared term.
     #[arg(long, default_value_t = 10.0)]
@@ -98,35 +100,31 @@ pub fn run(a: RewardArgs) -> anyhow::Result<()> {
         curves.push((name.clone(), steps.iter().map(|s| s.reward).collect()));
         reports.push(serde_json::json!({"trial": dir, "steps": steps}));
     }
-    let stats: Vec<(f64, f64)> = curves.iter().map(|(_, v)| mean_std(v)).collect();
-    let discrimination: Vec<_> = curves
+    let stats = curves
         .iter()
-        .zip(&stats)
+        .map(|(_, v)| curve_stats(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    let discrimination = curves
+        .iter()
         .skip(1)
-        .map(|((name, _), (m, s))| {
-            let (m0, s0) = stats[0];
-            let spread = 0.5 * (s0 + s);
-            let d = if spread > 0.0 {
-                (m0 - m) / spread
-            } else {
-                f64::INFINITY
-            };
-            (name.clone(), d)
-        })
-        .collect();
+        .map(|(name, v)| Ok((name.clone(), discriminate(&curves[0].1, v)?.score)))
+        .collect::<anyhow::Result<Vec<(String, f64)>>>()?;
     if a.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "trials": reports,
-                "mean": stats.iter().map(|s| s.0).collect::<Vec<_>>(),
-                "std": stats.iter().map(|s| s.1).collect::<Vec<_>>(),
+                "mean": stats.iter().map(|s| s.mean).collect::<Vec<_>>(),
+                "std": stats.iter().map(|s| s.std).collect::<Vec<_>>(),
                 "discrimination": discrimination,
             }))?
         );
     } else {
-        for ((name, _), (m, s)) in curves.iter().zip(&stats) {
-            println!("{name}: mean reward {m:.6}, std over steps {s:.6}");
+        for ((name, _), s) in curves.iter().zip(&stats) {
+            println!(
+                "{name}: mean reward {:.6}, std over steps {:.6}",
+                s.mean, s.std
+            );
         }
         for (name, d) in &discrimination {
             println!("discrimination of {name} from {}: {d:.3}", curves[0].0);
@@ -137,23 +135,23 @@ pub fn run(a: RewardArgs) -> anyhow::Result<()> {
             .iter()
             .map(|(n, v)| Series { name: n, values: v })
             .collect();
-        let svg = line_plot_svg(
+        let plot = reward_plot(
             "reward against the demonstration (Eq. 1)",
             "control step",
             "reward",
             &series,
         );
-        io::write_atomic(path, svg.as_bytes())?;
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
+        {
+            plot.write_svg(path)?;
+        } else {
+            plot.write_png(path)?;
+        }
         println!("plot written to {}", path.display());
     }
     Ok(())
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
-    (m, var.sqrt())
 }
 
 fn print_table(name: &str, steps: &[dreamitate_embed::pipeline::StepReward]) {

@@ -14,11 +14,15 @@
 //! - [`tube`], [`net`], [`triplet`], [`train`], [`model`]: crops, the two-stream network with its
 //!   spatial soft-argmax, triplet sampling and training, the saved model.
 //! - [`state`]: φ(x) with per-object "carried over" flags; [`reward`]: Eq. 1;
-//!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves as SVG.
+//!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves (PNG or SVG, drawn by
+//!   the workspace's plotting crate).
+//! - [`discriminate`]: the paper's reward experiments: how clearly a reward separates a
+//!   correct execution from a wrong one, and part weights balanced on the demonstration.
 
 pub mod bench;
 pub mod blob;
 pub mod centroid;
+pub mod discriminate;
 pub mod error;
 pub mod measure;
 pub mod model;

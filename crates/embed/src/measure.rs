@@ -1,8 +1,10 @@
 //! Accuracy of the 3D centroids against a simulated episode's true object positions.
 //!
-//! The occluded fraction of an object is estimated as 1 − (visible box area / amodal box
-//! area): the episode stores amodal boxes, not amodal masks, so this is a proxy that is exact
-//! for an occluder covering whole rows or columns of a box-shaped object.
+//! How much of an object is visible: its visible mask's area over the area of its whole
+//! silhouette, which simulated recordings store per frame, object and view in `episode.json`'s
+//! extras (`amodal_mask_area`). Older episodes have only amodal boxes; for them the fraction
+//! falls back to visible box area / amodal box area, a proxy that is exact only for an
+//! occluder covering whole rows or columns of a box-shaped object (each sample says which).
 
 use crate::centroid::{CentroidConfig, CentroidFrame, centroid};
 use crate::error::Result;
@@ -16,7 +18,10 @@ pub struct CentroidErrorSample {
     pub label: String,
     pub view: usize,
     pub frame: usize,
-    pub occluded_fraction: f64,
+    /// Visible fraction of the object in 0..=1 (1 = unoccluded).
+    pub visible_fraction: f64,
+    /// `visible_fraction` is mask area over whole-silhouette area (else the box proxy).
+    pub fraction_from_masks: bool,
     /// Held by the gripper or hand in this frame (which then covers part of it).
     pub held: bool,
     /// Distance between the estimated centroid and the true position (metres); `None` where the
@@ -56,12 +61,22 @@ pub fn centroid_errors(
                 else {
                     continue;
                 };
-                let visible = o.mask.bbox().map_or(0.0, |b| b.area() as f64);
-                let amodal = o.bbox.area() as f64;
-                let occluded_fraction = if amodal > 0.0 {
-                    (1.0 - visible / amodal).clamp(0.0, 1.0)
-                } else {
-                    0.0
+                let k = labels.iter().position(|l| *l == o.label);
+                let whole = k.and_then(|k| {
+                    episode.meta().extra.get("amodal_mask_area")?[index][k][view].as_f64()
+                });
+                let (visible_fraction, fraction_from_masks) = match whole {
+                    Some(w) if w > 0.0 => ((o.mask.area() as f64 / w).clamp(0.0, 1.0), true),
+                    _ => {
+                        let visible = o.mask.bbox().map_or(0.0, |b| b.area() as f64);
+                        let amodal = o.bbox.area() as f64;
+                        let f = if amodal > 0.0 {
+                            (visible / amodal).clamp(0.0, 1.0)
+                        } else {
+                            1.0
+                        };
+                        (f, false)
+                    }
                 };
                 let c = centroid(&o.mask, Some(&o.bbox), frame.depth(), &camera, &cfg)?;
                 let step = episode.meta().frames[index].step;
@@ -76,7 +91,8 @@ pub fn centroid_errors(
                     label: o.label.clone(),
                     view,
                     frame: index,
-                    occluded_fraction,
+                    visible_fraction,
+                    fraction_from_masks,
                     held,
                     error_m: c.map(|c| {
                         ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2))
@@ -90,7 +106,7 @@ pub fn centroid_errors(
     Ok(out)
 }
 
-/// Median error (metres) of the samples whose occluded fraction lies in `range` and whose
+/// Median error (metres) of the samples whose visible fraction lies in `range` and whose
 /// `held` flag is `held` (any when `None`), and how many there were (failed estimates
 /// excluded); `xy` selects the table-plane error.
 pub fn median_error(
@@ -101,7 +117,7 @@ pub fn median_error(
 ) -> (f64, usize) {
     let mut v: Vec<f64> = samples
         .iter()
-        .filter(|s| range.contains(&s.occluded_fraction) && held.is_none_or(|h| s.held == h))
+        .filter(|s| range.contains(&s.visible_fraction) && held.is_none_or(|h| s.held == h))
         .filter_map(|s| if xy { s.error_xy_m } else { s.error_m })
         .collect();
     v.sort_by(f64::total_cmp);

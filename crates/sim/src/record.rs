@@ -11,6 +11,7 @@
 
 use crate::demo;
 use crate::env::{Env, EnvConfig};
+use crate::objects::Role;
 use crate::render::{Renderer, black_out_patches};
 use crate::tasks::{Task, TaskKind};
 use crate::views::{default_view, random_views};
@@ -128,7 +129,25 @@ struct FrameSink<'a> {
     blackout: Option<crate::tasks::BlackOut>,
     rng: ChaCha8Rng,
     frames: Vec<FrameRecord>,
+    /// Per frame, per task object (task order), per view: pixels of the object's whole
+    /// silhouette, as if nothing stood in front of it (see [`amodal_mask_area`]).
+    amodal_areas: Vec<Vec<Vec<u32>>>,
     error: Option<RecordError>,
+}
+
+/// Pixels of one object's whole silhouette in one camera: the object rendered alone, with the
+/// same per-pixel test as the full render. Divided into the visible mask's area it gives the
+/// object's visible fraction, which the episode format has no field for (amodal boxes only),
+/// so recordings put it in `episode.json`'s extras as `amodal_mask_area`.
+pub fn amodal_mask_area(world: &World, renderer: &Renderer, camera: &Camera, id: u16) -> u32 {
+    let alone: std::collections::HashMap<_, _> = world
+        .appearance()
+        .iter()
+        .filter(|(_, a)| a.instance_id == id)
+        .map(|(h, a)| (*h, *a))
+        .collect();
+    let r = renderer.render(camera, &world.physics.colliders, &alone);
+    r.instance.as_raw().iter().filter(|&&v| v == id).count() as u32
 }
 
 impl FrameSink<'_> {
@@ -153,6 +172,18 @@ impl FrameSink<'_> {
             }
             boxes.push(world.amodal_boxes(self.renderer, cam, &ids));
         }
+        let areas = world
+            .objects()
+            .iter()
+            .filter(|o| o.spec.role == Role::Task)
+            .map(|o| {
+                self.cameras
+                    .iter()
+                    .map(|cam| amodal_mask_area(world, self.renderer, cam, o.instance_id))
+                    .collect()
+            })
+            .collect();
+        self.amodal_areas.push(areas);
         let objects = world
             .objects()
             .iter()
@@ -255,6 +286,7 @@ pub fn record_policy(
         blackout: task.blackout,
         rng: ChaCha8Rng::seed_from_u64(seed ^ 0x000B_1AC0_u64),
         frames: Vec::new(),
+        amodal_areas: Vec::new(),
         error: None,
     };
     let step_of = |t: f64| ((t * control_hz + 1e-6).floor() as usize).min(task.steps);
@@ -298,6 +330,10 @@ pub fn record_policy(
     meta.success = outcome.as_ref().map(|o| o.success);
     meta.seed = Some(seed);
     meta.extra = extras(&task, config, rec);
+    meta.extra.insert(
+        "amodal_mask_area".into(),
+        serde_json::json!(sink.amodal_areas),
+    );
     meta.extra.insert(
         "policy".into(),
         serde_json::Value::String(policy.name.clone()),
@@ -376,6 +412,7 @@ pub fn record_background(
         blackout: None,
         rng: ChaCha8Rng::seed_from_u64(seed),
         frames: Vec::new(),
+        amodal_areas: Vec::new(),
         error: None,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xBAC6_0000);
@@ -424,6 +461,10 @@ pub fn record_background(
     meta.frame_rate_hz = 1.0;
     meta.steps = steps;
     meta.frames = std::mem::take(&mut sink.frames);
+    meta.extra.insert(
+        "amodal_mask_area".into(),
+        serde_json::json!(sink.amodal_areas),
+    );
     meta.seed = Some(seed);
     meta.extra.insert("background".into(), true.into());
     meta.extra.insert(
@@ -552,6 +593,19 @@ mod tests {
         let visible = mask.bbox().expect("red cube visible");
         assert!(visible.x >= amodal.x && visible.x1() <= amodal.x1() + 1e-3);
         assert!(visible.y >= amodal.y && visible.y1() <= amodal.y1() + 1e-3);
+        // The whole silhouette covers at least the visible mask, and the gripper hides part
+        // of the carried cube.
+        let areas = &m.extra["amodal_mask_area"];
+        for f in 0..m.frames.len() {
+            let inst = ep.instance(0, f).unwrap().unwrap();
+            for (k, label) in m.labels.iter().enumerate() {
+                let whole = areas[f][k][0].as_u64().unwrap() as usize;
+                let seen = inst.mask_of(m.instance_id(label).unwrap()).area();
+                assert!(whole >= seen, "frame {f} {label}: {whole} < {seen}");
+            }
+        }
+        let whole = areas[0][1][0].as_u64().unwrap() as usize;
+        assert!(whole > mask.area(), "{whole} vs {}", mask.area());
         // Refuses to overwrite.
         let err = record_demo(TaskKind::BlockOnBlock, &cfg, 2, &rec, &dir, &|_, _| {}).unwrap_err();
         assert!(err.to_string().contains("exists"), "{err}");
@@ -630,6 +684,10 @@ mod tests {
                     .unwrap();
                 let amodal = rec.amodal_bbox[0].unwrap();
                 assert!(visible > 20, "frame {f}: id {id} shows {visible} px");
+                // Unoccluded: the whole silhouette is the visible mask.
+                let k = ids.iter().position(|&i| i == id).unwrap();
+                let whole = &ep.meta().extra["amodal_mask_area"][f][k][0];
+                assert_eq!(whole.as_u64(), Some(visible as u64), "frame {f}: id {id}");
                 // Unoccluded: the visible mask fills its amodal box.
                 let vb = inst.mask_of(id).bbox().unwrap();
                 assert!(
