@@ -4,11 +4,12 @@
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_embed::state::StateConfig;
-use dreamitate_imitate::agent::Starts;
+use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
-use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
+use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts};
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::track::TrackerConfig;
+use dreamitate_pilqr::Method;
 use dreamitate_pilqr::algorithm::Schedule;
 use dreamitate_sim::tasks::TaskKind;
 use std::path::PathBuf;
@@ -58,10 +59,12 @@ pub struct LearnArgs {
     /// Starts lie within this distance of the demonstration's (metres).
     #[arg(long, default_value_t = 0.10)]
     start_radius: f64,
-    /// Draw a new start for every rollout instead of learning from one start (the paper's
-    /// protocol; the start is drawn from --seed).
+    /// Learn from one start (drawn from --seed) instead of a new start for every rollout.
+    /// One start is the paper's protocol, but from one start the tool's position and φ's
+    /// spatial part move together in every rollout, so the learned gains cannot tell them
+    /// apart and do not correct a held-out start's offsets.
     #[arg(long)]
-    random_starts: bool,
+    fixed_start: bool,
     /// Weight of the last 4 steps of the imitation cost relative to the others.
     #[arg(long, default_value_t = 1.0)]
     final_weight: f64,
@@ -71,12 +74,43 @@ pub struct LearnArgs {
     /// Initial exploration variance per action entry.
     #[arg(long)]
     init_var: Option<f64>,
+    /// Eq. 1's weight of the squared distance (α).
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Eq. 1's weight of the square-root term (β).
+    #[arg(long)]
+    beta: Option<f64>,
+    /// Eq. 1's smoothing constant inside the square root (γ).
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// Weight of the action penalty ½‖u‖².
+    #[arg(long)]
+    action_penalty: Option<f64>,
+    /// Weight of the appearance entries of φ in the cost (spatial entries weigh 1).
+    #[arg(long)]
+    appearance_weight: Option<f64>,
+    /// Trajectory optimiser: pilqr, lqr or pi2.
+    #[arg(long, value_parser = parse_method)]
+    method: Option<Method>,
     /// Per-step KL bound at the first and last step.
     #[arg(long, num_args = 2, value_names = ["START", "END"])]
     kl_step: Option<Vec<f64>>,
+    /// Held-out rollouts of the learned controller rendered into RUN/rollouts/ as contact
+    /// sheets (one tile per step, the view the controller saw).
+    #[arg(long, default_value_t = 2)]
+    render: usize,
     /// Run directory to write.
     #[arg(long)]
     out: PathBuf,
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    match s {
+        "pilqr" => Ok(Method::Pilqr),
+        "lqr" => Ok(Method::Lqr),
+        "pi2" => Ok(Method::Pi2),
+        _ => Err(format!("unknown method '{s}' (pilqr, lqr, pi2)")),
+    }
 }
 
 impl LearnArgs {
@@ -93,6 +127,24 @@ impl LearnArgs {
         }
         if let Some(v) = self.init_var {
             learn.init.init_var = v;
+        }
+        if let Some(v) = self.alpha {
+            learn.reward.alpha = v;
+        }
+        if let Some(v) = self.beta {
+            learn.reward.beta = v;
+        }
+        if let Some(v) = self.gamma {
+            learn.reward.gamma = v;
+        }
+        if let Some(v) = self.action_penalty {
+            learn.action_penalty = v;
+        }
+        if let Some(v) = self.appearance_weight {
+            learn.reward.block_weights.insert("appearance".into(), v);
+        }
+        if let Some(m) = self.method {
+            learn.hyper.method = m;
         }
         if let Some(k) = &self.kl_step {
             learn.hyper.kl_step = Schedule {
@@ -119,12 +171,13 @@ impl LearnArgs {
                 }),
             },
             start_radius: self.start_radius,
-            starts: if self.random_starts {
-                Starts::Random
-            } else {
+            starts: if self.fixed_start {
                 Starts::Fixed(self.seed)
+            } else {
+                Starts::Random
             },
             learn,
+            options: None,
         }
     }
 }
@@ -166,6 +219,16 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
         &ControllerFile::from_controller(&controller),
         &records,
     )?;
+    // Seed 1 is `evaluate`'s default, so the rendered starts are among the evaluated ones.
+    for (path, r) in write_rendered_rollouts(&args.out, &s.agent, &controller, args.render, 1)? {
+        let v = r.verdict.as_ref();
+        eprintln!(
+            "rendered held-out start {}: success {} → {}",
+            r.start & !HELD_OUT_BIT,
+            v.is_some_and(|v| v.success),
+            path.display()
+        );
+    }
     println!("wrote {}", args.out.display());
     Ok(())
 }

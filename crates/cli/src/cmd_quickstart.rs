@@ -768,13 +768,14 @@ fn learn_with(
         state: StateConfig::default(),
         tracking: Tracking::Kalman(TrackerConfig::default()),
         start_radius: 0.10,
-        starts: Starts::Fixed(a.seed),
+        starts: Starts::Random,
         learn: LearnConfig {
             iterations: a.iterations,
             samples: a.samples,
             seed: a.seed,
             ..LearnConfig::default()
         },
+        options: None,
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;

@@ -9,6 +9,7 @@ mod cmd_detector;
 mod cmd_dream;
 mod cmd_embed;
 mod cmd_evaluate;
+mod cmd_experiment;
 mod cmd_learn;
 mod cmd_pilqr;
 mod cmd_quickstart;
@@ -58,6 +59,9 @@ enum Command {
     Learn(cmd_learn::LearnArgs),
     /// Run a learned controller from held-out starts and report its success rate.
     Evaluate(cmd_evaluate::EvaluateArgs),
+    /// The paper's imitation experiments: success per iteration per method over seeds, with
+    /// plots and a report.
+    Experiment(cmd_experiment::ExperimentArgs),
     /// Measure each stage's standard workload (median, min, max over several runs).
     Bench(cmd_bench::BenchArgs),
     /// Run the paper on Block-on-Block from nothing (record, bank, dream, detect, embed,
@@ -86,6 +90,7 @@ fn main() -> anyhow::Result<()> {
         Command::Pilqr(c) => cmd_pilqr::run(c),
         Command::Learn(a) => cmd_learn::run(a),
         Command::Evaluate(a) => cmd_evaluate::run(a),
+        Command::Experiment(a) => cmd_experiment::run(a),
         Command::Bench(a) => cmd_bench::run(a),
         Command::Quickstart(a) => cmd_quickstart::run(a),
     }

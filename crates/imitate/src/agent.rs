@@ -7,6 +7,7 @@ use crate::perceive::ObjectSource;
 use crate::robot::{Observation, Robot, Verdict};
 use crate::state::{PhiModel, PhiTracker, StateLayout, tool_pose};
 use crate::track::TrackStatus;
+use dreamitate_core::RgbImage;
 use dreamitate_pilqr::algorithm::{rollout, rollout_seed};
 use dreamitate_pilqr::{Agent, LinearGaussianController, Sample, SampleList};
 use nalgebra::DVector;
@@ -51,6 +52,8 @@ struct Live {
     steps: usize,
     start: u64,
     coasting: usize,
+    /// The first view's colour image at every step, when the agent records frames.
+    frames: Option<Vec<RgbImage>>,
 }
 
 /// The imitation agent. Cloning gives a fresh agent on the same robot factory and perception
@@ -59,6 +62,7 @@ struct Live {
 pub struct ImitationAgent {
     shared: Arc<Shared>,
     live: Mutex<Option<Live>>,
+    record_frames: bool,
 }
 
 impl Clone for ImitationAgent {
@@ -66,6 +70,7 @@ impl Clone for ImitationAgent {
         Self {
             shared: self.shared.clone(),
             live: Mutex::new(None),
+            record_frames: self.record_frames,
         }
     }
 }
@@ -99,7 +104,26 @@ impl ImitationAgent {
                 starts,
             }),
             live: Mutex::new(None),
+            record_frames: false,
         }
+    }
+
+    /// A fresh agent on the same robot and perception that keeps the first view's colour
+    /// image of every step (what the controller saw), for rendered rollouts.
+    pub fn recording(&self) -> Self {
+        Self {
+            record_frames: true,
+            ..self.clone()
+        }
+    }
+
+    /// The frames recorded in the current (or last) episode; empty unless [`Self::recording`].
+    pub fn frames(&self) -> Result<Vec<RgbImage>> {
+        let guard = self.lock()?;
+        Ok(guard
+            .as_ref()
+            .and_then(|l| l.frames.clone())
+            .unwrap_or_default())
     }
 
     pub fn layout(&self) -> &StateLayout {
@@ -122,6 +146,9 @@ impl ImitationAgent {
             .views
             .first()
             .ok_or_else(|| ImitateError::Robot("the robot returned no camera view".into()))?;
+        if let Some(frames) = live.frames.as_mut() {
+            frames.push(view.frame.rgb().clone());
+        }
         let f = self
             .shared
             .phi
@@ -153,6 +180,7 @@ impl ImitationAgent {
             steps: 0,
             start,
             coasting: 0,
+            frames: self.record_frames.then(Vec::new),
         };
         let x = self.state_of(&mut live, &obs, None)?;
         *guard = Some(live);
@@ -249,7 +277,28 @@ pub fn run_mean(
     ctrl: &LinearGaussianController,
     start: u64,
 ) -> Result<RolloutRecord> {
-    let mut a = agent.clone();
+    run_mean_on(agent.clone(), ctrl, start).map(|(r, _)| r)
+}
+
+/// [`run_mean`] with the first view's colour image of every step.
+pub fn run_mean_rendered(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    start: u64,
+) -> Result<(RolloutRecord, Vec<RgbImage>)> {
+    run_mean_on(agent.recording(), ctrl, start)
+}
+
+/// The start number of held-out start `index` for evaluation seed `seed`.
+pub fn held_out_start(seed: u64, index: u64) -> u64 {
+    rollout_seed(seed, u64::MAX, index) | HELD_OUT_BIT
+}
+
+fn run_mean_on(
+    mut a: ImitationAgent,
+    ctrl: &LinearGaussianController,
+    start: u64,
+) -> Result<(RolloutRecord, Vec<RgbImage>)> {
     let mut x = a.reset_to(start)?;
     let zero = DVector::zeros(ctrl.dim_u());
     for t in 0..ctrl.horizon() {
@@ -258,7 +307,7 @@ pub fn run_mean(
             x = a.step_with(&to_action(&u)?)?;
         }
     }
-    a.record()
+    Ok((a.record()?, a.frames()?))
 }
 
 /// [`run_mean`] from `count` held-out starts derived from `seed`, in parallel.
@@ -270,6 +319,6 @@ pub fn evaluate(
 ) -> Result<Vec<RolloutRecord>> {
     (0..count as u64)
         .into_par_iter()
-        .map(|i| run_mean(agent, ctrl, rollout_seed(seed, u64::MAX, i) | HELD_OUT_BIT))
+        .map(|i| run_mean(agent, ctrl, held_out_start(seed, i)))
         .collect()
 }

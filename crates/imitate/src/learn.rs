@@ -3,9 +3,11 @@
 //! statistics, and the controller's file format.
 
 use crate::agent::{ImitationAgent, RolloutRecord, rollouts_with_records};
+use crate::diagnose::{ModelError, model_error};
 use crate::error::{ImitateError, Result};
 use crate::state::StateLayout;
 use dreamitate_embed::reward::RewardConfig;
+use dreamitate_pilqr::algorithm::Schedule;
 use dreamitate_pilqr::cost::SumCost;
 use dreamitate_pilqr::{
     Cost, Hyperparams, InitLqrParams, Learner, LinearGaussianController, QuadraticCost,
@@ -113,14 +115,12 @@ impl Default for LearnConfig {
             iterations: 5,
             samples: 15,
             seed: 0,
-            // The authors' simulation values: the square-root term dominates at centimetre
-            // distances, so the cost is about the distance in metres per step.
-            reward: RewardConfig {
-                alpha: 1e-3,
-                beta: 1.0,
-                gamma: 1e-6,
-                ..RewardConfig::default()
-            },
+            // The paper's Eq. 1 values (α = 10, β = 0.001, γ = 1e-5): the squared term
+            // dominates, so the cost has curvature for LQR to act on. Measured on
+            // Block-on-Block with ground-truth φ, 3 iterations from one start: training
+            // successes at iteration 2 went 3/15 → 14/15 against the authors' simulation
+            // values (α = 0.001, β = 1), whose square root is nearly flat in curvature.
+            reward: RewardConfig::default(),
             action_penalty: 1e-2,
             final_weight: 1.0,
             final_steps: 4,
@@ -137,7 +137,19 @@ impl Default for LearnConfig {
                 init_acc: None,
                 init_gains: None,
             },
-            hyper: Hyperparams::default(),
+            // A per-step KL bound of 100 → 50 instead of GPS's 0.4 → 0.2. With a new start
+            // per rollout the states spread over ~10 cm while the exploration is ~1.4 cm, so
+            // the KL of changing the feedback gains K_t by O(1) is O(10) per step: GPS's
+            // bound lets K_t barely move. Measured (ground-truth φ, Block-on-Block, 3 updates,
+            // held-out starts): 0/20 at 0.4 → 0.2, 14/20 at 10 → 5, 20/20 at 30 → 10 and at
+            // 100 → 50; with 2 updates 100 → 50 gave 20, 20 and 10 of 20 over seeds 0–2.
+            hyper: Hyperparams {
+                kl_step: Schedule {
+                    start: 100.0,
+                    end: 50.0,
+                },
+                ..Hyperparams::default()
+            },
         }
     }
 }
@@ -153,6 +165,10 @@ pub struct IterationRecord {
     pub successes: usize,
     pub rollouts: usize,
     pub kl_mean: f64,
+    /// One-step error of dynamics fitted to the previous iteration's rollouts on this
+    /// iteration's (none at iteration 0).
+    #[serde(default)]
+    pub model_error: Option<ModelError>,
     pub seconds: f64,
     pub records: Vec<RolloutRecord>,
 }
@@ -162,12 +178,15 @@ impl IterationRecord {
         self.successes as f64 / self.rollouts.max(1) as f64
     }
 
-    pub const CSV_HEADER: &'static str =
-        "iteration,mean_cost,std_cost,successes,rollouts,success_rate,kl_mean,seconds";
+    pub const CSV_HEADER: &'static str = "iteration,mean_cost,std_cost,successes,rollouts,\
+        success_rate,kl_mean,model_error_phi,model_error_spatial,seconds";
 
     pub fn csv_row(&self) -> String {
+        let (e_phi, e_sp) = self
+            .model_error
+            .map_or((f64::NAN, f64::NAN), |e| (e.phi, e.spatial));
         format!(
-            "{},{},{},{},{},{},{},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{:.3}",
             self.iteration,
             self.mean_cost,
             self.std_cost,
@@ -175,6 +194,8 @@ impl IterationRecord {
             self.rollouts,
             self.success_rate(),
             self.kl_mean,
+            e_phi,
+            e_sp,
             self.seconds
         )
     }
@@ -212,6 +233,7 @@ pub fn learn(
     };
     let mut learner = Learner::new(hyper, cost, controller)?;
     let mut records = Vec::with_capacity(config.iterations);
+    let mut previous: Option<dreamitate_pilqr::SampleList> = None;
     for it in 0..config.iterations {
         let t0 = Instant::now();
         let (samples, rollouts) = rollouts_with_records(
@@ -221,6 +243,10 @@ pub fn learn(
             config.seed,
             it as u64,
         )?;
+        let model_error = previous
+            .as_ref()
+            .map(|prev| model_error(prev, &samples, agent.layout(), learner.params()))
+            .transpose()?;
         let stats = learner.iterate(&samples)?;
         let successes = rollouts
             .iter()
@@ -233,11 +259,13 @@ pub fn learn(
             successes,
             rollouts: rollouts.len(),
             kl_mean: stats.kl_mean,
+            model_error,
             seconds: t0.elapsed().as_secs_f64(),
             records: rollouts,
         };
         progress(&rec);
         records.push(rec);
+        previous = Some(samples);
     }
     Ok((learner.controller().clone(), records))
 }
@@ -350,7 +378,11 @@ mod tests {
         let on = cost.eval(&x, &u).unwrap().l.sum();
         x[(2, layout.phi_start())] += 0.05;
         let off = cost.eval(&x, &u).unwrap().l.sum();
-        assert!(off > on + 0.04, "{on} {off}");
+        // Eq. 1 with the paper's weights for a 5 cm miss at one step: ½α d² + β(√(d²+γ) − √γ).
+        let r = LearnConfig::default().reward;
+        let miss = 0.5 * r.alpha * 0.05f64.powi(2)
+            + r.beta * ((0.05f64.powi(2) + r.gamma).sqrt() - r.gamma.sqrt());
+        assert!((off - on - miss).abs() < 1e-9, "{on} {off} {miss}");
         // Weighting the final step makes the same miss there cost more.
         let heavy = imitation_cost(
             &layout,
@@ -363,9 +395,14 @@ mod tests {
         let mut late = x.clone();
         late[(2, layout.phi_start())] -= 0.05;
         late[(3, layout.phi_start())] += 0.05;
-        let l_light = cost.eval(&late, &u).unwrap().l.sum();
+        let light = cost.eval(&late, &u).unwrap().l;
         let l_heavy = heavy.eval(&late, &u).unwrap().l.sum();
-        assert!(l_heavy > l_light + 0.15, "{l_light} {l_heavy}");
+        // The last step, which holds the miss, counts 5 times instead of once.
+        assert!(light[3] >= miss, "{light}");
+        assert!(
+            (l_heavy - light.sum() - 4.0 * light[3]).abs() < 1e-9,
+            "{light} {l_heavy}"
+        );
         assert!(imitation_cost(&layout, &target, &RewardConfig::default(), 0.0, (0.0, 1)).is_err());
         assert!(
             imitation_cost(

@@ -9,16 +9,20 @@
 //! - [`demo`]: the demonstration's φ trajectory, measured once and aligned to the horizon.
 //! - [`agent`]: PILQR's agent over a robot; parallel rollouts with success records;
 //!   evaluation of a controller's mean from held-out starts.
+//! - [`diagnose`]: the dynamics fit's prediction error on the next iteration's rollouts.
 //! - [`learn`]: the cost (Eq. 1 plus an action penalty), initial controller, iteration loop.
+//! - [`sheet`]: contact sheets of rendered rollouts.
 //! - [`run`]: a run's files and the wiring from its settings to the simulated robot.
 
 pub mod agent;
 pub mod demo;
+pub mod diagnose;
 pub mod error;
 pub mod learn;
 pub mod perceive;
 pub mod robot;
 pub mod run;
+pub mod sheet;
 pub mod state;
 pub mod track;
 

@@ -23,7 +23,7 @@
 use crate::error::{ImitateError, Result};
 use dreamitate_core::{Camera, Frame, InstanceImage};
 use dreamitate_sim::env::{Env, EnvConfig};
-use dreamitate_sim::render::Renderer;
+use dreamitate_sim::render::{Renderer, black_out_patches};
 use dreamitate_sim::tasks::TaskKind;
 use dreamitate_sim::world::yaw_of;
 use rand::{Rng, SeedableRng};
@@ -119,7 +119,14 @@ pub struct SimRobot {
     renderer: Renderer,
     cameras: Vec<Camera>,
     region: Option<StartRegion>,
+    /// Draws the task's black-out patches (if it has any) in every observed frame, as the
+    /// recorder does in demonstrations; reseeded from the start at every reset.
+    blackout_rng: ChaCha8Rng,
 }
+
+/// Mixed into a start's simulator seed for its black-out patches, so they differ from the
+/// start's own random choices.
+const BLACKOUT_SEED: u64 = 0x424c_4143_4b4f_5554;
 
 impl SimRobot {
     /// A simulated robot for `kind`, seen by `cameras`; starts are drawn in `region` when given,
@@ -150,6 +157,7 @@ impl SimRobot {
             renderer: Renderer::default(),
             cameras,
             region,
+            blackout_rng: ChaCha8Rng::seed_from_u64(BLACKOUT_SEED),
         })
     }
 
@@ -181,25 +189,33 @@ impl Robot for SimRobot {
     fn reset(&mut self, start: u64) -> Result<()> {
         let seed = self.seed_of_start(start)?;
         self.env.reset(seed)?;
+        self.blackout_rng = ChaCha8Rng::seed_from_u64(seed ^ BLACKOUT_SEED);
         Ok(())
     }
 
     fn observe(&mut self) -> Result<Observation> {
         let labels = self.env.world().instances().clone();
-        let views = self
+        let blackout = self.env.task().blackout;
+        let mut views = Vec::with_capacity(self.cameras.len());
+        for (r, c) in self
             .env
             .observe(&self.renderer, &self.cameras)
             .into_iter()
             .zip(&self.cameras)
-            .map(|(r, c)| View {
+        {
+            let mut frame = r.frame;
+            if let Some(b) = blackout {
+                black_out_patches(&mut frame, b.count, b.max_size, &mut self.blackout_rng);
+            }
+            views.push(View {
                 camera: *c,
-                frame: r.frame,
+                frame,
                 segmentation: Some(Segmentation {
                     image: r.instance,
                     labels: labels.clone(),
                 }),
-            })
-            .collect();
+            });
+        }
         let s = self.env.robot_state();
         let p = s.ee_pose.translation.vector;
         Ok(Observation {

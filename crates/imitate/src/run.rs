@@ -3,7 +3,10 @@
 //! held-out evaluations (`evaluation.json`); and the wiring from those settings to a simulated
 //! robot, a perception source, φ and the PILQR agent.
 
-use crate::agent::{HELD_OUT_BIT, ImitationAgent, RobotFactory, Starts};
+use crate::agent::{
+    HELD_OUT_BIT, ImitationAgent, RobotFactory, RolloutRecord, Starts, held_out_start,
+    run_mean_rendered,
+};
 use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
 use crate::learn::{
@@ -11,16 +14,17 @@ use crate::learn::{
 };
 use crate::perceive::{Blobs, Detected, ObjectSource, SegmentationTruth};
 use crate::robot::{Robot, SimRobot, StartRegion};
+use crate::sheet::contact_sheet;
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
 use dreamitate_core::{Episode, io};
 use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
-use dreamitate_embed::model::Embedding;
+use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_pilqr::cost::SumCost;
 use dreamitate_sim::env::{Env, EnvConfig};
-use dreamitate_sim::tasks::TaskKind;
+use dreamitate_sim::tasks::{TaskKind, TaskOptions};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -67,6 +71,30 @@ pub struct RunSpec {
     /// Learn from one start (the paper's protocol) or from a new start per rollout.
     pub starts: Starts,
     pub learn: LearnConfig,
+    /// The simulated scene's options (distractors, occluders, black-out); `None` takes the
+    /// demonstration's, so rollouts see the scene the demonstration was recorded in.
+    #[serde(default)]
+    pub options: Option<TaskOptions>,
+}
+
+/// The scene options a simulated episode was recorded with (`episode.json`'s `extra`), the
+/// defaults for what it does not record.
+pub fn task_options_of(episode: &Episode) -> TaskOptions {
+    let extra = &episode.meta().extra;
+    let mut o = TaskOptions::default();
+    if let Some(n) = extra.get("distractors").and_then(|v| v.as_u64()) {
+        o.distractors = n as usize;
+    }
+    if let Some(b) = extra.get("occluders").and_then(|v| v.as_bool()) {
+        o.occluders = Some(b);
+    }
+    if let Some(b) = extra
+        .get("blackout")
+        .and_then(|v| serde_json::from_value(v.clone()).ok())
+    {
+        o.blackout = b;
+    }
+    o
 }
 
 /// A ready-to-run imitation problem.
@@ -125,6 +153,9 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
         .as_ref()
         .map(|p| Embedding::load(p).map(Arc::new))
         .transpose()?;
+    let frame_wide = encoder
+        .as_ref()
+        .is_some_and(|e| e.config.kind == EmbeddingKind::FrameWide);
     let state = StateConfig {
         appearance: spec.state.appearance && encoder.is_some(),
         ..spec.state.clone()
@@ -134,9 +165,17 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
             labels,
             state,
             tracking: spec.tracking,
+            frame_wide,
         },
         encoder,
     )?;
+    let env_config = EnvConfig {
+        options: spec
+            .options
+            .clone()
+            .unwrap_or_else(|| task_options_of(&episode)),
+        ..EnvConfig::default()
+    };
     let source = source_of(spec, &episode)?;
     let demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
     if demo.task != spec.task.name() {
@@ -154,7 +193,7 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
     let factory = move || -> Result<Box<dyn Robot>> {
         Ok(Box::new(SimRobot::new(
             kind,
-            EnvConfig::default(),
+            env_config.clone(),
             cameras.clone(),
             region.clone(),
         )?))
@@ -220,6 +259,34 @@ pub fn save_run(
     }
     io::write_atomic(&dir.join(ITERATIONS_CSV), csv.as_bytes())?;
     Ok(())
+}
+
+/// Folder of a run's rendered rollouts.
+pub const ROLLOUTS_DIR: &str = "rollouts";
+
+/// Runs `ctrl`'s mean from `count` held-out starts of evaluation seed `seed` with the first
+/// view recorded, and writes each as a contact sheet `rollouts/heldout-<i>.png` (one tile
+/// per step, what the controller saw). Returns the files written and the rollouts' records.
+pub fn write_rendered_rollouts(
+    dir: &Path,
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<(PathBuf, RolloutRecord)>> {
+    let out = dir.join(ROLLOUTS_DIR);
+    let mut written = Vec::with_capacity(count);
+    for i in 0..count {
+        let (record, frames) = run_mean_rendered(agent, ctrl, held_out_start(seed, i as u64))?;
+        let sheet = contact_sheet(&frames, 7).ok_or_else(|| ImitateError::Run {
+            path: out.clone(),
+            message: "a rollout recorded no frames of one size".into(),
+        })?;
+        let path = out.join(format!("heldout-{i}.png"));
+        io::write_rgb_png(&path, &sheet)?;
+        written.push((path, record));
+    }
+    Ok(written)
 }
 
 /// Reads a run's spec and controller.

@@ -14,7 +14,7 @@ use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::{
-    AppearanceEncoder, ObjectEstimate, State, StateBuilder, StateConfig,
+    AppearanceEncoder, ObjectEstimate, State, StateBuilder, StateConfig, frame_state,
 };
 use dreamitate_sim::world::wrap_angle;
 use nalgebra::DVector;
@@ -105,6 +105,10 @@ pub struct PhiConfig {
     pub labels: Vec<String>,
     pub state: StateConfig,
     pub tracking: Tracking,
+    /// The frame-wide baseline: φ is the encoder's embedding of the whole frame, with no
+    /// objects, masks or centroids (the paper's TCN comparison).
+    #[serde(default)]
+    pub frame_wide: bool,
 }
 
 /// φ's measurement model: the configuration and the appearance encoder, shared by rollouts.
@@ -129,13 +133,24 @@ pub struct PhiTracker {
     last_centroid: Vec<Option<[f64; 3]>>,
     gaps: Vec<usize>,
     appearance: Vec<Option<Vec<f32>>>,
+    /// Whether each object has been measured at least once this episode.
+    acquired: Vec<bool>,
 }
 
 impl PhiModel {
-    /// Checks the configuration (appearance needs an encoder; see [`StateBuilder::new`]).
+    /// Checks the configuration (appearance and the frame-wide baseline need an encoder; see
+    /// [`StateBuilder::new`]).
     pub fn new(config: PhiConfig, encoder: Option<Arc<Embedding>>) -> Result<Self> {
         let model = Self { config, encoder };
-        model.builder()?;
+        if model.config.frame_wide {
+            if model.encoder.is_none() {
+                return Err(ImitateError::Config(
+                    "the frame-wide state needs a frame-wide embedding".into(),
+                ));
+            }
+        } else {
+            model.builder()?;
+        }
         if let Tracking::Kalman(t) = model.config.tracking {
             t.validate()?;
         }
@@ -147,12 +162,12 @@ impl PhiModel {
     }
 
     fn builder(&self) -> Result<StateBuilder<'_>> {
+        self.builder_with(self.config.state.clone())
+    }
+
+    fn builder_with(&self, state: StateConfig) -> Result<StateBuilder<'_>> {
         let enc = self.encoder.as_deref().map(|e| e as &dyn AppearanceEncoder);
-        Ok(StateBuilder::new(
-            self.config.labels.clone(),
-            self.config.state.clone(),
-            enc,
-        )?)
+        Ok(StateBuilder::new(self.config.labels.clone(), state, enc)?)
     }
 
     /// Fresh memory for a new episode.
@@ -169,6 +184,7 @@ impl PhiModel {
             last_centroid: vec![None; n],
             gaps: vec![0; n],
             appearance: vec![None; n],
+            acquired: vec![false; n],
         })
     }
 
@@ -179,8 +195,44 @@ impl PhiModel {
         view: &View,
         observations: &[ObjectObservation],
     ) -> Result<PhiFrame> {
+        if self.config.frame_wide
+            && let Some(enc) = &self.encoder
+        {
+            return Ok(PhiFrame {
+                state: frame_state(&view.frame, enc.as_ref() as &dyn AppearanceEncoder)?,
+                status: Vec::new(),
+            });
+        }
         let builder = self.builder()?;
-        let estimates = builder.estimate(&view.frame, &view.camera, observations)?;
+        let mut estimates = builder.estimate(&view.frame, &view.camera, observations)?;
+        // Beyond the paper: an object not measured yet this episode is acquired from its best
+        // detection whatever the score. Held-out starts put objects where a detector trained
+        // on dreamed data may score them below `min_score` in the first frame, and without a
+        // first estimate there is no state at all (neither hold-last nor the tracker can
+        // bridge a gap that starts the episode). Later misses stay misses.
+        let unacquired = |i: usize, e: &Option<ObjectEstimate>| {
+            !tracker.acquired[i] && e.as_ref().is_none_or(|e| e.centroid.is_none())
+        };
+        if estimates.iter().enumerate().any(|(i, e)| unacquired(i, e)) {
+            let relaxed = self
+                .builder_with(StateConfig {
+                    min_score: 0.0,
+                    ..self.config.state.clone()
+                })?
+                .estimate(&view.frame, &view.camera, observations)?;
+            for (i, r) in relaxed.into_iter().enumerate() {
+                if unacquired(i, &estimates[i]) {
+                    estimates[i] = r;
+                }
+            }
+        }
+        for (i, e) in estimates.iter().enumerate() {
+            if e.as_ref()
+                .is_some_and(|e| e.centroid.is_some() || e.appearance.is_some())
+            {
+                tracker.acquired[i] = true;
+            }
+        }
         let spatial = self.config.state.spatial;
         let appearance = self.config.state.appearance;
         let mut full = Vec::with_capacity(estimates.len());
@@ -232,14 +284,19 @@ impl PhiModel {
         })
     }
 
-    /// φ of a view straight from a source (what one rollout step does).
+    /// φ of a view straight from a source (what one rollout step does; the frame-wide
+    /// baseline never asks the source).
     pub fn observe(
         &self,
         tracker: &mut PhiTracker,
         source: &dyn ObjectSource,
         view: &View,
     ) -> Result<PhiFrame> {
-        let obs = source.observe(view)?;
+        let obs = if self.config.frame_wide {
+            Vec::new()
+        } else {
+            source.observe(view)?
+        };
         self.step(tracker, view, &obs)
     }
 }

@@ -31,6 +31,7 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         start_radius: 0.10,
         starts: Starts::Fixed(3),
         learn,
+        options: None,
     }
 }
 
@@ -133,4 +134,35 @@ fn a_short_pilqr_run_lowers_the_imitation_cost() {
     let first = records[0].mean_cost;
     let last = records[2].mean_cost;
     assert!(last < 0.9 * first, "cost per iteration: {seen:?}");
+}
+
+/// The default learner (paper's Eq. 1 weights, a new start per rollout, the wide KL bound)
+/// must generalise: after two updates its mean succeeds on most held-out starts. From one
+/// fixed start and GPS's KL bound the same budget reached 0–5 of 20 (see `LearnConfig`).
+#[test]
+fn two_updates_from_random_starts_succeed_on_held_out_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let config = LearnConfig {
+        iterations: 2,
+        samples: 15,
+        seed: 0,
+        ..LearnConfig::default()
+    };
+    let mut spec = spec(&demo, config.clone());
+    spec.starts = Starts::Random;
+    let mut s = setup(&spec).unwrap();
+    let (cost, init) = s.problem(&config, 0).unwrap();
+    let (ctrl, records) = learn(&s.agent, cost, init, &config, &mut |_| {}).unwrap();
+    // The dynamics fit is measured from the second iteration on, and the spatial part of φ
+    // is nearly linear in the action: the fit explains most of its change.
+    let e = records[1].model_error.expect("model error at iteration 1");
+    assert!(e.spatial < 0.5, "{e:?}");
+    let held = evaluate(&s.agent, &ctrl, 10, 1000).unwrap();
+    let ok = held
+        .iter()
+        .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+        .count();
+    assert!(ok >= 8, "{ok}/10 held-out starts: {held:?}");
 }

@@ -1,0 +1,805 @@
+//! `dreamitate experiment`: the paper's imitation experiments (IV.B) in simulation. Per method
+//! and seed, learn with PILQR from one demonstration and record the training rollouts'
+//! success per iteration and the final controller's success on held-out starts; then the mean
+//! and spread over seeds as JSON, CSV, PNG plots (like the paper's Figs. 7–8) and a report.
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dreamitate_core::{Episode, io};
+use dreamitate_embed::state::StateConfig;
+use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
+use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
+use dreamitate_imitate::run::{
+    EVALUATION_FILE, PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts,
+};
+use dreamitate_imitate::state::Tracking;
+use dreamitate_imitate::track::TrackerConfig;
+use dreamitate_plot::{LinePlot, Series};
+use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
+use dreamitate_sim::world::EffectorKind;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A way of perceiving the scene, as compared in the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The detector, the object time-contrastive embedding and 3D centroids (the paper's).
+    Ours,
+    /// The frame-wide time-contrastive embedding (the paper's TCN baseline).
+    Tcn,
+    /// Colour blobs and 3D centroids (the paper's colour baseline).
+    Blob,
+    /// Simulator segmentation and 3D centroids: a diagnostic upper bound on perception.
+    Truth,
+}
+
+impl Method {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Ours => "ours",
+            Self::Tcn => "tcn",
+            Self::Blob => "blob",
+            Self::Truth => "truth",
+        }
+    }
+}
+
+/// Success-rate targets of the issue, per task (reported next to the figures).
+fn target(task: TaskKind) -> f64 {
+    match task {
+        TaskKind::BlockOnBlock => 0.95,
+        TaskKind::BlockInBowl => 0.90,
+        TaskKind::RingOnTower => 0.80,
+    }
+}
+
+/// Example: dreamitate experiment --task block-on-block --methods ours,tcn,blob --seeds 3
+/// --iterations 3 --demo runs/demo --detector runs/det --embedding runs/emb
+/// --frame-embedding runs/emb-frame --out runs/exp-bob
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// Task: block-on-block, block-in-bowl or ring-on-tower.
+    #[arg(long)]
+    task: TaskKind,
+    /// Methods to compare: ours, tcn, blob, truth.
+    #[arg(long, value_delimiter = ',', default_value = "ours,tcn,blob")]
+    methods: Vec<Method>,
+    /// Learning runs per method (seeds 0..S: starts, exploration, dynamics prior).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// PILQR iterations per run.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    /// Rollouts per iteration.
+    #[arg(long, default_value_t = 15)]
+    samples: usize,
+    /// Held-out starts the final controller of every run is evaluated on (the same starts
+    /// for every method and seed).
+    #[arg(long, default_value_t = 20)]
+    eval_starts: usize,
+    /// Demonstration episode. Without one, a demonstration is recorded into OUT/demo: the
+    /// robot for block-on-block and block-in-bowl, the hand for ring-on-tower.
+    #[arg(long)]
+    demo: Option<PathBuf>,
+    /// Black-out patches of a recorded demonstration and of the rollouts' frames, COUNT or
+    /// COUNT,MAX_SIZE (default for block-in-bowl: 4,16; none for the others). Ignored with
+    /// --demo, whose own recording settings are used.
+    #[arg(long)]
+    blackout: Option<String>,
+    /// Detector model (for ours).
+    #[arg(long)]
+    detector: Option<PathBuf>,
+    /// Object time-contrastive embedding (for ours).
+    #[arg(long)]
+    embedding: Option<PathBuf>,
+    /// Frame-wide time-contrastive embedding (for tcn).
+    #[arg(long)]
+    frame_embedding: Option<PathBuf>,
+    /// Detections scoring below this count as missed (ours).
+    #[arg(long, default_value_t = 0.5)]
+    min_score: f32,
+    /// Output folder: results.json, results.csv, success.png, cost.png, report.md, runs/.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// One learning run's figures (also `runs/<method>-s<seed>/experiment.json`, which lets a
+/// rerun skip runs already done).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunResult {
+    method: Method,
+    seed: u64,
+    /// Per iteration: the training rollouts' success rate and mean cost, the dynamics fit's
+    /// one-step error on φ's spatial entries, and the fraction of object-frames bridged by
+    /// the tracker (perception misses).
+    success: Vec<f64>,
+    cost: Vec<f64>,
+    model_error_spatial: Vec<Option<f64>>,
+    tracked_fraction: Vec<f64>,
+    /// The final controller's success on the held-out starts.
+    heldout_success: f64,
+    heldout_tracked_fraction: f64,
+    /// Median xy distance (mm) of the placed object from its goal over the held-out starts,
+    /// where the success test reports it.
+    heldout_median_offset_mm: Option<f64>,
+    seconds: f64,
+    /// Why the run stopped, when it did not finish.
+    error: Option<String>,
+}
+
+/// Mean and (population) standard deviation of the finite values; NaN for none.
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// Per method: mean and spread over seeds of every per-iteration figure.
+#[derive(Debug, Clone, Serialize)]
+struct MethodSummary {
+    method: Method,
+    runs: usize,
+    failed_runs: usize,
+    success_mean: Vec<f64>,
+    success_std: Vec<f64>,
+    /// Mean cost relative to the same run's iteration 0 (methods' costs have different
+    /// scales: φ has different entries).
+    relative_cost_mean: Vec<f64>,
+    relative_cost_std: Vec<f64>,
+    model_error_spatial_mean: Vec<f64>,
+    tracked_fraction_mean: Vec<f64>,
+    heldout_mean: f64,
+    heldout_std: f64,
+    heldout_tracked_fraction_mean: f64,
+    heldout_median_offset_mm_mean: f64,
+}
+
+fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSummary {
+    let ok: Vec<&&RunResult> = runs.iter().filter(|r| r.error.is_none()).collect();
+    let column = |f: &dyn Fn(&RunResult, usize) -> f64| -> (Vec<f64>, Vec<f64>) {
+        (0..iterations)
+            .map(|i| mean_std(&ok.iter().map(|r| f(r, i)).collect::<Vec<_>>()))
+            .unzip()
+    };
+    let get = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(f64::NAN);
+    let (success_mean, success_std) = column(&|r, i| get(&r.success, i));
+    let (relative_cost_mean, relative_cost_std) = column(&|r, i| get(&r.cost, i) / get(&r.cost, 0));
+    let (model_error_spatial_mean, _) = column(&|r, i| {
+        r.model_error_spatial
+            .get(i)
+            .copied()
+            .flatten()
+            .unwrap_or(f64::NAN)
+    });
+    let (tracked_fraction_mean, _) = column(&|r, i| get(&r.tracked_fraction, i));
+    let each =
+        |f: &dyn Fn(&RunResult) -> f64| mean_std(&ok.iter().map(|r| f(r)).collect::<Vec<_>>());
+    let (heldout_mean, heldout_std) = each(&|r| r.heldout_success);
+    MethodSummary {
+        method,
+        runs: runs.len(),
+        failed_runs: runs.len() - ok.len(),
+        success_mean,
+        success_std,
+        relative_cost_mean,
+        relative_cost_std,
+        model_error_spatial_mean,
+        tracked_fraction_mean,
+        heldout_mean,
+        heldout_std,
+        heldout_tracked_fraction_mean: each(&|r| r.heldout_tracked_fraction).0,
+        heldout_median_offset_mm_mean: each(&|r| r.heldout_median_offset_mm.unwrap_or(f64::NAN)).0,
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct Results<'a> {
+    task: TaskKind,
+    demo: &'a Path,
+    iterations: usize,
+    samples: usize,
+    eval_starts: usize,
+    target: f64,
+    methods: Vec<MethodSummary>,
+    runs: &'a [RunResult],
+}
+
+/// The seed of the held-out starts: one set for every method and run, disjoint from every
+/// training start (held-out start numbers carry the held-out bit).
+const EVAL_SEED: u64 = 1000;
+const RUN_FILE: &str = "experiment.json";
+
+fn parse_blackout(s: &str) -> anyhow::Result<BlackOut> {
+    let mut it = s.split(',');
+    let count = it
+        .next()
+        .unwrap_or("")
+        .trim()
+        .parse()
+        .with_context(|| format!("--blackout COUNT[,MAX_SIZE], got '{s}'"))?;
+    let max_size = match it.next() {
+        Some(m) => m
+            .trim()
+            .parse()
+            .with_context(|| format!("--blackout COUNT[,MAX_SIZE], got '{s}'"))?,
+        None => 16,
+    };
+    Ok(BlackOut { count, max_size })
+}
+
+/// The demonstration: the one given, or one recorded into OUT/demo with the task's
+/// experiment settings (kept when a rerun finds it complete).
+fn demonstration(a: &ExperimentArgs) -> anyhow::Result<PathBuf> {
+    if let Some(d) = &a.demo {
+        return Ok(d.clone());
+    }
+    let dir = a.out.join("demo");
+    if Episode::open(&dir).is_ok() {
+        return Ok(dir);
+    }
+    let blackout = match (&a.blackout, a.task) {
+        (Some(s), _) => Some(parse_blackout(s)?),
+        (None, TaskKind::BlockInBowl) => Some(BlackOut {
+            count: 4,
+            max_size: 16,
+        }),
+        (None, _) => None,
+    };
+    let cfg = EnvConfig {
+        effector: if a.task == TaskKind::RingOnTower {
+            EffectorKind::Hand
+        } else {
+            EffectorKind::Robot
+        },
+        options: TaskOptions {
+            blackout,
+            ..TaskOptions::default()
+        },
+        ..EnvConfig::default()
+    };
+    let s = record::record_demo(a.task, &cfg, 0, &RecordConfig::default(), &dir, &|_, _| {})?;
+    if s.success != Some(true) {
+        bail!(
+            "the recorded demonstration failed its success test ({})",
+            s.detail.unwrap_or_default()
+        );
+    }
+    tracing::info!("recorded the demonstration into {}", dir.display());
+    Ok(dir)
+}
+
+fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow::Result<RunSpec> {
+    let need = |p: &Option<PathBuf>, flag: &str| {
+        p.clone()
+            .with_context(|| format!("method {} needs {flag}", method.name()))
+    };
+    let (perception, detector, embedding) = match method {
+        Method::Ours => (
+            PerceptionKind::Detector,
+            Some(need(&a.detector, "--detector")?),
+            Some(need(&a.embedding, "--embedding")?),
+        ),
+        // The frame-wide state never asks for objects; the perception is unused.
+        Method::Tcn => (
+            PerceptionKind::Gt,
+            None,
+            Some(need(&a.frame_embedding, "--frame-embedding")?),
+        ),
+        Method::Blob => (PerceptionKind::Blob, None, None),
+        Method::Truth => (PerceptionKind::Gt, None, None),
+    };
+    Ok(RunSpec {
+        task: a.task,
+        demo: demo.to_owned(),
+        view: 0,
+        perception,
+        detector,
+        state: StateConfig {
+            appearance: method == Method::Ours,
+            min_score: a.min_score,
+            ..StateConfig::default()
+        },
+        embedding,
+        tracking: Tracking::Kalman(TrackerConfig::default()),
+        start_radius: 0.10,
+        starts: Starts::Random,
+        learn: LearnConfig {
+            iterations: a.iterations,
+            samples: a.samples,
+            seed,
+            ..LearnConfig::default()
+        },
+        options: None,
+    })
+}
+
+fn tracked_fraction(records: &[RolloutRecord], steps: usize, objects: usize) -> f64 {
+    let frames = (records.len() * steps * objects).max(1) as f64;
+    records.iter().map(|r| r.tracked_frames).sum::<usize>() as f64 / frames
+}
+
+/// The xy offset the success tests print first ("… 12.3 mm …"), where they do.
+fn offset_mm(r: &RolloutRecord) -> Option<f64> {
+    let d = &r.verdict.as_ref()?.detail;
+    d.split_whitespace()
+        .zip(d.split_whitespace().skip(1))
+        .find(|(_, unit)| *unit == "mm")
+        .and_then(|(v, _)| v.parse().ok())
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+fn one_run(
+    a: &ExperimentArgs,
+    demo: &Path,
+    method: Method,
+    seed: u64,
+) -> anyhow::Result<RunResult> {
+    let dir = a
+        .out
+        .join("runs")
+        .join(format!("{}-s{seed}", method.name()));
+    let t0 = Instant::now();
+    let spec = spec_of(a, demo, method, seed)?;
+    let mut s = setup(&spec)?;
+    let (cost, init) = s.problem(&spec.learn, seed)?;
+    let objects = if s.layout.phi_kinds.iter().any(|k| k == "spatial") {
+        s.demo.start_xy.as_ref().map_or(2, Vec::len)
+    } else {
+        0
+    };
+    let steps = s.horizon;
+    let bar = crate::progress::bar(a.iterations as u64, method.name());
+    let (controller, records) = learn(
+        &s.agent,
+        cost,
+        init,
+        &spec.learn,
+        &mut |r: &IterationRecord| {
+            bar.set_message(format!(
+                "s{seed} cost {:.3} success {}/{}",
+                r.mean_cost, r.successes, r.rollouts
+            ));
+            bar.inc(1);
+        },
+    )?;
+    bar.finish_and_clear();
+    save_run(
+        &dir,
+        &spec,
+        &ControllerFile::from_controller(&controller),
+        &records,
+    )?;
+    let heldout = evaluate(&s.agent, &controller, a.eval_starts, EVAL_SEED)?;
+    io::write_json(&dir.join(EVALUATION_FILE), &heldout)?;
+    write_rendered_rollouts(&dir, &s.agent, &controller, 1, EVAL_SEED)?;
+    let passed = heldout
+        .iter()
+        .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
+        .count();
+    Ok(RunResult {
+        method,
+        seed,
+        success: records.iter().map(IterationRecord::success_rate).collect(),
+        cost: records.iter().map(|r| r.mean_cost).collect(),
+        model_error_spatial: records
+            .iter()
+            .map(|r| r.model_error.map(|e| e.spatial))
+            .collect(),
+        tracked_fraction: records
+            .iter()
+            .map(|r| tracked_fraction(&r.records, steps, objects))
+            .collect(),
+        heldout_success: passed as f64 / a.eval_starts.max(1) as f64,
+        heldout_tracked_fraction: tracked_fraction(&heldout, steps, objects),
+        heldout_median_offset_mm: median(heldout.iter().filter_map(offset_mm).collect()),
+        seconds: t0.elapsed().as_secs_f64(),
+        error: None,
+    })
+}
+
+pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
+    if a.seeds == 0 || a.iterations == 0 || a.eval_starts == 0 || a.methods.is_empty() {
+        bail!("--seeds, --iterations, --eval-starts and --methods must not be zero or empty");
+    }
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let demo = demonstration(&a)?;
+    let mut methods = a.methods.clone();
+    methods.dedup();
+    let mut runs = Vec::new();
+    for &method in &methods {
+        for seed in 0..a.seeds {
+            let file = a
+                .out
+                .join("runs")
+                .join(format!("{}-s{seed}", method.name()))
+                .join(RUN_FILE);
+            if let Ok(done) = io::read_json::<RunResult>(&file)
+                && done.success.len() == a.iterations
+            {
+                tracing::info!("{} seed {seed}: done earlier, kept", method.name());
+                runs.push(done);
+                continue;
+            }
+            let r = one_run(&a, &demo, method, seed).unwrap_or_else(|e| {
+                tracing::warn!("{} seed {seed} failed: {e:#}", method.name());
+                RunResult {
+                    method,
+                    seed,
+                    success: Vec::new(),
+                    cost: Vec::new(),
+                    model_error_spatial: Vec::new(),
+                    tracked_fraction: Vec::new(),
+                    heldout_success: f64::NAN,
+                    heldout_tracked_fraction: f64::NAN,
+                    heldout_median_offset_mm: None,
+                    seconds: 0.0,
+                    error: Some(format!("{e:#}")),
+                }
+            });
+            if r.error.is_none() {
+                io::write_json(&file, &r)?;
+            }
+            tracing::info!(
+                "{} seed {seed}: success per iteration {:?}, held-out {:.2} ({:.0} s)",
+                method.name(),
+                r.success,
+                r.heldout_success,
+                r.seconds
+            );
+            runs.push(r);
+        }
+    }
+    let summaries: Vec<MethodSummary> = methods
+        .iter()
+        .map(|&m| {
+            let rs: Vec<&RunResult> = runs.iter().filter(|r| r.method == m).collect();
+            summarise(m, &rs, a.iterations)
+        })
+        .collect();
+    let results = Results {
+        task: a.task,
+        demo: &demo,
+        iterations: a.iterations,
+        samples: a.samples,
+        eval_starts: a.eval_starts,
+        target: target(a.task),
+        methods: summaries,
+        runs: &runs,
+    };
+    io::write_json(&a.out.join("results.json"), &results)?;
+    io::write_atomic(&a.out.join("results.csv"), results_csv(&runs).as_bytes())?;
+    write_plots(&a.out, &results)?;
+    io::write_atomic(&a.out.join("report.md"), report(&results).as_bytes())?;
+    print!("{}", table(&results));
+    println!("{}", a.out.join("report.md").display());
+    Ok(())
+}
+
+fn results_csv(runs: &[RunResult]) -> String {
+    let mut s = String::from(
+        "method,seed,iteration,success_rate,mean_cost,model_error_spatial,tracked_fraction\n",
+    );
+    let num = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
+    for r in runs {
+        for i in 0..r.success.len() {
+            let _ = writeln!(
+                s,
+                "{},{},{i},{},{},{},{}",
+                r.method.name(),
+                r.seed,
+                r.success[i],
+                r.cost[i],
+                num(r.model_error_spatial.get(i).copied().flatten()),
+                r.tracked_fraction[i]
+            );
+        }
+        let _ = writeln!(
+            s,
+            "{},{},heldout,{},,,{}",
+            r.method.name(),
+            r.seed,
+            r.heldout_success,
+            r.heldout_tracked_fraction
+        );
+    }
+    s
+}
+
+fn write_plots(out: &Path, r: &Results) -> anyhow::Result<()> {
+    let xs: Vec<f64> = (0..r.iterations).map(|i| i as f64).collect();
+    let mut success = LinePlot::new(
+        format!(
+            "{}: success rate of the training rollouts (mean ± sd over seeds)",
+            r.task
+        ),
+        "iteration",
+        "success rate",
+    )
+    .y_range(0.0, 1.0);
+    let mut cost = LinePlot::new(
+        format!(
+            "{}: cost relative to iteration 0 (mean ± sd over seeds)",
+            r.task
+        ),
+        "iteration",
+        "cost / cost at iteration 0",
+    );
+    for m in &r.methods {
+        let clean = |v: &[f64]| {
+            v.iter()
+                .map(|x| if x.is_finite() { *x } else { 0.0 })
+                .collect()
+        };
+        success = success.series(
+            Series::xy(m.method.name(), xs.clone(), clean(&m.success_mean))
+                .with_spread(clean(&m.success_std)),
+        );
+        cost = cost.series(
+            Series::xy(m.method.name(), xs.clone(), clean(&m.relative_cost_mean))
+                .with_spread(clean(&m.relative_cost_std)),
+        );
+    }
+    success.write_png(&out.join("success.png"))?;
+    cost.write_png(&out.join("cost.png"))?;
+    Ok(())
+}
+
+fn pct(m: f64, s: f64) -> String {
+    if m.is_finite() {
+        format!("{:.0} ± {:.0} %", 100.0 * m, 100.0 * s)
+    } else {
+        "–".into()
+    }
+}
+
+fn table(r: &Results) -> String {
+    let mut t = String::from("| method |");
+    for i in 0..r.iterations {
+        let _ = write!(t, " iteration {i} |");
+    }
+    t.push_str(" held-out (final controller) | runs |\n|---|");
+    for _ in 0..=r.iterations {
+        t.push_str("---:|");
+    }
+    t.push_str("---:|\n");
+    for m in &r.methods {
+        let _ = write!(t, "| {} |", m.method.name());
+        for i in 0..r.iterations {
+            let _ = write!(t, " {} |", pct(m.success_mean[i], m.success_std[i]));
+        }
+        let _ = writeln!(
+            t,
+            " **{}** | {}{} |",
+            pct(m.heldout_mean, m.heldout_std),
+            m.runs - m.failed_runs,
+            if m.failed_runs > 0 {
+                format!(" ({} failed)", m.failed_runs)
+            } else {
+                String::new()
+            }
+        );
+    }
+    t
+}
+
+fn report(r: &Results) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Imitation experiment: {}\n\nDemonstration `{}`; {} PILQR iterations × {} rollouts \
+         per run, a new start within 10 cm of the demonstration's for every rollout; the final \
+         controller's mean is run from {} held-out starts (the same for every run). Success is \
+         the simulator's physical test, recorded and never used for learning. Iteration k's \
+         column is the success rate of the rollouts of the controller after k updates (mean ± \
+         sd over seeds).\n",
+        r.task,
+        r.demo.display(),
+        r.iterations,
+        r.samples,
+        r.eval_starts
+    );
+    s.push_str(&table(r));
+    let _ = writeln!(
+        s,
+        "\n![success](success.png)\n\n![cost](cost.png)\n\nTarget for ours: ≥ {:.0} % after ≤ 2 \
+         iterations.\n\n## Where each method stands\n\n| method | cost at the last iteration \
+         / iteration 0 | dynamics one-step error on φ's spatial part (last iteration) | \
+         object-frames bridged by the tracker (held-out) | median xy offset of the placed \
+         object (held-out, mm) |\n|---|---:|---:|---:|---:|",
+        100.0 * r.target
+    );
+    let last = r.iterations - 1;
+    let num = |v: f64, digits: usize| {
+        if v.is_finite() {
+            format!("{v:.digits$}")
+        } else {
+            "–".into()
+        }
+    };
+    for m in &r.methods {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} |",
+            m.method.name(),
+            num(m.relative_cost_mean[last], 3),
+            num(m.model_error_spatial_mean[last], 3),
+            num(m.heldout_tracked_fraction_mean, 3),
+            num(m.heldout_median_offset_mm_mean, 1),
+        );
+    }
+    if let Some(ours) = r.methods.iter().find(|m| m.method == Method::Ours) {
+        let _ = writeln!(s, "\n## Ours against the target\n");
+        let reached = ours.heldout_mean >= r.target;
+        if reached {
+            let _ = writeln!(
+                s,
+                "Ours reaches {} on held-out starts (target {:.0} %).",
+                pct(ours.heldout_mean, ours.heldout_std),
+                100.0 * r.target
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "Ours reaches {} on held-out starts, short of {:.0} %. Evidence by stage \
+                 (`truth` is the same learner with perfect masks, so the gap between them is \
+                 what perception costs):\n",
+                pct(ours.heldout_mean, ours.heldout_std),
+                100.0 * r.target
+            );
+            let truth = r.methods.iter().find(|m| m.method == Method::Truth);
+            let _ = writeln!(
+                s,
+                "- **Perception**: {} of object-frames on held-out starts were bridged by the \
+                 tracker (detector misses){}.",
+                num(ours.heldout_tracked_fraction_mean, 3),
+                truth.map_or(String::new(), |t| format!(
+                    "; truth: {}, held-out success {}",
+                    num(t.heldout_tracked_fraction_mean, 3),
+                    pct(t.heldout_mean, t.heldout_std)
+                ))
+            );
+            let _ = writeln!(
+                s,
+                "- **Dynamics fit**: one-step error of the fitted linear dynamics on the next \
+                 iteration's rollouts, φ's spatial part: {} (0 = exact, 1 = no better than \
+                 \"nothing moves\"){}.",
+                num(ours.model_error_spatial_mean[last], 3),
+                truth.map_or(String::new(), |t| format!(
+                    "; truth: {}",
+                    num(t.model_error_spatial_mean[last], 3)
+                ))
+            );
+            let _ = writeln!(
+                s,
+                "- **Cost**: the last iteration's cost is {} of iteration 0's{}; the placed \
+                 object ends a median {} mm from its goal on held-out starts.",
+                num(ours.relative_cost_mean[last], 3),
+                truth.map_or(String::new(), |t| format!(
+                    " (truth: {})",
+                    num(t.relative_cost_mean[last], 3)
+                )),
+                num(ours.heldout_median_offset_mm_mean, 1)
+            );
+        }
+    }
+    let failed: Vec<&RunResult> = r.runs.iter().filter(|x| x.error.is_some()).collect();
+    if !failed.is_empty() {
+        let _ = writeln!(s, "\n## Runs that did not finish\n");
+        for f in failed {
+            let _ = writeln!(
+                s,
+                "- {} seed {}: {}",
+                f.method.name(),
+                f.seed,
+                f.error.as_deref().unwrap_or("")
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nPer run: `runs/<method>-s<seed>/` (controller, per-iteration statistics with each \
+         rollout's verdict, held-out evaluation, a rendered held-out rollout in `rollouts/`). \
+         All figures: `results.json`, `results.csv`."
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run_result(method: Method, seed: u64, success: Vec<f64>, heldout: f64) -> RunResult {
+        let n = success.len();
+        RunResult {
+            method,
+            seed,
+            cost: (0..n).map(|i| 10.0 / (i + 1) as f64).collect(),
+            success,
+            model_error_spatial: vec![None; n],
+            tracked_fraction: vec![0.0; n],
+            heldout_success: heldout,
+            heldout_tracked_fraction: 0.1,
+            heldout_median_offset_mm: Some(12.0),
+            seconds: 1.0,
+            error: None,
+        }
+    }
+
+    #[test]
+    fn summary_averages_seeds_and_skips_failed_runs() {
+        let a = run_result(Method::Ours, 0, vec![0.0, 0.5], 1.0);
+        let b = run_result(Method::Ours, 1, vec![0.0, 1.0], 0.5);
+        let mut c = run_result(Method::Ours, 2, vec![], f64::NAN);
+        c.error = Some("detector lost the bowl".into());
+        let s = summarise(Method::Ours, &[&a, &b, &c], 2);
+        assert_eq!((s.runs, s.failed_runs), (3, 1));
+        assert_eq!(s.success_mean, vec![0.0, 0.75]);
+        assert_eq!(s.success_std[1], 0.25);
+        assert_eq!(s.relative_cost_mean, vec![1.0, 0.5]);
+        assert_eq!(s.heldout_mean, 0.75);
+        let results = Results {
+            task: TaskKind::BlockOnBlock,
+            demo: Path::new("demo"),
+            iterations: 2,
+            samples: 15,
+            eval_starts: 20,
+            target: 0.95,
+            methods: vec![s],
+            runs: &[a, b, c],
+        };
+        let t = table(&results);
+        assert!(
+            t.contains("| ours | 0 ± 0 % | 75 ± 25 % | **75 ± 25 %** | 2 (1 failed) |"),
+            "{t}"
+        );
+        let rep = report(&results);
+        assert!(rep.contains("short of 95 %"), "{rep}");
+        assert!(rep.contains("detector lost the bowl"));
+        let csv = results_csv(results.runs);
+        assert!(csv.contains("ours,1,1,1,5,,0\n"), "{csv}");
+        assert!(csv.contains("ours,0,heldout,1,,,0.1\n"), "{csv}");
+    }
+
+    #[test]
+    fn offsets_come_from_the_success_detail_and_blackout_parses() {
+        let r = RolloutRecord {
+            start: 1,
+            verdict: Some(dreamitate_imitate::robot::Verdict {
+                success: false,
+                detail: "xy offset 82.1 mm (< 25.0), height gap -50.0 mm".into(),
+            }),
+            tracked_frames: 0,
+        };
+        assert_eq!(offset_mm(&r), Some(82.1));
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(
+            parse_blackout("5,20").unwrap(),
+            BlackOut {
+                count: 5,
+                max_size: 20
+            }
+        );
+        assert_eq!(parse_blackout("3").unwrap().max_size, 16);
+        assert!(parse_blackout("x").is_err());
+    }
+}

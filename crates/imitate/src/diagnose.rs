@@ -1,0 +1,74 @@
+//! How well the learner's dynamics model predicts what the next controller does: the
+//! evidence for (or against) "the dynamics fit" as the reason learning stalls.
+
+use crate::error::Result;
+use crate::state::StateLayout;
+use dreamitate_pilqr::SampleList;
+use dreamitate_pilqr::algorithm::Hyperparams;
+use dreamitate_pilqr::dynamics::{GmmPrior, fit_dynamics};
+use serde::{Deserialize, Serialize};
+
+/// One-step prediction error of dynamics fitted to one iteration's rollouts, on the next
+/// iteration's (rollouts of a controller the fit never saw).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ModelError {
+    /// Σ‖φ̂_{t+1} − φ_{t+1}‖² / Σ‖φ_{t+1} − φ_t‖² over φ's entries: 0 is a perfect fit, 1 no
+    /// better than predicting "nothing moves".
+    pub phi: f64,
+    /// The same over φ's spatial entries only (NaN where φ has none).
+    pub spatial: f64,
+}
+
+/// Fits the dynamics as the learner does (GMM prior with `hyper`'s settings, a fresh prior on
+/// `train` alone) and measures its one-step error on `test`.
+pub fn model_error(
+    train: &SampleList,
+    test: &SampleList,
+    layout: &StateLayout,
+    hyper: &Hyperparams,
+) -> Result<ModelError> {
+    let prior = match &hyper.dynamics.prior {
+        Some(p) => {
+            let mut prior = GmmPrior::new(p.clone(), hyper.seed)?;
+            prior.update(train)?;
+            Some(prior)
+        }
+        None => None,
+    };
+    let model = fit_dynamics(train, prior.as_ref(), hyper.dynamics.regularization)?;
+    let p0 = layout.phi_start();
+    let spatial: Vec<usize> = layout
+        .phi_kinds
+        .iter()
+        .enumerate()
+        .filter(|(_, k)| k.as_str() == "spatial")
+        .map(|(i, _)| p0 + i)
+        .collect();
+    let all: Vec<usize> = (p0..p0 + layout.phi_kinds.len()).collect();
+    let (mut err, mut moved) = ([0.0f64; 2], [0.0f64; 2]);
+    for s in test.samples() {
+        for t in 0..s.horizon() - 1 {
+            let x = s.x().row(t).transpose();
+            let u = s.u().row(t).transpose();
+            let next = s.x().row(t + 1);
+            let pred = model.predict(t, &x, &u);
+            for (k, idx) in [&all, &spatial].into_iter().enumerate() {
+                for &i in idx {
+                    err[k] += (pred[i] - next[i]).powi(2);
+                    moved[k] += (next[i] - x[i]).powi(2);
+                }
+            }
+        }
+    }
+    let ratio = |k: usize| {
+        if moved[k] > 0.0 {
+            err[k] / moved[k]
+        } else {
+            f64::NAN
+        }
+    };
+    Ok(ModelError {
+        phi: ratio(0),
+        spatial: ratio(1),
+    })
+}
