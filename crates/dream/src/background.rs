@@ -1,7 +1,7 @@
 //! Loading base images for dreaming: episode frames (RGB-D) or plain PNG images (RGB only).
 
 use crate::error::DreamError;
-use dreamitate_core::{DepthImage, Episode, Frame, io};
+use dreamitate_core::{DepthImage, Episode, Frame, InstanceImage, io};
 use image::imageops::{self, FilterType};
 use image::{ImageBuffer, Luma};
 use std::path::{Path, PathBuf};
@@ -68,6 +68,45 @@ pub fn load_backgrounds(
         .collect()
 }
 
+/// `frame` with the pixels of instances `ids` replaced by the same pixels of `empty`, the empty
+/// scene seen by the same fixed camera: a demonstration frame with its task objects painted
+/// out.
+///
+/// Why: dreaming on the empty scene alone shows the detector the arm only at rest and none of
+/// a demonstration's clutter (the arm or hand reaching over the table, distractor objects,
+/// occluder panels); with the task objects painted out, a demonstration frame becomes a
+/// background in which all of that is present and nothing is labelled. Depth is painted the
+/// same way.
+pub fn paint_out(
+    frame: &Frame,
+    empty: &Frame,
+    instance: &InstanceImage,
+    ids: &[u16],
+) -> Result<Frame, DreamError> {
+    let size = (frame.width(), frame.height());
+    if (empty.width(), empty.height()) != size || (instance.width(), instance.height()) != size {
+        return Err(DreamError::SizeMismatch(format!(
+            "frame {}x{}, empty scene {}x{} and instance image {}x{} must have one size",
+            size.0,
+            size.1,
+            empty.width(),
+            empty.height(),
+            instance.width(),
+            instance.height()
+        )));
+    }
+    let (mut rgb, mut depth) = frame.clone().into_parts();
+    for y in 0..size.1 {
+        for x in 0..size.0 {
+            if ids.contains(&instance.get(x, y)) {
+                rgb.put_pixel(x, y, *empty.rgb().get_pixel(x, y));
+                depth.set(x, y, empty.depth().get(x, y));
+            }
+        }
+    }
+    Ok(Frame::new(rgb, depth)?)
+}
+
 fn plain_image(path: &Path) -> Result<Frame, DreamError> {
     let rgb = io::read_rgb_png(path)?;
     let depth = DepthImage::new(rgb.width(), rgb.height());
@@ -109,5 +148,30 @@ mod tests {
         let missing = vec![tmp.path().join("nope.png")];
         let err = load_backgrounds(&missing, &[0], 0, false).unwrap_err();
         assert!(err.to_string().contains("nope.png"), "{err}");
+    }
+
+    #[test]
+    fn painting_out_replaces_only_the_named_instances() {
+        use dreamitate_core::Rgb;
+        let frame = Frame::new(
+            RgbImage::from_pixel(6, 4, Rgb([200, 0, 0])),
+            DepthImage::from_raw(6, 4, vec![0.5; 24]).unwrap(),
+        )
+        .unwrap();
+        let empty = Frame::new(
+            RgbImage::from_pixel(6, 4, Rgb([10, 20, 30])),
+            DepthImage::from_raw(6, 4, vec![1.0; 24]).unwrap(),
+        )
+        .unwrap();
+        let mut inst = InstanceImage::new(6, 4);
+        inst.set(1, 1, 3);
+        inst.set(2, 1, 4);
+        let out = paint_out(&frame, &empty, &inst, &[3]).unwrap();
+        assert_eq!(out.rgb().get_pixel(1, 1).0, [10, 20, 30]);
+        assert_eq!(out.depth().get(1, 1), 1.0);
+        assert_eq!(out.rgb().get_pixel(2, 1).0, [200, 0, 0], "instance 4 stays");
+        assert_eq!(out.rgb().get_pixel(0, 0).0, [200, 0, 0]);
+        let small = InstanceImage::new(3, 2);
+        assert!(paint_out(&frame, &empty, &small, &[3]).is_err());
     }
 }

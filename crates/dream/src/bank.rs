@@ -243,6 +243,18 @@ impl ObjectBank {
         Ok(())
     }
 
+    /// Adds every crop of `other` to this bank: its labels not yet here go last, in `other`'s
+    /// order, so merging the banks of several tasks gives one detector's label list (a label
+    /// both banks share, such as a red cube used in two tasks, stays one category).
+    pub fn merge(&mut self, other: &ObjectBank) {
+        for l in &other.labels {
+            if !self.labels.contains(l) {
+                self.labels.push(l.clone());
+            }
+        }
+        self.crops.extend(other.crops.iter().cloned());
+    }
+
     /// Fails unless every label has at least one crop and there is at least one label.
     pub fn check_complete(&self) -> Result<(), DreamError> {
         if self.labels.is_empty() {
@@ -389,6 +401,25 @@ mod tests {
         let mut d = DepthImage::new(20, 10);
         d.as_raw_mut().fill(0.8);
         Frame::new(rgb, d).unwrap()
+    }
+
+    #[test]
+    fn merge_joins_labels_in_order_and_keeps_shared_labels_once() {
+        let f = frame();
+        let m = Mask::from_fn(20, 10, |x, y| (3..8).contains(&x) && (2..6).contains(&y));
+        let mut a = ObjectBank::new();
+        a.add_crop("bowl", &f, &m, CropSource::new("a")).unwrap();
+        a.add_crop("red", &f, &m, CropSource::new("a")).unwrap();
+        let mut b = ObjectBank::new();
+        b.add_crop("blue", &f, &m, CropSource::new("b")).unwrap();
+        b.add_crop("red", &f, &m, CropSource::new("b")).unwrap();
+        b.add_distractor("arm", &f, &m, CropSource::new("b"))
+            .unwrap();
+        a.merge(&b);
+        assert_eq!(a.labels(), ["bowl", "red", "blue"]);
+        assert_eq!(a.crops().len(), 5);
+        assert_eq!(a.crops_of("red").count(), 2);
+        assert_eq!(a.distractors().count(), 1);
     }
 
     #[test]

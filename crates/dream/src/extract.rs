@@ -170,6 +170,67 @@ pub fn add_extracted(
     Ok(())
 }
 
+/// Cuts scene parts other than the task's objects — the arm or hand, distractor objects,
+/// occluder panels — out of an episode's frames by its instance ground truth and adds them to
+/// `bank` as distractors (pasted into dreamed images, never labelled).
+///
+/// Why: the empty background frames that dreaming pastes onto show the arm only at rest, and
+/// none of the clutter of a demonstration, so a detector trained on them has never been told
+/// that a white arm beside the white bowl, or a grey panel cut across the cube, is not an
+/// object. Parts are chosen by instance name: a name is taken when it equals one of `parts`
+/// or starts with it (`distractor_` takes every distractor). Instances that are labels of the
+/// bank, or hidden to fewer than `min_pixels` pixels, are skipped; a part may touch the image
+/// border (the arm always does). Returns how many crops were added.
+pub fn add_instance_distractors(
+    bank: &mut ObjectBank,
+    episode: &Episode,
+    view: usize,
+    frames: &[usize],
+    parts: &[String],
+    min_pixels: usize,
+) -> Result<usize, DreamError> {
+    let meta = episode.meta();
+    let wanted: Vec<(u16, &String)> = meta
+        .instances
+        .iter()
+        .filter(|(_, name)| {
+            !bank.labels().contains(name) && parts.iter().any(|p| name.starts_with(p.as_str()))
+        })
+        .map(|(&id, name)| (id, name))
+        .collect();
+    if wanted.is_empty() {
+        return Err(DreamError::Invalid(format!(
+            "{}: no instance is named like {parts:?} (instances: {})",
+            episode.dir().display(),
+            meta.instances
+                .values()
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", ")
+        )));
+    }
+    let mut added = 0;
+    for &f in frames {
+        let inst = episode.instance(view, f)?.ok_or_else(|| {
+            DreamError::Invalid(format!(
+                "{}: frame {f} has no instance image",
+                episode.dir().display()
+            ))
+        })?;
+        let frame = episode.frame(view, f)?;
+        for &(id, name) in &wanted {
+            let mask = inst.mask_of(id);
+            if mask.area() < min_pixels.max(1) {
+                continue;
+            }
+            let source = CropSource::episode_frame(episode.dir(), view, f);
+            bank.add_distractor(name, &frame, &mask, source)?;
+            added += 1;
+        }
+    }
+    Ok(added)
+}
+
 /// IoU of one found mask against the ground-truth instance mask of its label.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MaskIou {
@@ -313,5 +374,18 @@ mod tests {
         let err =
             extract_from_episode(&ep, 0, 0, &[0], &spec, &SegmentConfig::default()).unwrap_err();
         assert!(err.to_string().contains("background frame"), "{err}");
+
+        // The same episode's instances cut as distractors: the bank's labels are skipped, so
+        // naming every instance takes none of them; naming one takes it in both frames.
+        let mut with_parts = bank.clone();
+        let everything: Vec<String> = labels.clone();
+        let none = add_instance_distractors(&mut with_parts, &ep, 0, &[1, 2], &everything, 1);
+        assert!(none.unwrap_err().to_string().contains("no instance"));
+        let mut fresh = ObjectBank::new();
+        let n = add_instance_distractors(&mut fresh, &ep, 0, &[1, 2], &labels[..1], 1).unwrap();
+        assert_eq!(n, 2);
+        assert_eq!(fresh.distractors().count(), 2);
+        assert!(fresh.labels().is_empty());
+        assert_eq!(fresh.crops()[0].area(), masks[0].1.area());
     }
 }

@@ -17,7 +17,7 @@ pub mod error;
 pub mod extract;
 pub mod segment;
 
-pub use background::{load_backgrounds, resize_frame};
+pub use background::{load_backgrounds, paint_out, resize_frame};
 pub use bank::{Crop, CropSource, ObjectBank};
 pub use coco::{Dataset, DatasetSummary, rle_decode, rle_encode, write_dataset};
 pub use config::{DreamConfig, OcclusionPolicy};
@@ -25,6 +25,7 @@ pub use dreamer::{DreamedObject, DreamedSample, Dreamer};
 pub use dreamitate_core::BBox;
 pub use error::DreamError;
 pub use extract::{
-    Extracted, IouReport, MaskIou, add_extracted, extract_from_episode, iou_against_ground_truth,
+    Extracted, IouReport, MaskIou, add_extracted, add_instance_distractors, extract_from_episode,
+    iou_against_ground_truth,
 };
 pub use segment::{Component, ForegroundRule, LabelSpec, SegmentConfig};
