@@ -1,7 +1,12 @@
 //! The `detect` stage of `dreamitate bench`: inference and training speed of the standard
-//! network at the simulator's 160×120 on one core (the flex backend is single-threaded).
+//! network at the simulator's 160×120.
 //!
-//! Weights are freshly initialised: speed does not depend on what the network has learnt.
+//! The flex backend parallelises its convolutions and matrix products with rayon (its `rayon`
+//! feature; gemm's `Parallelism::Rayon(0)` takes the current pool's thread count), so
+//! inference is measured inside a one-thread rayon pool — one core, as the target is stated —
+//! and the training step on the global pool, every core, as training runs. The labels say
+//! which. Weights are freshly initialised: speed does not depend on what the network has
+//! learnt.
 
 use crate::data::SampleSource;
 use crate::error::DetectError;
@@ -24,27 +29,30 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
     let frames: Vec<_> = (0..16)
         .map(|i| source.sample(i).map(|s| s.frame))
         .collect::<Result<_, _>>()?;
+    let one_core = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| DetectError::Setup(format!("cannot build a one-thread pool: {e}")))?;
     let mut out = Vec::new();
     let mut i = 0;
-    out.push(time_ms(
-        "detect: inference per 160x120 frame, 3 labels (1 core)",
-        5,
-        30,
-        || {
-            detector.detect(&frames[i % frames.len()]);
-            i += 1;
-        },
-    ));
-    let batch = time_ms(
-        "detect: inference, batch of 16 frames (1 core)",
-        1,
-        5,
-        || {
+    out.push(one_core.install(|| {
+        time_ms(
+            "detect: inference per 160x120 frame, 3 labels (1 thread)",
+            5,
+            30,
+            || {
+                detector.detect(&frames[i % frames.len()]);
+                i += 1;
+            },
+        )
+    }));
+    let batch = one_core.install(|| {
+        time_ms("detect: inference, batch of 16 frames", 1, 5, || {
             detector.detect_batch(&frames);
-        },
-    );
+        })
+    });
     out.push(Figure {
-        name: "detect: inference per frame in a batch of 16 (1 core)".into(),
+        name: "detect: inference per frame in a batch of 16 (1 thread)".into(),
         median: batch.median / 16.0,
         min: batch.min / 16.0,
         max: batch.max / 16.0,
@@ -79,8 +87,11 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
         return Err(e);
     }
     let b = TrainConfig::default().batch_size;
+    let threads = rayon::current_num_threads();
     out.push(Figure {
-        name: format!("detect: training step (fwd+bwd+AdamW), batch {b}, 160x120"),
+        name: format!(
+            "detect: training step (fwd+bwd+AdamW), batch {b}, 160x120 ({threads} threads)"
+        ),
         median: step.median / steps as f64,
         min: step.min / steps as f64,
         max: step.max / steps as f64,

@@ -7,7 +7,7 @@
 //! whether or not the run was resumed.
 
 use crate::error::DetectError;
-use crate::model::{BOX_CHANNELS, HEAD_STRIDE, MASK_STRIDE, ModelConfig};
+use crate::model::{BOX_CHANNELS, MASK_STRIDE, ModelConfig};
 use dreamitate_core::{BBox, DepthImage, Frame, Mask, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -345,7 +345,7 @@ pub fn encode_targets(config: &ModelConfig, sample: &TrainSample) -> Targets {
         if b.is_empty() || !is_present(area, o.occluded_fraction, sx * sy) {
             continue;
         }
-        let s = HEAD_STRIDE as f32;
+        let s = config.head_stride as f32;
         let cx = (b.x + 0.5 * b.w) * sx / s;
         let cy = (b.y + 0.5 * b.h) * sy / s;
         let bw = (b.w * sx / s).max(0.25);

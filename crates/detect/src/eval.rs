@@ -62,12 +62,34 @@ pub struct ApRow {
     pub amodal_objects: usize,
 }
 
+/// How well objects hidden by a given amount are found, over all labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OcclusionRow {
+    /// Occluded fraction range `(lo, hi]` (the first bin includes 0).
+    pub occluded_from: f32,
+    pub occluded_to: f32,
+    /// Ground-truth objects in the bin (ignore regions not counted).
+    pub objects: usize,
+    /// Mean IoU of the label's predicted box with the amodal box (0 where none was returned).
+    pub mean_amodal_iou: f64,
+    /// Fraction of objects whose predicted box overlaps the amodal box with IoU ≥ 0.5.
+    pub found_iou50: f64,
+    /// Fraction found with IoU ≥ 0.5 *and* a score ≥ 0.5 (what the re-dreaming loop trusts).
+    pub found_confident: f64,
+}
+
+/// Upper edges of the occlusion bins of [`EvalReport::by_occlusion`].
+pub const OCCLUSION_BINS: [f32; 5] = [0.1, 0.3, 0.5, 0.7, 1.0];
+
 /// The evaluation of a detector on a set of images.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     pub images: usize,
     pub per_label: Vec<ApRow>,
     pub overall: ApRow,
+    /// Amodal IoU and recall by how much of the object is hidden.
+    #[serde(default)]
+    pub by_occlusion: Vec<OcclusionRow>,
 }
 
 /// The mask in COCO compressed RLE, by the dataset writer's encoder so ground truth, dreamed
@@ -220,12 +242,7 @@ impl EvalSet {
             let half: Vec<f64> = counted
                 .iter()
                 .filter(|g| g.occluded_fraction <= 0.5)
-                .map(|g| {
-                    self.detections[g.image]
-                        .iter()
-                        .find(|d| d.label == self.labels[g.label])
-                        .map_or(0.0, |d| d.bbox.iou(&g.bbox) as f64)
-                })
+                .map(|g| self.match_of(g).0)
                 .collect();
             Ok::<_, DetectError>(ApRow {
                 label: name.to_owned(),
@@ -256,7 +273,54 @@ impl EvalSet {
             images: self.images.len(),
             per_label,
             overall,
+            by_occlusion: self.by_occlusion(),
         })
+    }
+
+    /// IoU of the detection of `g`'s label with `g`'s amodal box, and its score (0 and 0 where
+    /// the detector returned nothing for the label).
+    fn match_of(&self, g: &GtObject) -> (f64, f32) {
+        self.detections[g.image]
+            .iter()
+            .find(|d| d.label == self.labels[g.label])
+            .map_or((0.0, 0.0), |d| (d.bbox.iou(&g.bbox) as f64, d.score))
+    }
+
+    fn by_occlusion(&self) -> Vec<OcclusionRow> {
+        let mut lo = 0.0;
+        OCCLUSION_BINS
+            .iter()
+            .map(|&hi| {
+                let in_bin: Vec<(f64, f32)> = self
+                    .gt
+                    .iter()
+                    .filter(|g| {
+                        g.mask.area() >= MIN_VISIBLE_PIXELS
+                            && (g.occluded_fraction > lo || lo == 0.0)
+                            && g.occluded_fraction <= hi
+                    })
+                    .map(|g| self.match_of(g))
+                    .collect();
+                // An empty bin reads NaN ("not computed"), like an empty amodal IoU mean.
+                let n = if in_bin.is_empty() {
+                    f64::NAN
+                } else {
+                    in_bin.len() as f64
+                };
+                let row = OcclusionRow {
+                    occluded_from: lo,
+                    occluded_to: hi,
+                    objects: in_bin.len(),
+                    mean_amodal_iou: in_bin.iter().map(|m| m.0).sum::<f64>() / n,
+                    found_iou50: in_bin.iter().filter(|m| m.0 >= 0.5).count() as f64 / n,
+                    found_confident: in_bin.iter().filter(|m| m.0 >= 0.5 && m.1 >= 0.5).count()
+                        as f64
+                        / n,
+                };
+                lo = hi;
+                row
+            })
+            .collect()
     }
 
     /// Writes the detections as a COCO results JSON file.
@@ -282,6 +346,11 @@ impl EvalSet {
 /// Runs `detector` over every frame of every view of the episodes and collects the ground
 /// truth of its labels.
 ///
+/// A detector may know more labels than an episode's task (one detector over the merged bank
+/// of several tasks): in each episode only the task's labels are asked for, as a task run
+/// would, so a red-cube detection in a ring-on-tower scene is neither a hit nor a false
+/// positive.
+///
 /// Episodes do not record how much of an object is hidden, so the occluded fraction is
 /// estimated per episode, view and label as one minus the visible area over the largest
 /// visible area of that object in the episode (the camera is fixed, so an unoccluded view of
@@ -304,7 +373,9 @@ pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet,
                 let frame = ep.frame(view, i)?;
                 let image = set.images.len();
                 set.images.push((frame.width(), frame.height()));
-                set.detections.push(detector.detect(&frame));
+                let mut dets = detector.detect(&frame);
+                dets.retain(|d| meta.labels.contains(&d.label));
+                set.detections.push(dets);
                 for (l, label) in labels.iter().enumerate() {
                     let Some(rec) = meta.frames[i].objects.iter().find(|o| o.label == *label)
                     else {
@@ -369,6 +440,26 @@ pub fn format_table(report: &EvalReport) -> String {
             r.mask_ap75,
             r.amodal_iou_half_occluded
         ));
+    }
+    if !report.by_occlusion.is_empty() {
+        s.push_str(&format!(
+            "\n{:<16} {:>5} {:>9} {:>9} {:>11}\n",
+            "occluded", "objs", "amodalIoU", "IoU>=0.5", "+score>=0.5"
+        ));
+        for r in &report.by_occlusion {
+            s.push_str(&format!(
+                "{:<16} {:>5} {:>9.3} {:>9.3} {:>11.3}\n",
+                format!(
+                    "{:.0}-{:.0} %",
+                    100.0 * r.occluded_from,
+                    100.0 * r.occluded_to
+                ),
+                r.objects,
+                r.mean_amodal_iou,
+                r.found_iou50,
+                r.found_confident
+            ));
+        }
     }
     s
 }

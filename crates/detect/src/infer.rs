@@ -3,7 +3,7 @@
 use crate::Detection;
 use crate::data::encode_input;
 use crate::error::DetectError;
-use crate::model::{BOX_CHANNELS, HEAD_STRIDE, ModelConfig, Net, NetOutput};
+use crate::model::{BOX_CHANNELS, ModelConfig, Net, NetOutput};
 use crate::store;
 use burn::module::Module;
 use burn::store::ModuleSnapshot;
@@ -128,7 +128,7 @@ impl Detector {
         let cell = hh * wh;
         let sx = width as f32 / c.input_width as f32;
         let sy = height as f32 / c.input_height as f32;
-        let stride = HEAD_STRIDE as f32;
+        let stride = c.head_stride as f32;
         (0..k)
             .map(|l| {
                 let heat = &raw.heat[(b * k + l) * cell..(b * k + l + 1) * cell];

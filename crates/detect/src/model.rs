@@ -35,8 +35,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// Output stride of the centre and box heads.
+/// Output stride of the centre and box heads of the original architecture ([`ARCHITECTURE`]).
 pub const HEAD_STRIDE: usize = 4;
+/// Output stride of the centre and box heads of [`ARCHITECTURE_FINE`].
+pub const FINE_HEAD_STRIDE: usize = 2;
 /// Output stride of the mask head.
 pub const MASK_STRIDE: usize = 2;
 /// Box channels per label: centre offset x, y (cells) and log width, log height (cells).
@@ -68,10 +70,26 @@ pub struct ModelConfig {
     pub depth_std: f32,
     /// Encoder widths of the three stride-2 stages.
     pub widths: [usize; 3],
+    /// Output stride of the centre and box heads: 4 for [`ARCHITECTURE`], 2 for
+    /// [`ARCHITECTURE_FINE`]. Files written before the field existed are stride 4.
+    #[serde(default = "default_head_stride")]
+    pub head_stride: usize,
 }
 
-/// Name of the only architecture this build knows.
+fn default_head_stride() -> usize {
+    HEAD_STRIDE
+}
+
+/// The original architecture: centre and box heads at stride 4.
 pub const ARCHITECTURE: &str = "dreamitate-centre-mask-v1";
+/// Centre and box heads at stride 2, read from the same fused stride-2 features as the mask.
+///
+/// Why: at the simulator's 160×120 the task objects are 8–20 px across, two to five stride-4
+/// cells, and the stride-4 boxes of v1 were off by 1–3 px (AP75 ≈ 0.02). The stride-2 features
+/// already exist for the mask, so the finer heads cost two 1×1 convolutions over them. A
+/// separate name makes a build that predates it refuse such a model clearly instead of
+/// misreading its weights.
+pub const ARCHITECTURE_FINE: &str = "dreamitate-centre-mask-v2";
 
 impl ModelConfig {
     /// The default small network for `labels` at `width × height`.
@@ -87,7 +105,21 @@ impl ModelConfig {
             depth_mean: 0.8,
             depth_std: 0.3,
             widths: [16, 32, 64],
+            head_stride: HEAD_STRIDE,
         }
+    }
+
+    /// The same network with its centre and box heads at `stride` (2 or 4), under the
+    /// architecture name that goes with it.
+    pub fn with_head_stride(mut self, stride: usize) -> Self {
+        self.head_stride = stride;
+        self.architecture = if stride == FINE_HEAD_STRIDE {
+            ARCHITECTURE_FINE
+        } else {
+            ARCHITECTURE
+        }
+        .to_owned();
+        self
     }
 
     /// Number of input channels.
@@ -98,8 +130,8 @@ impl ModelConfig {
     /// Size of the heatmap grid `[h, w]`.
     pub fn head_size(&self) -> [usize; 2] {
         [
-            (self.input_height as usize).div_ceil(HEAD_STRIDE),
-            (self.input_width as usize).div_ceil(HEAD_STRIDE),
+            (self.input_height as usize).div_ceil(self.head_stride),
+            (self.input_width as usize).div_ceil(self.head_stride),
         ]
     }
 
@@ -114,10 +146,20 @@ impl ModelConfig {
     /// Checks what the network needs: a known architecture, labels, an input size the strides
     /// divide, and finite normalisation.
     pub fn validate(&self) -> Result<(), String> {
-        if self.architecture != ARCHITECTURE {
+        let stride = match self.architecture.as_str() {
+            ARCHITECTURE => HEAD_STRIDE,
+            ARCHITECTURE_FINE => FINE_HEAD_STRIDE,
+            other => {
+                return Err(format!(
+                    "architecture '{other}' is not supported (this build knows \
+                     '{ARCHITECTURE}' and '{ARCHITECTURE_FINE}')"
+                ));
+            }
+        };
+        if self.head_stride != stride {
             return Err(format!(
-                "architecture '{}' is not supported (this build knows '{ARCHITECTURE}')",
-                self.architecture
+                "architecture '{}' has its heads at stride {stride}, not {}",
+                self.architecture, self.head_stride
             ));
         }
         if self.labels.is_empty() {
@@ -186,9 +228,9 @@ impl ConvBn {
 /// Raw network outputs for a batch.
 #[derive(Debug, Clone)]
 pub struct NetOutput {
-    /// Centre heatmap logits `[B, K, H/4, W/4]`.
+    /// Centre heatmap logits `[B, K, H/s, W/s]`, s the head stride.
     pub heat: Tensor<4>,
-    /// Box regression `[B, 4K, H/4, W/4]`: per label offset x, offset y, log w, log h.
+    /// Box regression `[B, 4K, H/s, W/s]`: per label offset x, offset y, log w, log h.
     pub boxes: Tensor<4>,
     /// Visible-mask logits `[B, K, H/2, W/2]`.
     pub mask: Tensor<4>,
@@ -209,6 +251,8 @@ pub struct Net {
     mask_reduce: Conv2d,
     mask_fuse: ConvBn,
     mask: Conv2d,
+    /// Stride of the centre and box heads (a constant, not a weight).
+    head_stride: usize,
 }
 
 fn conv1x1(cin: usize, cout: usize, device: &Device) -> Conv2d {
@@ -230,6 +274,12 @@ impl Net {
     pub fn new(config: &ModelConfig, seed: u64, device: &Device) -> Self {
         let [c1, c2, c3] = config.widths;
         let k = config.labels.len();
+        // Fine heads read the fused stride-2 features (c1 channels), v1 heads the stride-4 ones.
+        let head_in = if config.head_stride == FINE_HEAD_STRIDE {
+            c1
+        } else {
+            c2
+        };
         let net = Self {
             enc1: ConvBn::new(config.in_channels(), c1, 2, 1, device),
             enc2: ConvBn::new(c1, c2, 2, 1, device),
@@ -238,11 +288,12 @@ impl Net {
             enc3b: ConvBn::new(c3, c3, 1, 2, device),
             lateral3: conv1x1(c3, c2, device),
             dec2: ConvBn::new(c2, c2, 1, 1, device),
-            heat: conv1x1(c2, k, device),
-            boxes: conv1x1(c2, BOX_CHANNELS * k, device),
+            heat: conv1x1(head_in, k, device),
+            boxes: conv1x1(head_in, BOX_CHANNELS * k, device),
             mask_reduce: conv1x1(c2, c1, device),
             mask_fuse: ConvBn::new(c1, c1, 1, 1, device),
             mask: conv1x1(c1, k, device),
+            head_stride: config.head_stride,
         };
         let mut init = SeededInit {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -267,15 +318,20 @@ impl Net {
             InterpolateMode::Nearest,
         );
         let d2 = self.dec2.forward(up + e2);
-        let heat = self.heat.forward(d2.clone());
-        let boxes = self.boxes.forward(d2.clone());
         let [_, _, h2, w2] = e1.dims();
         let m = upsample(
-            self.mask_reduce.forward(d2),
+            self.mask_reduce.forward(d2.clone()),
             [h2, w2],
             InterpolateMode::Bilinear,
         );
         let m = self.mask_fuse.forward(m + e1);
+        let head_features = if self.head_stride == FINE_HEAD_STRIDE {
+            m.clone()
+        } else {
+            d2
+        };
+        let heat = self.heat.forward(head_features.clone());
+        let boxes = self.boxes.forward(head_features);
         let mask = self.mask.forward(m);
         NetOutput { heat, boxes, mask }
     }
@@ -345,4 +401,55 @@ impl ModuleMapper for SeededInit {
 /// Number of scalar weights in a network (reported in logs and the model card).
 pub fn num_params(net: &Net) -> usize {
     net.num_params()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_written_before_head_stride_existed_is_the_stride_4_network() {
+        let mut v = serde_json::to_value(ModelConfig::new(vec!["a".into()], 32, 24)).unwrap();
+        v.as_object_mut().unwrap().remove("head_stride");
+        let old: ModelConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(old.head_stride, HEAD_STRIDE);
+        assert_eq!(old.architecture, ARCHITECTURE);
+        assert!(old.validate().is_ok());
+        assert_eq!(old.head_size(), [6, 8]);
+    }
+
+    #[test]
+    fn architecture_and_head_stride_must_agree() {
+        let fine = ModelConfig::new(vec!["a".into()], 32, 24).with_head_stride(2);
+        assert_eq!(fine.architecture, ARCHITECTURE_FINE);
+        assert!(fine.validate().is_ok());
+        assert_eq!(fine.head_size(), [12, 16]);
+        let mixed = ModelConfig {
+            head_stride: 4,
+            ..fine.clone()
+        };
+        assert!(mixed.validate().unwrap_err().contains("stride 2"));
+        let odd = ModelConfig::new(vec!["a".into()], 32, 24).with_head_stride(3);
+        assert!(odd.validate().is_err());
+        let unknown = ModelConfig {
+            architecture: "mask-rcnn".into(),
+            ..fine
+        };
+        assert!(unknown.validate().unwrap_err().contains("not supported"));
+    }
+
+    #[test]
+    fn fine_heads_come_out_at_stride_2() {
+        let device = crate::device();
+        for stride in [4, 2] {
+            let config =
+                ModelConfig::new(vec!["a".into(), "b".into()], 32, 24).with_head_stride(stride);
+            let net = Net::new(&config, 0, &device);
+            let out = net.forward(Tensor::<4>::zeros([1, 3, 24, 32], &device));
+            let [hh, wh] = config.head_size();
+            assert_eq!(out.heat.dims(), [1, 2, hh, wh]);
+            assert_eq!(out.boxes.dims(), [1, 8, hh, wh]);
+            assert_eq!(out.mask.dims(), [1, 2, 12, 16]);
+        }
+    }
 }

@@ -97,6 +97,69 @@ fn ap_of_hand_made_predictions() {
 }
 
 #[test]
+fn occlusion_bins_count_found_and_confident_objects() {
+    let a = BBox::new(2.0, 3.0, 10.0, 8.0);
+    let shifted = BBox::new(7.0, 3.0, 10.0, 8.0); // IoU 5·8 / (160 − 40) = 1/3
+    let hidden = |g: GtObject, f: f32| GtObject {
+        occluded_fraction: f,
+        ..g
+    };
+    // Image 0: unoccluded, found exactly but unsure. Image 1: 20 % hidden, found. Image 2:
+    // 60 % hidden, the box is a third off. Image 3: 40 % hidden, no detection returned.
+    let set = EvalSet {
+        labels: vec!["a".into()],
+        images: vec![(W, H); 4],
+        gt: vec![
+            gt(0, 0, a),
+            hidden(gt(1, 0, a), 0.2),
+            hidden(gt(2, 0, a), 0.6),
+            hidden(gt(3, 0, a), 0.4),
+        ],
+        detections: vec![
+            vec![det("a", 0.3, a)],
+            vec![det("a", 0.9, a)],
+            vec![det("a", 0.9, shifted)],
+            vec![],
+        ],
+    };
+    let r = set.evaluate().unwrap();
+    let bins: Vec<(usize, f64, f64, f64)> = r
+        .by_occlusion
+        .iter()
+        .map(|b| {
+            (
+                b.objects,
+                b.mean_amodal_iou,
+                b.found_iou50,
+                b.found_confident,
+            )
+        })
+        .collect();
+    assert_eq!(bins.len(), 5);
+    let close = |x: f64, y: f64| (x - y).abs() < 1e-6;
+    assert!(
+        bins[0].0 == 1 && close(bins[0].1, 1.0) && close(bins[0].3, 0.0),
+        "{bins:?}"
+    );
+    assert!(bins[1].0 == 1 && close(bins[1].3, 1.0), "{bins:?}");
+    assert!(
+        bins[2].0 == 1 && close(bins[2].1, 0.0) && close(bins[2].2, 0.0),
+        "{bins:?}"
+    );
+    assert!(
+        bins[3].0 == 1 && close(bins[3].1, 1.0 / 3.0) && close(bins[3].2, 0.0),
+        "{bins:?}"
+    );
+    assert_eq!(bins[4].0, 0);
+    // Amodal IoU of objects up to half hidden: 1, 1 and 0 (the missing one).
+    assert!(
+        close(r.overall.amodal_iou_half_occluded, 2.0 / 3.0),
+        "{:?}",
+        r.overall
+    );
+}
+
+#[test]
 fn mismatched_sets_are_errors() {
     let set = EvalSet {
         labels: vec!["a".into()],

@@ -88,3 +88,48 @@ fn training_on_dreamed_images_learns() {
         );
     }
 }
+
+/// Training from a dreamed COCO dataset directory (`detector train --data`): the dataset is
+/// written and read back through the COCO files, and the run learns from it.
+#[test]
+fn training_from_a_coco_dataset_directory_learns() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("dataset");
+    dreamitate_dream::write_dataset(&data, &dreamer(2), 64, &|_| {}).unwrap();
+    let dataset = dreamitate_dream::Dataset::open(&data).unwrap();
+    assert_eq!(dataset.len(), 64);
+    let source = DatasetSource::new(dataset, 3).unwrap();
+    let labels = source.labels().to_vec();
+    assert_eq!(labels, dreamer(2).labels());
+    let out = dir.path().join("model");
+    let train_cfg = TrainConfig {
+        budget: Budget::Steps(120),
+        batch_size: 8,
+        warmup_steps: 10,
+        checkpoint_every: 0,
+        seed: 1,
+        ..TrainConfig::default()
+    };
+    let report = train(
+        &source,
+        ModelConfig::new(labels.clone(), W, H),
+        train_cfg,
+        &out,
+        Start::Fresh,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    assert_eq!(report.steps, 120);
+    assert!(
+        report.last_loss < 0.6 * report.first_loss,
+        "loss did not fall: {} -> {}",
+        report.first_loss,
+        report.last_loss
+    );
+    let detector = Detector::load(&out).unwrap();
+    assert_eq!(detector.labels(), labels.as_slice());
+    // An empty dataset directory is refused with a clear error rather than trained on.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(dreamitate_dream::Dataset::open(&empty).is_err());
+}
