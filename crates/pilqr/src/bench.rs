@@ -17,12 +17,14 @@ pub struct BenchFigure {
 
 /// Times `runs` PILQR iterations at dX = 80, dU = 4, T = 20, N = 15 (the arm) and at dX = 4,
 /// dU = 2, T = 100, N = 20 (the point mass). Each run starts from the same learner state
-/// after one warm-up iteration, so the GMM is warm-started as in a real run.
+/// after one warm-up iteration, so the GMM is warm-started as in a real run. The names say
+/// how many threads rayon ran on (the fit and the optimiser use them).
 pub fn figures(runs: usize) -> Result<Vec<BenchFigure>> {
+    let threads = rayon::current_num_threads();
     let mut out = Vec::new();
     let arm = arm_problem()?;
     out.push(time_iteration(
-        "pilqr iteration dX=80 dU=4 T=20 N=15 (fit+optimise)",
+        &format!("pilqr iteration dX=80 dU=4 T=20 N=15 (fit+optimise, {threads} threads)"),
         &arm.agent,
         arm.cost,
         arm.init,
@@ -31,7 +33,10 @@ pub fn figures(runs: usize) -> Result<Vec<BenchFigure>> {
     )?);
     let pm = point_mass_problem()?;
     out.push(time_iteration(
-        "pilqr iteration dX=4 dU=2 T=100 N=20 (fit+optimise; GPS numpy ~8000 ms, not re-measured)",
+        &format!(
+            "pilqr iteration dX=4 dU=2 T=100 N=20 (fit+optimise, {threads} threads; \
+             GPS numpy ~8000 ms, not re-measured)"
+        ),
         &pm.agent,
         pm.cost,
         pm.init,

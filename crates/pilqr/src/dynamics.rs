@@ -223,7 +223,7 @@ impl GmmPrior {
             .gmm
             .as_ref()
             .ok_or_else(|| PilqrError::TooFewSamples("the GMM prior has not been fitted".into()))?;
-        let mut p = gmm.inference(pts);
+        let mut p = gmm.inference(pts)?;
         p.n0 *= self.params.strength;
         p.m *= self.params.strength;
         p.phi *= p.m;
