@@ -10,14 +10,71 @@ use crate::linalg::{all_finite_m, all_finite_v, cholesky, symmetrize};
 /// A time-varying linear-Gaussian controller over `T` steps.
 ///
 /// The Cholesky factor and the precision are kept next to Σ_t because sampling, the KL bound
-/// and the LQR backward pass each need one of them at every step.
-#[derive(Debug, Clone)]
+/// and the LQR backward pass each need one of them at every step. It serialises as a
+/// [`ControllerData`] (K_t, k_t, Σ_t only) and deserialising goes through
+/// [`LinearGaussianController::new`], so a stored controller with mismatched dimensions,
+/// non-finite values or a covariance that is not positive definite is an error on load.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(into = "ControllerData", try_from = "ControllerData")]
 pub struct LinearGaussianController {
     gain: Vec<DMatrix<f64>>,
     bias: Vec<DVector<f64>>,
     cov: Vec<DMatrix<f64>>,
     chol: Vec<DMatrix<f64>>,
     inv_cov: Vec<DMatrix<f64>>,
+}
+
+/// The stored form of a [`LinearGaussianController`]: per step t, `gain[t]` is K_t (dU×dX)
+/// and `cov[t]` is Σ_t (dU×dU), both row-major, and `bias[t]` is k_t (dU).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerData {
+    pub dim_x: usize,
+    pub dim_u: usize,
+    pub gain: Vec<Vec<f64>>,
+    pub bias: Vec<Vec<f64>>,
+    pub cov: Vec<Vec<f64>>,
+}
+
+impl From<LinearGaussianController> for ControllerData {
+    fn from(c: LinearGaussianController) -> Self {
+        let row_major = |m: &DMatrix<f64>| m.transpose().as_slice().to_vec();
+        Self {
+            dim_x: c.dim_x(),
+            dim_u: c.dim_u(),
+            gain: c.gain.iter().map(row_major).collect(),
+            bias: c.bias.iter().map(|b| b.as_slice().to_vec()).collect(),
+            cov: c.cov.iter().map(row_major).collect(),
+        }
+    }
+}
+
+impl TryFrom<ControllerData> for LinearGaussianController {
+    type Error = PilqrError;
+
+    /// Checks every length against `dim_x` and `dim_u`, then builds the controller with
+    /// [`LinearGaussianController::new`] (finiteness, positive-definite Σ_t).
+    fn try_from(d: ControllerData) -> Result<Self> {
+        let (dx, du) = (d.dim_x, d.dim_u);
+        let matrices = |what: &str, rows: &[Vec<f64>], r: usize, c: usize| {
+            rows.iter()
+                .enumerate()
+                .map(|(t, v)| {
+                    if v.len() == r * c {
+                        Ok(DMatrix::from_row_slice(r, c, v))
+                    } else {
+                        Err(dim_err(format!("stored {what}_{t}"), r * c, v.len()))
+                    }
+                })
+                .collect::<Result<Vec<_>>>()
+        };
+        let gain = matrices("K", &d.gain, du, dx)?;
+        let cov = matrices("Σ", &d.cov, du, du)?;
+        let bias = matrices("k", &d.bias, du, 1)?
+            .into_iter()
+            .map(|b| b.column(0).into_owned())
+            .collect();
+        Self::new(gain, bias, cov)
+    }
 }
 
 impl LinearGaussianController {

@@ -23,7 +23,7 @@ pub mod systems;
 pub mod traj_opt;
 
 pub use algorithm::{Agent, Hyperparams, IterationStats, Learner, Method, rollouts, run_iteration};
-pub use controller::{InitLqrParams, LinearGaussianController};
+pub use controller::{ControllerData, InitLqrParams, LinearGaussianController};
 pub use cost::{Cost, CostExpansion, QuadraticCost, SmoothL1Cost, SmoothL1Params};
 pub use error::{PilqrError, Result};
 pub use sample::{Sample, SampleList};

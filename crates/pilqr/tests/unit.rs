@@ -11,7 +11,9 @@ use dreamitate_pilqr::dynamics::{
 };
 use dreamitate_pilqr::systems::{PointMass, point_mass_problem};
 use dreamitate_pilqr::traj_opt::{LqrParams, TrajInfo, backward};
-use dreamitate_pilqr::{InitLqrParams, LinearGaussianController, PilqrError, Sample, SampleList};
+use dreamitate_pilqr::{
+    ControllerData, InitLqrParams, LinearGaussianController, PilqrError, Sample, SampleList,
+};
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -631,4 +633,113 @@ fn measured_sample_costs_override_the_cost_model() {
         "mean cost {}",
         stats.mean_cost
     );
+}
+
+#[test]
+fn controller_round_trips_through_json_and_bad_files_are_clear_errors() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (t_len, dx, du) = (4, 3, 2);
+    let cov = |rng: &mut ChaCha8Rng| {
+        let a = random_matrix(du, du, 1.0, rng);
+        &a * a.transpose() + DMatrix::identity(du, du) * 0.1
+    };
+    let c = LinearGaussianController::new(
+        (0..t_len)
+            .map(|_| random_matrix(du, dx, 1.0, &mut rng))
+            .collect(),
+        (0..t_len)
+            .map(|_| random_matrix(du, 1, 1.0, &mut rng).column(0).into_owned())
+            .collect(),
+        (0..t_len).map(|_| cov(&mut rng)).collect(),
+    )
+    .unwrap();
+    let json = serde_json::to_string(&c).unwrap();
+    let back: LinearGaussianController = serde_json::from_str(&json).unwrap();
+    assert_eq!(
+        (back.horizon(), back.dim_x(), back.dim_u()),
+        (t_len, dx, du)
+    );
+    let close = |a: &DMatrix<f64>, b: &DMatrix<f64>| {
+        a.iter()
+            .zip(b.iter())
+            .all(|(x, y)| (x - y).abs() <= 1e-15 * x.abs().max(1.0))
+    };
+    for t in 0..t_len {
+        assert!(close(c.gain(t), back.gain(t)), "K_{t}");
+        assert!(close(c.cov(t), back.cov(t)), "Σ_{t}");
+        assert!(close(c.chol(t), back.chol(t)), "L_{t}");
+        assert!((c.bias(t) - back.bias(t)).amax() <= 1e-15 * c.bias(t).amax().max(1.0));
+    }
+    // The stored form names its fields and stores matrices row-major.
+    let data: ControllerData = serde_json::from_str(&json).unwrap();
+    assert_eq!((data.dim_x, data.dim_u, data.gain.len()), (dx, du, t_len));
+    assert_eq!(data.gain[1][1], c.gain(1)[(0, 1)]);
+
+    let load = |d: &ControllerData| {
+        serde_json::from_str::<LinearGaussianController>(&serde_json::to_string(d).unwrap())
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    };
+    let mut short_gain = data.clone();
+    short_gain.gain[2].pop();
+    let err = load(&short_gain).unwrap_err();
+    assert!(err.contains("dimension mismatch in stored K_2"), "{err}");
+    let mut wrong_du = data.clone();
+    wrong_du.dim_u = 3;
+    assert!(load(&wrong_du).unwrap_err().contains("dimension mismatch"));
+    let mut missing_step = data.clone();
+    missing_step.cov.pop();
+    assert!(
+        load(&missing_step)
+            .unwrap_err()
+            .contains("controller horizon")
+    );
+    let mut indefinite = data.clone();
+    indefinite.cov[3] = vec![1.0, 2.0, 2.0, 1.0];
+    let err = load(&indefinite).unwrap_err();
+    assert!(err.contains("positive-definite"), "{err}");
+    // JSON has no NaN: a NaN written as null fails to parse; built directly it is rejected.
+    let mut nan = data.clone();
+    nan.bias[0][1] = f64::NAN;
+    assert!(load(&nan).is_err());
+    assert!(matches!(
+        LinearGaussianController::try_from(nan),
+        Err(PilqrError::NonFinite(_))
+    ));
+}
+
+#[test]
+fn singular_data_with_the_gmm_prior_gives_a_finite_fit() {
+    // Identical trajectories with constant actions: every GMM cluster and every step's
+    // (x, u) covariance is singular but for the regularisation.
+    let s = Sample::new(
+        DMatrix::from_element(30, 3, 0.5),
+        DMatrix::from_element(30, 2, 0.1),
+        DMatrix::zeros(30, 2),
+    )
+    .unwrap();
+    let samples = SampleList::new(vec![s; 4]).unwrap();
+    let mut prior = GmmPrior::new(GmmPriorParams::default(), 0).unwrap();
+    prior.update(&samples).unwrap();
+    let d = fit_dynamics(&samples, Some(&prior), 1e-6).unwrap();
+    for t in 0..29 {
+        assert!(d.fm(t).iter().all(|v| v.is_finite()), "F_{t}");
+        let x = DVector::from_element(3, 0.5);
+        let u = DVector::from_element(2, 0.1);
+        assert!((d.predict(t, &x, &u) - &x).amax() < 1e-6, "step {t}");
+    }
+}
+
+#[test]
+fn prior_rejects_samples_of_another_shape() {
+    let (a, _) = linear_samples(6, 10, 3, 2, 0.01, 1, 1);
+    let (b, _) = linear_samples(6, 10, 4, 2, 0.01, 1, 1);
+    let mut prior = GmmPrior::new(GmmPriorParams::default(), 0).unwrap();
+    prior.update(&a).unwrap();
+    assert!(matches!(
+        prior.update(&b),
+        Err(PilqrError::Dimension { .. })
+    ));
+    // The prior is still usable with the original shape.
+    prior.update(&a).unwrap();
 }
