@@ -10,8 +10,8 @@ pub enum Stage {
     Render,
     /// Data dreaming: synthetic images per second, in memory and written as PNG + COCO.
     Dream,
-    /// Object-centric state: one crop's embedding and φ of a 2-object frame on one core, and a
-    /// TCN training step.
+    /// Object-centric state: one crop's embedding and φ of a 2-object frame (given masks, and
+    /// with the detector) on one thread, and a TCN training step on every core.
     Embed,
     /// PILQR: one iteration (fit + optimise) at dX=80/T=20/N=15 and dX=4/T=100/N=20.
     Pilqr,
@@ -34,14 +34,14 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Stage::All => [
             dreamitate_sim::bench::figures(false)?,
             dreamitate_dream::bench::figures()?,
-            dreamitate_embed::bench::figures()?,
+            embed_figures()?,
             crate::cmd_pilqr::bench_figures()?,
             dreamitate_detect::bench::figures()?,
         ]
         .concat(),
         Stage::Render => dreamitate_sim::bench::figures(false)?,
         Stage::Dream => dreamitate_dream::bench::figures()?,
-        Stage::Embed => dreamitate_embed::bench::figures()?,
+        Stage::Embed => embed_figures()?,
         Stage::Pilqr => crate::cmd_pilqr::bench_figures()?,
         Stage::Detect => dreamitate_detect::bench::figures()?,
     };
@@ -60,4 +60,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The embed stage's figures, φ with the detector included: the detector crate's standard
+/// network at 160×120 for two labels with untrained weights (inference costs the same
+/// whatever the network has learnt, so the bench needs no model on disk).
+fn embed_figures() -> anyhow::Result<Vec<Figure>> {
+    use dreamitate_detect::model::Net;
+    use dreamitate_detect::{Detector, ModelConfig};
+    let config = ModelConfig::new(vec!["red".into(), "blue".into()], 160, 120);
+    let net = Net::new(&config, 0, &dreamitate_detect::device());
+    let mut detector = crate::cmd_embed::DetectorPerception::new(Detector::from_net(config, &net));
+    Ok(dreamitate_embed::bench::figures(Some(&mut detector))?)
 }

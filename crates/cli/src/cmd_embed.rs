@@ -146,6 +146,10 @@ impl PerceptionArgs {
 pub struct DetectorPerception(Detector);
 
 impl DetectorPerception {
+    pub fn new(detector: Detector) -> Self {
+        Self(detector)
+    }
+
     pub fn load(dir: &Path) -> anyhow::Result<Self> {
         Ok(Self(Detector::load(dir).with_context(|| {
             format!("loading the detector {}", dir.display())

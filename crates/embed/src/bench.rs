@@ -1,12 +1,17 @@
-//! Figures for `dreamitate bench embed`: the per-frame cost of the state on one CPU core and
+//! Figures for `dreamitate bench embed`: the per-frame cost of the state on one thread and
 //! the cost of a training step, on a synthetic 160×120 frame with two objects (so the bench
-//! needs no episode on disk; perception is given, i.e. the detector's time is not included).
+//! needs no episode on disk).
+//!
+//! The flex backend parallelises convolutions and matrix products with rayon, and gemm's
+//! `Parallelism::Rayon(0)` takes the *current* pool's thread count, so figures run inside a
+//! one-thread rayon pool are one core; the training step runs on the global pool (every core,
+//! as training does) and its label says how many threads that was.
 
 use crate::centroid::CentroidConfig;
 use crate::error::{EmbedError, Result};
 use crate::model::{EMBEDDING_FORMAT_VERSION, Embedding, EmbeddingConfig, EmbeddingKind};
 use crate::net::{NetConfig, triplet_loss};
-use crate::perception::ObjectObservation;
+use crate::perception::{FrameRef, ObjectObservation, Perception};
 use crate::state::{AppearanceEncoder, StateBuilder, StateConfig};
 use crate::triplet::TripletConfig;
 use crate::tube::{CropConfig, crop};
@@ -55,9 +60,13 @@ fn scene() -> Result<(Frame, Camera, Vec<ObjectObservation>)> {
     Ok((Frame::new(rgb, depth)?, camera, obs))
 }
 
-/// Measures the embedding of one crop and φ of a two-object frame on one core, and one
-/// training step (batch 16 triplets) on the machine's cores.
-pub fn figures() -> Result<Vec<Figure>> {
+/// Measures the embedding of one crop and φ of a two-object frame on one thread, and one
+/// training step (batch 16 triplets) on the machine's cores. With `detector` (a perception
+/// source whose cost is the detector's, e.g. the detector with untrained weights: inference
+/// costs the same whatever it has learnt), also φ with detection included: the detector runs
+/// on the frame, then the state is built from the frame's known masks, so the figure does not
+/// depend on what an untrained detector happens to find.
+pub fn figures(mut detector: Option<&mut (dyn Perception + Send)>) -> Result<Vec<Figure>> {
     let (frame, camera, obs) = scene()?;
     let net_cfg = NetConfig::default();
     let crop_cfg = CropConfig::default();
@@ -82,7 +91,7 @@ pub fn figures() -> Result<Vec<Figure>> {
     let mut failure = None;
     one.install(|| {
         figures.push(time_ms(
-            "embed: one 48x48 RGB-D crop (1 core)",
+            "embed: one 48x48 RGB-D crop (1 thread)",
             5,
             50,
             || {
@@ -100,16 +109,35 @@ pub fn figures() -> Result<Vec<Figure>> {
             Some(&embedding),
         );
         match builder {
-            Ok(mut b) => figures.push(time_ms(
-                "embed: phi of a 2-object 160x120 frame, given masks (1 core)",
-                5,
-                50,
-                || {
-                    if let Err(e) = b.update(&frame, &camera, &obs) {
-                        failure = Some(e);
-                    }
-                },
-            )),
+            Ok(mut b) => {
+                figures.push(time_ms(
+                    "embed: phi of a 2-object 160x120 frame, given masks (1 thread)",
+                    5,
+                    50,
+                    || {
+                        if let Err(e) = b.update(&frame, &camera, &obs) {
+                            failure = Some(e);
+                        }
+                    },
+                ));
+                if let Some(d) = detector.as_mut() {
+                    let at = FrameRef { view: 0, index: 0 };
+                    figures.push(time_ms(
+                        "embed: phi of a 2-object 160x120 frame with the detector (1 thread)",
+                        5,
+                        50,
+                        || {
+                            let r = d.observe(&frame, at).and_then(|found| {
+                                std::hint::black_box(found);
+                                b.update(&frame, &camera, &obs)
+                            });
+                            if let Err(e) = r {
+                                failure = Some(e);
+                            }
+                        },
+                    ));
+                }
+            }
             Err(e) => failure = Some(e),
         }
     });
@@ -128,8 +156,9 @@ pub fn figures() -> Result<Vec<Figure>> {
     let depth: Vec<f32> = (0..3 * b * s * s)
         .map(|i| ((i * 104_729) % 200) as f32 / 100.0 - 1.0)
         .collect();
+    let threads = rayon::current_num_threads();
     figures.push(time_ms(
-        "embed: TCN training step, 16 triplets",
+        format!("embed: TCN training step, 16 triplets ({threads} threads)"),
         2,
         10,
         || {
