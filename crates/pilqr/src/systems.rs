@@ -109,19 +109,21 @@ const DISC_GOAL: [f64; 2] = [3.0, 0.0];
 const DISC_CENTRE: [f64; 2] = [2.5, 0.5];
 const DISC_WEIGHT: f64 = 3.0;
 
-/// Point mass from the origin to (1, 0.5) in T = 100 steps: quadratic position cost and a
-/// small action cost, initial controller by `init_lqr` holding the start.
-pub fn point_mass_problem() -> Result<Problem<PointMass, QuadraticCost>> {
-    let t_len = 100;
-    let agent = PointMass::new(DVector::zeros(4), 0.05, 0.01)?;
-    let goal = POINT_MASS_GOAL;
-    let target = DMatrix::from_fn(t_len, 4, |_, j| goal[j]);
-    let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
-    let r = DMatrix::identity(2, 2) * 1e-4;
-    let cost = QuadraticCost::new(q, r, target, DVector::from_element(t_len, 1.0))?;
+/// The set-up every point-mass problem shares: the agent starting at `x0`, the `init_lqr`
+/// controller holding the start with variance `init_var`, and the problem around `cost`.
+fn point_mass_setup<C: Cost>(
+    x0: DVector<f64>,
+    dt: f64,
+    x0_std: f64,
+    t_len: usize,
+    init_var: f64,
+    cost: C,
+    goal_distance: fn(&SampleList) -> f64,
+) -> Result<Problem<PointMass, C>> {
+    let agent = PointMass::new(x0, dt, x0_std)?;
     let init = LinearGaussianController::init_lqr(
         &InitLqrParams {
-            init_var: 5.0,
+            init_var,
             dt: agent.dt,
             ..Default::default()
         },
@@ -134,7 +136,31 @@ pub fn point_mass_problem() -> Result<Problem<PointMass, QuadraticCost>> {
         cost,
         init,
         horizon: t_len,
-        goal_distance: |s| mean_final_distance(s, 0..2, &POINT_MASS_GOAL[..2]),
+        goal_distance,
+    })
+}
+
+/// A cost of `weight`·½‖u‖² alone (no state term), over `t_len` steps.
+fn action_cost(dx: usize, du: usize, weight: f64, t_len: usize) -> Result<QuadraticCost> {
+    QuadraticCost::new(
+        DMatrix::zeros(dx, dx),
+        DMatrix::identity(du, du) * weight,
+        DMatrix::zeros(t_len, dx),
+        DVector::from_element(t_len, 1.0),
+    )
+}
+
+/// Point mass from the origin to (1, 0.5) in T = 100 steps: quadratic position cost and a
+/// small action cost, initial controller by `init_lqr` holding the start.
+pub fn point_mass_problem() -> Result<Problem<PointMass, QuadraticCost>> {
+    let t_len = 100;
+    let goal = POINT_MASS_GOAL;
+    let target = DMatrix::from_fn(t_len, 4, |_, j| goal[j]);
+    let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
+    let r = DMatrix::identity(2, 2) * 1e-4;
+    let cost = QuadraticCost::new(q, r, target, DVector::from_element(t_len, 1.0))?;
+    point_mass_setup(DVector::zeros(4), 0.05, 0.01, t_len, 5.0, cost, |s| {
+        mean_final_distance(s, 0..2, &POINT_MASS_GOAL[..2])
     })
 }
 
@@ -149,7 +175,6 @@ pub fn disc_problem() -> Result<Problem<PointMass, SumCost>> {
 /// [`disc_problem`] with another disc centre and bonus weight.
 pub fn disc_problem_with(centre: [f64; 2], weight: f64) -> Result<Problem<PointMass, SumCost>> {
     let t_len = 50;
-    let agent = PointMass::new(DVector::from_vec(vec![1.0, 0.0, 0.0, 0.0]), 0.1, 0.0)?;
     let target = DMatrix::from_fn(t_len, 2, |_, j| DISC_GOAL[j]);
     let state = SmoothL1Cost::new(
         4,
@@ -173,37 +198,18 @@ pub fn disc_problem_with(centre: [f64; 2], weight: f64) -> Result<Problem<PointM
         -3.0,
         0.0,
     )?;
-    let action = QuadraticCost::new(
-        DMatrix::zeros(4, 4),
-        DMatrix::identity(2, 2) * 1e-3,
-        DMatrix::zeros(t_len, 4),
-        DVector::from_element(t_len, 1.0),
-    )?;
     let cost = SumCost::new(
         4,
         2,
         vec![
             (1.0, Arc::new(state)),
             (weight, Arc::new(region)),
-            (1.0, Arc::new(action)),
+            (1.0, Arc::new(action_cost(4, 2, 1e-3, t_len)?)),
         ],
     )?;
-    let init = LinearGaussianController::init_lqr(
-        &InitLqrParams {
-            init_var: 20.0,
-            dt: agent.dt,
-            ..Default::default()
-        },
-        &agent.x0,
-        2,
-        t_len,
-    )?;
-    Ok(Problem {
-        agent,
-        cost,
-        init,
-        horizon: t_len,
-        goal_distance: |s| mean_final_distance(s, 0..2, &DISC_GOAL),
+    let x0 = DVector::from_vec(vec![1.0, 0.0, 0.0, 0.0]);
+    point_mass_setup(x0, 0.1, 0.0, t_len, 20.0, cost, |s| {
+        mean_final_distance(s, 0..2, &DISC_GOAL)
     })
 }
 
@@ -330,12 +336,7 @@ pub fn arm_problem() -> Result<Problem<Arm, SumCost>> {
             gamma: 1e-4,
         },
     )?;
-    let action = QuadraticCost::new(
-        DMatrix::zeros(80, 80),
-        DMatrix::identity(ARM_JOINTS, ARM_JOINTS) * 1e-3,
-        DMatrix::zeros(t_len, 80),
-        DVector::from_element(t_len, 1.0),
-    )?;
+    let action = action_cost(80, ARM_JOINTS, 1e-3, t_len)?;
     let cost = SumCost::new(
         80,
         ARM_JOINTS,
