@@ -8,8 +8,10 @@
 //! - [`world`]: the table, the arm (kinematic links) or floating hand, the grasp primitive.
 //! - [`tasks`]: block-on-block, block-in-bowl, ring-on-tower: starts and success tests.
 //! - [`env`](mod@env): the rollout API (reset to a seed, step with `[dx, dy, dz, dyaw]`, observe).
-//! - [`demo`]: the scripted demonstrator and its success-rate evaluation.
-//! - [`record`]: demonstration and background episodes on disk.
+//! - [`demo`]: the scripted demonstrator, its success-rate evaluation and scripted mistakes
+//!   (wrong executions the success tests reject).
+//! - [`record`]: episodes on disk recorded while any policy drives the arm (the demonstrator,
+//!   a mistake, a learned controller), and background episodes.
 //! - [`render`], [`views`], [`bench`](mod@bench): the camera, its placements, the render benchmark.
 //!
 //! World frame: z up, table top at z = 0, table centred on the origin, the arm's base at the

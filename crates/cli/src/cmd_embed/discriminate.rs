@@ -285,10 +285,7 @@ pub fn run(a: DiscriminateArgs) -> anyhow::Result<()> {
                 .map(|(n, c)| Series { name: n, values: c })
                 .collect();
             reward_plot(
-                &format!(
-                    "{}: reward per step, {} ({} perception)",
-                    a.task, v.name, v.perception
-                ),
+                &format!("{} / {} ({})", a.task, v.name, v.perception),
                 "control step",
                 "reward (Eq. 1)",
                 &series,
