@@ -100,6 +100,12 @@ pub struct ExperimentArgs {
     /// Frame-wide time-contrastive embedding (for tcn).
     #[arg(long)]
     frame_embedding: Option<PathBuf>,
+    /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
+    /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): at 1
+    /// the 64 appearance entries dominate the cost, which then does not fall (last / first
+    /// iteration 1.01) and no run succeeds; at 0.1 and at 0.01, 6 of 20 held-out starts.
+    #[arg(long, default_value_t = 0.01)]
+    appearance_weight: f64,
     /// Detections scoring below this count as missed (ours).
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
@@ -300,6 +306,16 @@ fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow
         Method::Blob => (PerceptionKind::Blob, None, None),
         Method::Truth => (PerceptionKind::Gt, None, None),
     };
+    let mut learn = LearnConfig {
+        iterations: a.iterations,
+        samples: a.samples,
+        seed,
+        ..LearnConfig::default()
+    };
+    learn
+        .reward
+        .block_weights
+        .insert("appearance".into(), a.appearance_weight);
     Ok(RunSpec {
         task: a.task,
         demo: demo.to_owned(),
@@ -315,12 +331,7 @@ fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow
         tracking: Tracking::Kalman(TrackerConfig::default()),
         start_radius: 0.10,
         starts: Starts::Random,
-        learn: LearnConfig {
-            iterations: a.iterations,
-            samples: a.samples,
-            seed,
-            ..LearnConfig::default()
-        },
+        learn,
         options: None,
     })
 }

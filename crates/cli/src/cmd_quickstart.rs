@@ -9,9 +9,7 @@
 
 use crate::progress;
 use anyhow::{Context, bail};
-use dreamitate_core::{
-    Episode, EpisodeMeta, EpisodeWriter, FrameRecord, ObjectRecord, Pose, StepRecord, io,
-};
+use dreamitate_core::{Episode, io};
 use dreamitate_detect::eval;
 use dreamitate_detect::{Budget, DatasetSource, Detector, ModelConfig, Start, TrainConfig};
 use dreamitate_dream::{
@@ -25,10 +23,10 @@ use dreamitate_embed::plot::{Series, line_plot_svg};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::{FrameState, StateConfig};
 use dreamitate_embed::tube::CropConfig;
-use dreamitate_sim::env::{Env, EnvConfig, MAX_STEP_TRANSLATION, MAX_STEP_YAW};
-use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::demo::{Mistake, MistakePolicy};
+use dreamitate_sim::env::{Env, EnvConfig};
+use dreamitate_sim::record::{self, Policy, RecordConfig};
 use dreamitate_sim::tasks::TaskKind;
-use dreamitate_sim::world::{wrap_angle, yaw_of};
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -67,7 +65,7 @@ pub struct QuickstartArgs {
     #[arg(long, default_value_t = 300)]
     embed_steps: usize,
     /// PILQR iterations (each runs --samples rollouts with perception in the loop).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 3)]
     iterations: usize,
     /// Rollouts per PILQR iteration: the dynamics prior needs more (state, action) points
     /// than the state has dimensions (15 × 20 steps for a state of about 170 values).
@@ -97,8 +95,6 @@ const DEMO_VIEWS: usize = 3;
 /// Frames per simulated second of the demonstration (control runs at 2 Hz): dense enough that
 /// the TCN's positive window (4 frames) spans half a control step.
 const DEMO_FPS: f64 = 8.0;
-/// Sideways offset of the wrong trial's placement (metres): beside the anchor cube, not on it.
-const WRONG_OFFSET_M: f64 = 0.08;
 
 struct Layout {
     root: PathBuf,
@@ -245,124 +241,20 @@ fn stage_record(l: &Layout, a: &QuickstartArgs) -> anyhow::Result<serde_json::Va
     }))
 }
 
-/// A wrong execution for the reward check: the same grasp and carry as the demonstrator, but
-/// aimed [`WRONG_OFFSET_M`] to the side of the goal, so the cube ends on the table beside the
-/// anchor cube. Written by hand because the simulator records only its scripted demonstrator;
-/// one frame per control step, ground truth included, in the shared episode format.
+/// A wrong execution for the reward check: the simulator's scripted "beside" mistake (the
+/// demonstrator's grasp, carry and release, set down on the table beside the anchor cube),
+/// recorded by the simulator's policy recorder like any other episode.
 fn record_wrong_trial(
     cfg: &EnvConfig,
     seed: u64,
     rec: &RecordConfig,
     out: &Path,
 ) -> anyhow::Result<(usize, Option<bool>)> {
-    let views = rec.cameras(seed);
-    let cameras: Vec<_> = views.iter().map(|v| v.camera).collect();
-    let writer = EpisodeWriter::create(out, views, true)?;
-    let mut env = Env::new(TASK, cfg.clone())?;
-    env.reset(seed)?;
-    let mut frames = Vec::new();
-    let mut steps = Vec::new();
-    let capture = |env: &Env, frames: &mut Vec<FrameRecord>| -> anyhow::Result<()> {
-        let world = env.world();
-        let index = frames.len();
-        let ids: Vec<u16> = world.objects().iter().map(|o| o.instance_id).collect();
-        let mut boxes = Vec::new();
-        for (v, cam) in cameras.iter().enumerate() {
-            let r = world.render(&rec.renderer, cam);
-            writer.write_frame(v, index, &r.frame, Some(&r.instance))?;
-            boxes.push(world.amodal_boxes(&rec.renderer, cam, &ids));
-        }
-        let objects = world
-            .objects()
-            .iter()
-            .enumerate()
-            .map(|(i, o)| ObjectRecord {
-                label: o.spec.label.clone(),
-                instance_id: o.instance_id,
-                pose: Pose::from_isometry(&world.object_pose(i)),
-                amodal_bbox: boxes.iter().map(|b| b[i]).collect(),
-            })
-            .collect();
-        frames.push(FrameRecord {
-            time: env.episode_time(),
-            step: env.steps_done(),
-            objects,
-        });
-        Ok(())
-    };
-    let step_record = |env: &Env, action: Option<[f64; 4]>| {
-        let s = env.robot_state();
-        StepRecord {
-            time: env.episode_time(),
-            joints: s.joints,
-            ee_pose: Pose::from_isometry(&s.ee_pose),
-            gripper: s.gripper,
-            holding: s.holding,
-            action,
-        }
-    };
-    capture(&env, &mut frames)?;
-    while !env.done() {
-        let action = wrong_action(&env);
-        let before = step_record(&env, None);
-        let r = env.step(action)?;
-        steps.push(StepRecord {
-            action: Some(r.action),
-            ..before
-        });
-        capture(&env, &mut frames)?;
-    }
-    steps.push(step_record(&env, None));
-    let success = env.outcome().map(|o| o.success);
-    let mut meta = EpisodeMeta::new(TASK.name(), env.task().labels(), Vec::new());
-    meta.instances = env.world().instances().clone();
-    meta.control_rate_hz = cfg.physics.control_hz;
-    meta.frame_rate_hz = cfg.physics.control_hz;
-    meta.steps = steps;
-    meta.frames = frames;
-    meta.success = success;
-    meta.seed = Some(seed);
-    meta.extra
-        .insert("demonstrator".into(), "quickstart-wrong-goal".into());
-    meta.extra.insert(
-        "goal_offset_m".into(),
-        serde_json::json!([0.0, WRONG_OFFSET_M, 0.0]),
-    );
-    let n = meta.frames.len();
-    writer.finish(meta)?;
-    Ok((n, success))
-}
-
-/// Proportional steps towards the spot beside the goal: carry height until above it, then
-/// down; release and lift are the environment's and the demonstrator's usual ones.
-fn wrong_action(env: &Env) -> [f64; 4] {
-    let task = env.task();
-    let world = env.world();
-    if env.steps_done() >= task.release_step() || world.held().is_none() {
-        return [0.0, 0.0, MAX_STEP_TRANSLATION, 0.0];
-    }
-    let tcp = world.robot_state().ee_pose;
-    let obj = world.object_pose(task.held);
-    let goal_tcp = task.goal_pose(world) * (tcp.inverse() * obj).inverse();
-    let p = tcp.translation.vector;
-    let g = goal_tcp.translation.vector;
-    let (ex, ey) = (g.x - p.x, g.y + WRONG_OFFSET_M - p.y);
-    let biggest = ex.abs().max(ey.abs());
-    let scale = if biggest > MAX_STEP_TRANSLATION {
-        MAX_STEP_TRANSLATION / biggest
-    } else {
-        1.0
-    };
-    let carry_z = p.z + (task.carry_height() - obj.translation.z);
-    let want_z = if ex.hypot(ey) < 0.01 {
-        g.z
-    } else {
-        carry_z.max(g.z)
-    };
-    let dz = (want_z - p.z).clamp(-MAX_STEP_TRANSLATION, MAX_STEP_TRANSLATION);
-    let dyaw = wrap_angle(yaw_of(&goal_tcp.rotation) - yaw_of(&tcp.rotation))
-        .clamp(-MAX_STEP_YAW, MAX_STEP_YAW);
-    [ex * scale, ey * scale, dz, dyaw]
+    let mut mistake = MistakePolicy::new(Mistake::Beside, TASK)?;
+    let mut act = |env: &Env| mistake.action(env);
+    let mut policy = Policy::new("mistake-beside", &mut act);
+    let s = record::record_policy(TASK, cfg, seed, rec, out, &mut policy, &|_, _| {})?;
+    Ok((s.frames, s.success))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -773,6 +665,12 @@ fn learn_with(
             iterations: a.iterations,
             samples: a.samples,
             seed: a.seed,
+            reward: RewardConfig {
+                // As `dreamitate experiment` measured: at weight 1 the 64 appearance entries
+                // dominate the cost and learning stalls.
+                block_weights: [("appearance".to_string(), 0.01)].into(),
+                ..RewardConfig::default()
+            },
             ..LearnConfig::default()
         },
         options: None,
@@ -878,15 +776,14 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         let _ = writeln!(
             r,
             "## 1. Episodes\n\nDemonstration: {} frames × {} views, success {}; background: {} \
-             frames; correct trial (seed {}): success {}; wrong trial (cube aimed {:.0} cm beside \
-             the goal): success {}. Folders: `1-record/`.\n",
+             frames; correct trial (seed {}): success {}; wrong trial (the cube set down beside \
+             the other): success {}. Folders: `1-record/`.\n",
             fig(f, &["demo", "frames"]),
             fig(f, &["demo", "views"]),
             fig(f, &["demo", "success"]),
             fig(f, &["background", "frames"]),
             a.seed + 1,
             fig(f, &["trial_correct", "success"]),
-            WRONG_OFFSET_M * 100.0,
             fig(f, &["trial_wrong", "success"]),
         );
     }
