@@ -123,7 +123,7 @@ struct Row {
     state: String,
     correct: String,
     wrong: String,
-    #[serde(flatten)]
+    /// The figures (`score` is the discrimination), absent where `note` says why.
     result: Option<Discrimination>,
     /// Why the row has no figures (an object never seen, …).
     note: Option<String>,
