@@ -888,8 +888,8 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         let _ = writeln!(
             r,
             "## 8. Imitation (PILQR, {} perception + embedding)\n\n{} iterations × {} \
-             rollouts from the training start; held-out starts (seed {}+): **{} / {} succeeded** \
-             ({}). Per iteration (mean cost, successes): {}. Run: `8-learn/run/`.\n",
+             rollouts, a new start within 10 cm of the demonstration's for each; held-out \
+             starts (seed {}+): **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: `8-learn/run/`.\n",
             fig(f, &["perception"]),
             fig(f, &["iterations"]),
             fig(f, &["samples"]),
