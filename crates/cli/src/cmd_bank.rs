@@ -5,7 +5,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_core::{Episode, Frame, Mask, io};
 use dreamitate_dream::{
     CropSource, ForegroundRule, LabelSpec, ObjectBank, SegmentConfig, add_extracted,
-    extract_from_episode, iou_against_ground_truth, segment,
+    add_instance_distractors, extract_from_episode, iou_against_ground_truth, paint_out, segment,
 };
 use std::path::PathBuf;
 
@@ -22,6 +22,97 @@ pub enum BankCommand {
     /// The mask is a PNG (non-zero = object), or found by background subtraction against a
     /// background frame and picked with a pixel seed (--at X,Y).
     Add(AddArgs),
+    /// Merge banks into one: labels in order of first appearance (a label two banks share is
+    /// one category), every crop and distractor kept.
+    ///
+    /// Example: dreamitate bank merge --banks runs/bank-bob runs/bank-bib runs/bank-rot
+    /// --out runs/bank-all
+    Merge(MergeArgs),
+    /// Add the arm or hand, distractor objects and occluder panels of episodes as distractors,
+    /// cut with the episodes' instance ground truth (simulated episodes).
+    ///
+    /// Dreamed images are pasted on empty-scene backgrounds, so without these the detector
+    /// never learns that the arm, the hand or the clutter of a demonstration is not an object.
+    ///
+    /// Example: dreamitate bank distractors --bank runs/bank --episodes runs/demo300 runs/demo301
+    /// --every 2 --out runs/bank-d
+    Distractors(DistractorArgs),
+    /// Scene backgrounds for dreaming: demonstration frames with the task's objects painted
+    /// out with the empty scene (instance ground truth, same fixed camera), written as PNGs.
+    ///
+    /// Dreaming on them puts the arm or hand in its working poses, the distractors and the
+    /// occluder panels behind every dreamed object, none of it labelled.
+    ///
+    /// Example: dreamitate bank scenes --episodes runs/demo300 runs/demo301 --empty runs/bg
+    /// --out runs/scenes
+    Scenes(ScenesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ScenesArgs {
+    /// Episodes with instance ground truth (not the ones the detector is evaluated on).
+    #[arg(long, num_args = 1.., required = true)]
+    episodes: Vec<PathBuf>,
+    /// Episode holding the empty scene, seen by the same camera.
+    #[arg(long)]
+    empty: PathBuf,
+    /// Frame of --empty showing the empty scene.
+    #[arg(long, default_value_t = 0)]
+    empty_frame: usize,
+    /// Take every N-th frame of each episode.
+    #[arg(long, default_value_t = 2)]
+    every: usize,
+    /// Camera view.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Output folder of PNG images (created; existing files of the same names are replaced).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Banks to merge, in order.
+    #[arg(long, num_args = 1.., required = true)]
+    banks: Vec<PathBuf>,
+    /// Output bank directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace an existing bank at --out (only once the new one is complete).
+    #[arg(long)]
+    overwrite: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct DistractorArgs {
+    /// The bank to extend (it is not changed; the result goes to --out).
+    #[arg(long)]
+    bank: PathBuf,
+    /// Episodes with instance ground truth (not the ones the detector is evaluated on).
+    #[arg(long, num_args = 1.., required = true)]
+    episodes: Vec<PathBuf>,
+    /// Instance names (or name prefixes) to cut.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "robot,hand,distractor_,occluder_"
+    )]
+    parts: Vec<String>,
+    /// Take every N-th frame of each episode.
+    #[arg(long, default_value_t = 4)]
+    every: usize,
+    /// Camera view.
+    #[arg(long, default_value_t = 0)]
+    view: usize,
+    /// Parts with fewer visible pixels than this are skipped.
+    #[arg(long, default_value_t = 20)]
+    min_pixels: usize,
+    /// Output bank directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace an existing bank at --out (only once the new one is complete).
+    #[arg(long)]
+    overwrite: bool,
 }
 
 /// How colour and depth differences combine.
@@ -201,7 +292,102 @@ pub fn run(command: BankCommand) -> anyhow::Result<()> {
     match command {
         BankCommand::Create(a) => create(a),
         BankCommand::Add(a) => add(a),
+        BankCommand::Merge(a) => merge(a),
+        BankCommand::Distractors(a) => distractors(a),
+        BankCommand::Scenes(a) => scenes(a),
     }
+}
+
+fn scenes(a: ScenesArgs) -> anyhow::Result<()> {
+    if a.every == 0 {
+        bail!("--every must be at least 1");
+    }
+    let empty_ep = Episode::open(&a.empty)?;
+    let empty = empty_ep.frame(a.view, a.empty_frame)?;
+    let camera = &empty_ep.meta().views[a.view].camera;
+    let mut written = 0;
+    for dir in &a.episodes {
+        let ep = Episode::open(dir)?;
+        let meta = ep.meta();
+        if meta.views.get(a.view).map(|v| &v.camera) != Some(camera) {
+            bail!(
+                "{}: view {} is not the camera of {}; painting out needs the same fixed view",
+                dir.display(),
+                a.view,
+                a.empty.display()
+            );
+        }
+        let ids: Vec<u16> = meta
+            .labels
+            .iter()
+            .filter_map(|l| meta.instance_id(l))
+            .collect();
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "episode".into());
+        for f in (0..ep.num_frames()).step_by(a.every) {
+            let inst = ep
+                .instance(a.view, f)?
+                .with_context(|| format!("{}: frame {f} has no instance image", dir.display()))?;
+            let painted = paint_out(&ep.frame(a.view, f)?, &empty, &inst, &ids)?;
+            io::write_rgb_png(&a.out.join(format!("{name}_{f:06}.png")), painted.rgb())?;
+            written += 1;
+        }
+    }
+    println!("{written} scene background(s) in {}", a.out.display());
+    Ok(())
+}
+
+fn refuse_overwrite(out: &std::path::Path, overwrite: bool) -> anyhow::Result<()> {
+    if out.exists() && !overwrite {
+        bail!(
+            "{} already exists (pass --overwrite to replace it)",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+fn merge(a: MergeArgs) -> anyhow::Result<()> {
+    refuse_overwrite(&a.out, a.overwrite)?;
+    let mut bank = ObjectBank::new();
+    for dir in &a.banks {
+        bank.merge(&ObjectBank::load(dir)?);
+    }
+    bank.save(&a.out)?;
+    println!(
+        "bank {}: {} crop(s) ({} distractor(s)) of {} label(s): {}",
+        a.out.display(),
+        bank.crops().len(),
+        bank.distractors().count(),
+        bank.labels().len(),
+        bank.labels().join(", ")
+    );
+    Ok(())
+}
+
+fn distractors(a: DistractorArgs) -> anyhow::Result<()> {
+    refuse_overwrite(&a.out, a.overwrite)?;
+    if a.every == 0 {
+        bail!("--every must be at least 1");
+    }
+    let mut bank = ObjectBank::load(&a.bank)?;
+    for dir in &a.episodes {
+        let ep = Episode::open(dir)?;
+        let frames: Vec<usize> = (0..ep.num_frames()).step_by(a.every).collect();
+        let n = add_instance_distractors(&mut bank, &ep, a.view, &frames, &a.parts, a.min_pixels)
+            .with_context(|| format!("cutting distractors from {}", dir.display()))?;
+        println!("  {}: {n} distractor crop(s)", dir.display());
+    }
+    bank.save(&a.out)?;
+    println!(
+        "bank {}: {} crop(s), {} of them distractors",
+        a.out.display(),
+        bank.crops().len(),
+        bank.distractors().count()
+    );
+    Ok(())
 }
 
 fn create(a: CreateArgs) -> anyhow::Result<()> {

@@ -15,7 +15,8 @@ pub enum Stage {
     Embed,
     /// PILQR: one iteration (fit + optimise) at dX=80/T=20/N=15 and dX=4/T=100/N=20.
     Pilqr,
-    /// Instance detector: inference per 160x120 frame and one training step, one core.
+    /// Instance detector: inference per 160x120 frame on one thread, and one training step on
+    /// every core.
     Detect,
 }
 

@@ -136,6 +136,10 @@ pub struct TrainArgs {
     /// Feed depth to the network as a fourth channel.
     #[arg(long)]
     depth: bool,
+    /// Stride of the centre and box heads: 4 (the original network) or 2 (finer boxes for
+    /// small objects, read from the mask's stride-2 features).
+    #[arg(long, default_value_t = 4)]
+    head_stride: usize,
     #[command(flatten)]
     optim: OptimArgs,
 }
@@ -214,7 +218,7 @@ fn model_config(a: &TrainArgs, labels: Vec<String>, w: u32, h: u32) -> ModelConf
         round(a.height.unwrap_or(h)),
     );
     m.use_depth = a.depth;
-    m
+    m.with_head_stride(a.head_stride)
 }
 
 #[derive(Debug, clap::Args)]
@@ -270,6 +274,11 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let detector = Detector::load(&a.model)?;
     let ep = Episode::open(&a.episode)?;
     let labels = detector.labels().to_vec();
+    let task_labels: Vec<String> = if ep.meta().labels.is_empty() {
+        labels.clone()
+    } else {
+        ep.meta().labels.clone()
+    };
     let mut set = EvalSet {
         labels: labels.clone(),
         ..Default::default()
@@ -277,7 +286,9 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let bar = crate::progress::bar(ep.num_frames() as u64, "detecting");
     for i in 0..ep.num_frames() {
         let frame = ep.frame(a.view, i)?;
-        let dets = detector.detect(&frame);
+        let mut dets = detector.detect(&frame);
+        // A detector over several tasks' objects reports only this episode's task labels.
+        dets.retain(|d| task_labels.contains(&d.label));
         if let Some(dir) = &a.overlay {
             let img = overlay::draw(frame.rgb(), &dets, &labels);
             io::write_rgb_png(&dir.join(format!("{i:06}.png")), &img)?;
@@ -288,8 +299,12 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     }
     bar.finish_and_clear();
     set.write_results(&a.out)?;
-    for (l, label) in labels.iter().enumerate() {
-        let confident = set.detections.iter().filter(|d| d[l].score >= 0.5).count();
+    for label in labels.iter().filter(|l| task_labels.contains(l)) {
+        let confident = set
+            .detections
+            .iter()
+            .filter(|d| d.iter().any(|x| &x.label == label && x.score >= 0.5))
+            .count();
         println!(
             "{label}: score >= 0.5 in {confident} of {} frames",
             set.images.len()

@@ -21,7 +21,8 @@ const W: u32 = 160;
 const H: u32 = 120;
 const LABELS: usize = 3;
 
-/// Inference per frame (single and batched) and one training step, median of several runs.
+/// Inference per frame (single and batched; stride-4 and stride-2 heads) and one training step,
+/// median of several runs.
 pub fn figures() -> Result<Vec<Figure>, DetectError> {
     let source = Synthetic::new(LABELS, W, H, 1)?;
     let config = ModelConfig::new(source.labels().to_vec(), W, H);
@@ -37,7 +38,7 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
     let mut i = 0;
     out.push(one_core.install(|| {
         time_ms(
-            "detect: inference per 160x120 frame, 3 labels (1 thread)",
+            "detect: inference per 160x120 frame, 3 labels (1 thr)",
             5,
             30,
             || {
@@ -46,13 +47,23 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
             },
         )
     }));
+    let fine = config
+        .clone()
+        .with_head_stride(crate::model::FINE_HEAD_STRIDE);
+    let fine_detector = Detector::from_net(fine.clone(), &Net::new(&fine, 0, &crate::device()));
+    out.push(one_core.install(|| {
+        time_ms("detect: same, stride-2 heads (v2) (1 thr)", 5, 30, || {
+            fine_detector.detect(&frames[i % frames.len()]);
+            i += 1;
+        })
+    }));
     let batch = one_core.install(|| {
         time_ms("detect: inference, batch of 16 frames", 1, 5, || {
             detector.detect_batch(&frames);
         })
     });
     out.push(Figure {
-        name: "detect: inference per frame in a batch of 16 (1 thread)".into(),
+        name: "detect: inference per frame in a batch of 16 (1 thr)".into(),
         median: batch.median / 16.0,
         min: batch.min / 16.0,
         max: batch.max / 16.0,
@@ -89,9 +100,7 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
     let b = TrainConfig::default().batch_size;
     let threads = rayon::current_num_threads();
     out.push(Figure {
-        name: format!(
-            "detect: training step (fwd+bwd+AdamW), batch {b}, 160x120 ({threads} threads)"
-        ),
+        name: format!("detect: train step fwd+bwd+AdamW, batch {b} ({threads} thr)"),
         median: step.median / steps as f64,
         min: step.min / steps as f64,
         max: step.max / steps as f64,

@@ -82,11 +82,12 @@ fn default_head_stride() -> usize {
 
 /// The original architecture: centre and box heads at stride 4.
 pub const ARCHITECTURE: &str = "dreamitate-centre-mask-v1";
-/// Centre and box heads at stride 2, read from the same fused stride-2 features as the mask.
+/// Centre and box heads at stride 2, on their own convolution over the stride-2 fusion that
+/// feeds the mask.
 ///
 /// Why: at the simulator's 160×120 the task objects are 8–20 px across, two to five stride-4
-/// cells, and the stride-4 boxes of v1 were off by 1–3 px (AP75 ≈ 0.02). The stride-2 features
-/// already exist for the mask, so the finer heads cost two 1×1 convolutions over them. A
+/// cells, and the stride-4 boxes of v1 were off by 1–3 px (AP75 ≈ 0.02). The stride-2 fusion
+/// already exists for the mask, so the finer heads cost one 3×3 and two 1×1 convolutions. A
 /// separate name makes a build that predates it refuse such a model clearly instead of
 /// misreading its weights.
 pub const ARCHITECTURE_FINE: &str = "dreamitate-centre-mask-v2";
@@ -251,6 +252,10 @@ pub struct Net {
     mask_reduce: Conv2d,
     mask_fuse: ConvBn,
     mask: Conv2d,
+    /// The fine heads' own stride-2 convolution (v2 only). Sharing the mask's fused features
+    /// let the centre loss, ~4× larger at stride 2, starve the mask: mask AP fell to 0 in a
+    /// 10-minute run. v1 networks have none, so their weight files load unchanged.
+    head_fuse: Option<ConvBn>,
     /// Stride of the centre and box heads (a constant, not a weight).
     head_stride: usize,
 }
@@ -293,6 +298,8 @@ impl Net {
             mask_reduce: conv1x1(c2, c1, device),
             mask_fuse: ConvBn::new(c1, c1, 1, 1, device),
             mask: conv1x1(c1, k, device),
+            head_fuse: (config.head_stride == FINE_HEAD_STRIDE)
+                .then(|| ConvBn::new(c1, c1, 1, 1, device)),
             head_stride: config.head_stride,
         };
         let mut init = SeededInit {
@@ -324,12 +331,12 @@ impl Net {
             [h2, w2],
             InterpolateMode::Bilinear,
         );
-        let m = self.mask_fuse.forward(m + e1);
-        let head_features = if self.head_stride == FINE_HEAD_STRIDE {
-            m.clone()
-        } else {
-            d2
+        let m = m + e1;
+        let head_features = match &self.head_fuse {
+            Some(fuse) => fuse.forward(m.clone()),
+            None => d2,
         };
+        let m = self.mask_fuse.forward(m);
         let heat = self.heat.forward(head_features.clone());
         let boxes = self.boxes.forward(head_features);
         let mask = self.mask.forward(m);
