@@ -89,6 +89,10 @@ pub struct LearnArgs {
     /// Weight of the appearance entries of φ in the cost (spatial entries weigh 1).
     #[arg(long)]
     appearance_weight: Option<f64>,
+    /// Keep this many principal components of φ's appearance entries (fitted along the
+    /// demonstration) instead of all of them.
+    #[arg(long)]
+    appearance_components: Option<usize>,
     /// Trajectory optimiser: pilqr, lqr or pi2.
     #[arg(long, value_parser = parse_method)]
     method: Option<Method>,
@@ -178,6 +182,7 @@ impl LearnArgs {
             },
             learn,
             options: None,
+            appearance_components: self.appearance_components,
         }
     }
 }

@@ -89,6 +89,8 @@ struct StageRecord {
 type StageFn = fn(&Layout, &QuickstartArgs) -> anyhow::Result<serde_json::Value>;
 
 const MARKER: &str = "stage.json";
+/// Principal components of φ's appearance entries the learner keeps (as `experiment`).
+const APPEARANCE_COMPONENTS: usize = 2;
 const TASK: TaskKind = TaskKind::BlockOnBlock;
 /// Views of the demonstration: the default view plus random ones, for multi-view TCN tubes.
 const DEMO_VIEWS: usize = 3;
@@ -674,6 +676,7 @@ fn learn_with(
             ..LearnConfig::default()
         },
         options: None,
+        appearance_components: Some(APPEARANCE_COMPONENTS),
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;

@@ -4,6 +4,7 @@
 
 use crate::error::{ImitateError, Result};
 use crate::perceive::ObjectSource;
+use crate::reduce::PhiReduction;
 use crate::robot::{Observation, Robot, Verdict};
 use crate::state::{PhiModel, PhiTracker, StateLayout, tool_pose};
 use crate::track::TrackStatus;
@@ -32,6 +33,8 @@ struct Shared {
     /// Step at which to open the gripper (the demonstration's).
     release_step: Option<usize>,
     starts: Starts,
+    /// Applied to φ before it enters the state.
+    reduction: Option<PhiReduction>,
 }
 
 /// Where learning rollouts start.
@@ -102,10 +105,25 @@ impl ImitationAgent {
                 layout,
                 release_step,
                 starts,
+                reduction: None,
             }),
             live: Mutex::new(None),
             record_frames: false,
         }
+    }
+
+    /// The agent with φ reduced by `reduction` before it enters the state (the layout must
+    /// describe the reduced φ). Call before any rollout.
+    pub fn with_reduction(self, reduction: PhiReduction) -> Result<Self> {
+        let mut shared = Arc::try_unwrap(self.shared).map_err(|_| {
+            ImitateError::Config("the reduction must be set before the agent is cloned".into())
+        })?;
+        shared.reduction = Some(reduction);
+        Ok(Self {
+            shared: Arc::new(shared),
+            live: Mutex::new(None),
+            record_frames: self.record_frames,
+        })
     }
 
     /// A fresh agent on the same robot and perception that keeps the first view's colour
@@ -158,9 +176,12 @@ impl ImitationAgent {
             .iter()
             .filter(|s| **s != TrackStatus::Measured)
             .count();
-        self.shared
-            .layout
-            .assemble(&obs.arm, prev, &f.state.vector())
+        let phi = f.state.vector();
+        let phi = match &self.shared.reduction {
+            Some(r) => r.apply(&phi),
+            None => phi,
+        };
+        self.shared.layout.assemble(&obs.arm, prev, &phi)
     }
 
     /// Starts an episode at start number `start` and returns x_0.

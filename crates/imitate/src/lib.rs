@@ -10,6 +10,7 @@
 //! - [`agent`]: PILQR's agent over a robot; parallel rollouts with success records;
 //!   evaluation of a controller's mean from held-out starts.
 //! - [`diagnose`]: the dynamics fit's prediction error on the next iteration's rollouts.
+//! - [`reduce`]: φ's appearance entries on their leading principal components.
 //! - [`learn`]: the cost (Eq. 1 plus an action penalty), initial controller, iteration loop.
 //! - [`sheet`]: contact sheets of rendered rollouts.
 //! - [`run`]: a run's files and the wiring from its settings to the simulated robot.
@@ -20,6 +21,7 @@ pub mod diagnose;
 pub mod error;
 pub mod learn;
 pub mod perceive;
+pub mod reduce;
 pub mod robot;
 pub mod run;
 pub mod sheet;

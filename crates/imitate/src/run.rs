@@ -13,6 +13,7 @@ use crate::learn::{
     ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller,
 };
 use crate::perceive::{Blobs, Detected, ObjectSource, SegmentationTruth};
+use crate::reduce::PhiReduction;
 use crate::robot::{Robot, SimRobot, StartRegion};
 use crate::sheet::contact_sheet;
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
@@ -75,6 +76,10 @@ pub struct RunSpec {
     /// demonstration's, so rollouts see the scene the demonstration was recorded in.
     #[serde(default)]
     pub options: Option<TaskOptions>,
+    /// Keep only this many principal components of φ's appearance entries (see
+    /// [`crate::reduce`]); `None` keeps them all (the paper's state).
+    #[serde(default)]
+    pub appearance_components: Option<usize>,
 }
 
 /// The scene options a simulated episode was recorded with (`episode.json`'s `extra`), the
@@ -177,7 +182,16 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
         ..EnvConfig::default()
     };
     let source = source_of(spec, &episode)?;
-    let demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
+    let mut demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
+    let reduction = spec
+        .appearance_components
+        .filter(|_| demo.phi_kinds.iter().any(|k| k == "appearance"))
+        .map(|k| PhiReduction::fit(&demo.phi, &demo.phi_kinds, k))
+        .transpose()?;
+    if let Some(r) = &reduction {
+        demo.phi = r.apply_rows(&demo.phi);
+        demo.phi_kinds = r.kinds().to_vec();
+    }
     if demo.task != spec.task.name() {
         return Err(ImitateError::Demo {
             path: spec.demo.clone(),
@@ -205,7 +219,7 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
         n_joints,
         phi_kinds: demo.phi_kinds.clone(),
     };
-    let agent = ImitationAgent::new(
+    let mut agent = ImitationAgent::new(
         Box::new(factory) as Box<RobotFactory>,
         source,
         phi,
@@ -216,6 +230,9 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
             Starts::Random => Starts::Random,
         },
     );
+    if let Some(r) = reduction {
+        agent = agent.with_reduction(r)?;
+    }
     Ok(Setup {
         agent,
         demo,

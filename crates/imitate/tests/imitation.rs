@@ -32,6 +32,7 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         starts: Starts::Fixed(3),
         learn,
         options: None,
+        appearance_components: None,
     }
 }
 

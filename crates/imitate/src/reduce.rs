@@ -1,0 +1,134 @@
+//! Fewer appearance dimensions in the learner's state: φ's appearance entries projected on
+//! their leading principal components along the demonstration, the other entries unchanged.
+//!
+//! Why (beyond the paper): PILQR fits linear dynamics per step from one iteration's rollouts
+//! (15 × 20 points). With two 32-d object embeddings the state has 82 entries and the fit
+//! predicts φ's spatial part worse than "nothing moves" (one-step error 1.3–2.0 on
+//! Block-on-Block, detector perception); without them (18 entries) 0.75, and held-out success
+//! rose from 30 ± 16 % to 70–100 %. The demonstration's appearance changes along a few
+//! directions (the time-contrastive embedding orders time), which a handful of components
+//! keep for the cost.
+
+use crate::error::{ImitateError, Result};
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+
+/// φ' = [the non-appearance entries as they are, Wᵀ(a − μ)] with a φ's appearance entries,
+/// μ their mean along the demonstration and W its leading principal directions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhiReduction {
+    /// Indices of φ's entries that pass through, in order.
+    keep: Vec<usize>,
+    /// Indices of the appearance entries.
+    appearance: Vec<usize>,
+    mean: DVector<f64>,
+    /// One column per component.
+    basis: DMatrix<f64>,
+    kinds: Vec<String>,
+}
+
+impl PhiReduction {
+    /// Fits the projection on the demonstration's φ (one row per step) whose entries have
+    /// `kinds`, keeping `components` appearance directions (at most the number of entries).
+    pub fn fit(phi: &DMatrix<f64>, kinds: &[String], components: usize) -> Result<Self> {
+        if phi.ncols() != kinds.len() || phi.nrows() < 2 {
+            return Err(ImitateError::Config(format!(
+                "appearance reduction needs ≥ 2 rows of {} entries, got {}×{}",
+                kinds.len(),
+                phi.nrows(),
+                phi.ncols()
+            )));
+        }
+        let appearance: Vec<usize> = (0..kinds.len())
+            .filter(|&i| kinds[i] == "appearance")
+            .collect();
+        let keep: Vec<usize> = (0..kinds.len())
+            .filter(|&i| kinds[i] != "appearance")
+            .collect();
+        let k = components.min(appearance.len());
+        let a = DMatrix::from_fn(phi.nrows(), appearance.len(), |r, c| {
+            phi[(r, appearance[c])]
+        });
+        let mean = DVector::from_fn(appearance.len(), |c, _| a.column(c).mean());
+        let mut centred = a;
+        for mut row in centred.row_iter_mut() {
+            row -= mean.transpose();
+        }
+        let cov = centred.transpose() * &centred / (phi.nrows() - 1) as f64;
+        let eig = SymmetricEigen::new(cov);
+        let mut order: Vec<usize> = (0..eig.eigenvalues.len()).collect();
+        order.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]));
+        let basis = DMatrix::from_fn(appearance.len(), k, |r, c| eig.eigenvectors[(r, order[c])]);
+        let kinds = keep
+            .iter()
+            .map(|&i| kinds[i].clone())
+            .chain(std::iter::repeat_n("appearance".to_string(), k))
+            .collect();
+        Ok(Self {
+            keep,
+            appearance,
+            mean,
+            basis,
+            kinds,
+        })
+    }
+
+    /// Kind of each reduced entry.
+    pub fn kinds(&self) -> &[String] {
+        &self.kinds
+    }
+
+    /// The reduced φ of one full φ vector.
+    pub fn apply(&self, phi: &[f64]) -> Vec<f64> {
+        let a = DVector::from_iterator(
+            self.appearance.len(),
+            self.appearance.iter().map(|&i| phi[i]),
+        ) - &self.mean;
+        let p = self.basis.transpose() * a;
+        self.keep
+            .iter()
+            .map(|&i| phi[i])
+            .chain(p.iter().copied())
+            .collect()
+    }
+
+    /// Every row of `phi` reduced.
+    pub fn apply_rows(&self, phi: &DMatrix<f64>) -> DMatrix<f64> {
+        let rows: Vec<Vec<f64>> = phi
+            .row_iter()
+            .map(|r| self.apply(&r.iter().copied().collect::<Vec<_>>()))
+            .collect();
+        DMatrix::from_fn(rows.len(), self.kinds.len(), |r, c| rows[r][c])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keeps_spatial_entries_and_the_direction_appearance_moves_along() {
+        // Appearance moves along (1, 1, 0)/√2 over time; spatial entries pass through.
+        let kinds: Vec<String> = ["appearance", "spatial", "appearance", "appearance"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let phi = DMatrix::from_fn(5, 4, |r, c| match c {
+            1 => 0.1 * r as f64,
+            3 => 0.5,
+            _ => r as f64,
+        });
+        let red = PhiReduction::fit(&phi, &kinds, 1).unwrap();
+        assert_eq!(
+            red.kinds(),
+            &["spatial".to_string(), "appearance".to_string()]
+        );
+        let out = red.apply_rows(&phi);
+        for r in 0..5 {
+            assert!((out[(r, 0)] - 0.1 * r as f64).abs() < 1e-12);
+            // Distance along the direction from the mean (row 2), up to the sign.
+            let want = (r as f64 - 2.0) * 2f64.sqrt();
+            assert!((out[(r, 1)].abs() - want.abs()).abs() < 1e-9, "{out}");
+        }
+        assert!(PhiReduction::fit(&phi, &kinds[..3], 1).is_err());
+    }
+}
