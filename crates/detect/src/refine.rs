@@ -144,6 +144,14 @@ pub fn refine(
             labels
         )));
     }
+    // A detector over several tasks' objects is refined on this episode's task labels only:
+    // the others are not in the scene, and a stray confident detection of one must not be cut
+    // into the bank (an episode without a label list refines every label).
+    let task = &ep.meta().labels;
+    let refined: Vec<bool> = labels
+        .iter()
+        .map(|l| task.is_empty() || task.contains(l))
+        .collect();
     let view = config.view;
     let mut frames = Vec::new();
     let mut truth = Vec::new();
@@ -172,13 +180,20 @@ pub fn refine(
     let mut rounds = Vec::new();
     let mut current = model.to_owned();
     let mut detections = run(&detector);
+    let task_coverage = |detections: &[Vec<Detection>]| -> Vec<Coverage> {
+        coverage(detections, &labels, &truth, config.threshold)
+            .into_iter()
+            .zip(&refined)
+            .filter_map(|(c, &r)| r.then_some(c))
+            .collect()
+    };
     for round in 0..config.rounds {
-        let cov = coverage(&detections, &labels, &truth, config.threshold);
+        let cov = task_coverage(&detections);
         if cov.iter().all(|c| c.confident_frames == c.frames) {
             break;
         }
         let mut crops = Vec::new();
-        for l in 0..labels.len() {
+        for l in (0..labels.len()).filter(|&l| refined[l]) {
             for f in crop_frames(&detections, l, config.threshold) {
                 if crops.iter().filter(|(x, _)| *x == labels[l]).count() >= config.crops_per_label {
                     break;
@@ -235,7 +250,7 @@ pub fn refine(
         .map_err(|e| DetectError::Source(e.to_string()))?;
     Ok(RefineReport {
         rounds,
-        final_coverage: coverage(&detections, &labels, &truth, config.threshold),
+        final_coverage: task_coverage(&detections),
     })
 }
 
