@@ -175,6 +175,25 @@ impl Layout {
     pub fn char_h(&self) -> f64 {
         (font::GLYPH_H * self.scale) as f64
     }
+
+    /// The title as it fits on one line (shortened with "..." when wider than the image) and
+    /// the x of its centre: over the plot area when it fits there, else over the image.
+    pub fn fitted_title(&self, title: &str) -> (String, f64) {
+        let fits = ((self.width - 2.0 * self.char_w()) / self.char_w()).max(4.0) as usize;
+        let text = if title.chars().count() > fits {
+            let kept: String = title.chars().take(fits - 3).collect();
+            format!("{kept}...")
+        } else {
+            title.to_string()
+        };
+        let w = font::text_width(&text) as f64 * self.scale as f64;
+        let centre = if w <= self.plot.x1 - self.plot.x0 {
+            0.5 * (self.plot.x0 + self.plot.x1)
+        } else {
+            0.5 * self.width
+        };
+        (text, centre)
+    }
 }
 
 impl LinePlot {
@@ -336,8 +355,9 @@ impl LinePlot {
             c.fill_rect(r, ink, 1.0);
         }
         let centre = 0.5 * (p.x0 + p.x1);
-        let title_w = font::text_width(&self.title) as f64 * s as f64;
-        c.text(&self.title, centre - 0.5 * title_w, 0.75 * ch, s, ink);
+        let (title, title_centre) = l.fitted_title(&self.title);
+        let title_w = font::text_width(&title) as f64 * s as f64;
+        c.text(&title, title_centre - 0.5 * title_w, 0.75 * ch, s, ink);
         let xl_w = font::text_width(&self.x_label) as f64 * s as f64;
         c.text(&self.x_label, centre - 0.5 * xl_w, p.y1 + 2.0 * ch, s, ink);
         let yl_w = font::text_width(&self.y_label) as f64 * s as f64;
@@ -524,6 +544,13 @@ mod tests {
         std::fs::write(dir.path().join("f"), b"x").unwrap();
         let e = ok.write_png(&dir.path().join("f/p.png")).unwrap_err();
         assert!(e.to_string().contains("f/p.png"), "{e}");
+        // A title wider than the image is shortened, not cut at its start.
+        let long = LinePlot::new("x".repeat(400), "x", "y")
+            .layout(960, 560)
+            .unwrap();
+        let (title, centre) = long.fitted_title(&"x".repeat(400));
+        assert!(title.ends_with("...") && centre == 480.0);
+        assert!(font::text_width(&title) as f64 * long.scale as f64 <= 960.0);
         // No data at all still draws empty axes.
         assert!(LinePlot::new("empty", "x", "y").to_image(960, 560).is_ok());
     }

@@ -54,11 +54,12 @@ pub(crate) fn render(plot: &LinePlot, l: &Layout) -> String {
     );
     let centre = 0.5 * (p.x0 + p.x1);
     let middle = 0.5 * (p.y0 + p.y1);
+    let (title, title_centre) = l.fitted_title(&plot.title);
     let _ = writeln!(
         s,
-        r#"<text x="{centre:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+        r#"<text x="{title_centre:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
         0.75 * l.char_h() + font,
-        esc(&plot.title)
+        esc(&title)
     );
     let _ = writeln!(
         s,
