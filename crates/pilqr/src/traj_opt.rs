@@ -130,7 +130,8 @@ pub struct LqrParams {
     pub max_bracket_iterations: usize,
     /// Adam iterations on η when bracketing has not converged.
     pub max_adam_iterations: usize,
-    /// Adam learning rate, β1, β2, ε.
+    /// Adam learning rate (on log η, so a relative step: 0.05 where GPS has 0.005 on η
+    /// itself, see [`lqr_update`]), β1, β2, ε.
     pub adam_lr: f64,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
@@ -147,7 +148,7 @@ impl Default for LqrParams {
             max_eta: 1e16,
             max_bracket_iterations: 20,
             max_adam_iterations: 200,
-            adam_lr: 0.005,
+            adam_lr: 0.05,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
@@ -533,8 +534,66 @@ pub struct UpdateResult {
     pub temperature: Vec<f64>,
 }
 
+/// How far one evaluation of the dual search is from meeting its bounds.
+///
+/// Step t is *met* when |KL_t − ε_t| < tolerance · ε_t, or when its η is at `min_eta` and
+/// KL_t < ε_t: the bound is then inactive, since even the least constrained step stays that
+/// close to the previous controller. An iterate is ranked by the summed relative miss beyond
+/// the tolerance over all steps, then by how many steps exceed their bound (infeasible).
+/// The miss comes first because an iterate that undershoots every bound (η = 1 on the point
+/// mass: KL a fifth of the bound) is feasible but barely moves the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DualScore {
+    infeasible: usize,
+    excess: f64,
+}
+
+impl DualScore {
+    fn better_than(&self, other: &Self) -> bool {
+        (self.excess, self.infeasible) < (other.excess, other.infeasible)
+    }
+    fn all_met(&self) -> bool {
+        self.infeasible == 0 && self.excess == 0.0
+    }
+}
+
+fn step_met(kl: f64, eps: f64, eta: f64, params: &LqrParams) -> bool {
+    (kl - eps).abs() < params.kl_tolerance * eps || (eta <= params.min_eta && kl < eps)
+}
+
+fn dual_score(kl: &[f64], kl_bound: &[f64], eta: &[f64], params: &LqrParams) -> DualScore {
+    let mut score = DualScore {
+        infeasible: 0,
+        excess: 0.0,
+    };
+    for ((&k, &e), &n) in kl.iter().zip(kl_bound).zip(eta) {
+        if step_met(k, e, n, params) {
+            continue;
+        }
+        if k > e * (1.0 + params.kl_tolerance) {
+            score.infeasible += 1;
+        }
+        score.excess += ((k - e).abs() / e - params.kl_tolerance).max(0.0);
+    }
+    score
+}
+
 /// The KL-constrained LQR step: dual search on η_t so that KL_t ≈ ε_t at every step, first by
-/// geometric bracketing, then by Adam on η if bracketing has not converged.
+/// geometric bracketing, then by Adam if bracketing has not converged.
+///
+/// Three deviations from GPS's rule (REFERENCES.md §4), because GPS's Adam adds steps of
+/// `adam_lr` = 0.005 to η, which assumes η of order 1: on the point mass the bracketed η are
+/// ~1e-4, so one Adam step moved every η 20× and the last iterate missed most bounds.
+/// - Adam works on log η (with the relative violation (KL − ε)/ε as its gradient), so its
+///   step is a relative change of about `adam_lr` whatever the scale of η. It covers the
+///   last step too, which GPS leaves to the bracketing alone.
+/// - Steps whose bound is met (see [`DualScore`]) are frozen: neither bracketing nor Adam
+///   moves them while they stay met, so converged steps are not dragged along by the others.
+///   A bracket that has closed on a stale end (the coupling through the backward and
+///   forward passes moves every step's KL when other η change) is reopened 10× wider, and
+///   a step whose bound stays above its KL descends onto `min_eta` itself.
+/// - When neither phase meets every bound, the best evaluated iterate is returned (smallest
+///   summed miss, then fewest infeasible steps), not the last.
 pub fn lqr_update(
     prev: &LinearGaussianController,
     info: &TrajInfo,
@@ -554,14 +613,12 @@ pub fn lqr_update(
     let prev_logdet: Vec<f64> = (0..t_len)
         .map(|t| 2.0 * prev.chol(t).diagonal().iter().map(|d| d.ln()).sum::<f64>())
         .collect();
-    let mut eta = eta0.to_vec();
+    let mut eta: Vec<f64> = eta0
+        .iter()
+        .map(|e| e.clamp(params.min_eta, params.max_eta))
+        .collect();
     let mut lo = vec![params.min_eta; t_len];
     let mut hi = vec![params.max_eta; t_len];
-    let converged = |kl: &[f64]| {
-        kl.iter()
-            .zip(kl_bound)
-            .all(|(k, e)| (k - e).abs() < params.kl_tolerance * e)
-    };
     let finish = |ws: &LqrWorkspace, used_eta: Vec<f64>, dual_converged: bool| {
         Ok(UpdateResult {
             controller: ws.controller()?,
@@ -572,54 +629,74 @@ pub fn lqr_update(
             temperature: Vec::new(),
         })
     };
-    // As in GPS, an unconverged search returns its last iterate: the one in `ws`, evaluated
-    // with `last_eta`.
-    let mut last_eta: Option<Vec<f64>> = None;
+    let mut best: Option<(DualScore, Vec<f64>)> = None;
+    // Records the iterate in `ws` (evaluated with `eta`); true when every bound is met.
+    let mut record = |ws: &LqrWorkspace, eta: &[f64]| {
+        let score = dual_score(&ws.kl, kl_bound, eta, params);
+        if best.as_ref().is_none_or(|(b, _)| score.better_than(b)) {
+            best = Some((score, eta.to_vec()));
+        }
+        score.all_met()
+    };
     for _ in 0..params.max_bracket_iterations {
         ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
-        if converged(&ws.kl) {
+        if record(&ws, &eta) {
             return finish(&ws, eta, true);
         }
-        last_eta = Some(eta.clone());
         let kl = &ws.kl;
         for t in 0..t_len {
+            if step_met(kl[t], kl_bound[t], eta[t], params) {
+                continue;
+            }
             if kl[t] < kl_bound[t] {
                 // η too big: the step stays too close to the previous controller.
                 hi[t] = eta[t];
-                eta[t] = (lo[t] * hi[t]).sqrt().max(0.1 * hi[t]);
+                if lo[t] >= 0.99 * hi[t] {
+                    lo[t] = (0.1 * lo[t]).max(params.min_eta);
+                }
+                eta[t] = if lo[t] <= params.min_eta {
+                    (0.1 * hi[t]).max(params.min_eta)
+                } else {
+                    (lo[t] * hi[t]).sqrt().max(0.1 * hi[t])
+                };
             } else {
                 lo[t] = eta[t];
+                if hi[t] <= 1.01 * lo[t] {
+                    hi[t] = (10.0 * hi[t]).min(params.max_eta);
+                }
                 eta[t] = (lo[t] * hi[t]).sqrt().min(10.0 * lo[t]);
             }
         }
     }
-    // Adam on η_t for all but the last step, as GPS does.
-    let mut m = vec![0.0; t_len.saturating_sub(1)];
-    let mut v = vec![0.0; t_len.saturating_sub(1)];
-    for itr in 0..params.max_adam_iterations {
+    // Adam on log η_t for the steps whose bound is not met.
+    let mut m = vec![0.0; t_len];
+    let mut v = vec![0.0; t_len];
+    let mut moves = vec![0i32; t_len];
+    for _ in 0..params.max_adam_iterations {
         ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
-        if converged(&ws.kl) {
+        if record(&ws, &eta) {
             return finish(&ws, eta, true);
         }
-        last_eta = Some(eta.clone());
         let kl = &ws.kl;
-        let b1c = 1.0 - params.adam_beta1.powi(itr as i32 + 1);
-        let b2c = 1.0 - params.adam_beta2.powi(itr as i32 + 1);
-        for t in 0..m.len() {
-            let con = kl[t] - kl_bound[t];
+        for t in 0..t_len {
+            if step_met(kl[t], kl_bound[t], eta[t], params) {
+                continue;
+            }
+            moves[t] += 1;
+            let con = (kl[t] - kl_bound[t]) / kl_bound[t];
             m[t] = params.adam_beta1 * m[t] + (1.0 - params.adam_beta1) * con;
             v[t] = params.adam_beta2 * v[t] + (1.0 - params.adam_beta2) * con * con;
+            let b1c = 1.0 - params.adam_beta1.powi(moves[t]);
+            let b2c = 1.0 - params.adam_beta2.powi(moves[t]);
             let step = params.adam_lr * (m[t] / b1c) / ((v[t] / b2c).sqrt() + params.adam_eps);
-            eta[t] = (eta[t] + step).clamp(params.min_eta, params.max_eta);
+            eta[t] = (eta[t] * step.exp()).clamp(params.min_eta, params.max_eta);
         }
     }
-    let used_eta = match last_eta {
-        Some(e) => e,
-        None => {
-            ws.evaluate(prev, info, &mut eta, params, &prev_logdet)?;
-            eta
-        }
+    let mut used_eta = match best {
+        Some((_, e)) => e,
+        None => eta,
     };
+    ws.evaluate(prev, info, &mut used_eta, params, &prev_logdet)?;
     finish(&ws, used_eta, false)
 }
 

@@ -3,6 +3,7 @@
 
 use dreamitate_pilqr::algorithm::{Hyperparams, IterationStats, Learner, Method, run_iteration};
 use dreamitate_pilqr::systems::{Problem, arm_problem, disc_problem, point_mass_problem};
+use dreamitate_pilqr::traj_opt::LqrParams;
 use dreamitate_pilqr::{Agent, Cost};
 
 fn run<A: Agent, C: Cost>(
@@ -50,24 +51,55 @@ fn point_mass_cost_falls_tenfold_in_five_iterations() {
     );
 }
 
+/// Checks every step's KL after the dual search against its bound ε_t: within 10 % where the
+/// bound is active. A step is *inactive* when its η ended at the smallest allowed value
+/// (`LqrParams::min_eta`) with KL below the bound: even the least constrained LQR step stays
+/// that close to the previous controller, so no η can reach the bound and none is needed.
+fn assert_kl_meets_every_active_bound(stats: &[IterationStats], label: &str) {
+    let min_eta = LqrParams::default().min_eta;
+    for s in stats {
+        let mut missed = Vec::new();
+        for (t, ((kl, eps), eta)) in s.kl_lqr.iter().zip(&s.kl_bound).zip(&s.eta).enumerate() {
+            let inactive = *eta <= min_eta && *kl < *eps;
+            if !inactive && (kl - eps).abs() > 0.1 * eps {
+                missed.push(format!(
+                    "step {t}: KL {kl:.4} vs bound {eps:.4} at η {eta:.3e}"
+                ));
+            }
+        }
+        assert!(
+            missed.is_empty(),
+            "{label} iteration {}: {} of {} steps miss their bound by > 10 %: {}",
+            s.iteration,
+            missed.len(),
+            s.kl_lqr.len(),
+            missed
+                .iter()
+                .take(5)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+        assert!(
+            s.dual_converged,
+            "{label} iteration {} not converged",
+            s.iteration
+        );
+    }
+}
+
 #[test]
 fn kl_after_dual_search_is_within_ten_percent_of_the_bound() {
     let (stats, _) = run(arm_problem().unwrap(), Method::Lqr, 15, 3, 1);
-    let (pm, _) = run(point_mass_problem().unwrap(), Method::Lqr, 20, 1, 1);
-    for s in stats.iter().chain(&pm) {
-        assert!(
-            s.dual_converged,
-            "iteration {} did not converge",
-            s.iteration
-        );
-        for (t, (kl, eps)) in s.kl_lqr.iter().zip(&s.kl_bound).enumerate() {
-            assert!(
-                (kl - eps).abs() <= 0.1 * eps,
-                "iteration {} step {t}: KL {kl} vs bound {eps}",
-                s.iteration
-            );
-        }
-    }
+    assert_kl_meets_every_active_bound(&stats, "arm");
+}
+
+#[test]
+fn point_mass_kl_meets_every_active_bound_in_later_iterations() {
+    // The case that failed with GPS's additive Adam steps: from the 2nd iteration on the
+    // point mass's η are ~1e-4, far below Adam's step of 0.005.
+    let (stats, _) = run(point_mass_problem().unwrap(), Method::Lqr, 20, 4, 1);
+    assert_kl_meets_every_active_bound(&stats, "point mass");
 }
 
 #[test]
