@@ -79,9 +79,20 @@ impl Demonstration {
         let mut tracker = model.tracker()?;
         let mut rows: Vec<Vec<f64>> = Vec::with_capacity(step_frames.len());
         let mut kinds = Vec::new();
+        // Frames before every object has been seen once (a held object hidden or missed at
+        // the start) take the first complete frame's φ, as the embedding crate fills leading
+        // gaps; a demonstration in which an object never appears is still an error.
+        let mut leading = 0usize;
         for &i in &step_frames {
             let v = episode_view(&episode, view, i)?;
-            let f = model.observe(&mut tracker, source, &v)?;
+            let f = match model.observe(&mut tracker, source, &v) {
+                Ok(f) => f,
+                Err(ImitateError::NeverObserved { .. }) if rows.is_empty() => {
+                    leading += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             if kinds.is_empty() {
                 kinds = f
                     .state
@@ -92,6 +103,13 @@ impl Demonstration {
             }
             rows.push(f.state.vector());
         }
+        let Some(first) = rows.first().cloned() else {
+            return Err(demo_err(
+                dir,
+                "an object is never observed in the demonstration",
+            ));
+        };
+        let rows: Vec<Vec<f64>> = std::iter::repeat_n(first, leading).chain(rows).collect();
         let phi = DMatrix::from_fn(rows.len(), kinds.len(), |r, c| rows[r][c]);
         let release_step = meta
             .steps

@@ -2,11 +2,16 @@
 //! spatial φ: a demonstration is recorded, a hand-built feedback controller and a zero
 //! controller are evaluated from held-out starts, and a short PILQR run must lower the cost.
 
+use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{Starts, evaluate};
+use dreamitate_imitate::demo::Demonstration;
 use dreamitate_imitate::learn::{LearnConfig, imitation_cost, initial_controller, learn};
+use dreamitate_imitate::perceive::{ObjectSource, SegmentationTruth};
+use dreamitate_imitate::robot::View;
 use dreamitate_imitate::run::{PerceptionKind, RunSpec, Setup, setup};
 use dreamitate_imitate::state::Tracking;
+use dreamitate_imitate::state::{PhiConfig, PhiModel};
 use dreamitate_imitate::track::TrackerConfig;
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_sim::env::EnvConfig;
@@ -166,4 +171,55 @@ fn two_updates_from_random_starts_succeed_on_held_out_starts() {
         .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
         .count();
     assert!(ok >= 8, "{ok}/10 held-out starts: {held:?}");
+}
+
+/// Ground truth that shows nothing in the first `hidden` frames it is asked about.
+struct LateTruth {
+    hidden: usize,
+    calls: std::sync::atomic::AtomicUsize,
+}
+
+impl ObjectSource for LateTruth {
+    fn observe(&self, view: &View) -> dreamitate_imitate::Result<Vec<ObjectObservation>> {
+        let n = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        if n < self.hidden {
+            Ok(Vec::new())
+        } else {
+            SegmentationTruth.observe(view)
+        }
+    }
+}
+
+#[test]
+fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
+    let model = PhiModel::new(
+        PhiConfig {
+            labels: vec!["blue_cube".into(), "red_cube".into()],
+            state: StateConfig {
+                appearance: false,
+                ..StateConfig::default()
+            },
+            tracking: Tracking::Kalman(TrackerConfig::default()),
+            frame_wide: false,
+        },
+        None,
+    )
+    .unwrap();
+    let late = |hidden| LateTruth {
+        hidden,
+        calls: 0.into(),
+    };
+    let d = Demonstration::load(&demo, 0, &model, &late(2)).unwrap();
+    assert_eq!(d.phi.nrows(), s.demo.phi.nrows());
+    // The two hidden steps take step 2's φ; later steps are measured (the Kalman filter
+    // started two steps late, so they agree with the full measurement within 5 mm).
+    assert_eq!(d.phi.row(0), d.phi.row(2));
+    assert_eq!(d.phi.row(1), d.phi.row(2));
+    let gap = (d.phi.row(8) - s.demo.phi.row(8)).norm();
+    assert!(gap < 0.005, "{gap}");
+    assert!(Demonstration::load(&demo, 0, &model, &late(usize::MAX)).is_err());
 }
