@@ -9,7 +9,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_core::{Episode, io};
 use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
-use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame};
+use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame, PushBack};
 use dreamitate_embed::measure::{centroid_errors, median_error};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::net::NetConfig;
@@ -321,9 +321,20 @@ pub struct CentroidsArgs {
     episode: Vec<PathBuf>,
     #[command(flatten)]
     centroid: CentroidArgs,
+    /// Push each centroid back along its ray by this fraction of the object's metric width
+    /// (its amodal box's width at the measured depth) instead of the fixed `--surface-offset`.
+    #[arg(long, value_name = "FRACTION", conflicts_with = "upright_box")]
+    surface_offset_width: Option<f64>,
+    /// Put each centroid at the centre of an upright box as deep as the object is wide, behind
+    /// this quantile of its visible depths, instead of the fixed `--surface-offset`.
+    #[arg(long, value_name = "QUANTILE")]
+    upright_box: Option<f64>,
     /// Print a JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// Also write every sample (object, view, frame, visibility, errors) to this JSON file.
+    #[arg(long, value_name = "FILE")]
+    samples: Option<PathBuf>,
 }
 
 pub fn run(command: EmbedCommand) -> anyhow::Result<()> {
@@ -467,13 +478,28 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 }
 
 fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
-    let config = a.centroid.config();
+    let config = CentroidConfig {
+        push_back: match (a.surface_offset_width, a.upright_box) {
+            (Some(fraction), _) => PushBack::WidthFraction { fraction },
+            (None, Some(near_quantile)) => PushBack::UprightBox { near_quantile },
+            (None, None) => PushBack::Fixed,
+        },
+        ..a.centroid.config()
+    };
     let mut samples = Vec::new();
     for dir in &a.episode {
         samples.extend(centroid_errors(&open(dir)?, &config)?);
     }
+    if let Some(path) = &a.samples {
+        std::fs::write(path, serde_json::to_string(&samples)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let failed = samples.iter().filter(|s| s.error_m.is_none()).count();
     let from_masks = samples.iter().filter(|s| s.fraction_from_masks).count();
+    let against_centre = samples
+        .iter()
+        .filter(|s| s.reference_is_volume_centre)
+        .count();
     // Bins of the visible fraction (visible mask area / whole silhouette area).
     let rows = [
         (
@@ -534,6 +560,7 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
                 "failed": failed,
                 "samples": samples.len(),
                 "visible_fraction_from_masks": from_masks,
+                "reference_volume_centre": against_centre,
             }))?
         );
     } else {
@@ -548,6 +575,11 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         println!(
             "visible fraction from whole-silhouette masks for {from_masks} of {} samples \
              (the rest: box-area proxy, episodes recorded before masks were stored)",
+            samples.len()
+        );
+        println!(
+            "reference: the object's volume centre for {against_centre} of {} samples \
+             (the rest: its pose origin, episodes recorded before volume centres were stored)",
             samples.len()
         );
     }

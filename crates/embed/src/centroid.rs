@@ -58,7 +58,11 @@ pub struct CentroidConfig {
     /// Moves the surface centroid this far further along the viewing ray. A camera sees only
     /// the near surface, so the point-cloud centroid lies in front of the object's centre by
     /// roughly its radius; set this to about half the object size to estimate the centre.
+    /// Used by [`PushBack::Fixed`].
     pub surface_offset_m: f64,
+    /// How far behind the visible surface the centre is taken to be.
+    #[serde(default)]
+    pub push_back: PushBack,
     /// Fewer valid pixels than this counts as "no estimate" (a sliver of a mask is noise).
     pub min_pixels: usize,
 }
@@ -74,6 +78,7 @@ impl Default for CentroidConfig {
             estimator: CentroidEstimator::AmodalRay,
             max_depth_deviation_m: 0.05,
             surface_offset_m: 0.02,
+            push_back: PushBack::Fixed,
             min_pixels: 4,
         }
     }
@@ -94,8 +99,79 @@ impl CentroidConfig {
                 "max_depth_deviation_m must be > 0 and surface_offset_m finite".into(),
             ));
         }
-        Ok(())
+        match self.push_back {
+            PushBack::WidthFraction { fraction: q } | PushBack::UprightBox { near_quantile: q }
+                if !(0.0..1.0).contains(&q) =>
+            {
+                Err(EmbedError::Config(format!(
+                    "push-back fraction or quantile must be in [0, 1), got {q}"
+                )))
+            }
+            _ => Ok(()),
+        }
     }
+
+    /// The depth (along the optical axis) of the object's centre on the ray `ray` (camera
+    /// frame, any length), from the gated visible depths `kept` (sorted ascending, median
+    /// `med`) and the object's image box `w_px` × `h_px`.
+    fn centre_depth(
+        &self,
+        kept: &[f64],
+        med: f64,
+        [w_px, h_px]: [f64; 2],
+        ray: [f64; 3],
+        camera: &Camera,
+    ) -> f64 {
+        let k = camera.intrinsics;
+        let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
+        // Metres along the ray per metre of depth.
+        let along = n / ray[2].abs().max(1e-9);
+        match self.push_back {
+            PushBack::Fixed => med + self.surface_offset_m / along,
+            PushBack::WidthFraction { fraction } => med + fraction * w_px * med / k.fx / along,
+            PushBack::UprightBox { near_quantile } => {
+                let last = kept.len() - 1;
+                let near = kept[((last as f64) * near_quantile).round() as usize];
+                // The ray's elevation below the world horizontal (world z is up).
+                let o = camera.pose.transform_point([0.0; 3]);
+                let t = camera
+                    .pose
+                    .transform_point([ray[0] / n, ray[1] / n, ray[2] / n]);
+                let (sin, cos) = {
+                    let s = (o[2] - t[2]).clamp(-1.0, 1.0);
+                    (s.abs(), (1.0 - s * s).sqrt())
+                };
+                // An upright object's bounding box, as deep as it is wide (W) and H tall, seen
+                // at that elevation spans W·sin + H·cos across the image's vertical and
+                // W·cos + H·sin along the ray: the first gives H, the second the depth extent.
+                let width = w_px * med / k.fx;
+                let image_height = h_px * med / k.fy;
+                let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
+                let extent = width * cos + height * sin;
+                near + 0.5 * extent / along
+            }
+        }
+    }
+}
+
+/// How far behind the visible surface an object's centre is taken to be. A camera sees only the
+/// near surface, so the visible depths lie in front of the centre by an amount that grows with
+/// the object: one fixed distance is about half a 5 cm cube but not of a 12 cm bowl, whose
+/// visible depths (inside walls, floor) do not even start at its front.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum PushBack {
+    /// The median visible depth plus [`CentroidConfig::surface_offset_m`] along the ray.
+    #[default]
+    Fixed,
+    /// The median visible depth plus `fraction` of the object's metric width (its image box's
+    /// width at that depth) along the ray: for objects as deep as they are wide.
+    WidthFraction { fraction: f64 },
+    /// The nearest visible depth (its `near_quantile`, against stray pixels) plus half the depth
+    /// extent along the ray of an upright box as deep as the object is wide and as tall as its
+    /// image box implies at the ray's elevation: the centre of the object's bounding volume,
+    /// whatever its visible surface looks like inside.
+    UprightBox { near_quantile: f64 },
 }
 
 /// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
@@ -143,6 +219,7 @@ pub fn centroid(
         && b.is_finite()
         && !b.is_empty()
     {
+        // `depths` is sorted, so `kept` is too.
         let kept: Vec<f64> = depths
             .iter()
             .copied()
@@ -152,38 +229,57 @@ pub fn centroid(
             return Ok(None);
         }
         let [u, v] = b.centre();
-        let mut p = k.back_project(u as f64, v as f64, med);
-        let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-        for x in &mut p {
-            *x += *x / n * config.surface_offset_m;
-        }
+        let ray = k.back_project(u as f64, v as f64, 1.0);
+        let d = config.centre_depth(&kept, med, [b.w as f64, b.h as f64], ray, camera);
+        let p = k.back_project(u as f64, v as f64, d);
         return Ok(Some(match config.frame {
             CentroidFrame::Camera => p,
             CentroidFrame::World => camera.pose.transform_point(p),
         }));
     }
-    // Each kept pixel's point, pushed along its viewing ray by the surface offset, in the
-    // output frame.
+    let kept: Vec<(u32, u32, f64)> = samples
+        .into_iter()
+        .filter(|s| (s.2 - med).abs() <= config.max_depth_deviation_m)
+        .collect();
+    if kept.len() < config.min_pixels.max(1) {
+        return Ok(None);
+    }
+    // The object's image box: the amodal box where there is one, else the kept pixels'.
+    let (box_px, centre_px) = match amodal {
+        Some(b) if b.is_finite() && !b.is_empty() => ([b.w as f64, b.h as f64], b.centre()),
+        _ => {
+            let span = |a: fn(&(u32, u32, f64)) -> u32| {
+                let lo = kept.iter().map(a).min().unwrap_or(0);
+                let hi = kept.iter().map(a).max().unwrap_or(0);
+                (lo as f32, (hi + 1 - lo) as f32)
+            };
+            let ((x0, w), (y0, h)) = (span(|s| s.0), span(|s| s.1));
+            ([w as f64, h as f64], [x0 + w / 2.0, y0 + h / 2.0])
+        }
+    };
+    let mut kept_depths: Vec<f64> = kept.iter().map(|s| s.2).collect();
+    kept_depths.sort_by(f64::total_cmp);
+    let ray = k.back_project(centre_px[0] as f64, centre_px[1] as f64, 1.0);
+    // Every point moves along its own ray by as much as the centre's ray moves from the median
+    // visible depth to the centre's depth.
+    let along = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
+    let push = (config.centre_depth(&kept_depths, med, box_px, ray, camera) - med) * along;
+    // Each kept pixel's point, pushed along its viewing ray, in the output frame.
     let mut points: [Vec<f64>; 3] = Default::default();
-    for &(x, y, d) in &samples {
-        if (d - med).abs() <= config.max_depth_deviation_m {
-            let mut p = k.back_project(x as f64 + 0.5, y as f64 + 0.5, d);
-            if config.surface_offset_m != 0.0 {
-                let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                for v in &mut p {
-                    *v += *v / n * config.surface_offset_m;
-                }
-            }
-            if config.frame == CentroidFrame::World {
-                p = camera.pose.transform_point(p);
-            }
-            for a in 0..3 {
-                points[a].push(p[a]);
+    for &(x, y, d) in &kept {
+        let mut p = k.back_project(x as f64 + 0.5, y as f64 + 0.5, d);
+        if push != 0.0 {
+            let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            for v in &mut p {
+                *v += *v / n * push;
             }
         }
-    }
-    if points[0].len() < config.min_pixels.max(1) {
-        return Ok(None);
+        if config.frame == CentroidFrame::World {
+            p = camera.pose.transform_point(p);
+        }
+        for a in 0..3 {
+            points[a].push(p[a]);
+        }
     }
     let mut c = [0.0; 3];
     for a in 0..3 {
@@ -374,6 +470,110 @@ mod tests {
         let c = centroid(&mask, None, &depth, &cam, &cfg).unwrap().unwrap();
         let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
         assert!((n - 1.02).abs() < 1e-3, "{c:?}");
+    }
+
+    #[test]
+    fn width_fraction_pushes_back_by_a_share_of_the_metric_width() {
+        let cam = camera();
+        let (side, z) = (10u32, 1.0f32);
+        let (mask, depth) = plane_patch(&cam, 27, 19, side, z, 3.0);
+        let amodal = BBox::new(27.0, 19.0, side as f32, side as f32);
+        let cfg = CentroidConfig {
+            frame: CentroidFrame::Camera,
+            push_back: PushBack::WidthFraction { fraction: 0.5 },
+            ..Default::default()
+        };
+        let c = centroid(&mask, Some(&amodal), &depth, &cam, &cfg)
+            .unwrap()
+            .unwrap();
+        let [u, v] = amodal.centre();
+        let surface = cam.intrinsics.back_project(u as f64, v as f64, z as f64);
+        let moved = (0..3)
+            .map(|a| (c[a] - surface[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        // Half of 10 px at 1 m: 5 px · 1 m / fx.
+        let expected = 0.5 * side as f64 * z as f64 / cam.intrinsics.fx;
+        assert!((moved - expected).abs() < 1e-6, "{moved} vs {expected}");
+    }
+
+    /// Depth image and mask of an axis-aligned box standing on the table (z = 0) with half
+    /// extents `half`, ray-cast exactly, seen from an elevated camera.
+    fn box_on_table(cam: &Camera, half: [f64; 3]) -> (Mask, DepthImage, BBox) {
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        let lo = [-half[0], -half[1], 0.0];
+        let hi = [half[0], half[1], 2.0 * half[2]];
+        let origin = cam.pose.transform_point([0.0; 3]);
+        let hit = |x: u32, y: u32| {
+            let p = cam.back_project_world(x as f64 + 0.5, y as f64 + 0.5, 1.0);
+            // Slab test; `t` is in units of depth because `p` lies at depth 1.
+            let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+            for a in 0..3 {
+                let d = p[a] - origin[a];
+                let (ta, tb) = ((lo[a] - origin[a]) / d, (hi[a] - origin[a]) / d);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+            (t0 <= t1).then_some(t0)
+        };
+        let mut depth = DepthImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                depth.set(x, y, hit(x, y).unwrap_or(0.0) as f32);
+            }
+        }
+        let mask = Mask::from_fn(w, h, |x, y| hit(x, y).is_some());
+        let amodal = mask.bbox().expect("the box is in view");
+        (mask, depth, amodal)
+    }
+
+    #[test]
+    fn upright_box_push_back_finds_the_centre_of_small_and_large_boxes() {
+        let cam = Camera {
+            intrinsics: Intrinsics::from_fov_y(320, 240, 50.0),
+            pose: Pose::look_at([0.6, 0.0, 0.45], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        };
+        let fixed = CentroidConfig::default();
+        let upright = CentroidConfig {
+            push_back: PushBack::UprightBox { near_quantile: 0.0 },
+            max_depth_deviation_m: 0.2,
+            ..Default::default()
+        };
+        // A 5 cm cube (the fixed 2 cm push-back was tuned on these) and a 14 × 14 × 6 cm box.
+        for (half, fixed_ok) in [([0.025; 3], true), ([0.07, 0.07, 0.03], false)] {
+            let (mask, depth, amodal) = box_on_table(&cam, half);
+            let centre = [0.0, 0.0, half[2]];
+            let err = |cfg: &CentroidConfig| {
+                let c = centroid(&mask, Some(&amodal), &depth, &cam, cfg)
+                    .unwrap()
+                    .unwrap();
+                (0..3)
+                    .map(|a| (c[a] - centre[a]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            };
+            let (e_fixed, e_upright) = (err(&fixed), err(&upright));
+            assert!(
+                e_upright < 0.006,
+                "{half:?}: upright box off by {e_upright}"
+            );
+            assert_eq!(e_fixed < 0.01, fixed_ok, "{half:?}: fixed off by {e_fixed}");
+        }
+    }
+
+    #[test]
+    fn bad_push_back_is_refused() {
+        for push_back in [
+            PushBack::WidthFraction { fraction: -0.1 },
+            PushBack::UprightBox { near_quantile: 1.0 },
+        ] {
+            let cfg = CentroidConfig {
+                push_back,
+                ..Default::default()
+            };
+            assert!(cfg.validate().is_err(), "{push_back:?}");
+        }
     }
 
     #[test]

@@ -5,6 +5,12 @@
 //! extras (`amodal_mask_area`). Older episodes have only amodal boxes; for them the fraction
 //! falls back to visible box area / amodal box area, a proxy that is exact only for an
 //! occluder covering whole rows or columns of a box-shaped object (each sample says which).
+//!
+//! What the estimate is compared with: a centroid aims at the middle of the object's volume,
+//! so the reference is the centre of the object's bounding volume, which simulated recordings
+//! store per frame and task object in the extras (`volume_centre`). Older episodes have only the
+//! pose, whose origin is at the base of a bowl or a tower; for them the reference falls back to
+//! the pose origin (each sample says which), which counts half such an object's height as error.
 
 use crate::centroid::{CentroidConfig, CentroidFrame, centroid};
 use crate::error::Result;
@@ -24,13 +30,18 @@ pub struct CentroidErrorSample {
     pub fraction_from_masks: bool,
     /// Held by the gripper or hand in this frame (which then covers part of it).
     pub held: bool,
+    /// The reference is the object's volume centre (else its pose origin, see the module
+    /// documentation).
+    pub reference_is_volume_centre: bool,
     /// Distance between the estimated centroid and the true position (metres); `None` where the
     /// estimate failed (no depth under the mask).
     pub error_m: Option<f64>,
-    /// The same in the table plane only: objects whose model origin is at their base (a bowl,
-    /// a tower) have a constant vertical offset between "position" and visible centre, which
-    /// cancels in φ_spatial's comparison with the demonstration but not in `error_m`.
+    /// The same in the table plane only (separates the error along the table from the error in
+    /// height, which against a pose origin at an object's base is dominated by that offset).
     pub error_xy_m: Option<f64>,
+    /// The signed part of the error along the camera's line of sight to the estimate (> 0:
+    /// estimated behind the reference): how wrong the depth is, apart from the ray.
+    pub error_along_ray_m: Option<f64>,
 }
 
 /// Centroid errors of every task object with a visible mask, in every view and frame, using
@@ -86,7 +97,18 @@ pub fn centroid_errors(
                     .get(step)
                     .and_then(|s| s.holding.as_deref())
                     == Some(o.label.as_str());
-                let t = truth.pose.translation;
+                let centre = k.and_then(|k| {
+                    let c = episode
+                        .meta()
+                        .extra
+                        .get("volume_centre")?
+                        .get(index)?
+                        .get(k)?;
+                    let c: Vec<f64> = (0..3).map(|a| c.get(a)?.as_f64()).collect::<Option<_>>()?;
+                    Some([c[0], c[1], c[2]])
+                });
+                let reference_is_volume_centre = centre.is_some();
+                let t = centre.unwrap_or(truth.pose.translation);
                 out.push(CentroidErrorSample {
                     label: o.label.clone(),
                     view,
@@ -94,11 +116,18 @@ pub fn centroid_errors(
                     visible_fraction,
                     fraction_from_masks,
                     held,
+                    reference_is_volume_centre,
                     error_m: c.map(|c| {
                         ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2) + (c[2] - t[2]).powi(2))
                             .sqrt()
                     }),
                     error_xy_m: c.map(|c| (c[0] - t[0]).hypot(c[1] - t[1])),
+                    error_along_ray_m: c.map(|c| {
+                        let o = camera.pose.transform_point([0.0; 3]);
+                        let ray: Vec<f64> = (0..3).map(|a| c[a] - o[a]).collect();
+                        let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
+                        (0..3).map(|a| (c[a] - t[a]) * ray[a] / n).sum()
+                    }),
                 });
             }
         }

@@ -250,6 +250,14 @@ impl ObjectShape {
         }
     }
 
+    /// The centre of the object's upright bounding box in its local frame: the origin for
+    /// shapes centred on it, half the height above the base for a bowl or a tower (whose
+    /// origin is on the table). A centroid estimated from the depth image aims at the middle of
+    /// the object's volume, so this, not the origin, is what it should be measured against.
+    pub fn volume_centre(&self) -> [f64; 3] {
+        [0.0, 0.0, self.height() / 2.0 - self.rest_height()]
+    }
+
     /// Radius of the smallest upright cylinder around the origin that holds the footprint.
     pub fn footprint_radius(&self) -> f64 {
         match *self {
@@ -409,5 +417,46 @@ mod tests {
         let rim = b.rim_radius().unwrap();
         assert!(rim > 0.055 && rim < b.footprint_radius());
         assert_eq!(b.parts().len(), BOWL_SEGMENTS + 4 + RIM_TILES);
+    }
+
+    #[test]
+    fn volume_centre_is_the_middle_of_the_colliders_bounding_box() {
+        let shapes = [
+            ObjectShape::Cube { size: 0.05 },
+            ObjectShape::Cylinder {
+                radius: 0.03,
+                height: 0.08,
+            },
+            ObjectShape::Bowl {
+                radius: 0.055,
+                height: 0.05,
+                wall: 0.006,
+                flare_deg: 15.0,
+            },
+            ObjectShape::Ring {
+                major: 0.04,
+                minor: 0.01,
+            },
+            ObjectShape::Tower {
+                radius: 0.01,
+                height: 0.12,
+                base_radius: 0.04,
+                base_height: 0.01,
+            },
+        ];
+        for shape in shapes {
+            let aabb = shape.shared_shape().compute_local_aabb();
+            let c = shape.volume_centre();
+            let mid = |a: usize| 0.5 * (aabb.mins[a] + aabb.maxs[a]) as f64;
+            assert!((c[2] - mid(2)).abs() < 1e-4, "{shape:?}: {c:?} vs {aabb:?}");
+            assert!(mid(0).hypot(mid(1)) < 2e-3, "{shape:?}: {aabb:?}");
+        }
+        let bowl = ObjectShape::Bowl {
+            radius: 0.055,
+            height: 0.05,
+            wall: 0.006,
+            flare_deg: 15.0,
+        };
+        assert_eq!(bowl.volume_centre(), [0.0, 0.0, 0.025]);
     }
 }

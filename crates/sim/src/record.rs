@@ -20,7 +20,7 @@ use dreamitate_core::{
     Camera, CoreError, EpisodeMeta, EpisodeWriter, FrameRecord, ObjectRecord, Pose, StepRecord,
     ViewMeta,
 };
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -132,6 +132,12 @@ struct FrameSink<'a> {
     /// Per frame, per task object (task order), per view: pixels of the object's whole
     /// silhouette, as if nothing stood in front of it (see [`amodal_mask_area`]).
     amodal_areas: Vec<Vec<Vec<u32>>>,
+    /// Per frame, per task object (task order): the world-frame centre of the object's
+    /// bounding volume ([`crate::objects::ObjectShape::volume_centre`] through its pose). The
+    /// pose origin of a bowl or a tower is at its base, so a centroid measured against the
+    /// origin would count half the object's height as error; recordings store the centre in
+    /// `episode.json`'s extras as `volume_centre`.
+    volume_centres: Vec<Vec<[f64; 3]>>,
     error: Option<RecordError>,
 }
 
@@ -184,6 +190,18 @@ impl FrameSink<'_> {
             })
             .collect();
         self.amodal_areas.push(areas);
+        let centres = world
+            .objects()
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| o.spec.role == Role::Task)
+            .map(|(i, o)| {
+                let c = o.spec.shape.volume_centre();
+                let p = world.object_pose(i) * Point3::new(c[0], c[1], c[2]);
+                [p.x, p.y, p.z]
+            })
+            .collect();
+        self.volume_centres.push(centres);
         let objects = world
             .objects()
             .iter()
@@ -287,6 +305,7 @@ pub fn record_policy(
         rng: ChaCha8Rng::seed_from_u64(seed ^ 0x000B_1AC0_u64),
         frames: Vec::new(),
         amodal_areas: Vec::new(),
+        volume_centres: Vec::new(),
         error: None,
     };
     let step_of = |t: f64| ((t * control_hz + 1e-6).floor() as usize).min(task.steps);
@@ -333,6 +352,10 @@ pub fn record_policy(
     meta.extra.insert(
         "amodal_mask_area".into(),
         serde_json::json!(sink.amodal_areas),
+    );
+    meta.extra.insert(
+        "volume_centre".into(),
+        serde_json::json!(sink.volume_centres),
     );
     meta.extra.insert(
         "policy".into(),
@@ -413,6 +436,7 @@ pub fn record_background(
         rng: ChaCha8Rng::seed_from_u64(seed),
         frames: Vec::new(),
         amodal_areas: Vec::new(),
+        volume_centres: Vec::new(),
         error: None,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xBAC6_0000);
@@ -464,6 +488,10 @@ pub fn record_background(
     meta.extra.insert(
         "amodal_mask_area".into(),
         serde_json::json!(sink.amodal_areas),
+    );
+    meta.extra.insert(
+        "volume_centre".into(),
+        serde_json::json!(sink.volume_centres),
     );
     meta.seed = Some(seed);
     meta.extra.insert("background".into(), true.into());
@@ -651,6 +679,37 @@ mod tests {
         assert!(ep.meta().instance_id("hand").is_some());
         assert!(ep.meta().instance_id("robot").is_none());
         assert!(ep.meta().steps.iter().all(|s| s.joints.is_empty()));
+        // Every frame stores each task object's volume centre: the tower's is half its height
+        // above its base origin, the ring's is its origin; both follow the recorded pose.
+        let task = Task::new(TaskKind::RingOnTower, &cfg.options).unwrap();
+        let m = ep.meta();
+        let centres = &m.extra["volume_centre"];
+        assert_eq!(centres.as_array().unwrap().len(), m.frames.len());
+        for (f, frame) in m.frames.iter().enumerate() {
+            for (k, label) in m.labels.iter().enumerate() {
+                let spec = task.objects.iter().find(|o| &o.label == label).unwrap();
+                let pose = frame
+                    .objects
+                    .iter()
+                    .find(|o| &o.label == label)
+                    .unwrap()
+                    .pose;
+                let expected = pose.transform_point(spec.shape.volume_centre());
+                for a in 0..3 {
+                    let got = centres[f][k][a].as_f64().unwrap();
+                    assert!((got - expected[a]).abs() < 1e-5, "frame {f} {label}");
+                }
+            }
+        }
+        let tower = task.objects.iter().find(|o| o.label == "tower").unwrap();
+        let k = m.labels.iter().position(|l| l == "tower").unwrap();
+        let base = m.frames[0]
+            .objects
+            .iter()
+            .find(|o| o.label == "tower")
+            .unwrap();
+        let lift = centres[0][k][2].as_f64().unwrap() - base.pose.translation[2];
+        assert!((lift - tower.shape.height() / 2.0).abs() < 1e-3, "{lift}");
     }
 
     #[test]
