@@ -35,8 +35,7 @@ struct Evaluation {
 }
 
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
-    let (spec, file) = load_run(&args.run)?;
-    let controller = file.to_controller()?;
+    let (spec, controller) = load_run(&args.run)?;
     let s = setup(&spec).with_context(|| format!("setting up run {}", args.run.display()))?;
     anyhow::ensure!(
         controller.dim_x() == s.layout.dim() && controller.horizon() == s.horizon,

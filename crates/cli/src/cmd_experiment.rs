@@ -8,7 +8,7 @@ use clap::Args;
 use dreamitate_core::{Episode, io};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
-use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
+use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts,
 };
@@ -399,12 +399,7 @@ fn one_run(
         },
     )?;
     bar.finish_and_clear();
-    save_run(
-        &dir,
-        &spec,
-        &ControllerFile::from_controller(&controller),
-        &records,
-    )?;
+    save_run(&dir, &spec, &controller, &records)?;
     let heldout = evaluate(&s.agent, &controller, a.eval_starts, EVAL_SEED)?;
     io::write_json(&dir.join(EVALUATION_FILE), &heldout)?;
     write_rendered_rollouts(&dir, &s.agent, &controller, 1, EVAL_SEED)?;

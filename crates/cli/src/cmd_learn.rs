@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
-use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
+use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts};
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::track::TrackerConfig;
@@ -218,12 +218,7 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
             bar.inc(1);
         })?;
     bar.finish_and_clear();
-    save_run(
-        &args.out,
-        &spec,
-        &ControllerFile::from_controller(&controller),
-        &records,
-    )?;
+    save_run(&args.out, &spec, &controller, &records)?;
     // Seed 1 is `evaluate`'s default, so the rendered starts are among the evaluated ones.
     for (path, r) in write_rendered_rollouts(&args.out, &s.agent, &controller, args.render, 1)? {
         let v = r.verdict.as_ref();

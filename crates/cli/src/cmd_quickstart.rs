@@ -640,7 +640,7 @@ fn learn_with(
     perception: dreamitate_imitate::run::PerceptionKind,
 ) -> anyhow::Result<serde_json::Value> {
     use dreamitate_imitate::agent::{Starts, evaluate};
-    use dreamitate_imitate::learn::{ControllerFile, IterationRecord, LearnConfig, learn};
+    use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
     use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
     let name = match perception {
         PerceptionKind::Detector => "detector",
@@ -693,12 +693,7 @@ fn learn_with(
     })?;
     bar.finish_and_clear();
     let run_dir = l.stage("8-learn").join("run");
-    save_run(
-        &run_dir,
-        &spec,
-        &ControllerFile::from_controller(&controller),
-        &records,
-    )?;
+    save_run(&run_dir, &spec, &controller, &records)?;
     // Held-out starts: seeds far from the training start's.
     let rollouts = evaluate(&s.agent, &controller, a.eval_starts, a.seed + 1000)?;
     let successes = rollouts

@@ -270,88 +270,9 @@ pub fn learn(
     Ok((learner.controller().clone(), records))
 }
 
-/// A controller as JSON: per step K_t (row-major dU×dX), k_t and Σ_t (row-major dU×dU).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ControllerFile {
-    pub dim_x: usize,
-    pub dim_u: usize,
-    pub gain: Vec<Vec<f64>>,
-    pub bias: Vec<Vec<f64>>,
-    pub cov: Vec<Vec<f64>>,
-}
-
-fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
-    m.transpose().as_slice().to_vec()
-}
-
-impl ControllerFile {
-    pub fn from_controller(c: &LinearGaussianController) -> Self {
-        let t = c.horizon();
-        Self {
-            dim_x: c.dim_x(),
-            dim_u: c.dim_u(),
-            gain: (0..t).map(|k| row_major(c.gain(k))).collect(),
-            bias: (0..t).map(|k| c.bias(k).as_slice().to_vec()).collect(),
-            cov: (0..t).map(|k| row_major(c.cov(k))).collect(),
-        }
-    }
-
-    /// The controller, with every shape checked.
-    pub fn to_controller(&self) -> Result<LinearGaussianController> {
-        let (dx, du) = (self.dim_x, self.dim_u);
-        let bad = |what: &str| ImitateError::Config(format!("controller file: {what}"));
-        let mat = |v: &Vec<f64>, r: usize, c: usize, what: &str| {
-            if v.len() == r * c {
-                Ok(DMatrix::from_row_slice(r, c, v))
-            } else {
-                Err(bad(what))
-            }
-        };
-        let gain = self
-            .gain
-            .iter()
-            .map(|g| mat(g, du, dx, "gain size"))
-            .collect::<Result<Vec<_>>>()?;
-        let bias = self
-            .bias
-            .iter()
-            .map(|b| {
-                if b.len() == du {
-                    Ok(DVector::from_column_slice(b))
-                } else {
-                    Err(bad("bias size"))
-                }
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let cov = self
-            .cov
-            .iter()
-            .map(|c| mat(c, du, du, "covariance size"))
-            .collect::<Result<Vec<_>>>()?;
-        Ok(LinearGaussianController::new(gain, bias, cov)?)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn controller_file_round_trips_and_rejects_bad_shapes() {
-        let c = LinearGaussianController::new(
-            vec![DMatrix::from_row_slice(1, 2, &[1.0, 2.0]); 3],
-            vec![DVector::from_element(1, 0.5); 3],
-            vec![DMatrix::identity(1, 1) * 0.1; 3],
-        )
-        .unwrap();
-        let f = ControllerFile::from_controller(&c);
-        let back = f.to_controller().unwrap();
-        assert_eq!(back.gain(2), c.gain(2));
-        assert_eq!(back.bias(1), c.bias(1));
-        let mut broken = f.clone();
-        broken.gain[1].pop();
-        assert!(broken.to_controller().is_err());
-    }
 
     #[test]
     fn cost_is_smallest_on_the_demonstration() {

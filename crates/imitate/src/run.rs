@@ -9,9 +9,7 @@ use crate::agent::{
 };
 use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
-use crate::learn::{
-    ControllerFile, IterationRecord, LearnConfig, imitation_cost, initial_controller,
-};
+use crate::learn::{IterationRecord, LearnConfig, imitation_cost, initial_controller};
 use crate::perceive::{Blobs, Detected, ObjectSource, SegmentationTruth};
 use crate::reduce::PhiReduction;
 use crate::robot::{Robot, SimRobot, StartRegion};
@@ -258,7 +256,7 @@ pub const EVALUATION_FILE: &str = "evaluation.json";
 pub fn save_run(
     dir: &Path,
     spec: &RunSpec,
-    controller: &ControllerFile,
+    controller: &LinearGaussianController,
     iterations: &[IterationRecord],
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| ImitateError::Run {
@@ -306,8 +304,9 @@ pub fn write_rendered_rollouts(
     Ok(written)
 }
 
-/// Reads a run's spec and controller.
-pub fn load_run(dir: &Path) -> Result<(RunSpec, ControllerFile)> {
+/// Reads a run's spec and controller; a controller file with wrong shapes, non-finite values
+/// or a covariance that is not positive definite is an error naming the file.
+pub fn load_run(dir: &Path) -> Result<(RunSpec, LinearGaussianController)> {
     for f in [SPEC_FILE, CONTROLLER_FILE] {
         if !dir.join(f).exists() {
             return Err(ImitateError::Run {
@@ -320,4 +319,57 @@ pub fn load_run(dir: &Path) -> Result<(RunSpec, ControllerFile)> {
         io::read_json(&dir.join(SPEC_FILE))?,
         io::read_json(&dir.join(CONTROLLER_FILE))?,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    fn spec() -> RunSpec {
+        RunSpec {
+            task: TaskKind::BlockOnBlock,
+            demo: PathBuf::from("demo"),
+            view: 0,
+            perception: PerceptionKind::Gt,
+            detector: None,
+            embedding: None,
+            state: StateConfig::default(),
+            tracking: Tracking::HoldLast,
+            start_radius: 0.1,
+            starts: Starts::Random,
+            learn: LearnConfig::default(),
+            options: None,
+            appearance_components: None,
+        }
+    }
+
+    #[test]
+    fn a_saved_run_loads_back_and_a_corrupt_controller_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        let c = LinearGaussianController::new(
+            vec![DMatrix::from_row_slice(1, 2, &[1.0, 2.0]); 3],
+            vec![DVector::from_element(1, 0.5); 3],
+            vec![DMatrix::identity(1, 1) * 0.1; 3],
+        )
+        .unwrap();
+        save_run(&run, &spec(), &c, &[]).unwrap();
+        let (back_spec, back) = load_run(&run).unwrap();
+        assert_eq!(back_spec, spec());
+        assert_eq!(
+            (back.gain(2), back.bias(1), back.cov(0)),
+            (c.gain(2), c.bias(1), c.cov(0))
+        );
+        // A covariance edited to be indefinite is refused on load, naming the file.
+        let path = run.join(CONTROLLER_FILE);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        json["cov"][1][0] = serde_json::json!(-1.0);
+        std::fs::write(&path, json.to_string()).unwrap();
+        let e = load_run(&run).unwrap_err().to_string();
+        assert!(e.contains(CONTROLLER_FILE), "{e}");
+        let missing = load_run(dir.path()).unwrap_err().to_string();
+        assert!(missing.contains("not a learning run"), "{missing}");
+    }
 }
