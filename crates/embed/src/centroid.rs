@@ -132,26 +132,46 @@ impl CentroidConfig {
             PushBack::UprightBox { near_quantile } => {
                 let last = kept.len() - 1;
                 let near = kept[((last as f64) * near_quantile).round() as usize];
-                // The ray's elevation below the world horizontal (world z is up).
-                let o = camera.pose.transform_point([0.0; 3]);
-                let t = camera
-                    .pose
-                    .transform_point([ray[0] / n, ray[1] / n, ray[2] / n]);
-                let (sin, cos) = {
-                    let s = (o[2] - t[2]).clamp(-1.0, 1.0);
-                    (s.abs(), (1.0 - s * s).sqrt())
-                };
-                // An upright object's bounding box, as deep as it is wide (W) and H tall, seen
-                // at that elevation spans W·sin + H·cos across the image's vertical and
-                // W·cos + H·sin along the ray: the first gives H, the second the depth extent.
-                let width = w_px * med / k.fx;
-                let image_height = h_px * med / k.fy;
-                let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
-                let extent = width * cos + height * sin;
-                near + 0.5 * extent / along
+                near + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
             }
         }
     }
+
+    /// The depth gate around the median visible depth: [`Self::max_depth_deviation_m`], or
+    /// with [`PushBack::UprightBox`] at least the object's own depth extent, so that the front
+    /// and back of an object larger than the gate (a bowl) are not cut off.
+    fn depth_gate_m(&self, med: f64, box_px: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
+        match self.push_back {
+            PushBack::UprightBox { .. } => {
+                let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
+                let along = n / ray[2].abs().max(1e-9);
+                let extent = upright_extent_m(med, box_px, ray, camera) / along;
+                self.max_depth_deviation_m.max(extent)
+            }
+            _ => self.max_depth_deviation_m,
+        }
+    }
+}
+
+/// Depth extent along the ray `ray` (camera frame) of an upright object whose image box is
+/// `w_px` × `h_px` at depth `med`, taking it as deep as it is wide.
+fn upright_extent_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
+    let k = camera.intrinsics;
+    let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
+    // The ray's elevation below the world horizontal (world z is up).
+    let o = camera.pose.transform_point([0.0; 3]);
+    let t = camera
+        .pose
+        .transform_point([ray[0] / n, ray[1] / n, ray[2] / n]);
+    let sin_elevation = (o[2] - t[2]).clamp(-1.0, 1.0);
+    let (sin, cos) = (sin_elevation.abs(), (1.0 - sin_elevation.powi(2)).sqrt());
+    // An upright object's bounding box, as deep as it is wide (W) and H tall, seen at that
+    // elevation spans W·sin + H·cos across the image's vertical and W·cos + H·sin along the
+    // ray: the first gives H, the second the depth extent.
+    let width = w_px * med / k.fx;
+    let image_height = h_px * med / k.fy;
+    let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
+    width * cos + height * sin
 }
 
 /// How far behind the visible surface an object's centre is taken to be. A camera sees only the
@@ -219,17 +239,18 @@ pub fn centroid(
         && b.is_finite()
         && !b.is_empty()
     {
+        let [u, v] = b.centre();
+        let ray = k.back_project(u as f64, v as f64, 1.0);
+        let gate = config.depth_gate_m(med, [b.w as f64, b.h as f64], ray, camera);
         // `depths` is sorted, so `kept` is too.
         let kept: Vec<f64> = depths
             .iter()
             .copied()
-            .filter(|d| (d - med).abs() <= config.max_depth_deviation_m)
+            .filter(|d| (d - med).abs() <= gate)
             .collect();
         if kept.len() < config.min_pixels.max(1) {
             return Ok(None);
         }
-        let [u, v] = b.centre();
-        let ray = k.back_project(u as f64, v as f64, 1.0);
         let d = config.centre_depth(&kept, med, [b.w as f64, b.h as f64], ray, camera);
         let p = k.back_project(u as f64, v as f64, d);
         return Ok(Some(match config.frame {
@@ -537,7 +558,6 @@ mod tests {
         let fixed = CentroidConfig::default();
         let upright = CentroidConfig {
             push_back: PushBack::UprightBox { near_quantile: 0.0 },
-            max_depth_deviation_m: 0.2,
             ..Default::default()
         };
         // A 5 cm cube (the fixed 2 cm push-back was tuned on these) and a 14 × 14 × 6 cm box.
