@@ -11,7 +11,7 @@ use crate::centroid::{CentroidConfig, centroid, spatial_offsets};
 use crate::error::{EmbedError, Result};
 use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
 use crate::tube::{Crop, CropConfig, crop, frame_box};
-use dreamitate_core::{Camera, Episode, Frame};
+use dreamitate_core::{Camera, Episode, Frame, Mask};
 use serde::{Deserialize, Serialize};
 
 /// Anything that maps crops to appearance vectors (the trained TCN, or a test double).
@@ -86,6 +86,23 @@ impl Default for StateConfig {
 pub struct ObjectEstimate {
     pub appearance: Option<Vec<f32>>,
     pub centroid: Option<[f64; 3]>,
+    /// How `centroid` was measured (`None` exactly when it is).
+    pub centroid_source: Option<CentroidSource>,
+}
+
+/// Which pixels an object's centroid was measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidSource {
+    /// The detection's visible mask (the normal case).
+    VisibleMask,
+    /// The visible mask had fewer than `min_pixels` pixels with depth, so the centroid is the
+    /// amodal box's centre ray at the median depth of the box's pixels. A held or occluded
+    /// object can be visible in only a sliver (Block-in-Bowl: the detector's mask of the cube
+    /// is often 0–3 pixels), while its amodal box still spans it; a box estimate is coarser
+    /// (it mixes in whatever lies behind the object) but is an estimate, where the mask gives
+    /// none and an object that has never been measured leaves the state undefined.
+    AmodalBox,
 }
 
 /// Builds φ(x) frame by frame for a fixed list of task objects (the first is the anchor).
@@ -169,23 +186,47 @@ impl<'a> StateBuilder<'a> {
             .zip(appearance)
             .map(|(o, app)| {
                 let Some(o) = o else { return Ok(None) };
-                let c = if self.config.spatial {
-                    centroid(
-                        &o.mask,
-                        Some(&o.bbox),
-                        frame.depth(),
-                        camera,
-                        &self.config.centroid,
-                    )?
+                let (centroid, centroid_source) = if self.config.spatial {
+                    self.centroid_of(o, frame, camera)?
                 } else {
-                    None
+                    (None, None)
                 };
                 Ok(Some(ObjectEstimate {
                     appearance: app,
-                    centroid: c,
+                    centroid,
+                    centroid_source,
                 }))
             })
             .collect()
+    }
+
+    /// The centroid of one observation from its visible mask, else from its amodal box (see
+    /// [`CentroidSource::AmodalBox`]), with which was used.
+    fn centroid_of(
+        &self,
+        o: &ObjectObservation,
+        frame: &Frame,
+        camera: &Camera,
+    ) -> Result<(Option<[f64; 3]>, Option<CentroidSource>)> {
+        let depth = frame.depth();
+        let cfg = &self.config.centroid;
+        if let Some(c) = centroid(&o.mask, Some(&o.bbox), depth, camera, cfg)? {
+            return Ok((Some(c), Some(CentroidSource::VisibleMask)));
+        }
+        let b = &o.bbox;
+        if !b.is_finite() || b.is_empty() {
+            return Ok((None, None));
+        }
+        let (x0, y0) = (b.x.floor(), b.y.floor());
+        let (x1, y1) = ((b.x + b.w).ceil(), (b.y + b.h).ceil());
+        let inside = Mask::from_fn(depth.width(), depth.height(), |x, y| {
+            let (x, y) = (x as f32, y as f32);
+            x >= x0 && x < x1 && y >= y0 && y < y1
+        });
+        Ok(match centroid(&inside, Some(b), depth, camera, cfg)? {
+            Some(c) => (Some(c), Some(CentroidSource::AmodalBox)),
+            None => (None, None),
+        })
     }
 
     /// Whether an estimate has every part the state needs.
@@ -260,6 +301,11 @@ fn merge(now: Option<&ObjectEstimate>, last: Option<&ObjectEstimate>) -> Option<
         (Some(n), Some(l)) => Some(ObjectEstimate {
             appearance: n.appearance.clone().or_else(|| l.appearance.clone()),
             centroid: n.centroid.or(l.centroid),
+            centroid_source: if n.centroid.is_some() {
+                n.centroid_source
+            } else {
+                l.centroid_source
+            },
         }),
     }
 }
@@ -460,6 +506,32 @@ mod tests {
         weak.score = 0.1;
         let s2 = b.update(&frame(2.0), &cam, &[weak, obs("b", 20)]).unwrap();
         assert_eq!(s2.missing, vec![true, false]);
+    }
+
+    #[test]
+    fn sliver_of_a_mask_falls_back_to_the_amodal_box() {
+        let cfg = StateConfig {
+            appearance: false,
+            ..config()
+        };
+        let b = StateBuilder::new(vec!["a".into(), "b".into()], cfg, None).unwrap();
+        let cam = camera();
+        let whole = b.estimate(&frame(1.0), &cam, &[obs("a", 4)]).unwrap();
+        let whole = whole[0].clone().unwrap();
+        assert_eq!(whole.centroid_source, Some(CentroidSource::VisibleMask));
+        // Two visible pixels are below `min_pixels`: the box's centre ray at the box's depth,
+        // which for a flat scene is where the full mask put the object.
+        let mut sliver = obs("a", 4);
+        sliver.mask = Mask::from_fn(32, 24, |x, y| y == 8 && (4..6).contains(&x));
+        let e = b.estimate(&frame(1.0), &cam, &[sliver.clone()]).unwrap();
+        let e = e[0].clone().unwrap();
+        assert_eq!(e.centroid_source, Some(CentroidSource::AmodalBox));
+        let (c, w) = (e.centroid.unwrap(), whole.centroid.unwrap());
+        assert!((0..3).all(|a| (c[a] - w[a]).abs() < 1e-9), "{c:?} vs {w:?}");
+        // No depth anywhere in the box: no estimate at all, not a made-up one.
+        let e = b.estimate(&frame(0.0), &cam, &[sliver]).unwrap();
+        let e = e[0].clone().unwrap();
+        assert_eq!((e.centroid, e.centroid_source), (None, None));
     }
 
     #[test]

@@ -78,6 +78,16 @@ impl Clone for ImitationAgent {
     }
 }
 
+/// Frames the agent observes at rest before giving up on a start at which some task object
+/// has no measurable estimate. An episode's first state needs every object: there is no
+/// earlier estimate to hold and nothing for a tracker to coast from. Before the first action
+/// the scene is still, so waiting for another frame costs the episode nothing, and a fresh
+/// frame often measures what the first did not: on Block-in-Bowl the detector takes a black-out
+/// patch on the background (no depth) for the cube in about a fifth of the starts, and the
+/// patches move from frame to frame (on a real camera: sensor noise, a passing occluder).
+/// Each retry starts the episode's perception afresh, so only the frame that succeeds counts.
+pub const ACQUIRE_FRAMES: usize = 10;
+
 /// What one rollout did, beyond its states and actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RolloutRecord {
@@ -193,19 +203,30 @@ impl ImitationAgent {
         };
         robot.reset(start)?;
         robot.grasp()?;
-        let obs = robot.observe()?;
-        let mut live = Live {
-            robot,
-            tracker: self.shared.phi.tracker()?,
-            prev_pose: tool_pose(&obs.arm),
-            steps: 0,
-            start,
-            coasting: 0,
-            frames: self.record_frames.then(Vec::new),
-        };
-        let x = self.state_of(&mut live, &obs, None)?;
-        *guard = Some(live);
-        Ok(x)
+        let mut waited = 0;
+        loop {
+            let obs = robot.observe()?;
+            let mut live = Live {
+                robot,
+                tracker: self.shared.phi.tracker()?,
+                prev_pose: tool_pose(&obs.arm),
+                steps: 0,
+                start,
+                coasting: 0,
+                frames: self.record_frames.then(Vec::new),
+            };
+            match self.state_of(&mut live, &obs, None) {
+                Ok(x) => {
+                    *guard = Some(live);
+                    return Ok(x);
+                }
+                Err(ImitateError::NeverObserved { .. }) if waited < ACQUIRE_FRAMES => {
+                    waited += 1;
+                    robot = live.robot;
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// Applies one action and returns the next state.

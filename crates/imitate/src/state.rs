@@ -14,7 +14,8 @@ use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::{
-    AppearanceEncoder, ObjectEstimate, State, StateBuilder, StateConfig, frame_state,
+    AppearanceEncoder, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
+    frame_state,
 };
 use dreamitate_sim::world::wrap_angle;
 use nalgebra::DVector;
@@ -124,6 +125,9 @@ pub struct PhiModel {
 pub struct PhiFrame {
     pub state: State,
     pub status: Vec<TrackStatus>,
+    /// Per object: how this frame's centroid was measured, `None` where it was not (the
+    /// track's `status` then says whether it coasts or holds).
+    pub sources: Vec<Option<CentroidSource>>,
 }
 
 /// Per-episode memory of φ: one track and the last appearance per object.
@@ -201,6 +205,7 @@ impl PhiModel {
             return Ok(PhiFrame {
                 state: frame_state(&view.frame, enc.as_ref() as &dyn AppearanceEncoder)?,
                 status: Vec::new(),
+                sources: Vec::new(),
             });
         }
         let builder = self.builder()?;
@@ -238,12 +243,14 @@ impl PhiModel {
         let mut full = Vec::with_capacity(estimates.len());
         let mut status = Vec::with_capacity(estimates.len());
         let mut missing = Vec::with_capacity(estimates.len());
+        let mut sources = Vec::with_capacity(estimates.len());
         for (i, e) in estimates.into_iter().enumerate() {
             let label = &self.config.labels[i];
             let never = || ImitateError::NeverObserved {
                 label: label.clone(),
             };
             let measured = e.as_ref().and_then(|e| e.centroid);
+            let measured_source = e.as_ref().and_then(|e| e.centroid_source);
             let (centroid, st) = if !spatial {
                 (None, TrackStatus::Measured)
             } else {
@@ -273,14 +280,17 @@ impl PhiModel {
             }
             missing.push(st.missing() || app_missing);
             status.push(st);
+            sources.push(measured_source);
             full.push(ObjectEstimate {
                 appearance: tracker.appearance[i].clone(),
                 centroid,
+                centroid_source: measured_source,
             });
         }
         Ok(PhiFrame {
             state: builder.assemble(&full, missing),
             status,
+            sources,
         })
     }
 
