@@ -323,12 +323,20 @@ pub struct CentroidsArgs {
     centroid: CentroidArgs,
     /// Push each centroid back along its ray by this fraction of the object's metric width
     /// (its amodal box's width at the measured depth) instead of the fixed `--surface-offset`.
-    #[arg(long, value_name = "FRACTION", conflicts_with = "upright_box")]
+    #[arg(long, value_name = "FRACTION", conflicts_with_all = ["upright_box", "mid_height"])]
     surface_offset_width: Option<f64>,
     /// Put each centroid at the centre of an upright box as deep as the object is wide, behind
     /// this quantile of its visible depths, instead of the fixed `--surface-offset`.
-    #[arg(long, value_name = "QUANTILE")]
+    #[arg(long, value_name = "QUANTILE", conflicts_with = "mid_height")]
     upright_box: Option<f64>,
+    /// Put each centroid where its amodal ray reaches the height midway between the object's
+    /// top and bottom, instead of the fixed `--surface-offset`.
+    #[arg(long)]
+    mid_height: bool,
+    /// With `--mid-height`: take the table-plane position from the object's top instead of its
+    /// amodal ray.
+    #[arg(long, requires = "mid_height")]
+    top_centre: bool,
     /// Print a JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -479,10 +487,12 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 
 fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
     let config = CentroidConfig {
-        push_back: match (a.surface_offset_width, a.upright_box) {
-            (Some(fraction), _) => PushBack::WidthFraction { fraction },
-            (None, Some(near_quantile)) => PushBack::UprightBox { near_quantile },
-            (None, None) => PushBack::Fixed,
+        push_back: match (a.surface_offset_width, a.upright_box, a.mid_height) {
+            (Some(fraction), _, _) => PushBack::WidthFraction { fraction },
+            (None, Some(near_quantile), _) => PushBack::UprightBox { near_quantile },
+            (None, None, true) if a.top_centre => PushBack::TopCentre,
+            (None, None, true) => PushBack::MidHeight,
+            (None, None, false) => PushBack::Fixed,
         },
         ..a.centroid.config()
     };

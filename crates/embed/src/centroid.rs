@@ -129,6 +129,9 @@ impl CentroidConfig {
         match self.push_back {
             PushBack::Fixed => med + self.surface_offset_m / along,
             PushBack::WidthFraction { fraction } => med + fraction * w_px * med / k.fx / along,
+            PushBack::MidHeight | PushBack::TopCentre => {
+                kept[0] + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
+            }
             PushBack::UprightBox { near_quantile } => {
                 let last = kept.len() - 1;
                 let near = kept[((last as f64) * near_quantile).round() as usize];
@@ -142,7 +145,7 @@ impl CentroidConfig {
     /// and back of an object larger than the gate (a bowl) are not cut off.
     fn depth_gate_m(&self, med: f64, box_px: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
         match self.push_back {
-            PushBack::UprightBox { .. } => {
+            PushBack::UprightBox { .. } | PushBack::MidHeight | PushBack::TopCentre => {
                 let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
                 let along = n / ray[2].abs().max(1e-9);
                 let extent = upright_extent_m(med, box_px, ray, camera) / along;
@@ -155,7 +158,13 @@ impl CentroidConfig {
 
 /// Depth extent along the ray `ray` (camera frame) of an upright object whose image box is
 /// `w_px` × `h_px` at depth `med`, taking it as deep as it is wide.
-fn upright_extent_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
+fn upright_extent_m(med: f64, box_px: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
+    upright_box_m(med, box_px, ray, camera).0
+}
+
+/// The upright bounding box that [`upright_extent_m`] assumes: its depth extent along the ray
+/// and its height.
+fn upright_box_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camera) -> (f64, f64) {
     let k = camera.intrinsics;
     let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
     // The ray's elevation below the world horizontal (world z is up).
@@ -171,7 +180,53 @@ fn upright_extent_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Ca
     let width = w_px * med / k.fx;
     let image_height = h_px * med / k.fy;
     let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
-    width * cos + height * sin
+    (width * cos + height * sin, height)
+}
+
+/// Thickness of the top slab of visible points whose horizontal box gives
+/// [`PushBack::TopCentre`]'s table-plane position.
+const TOP_SLAB_M: f64 = 0.01;
+
+/// Midpoint of the table-plane (world x, y) extent of the points within [`TOP_SLAB_M`] of the
+/// highest (non-empty `points`).
+fn top_slab_centre(points: &[[f64; 3]]) -> [f64; 2] {
+    let top = points
+        .iter()
+        .map(|p| p[2])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut c = [0.0; 2];
+    for (a, c) in c.iter_mut().enumerate() {
+        let slab = points.iter().filter(|p| p[2] >= top - TOP_SLAB_M);
+        let (lo, hi) = slab.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[a]), hi.max(p[a]))
+        });
+        *c = 0.5 * (lo + hi);
+    }
+    c
+}
+
+/// The depth at which the ray `ray` (camera frame) reaches the height midway between the
+/// object's top and bottom (world z): the top is the highest gated visible point, the bottom
+/// the lowest, or the top less the upright box's height where that is lower (an occluder
+/// standing in front hides the bottom, not the top). `None` where the ray runs too flat for a
+/// height to fix a depth.
+fn mid_height_depth(
+    points_z: &[f64],
+    med: f64,
+    box_px: [f64; 2],
+    ray: [f64; 3],
+    camera: &Camera,
+) -> Option<f64> {
+    let top = points_z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lowest = points_z.iter().copied().fold(f64::INFINITY, f64::min);
+    let (_, height) = upright_box_m(med, box_px, ray, camera);
+    let middle = 0.5 * (top + lowest.min(top - height));
+    let o = camera.pose.transform_point([0.0; 3]);
+    let p = camera.pose.transform_point(ray);
+    let n = (0..3).map(|a| (p[a] - o[a]).powi(2)).sum::<f64>().sqrt();
+    // `p` lies at depth 1, so the ray parameter is the depth.
+    let dz = p[2] - o[2];
+    (dz < -0.2 * n && middle.is_finite()).then(|| (middle - o[2]) / dz)
 }
 
 /// How far behind the visible surface an object's centre is taken to be. A camera sees only the
@@ -192,6 +247,19 @@ pub enum PushBack {
     /// image box implies at the ray's elevation: the centre of the object's bounding volume,
     /// whatever its visible surface looks like inside.
     UprightBox { near_quantile: f64 },
+    /// For the amodal ray: the point where the ray reaches the height midway between the
+    /// object's top and bottom (see `mid_height_depth`), for an object standing upright: a
+    /// tower's nearest visible point is its pole's top, far behind its bounding box's front,
+    /// but its top and base still fix its middle. Falls back to
+    /// `UprightBox { near_quantile: 0 }` where the ray runs too flat, and is that for the other
+    /// estimators.
+    MidHeight,
+    /// [`PushBack::MidHeight`]'s height, but the table-plane position from the top of the
+    /// object (the midpoint of the horizontal extent of the visible points within 1 cm of the
+    /// highest): an upright object's top (a cube's top face, a bowl's rim, a tower's pole) is
+    /// centred on its axis where the image box of a tall object on a wide base is not. Wrong
+    /// where something covers the top (a held object under the gripper).
+    TopCentre,
 }
 
 /// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
@@ -251,11 +319,30 @@ pub fn centroid(
         if kept.len() < config.min_pixels.max(1) {
             return Ok(None);
         }
-        let d = config.centre_depth(&kept, med, [b.w as f64, b.h as f64], ray, camera);
-        let p = k.back_project(u as f64, v as f64, d);
+        let box_px = [b.w as f64, b.h as f64];
+        let mut d = config.centre_depth(&kept, med, box_px, ray, camera);
+        let mut top_centre = None;
+        if let PushBack::MidHeight | PushBack::TopCentre = config.push_back {
+            let points: Vec<[f64; 3]> = samples
+                .iter()
+                .filter(|s| (s.2 - med).abs() <= gate)
+                .map(|&(x, y, d)| camera.back_project_world(x as f64 + 0.5, y as f64 + 0.5, d))
+                .collect();
+            let z: Vec<f64> = points.iter().map(|p| p[2]).collect();
+            if let Some(mid) = mid_height_depth(&z, med, box_px, ray, camera) {
+                d = mid;
+                if config.push_back == PushBack::TopCentre {
+                    top_centre = Some(top_slab_centre(&points));
+                }
+            }
+        }
+        let mut p = camera.back_project_world(u as f64, v as f64, d);
+        if let Some([x, y]) = top_centre {
+            (p[0], p[1]) = (x, y);
+        }
         return Ok(Some(match config.frame {
-            CentroidFrame::Camera => p,
-            CentroidFrame::World => camera.pose.transform_point(p),
+            CentroidFrame::Camera => camera.pose.inverse().transform_point(p),
+            CentroidFrame::World => p,
         }));
     }
     let kept: Vec<(u32, u32, f64)> = samples
@@ -556,10 +643,17 @@ mod tests {
             depth_scale: 0.001,
         };
         let fixed = CentroidConfig::default();
-        let upright = CentroidConfig {
-            push_back: PushBack::UprightBox { near_quantile: 0.0 },
+        let upright: Vec<CentroidConfig> = [
+            PushBack::UprightBox { near_quantile: 0.0 },
+            PushBack::MidHeight,
+            PushBack::TopCentre,
+        ]
+        .into_iter()
+        .map(|push_back| CentroidConfig {
+            push_back,
             ..Default::default()
-        };
+        })
+        .collect();
         // A 5 cm cube (the fixed 2 cm push-back was tuned on these) and a 14 × 14 × 6 cm box.
         for (half, fixed_ok) in [([0.025; 3], true), ([0.07, 0.07, 0.03], false)] {
             let (mask, depth, amodal) = box_on_table(&cam, half);
@@ -573,11 +667,13 @@ mod tests {
                     .sum::<f64>()
                     .sqrt()
             };
-            let (e_fixed, e_upright) = (err(&fixed), err(&upright));
-            assert!(
-                e_upright < 0.006,
-                "{half:?}: upright box off by {e_upright}"
-            );
+            for cfg in &upright {
+                let e = err(cfg);
+                // Within 1 mm for the cube; the large box's image-box centre ray passes
+                // beside its centre (perspective), which costs the ray-based variants ~3-6 mm.
+                assert!(e < 0.007, "{half:?}: {:?} off by {e}", cfg.push_back);
+            }
+            let e_fixed = err(&fixed);
             assert_eq!(e_fixed < 0.01, fixed_ok, "{half:?}: fixed off by {e_fixed}");
         }
     }
