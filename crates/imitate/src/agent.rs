@@ -364,3 +364,101 @@ pub fn evaluate(
         .map(|i| run_mean(agent, ctrl, held_out_start(seed, i)))
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perceive::SegmentationTruth;
+    use crate::robot::{SimRobot, View};
+    use crate::state::{PhiConfig, Tracking};
+    use crate::track::TrackerConfig;
+    use dreamitate_embed::perception::ObjectObservation;
+    use dreamitate_embed::state::StateConfig;
+    use dreamitate_sim::env::EnvConfig;
+    use dreamitate_sim::record::RecordConfig;
+    use dreamitate_sim::tasks::TaskKind;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Ground truth that shows nothing in the first `hidden` frames it is asked about.
+    struct LateTruth {
+        hidden: usize,
+        calls: Arc<AtomicUsize>,
+    }
+
+    impl ObjectSource for LateTruth {
+        fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
+            if self.calls.fetch_add(1, Ordering::SeqCst) < self.hidden {
+                Ok(Vec::new())
+            } else {
+                SegmentationTruth.observe(view)
+            }
+        }
+    }
+
+    fn agent(hidden: usize) -> (ImitationAgent, Arc<AtomicUsize>) {
+        let camera = RecordConfig::default().cameras(0)[0].camera;
+        let factory = move || -> Result<Box<dyn Robot>> {
+            Ok(Box::new(SimRobot::new(
+                TaskKind::BlockOnBlock,
+                EnvConfig::default(),
+                vec![camera],
+                None,
+            )?))
+        };
+        let mut probe = factory().unwrap();
+        probe.reset(0).unwrap();
+        let n_joints = probe.observe().unwrap().arm.joints.len();
+        let phi = PhiModel::new(
+            PhiConfig {
+                labels: vec!["blue_cube".into(), "red_cube".into()],
+                state: StateConfig {
+                    appearance: false,
+                    ..StateConfig::default()
+                },
+                tracking: Tracking::Kalman(TrackerConfig::default()),
+                frame_wide: false,
+            },
+            None,
+        )
+        .unwrap();
+        let layout = StateLayout {
+            n_joints,
+            phi_kinds: vec!["spatial".into(); 3],
+        };
+        let calls = Arc::new(AtomicUsize::new(0));
+        let source = LateTruth {
+            hidden,
+            calls: calls.clone(),
+        };
+        let agent = ImitationAgent::new(
+            Box::new(factory),
+            Box::new(source),
+            phi,
+            layout,
+            None,
+            Starts::Fixed(0),
+        );
+        (agent, calls)
+    }
+
+    #[test]
+    fn first_state_waits_at_rest_for_unmeasured_objects_then_gives_up() {
+        let (mut a, calls) = agent(3);
+        let x = a.reset_to(0).unwrap();
+        assert_eq!(
+            calls.load(Ordering::SeqCst),
+            4,
+            "three blind frames, then one seen"
+        );
+        assert!(x.iter().all(|v| v.is_finite()));
+        // The retries leave no trace in the episode's perception: the state is that of a
+        // first frame seen straight away.
+        let (mut b, _) = agent(0);
+        assert_eq!(b.reset_to(0).unwrap(), x);
+        assert_eq!(a.record().unwrap().tracked_frames, 0);
+        let (mut blind, calls) = agent(usize::MAX);
+        let err = blind.reset_to(0).unwrap_err();
+        assert!(matches!(err, ImitateError::NeverObserved { .. }), "{err}");
+        assert_eq!(calls.load(Ordering::SeqCst), ACQUIRE_FRAMES + 1);
+    }
+}
