@@ -22,6 +22,22 @@ pub struct TrackerConfig {
     pub acceleration_std: f64,
     /// Frames the filter extrapolates through a gap before it holds still.
     pub max_coast: usize,
+    /// A measurement farther than this from the prediction (times one plus the frames since
+    /// the last accepted one) is taken for a false detection and treated as a miss. The
+    /// detector returns one detection per label and, when it loses an object, puts it on
+    /// something else: on Block-in-Bowl's demonstration it places the cube more than 10 px
+    /// from the truth in 25 of 81 frames, 11 of them with a score ≥ 0.8, so no score
+    /// threshold removes them. `None` accepts every measurement.
+    #[serde(default)]
+    pub gate_m: Option<f64>,
+    /// After this many rejected measurements in a row the track restarts at the latest one:
+    /// a track that began on a false detection must not reject the true object forever.
+    #[serde(default = "default_reacquire")]
+    pub reacquire_after: usize,
+}
+
+fn default_reacquire() -> usize {
+    3
 }
 
 impl Default for TrackerConfig {
@@ -32,6 +48,9 @@ impl Default for TrackerConfig {
             // The arm changes velocity by up to one 3 cm step per frame.
             acceleration_std: 0.01,
             max_coast: 5,
+            // The arm moves the held object by at most about one 3 cm step per frame.
+            gate_m: Some(0.08),
+            reacquire_after: default_reacquire(),
         }
     }
 }
@@ -39,11 +58,16 @@ impl Default for TrackerConfig {
 impl TrackerConfig {
     pub fn validate(&self) -> Result<()> {
         let ok = |v: f64| v.is_finite() && v > 0.0;
-        if ok(self.measurement_std) && ok(self.acceleration_std) {
+        if ok(self.measurement_std)
+            && ok(self.acceleration_std)
+            && self.gate_m.is_none_or(ok)
+            && self.reacquire_after > 0
+        {
             Ok(())
         } else {
             Err(ImitateError::Config(format!(
-                "tracker noise levels must be finite and > 0: {self:?}"
+                "tracker noise levels and gate must be finite and > 0, reacquire_after > 0: \
+                 {self:?}"
             )))
         }
     }
@@ -106,6 +130,8 @@ pub struct CentroidTrack {
     config: TrackerConfig,
     axes: Option<[Axis; 3]>,
     gap: usize,
+    /// Consecutive measurements rejected by the gate.
+    rejected: usize,
 }
 
 impl CentroidTrack {
@@ -115,12 +141,19 @@ impl CentroidTrack {
             config,
             axes: None,
             gap: 0,
+            rejected: 0,
         })
     }
 
     /// Advances one frame with this frame's measurement, if any; `None` until the object has
     /// been measured once.
     pub fn step(&mut self, measurement: Option<[f64; 3]>) -> Option<([f64; 3], TrackStatus)> {
+        let measurement = measurement.filter(|z| self.accepts(z));
+        if measurement.is_some() && self.rejected > self.config.reacquire_after {
+            // The gate has rejected a persistent position long enough: restart there.
+            self.axes = None;
+            self.rejected = 0;
+        }
         let r = self.config.measurement_std.powi(2);
         let q = self.config.acceleration_std.powi(2);
         match (&mut self.axes, measurement) {
@@ -158,6 +191,33 @@ impl CentroidTrack {
         }
     }
 
+    /// Whether the gate lets `z` in; counts rejections and, after `reacquire_after` in a row,
+    /// accepts the next measurement as a restart (see [`Self::step`]).
+    fn accepts(&mut self, z: &[f64; 3]) -> bool {
+        let (Some(axes), Some(gate)) = (&self.axes, self.config.gate_m) else {
+            return true;
+        };
+        if self.rejected >= self.config.reacquire_after {
+            self.rejected += 1;
+            return true;
+        }
+        // A coasting track has already moved through the gap; the gate widens with it, since
+        // the object may have been moved while it went unseen.
+        let steps = (self.gap + 1) as f64;
+        let d2: f64 = axes
+            .iter()
+            .zip(z)
+            .map(|(a, z)| (a.x[0] + a.x[1] - z).powi(2))
+            .sum();
+        if d2.sqrt() <= gate * steps {
+            self.rejected = 0;
+            true
+        } else {
+            self.rejected += 1;
+            false
+        }
+    }
+
     /// Current velocity estimate (metres per frame).
     pub fn velocity(&self) -> Option<[f64; 3]> {
         self.axes.map(|axes| axes.map(|a| a.x[1]))
@@ -175,6 +235,36 @@ mod tests {
             ..TrackerConfig::default()
         };
         assert!(CentroidTrack::new(c).is_err());
+    }
+
+    #[test]
+    fn a_far_jump_is_rejected_as_a_miss_until_it_persists() {
+        let mut t = CentroidTrack::new(TrackerConfig::default()).unwrap();
+        for k in 0..5 {
+            t.step(Some([0.01 * k as f64, 0.0, 0.0]));
+        }
+        // A false detection 30 cm away: a miss, the track coasts on.
+        let (p, s) = t.step(Some([0.3, 0.3, 0.0])).unwrap();
+        assert_eq!(s, TrackStatus::Coasting(1));
+        assert!((p[0] - 0.05).abs() < 0.01 && p[1].abs() < 0.01, "{p:?}");
+        // The true object again, 1 cm further on: accepted.
+        let (_, s) = t.step(Some([0.06, 0.0, 0.0])).unwrap();
+        assert_eq!(s, TrackStatus::Measured);
+        // A jump that persists (the track was the false one): rejected `reacquire_after`
+        // times, then the track restarts there.
+        let far = [0.5, -0.2, 0.1];
+        for k in 1..=3 {
+            assert_eq!(t.step(Some(far)).unwrap().1, TrackStatus::Coasting(k));
+        }
+        assert_eq!(t.step(Some(far)).unwrap(), (far, TrackStatus::Measured));
+        // No gate: every measurement is taken.
+        let mut open = CentroidTrack::new(TrackerConfig {
+            gate_m: None,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        open.step(Some([0.0; 3]));
+        assert_eq!(open.step(Some(far)).unwrap().1, TrackStatus::Measured);
     }
 
     #[test]
@@ -220,6 +310,9 @@ mod tests {
             measurement_std: 0.003,
             acceleration_std: 0.002,
             max_coast: 5,
+            // The arm moves the held object by at most about one 3 cm step per frame.
+            gate_m: Some(0.08),
+            reacquire_after: default_reacquire(),
         })
         .unwrap();
         let mut held = [0.0; 3];
