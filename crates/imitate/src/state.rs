@@ -231,15 +231,17 @@ impl PhiModel {
                 }
             }
         }
+        let spatial = self.config.state.spatial;
+        let appearance = self.config.state.appearance;
+        // Acquired means every part the state needs was measured: an object seen only in
+        // appearance still has no centroid, and must stay eligible for the relaxed acquisition.
         for (i, e) in estimates.iter().enumerate() {
-            if e.as_ref()
-                .is_some_and(|e| e.centroid.is_some() || e.appearance.is_some())
-            {
+            if e.as_ref().is_some_and(|e| {
+                (!spatial || e.centroid.is_some()) && (!appearance || e.appearance.is_some())
+            }) {
                 tracker.acquired[i] = true;
             }
         }
-        let spatial = self.config.state.spatial;
-        let appearance = self.config.state.appearance;
         let mut full = Vec::with_capacity(estimates.len());
         let mut status = Vec::with_capacity(estimates.len());
         let mut missing = Vec::with_capacity(estimates.len());
