@@ -7,6 +7,7 @@
 //! skips exactly the stages that finished and reruns a stage that was interrupted (its partial
 //! outputs are replaced, each library writer being atomic itself).
 
+use crate::cmd_embed::DetectorPerception;
 use crate::progress;
 use anyhow::{Context, bail};
 use dreamitate_core::{Episode, io};
@@ -17,9 +18,9 @@ use dreamitate_dream::{
     extract_from_episode, iou_against_ground_truth, load_backgrounds, write_dataset,
 };
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
-use dreamitate_embed::perception::{FrameRef, GroundTruth, ObjectObservation, Perception};
+use dreamitate_embed::perception::{GroundTruth, Perception};
 use dreamitate_embed::pipeline::{collect_tubes, states_of_episode, step_rewards};
-use dreamitate_embed::plot::{Series, line_plot_svg};
+use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::{FrameState, StateConfig};
 use dreamitate_embed::tube::CropConfig;
@@ -492,25 +493,6 @@ fn stage_embed(l: &Layout, a: &QuickstartArgs) -> anyhow::Result<serde_json::Val
 // ---------------------------------------------------------------------------------------------
 // Stage 7: states and rewards.
 
-/// The trained detector as a perception source for the state builder (the embedding crate
-/// defines the interface; no adapter exists in the detector crate yet).
-struct DetectorPerception<'a>(&'a Detector);
-
-impl Perception for DetectorPerception<'_> {
-    fn observe(
-        &mut self,
-        frame: &dreamitate_core::Frame,
-        _at: FrameRef,
-    ) -> dreamitate_embed::Result<Vec<ObjectObservation>> {
-        Ok(self
-            .0
-            .detect(frame)
-            .into_iter()
-            .map(dreamitate_imitate::perceive::observation_of)
-            .collect())
-    }
-}
-
 fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len().max(1) as f64;
     let m = v.iter().sum::<f64>() / n;
@@ -534,7 +516,7 @@ fn stage_reward(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::V
     for perception in ["detector", "gt"] {
         let states = |ep: &Episode| -> anyhow::Result<Vec<FrameState>> {
             let mut p: Box<dyn Perception + '_> = if perception == "detector" {
-                Box::new(DetectorPerception(&detector))
+                Box::new(DetectorPerception::new(detector.clone()))
             } else {
                 Box::new(GroundTruth::new(ep.clone()))
             };
@@ -573,16 +555,13 @@ fn stage_reward(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::V
             .iter()
             .map(|(n, v)| Series { name: n, values: v })
             .collect();
-        let svg = line_plot_svg(
+        reward_plot(
             &format!("reward against the demonstration (Eq. 1, {perception} perception)"),
             "control step",
             "reward",
             &series,
-        );
-        io::write_atomic(
-            &dir.join(format!("reward-{perception}.svg")),
-            svg.as_bytes(),
-        )?;
+        )
+        .write_png(&dir.join(format!("reward-{perception}.png")))?;
         let (m_ok, s_ok) = mean_std(&curves[0].1);
         let (m_bad, s_bad) = mean_std(&curves[1].1);
         let spread = 0.5 * (s_ok + s_bad);
@@ -597,7 +576,7 @@ fn stage_reward(l: &Layout, _a: &QuickstartArgs) -> anyhow::Result<serde_json::V
         );
         per.insert(
             "plot".into(),
-            serde_json::json!(format!("7-reward/reward-{perception}.svg")),
+            serde_json::json!(format!("7-reward/reward-{perception}.png")),
         );
         per.insert(
             "state_dims".into(),
@@ -861,7 +840,7 @@ fn render_report(a: &QuickstartArgs, records: &[(StageRecord, bool)], total_s: f
         for p in ["detector", "gt"] {
             let _ = writeln!(
                 r,
-                "| {p} | {} | {} | {} | {} | {} | {} | [svg]({}) |",
+                "| {p} | {} | {} | {} | {} | {} | {} | [png]({}) |",
                 fig(f, &[p, "correct", "mean"]),
                 fig(f, &[p, "wrong", "mean"]),
                 fig(f, &[p, "gap"]),

@@ -18,17 +18,6 @@ pub fn reward_plot(title: &str, x_label: &str, y_label: &str, series: &[Series<'
         })
 }
 
-/// The same plot as an SVG document of the plotting crate's default size (the quickstart's
-/// reward stage writes SVG). It cannot fail: every series has one x per y by construction,
-/// the size is the default one and no y range is forced, which are the plotting crate's only
-/// errors short of writing a file.
-pub fn line_plot_svg(title: &str, x_label: &str, y_label: &str, series: &[Series<'_>]) -> String {
-    let (w, h) = dreamitate_plot::DEFAULT_SIZE;
-    reward_plot(title, x_label, y_label, series)
-        .to_svg(w, h)
-        .expect("reward series have matching lengths and the default size is large enough")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -47,7 +36,10 @@ mod tests {
                 values: &b,
             },
         ];
-        let svg = line_plot_svg("reward", "step", "reward", &series);
+        let (w, h) = dreamitate_plot::DEFAULT_SIZE;
+        let svg = reward_plot("reward", "step", "reward", &series)
+            .to_svg(w, h)
+            .unwrap();
         assert!(svg.contains("correct") && svg.contains("wrong"), "{svg}");
         assert!(!svg.contains("NaN"));
         let img = reward_plot("reward", "step", "reward", &series)
