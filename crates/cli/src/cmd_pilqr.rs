@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Subcommand, ValueEnum};
-use dreamitate_core::bench::Figure;
+use dreamitate_core::bench::{Figure, median};
 use dreamitate_pilqr::algorithm::{Hyperparams, IterationStats, Learner, Method, run_iteration};
 use dreamitate_pilqr::systems::{Problem, arm_problem, disc_problem, point_mass_problem};
 use dreamitate_pilqr::{Agent, Cost};
@@ -114,17 +114,6 @@ struct Curve {
     /// Median over the seeds of the summed curve (area under it) and of its last value.
     median_area: f64,
     median_final: f64,
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 fn curve(method: &'static str, runs: Vec<Vec<f64>>) -> Curve {

@@ -23,19 +23,27 @@ impl Figure {
     pub fn from_values(name: impl Into<String>, unit: impl Into<String>, values: &[f64]) -> Self {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(f64::total_cmp);
-        let median = match v.len() {
-            0 => f64::NAN,
-            n if n % 2 == 1 => v[n / 2],
-            n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-        };
         Self {
             name: name.into(),
             unit: unit.into(),
-            median,
+            median: median(&v),
             min: v.first().copied().unwrap_or(f64::NAN),
             max: v.last().copied().unwrap_or(f64::NAN),
             runs: v.len(),
         }
+    }
+}
+
+/// Median of `values` (the mean of the two middle ones for an even count), NaN when empty.
+/// Non-finite values take part, sorted by `f64::total_cmp`; filter them first if they
+/// should not.
+pub fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
     }
 }
 

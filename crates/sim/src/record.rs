@@ -157,6 +157,19 @@ pub fn amodal_mask_area(world: &World, renderer: &Renderer, camera: &Camera, id:
 }
 
 impl FrameSink<'_> {
+    /// Puts the per-frame ground truth the episode format has no field for into
+    /// `episode.json`'s extras (`amodal_mask_area`, `volume_centre`).
+    fn write_extras(&self, extra: &mut std::collections::BTreeMap<String, serde_json::Value>) {
+        extra.insert(
+            "amodal_mask_area".into(),
+            serde_json::json!(self.amodal_areas),
+        );
+        extra.insert(
+            "volume_centre".into(),
+            serde_json::json!(self.volume_centres),
+        );
+    }
+
     fn capture(&mut self, world: &World, time: f64, step: usize) {
         if self.error.is_some() {
             return;
@@ -349,14 +362,7 @@ pub fn record_policy(
     meta.success = outcome.as_ref().map(|o| o.success);
     meta.seed = Some(seed);
     meta.extra = extras(&task, config, rec);
-    meta.extra.insert(
-        "amodal_mask_area".into(),
-        serde_json::json!(sink.amodal_areas),
-    );
-    meta.extra.insert(
-        "volume_centre".into(),
-        serde_json::json!(sink.volume_centres),
-    );
+    sink.write_extras(&mut meta.extra);
     meta.extra.insert(
         "policy".into(),
         serde_json::Value::String(policy.name.clone()),
@@ -485,14 +491,7 @@ pub fn record_background(
     meta.frame_rate_hz = 1.0;
     meta.steps = steps;
     meta.frames = std::mem::take(&mut sink.frames);
-    meta.extra.insert(
-        "amodal_mask_area".into(),
-        serde_json::json!(sink.amodal_areas),
-    );
-    meta.extra.insert(
-        "volume_centre".into(),
-        serde_json::json!(sink.volume_centres),
-    );
+    sink.write_extras(&mut meta.extra);
     meta.seed = Some(seed);
     meta.extra.insert("background".into(), true.into());
     meta.extra.insert(
