@@ -205,14 +205,14 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
         .collect();
     figures.push(one.install(|| {
         rate_per_s(
-            "amodal boxes of 6 objects 160x120, 1 core",
+            "amodal silhouettes of 6 objects 160x120, 1 core",
             "frames/s",
             frames as f64,
             warmup,
             runs,
             || {
                 for _ in 0..frames {
-                    black_box(renderer.amodal_boxes(&camera, &colliders, &looks, &ids));
+                    black_box(renderer.silhouettes(&camera, &colliders, &looks, &ids));
                 }
             },
         )

@@ -130,7 +130,9 @@ struct FrameSink<'a> {
     rng: ChaCha8Rng,
     frames: Vec<FrameRecord>,
     /// Per frame, per task object (task order), per view: pixels of the object's whole
-    /// silhouette, as if nothing stood in front of it (see [`amodal_mask_area`]).
+    /// silhouette, as if nothing stood in front of it ([`crate::render::Silhouette`]): divided
+    /// into the visible mask's area it gives the visible fraction, which the episode format has
+    /// no field for, so recordings put it in `episode.json`'s extras as `amodal_mask_area`.
     amodal_areas: Vec<Vec<Vec<u32>>>,
     /// Per frame, per task object (task order): the world-frame centre of the object's
     /// bounding volume ([`crate::objects::ObjectShape::volume_centre`] through its pose). The
@@ -139,21 +141,6 @@ struct FrameSink<'a> {
     /// `episode.json`'s extras as `volume_centre`.
     volume_centres: Vec<Vec<[f64; 3]>>,
     error: Option<RecordError>,
-}
-
-/// Pixels of one object's whole silhouette in one camera: the object rendered alone, with the
-/// same per-pixel test as the full render. Divided into the visible mask's area it gives the
-/// object's visible fraction, which the episode format has no field for (amodal boxes only),
-/// so recordings put it in `episode.json`'s extras as `amodal_mask_area`.
-pub fn amodal_mask_area(world: &World, renderer: &Renderer, camera: &Camera, id: u16) -> u32 {
-    let alone: std::collections::HashMap<_, _> = world
-        .appearance()
-        .iter()
-        .filter(|(_, a)| a.instance_id == id)
-        .map(|(h, a)| (*h, *a))
-        .collect();
-    let r = renderer.render(camera, &world.physics.colliders, &alone);
-    r.instance.as_raw().iter().filter(|&&v| v == id).count() as u32
 }
 
 impl FrameSink<'_> {
@@ -176,7 +163,8 @@ impl FrameSink<'_> {
         }
         let index = self.frames.len();
         let ids: Vec<u16> = world.objects().iter().map(|o| o.instance_id).collect();
-        let mut boxes = Vec::with_capacity(self.cameras.len());
+        // Per view, per object.
+        let mut whole = Vec::with_capacity(self.cameras.len());
         for (v, cam) in self.cameras.iter().enumerate() {
             let mut r = world.render(self.renderer, cam);
             if let Some(b) = self.blackout {
@@ -189,16 +177,17 @@ impl FrameSink<'_> {
                 self.error = Some(e.into());
                 return;
             }
-            boxes.push(world.amodal_boxes(self.renderer, cam, &ids));
+            whole.push(world.silhouettes(self.renderer, cam, &ids));
         }
         let areas = world
             .objects()
             .iter()
-            .filter(|o| o.spec.role == Role::Task)
-            .map(|o| {
-                self.cameras
+            .enumerate()
+            .filter(|(_, o)| o.spec.role == Role::Task)
+            .map(|(i, _)| {
+                whole
                     .iter()
-                    .map(|cam| amodal_mask_area(world, self.renderer, cam, o.instance_id))
+                    .map(|view| view[i].map_or(0, |s| s.pixels))
                     .collect()
             })
             .collect();
@@ -223,7 +212,7 @@ impl FrameSink<'_> {
                 label: o.spec.label.clone(),
                 instance_id: o.instance_id,
                 pose: pose(&world.object_pose(i)),
-                amodal_bbox: boxes.iter().map(|b| b[i]).collect(),
+                amodal_bbox: whole.iter().map(|view| view[i].map(|s| s.bbox)).collect(),
             })
             .collect();
         self.frames.push(FrameRecord {

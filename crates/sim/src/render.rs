@@ -223,18 +223,20 @@ impl Renderer {
         }
     }
 
-    /// Each requested instance rendered alone (all its colliders), box of its whole silhouette
-    /// clipped to the image: the amodal box. `None` for an id that is not in view (or is 0).
+    /// Each requested instance rendered alone (all its colliders): the box of its whole
+    /// silhouette clipped to the image (the amodal box) and the silhouette's pixel count. `None`
+    /// for an id that is not in view (or is 0).
     ///
     /// Uses the same per-pixel test as [`Renderer::render`], so for an unoccluded object the box
-    /// equals the box of its mask in the full render exactly.
-    pub fn amodal_boxes(
+    /// and the area equal those of its mask in the full render exactly. Both come from one pass
+    /// because recordings need both for every object and every frame.
+    pub fn silhouettes(
         &self,
         camera: &Camera,
         colliders: &ColliderSet,
         appearance: &HashMap<ColliderHandle, Appearance>,
         ids: &[u16],
-    ) -> Vec<Option<BBox>> {
+    ) -> Vec<Option<Silhouette>> {
         ids.iter()
             .map(|&id| {
                 if id == 0 {
@@ -247,7 +249,7 @@ impl Renderer {
                     |a| a.instance_id == id,
                     self.max_depth,
                 );
-                scene.silhouette_box()
+                scene.silhouette()
             })
             .collect()
     }
@@ -609,32 +611,44 @@ impl<'a> Scene<'a> {
         hit
     }
 
-    /// Box around every pixel whose ray hits any of the scene's colliders, or `None`.
-    fn silhouette_box(&self) -> Option<BBox> {
+    /// Box around, and number of, the pixels whose ray hits any of the scene's colliders, or
+    /// `None` when there are none.
+    fn silhouette(&self) -> Option<Silhouette> {
         let area = self
             .items
             .iter()
             .map(|i| i.rect)
             .reduce(|a, b| a.union(&b))?;
         let rows = (area.y0..area.y1).into_par_iter().filter_map(|y| {
-            let hits = |x: &u32| self.trace(*x, y).is_some();
-            let first = (area.x0..area.x1).find(hits)?;
-            let last = (first..area.x1).rev().find(hits).unwrap_or(first);
-            Some(Rect {
+            let (mut first, mut last, mut count) = (u32::MAX, 0, 0u32);
+            for x in area.x0..area.x1 {
+                if self.trace(x, y).is_some() {
+                    (first, last, count) = (first.min(x), x, count + 1);
+                }
+            }
+            let rect = Rect {
                 x0: first,
                 y0: y,
                 x1: last + 1,
                 y1: y + 1,
-            })
+            };
+            (count > 0).then_some((rect, count))
         });
-        let r = rows.reduce_with(|a, b| a.union(&b))?;
-        Some(BBox::from_corners(
-            r.x0 as f32,
-            r.y0 as f32,
-            r.x1 as f32,
-            r.y1 as f32,
-        ))
+        let (r, pixels) = rows.reduce_with(|a, b| (a.0.union(&b.0), a.1 + b.1))?;
+        Some(Silhouette {
+            bbox: BBox::from_corners(r.x0 as f32, r.y0 as f32, r.x1 as f32, r.y1 as f32),
+            pixels,
+        })
     }
+}
+
+/// One object's whole silhouette in one camera, as if nothing stood in front of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Silhouette {
+    /// The amodal box, clipped to the image.
+    pub bbox: BBox,
+    /// Pixels of the silhouette: divided into the visible mask's area, the visible fraction.
+    pub pixels: u32,
 }
 
 /// Ray against the box `[-half, half]` in its own frame: time of impact and outward normal of
@@ -1035,10 +1049,14 @@ mod tests {
         let visible: Mask = with.instance.mask_of(2);
         let full: Mask = without.instance.mask_of(2);
         assert!(visible.area() > 0 && visible.area() + 50 < full.area());
-        let amodal = renderer.amodal_boxes(&cam, &set, &looks, &[2, 3, 0, 99]);
-        assert_eq!(amodal[0], full.bbox());
-        assert_ne!(amodal[0], visible.bbox());
-        assert_eq!(amodal[1], with.instance.mask_of(3).bbox());
+        let amodal = renderer.silhouettes(&cam, &set, &looks, &[2, 3, 0, 99]);
+        let whole = amodal[0].expect("occluded object in view");
+        assert_eq!(Some(whole.bbox), full.bbox());
+        assert_eq!(whole.pixels as usize, full.area());
+        assert_ne!(Some(whole.bbox), visible.bbox());
+        let occluder = amodal[1].expect("occluder in view");
+        assert_eq!(Some(occluder.bbox), with.instance.mask_of(3).bbox());
+        assert_eq!(occluder.pixels as usize, with.instance.mask_of(3).area());
         assert_eq!(amodal[2], None);
         assert_eq!(amodal[3], None);
     }
@@ -1054,7 +1072,9 @@ mod tests {
             Some(look(4)),
         );
         let cam = top_down();
-        let b = Renderer::default().amodal_boxes(&cam, &set, &looks, &[4])[0].unwrap();
+        let b = Renderer::default().silhouettes(&cam, &set, &looks, &[4])[0]
+            .unwrap()
+            .bbox;
         assert_eq!((b.x1(), b.w > 0.0), (64.0, true));
         assert!(
             b.x > 20.0 && b.x < 32.0 && b.y > 0.0 && b.y1() < 48.0,

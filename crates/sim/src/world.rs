@@ -14,9 +14,9 @@
 
 use crate::ik::{self, IkConfig};
 use crate::objects::{ObjectShape, ObjectSpec, Role, from_pose, to_pose, z_up};
-use crate::render::{Appearance, Rendered, Renderer, Texture};
+use crate::render::{Appearance, Rendered, Renderer, Silhouette, Texture};
 use crate::robot::{Geom, Robot};
-use dreamitate_core::{BBox, Camera};
+use dreamitate_core::Camera;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::prelude::*;
 use std::collections::{BTreeMap, HashMap};
@@ -810,14 +810,14 @@ impl World {
         renderer.render(camera, &self.physics.colliders, &self.appearance)
     }
 
-    /// Amodal boxes of the given instance ids in one camera.
-    pub fn amodal_boxes(
+    /// Whole silhouettes (amodal box and pixel count) of the given instance ids in one camera.
+    pub fn silhouettes(
         &self,
         renderer: &Renderer,
         camera: &Camera,
         ids: &[u16],
-    ) -> Vec<Option<BBox>> {
-        renderer.amodal_boxes(camera, &self.physics.colliders, &self.appearance, ids)
+    ) -> Vec<Option<Silhouette>> {
+        renderer.silhouettes(camera, &self.physics.colliders, &self.appearance, ids)
     }
 
     /// The spec of object `index`.
