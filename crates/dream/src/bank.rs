@@ -154,7 +154,7 @@ impl ObjectBank {
         mask: &Mask,
         source: CropSource,
     ) -> Result<(), DreamError> {
-        self.add(label, frame, mask, source, false, false)
+        self.add(label, frame, mask, source, CropKind::Object)
     }
 
     /// Like [`ObjectBank::add_crop`] but accepts masks that reach the image border (objects
@@ -166,7 +166,7 @@ impl ObjectBank {
         mask: &Mask,
         source: CropSource,
     ) -> Result<(), DreamError> {
-        self.add(label, frame, mask, source, true, false)
+        self.add(label, frame, mask, source, CropKind::ObjectAtBorder)
     }
 
     /// Adds a distractor: an object pasted into dreamed images to teach the detector what is
@@ -178,7 +178,7 @@ impl ObjectBank {
         mask: &Mask,
         source: CropSource,
     ) -> Result<(), DreamError> {
-        self.add(name, frame, mask, source, true, true)
+        self.add(name, frame, mask, source, CropKind::Distractor)
     }
 
     fn add(
@@ -187,10 +187,10 @@ impl ObjectBank {
         frame: &Frame,
         mask: &Mask,
         source: CropSource,
-        allow_border: bool,
-        distractor: bool,
+        kind: CropKind,
     ) -> Result<(), DreamError> {
         check_label(label)?;
+        let distractor = kind == CropKind::Distractor;
         if (mask.width(), mask.height()) != (frame.width(), frame.height()) {
             return Err(DreamError::SizeMismatch(format!(
                 "mask for '{label}' is {}x{} but the frame is {}x{}",
@@ -206,7 +206,7 @@ impl ObjectBank {
         let (x0, y0) = (bbox.x as u32, bbox.y as u32);
         let (w, h) = (bbox.w as u32, bbox.h as u32);
         let touches = x0 == 0 || y0 == 0 || x0 + w == frame.width() || y0 + h == frame.height();
-        if touches && !allow_border {
+        if touches && kind == CropKind::Object {
             return Err(DreamError::TouchesBorder {
                 label: label.to_string(),
                 bbox: bbox.into(),
@@ -389,6 +389,19 @@ impl ObjectBank {
         bank.check_complete().map_err(|e| bad(e.to_string()))?;
         Ok(bank)
     }
+}
+
+/// What a crop added to the bank is, which decides the checks it gets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum CropKind {
+    /// A task object cut by background subtraction: a mask at the image border means the
+    /// object was cut off, so it is refused.
+    Object,
+    /// A task object known to be whole (or deliberately truncated) even at the border.
+    ObjectAtBorder,
+    /// Something pasted to teach what is not a task object (the arm reaches in from the
+    /// border); never a category.
+    Distractor,
 }
 
 #[cfg(test)]
