@@ -2,10 +2,15 @@
 //! and seed, learn with PILQR from one demonstration and record the training rollouts'
 //! success per iteration and the final controller's success on held-out starts; then the mean
 //! and spread over seeds as JSON, CSV, PNG plots (like the paper's Figs. 7–8) and a report.
+//! Artefacts not given as paths (demonstration, detector, embeddings) are built from nothing
+//! by [`crate::artefacts`] into OUT/artefacts/, the quickstart's stages, and kept for reruns.
 
+use crate::artefacts::{self, StageRecord, Stages, TaskPlan};
 use anyhow::{Context, bail};
 use clap::Args;
-use dreamitate_core::{Episode, io};
+use dreamitate_core::bench::median;
+use dreamitate_core::io;
+use dreamitate_detect::Budget;
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
@@ -15,10 +20,7 @@ use dreamitate_imitate::run::{
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::track::TrackerConfig;
 use dreamitate_plot::{LinePlot, Series};
-use dreamitate_sim::env::EnvConfig;
-use dreamitate_sim::record::{self, RecordConfig};
-use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
-use dreamitate_sim::world::EffectorKind;
+use dreamitate_sim::tasks::{BlackOut, TaskKind};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -58,9 +60,9 @@ fn target(task: TaskKind) -> f64 {
     }
 }
 
-/// Example: dreamitate experiment --task block-on-block --methods ours,tcn,blob --seeds 3
-/// --iterations 3 --demo runs/demo --detector runs/det --embedding runs/emb
-/// --frame-embedding runs/emb-frame --out runs/exp-bob
+/// Example: dreamitate experiment --task block-on-block --methods ours,tcn,blob --seeds 5
+/// --iterations 3 --out runs/exp-bob (builds the demonstration, detector and embeddings into
+/// runs/exp-bob/artefacts/; --demo, --detector, --embedding, --frame-embedding take given ones)
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
     /// Task: block-on-block, block-in-bowl or ring-on-tower.
@@ -70,7 +72,7 @@ pub struct ExperimentArgs {
     #[arg(long, value_delimiter = ',', default_value = "ours,tcn,blob")]
     methods: Vec<Method>,
     /// Learning runs per method (seeds 0..S: starts, exploration, dynamics prior).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 5)]
     seeds: u64,
     /// PILQR iterations per run.
     #[arg(long, default_value_t = 3)]
@@ -82,24 +84,47 @@ pub struct ExperimentArgs {
     /// for every method and seed).
     #[arg(long, default_value_t = 20)]
     eval_starts: usize,
-    /// Demonstration episode. Without one, a demonstration is recorded into OUT/demo: the
-    /// robot for block-on-block and block-in-bowl, the hand for ring-on-tower.
+    /// Demonstration episode. Without one, a demonstration is recorded into
+    /// OUT/artefacts/demo: the robot for block-on-block and block-in-bowl, the hand for
+    /// ring-on-tower.
     #[arg(long)]
     demo: Option<PathBuf>,
-    /// Black-out patches of a recorded demonstration and of the rollouts' frames, COUNT or
-    /// COUNT,MAX_SIZE (default for block-in-bowl: 4,16; none for the others). Ignored with
-    /// --demo, whose own recording settings are used.
+    /// Black-out patches of a recorded demonstration (and so of the rollouts' frames) and of
+    /// the detector's clutter demos, COUNT or COUNT,MAX_SIZE, or `none` (default for
+    /// block-in-bowl: 4,16; none for the others). A given --demo keeps its own settings.
     #[arg(long)]
     blackout: Option<String>,
-    /// Detector model (for ours).
+    /// Detector model (for ours); without one it is trained into OUT/artefacts/detector.
     #[arg(long)]
     detector: Option<PathBuf>,
-    /// Object time-contrastive embedding (for ours).
+    /// Object time-contrastive embedding (for ours); without one it is trained on the
+    /// demonstration into OUT/artefacts/embedding.
     #[arg(long)]
     embedding: Option<PathBuf>,
-    /// Frame-wide time-contrastive embedding (for tcn).
+    /// Frame-wide time-contrastive embedding (for tcn); without one it is trained on the
+    /// demonstration into OUT/artefacts/frame-embedding.
     #[arg(long)]
     frame_embedding: Option<PathBuf>,
+    /// Budget of a detector trained here, in wall-clock minutes.
+    #[arg(long, default_value_t = 8.0, conflicts_with = "detector_steps")]
+    detector_minutes: f64,
+    /// Budget of a detector trained here, in optimizer steps (instead of minutes).
+    #[arg(long)]
+    detector_steps: Option<u64>,
+    /// Training-only demonstrations cut into distractors and painted-out scenes for the
+    /// detector's dreaming (0: the bank on the empty scene alone).
+    #[arg(long, default_value_t = 4)]
+    clutter_demos: usize,
+    /// Training steps of an embedding trained here.
+    #[arg(long, default_value_t = 300)]
+    embed_steps: usize,
+    /// Tracking gate in metres per frame since the last accepted measurement: a detection
+    /// farther from the track is taken for a false one (0 accepts every detection).
+    #[arg(long, default_value_t = 0.08)]
+    gate: f64,
+    /// Rejected detections in a row after which the track restarts at the latest one.
+    #[arg(long, default_value_t = 3)]
+    reacquire_after: usize,
     /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
     /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): at 1
     /// the 64 appearance entries dominate the cost, which then does not fall (last / first
@@ -218,7 +243,9 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
 #[derive(Debug, Serialize)]
 struct Results<'a> {
     task: TaskKind,
-    demo: &'a Path,
+    inputs: &'a Inputs,
+    /// The artefact stages this call ran or found complete (given paths have none).
+    artefacts: &'a [StageRecord],
     iterations: usize,
     samples: usize,
     eval_starts: usize,
@@ -232,7 +259,11 @@ struct Results<'a> {
 const EVAL_SEED: u64 = 1000;
 const RUN_FILE: &str = "experiment.json";
 
-fn parse_blackout(s: &str) -> anyhow::Result<BlackOut> {
+/// `none`, COUNT or COUNT,MAX_SIZE (16 px when left out).
+fn parse_blackout(s: &str) -> anyhow::Result<Option<BlackOut>> {
+    if s.trim() == "none" {
+        return Ok(None);
+    }
     let mut it = s.split(',');
     let count = it
         .next()
@@ -247,66 +278,91 @@ fn parse_blackout(s: &str) -> anyhow::Result<BlackOut> {
             .with_context(|| format!("--blackout COUNT[,MAX_SIZE], got '{s}'"))?,
         None => 16,
     };
-    Ok(BlackOut { count, max_size })
+    Ok(Some(BlackOut { count, max_size }))
 }
 
-/// The demonstration: the one given, or one recorded into OUT/demo with the task's
-/// experiment settings (kept when a rerun finds it complete).
-fn demonstration(a: &ExperimentArgs) -> anyhow::Result<PathBuf> {
-    if let Some(d) = &a.demo {
-        return Ok(d.clone());
-    }
-    let dir = a.out.join("demo");
-    if Episode::open(&dir).is_ok() {
-        return Ok(dir);
-    }
-    let blackout = match (&a.blackout, a.task) {
-        (Some(s), _) => Some(parse_blackout(s)?),
-        (None, TaskKind::BlockInBowl) => Some(BlackOut {
-            count: 4,
-            max_size: 16,
-        }),
-        (None, _) => None,
-    };
-    let cfg = EnvConfig {
-        effector: if a.task == TaskKind::RingOnTower {
-            EffectorKind::Hand
-        } else {
-            EffectorKind::Robot
-        },
-        options: TaskOptions {
-            blackout,
-            ..TaskOptions::default()
-        },
-        ..EnvConfig::default()
-    };
-    let s = record::record_demo(a.task, &cfg, 0, &RecordConfig::default(), &dir, &|_, _| {})?;
-    if s.success != Some(true) {
-        bail!(
-            "the recorded demonstration failed its success test ({})",
-            s.detail.unwrap_or_default()
-        );
-    }
-    tracing::info!("recorded the demonstration into {}", dir.display());
-    Ok(dir)
+/// The paths every run reads: given or built.
+#[derive(Debug, Clone, Default, Serialize)]
+struct Inputs {
+    demo: PathBuf,
+    detector: Option<PathBuf>,
+    embedding: Option<PathBuf>,
+    frame_embedding: Option<PathBuf>,
 }
 
-fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow::Result<RunSpec> {
-    let need = |p: &Option<PathBuf>, flag: &str| {
+/// The tracker the flags describe.
+fn tracker(a: &ExperimentArgs) -> anyhow::Result<TrackerConfig> {
+    if !(a.gate.is_finite() && a.gate >= 0.0) || a.reacquire_after == 0 {
+        bail!("--gate must be ≥ 0 metres and --reacquire-after at least 1");
+    }
+    Ok(TrackerConfig {
+        gate_m: (a.gate > 0.0).then_some(a.gate),
+        reacquire_after: a.reacquire_after,
+        ..TrackerConfig::default()
+    })
+}
+
+/// The artefacts the methods need: each given path, or built under OUT/artefacts.
+fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow::Result<Inputs> {
+    let mut plan = TaskPlan::for_task(a.task, 0);
+    if let Some(b) = &a.blackout {
+        plan.blackout = parse_blackout(b)?;
+    }
+    plan.detector_budget = match a.detector_steps {
+        Some(s) => Budget::Steps(s),
+        None => Budget::Minutes(a.detector_minutes),
+    };
+    plan.embed_steps = a.embed_steps;
+    plan.clutter_demos = a.clutter_demos;
+    let demo = match &a.demo {
+        Some(d) => d.clone(),
+        None => artefacts::demo(stages, &plan)?,
+    };
+    let ours = methods.contains(&Method::Ours);
+    let detector = match (&a.detector, ours) {
+        (Some(d), _) => Some(d.clone()),
+        (None, true) => Some(artefacts::detector(stages, &plan)?),
+        (None, false) => None,
+    };
+    let embedding = match (&a.embedding, ours) {
+        (Some(e), _) => Some(e.clone()),
+        (None, true) => Some(artefacts::embedding(stages, &plan, &demo)?),
+        (None, false) => None,
+    };
+    let frame_embedding = match (&a.frame_embedding, methods.contains(&Method::Tcn)) {
+        (Some(e), _) => Some(e.clone()),
+        (None, true) => Some(artefacts::frame_embedding(stages, &plan, &demo)?),
+        (None, false) => None,
+    };
+    Ok(Inputs {
+        demo,
+        detector,
+        embedding,
+        frame_embedding,
+    })
+}
+
+fn spec_of(
+    a: &ExperimentArgs,
+    inputs: &Inputs,
+    method: Method,
+    seed: u64,
+) -> anyhow::Result<RunSpec> {
+    let need = |p: &Option<PathBuf>, what: &str| {
         p.clone()
-            .with_context(|| format!("method {} needs {flag}", method.name()))
+            .with_context(|| format!("method {} needs {what}", method.name()))
     };
     let (perception, detector, embedding) = match method {
         Method::Ours => (
             PerceptionKind::Detector,
-            Some(need(&a.detector, "--detector")?),
-            Some(need(&a.embedding, "--embedding")?),
+            Some(need(&inputs.detector, "a detector")?),
+            Some(need(&inputs.embedding, "an object embedding")?),
         ),
         // The frame-wide state never asks for objects; the perception is unused.
         Method::Tcn => (
             PerceptionKind::Gt,
             None,
-            Some(need(&a.frame_embedding, "--frame-embedding")?),
+            Some(need(&inputs.frame_embedding, "a frame-wide embedding")?),
         ),
         Method::Blob => (PerceptionKind::Blob, None, None),
         Method::Truth => (PerceptionKind::Gt, None, None),
@@ -323,7 +379,7 @@ fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow
         .insert("appearance".into(), a.appearance_weight);
     Ok(RunSpec {
         task: a.task,
-        demo: demo.to_owned(),
+        demo: inputs.demo.clone(),
         view: 0,
         perception,
         detector,
@@ -333,7 +389,7 @@ fn spec_of(a: &ExperimentArgs, demo: &Path, method: Method, seed: u64) -> anyhow
             ..StateConfig::default()
         },
         embedding,
-        tracking: Tracking::Kalman(TrackerConfig::default()),
+        tracking: Tracking::Kalman(tracker(a)?),
         start_radius: 0.10,
         starts: Starts::Random,
         learn,
@@ -356,17 +412,9 @@ fn offset_mm(r: &RolloutRecord) -> Option<f64> {
         .and_then(|(v, _)| v.parse().ok())
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
-}
-
 fn one_run(
     a: &ExperimentArgs,
-    demo: &Path,
+    inputs: &Inputs,
     method: Method,
     seed: u64,
 ) -> anyhow::Result<RunResult> {
@@ -375,7 +423,7 @@ fn one_run(
         .join("runs")
         .join(format!("{}-s{seed}", method.name()));
     let t0 = Instant::now();
-    let spec = spec_of(a, demo, method, seed)?;
+    let spec = spec_of(a, inputs, method, seed)?;
     let mut s = setup(&spec)?;
     let (cost, init) = s.problem(&spec.learn, seed)?;
     let objects = if s.layout.phi_kinds.iter().any(|k| k == "spatial") {
@@ -422,7 +470,10 @@ fn one_run(
             .collect(),
         heldout_success: passed as f64 / a.eval_starts.max(1) as f64,
         heldout_tracked_fraction: tracked_fraction(&heldout, steps, objects),
-        heldout_median_offset_mm: median(heldout.iter().filter_map(offset_mm).collect()),
+        heldout_median_offset_mm: {
+            let offsets: Vec<f64> = heldout.iter().filter_map(offset_mm).collect();
+            (!offsets.is_empty()).then(|| median(&offsets))
+        },
         seconds: t0.elapsed().as_secs_f64(),
         error: None,
     })
@@ -434,9 +485,11 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let demo = demonstration(&a)?;
+    tracker(&a)?;
     let mut methods = a.methods.clone();
     methods.dedup();
+    let mut stages = Stages::new(a.out.join("artefacts"));
+    let inputs = inputs(&a, &methods, &mut stages)?;
     let mut runs = Vec::new();
     for &method in &methods {
         for seed in 0..a.seeds {
@@ -452,7 +505,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
                 runs.push(done);
                 continue;
             }
-            let r = one_run(&a, &demo, method, seed).unwrap_or_else(|e| {
+            let r = one_run(&a, &inputs, method, seed).unwrap_or_else(|e| {
                 tracing::warn!("{} seed {seed} failed: {e:#}", method.name());
                 RunResult {
                     method,
@@ -490,7 +543,8 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
         .collect();
     let results = Results {
         task: a.task,
-        demo: &demo,
+        inputs: &inputs,
+        artefacts: stages.records(),
         iterations: a.iterations,
         samples: a.samples,
         eval_starts: a.eval_starts,
@@ -625,12 +679,34 @@ fn report(r: &Results) -> String {
          column is the success rate of the rollouts of the controller after k updates (mean ± \
          sd over seeds).\n",
         r.task,
-        r.demo.display(),
+        r.inputs.demo.display(),
         r.iterations,
         r.samples,
         r.eval_starts
     );
     s.push_str(&table(r));
+    let _ = writeln!(s, "\n## Artefacts\n");
+    let given = |p: &Option<PathBuf>| {
+        p.as_ref()
+            .map_or("–".into(), |p| format!("`{}`", p.display()))
+    };
+    let _ = writeln!(
+        s,
+        "Detector {}, object embedding {}, frame-wide embedding {}.\n",
+        given(&r.inputs.detector),
+        given(&r.inputs.embedding),
+        given(&r.inputs.frame_embedding)
+    );
+    if r.artefacts.is_empty() {
+        let _ = writeln!(s, "All given as paths: nothing was built.");
+    } else {
+        let (t, sum) = artefacts::time_table(r.artefacts, "built by an earlier call, kept");
+        let _ = writeln!(
+            s,
+            "Built under `artefacts/` (time per stage; the figures of each stage are in its \
+             `stage.json`):\n\n{t}| **all** | **{sum:.1}** | |"
+        );
+    }
     let _ = writeln!(
         s,
         "\n![success](success.png)\n\n![cost](cost.png)\n\nTarget for ours: ≥ {:.0} % after ≤ 2 \
@@ -771,7 +847,16 @@ mod tests {
         assert_eq!(s.heldout_mean, 0.75);
         let results = Results {
             task: TaskKind::BlockOnBlock,
-            demo: Path::new("demo"),
+            inputs: &Inputs {
+                demo: PathBuf::from("demo"),
+                ..Inputs::default()
+            },
+            artefacts: &[StageRecord {
+                name: "detector".into(),
+                seconds: 300.0,
+                figures: serde_json::json!({}),
+                skipped: true,
+            }],
             iterations: 2,
             samples: 15,
             eval_starts: 20,
@@ -787,6 +872,10 @@ mod tests {
         let rep = report(&results);
         assert!(rep.contains("short of 95 %"), "{rep}");
         assert!(rep.contains("detector lost the bowl"));
+        assert!(
+            rep.contains("| detector | 300.0 | built by an earlier call, kept |"),
+            "{rep}"
+        );
         let csv = results_csv(results.runs);
         assert!(csv.contains("ours,1,1,1,5,,0\n"), "{csv}");
         assert!(csv.contains("ours,0,heldout,1,,,0.1\n"), "{csv}");
@@ -803,15 +892,15 @@ mod tests {
             tracked_frames: 0,
         };
         assert_eq!(offset_mm(&r), Some(82.1));
-        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
         assert_eq!(
             parse_blackout("5,20").unwrap(),
-            BlackOut {
+            Some(BlackOut {
                 count: 5,
                 max_size: 20
-            }
+            })
         );
-        assert_eq!(parse_blackout("3").unwrap().max_size, 16);
+        assert_eq!(parse_blackout("3").unwrap().map(|b| b.max_size), Some(16));
+        assert_eq!(parse_blackout("none").unwrap(), None);
         assert!(parse_blackout("x").is_err());
     }
 }

@@ -47,6 +47,13 @@ pub struct LearnArgs {
     /// Frames the Kalman filter extrapolates through a gap.
     #[arg(long, default_value_t = 5)]
     max_coast: usize,
+    /// Kalman tracking gate in metres per frame since the last accepted measurement: a
+    /// detection farther from the track is taken for a false one (0 accepts every detection).
+    #[arg(long, default_value_t = 0.08)]
+    gate: f64,
+    /// Rejected detections in a row after which the Kalman track restarts at the latest one.
+    #[arg(long, default_value_t = 3)]
+    reacquire_after: usize,
     /// PILQR iterations.
     #[arg(long, default_value_t = 3)]
     iterations: usize,
@@ -171,6 +178,8 @@ impl LearnArgs {
                 TrackingArg::Hold => Tracking::HoldLast,
                 TrackingArg::Kalman => Tracking::Kalman(TrackerConfig {
                     max_coast: self.max_coast,
+                    gate_m: (self.gate > 0.0).then_some(self.gate),
+                    reacquire_after: self.reacquire_after,
                     ..TrackerConfig::default()
                 }),
             },
@@ -188,6 +197,10 @@ impl LearnArgs {
 }
 
 pub fn run(args: LearnArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.gate.is_finite() && args.gate >= 0.0 && args.reacquire_after > 0,
+        "--gate must be ≥ 0 metres and --reacquire-after at least 1"
+    );
     let spec = args.spec();
     let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
     let cfg = &spec.learn;

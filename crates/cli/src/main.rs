@@ -3,6 +3,7 @@
 //! The binary is a thin layer over the library crates: each subcommand parses its arguments,
 //! calls one crate, and reports progress. Everything it can do is also a library call.
 
+mod artefacts;
 mod cmd_bank;
 mod cmd_bench;
 mod cmd_detector;

@@ -15,3 +15,29 @@ pub fn bar(total: u64, message: impl Into<String>) -> ProgressBar {
     bar.set_message(message.into());
     bar
 }
+
+/// A bar for a training loop: the steps done, and the latest loss as its message (refreshed
+/// at most every 25 steps so the terminal is not flooded). Every trainer of the binary reports
+/// through one of these.
+pub struct TrainingBar(ProgressBar);
+
+impl TrainingBar {
+    pub fn new(name: &str) -> Self {
+        Self(bar(0, name.to_string()))
+    }
+
+    /// `done` steps of `total` (once known), the latest loss.
+    pub fn step(&self, done: u64, total: Option<u64>, loss: f64) {
+        if let Some(t) = total {
+            self.0.set_length(t);
+        }
+        self.0.set_position(done);
+        if done % 25 == 1 || total == Some(done) {
+            self.0.set_message(format!("loss {loss:.3}"));
+        }
+    }
+
+    pub fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}

@@ -56,7 +56,9 @@ impl ObjectSource for Blobs {
     }
 }
 
-/// The trained detector: one detection per task label, amodal box and visible mask.
+/// The trained detector: one detection per task label, amodal box and visible mask. A
+/// detection whose box has no area (a weak peak at the image border, its box clipped to
+/// nothing) counts as a miss: there is nothing to crop or measure, and the tracker bridges it.
 #[derive(Debug, Clone)]
 pub struct Detected(pub Arc<Detector>);
 
@@ -66,9 +68,15 @@ impl ObjectSource for Detected {
             .0
             .detect(&view.frame)
             .into_iter()
+            .filter(has_area)
             .map(observation_of)
             .collect())
     }
+}
+
+fn has_area(d: &Detection) -> bool {
+    let b = &d.bbox;
+    [b.x, b.y, b.w, b.h].iter().all(|v| v.is_finite()) && b.w > 0.0 && b.h > 0.0
 }
 
 /// A detection as the embedding stage's observation. Lives here because the imitation crate
@@ -96,4 +104,31 @@ pub fn episode_view(episode: &Episode, view: usize, index: usize) -> Result<View
         frame,
         segmentation,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_core::{BBox, Mask};
+
+    fn detection(w: f32, h: f32) -> Detection {
+        Detection {
+            label: "red_cube".into(),
+            score: 0.3,
+            bbox: BBox {
+                x: 160.2,
+                y: 50.7,
+                w,
+                h,
+            },
+            mask: Mask::new(160, 120),
+        }
+    }
+
+    #[test]
+    fn a_box_clipped_to_nothing_is_a_miss() {
+        assert!(has_area(&detection(9.0, 11.0)));
+        assert!(!has_area(&detection(0.0, 11.5)));
+        assert!(!has_area(&detection(4.0, f32::NAN)));
+    }
 }

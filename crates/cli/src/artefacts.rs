@@ -1,0 +1,622 @@
+//! The artefacts one task's imitation is learned from, built from nothing: the demonstration,
+//! the background episode, the object bank (background subtraction), training-only clutter
+//! (distractor crops and painted-out scenes), the detector (trained on dreamed images), and the
+//! object and frame-wide time-contrastive embeddings.
+//!
+//! `quickstart` and `experiment` both build through here, so every stage exists once. Each
+//! stage writes into its own folder under a root; it is complete once that folder holds
+//! `stage.json` (its time and figures), written last and atomically after every other output,
+//! so a later call skips exactly the complete stages and reruns an interrupted one (each
+//! library writer being atomic itself). The detector and dreaming settings are the libraries'
+//! defaults (`TrainConfig::default()`, `DreamConfig::default()`, `ModelConfig::new`): whatever
+//! the detector crate settles on is what both commands get.
+
+use crate::progress::{self, TrainingBar};
+use anyhow::{Context, bail};
+use dreamitate_core::{Episode, io};
+use dreamitate_detect::{Budget, Detector, DreamSource, ModelConfig, Start, TrainConfig};
+use dreamitate_dream::{
+    DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, add_extracted,
+    add_instance_distractors, extract_from_episode, iou_against_ground_truth, load_backgrounds,
+    paint_out,
+};
+use dreamitate_embed::model::EmbeddingKind;
+use dreamitate_embed::perception::{GroundTruth, Perception};
+use dreamitate_embed::pipeline::collect_tubes;
+use dreamitate_embed::tube::CropConfig;
+use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
+use dreamitate_sim::world::EffectorKind;
+use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+const MARKER: &str = "stage.json";
+
+/// What a finished stage leaves in its `stage.json`: the marker of completion and the figures
+/// a report shows.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub name: String,
+    pub seconds: f64,
+    pub figures: serde_json::Value,
+    /// Found complete from an earlier call rather than run by this one.
+    #[serde(skip)]
+    pub skipped: bool,
+}
+
+/// Runs stages into folders under one root, skipping the complete ones, and keeps their
+/// records in the order they were asked for.
+pub struct Stages {
+    root: PathBuf,
+    records: Vec<StageRecord>,
+}
+
+impl Stages {
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self {
+            root: root.into(),
+            records: Vec::new(),
+        }
+    }
+
+    /// The folder of stage `name`.
+    pub fn dir(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+
+    /// Every stage run or skipped so far, in order.
+    pub fn records(&self) -> &[StageRecord] {
+        &self.records
+    }
+
+    /// The record of stage `name`, once it ran or was found complete.
+    pub fn get(&self, name: &str) -> Option<&StageRecord> {
+        self.records.iter().find(|r| r.name == name)
+    }
+
+    /// Runs `work` into the folder of stage `name` unless that stage is complete; `work`
+    /// returns the stage's figures. A stage asked for twice runs once.
+    pub fn run(
+        &mut self,
+        name: &str,
+        title: &str,
+        work: impl FnOnce(&Path) -> anyhow::Result<serde_json::Value>,
+    ) -> anyhow::Result<()> {
+        if self.get(name).is_some() {
+            return Ok(());
+        }
+        let dir = self.dir(name);
+        let marker = dir.join(MARKER);
+        if marker.exists() {
+            let mut rec: StageRecord = io::read_json(&marker)
+                .with_context(|| format!("cannot read the marker {}", marker.display()))?;
+            rec.skipped = true;
+            tracing::info!("[{name}] {title}: complete, kept ({:.1} s)", rec.seconds);
+            self.records.push(rec);
+            return Ok(());
+        }
+        tracing::info!("[{name}] {title} …");
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let start = Instant::now();
+        let figures = work(&dir).with_context(|| format!("stage {name} ({title}) failed"))?;
+        let rec = StageRecord {
+            name: name.to_string(),
+            seconds: start.elapsed().as_secs_f64(),
+            figures,
+            skipped: false,
+        };
+        io::write_json(&marker, &rec)?;
+        tracing::info!("[{name}] {title}: done in {:.1} s", rec.seconds);
+        self.records.push(rec);
+        Ok(())
+    }
+}
+
+/// The rows of a markdown table of stage times (`| stage | seconds | note |`, header
+/// included) and their sum; `kept_note` marks the stages found complete from an earlier call.
+pub fn time_table(records: &[StageRecord], kept_note: &str) -> (String, f64) {
+    use std::fmt::Write;
+    let mut t = String::from("| stage | seconds | |\n|---|---:|---|\n");
+    let mut sum = 0.0;
+    for s in records {
+        sum += s.seconds;
+        let note = if s.skipped { kept_note } else { "" };
+        let _ = writeln!(t, "| {} | {:.1} | {note} |", s.name, s.seconds);
+    }
+    (t, sum)
+}
+
+/// How one task's artefacts are made.
+#[derive(Debug, Clone)]
+pub struct TaskPlan {
+    pub task: TaskKind,
+    /// Seed of the demonstration and the background; every other random choice derives
+    /// from it.
+    pub seed: u64,
+    /// Who demonstrates: the robot, or the hand (the human stand-in).
+    pub demonstrator: EffectorKind,
+    /// Black-out patches in the demonstration's and the clutter demos' frames.
+    pub blackout: Option<BlackOut>,
+    pub detector_budget: Budget,
+    pub embed_steps: usize,
+    /// Training-only demonstrations (robot and hand in turn) cut into distractor crops and
+    /// painted-out scene backgrounds; 0 dreams on the empty scene with the bank alone.
+    pub clutter_demos: usize,
+}
+
+/// Views of the demonstration: the default view plus random ones, for multi-view TCN tubes
+/// (the last is held out to measure time ordering).
+pub const DEMO_VIEWS: usize = 3;
+/// Frames per simulated second of the demonstration (control runs at 2 Hz): dense enough
+/// that the TCN's positive window (4 frames) spans half a control step.
+pub const DEMO_FPS: f64 = 8.0;
+/// Seeds of the clutter demonstrations start here, far from every demonstration,
+/// trial and evaluation seed the commands use.
+const CLUTTER_SEED: u64 = 300;
+
+impl TaskPlan {
+    /// The paper's setting per task: the robot demonstrates Block-on-Block and Block-in-Bowl,
+    /// the hand Ring-on-Tower; Block-in-Bowl's frames carry 4 black-out patches of up to 16 px.
+    pub fn for_task(task: TaskKind, seed: u64) -> Self {
+        Self {
+            task,
+            seed,
+            demonstrator: if task == TaskKind::RingOnTower {
+                EffectorKind::Hand
+            } else {
+                EffectorKind::Robot
+            },
+            blackout: (task == TaskKind::BlockInBowl).then_some(BlackOut {
+                count: 4,
+                max_size: 16,
+            }),
+            detector_budget: Budget::Minutes(8.0),
+            embed_steps: 300,
+            clutter_demos: 4,
+        }
+    }
+
+    fn scene(&self, effector: EffectorKind) -> EnvConfig {
+        EnvConfig {
+            effector,
+            options: TaskOptions {
+                blackout: self.blackout,
+                ..TaskOptions::default()
+            },
+            ..EnvConfig::default()
+        }
+    }
+}
+
+/// Stage names and the paths of their outputs.
+pub mod stage {
+    pub const DEMO: &str = "demo";
+    pub const BACKGROUND: &str = "background";
+    pub const BANK: &str = "bank";
+    pub const CLUTTER: &str = "clutter";
+    pub const DETECTOR: &str = "detector";
+    pub const EMBEDDING: &str = "embedding";
+    pub const FRAME_EMBEDDING: &str = "frame-embedding";
+}
+
+fn episode_dir(stages: &Stages, name: &str) -> PathBuf {
+    stages.dir(name).join("episode")
+}
+fn model_dir(stages: &Stages, name: &str) -> PathBuf {
+    stages.dir(name).join("model")
+}
+
+/// Records the demonstration (several views, dense frames) and returns its episode folder.
+pub fn demo(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
+    let out = episode_dir(stages, stage::DEMO);
+    stages.run(stage::DEMO, "record the demonstration", |_| {
+        let rec = RecordConfig {
+            views: DEMO_VIEWS,
+            fps: Some(DEMO_FPS),
+            overwrite: true,
+            ..RecordConfig::default()
+        };
+        let s = record::record_demo(
+            plan.task,
+            &plan.scene(plan.demonstrator),
+            plan.seed,
+            &rec,
+            &out,
+            &|_, _| {},
+        )?;
+        if s.success != Some(true) {
+            bail!(
+                "the demonstration failed its success test ({})",
+                s.detail.unwrap_or_default()
+            );
+        }
+        Ok(serde_json::json!({
+            "frames": s.frames, "views": s.views, "success": s.success,
+            "demonstrator": format!("{:?}", plan.demonstrator).to_lowercase(),
+            "blackout": plan.blackout,
+        }))
+    })?;
+    Ok(out)
+}
+
+/// Records the background episode: frame 0 the empty scene, frames 1.. the objects apart
+/// (no black-out: background subtraction needs clean frames).
+pub fn background(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
+    let out = episode_dir(stages, stage::BACKGROUND);
+    stages.run(stage::BACKGROUND, "record the background episode", |_| {
+        let rec = RecordConfig {
+            overwrite: true,
+            ..RecordConfig::default()
+        };
+        let s = record::record_background(
+            plan.task,
+            &EnvConfig::default(),
+            plan.seed,
+            4,
+            &rec,
+            &out,
+            &|_, _| {},
+        )?;
+        Ok(serde_json::json!({"frames": s.frames, "views": s.views}))
+    })?;
+    Ok(out)
+}
+
+/// A pixel inside `label`'s ground-truth mask in `frame` of view 0: the seed that names the
+/// object, as a user clicking on it would (segmentation itself uses no ground truth).
+fn seed_pixel(ep: &Episode, frame: usize, label: &str) -> anyhow::Result<(u32, u32)> {
+    let id = ep
+        .meta()
+        .instance_id(label)
+        .with_context(|| format!("{}: no instance id for '{label}'", ep.dir().display()))?;
+    let inst = ep
+        .instance(0, frame)?
+        .with_context(|| format!("{}: no instance images", ep.dir().display()))?;
+    let mask = inst.mask_of(id);
+    let b = mask
+        .bbox()
+        .with_context(|| format!("'{label}' is not visible in background frame {frame}"))?;
+    let (cx, cy) = ((b.x + b.w / 2.0) as u32, (b.y + b.h / 2.0) as u32);
+    if mask.get(cx, cy) {
+        return Ok((cx, cy));
+    }
+    // A non-convex mask: take its first pixel in raster order instead.
+    (0..mask.height())
+        .flat_map(|y| (0..mask.width()).map(move |x| (x, y)))
+        .find(|&(x, y)| mask.get(x, y))
+        .with_context(|| format!("'{label}' has an empty mask"))
+}
+
+/// Cuts the objects out of the background episode by background subtraction (mask IoU
+/// against ground truth in `iou.json`) and returns the bank's folder.
+pub fn bank(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
+    let bg = background(stages, plan)?;
+    let out = stages.dir(stage::BANK).join("bank");
+    stages.run(stage::BANK, "object bank (background subtraction)", |dir| {
+        let ep = Episode::open(&bg)?;
+        let labels = ep.meta().labels.clone();
+        let frames: Vec<usize> = (1..ep.num_frames()).collect();
+        let seeds = labels
+            .iter()
+            .map(|lab| {
+                let (x, y) = seed_pixel(&ep, frames[0], lab)?;
+                Ok((lab.clone(), x, y))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let found = extract_from_episode(
+            &ep,
+            0,
+            0,
+            &frames,
+            &LabelSpec::Seeds(seeds),
+            &SegmentConfig::default(),
+        )?;
+        let mut bank = ObjectBank::new();
+        add_extracted(&mut bank, &ep, 0, &found, false)?;
+        bank.save(&out)?;
+        let iou = iou_against_ground_truth(&ep, 0, &found)?;
+        io::write_json(&dir.join("iou.json"), &iou)?;
+        Ok(serde_json::json!({
+            "crops": bank.crops().len(),
+            "labels": bank.labels(),
+            "iou_mean": iou.mean,
+            "iou_min": iou.min,
+        }))
+    })?;
+    Ok(out)
+}
+
+/// Clutter for dreaming, from training-only demonstrations of the task (robot and hand in
+/// turn, the task's scene options): the arm, the hand, distractor objects and occluder panels
+/// cut into the bank as unlabelled distractors, and demonstration frames with the task
+/// objects painted out by the empty scene as cluttered backgrounds (with Block-in-Bowl's
+/// black-out patches: unlabelled dark patches teach the detector they are not objects).
+/// Returns the bank with distractors and the folder of scene backgrounds.
+pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<(PathBuf, PathBuf)> {
+    let bank_dir = bank(stages, plan)?;
+    let bg = background(stages, plan)?;
+    let out_bank = stages.dir(stage::CLUTTER).join("bank");
+    let out_scenes = stages.dir(stage::CLUTTER).join("scenes");
+    stages.run(
+        stage::CLUTTER,
+        "distractors and painted-out scenes",
+        |dir| {
+            let mut bank = ObjectBank::load(&bank_dir)?;
+            let empty_ep = Episode::open(&bg)?;
+            let empty = empty_ep.frame(0, 0)?;
+            let parts: Vec<String> = ["robot", "hand", "distractor_", "occluder_"]
+                .map(String::from)
+                .to_vec();
+            let rec = RecordConfig {
+                overwrite: true,
+                ..RecordConfig::default()
+            };
+            let bar = progress::bar(plan.clutter_demos as u64, "clutter");
+            let mut scenes = 0;
+            for k in 0..plan.clutter_demos {
+                let effector = if k % 2 == 0 {
+                    EffectorKind::Robot
+                } else {
+                    EffectorKind::Hand
+                };
+                let ep_dir = dir.join(format!("demo-{k}"));
+                let seed = CLUTTER_SEED + plan.seed * 100 + k as u64;
+                record::record_demo(
+                    plan.task,
+                    &plan.scene(effector),
+                    seed,
+                    &rec,
+                    &ep_dir,
+                    &|_, _| {},
+                )?;
+                let ep = Episode::open(&ep_dir)?;
+                let every_4th: Vec<usize> = (0..ep.num_frames()).step_by(4).collect();
+                add_instance_distractors(&mut bank, &ep, 0, &every_4th, &parts, 30)?;
+                let meta = ep.meta();
+                let ids: Vec<u16> = meta
+                    .labels
+                    .iter()
+                    .filter_map(|l| meta.instance_id(l))
+                    .collect();
+                for f in (0..ep.num_frames()).step_by(2) {
+                    let inst = ep.instance(0, f)?.with_context(|| {
+                        format!("{}: frame {f} has no instance image", ep_dir.display())
+                    })?;
+                    let painted = paint_out(&ep.frame(0, f)?, &empty, &inst, &ids)?;
+                    io::write_rgb_png(
+                        &out_scenes.join(format!("demo{k}_{f:06}.png")),
+                        painted.rgb(),
+                    )?;
+                    scenes += 1;
+                }
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            bank.save(&out_bank)?;
+            Ok(serde_json::json!({
+                "demos": plan.clutter_demos,
+                "crops": bank.crops().len(),
+                "distractors": bank.distractors().count(),
+                "scenes": scenes,
+            }))
+        },
+    )?;
+    Ok((out_bank, out_scenes))
+}
+
+/// Trains the detector on images dreamed on the fly from the bank (with the clutter's
+/// distractors and scenes when the plan has clutter demos), the libraries' default settings,
+/// and the plan's budget; returns the model folder. An interrupted training continues from
+/// its last checkpoint.
+pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
+    let bg = background(stages, plan)?;
+    let (bank_dir, scenes) = if plan.clutter_demos > 0 {
+        let (b, s) = clutter(stages, plan)?;
+        (b, Some(s))
+    } else {
+        (bank(stages, plan)?, None)
+    };
+    let out = model_dir(stages, stage::DETECTOR);
+    stages.run(
+        stage::DETECTOR,
+        "train the detector on dreamed images",
+        |_| {
+            let bank = ObjectBank::load(&bank_dir)?;
+            let mut paths = vec![bg.clone()];
+            paths.extend(scenes.clone());
+            let backgrounds = load_backgrounds(&paths, &[0], 0, true)?;
+            let (w, h) = (backgrounds[0].width(), backgrounds[0].height());
+            let n_backgrounds = backgrounds.len();
+            let dreamer = Dreamer::new(bank, backgrounds, DreamConfig::default(), plan.seed)?;
+            let source = DreamSource::new(dreamer);
+            let labels = dreamitate_detect::SampleSource::labels(&source).to_vec();
+            let round = |v: u32| (v / 8 * 8).max(8);
+            let model = ModelConfig::new(labels, round(w), round(h));
+            let cfg = TrainConfig {
+                budget: plan.detector_budget,
+                seed: plan.seed,
+                ..TrainConfig::default()
+            };
+            let start = if out.join("train.json").exists() {
+                tracing::info!("continuing the detector checkpoint in {}", out.display());
+                Start::Resume
+            } else {
+                Start::Fresh
+            };
+            let bar = TrainingBar::new("detector");
+            let r = dreamitate_detect::train(&source, model, cfg, &out, start, &mut |p| {
+                bar.step(p.step, p.total_steps, f64::from(p.loss));
+                ControlFlow::Continue(())
+            })?;
+            bar.finish();
+            Detector::load(&out).context("the trained detector does not load")?;
+            Ok(serde_json::json!({
+                "steps": r.steps,
+                "train_seconds": r.elapsed_s,
+                "first_loss": r.first_loss,
+                "last_loss": r.last_loss,
+                "backgrounds": n_backgrounds,
+            }))
+        },
+    )?;
+    Ok(out)
+}
+
+/// Trains a time-contrastive network on `demo` (object tubes from ground-truth masks, as
+/// `embed train` does by default, or whole frames for the frame-wide baseline), holding out
+/// the last view to measure time ordering on a view it never saw; returns the model folder.
+fn tcn(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    demo: &Path,
+    kind: EmbeddingKind,
+) -> anyhow::Result<PathBuf> {
+    let (name, title) = match kind {
+        EmbeddingKind::ObjectTubes => (stage::EMBEDDING, "train the object embedding"),
+        EmbeddingKind::FrameWide => (stage::FRAME_EMBEDDING, "train the frame-wide embedding"),
+    };
+    let out = model_dir(stages, name);
+    stages.run(name, title, |_| {
+        let demo = Episode::open(demo)?;
+        let labels = match kind {
+            EmbeddingKind::ObjectTubes => demo.meta().labels.clone(),
+            EmbeddingKind::FrameWide => Vec::new(),
+        };
+        let crop = CropConfig::default();
+        let tubes = collect_tubes(
+            std::slice::from_ref(&demo),
+            kind,
+            &labels,
+            &crop,
+            0.5,
+            &mut |ep| Ok(Box::new(GroundTruth::new(ep.clone())) as Box<dyn Perception>),
+        )?;
+        let held_view = demo.num_views().saturating_sub(1);
+        let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
+            .into_iter()
+            .partition(|t| demo.num_views() > 1 && t.view == held_view);
+        if train_tubes.is_empty() {
+            bail!("no training tubes: nothing was observed in the demonstration");
+        }
+        let config = dreamitate_embed::train::TrainConfig {
+            steps: plan.embed_steps,
+            seed: plan.seed,
+            ..Default::default()
+        };
+        let bar = TrainingBar::new("tcn");
+        let trained = dreamitate_embed::train::train(
+            &train_tubes,
+            &heldout,
+            kind,
+            labels,
+            dreamitate_embed::net::NetConfig::default(),
+            crop,
+            &config,
+            "gt",
+            &mut |step, loss| {
+                bar.step(
+                    step as u64 + 1,
+                    Some(plan.embed_steps as u64),
+                    f64::from(loss),
+                )
+            },
+        )?;
+        bar.finish();
+        trained.embedding.save(&out)?;
+        let s = &trained.embedding.config.training;
+        Ok(serde_json::json!({
+            "steps": s.steps,
+            "first_loss": s.first_loss,
+            "final_loss": s.final_loss,
+            "train_order_accuracy": s.train_order_accuracy,
+            "heldout_order_accuracy": s.heldout_order_accuracy,
+            "heldout_view": held_view,
+        }))
+    })?;
+    Ok(out)
+}
+
+/// The object time-contrastive embedding of `demo`.
+pub fn embedding(stages: &mut Stages, plan: &TaskPlan, demo: &Path) -> anyhow::Result<PathBuf> {
+    tcn(stages, plan, demo, EmbeddingKind::ObjectTubes)
+}
+
+/// The frame-wide time-contrastive embedding of `demo` (the TCN baseline).
+pub fn frame_embedding(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    demo: &Path,
+) -> anyhow::Result<PathBuf> {
+    tcn(stages, plan, demo, EmbeddingKind::FrameWide)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("artefacts-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn a_complete_stage_is_skipped_and_an_interrupted_one_reruns() {
+        let root = scratch("resume");
+        let mut s = Stages::new(&root);
+        s.run("a", "first", |dir| {
+            std::fs::write(dir.join("out.txt"), "a")?;
+            Ok(serde_json::json!({"n": 1}))
+        })
+        .unwrap();
+        let err = s
+            .run("b", "second", |_| anyhow::bail!("killed"))
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("killed"), "{err:#}");
+        assert!(!root.join("b").join(MARKER).exists());
+
+        let mut again = Stages::new(&root);
+        let mut ran = Vec::new();
+        again
+            .run("a", "first", |_| {
+                ran.push("a");
+                Ok(serde_json::json!({}))
+            })
+            .unwrap();
+        again
+            .run("b", "second", |_| {
+                ran.push("b");
+                Ok(serde_json::json!({"n": 2}))
+            })
+            .unwrap();
+        // Asked twice in one call: runs once.
+        again
+            .run("b", "second", |_| {
+                ran.push("b again");
+                Ok(serde_json::json!({}))
+            })
+            .unwrap();
+        assert_eq!(ran, ["b"]);
+        let a = again.get("a").unwrap();
+        assert!(a.skipped);
+        assert_eq!(a.figures["n"], 1);
+        assert!(!again.get("b").unwrap().skipped);
+        assert_eq!(again.records().len(), 2);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn plans_follow_the_paper_per_task() {
+        let rot = TaskPlan::for_task(TaskKind::RingOnTower, 0);
+        assert_eq!(rot.demonstrator, EffectorKind::Hand);
+        assert_eq!(rot.blackout, None);
+        let bib = TaskPlan::for_task(TaskKind::BlockInBowl, 0);
+        assert_eq!(bib.demonstrator, EffectorKind::Robot);
+        assert_eq!(bib.scene(EffectorKind::Hand).options.blackout, bib.blackout);
+        assert!(bib.blackout.is_some());
+    }
+}
