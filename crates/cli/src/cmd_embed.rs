@@ -16,6 +16,7 @@ use dreamitate_embed::net::NetConfig;
 use dreamitate_embed::perception::{FrameRef, GroundTruth, ObjectObservation, Perception};
 use dreamitate_embed::pipeline::{collect_tubes, states_of_episode};
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::TrackerConfig;
 use dreamitate_embed::train::{TrainConfig, train};
 use dreamitate_embed::triplet::TripletConfig;
 use dreamitate_embed::tube::CropConfig;
@@ -191,6 +192,25 @@ pub enum Estimator {
     Amodal,
 }
 
+/// How far behind the visible surface a centroid is put (see `PushBack`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PushBackArg {
+    /// A fixed distance along the ray (`--surface-offset`).
+    Fixed,
+    /// A share of the object's metric width (`--width-fraction`).
+    WidthFraction,
+    /// The centre of an upright box as deep as the object is wide, behind its nearest visible
+    /// depth (`--near-quantile`).
+    UprightBox,
+    /// Where the amodal ray reaches the height midway between the object's top and bottom.
+    MidHeight,
+    /// That height, at the table-plane centre of the object's top.
+    TopCentre,
+    /// Per object from what the frame shows: top centre for a narrow top on a wide object,
+    /// else the upright box.
+    Auto,
+}
+
 #[derive(Debug, Clone, Args)]
 pub struct CentroidArgs {
     /// How the masked point cloud is summarised.
@@ -200,10 +220,20 @@ pub struct CentroidArgs {
     /// (box); the depth gate already drops background hits.
     #[arg(long, default_value_t = 0.0)]
     pub trim: f64,
-    /// Push the surface centroid this far along the viewing ray (about half an object's size
-    /// estimates its centre rather than its visible surface).
+    /// How far behind the visible surface the centroid is put.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub push_back: PushBackArg,
+    /// With `--push-back fixed`: push the surface centroid this far along the viewing ray.
     #[arg(long, default_value_t = 0.02, value_name = "METRES")]
     pub surface_offset: f64,
+    /// With `--push-back width-fraction`: push back by this fraction of the object's metric
+    /// width (its amodal box's width at the measured depth).
+    #[arg(long, default_value_t = 0.3, value_name = "FRACTION")]
+    pub width_fraction: f64,
+    /// With `--push-back upright-box`: the quantile of the visible depths taken as the
+    /// object's front.
+    #[arg(long, default_value_t = 0.0, value_name = "QUANTILE")]
+    pub near_quantile: f64,
     /// Express centroids in the camera frame instead of the world frame.
     #[arg(long)]
     pub camera_frame: bool,
@@ -224,6 +254,18 @@ impl CentroidArgs {
                 Estimator::Amodal => CentroidEstimator::AmodalRay,
             },
             surface_offset_m: self.surface_offset,
+            push_back: match self.push_back {
+                PushBackArg::Fixed => PushBack::Fixed,
+                PushBackArg::WidthFraction => PushBack::WidthFraction {
+                    fraction: self.width_fraction,
+                },
+                PushBackArg::UprightBox => PushBack::UprightBox {
+                    near_quantile: self.near_quantile,
+                },
+                PushBackArg::MidHeight => PushBack::MidHeight,
+                PushBackArg::TopCentre => PushBack::TopCentre,
+                PushBackArg::Auto => PushBack::Auto,
+            },
             ..CentroidConfig::default()
         }
     }
@@ -244,6 +286,8 @@ pub struct StateArgs {
     pub view: usize,
     #[command(flatten)]
     pub centroid: CentroidArgs,
+    #[command(flatten)]
+    pub tracking: TrackingArgs,
 }
 
 impl StateArgs {
@@ -253,7 +297,34 @@ impl StateArgs {
             spatial: self.parts.contains(&Part::Spatial),
             centroid: self.centroid.config(),
             min_score,
+            tracking: self.tracking.config(),
         }
+    }
+}
+
+/// How φ follows each object across frames.
+#[derive(Debug, Clone, Args)]
+pub struct TrackingArgs {
+    /// Take every frame's best detection and keep a missed object's last estimate (the
+    /// paper's rule) instead of gating detections with a per-object Kalman track.
+    #[arg(long)]
+    pub no_tracking: bool,
+    /// A detection farther than this from its track's prediction (times one plus the frames
+    /// since the last accepted one) is taken for another object.
+    #[arg(long, value_name = "METRES", default_value_t = TrackerConfig::default().gate_m.unwrap_or(0.08))]
+    pub gate: f64,
+    /// Restart a track after this many rejected detections in a row.
+    #[arg(long, value_name = "N", default_value_t = TrackerConfig::default().reacquire_after)]
+    pub reacquire_after: usize,
+}
+
+impl TrackingArgs {
+    pub fn config(&self) -> Option<TrackerConfig> {
+        (!self.no_tracking).then(|| TrackerConfig {
+            gate_m: Some(self.gate),
+            reacquire_after: self.reacquire_after,
+            ..TrackerConfig::default()
+        })
     }
 }
 
@@ -321,22 +392,6 @@ pub struct CentroidsArgs {
     episode: Vec<PathBuf>,
     #[command(flatten)]
     centroid: CentroidArgs,
-    /// Push each centroid back along its ray by this fraction of the object's metric width
-    /// (its amodal box's width at the measured depth) instead of the fixed `--surface-offset`.
-    #[arg(long, value_name = "FRACTION", conflicts_with_all = ["upright_box", "mid_height"])]
-    surface_offset_width: Option<f64>,
-    /// Put each centroid at the centre of an upright box as deep as the object is wide, behind
-    /// this quantile of its visible depths, instead of the fixed `--surface-offset`.
-    #[arg(long, value_name = "QUANTILE", conflicts_with = "mid_height")]
-    upright_box: Option<f64>,
-    /// Put each centroid where its amodal ray reaches the height midway between the object's
-    /// top and bottom, instead of the fixed `--surface-offset`.
-    #[arg(long)]
-    mid_height: bool,
-    /// With `--mid-height`: take the table-plane position from the object's top instead of its
-    /// amodal ray.
-    #[arg(long, requires = "mid_height")]
-    top_centre: bool,
     /// Print a JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -486,16 +541,7 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 }
 
 fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
-    let config = CentroidConfig {
-        push_back: match (a.surface_offset_width, a.upright_box, a.mid_height) {
-            (Some(fraction), _, _) => PushBack::WidthFraction { fraction },
-            (None, Some(near_quantile), _) => PushBack::UprightBox { near_quantile },
-            (None, None, true) if a.top_centre => PushBack::TopCentre,
-            (None, None, true) => PushBack::MidHeight,
-            (None, None, false) => PushBack::Fixed,
-        },
-        ..a.centroid.config()
-    };
+    let config = a.centroid.config();
     let mut samples = Vec::new();
     for dir in &a.episode {
         samples.extend(centroid_errors(&open(dir)?, &config)?);

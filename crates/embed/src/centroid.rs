@@ -60,11 +60,16 @@ pub struct CentroidConfig {
     /// roughly its radius; set this to about half the object size to estimate the centre.
     /// Used by [`PushBack::Fixed`].
     pub surface_offset_m: f64,
-    /// How far behind the visible surface the centre is taken to be.
-    #[serde(default)]
+    /// How far behind the visible surface the centre is taken to be. A saved configuration
+    /// without this field predates the choice and meant [`PushBack::Fixed`].
+    #[serde(default = "fixed")]
     pub push_back: PushBack,
     /// Fewer valid pixels than this counts as "no estimate" (a sliver of a mask is noise).
     pub min_pixels: usize,
+}
+
+fn fixed() -> PushBack {
+    PushBack::Fixed
 }
 
 impl Default for CentroidConfig {
@@ -78,7 +83,11 @@ impl Default for CentroidConfig {
             estimator: CentroidEstimator::AmodalRay,
             max_depth_deviation_m: 0.05,
             surface_offset_m: 0.02,
-            push_back: PushBack::Fixed,
+            // Measured on 36 simulated demonstrations (robot and hand, the three tasks, 3 views,
+            // ground-truth masks), median error against the volume centre, resting objects at
+            // least 90 % visible: cubes 2.8-3.5 mm, ring 3.4-4.0, tower 3.6-5.5 (fixed 2 cm:
+            // 22 mm), bowl 5.5-6.6 mm at 40-90 % visible (fixed: 37-44 mm); held 3.2-3.4 mm.
+            push_back: PushBack::Auto,
             min_pixels: 4,
         }
     }
@@ -129,7 +138,7 @@ impl CentroidConfig {
         match self.push_back {
             PushBack::Fixed => med + self.surface_offset_m / along,
             PushBack::WidthFraction { fraction } => med + fraction * w_px * med / k.fx / along,
-            PushBack::MidHeight | PushBack::TopCentre => {
+            PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto => {
                 kept[0] + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
             }
             PushBack::UprightBox { near_quantile } => {
@@ -145,7 +154,10 @@ impl CentroidConfig {
     /// and back of an object larger than the gate (a bowl) are not cut off.
     fn depth_gate_m(&self, med: f64, box_px: [f64; 2], ray: [f64; 3], camera: &Camera) -> f64 {
         match self.push_back {
-            PushBack::UprightBox { .. } | PushBack::MidHeight | PushBack::TopCentre => {
+            PushBack::UprightBox { .. }
+            | PushBack::MidHeight
+            | PushBack::TopCentre
+            | PushBack::Auto => {
                 let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
                 let along = n / ray[2].abs().max(1e-9);
                 let extent = upright_extent_m(med, box_px, ray, camera) / along;
@@ -183,26 +195,33 @@ fn upright_box_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camer
     (width * cos + height * sin, height)
 }
 
+/// A top slab whose larger horizontal side is below this share of the object's metric width
+/// (its image box's width at the median visible depth) marks a narrow top. A tower's pole is
+/// 0.24 of its base; a cube's, ring's or bowl's top spans nearly its whole width.
+pub const NARROW_TOP: f64 = 0.5;
+
 /// Thickness of the top slab of visible points whose horizontal box gives
 /// [`PushBack::TopCentre`]'s table-plane position.
 const TOP_SLAB_M: f64 = 0.01;
 
 /// Midpoint of the table-plane (world x, y) extent of the points within [`TOP_SLAB_M`] of the
-/// highest (non-empty `points`).
-fn top_slab_centre(points: &[[f64; 3]]) -> [f64; 2] {
+/// highest (non-empty `points`), and the larger of that extent's two sides.
+fn top_slab(points: &[[f64; 3]]) -> ([f64; 2], f64) {
     let top = points
         .iter()
         .map(|p| p[2])
         .fold(f64::NEG_INFINITY, f64::max);
     let mut c = [0.0; 2];
+    let mut side: f64 = 0.0;
     for (a, c) in c.iter_mut().enumerate() {
         let slab = points.iter().filter(|p| p[2] >= top - TOP_SLAB_M);
         let (lo, hi) = slab.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
             (lo.min(p[a]), hi.max(p[a]))
         });
         *c = 0.5 * (lo + hi);
+        side = side.max(hi - lo);
     }
-    c
+    (c, side)
 }
 
 /// The depth at which the ray `ray` (camera frame) reaches the height midway between the
@@ -237,7 +256,6 @@ fn mid_height_depth(
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum PushBack {
     /// The median visible depth plus [`CentroidConfig::surface_offset_m`] along the ray.
-    #[default]
     Fixed,
     /// The median visible depth plus `fraction` of the object's metric width (its image box's
     /// width at that depth) along the ray: for objects as deep as they are wide.
@@ -260,6 +278,17 @@ pub enum PushBack {
     /// centred on its axis where the image box of a tall object on a wide base is not. Wrong
     /// where something covers the top (a held object under the gripper).
     TopCentre,
+    #[default]
+    /// Chosen per object from what the frame shows: [`PushBack::TopCentre`] where the top of
+    /// the object is much narrower than the object (the visible points within 1 cm of the
+    /// highest span less than [`NARROW_TOP`] of its metric width: a tower's pole on its wide
+    /// base), else `UprightBox { near_quantile: 0 }`. The ray-based upright box is right for
+    /// objects that fill their bounding box (cubes, rings, bowls) and does not need their top
+    /// (a held object's top is under the gripper, where the top slab is a side and
+    /// `TopCentre` is 15-20 mm off); only a narrow top on a wide base defeats the ray (its
+    /// nearest visible point lies far behind the bounding box's front, and the box's centre
+    /// ray passes beside the axis), and there the top is the object's axis.
+    Auto,
 }
 
 /// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
@@ -322,17 +351,25 @@ pub fn centroid(
         let box_px = [b.w as f64, b.h as f64];
         let mut d = config.centre_depth(&kept, med, box_px, ray, camera);
         let mut top_centre = None;
-        if let PushBack::MidHeight | PushBack::TopCentre = config.push_back {
+        if let PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto = config.push_back {
             let points: Vec<[f64; 3]> = samples
                 .iter()
                 .filter(|s| (s.2 - med).abs() <= gate)
                 .map(|&(x, y, d)| camera.back_project_world(x as f64 + 0.5, y as f64 + 0.5, d))
                 .collect();
+            let (top, side) = top_slab(&points);
+            let use_top = match config.push_back {
+                PushBack::TopCentre => true,
+                PushBack::Auto => side < NARROW_TOP * box_px[0] * med / k.fx,
+                _ => false,
+            };
             let z: Vec<f64> = points.iter().map(|p| p[2]).collect();
-            if let Some(mid) = mid_height_depth(&z, med, box_px, ray, camera) {
+            if (use_top || config.push_back == PushBack::MidHeight)
+                && let Some(mid) = mid_height_depth(&z, med, box_px, ray, camera)
+            {
                 d = mid;
-                if config.push_back == PushBack::TopCentre {
-                    top_centre = Some(top_slab_centre(&points));
+                if use_top {
+                    top_centre = Some(top);
                 }
             }
         }
@@ -399,6 +436,47 @@ pub fn centroid(
         };
     }
     Ok(Some(c))
+}
+
+/// Which pixels an object's centroid was measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidSource {
+    /// The detection's visible mask (the normal case).
+    VisibleMask,
+    /// The visible mask had fewer than `min_pixels` pixels with depth, so the centroid is the
+    /// amodal box's centre ray at the median depth of the box's pixels. A held or occluded
+    /// object can be visible in only a sliver (Block-in-Bowl: the detector's mask of the cube
+    /// is often 0–3 pixels), while its amodal box still spans it; a box estimate is coarser
+    /// (it mixes in whatever lies behind the object) but is an estimate, where the mask gives
+    /// none and an object that has never been measured leaves the state undefined.
+    AmodalBox,
+}
+
+/// An object's centroid from its visible mask, else from the pixels of its amodal box (see
+/// [`CentroidSource::AmodalBox`]), with which was used; `Ok(None)` where neither has enough
+/// depth.
+pub fn object_centroid(
+    mask: &Mask,
+    amodal: &BBox,
+    depth: &DepthImage,
+    camera: &Camera,
+    config: &CentroidConfig,
+) -> Result<Option<([f64; 3], CentroidSource)>> {
+    if let Some(c) = centroid(mask, Some(amodal), depth, camera, config)? {
+        return Ok(Some((c, CentroidSource::VisibleMask)));
+    }
+    let b = amodal;
+    if !b.is_finite() || b.is_empty() {
+        return Ok(None);
+    }
+    let (x0, y0) = (b.x.floor(), b.y.floor());
+    let (x1, y1) = ((b.x + b.w).ceil(), (b.y + b.h).ceil());
+    let inside = Mask::from_fn(depth.width(), depth.height(), |x, y| {
+        let (x, y) = (x as f32, y as f32);
+        x >= x0 && x < x1 && y >= y0 && y < y1
+    });
+    Ok(centroid(&inside, Some(b), depth, camera, config)?.map(|c| (c, CentroidSource::AmodalBox)))
 }
 
 /// Midpoint of the `trim` and `1 − trim` quantiles (reorders the slice).
@@ -495,6 +573,7 @@ mod tests {
                     frame,
                     estimator,
                     surface_offset_m: 0.0,
+                    push_back: PushBack::Fixed,
                     ..Default::default()
                 };
                 let c = centroid(&mask, None, &depth, &cam, &cfg).unwrap().unwrap();
@@ -520,6 +599,7 @@ mod tests {
             frame: CentroidFrame::Camera,
             estimator: CentroidEstimator::AmodalRay,
             surface_offset_m: 0.0,
+            push_back: PushBack::Fixed,
             ..Default::default()
         };
         let c = centroid(&half, Some(&amodal), &depth, &cam, &cfg)
@@ -545,6 +625,7 @@ mod tests {
             frame: CentroidFrame::Camera,
             estimator: CentroidEstimator::TrimmedMean { trim: 0.0 },
             surface_offset_m: 0.0,
+            push_back: PushBack::Fixed,
             ..Default::default()
         };
         let c = centroid(&fat, None, &depth, &cam, &cfg).unwrap().unwrap();
@@ -573,6 +654,7 @@ mod tests {
         let cfg = CentroidConfig {
             frame: CentroidFrame::Camera,
             surface_offset_m: 0.02,
+            push_back: PushBack::Fixed,
             ..Default::default()
         };
         let c = centroid(&mask, None, &depth, &cam, &cfg).unwrap().unwrap();
@@ -608,21 +690,32 @@ mod tests {
     /// Depth image and mask of an axis-aligned box standing on the table (z = 0) with half
     /// extents `half`, ray-cast exactly, seen from an elevated camera.
     fn box_on_table(cam: &Camera, half: [f64; 3]) -> (Mask, DepthImage, BBox) {
+        boxes_on_table(
+            cam,
+            &[([-half[0], -half[1], 0.0], [half[0], half[1], 2.0 * half[2]])],
+        )
+    }
+
+    /// The same for one object made of axis-aligned boxes `(lo, hi)` (its nearest hit).
+    fn boxes_on_table(cam: &Camera, boxes: &[([f64; 3], [f64; 3])]) -> (Mask, DepthImage, BBox) {
         let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-        let lo = [-half[0], -half[1], 0.0];
-        let hi = [half[0], half[1], 2.0 * half[2]];
         let origin = cam.pose.transform_point([0.0; 3]);
         let hit = |x: u32, y: u32| {
             let p = cam.back_project_world(x as f64 + 0.5, y as f64 + 0.5, 1.0);
-            // Slab test; `t` is in units of depth because `p` lies at depth 1.
-            let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-            for a in 0..3 {
-                let d = p[a] - origin[a];
-                let (ta, tb) = ((lo[a] - origin[a]) / d, (hi[a] - origin[a]) / d);
-                t0 = t0.max(ta.min(tb));
-                t1 = t1.min(ta.max(tb));
-            }
-            (t0 <= t1).then_some(t0)
+            boxes
+                .iter()
+                .filter_map(|(lo, hi)| {
+                    // Slab test; `t` is in units of depth because `p` lies at depth 1.
+                    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+                    for a in 0..3 {
+                        let d = p[a] - origin[a];
+                        let (ta, tb) = ((lo[a] - origin[a]) / d, (hi[a] - origin[a]) / d);
+                        t0 = t0.max(ta.min(tb));
+                        t1 = t1.min(ta.max(tb));
+                    }
+                    (t0 <= t1).then_some(t0)
+                })
+                .min_by(f64::total_cmp)
         };
         let mut depth = DepthImage::new(w, h);
         for y in 0..h {
@@ -631,8 +724,60 @@ mod tests {
             }
         }
         let mask = Mask::from_fn(w, h, |x, y| hit(x, y).is_some());
-        let amodal = mask.bbox().expect("the box is in view");
+        let amodal = mask.bbox().expect("the object is in view");
         (mask, depth, amodal)
+    }
+
+    /// A tower: a 2.4 cm pole 8 cm tall on a 10 × 10 × 1 cm base. The ray-based upright box
+    /// misses its centre by centimetres (its nearest visible point is the pole's top, far
+    /// behind the bounding box's front); the automatic choice sees the narrow top and takes
+    /// the top's centre, as for a cube it keeps the upright box.
+    #[test]
+    fn auto_push_back_takes_the_top_of_a_narrow_topped_object() {
+        let cam = Camera {
+            intrinsics: Intrinsics::from_fov_y(320, 240, 50.0),
+            pose: Pose::look_at([0.6, 0.0, 0.45], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        };
+        let tower = [
+            ([-0.05, -0.05, 0.0], [0.05, 0.05, 0.01]),
+            ([-0.012, -0.012, 0.01], [0.012, 0.012, 0.09]),
+        ];
+        let (mask, depth, amodal) = boxes_on_table(&cam, &tower);
+        let centre = [0.0, 0.0, 0.045];
+        let err = |push_back| {
+            let cfg = CentroidConfig {
+                push_back,
+                ..Default::default()
+            };
+            let c = centroid(&mask, Some(&amodal), &depth, &cam, &cfg)
+                .unwrap()
+                .unwrap();
+            (0..3)
+                .map(|a| (c[a] - centre[a]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let (auto, top, upright) = (
+            err(PushBack::Auto),
+            err(PushBack::TopCentre),
+            err(PushBack::UprightBox { near_quantile: 0.0 }),
+        );
+        assert!(auto < 0.005 && auto == top, "auto {auto}, top centre {top}");
+        assert!(upright > 0.01, "upright box {upright}");
+        // A cube's top spans its width: the upright box.
+        let (mask, depth, amodal) = box_on_table(&cam, [0.025; 3]);
+        let at = |push_back| {
+            let cfg = CentroidConfig {
+                push_back,
+                ..Default::default()
+            };
+            centroid(&mask, Some(&amodal), &depth, &cam, &cfg).unwrap()
+        };
+        assert_eq!(
+            at(PushBack::Auto),
+            at(PushBack::UprightBox { near_quantile: 0.0 })
+        );
     }
 
     #[test]
@@ -642,11 +787,15 @@ mod tests {
             pose: Pose::look_at([0.6, 0.0, 0.45], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
             depth_scale: 0.001,
         };
-        let fixed = CentroidConfig::default();
+        let fixed = CentroidConfig {
+            push_back: PushBack::Fixed,
+            ..Default::default()
+        };
         let upright: Vec<CentroidConfig> = [
             PushBack::UprightBox { near_quantile: 0.0 },
             PushBack::MidHeight,
             PushBack::TopCentre,
+            PushBack::Auto,
         ]
         .into_iter()
         .map(|push_back| CentroidConfig {

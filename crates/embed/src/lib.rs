@@ -16,6 +16,8 @@
 //! - [`state`]: φ(x) with per-object "carried over" flags; [`reward`]: Eq. 1;
 //!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves (PNG or SVG, drawn by
 //!   the workspace's plotting crate).
+//! - [`track`]: a constant-velocity Kalman track per object's centroid with a gate against
+//!   false detections, used by the state builder and by the imitation crate's rollouts.
 //! - [`discriminate`]: the paper's reward experiments: how clearly a reward separates a
 //!   correct execution from a wrong one, and part weights balanced on the demonstration.
 
@@ -32,6 +34,7 @@ pub mod pipeline;
 pub mod plot;
 pub mod reward;
 pub mod state;
+pub mod track;
 pub mod train;
 pub mod triplet;
 pub mod tube;

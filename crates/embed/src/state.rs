@@ -7,11 +7,13 @@
 //! seen has no estimate to keep: online that is an error, offline (a whole episode) the first
 //! later estimate is carried backwards, again flagged.
 
-use crate::centroid::{CentroidConfig, centroid, spatial_offsets};
+pub use crate::centroid::CentroidSource;
+use crate::centroid::{CentroidConfig, object_centroid, spatial_offsets};
 use crate::error::{EmbedError, Result};
 use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
+use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use crate::tube::{Crop, CropConfig, crop, frame_box};
-use dreamitate_core::{Camera, Episode, Frame, Mask};
+use dreamitate_core::{Camera, Episode, Frame};
 use serde::{Deserialize, Serialize};
 
 /// Anything that maps crops to appearance vectors (the trained TCN, or a test double).
@@ -68,6 +70,20 @@ pub struct StateConfig {
     pub centroid: CentroidConfig,
     /// Observations scoring below this are treated as missed.
     pub min_score: f32,
+    /// Gate and track each object's centroid across frames ([`crate::track`]): a detection
+    /// farther from its track than the gate is taken for another object (a miss for every
+    /// part, appearance included) and a missed object's centroid coasts on its track. The
+    /// detector returns one detection per label and, when it loses an object, puts that label
+    /// on something else (Ring-on-Tower: the ring's label on another object from the frame
+    /// where the ring settles on the tower). `None`: the paper's rule, the best detection
+    /// taken and a missed object's last estimate kept. Used by [`StateBuilder::update`] and
+    /// [`episode_states`]; [`StateBuilder::estimate`] is one frame and has no memory.
+    #[serde(default = "default_tracking")]
+    pub tracking: Option<TrackerConfig>,
+}
+
+fn default_tracking() -> Option<TrackerConfig> {
+    Some(TrackerConfig::default())
 }
 
 impl Default for StateConfig {
@@ -77,6 +93,7 @@ impl Default for StateConfig {
             spatial: true,
             centroid: CentroidConfig::default(),
             min_score: 0.5,
+            tracking: default_tracking(),
         }
     }
 }
@@ -90,27 +107,14 @@ pub struct ObjectEstimate {
     pub centroid_source: Option<CentroidSource>,
 }
 
-/// Which pixels an object's centroid was measured from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CentroidSource {
-    /// The detection's visible mask (the normal case).
-    VisibleMask,
-    /// The visible mask had fewer than `min_pixels` pixels with depth, so the centroid is the
-    /// amodal box's centre ray at the median depth of the box's pixels. A held or occluded
-    /// object can be visible in only a sliver (Block-in-Bowl: the detector's mask of the cube
-    /// is often 0–3 pixels), while its amodal box still spans it; a box estimate is coarser
-    /// (it mixes in whatever lies behind the object) but is an estimate, where the mask gives
-    /// none and an object that has never been measured leaves the state undefined.
-    AmodalBox,
-}
-
 /// Builds φ(x) frame by frame for a fixed list of task objects (the first is the anchor).
 pub struct StateBuilder<'a> {
     labels: Vec<String>,
     config: StateConfig,
     encoder: Option<&'a dyn AppearanceEncoder>,
     last: Vec<Option<ObjectEstimate>>,
+    /// Per object, for [`Self::update`]: `None` without tracking.
+    tracks: Vec<Option<CentroidTrack>>,
 }
 
 impl<'a> StateBuilder<'a> {
@@ -120,6 +124,12 @@ impl<'a> StateBuilder<'a> {
         encoder: Option<&'a dyn AppearanceEncoder>,
     ) -> Result<Self> {
         config.centroid.validate()?;
+        let track = || {
+            config
+                .tracking
+                .map(CentroidTrack::new::<EmbedError>)
+                .transpose()
+        };
         if labels.is_empty() {
             return Err(EmbedError::Config(
                 "the state needs at least one object".into(),
@@ -141,11 +151,13 @@ impl<'a> StateBuilder<'a> {
             ));
         }
         let n = labels.len();
+        let tracks = (0..n).map(|_| track()).collect::<Result<_>>()?;
         Ok(Self {
             labels,
             config,
             encoder,
             last: vec![None; n],
+            tracks,
         })
     }
 
@@ -159,6 +171,18 @@ impl<'a> StateBuilder<'a> {
         frame: &Frame,
         camera: &Camera,
         observations: &[ObjectObservation],
+    ) -> Result<Vec<Option<ObjectEstimate>>> {
+        self.estimate_with(frame, camera, observations, self.config.spatial)
+    }
+
+    /// [`Self::estimate`], with centroids where `centroids` says so (the tracks gate on them
+    /// even when φ has no spatial part).
+    fn estimate_with(
+        &self,
+        frame: &Frame,
+        camera: &Camera,
+        observations: &[ObjectObservation],
+        centroids: bool,
     ) -> Result<Vec<Option<ObjectEstimate>>> {
         let found: Vec<Option<&ObjectObservation>> = self
             .labels
@@ -186,11 +210,18 @@ impl<'a> StateBuilder<'a> {
             .zip(appearance)
             .map(|(o, app)| {
                 let Some(o) = o else { return Ok(None) };
-                let (centroid, centroid_source) = if self.config.spatial {
-                    self.centroid_of(o, frame, camera)?
+                let measured = if centroids {
+                    object_centroid(
+                        &o.mask,
+                        &o.bbox,
+                        frame.depth(),
+                        camera,
+                        &self.config.centroid,
+                    )?
                 } else {
-                    (None, None)
+                    None
                 };
+                let (centroid, centroid_source) = measured.unzip();
                 Ok(Some(ObjectEstimate {
                     appearance: app,
                     centroid,
@@ -200,33 +231,15 @@ impl<'a> StateBuilder<'a> {
             .collect()
     }
 
-    /// The centroid of one observation from its visible mask, else from its amodal box (see
-    /// [`CentroidSource::AmodalBox`]), with which was used.
-    fn centroid_of(
+    /// This frame's estimates for the tracked paths: with centroids whenever there are tracks.
+    fn estimate_tracked(
         &self,
-        o: &ObjectObservation,
         frame: &Frame,
         camera: &Camera,
-    ) -> Result<(Option<[f64; 3]>, Option<CentroidSource>)> {
-        let depth = frame.depth();
-        let cfg = &self.config.centroid;
-        if let Some(c) = centroid(&o.mask, Some(&o.bbox), depth, camera, cfg)? {
-            return Ok((Some(c), Some(CentroidSource::VisibleMask)));
-        }
-        let b = &o.bbox;
-        if !b.is_finite() || b.is_empty() {
-            return Ok((None, None));
-        }
-        let (x0, y0) = (b.x.floor(), b.y.floor());
-        let (x1, y1) = ((b.x + b.w).ceil(), (b.y + b.h).ceil());
-        let inside = Mask::from_fn(depth.width(), depth.height(), |x, y| {
-            let (x, y) = (x as f32, y as f32);
-            x >= x0 && x < x1 && y >= y0 && y < y1
-        });
-        Ok(match centroid(&inside, Some(b), depth, camera, cfg)? {
-            Some(c) => (Some(c), Some(CentroidSource::AmodalBox)),
-            None => (None, None),
-        })
+        observations: &[ObjectObservation],
+    ) -> Result<Vec<Option<ObjectEstimate>>> {
+        let centroids = self.config.spatial || self.config.tracking.is_some();
+        self.estimate_with(frame, camera, observations, centroids)
     }
 
     /// Whether an estimate has every part the state needs.
@@ -243,12 +256,12 @@ impl<'a> StateBuilder<'a> {
         camera: &Camera,
         observations: &[ObjectObservation],
     ) -> Result<State> {
-        let estimates = self.estimate(frame, camera, observations)?;
+        let estimates = self.estimate_tracked(frame, camera, observations)?;
         let mut missing = vec![false; self.labels.len()];
         for (i, e) in estimates.into_iter().enumerate() {
-            let merged = merge(e.as_ref(), self.last[i].as_ref());
+            let (e, tracked) = gate(&mut self.tracks[i], e);
             missing[i] = e.as_ref().is_none_or(|e| !self.complete(e));
-            self.last[i] = merged;
+            self.last[i] = with_tracked(merge(e.as_ref(), self.last[i].as_ref()), tracked);
         }
         let full: Vec<ObjectEstimate> = self
             .last
@@ -289,6 +302,47 @@ impl<'a> StateBuilder<'a> {
             }
         }
         State { blocks, missing }
+    }
+}
+
+/// Passes this frame's estimate of one object through its track (if any): a centroid the gate
+/// rejects drops the whole estimate (the detection was of something else), an accepted one is
+/// replaced by the track's filtered position. Returns the estimate to merge and the track's
+/// position (`None` without a track or before the object's first measurement).
+fn gate(
+    track: &mut Option<CentroidTrack>,
+    estimate: Option<ObjectEstimate>,
+) -> (Option<ObjectEstimate>, Option<[f64; 3]>) {
+    let Some(track) = track else {
+        return (estimate, None);
+    };
+    let measured = estimate.as_ref().and_then(|e| e.centroid);
+    match track.step(measured) {
+        None => (estimate, None),
+        Some((p, TrackStatus::Measured)) => (
+            estimate.map(|e| ObjectEstimate {
+                centroid: Some(p),
+                ..e
+            }),
+            Some(p),
+        ),
+        Some((p, _)) if measured.is_some() => (None, Some(p)),
+        Some((p, _)) => (estimate, Some(p)),
+    }
+}
+
+/// A merged estimate whose centroid is the track's where there is one (a coasting track has
+/// moved on from the last measurement).
+fn with_tracked(
+    merged: Option<ObjectEstimate>,
+    tracked: Option<[f64; 3]>,
+) -> Option<ObjectEstimate> {
+    match (merged, tracked) {
+        (Some(e), Some(p)) => Some(ObjectEstimate {
+            centroid: Some(p),
+            ..e
+        }),
+        (merged, _) => merged,
     }
 }
 
@@ -333,17 +387,22 @@ pub fn episode_states(
     for index in 0..n {
         let frame = episode.frame(view, index)?;
         let obs = perception.observe(&frame, FrameRef { view, index })?;
-        per_frame.push(builder.estimate(&frame, &camera, &obs)?);
+        per_frame.push(builder.estimate_tracked(&frame, &camera, &obs)?);
     }
     let k = builder.labels.len();
     let mut filled: Vec<Vec<Option<ObjectEstimate>>> = vec![vec![None; k]; n];
     let mut missing = vec![vec![false; k]; n];
     for obj in 0..k {
+        let mut track = builder
+            .config
+            .tracking
+            .map(CentroidTrack::new::<EmbedError>)
+            .transpose()?;
         let mut last: Option<ObjectEstimate> = None;
         for f in 0..n {
-            let now = per_frame[f][obj].as_ref();
-            missing[f][obj] = now.is_none_or(|e| !builder.complete(e));
-            last = merge(now, last.as_ref());
+            let (now, tracked) = gate(&mut track, per_frame[f][obj].take());
+            missing[f][obj] = now.as_ref().is_none_or(|e| !builder.complete(e));
+            last = with_tracked(merge(now.as_ref(), last.as_ref()), tracked);
             filled[f][obj] = last.clone();
         }
         // Leading frames: carry the first complete estimate backwards.
@@ -418,6 +477,7 @@ pub fn step_states(states: &[FrameState]) -> Vec<&FrameState> {
 mod tests {
     use super::*;
     use crate::centroid::CentroidFrame;
+    use crate::track::TrackerConfig;
     use dreamitate_core::{BBox, DepthImage, Intrinsics, Mask, Pose, RgbImage};
 
     /// Encodes a crop as its mean red value: enough to see which crop went where.
@@ -484,7 +544,11 @@ mod tests {
             ..Default::default()
         });
         let labels = vec!["a".to_string(), "b".to_string()];
-        let mut b = StateBuilder::new(labels, config(), Some(&enc)).unwrap();
+        let paper = StateConfig {
+            tracking: None,
+            ..config()
+        };
+        let mut b = StateBuilder::new(labels, paper, Some(&enc)).unwrap();
         let cam = camera();
         let s0 = b
             .update(&frame(1.0), &cam, &[obs("a", 4), obs("b", 20)])
@@ -506,6 +570,54 @@ mod tests {
         weak.score = 0.1;
         let s2 = b.update(&frame(2.0), &cam, &[weak, obs("b", 20)]).unwrap();
         assert_eq!(s2.missing, vec![true, false]);
+    }
+
+    /// The detector puts a label on another object: with tracking the far detection is a miss
+    /// (flagged, appearance kept from before, centroid on the track), without it φ jumps.
+    #[test]
+    fn a_far_detection_is_gated_out_by_the_track() {
+        let enc = MeanRed(CropConfig {
+            size: 8,
+            ..Default::default()
+        });
+        let cam = camera();
+        let labels = vec!["a".to_string(), "b".to_string()];
+        let run = |tracking| {
+            let cfg = StateConfig {
+                tracking,
+                ..config()
+            };
+            let mut b = StateBuilder::new(labels.clone(), cfg, Some(&enc)).unwrap();
+            let mut states = Vec::new();
+            for _ in 0..3 {
+                states.push(
+                    b.update(&frame(1.0), &cam, &[obs("a", 4), obs("b", 20)])
+                        .unwrap(),
+                );
+            }
+            // "b"'s label on something 12 px (about 0.6 m at 1 m) away, in a green patch.
+            let (mut rgb, depth) = frame(1.0).into_parts();
+            for y in 8..12 {
+                for x in 6..10 {
+                    rgb.put_pixel(x, y, dreamitate_core::Rgb([0, 200, 0]));
+                }
+            }
+            let far = Frame::new(rgb, depth).unwrap();
+            states.push(b.update(&far, &cam, &[obs("a", 4), obs("b", 6)]).unwrap());
+            states
+        };
+        let tracked = run(Some(TrackerConfig::default()));
+        let (before, after) = (&tracked[2], &tracked[3]);
+        assert_eq!(after.missing, vec![false, true]);
+        assert_eq!(after.blocks[1], before.blocks[1], "b's appearance is kept");
+        let moved = (0..3)
+            .map(|a| (after.blocks[2].values[a] - before.blocks[2].values[a]).abs())
+            .fold(0.0, f64::max);
+        assert!(moved < 1e-3, "b's offset moved by {moved} m");
+        let paper = run(None);
+        assert_eq!(paper[3].missing, vec![false, false]);
+        assert_ne!(paper[3].blocks[1], paper[2].blocks[1]);
+        assert!(paper[3].blocks[2].values[0] < paper[2].blocks[2].values[0] - 0.3);
     }
 
     #[test]

@@ -5,7 +5,7 @@ use dreamitate_core::{
     BBox, Camera, DepthImage, EpisodeMeta, EpisodeWriter, Frame, FrameRecord, InstanceImage,
     Intrinsics, ObjectRecord, Pose, Rgb, RgbImage, StepRecord, ViewMeta,
 };
-use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame};
+use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame, PushBack};
 use dreamitate_embed::perception::GroundTruth;
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::reward::RewardConfig;
@@ -80,6 +80,8 @@ fn write_episode(dir: &Path, n: usize, shift: impl Fn(usize) -> u32, hidden: &[u
     w.finish(meta).unwrap();
 }
 
+/// Spatial φ with the paper's keep-the-last rule (no track), so carried-over estimates are
+/// exact copies.
 fn spatial_config() -> StateConfig {
     StateConfig {
         appearance: false,
@@ -88,9 +90,11 @@ fn spatial_config() -> StateConfig {
             frame: CentroidFrame::Camera,
             estimator: CentroidEstimator::Median,
             surface_offset_m: 0.0,
+            push_back: PushBack::Fixed,
             ..Default::default()
         },
         min_score: 0.5,
+        tracking: None,
     }
 }
 

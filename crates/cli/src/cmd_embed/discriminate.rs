@@ -71,6 +71,8 @@ pub struct DiscriminateArgs {
     /// Observations scoring below this count as missed.
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
+    #[command(flatten)]
+    tracking: super::TrackingArgs,
 }
 
 /// One execution to record and score.
@@ -182,6 +184,7 @@ pub fn run(a: DiscriminateArgs) -> anyhow::Result<()> {
         appearance,
         spatial,
         min_score: a.min_score,
+        tracking: a.tracking.config(),
         ..StateConfig::default()
     };
     let mut variants: Vec<Variant> = Vec::new();

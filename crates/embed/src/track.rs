@@ -1,0 +1,359 @@
+//! Per-object tracking of the 3D centroid through missed detections.
+//!
+//! The paper keeps a missed object's last estimate. That is right for an object at rest but
+//! wrong for the carried one: while an occluder hides it, the arm keeps moving it, and a frozen
+//! centroid tells the reward the object stopped. A constant-velocity Kalman filter instead
+//! extrapolates for up to `max_coast` frames, then holds its last extrapolation (a long gap
+//! makes velocity guesses worse than standing still). Every output says whether it was
+//! measured, is coasting, or is held.
+//!
+//! The filter runs per axis: with isotropic noise the three axes are independent, so three
+//! 2-state filters are exactly the 6-state filter, without a 6×6 inverse.
+//!
+//! One tracker serves every consumer of φ: the state builder gates each object's detections
+//! with it (so reward curves from detector perception do not jump to another object that the
+//! detector took for this one), and the imitation crate's rollouts bridge occlusions with it.
+
+use crate::error::{EmbedError, Result};
+use serde::{Deserialize, Serialize};
+
+/// Filter settings, in metres and frames.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackerConfig {
+    /// Standard deviation of a centroid measurement.
+    pub measurement_std: f64,
+    /// Standard deviation of the velocity change per frame (the unmodelled acceleration).
+    pub acceleration_std: f64,
+    /// Frames the filter extrapolates through a gap before it holds still.
+    pub max_coast: usize,
+    /// A measurement farther than this from the prediction (times one plus the frames since
+    /// the last accepted one) is taken for a false detection and treated as a miss. The
+    /// detector returns one detection per label and, when it loses an object, puts it on
+    /// something else: on Block-in-Bowl's demonstration it places the cube more than 10 px
+    /// from the truth in 25 of 81 frames, 11 of them with a score ≥ 0.8, so no score
+    /// threshold removes them. `None` accepts every measurement.
+    #[serde(default)]
+    pub gate_m: Option<f64>,
+    /// After this many rejected measurements in a row the track restarts at the latest one:
+    /// a track that began on a false detection must not reject the true object forever.
+    #[serde(default = "default_reacquire")]
+    pub reacquire_after: usize,
+}
+
+fn default_reacquire() -> usize {
+    3
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            // Centroids from masks and depth are good to a few millimetres on resting objects.
+            measurement_std: 0.005,
+            // The arm changes velocity by up to one 3 cm step per frame.
+            acceleration_std: 0.01,
+            max_coast: 5,
+            // The arm moves the held object by at most about one 3 cm step per frame.
+            gate_m: Some(0.08),
+            reacquire_after: default_reacquire(),
+        }
+    }
+}
+
+impl TrackerConfig {
+    pub fn validate(&self) -> Result<()> {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if ok(self.measurement_std)
+            && ok(self.acceleration_std)
+            && self.gate_m.is_none_or(ok)
+            && self.reacquire_after > 0
+        {
+            Ok(())
+        } else {
+            Err(EmbedError::Config(format!(
+                "tracker noise levels and gate must be finite and > 0, reacquire_after > 0: \
+                 {self:?}"
+            )))
+        }
+    }
+}
+
+/// Where a track's estimate for this frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", content = "frames")]
+pub enum TrackStatus {
+    /// Updated with this frame's measurement.
+    Measured,
+    /// Predicted without a measurement, this many frames into the gap.
+    Coasting(usize),
+    /// The gap is longer than `max_coast`: the last extrapolation is held.
+    Held(usize),
+}
+
+impl TrackStatus {
+    /// Whether this frame had no measurement of the object.
+    pub fn missing(&self) -> bool {
+        !matches!(self, TrackStatus::Measured)
+    }
+}
+
+/// One axis: position and velocity with their 2×2 covariance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Axis {
+    x: [f64; 2],
+    p: [[f64; 2]; 2],
+}
+
+impl Axis {
+    fn predict(&mut self, q: f64) {
+        let [x, v] = self.x;
+        self.x = [x + v, v];
+        let [[a, b], [c, d]] = self.p;
+        // F P Fᵀ + Q with F = [[1, 1], [0, 1]], Q the white-acceleration model over one frame.
+        self.p = [
+            [a + b + c + d + q / 4.0, b + d + q / 2.0],
+            [c + d + q / 2.0, d + q],
+        ];
+    }
+
+    fn update(&mut self, z: f64, r: f64) {
+        let s = self.p[0][0] + r;
+        let k = [self.p[0][0] / s, self.p[1][0] / s];
+        let y = z - self.x[0];
+        self.x = [self.x[0] + k[0] * y, self.x[1] + k[1] * y];
+        let [[a, b], [c, d]] = self.p;
+        self.p = [
+            [(1.0 - k[0]) * a, (1.0 - k[0]) * b],
+            [c - k[1] * a, d - k[1] * b],
+        ];
+    }
+}
+
+/// A constant-velocity track of one object's centroid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CentroidTrack {
+    config: TrackerConfig,
+    axes: Option<[Axis; 3]>,
+    gap: usize,
+    /// Consecutive measurements rejected by the gate.
+    rejected: usize,
+}
+
+impl CentroidTrack {
+    /// A track that has not seen the object yet. Generic over the caller's error type, so that
+    /// a crate whose error wraps [`EmbedError`] can collect tracks into its own `Result`.
+    pub fn new<E: From<EmbedError>>(config: TrackerConfig) -> std::result::Result<Self, E> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            axes: None,
+            gap: 0,
+            rejected: 0,
+        })
+    }
+
+    /// Advances one frame with this frame's measurement, if any; `None` until the object has
+    /// been measured once.
+    pub fn step(&mut self, measurement: Option<[f64; 3]>) -> Option<([f64; 3], TrackStatus)> {
+        let measurement = measurement.filter(|z| self.accepts(z));
+        if measurement.is_some() && self.rejected > self.config.reacquire_after {
+            // The gate has rejected a persistent position long enough: restart there.
+            self.axes = None;
+            self.rejected = 0;
+        }
+        let r = self.config.measurement_std.powi(2);
+        let q = self.config.acceleration_std.powi(2);
+        match (&mut self.axes, measurement) {
+            (None, None) => None,
+            (slot @ None, Some(z)) => {
+                // Unknown velocity: a wide prior that the next measurements pin down.
+                let v0 = (10.0 * self.config.acceleration_std).powi(2);
+                *slot = Some(z.map(|z| Axis {
+                    x: [z, 0.0],
+                    p: [[r, 0.0], [0.0, v0]],
+                }));
+                self.gap = 0;
+                Some((z, TrackStatus::Measured))
+            }
+            (Some(axes), Some(z)) => {
+                for (a, z) in axes.iter_mut().zip(z) {
+                    a.predict(q);
+                    a.update(z, r);
+                }
+                self.gap = 0;
+                Some((axes.map(|a| a.x[0]), TrackStatus::Measured))
+            }
+            (Some(axes), None) => {
+                self.gap += 1;
+                let status = if self.gap <= self.config.max_coast {
+                    for a in axes.iter_mut() {
+                        a.predict(q);
+                    }
+                    TrackStatus::Coasting(self.gap)
+                } else {
+                    TrackStatus::Held(self.gap)
+                };
+                Some((axes.map(|a| a.x[0]), status))
+            }
+        }
+    }
+
+    /// Whether the gate lets `z` in; counts rejections and, after `reacquire_after` in a row,
+    /// accepts the next measurement as a restart (see [`Self::step`]).
+    fn accepts(&mut self, z: &[f64; 3]) -> bool {
+        let (Some(axes), Some(gate)) = (&self.axes, self.config.gate_m) else {
+            return true;
+        };
+        if self.rejected >= self.config.reacquire_after {
+            self.rejected += 1;
+            return true;
+        }
+        // A coasting track has already moved through the gap; the gate widens with it, since
+        // the object may have been moved while it went unseen.
+        let steps = (self.gap + 1) as f64;
+        let d2: f64 = axes
+            .iter()
+            .zip(z)
+            .map(|(a, z)| (a.x[0] + a.x[1] - z).powi(2))
+            .sum();
+        if d2.sqrt() <= gate * steps {
+            self.rejected = 0;
+            true
+        } else {
+            self.rejected += 1;
+            false
+        }
+    }
+
+    /// Current velocity estimate (metres per frame).
+    pub fn velocity(&self) -> Option<[f64; 3]> {
+        self.axes.map(|axes| axes.map(|a| a.x[1]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_noise_levels_are_refused() {
+        let c = TrackerConfig {
+            measurement_std: f64::NAN,
+            ..TrackerConfig::default()
+        };
+        assert!(CentroidTrack::new::<EmbedError>(c).is_err());
+    }
+
+    #[test]
+    fn a_far_jump_is_rejected_as_a_miss_until_it_persists() {
+        let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig::default()).unwrap();
+        for k in 0..5 {
+            t.step(Some([0.01 * k as f64, 0.0, 0.0]));
+        }
+        // A false detection 30 cm away: a miss, the track coasts on.
+        let (p, s) = t.step(Some([0.3, 0.3, 0.0])).unwrap();
+        assert_eq!(s, TrackStatus::Coasting(1));
+        assert!((p[0] - 0.05).abs() < 0.01 && p[1].abs() < 0.01, "{p:?}");
+        // The true object again, 1 cm further on: accepted.
+        let (_, s) = t.step(Some([0.06, 0.0, 0.0])).unwrap();
+        assert_eq!(s, TrackStatus::Measured);
+        // A jump that persists (the track was the false one): rejected `reacquire_after`
+        // times, then the track restarts there.
+        let far = [0.5, -0.2, 0.1];
+        for k in 1..=3 {
+            assert_eq!(t.step(Some(far)).unwrap().1, TrackStatus::Coasting(k));
+        }
+        assert_eq!(t.step(Some(far)).unwrap(), (far, TrackStatus::Measured));
+        // No gate: every measurement is taken.
+        let mut open = CentroidTrack::new::<EmbedError>(TrackerConfig {
+            gate_m: None,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        open.step(Some([0.0; 3]));
+        assert_eq!(open.step(Some(far)).unwrap().1, TrackStatus::Measured);
+    }
+
+    #[test]
+    fn a_gap_longer_than_max_coast_is_held() {
+        let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
+            max_coast: 2,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        assert_eq!(t.step(None), None);
+        for k in 0..10 {
+            t.step(Some([0.01 * k as f64, 0.0, 0.0]));
+        }
+        let (p1, s1) = t.step(None).unwrap();
+        let (p2, s2) = t.step(None).unwrap();
+        let (p3, s3) = t.step(None).unwrap();
+        assert_eq!(
+            (s1, s2, s3),
+            (
+                TrackStatus::Coasting(1),
+                TrackStatus::Coasting(2),
+                TrackStatus::Held(3)
+            )
+        );
+        assert!(p2[0] > p1[0] && (p3[0] - p2[0]).abs() < 1e-12);
+        assert!(s3.missing() && !TrackStatus::Measured.missing());
+    }
+
+    /// A centroid carried at 2 cm per frame (like a carried cube), measured with 3 mm noise,
+    /// filtered for a smooth carry,
+    /// fully occluded for frames 20..25. Measured: the velocity estimate is good to ~3 mm per
+    /// frame, so after 5 blind frames the filter is off by at most 2.1 cm (bound: 3 cm) where
+    /// holding the last estimate is 10 cm off; with measurements it stays under 1 cm.
+    #[test]
+    fn kalman_carries_a_moving_object_through_full_occlusion() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let noise = Normal::new(0.0, 0.003).unwrap();
+        let truth = |k: usize| [0.02 * k as f64, 0.1 - 0.01 * k as f64, 0.05];
+        // A smooth carry: the velocity changes by about 2 mm per frame.
+        let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
+            measurement_std: 0.003,
+            acceleration_std: 0.002,
+            max_coast: 5,
+            // The arm moves the held object by at most about one 3 cm step per frame.
+            gate_m: Some(0.08),
+            reacquire_after: default_reacquire(),
+        })
+        .unwrap();
+        let mut held = [0.0; 3];
+        let mut worst_coast: f64 = 0.0;
+        let mut worst_hold: f64 = 0.0;
+        for k in 0..40 {
+            let occluded = (20..25).contains(&k);
+            let z = truth(k).map(|v| v + noise.sample(&mut rng));
+            let (p, status) = t.step((!occluded).then_some(z)).unwrap();
+            let err = |e: [f64; 3]| {
+                let g = truth(k);
+                ((e[0] - g[0]).powi(2) + (e[1] - g[1]).powi(2) + (e[2] - g[2]).powi(2)).sqrt()
+            };
+            if occluded {
+                assert!(
+                    matches!(status, TrackStatus::Coasting(_)),
+                    "{k}: {status:?}"
+                );
+                worst_coast = worst_coast.max(err(p));
+                worst_hold = worst_hold.max(err(held));
+            } else {
+                assert_eq!(status, TrackStatus::Measured);
+                held = z;
+                if k >= 10 {
+                    assert!(err(p) < 0.01, "frame {k}: {} m", err(p));
+                }
+            }
+        }
+        assert!(worst_coast < 0.03, "coasting error {worst_coast} m");
+        assert!(worst_hold > 0.09, "holding error {worst_hold} m");
+        assert!(worst_coast < worst_hold / 3.0);
+        let v = t.velocity().unwrap();
+        assert!(
+            (v[0] - 0.02).abs() < 0.005 && (v[1] + 0.01).abs() < 0.005,
+            "{v:?}"
+        );
+    }
+}
