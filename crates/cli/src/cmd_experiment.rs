@@ -15,7 +15,8 @@ use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
-    EVALUATION_FILE, PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts,
+    EVALUATION_FILE, PerceptionKind, RunSpec, demonstration_perception_error, save_run, setup,
+    write_rendered_rollouts,
 };
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::track::TrackerConfig;
@@ -163,6 +164,11 @@ struct RunResult {
     /// Median xy distance (mm) of the placed object from its goal over the held-out starts,
     /// where the success test reports it.
     heldout_median_offset_mm: Option<f64>,
+    /// Median over the demonstration's steps of the distance (mm) between φ's spatial part
+    /// as this method perceives it and as the episode's segmentation gives it (none for the
+    /// frame-wide state, which has no spatial part).
+    #[serde(default)]
+    demo_spatial_error_mm: Option<f64>,
     seconds: f64,
     /// Why the run stopped, when it did not finish.
     error: Option<String>,
@@ -200,6 +206,7 @@ struct MethodSummary {
     heldout_std: f64,
     heldout_tracked_fraction_mean: f64,
     heldout_median_offset_mm_mean: f64,
+    demo_spatial_error_mm_mean: f64,
 }
 
 fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSummary {
@@ -237,6 +244,7 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
         heldout_std,
         heldout_tracked_fraction_mean: each(&|r| r.heldout_tracked_fraction).0,
         heldout_median_offset_mm_mean: each(&|r| r.heldout_median_offset_mm.unwrap_or(f64::NAN)).0,
+        demo_spatial_error_mm_mean: each(&|r| r.demo_spatial_error_mm.unwrap_or(f64::NAN)).0,
     }
 }
 
@@ -432,6 +440,12 @@ fn one_run(
         0
     };
     let steps = s.horizon;
+    let demo_spatial_error_mm = if objects > 0 {
+        let e = demonstration_perception_error(&spec)?;
+        Some(1e3 * median(&e))
+    } else {
+        None
+    };
     let bar = crate::progress::bar(a.iterations as u64, method.name());
     let (controller, records) = learn(
         &s.agent,
@@ -474,6 +488,7 @@ fn one_run(
             let offsets: Vec<f64> = heldout.iter().filter_map(offset_mm).collect();
             (!offsets.is_empty()).then(|| median(&offsets))
         },
+        demo_spatial_error_mm,
         seconds: t0.elapsed().as_secs_f64(),
         error: None,
     })
@@ -517,6 +532,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
                     heldout_success: f64::NAN,
                     heldout_tracked_fraction: f64::NAN,
                     heldout_median_offset_mm: None,
+                    demo_spatial_error_mm: None,
                     seconds: 0.0,
                     error: Some(format!("{e:#}")),
                 }
@@ -712,8 +728,9 @@ fn report(r: &Results) -> String {
         "\n![success](success.png)\n\n![cost](cost.png)\n\nTarget for ours: ≥ {:.0} % after ≤ 2 \
          iterations.\n\n## Where each method stands\n\n| method | cost at the last iteration \
          / iteration 0 | dynamics one-step error on φ's spatial part (last iteration) | \
-         object-frames bridged by the tracker (held-out) | median xy offset of the placed \
-         object (held-out, mm) |\n|---|---:|---:|---:|---:|",
+         object-frames bridged by the tracker (held-out) | φ's spatial part along the \
+         demonstration vs the segmentation's (median mm) | median xy offset of the placed \
+         object (held-out, mm) |\n|---|---:|---:|---:|---:|---:|",
         100.0 * r.target
     );
     let last = r.iterations - 1;
@@ -727,11 +744,12 @@ fn report(r: &Results) -> String {
     for m in &r.methods {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} |",
             m.method.name(),
             num(m.relative_cost_mean[last], 3),
             num(m.model_error_spatial_mean[last], 3),
             num(m.heldout_tracked_fraction_mean, 3),
+            num(m.demo_spatial_error_mm_mean, 1),
             num(m.heldout_median_offset_mm_mean, 1),
         );
     }
@@ -757,8 +775,10 @@ fn report(r: &Results) -> String {
             let truth = r.methods.iter().find(|m| m.method == Method::Truth);
             let _ = writeln!(
                 s,
-                "- **Perception**: {} of object-frames on held-out starts were bridged by the \
-                 tracker (detector misses){}.",
+                "- **Perception**: along the demonstration, φ's spatial part with the detector \
+                 lies a median {} mm from the segmentation's; {} of object-frames on held-out \
+                 starts were bridged by the tracker (detector misses){}.",
+                num(ours.demo_spatial_error_mm_mean, 1),
                 num(ours.heldout_tracked_fraction_mean, 3),
                 truth.map_or(String::new(), |t| format!(
                     "; truth: {}, held-out success {}",
@@ -828,6 +848,7 @@ mod tests {
             heldout_success: heldout,
             heldout_tracked_fraction: 0.1,
             heldout_median_offset_mm: Some(12.0),
+            demo_spatial_error_mm: Some(4.0),
             seconds: 1.0,
             error: None,
         }

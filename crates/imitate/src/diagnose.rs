@@ -1,12 +1,17 @@
-//! How well the learner's dynamics model predicts what the next controller does: the
-//! evidence for (or against) "the dynamics fit" as the reason learning stalls.
+//! Evidence for where learning stalls: how well the learner's dynamics model predicts what
+//! the next controller does ("the dynamics fit"), and how far a perception's φ lies from the
+//! one the sensor's own segmentation gives ("perception").
 
-use crate::error::Result;
-use crate::state::StateLayout;
+use crate::demo::Demonstration;
+use crate::error::{ImitateError, Result};
+use crate::perceive::{ObjectSource, SegmentationTruth};
+use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
+use dreamitate_embed::state::StateConfig;
 use dreamitate_pilqr::SampleList;
 use dreamitate_pilqr::algorithm::Hyperparams;
 use dreamitate_pilqr::dynamics::{GmmPrior, fit_dynamics};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// One-step prediction error of dynamics fitted to one iteration's rollouts, on the next
 /// iteration's (rollouts of a controller the fit never saw).
@@ -71,4 +76,52 @@ pub fn model_error(
         phi: ratio(0),
         spatial: ratio(1),
     })
+}
+
+/// Per control step of the demonstration in `dir`, the distance (metres) between φ's spatial
+/// part as `source` measures it and as the episode's own instance segmentation does, both
+/// through the same centroids and tracking: the perception's error as the learner sees it,
+/// on the one video every method shares. Needs an episode with instance images (simulated).
+pub fn demonstration_spatial_error(
+    dir: &Path,
+    view: usize,
+    labels: &[String],
+    state: &StateConfig,
+    tracking: Tracking,
+    source: &dyn ObjectSource,
+) -> Result<Vec<f64>> {
+    let model = PhiModel::new(
+        PhiConfig {
+            labels: labels.to_vec(),
+            state: StateConfig {
+                appearance: false,
+                spatial: true,
+                ..state.clone()
+            },
+            tracking,
+            frame_wide: false,
+        },
+        None,
+    )?;
+    let seen = Demonstration::load(dir, view, &model, source)?;
+    let truth = Demonstration::load(dir, view, &model, &SegmentationTruth)?;
+    if seen.phi.shape() != truth.phi.shape() {
+        return Err(ImitateError::Config(format!(
+            "φ measured with the perception ({:?}) and with the segmentation ({:?}) differ in shape",
+            seen.phi.shape(),
+            truth.phi.shape()
+        )));
+    }
+    let spatial: Vec<usize> = (0..truth.phi_kinds.len())
+        .filter(|&c| truth.phi_kinds[c] == "spatial")
+        .collect();
+    Ok((0..truth.phi.nrows())
+        .map(|r| {
+            spatial
+                .iter()
+                .map(|&c| (seen.phi[(r, c)] - truth.phi[(r, c)]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect())
 }

@@ -147,6 +147,22 @@ fn source_of(spec: &RunSpec, episode: &Episode) -> Result<Box<dyn ObjectSource>>
     })
 }
 
+/// Per step of `spec`'s demonstration, how far φ's spatial part measured with `spec`'s
+/// perception lies from the one the episode's segmentation gives (metres; see
+/// [`crate::diagnose::demonstration_spatial_error`]).
+pub fn demonstration_perception_error(spec: &RunSpec) -> Result<Vec<f64>> {
+    let episode = Episode::open(&spec.demo)?;
+    let source = source_of(spec, &episode)?;
+    crate::diagnose::demonstration_spatial_error(
+        &spec.demo,
+        spec.view,
+        &episode.meta().labels,
+        &spec.state,
+        spec.tracking,
+        source.as_ref(),
+    )
+}
+
 /// Builds demonstration, perception, φ and agent for `spec`.
 pub fn setup(spec: &RunSpec) -> Result<Setup> {
     let episode = Episode::open(&spec.demo)?;

@@ -2,14 +2,18 @@
 //! spatial φ: a demonstration is recorded, a hand-built feedback controller and a zero
 //! controller are evaluated from held-out starts, and a short PILQR run must lower the cost.
 
+use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::StateConfig;
 use dreamitate_imitate::agent::{Starts, evaluate};
 use dreamitate_imitate::demo::Demonstration;
+use dreamitate_imitate::diagnose::demonstration_spatial_error;
 use dreamitate_imitate::learn::{LearnConfig, imitation_cost, initial_controller, learn};
 use dreamitate_imitate::perceive::{ObjectSource, SegmentationTruth};
 use dreamitate_imitate::robot::View;
-use dreamitate_imitate::run::{PerceptionKind, RunSpec, Setup, setup};
+use dreamitate_imitate::run::{
+    PerceptionKind, RunSpec, Setup, demonstration_perception_error, setup,
+};
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::state::{PhiConfig, PhiModel};
 use dreamitate_imitate::track::TrackerConfig;
@@ -222,4 +226,44 @@ fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
     let gap = (d.phi.row(8) - s.demo.phi.row(8)).norm();
     assert!(gap < 0.005, "{gap}");
     assert!(Demonstration::load(&demo, 0, &model, &late(usize::MAX)).is_err());
+}
+
+/// Ground truth that loses the carried cube after the first `seen` frames it is asked about.
+struct LosesTheCube {
+    seen: usize,
+    calls: std::sync::atomic::AtomicUsize,
+}
+
+impl ObjectSource for LosesTheCube {
+    fn observe(&self, view: &View) -> dreamitate_imitate::Result<Vec<ObjectObservation>> {
+        let n = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let mut all = SegmentationTruth.observe(view)?;
+        if n >= self.seen {
+            all.retain(|o| o.label != "red_cube");
+        }
+        Ok(all)
+    }
+}
+
+#[test]
+fn the_perception_error_is_zero_for_the_segmentation_and_grows_where_an_object_is_lost() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let truth = spec(&demo, LearnConfig::default());
+    let steps = Episode::open(&demo).unwrap().meta().steps.len();
+    let zero = demonstration_perception_error(&truth).unwrap();
+    assert_eq!(zero.len(), steps, "one per control step");
+    assert!(zero.iter().all(|&e| e == 0.0), "{zero:?}");
+    // Lost from step 6 on, the cube's track coasts and then holds while the arm carries the
+    // cube some 15 cm to the other: exact before, centimetres off by the end.
+    let labels = vec!["blue_cube".to_string(), "red_cube".to_string()];
+    let lost = LosesTheCube {
+        seen: 6,
+        calls: 0.into(),
+    };
+    let e = demonstration_spatial_error(&demo, 0, &labels, &truth.state, truth.tracking, &lost)
+        .unwrap();
+    assert!(e[..6].iter().all(|&x| x == 0.0), "{e:?}");
+    assert!(e[steps - 1] > 0.03, "{e:?}");
 }
