@@ -392,6 +392,14 @@ pub struct CentroidsArgs {
     episode: Vec<PathBuf>,
     #[command(flatten)]
     centroid: CentroidArgs,
+    /// Estimate from this detector's masks and boxes (its best detection of each label scoring
+    /// at least `--min-score`) instead of the ground-truth masks; visibility and the reference
+    /// still come from the ground truth.
+    #[arg(long, value_name = "MODEL")]
+    detector: Option<PathBuf>,
+    /// With `--detector`: detections scoring below this count as missed.
+    #[arg(long, default_value_t = 0.5)]
+    min_score: f32,
     /// Print a JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -542,9 +550,20 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 
 fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
     let config = a.centroid.config();
+    let mut detector = a
+        .detector
+        .as_deref()
+        .map(DetectorPerception::load)
+        .transpose()?;
     let mut samples = Vec::new();
     for dir in &a.episode {
-        samples.extend(centroid_errors(&open(dir)?, &config)?);
+        let perception = detector.as_mut().map(|d| d as &mut dyn Perception);
+        samples.extend(centroid_errors(
+            &open(dir)?,
+            &config,
+            perception,
+            a.min_score,
+        )?);
     }
     if let Some(path) = &a.samples {
         std::fs::write(path, serde_json::to_string(&samples)?)
@@ -627,7 +646,14 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         for (n, m, mxy, c) in &table {
             println!("{n:<48} {m:>10.2} {mxy:>12.2} {c:>8}");
         }
-        println!("{failed} estimates failed (no depth under the mask)");
+        println!(
+            "{failed} estimates failed (no depth under the mask{})",
+            if a.detector.is_some() {
+                ", or no detection"
+            } else {
+                ""
+            }
+        );
         println!(
             "visible fraction from whole-silhouette masks for {from_masks} of {} samples \
              (the rest: box-area proxy, episodes recorded before masks were stored)",

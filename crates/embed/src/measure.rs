@@ -12,9 +12,9 @@
 //! pose, whose origin is at the base of a bowl or a tower; for them the reference falls back to
 //! the pose origin (each sample says which), which counts half such an object's height as error.
 
-use crate::centroid::{CentroidConfig, CentroidFrame, centroid};
+use crate::centroid::{CentroidConfig, CentroidFrame, object_centroid};
 use crate::error::Result;
-use crate::perception::{FrameRef, GroundTruth, Perception};
+use crate::perception::{FrameRef, GroundTruth, Perception, best_of};
 use dreamitate_core::Episode;
 use serde::{Deserialize, Serialize};
 
@@ -34,7 +34,7 @@ pub struct CentroidErrorSample {
     /// documentation).
     pub reference_is_volume_centre: bool,
     /// Distance between the estimated centroid and the true position (metres); `None` where the
-    /// estimate failed (no depth under the mask).
+    /// estimate failed (no depth under the mask, or the perception source missed the object).
     pub error_m: Option<f64>,
     /// The same in the table plane only (separates the error along the table from the error in
     /// height, which against a pose origin at an object's base is dominated by that offset).
@@ -44,12 +44,18 @@ pub struct CentroidErrorSample {
     pub error_along_ray_m: Option<f64>,
 }
 
-/// Centroid errors of every task object with a visible mask, in every view and frame, using
-/// ground-truth masks (so only the centroid step is measured). Centroids are compared in the
-/// world frame whatever `config.frame` says.
+/// Centroid errors of every task object with a visible ground-truth mask, in every view and
+/// frame. The estimate is what φ takes ([`object_centroid`]: the visible mask, else the amodal
+/// box) from the ground-truth masks (so only the centroid step is measured) or, with
+/// `perception`, from that source's best observation of the label scoring at least
+/// `min_score` (a miss leaves the sample without an estimate). Visibility and the reference
+/// always come from the ground truth. Centroids are compared in the world frame whatever
+/// `config.frame` says.
 pub fn centroid_errors(
     episode: &Episode,
     config: &CentroidConfig,
+    mut perception: Option<&mut dyn Perception>,
+    min_score: f32,
 ) -> Result<Vec<CentroidErrorSample>> {
     let cfg = CentroidConfig {
         frame: CentroidFrame::World,
@@ -63,7 +69,12 @@ pub fn centroid_errors(
         let camera = *episode.camera(view)?;
         for index in 0..episode.num_frames() {
             let frame = episode.frame(view, index)?;
-            let obs = gt.observe(&frame, FrameRef { view, index })?;
+            let at = FrameRef { view, index };
+            let obs = gt.observe(&frame, at)?;
+            let seen = match perception.as_deref_mut() {
+                Some(p) => Some(p.observe(&frame, at)?),
+                None => None,
+            };
             for o in obs.iter().filter(|o| labels.contains(&o.label)) {
                 let Some(truth) = episode.meta().frames[index]
                     .objects
@@ -89,7 +100,15 @@ pub fn centroid_errors(
                         (f, false)
                     }
                 };
-                let c = centroid(&o.mask, Some(&o.bbox), frame.depth(), &camera, &cfg)?;
+                let estimated_from = match &seen {
+                    Some(seen) => best_of(seen, &o.label, min_score),
+                    None => Some(o),
+                };
+                let c = match estimated_from {
+                    Some(e) => object_centroid(&e.mask, &e.bbox, frame.depth(), &camera, &cfg)?
+                        .map(|(c, _)| c),
+                    None => None,
+                };
                 let step = episode.meta().frames[index].step;
                 let held = episode
                     .meta()
