@@ -7,7 +7,8 @@ use dreamitate_core::{Episode, io};
 use dreamitate_detect::eval::{self, EvalSet};
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
-    Budget, DatasetSource, Detector, DreamSource, ModelConfig, Start, TrainConfig, overlay, train,
+    Budget, DatasetSource, Detector, DreamSource, MaskLoss, ModelConfig, Start, TrainConfig,
+    overlay, train,
 };
 use dreamitate_dream::{Dataset, DreamConfig, Dreamer, ObjectBank, load_backgrounds};
 use std::ops::ControlFlow;
@@ -93,17 +94,43 @@ pub struct OptimArgs {
     /// Seed of weights, dreaming and augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// How the mask head is taught (default: the library's, per-object).
+    #[arg(long, value_enum)]
+    mask_loss: Option<MaskLossArg>,
+    /// Most black-out patches per training image (default: the library's augmentation).
+    #[arg(long)]
+    black_outs: Option<u32>,
+}
+
+/// [`MaskLoss`] on the command line.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum MaskLossArg {
+    /// Cross-entropy and Dice over the whole image, absent labels included.
+    WholeImage,
+    /// Cross-entropy and Dice inside each object's box region, averaged over objects.
+    PerObject,
 }
 
 impl OptimArgs {
     fn config(&self, budget: Budget) -> TrainConfig {
+        let defaults = TrainConfig::default();
+        let mut augment = defaults.augment.clone();
+        if let Some(n) = self.black_outs {
+            augment.black_outs = n;
+        }
         TrainConfig {
             budget,
             batch_size: self.batch,
             learning_rate: self.lr,
             checkpoint_every: self.checkpoint_every,
             seed: self.seed,
-            ..TrainConfig::default()
+            augment,
+            mask_loss: match self.mask_loss {
+                Some(MaskLossArg::WholeImage) => MaskLoss::WholeImage,
+                Some(MaskLossArg::PerObject) => MaskLoss::PerObject,
+                None => defaults.mask_loss,
+            },
+            ..defaults
         }
     }
 }
@@ -133,13 +160,18 @@ pub struct TrainArgs {
     /// Network input height (default: the backgrounds' height).
     #[arg(long)]
     height: Option<u32>,
-    /// Feed depth to the network as a fourth channel.
+    /// Feed depth to the network as a fourth channel (`--depth` or `--depth true|false`;
+    /// default: the library's).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    depth: Option<bool>,
+    /// Stride of the centre and box heads: 4 or 2 (finer boxes for small objects, read from
+    /// the mask's stride-2 features). Default: the library's.
     #[arg(long)]
-    depth: bool,
-    /// Stride of the centre and box heads: 4 (the original network) or 2 (finer boxes for
-    /// small objects, read from the mask's stride-2 features).
-    #[arg(long, default_value_t = 4)]
-    head_stride: usize,
+    head_stride: Option<usize>,
+    /// Stride of the mask: 1 (full resolution, sub-pixel convolution) or 2. Default: the
+    /// library's.
+    #[arg(long)]
+    mask_stride: Option<usize>,
     #[command(flatten)]
     optim: OptimArgs,
 }
@@ -217,8 +249,16 @@ fn model_config(a: &TrainArgs, labels: Vec<String>, w: u32, h: u32) -> ModelConf
         round(a.width.unwrap_or(w)),
         round(a.height.unwrap_or(h)),
     );
-    m.use_depth = a.depth;
-    m.with_head_stride(a.head_stride)
+    if let Some(depth) = a.depth {
+        m.use_depth = depth;
+    }
+    if let Some(stride) = a.head_stride {
+        m = m.with_head_stride(stride);
+    }
+    if let Some(stride) = a.mask_stride {
+        m = m.with_mask_stride(stride);
+    }
+    m
 }
 
 #[derive(Debug, clap::Args)]

@@ -7,7 +7,7 @@
 //! whether or not the run was resumed.
 
 use crate::error::DetectError;
-use crate::model::{BOX_CHANNELS, MASK_STRIDE, ModelConfig};
+use crate::model::{BOX_CHANNELS, ModelConfig};
 use dreamitate_core::{BBox, DepthImage, Frame, Mask, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -69,6 +69,16 @@ pub struct Augment {
     /// the box head to see through occlusion.
     #[serde(default)]
     pub occluders: u32,
+    /// Most black-out patches per image (uniform 0..=n): rectangles whose colour is set to
+    /// black while depth and the object masks stay, as the simulator's `BlackOut` disturbs
+    /// recorded frames (and as the paper's experiment does). Without them the detector took a
+    /// black patch on the table for an object with a score of 0.92.
+    #[serde(default)]
+    pub black_outs: u32,
+    /// Largest black-out side as a fraction of the image width (the simulator's 16 px at
+    /// 160 px wide is 0.1).
+    #[serde(default)]
+    pub black_out_size: f32,
 }
 
 impl Default for Augment {
@@ -80,6 +90,8 @@ impl Default for Augment {
             bias: 20.0,
             noise: 4.0,
             occluders: 2,
+            black_outs: 0,
+            black_out_size: 0.1,
         }
     }
 }
@@ -94,6 +106,8 @@ impl Augment {
             bias: 0.0,
             noise: 0.0,
             occluders: 0,
+            black_outs: 0,
+            black_out_size: 0.0,
         }
     }
 
@@ -184,6 +198,25 @@ impl Augment {
                     let d = depth.get(x, y);
                     depth.set(x, y, if d > 0.1 { d - 0.1 } else { d });
                     hidden.set(x, y, true);
+                }
+            }
+        }
+        // Black-out patches after everything else, so that a configuration without them draws
+        // the same random numbers as before they existed (old runs resume exactly).
+        let n_black = if self.black_outs > 0 && self.black_out_size > 0.0 {
+            rng.random_range(0..=self.black_outs)
+        } else {
+            0
+        };
+        let side = ((self.black_out_size * w as f32).round() as u32).clamp(1, w.min(h).max(1));
+        for _ in 0..n_black {
+            let pw = rng.random_range(1..=side);
+            let ph = rng.random_range(1..=side);
+            let x0 = rng.random_range(0..=w - pw);
+            let y0 = rng.random_range(0..=h - ph);
+            for y in y0..y0 + ph {
+                for x in x0..x0 + pw {
+                    rgb.put_pixel(x, y, dreamitate_core::Rgb([0, 0, 0]));
                 }
             }
         }
@@ -302,7 +335,18 @@ pub struct Targets {
     pub box_weight: Vec<f32>,
     /// Soft visible-mask targets `[K, Hm, Wm]` (fraction of each cell covered).
     pub mask: Vec<f32>,
+    /// 1 on the mask cells inside each object's amodal box grown by [`MASK_REGION_MARGIN`]
+    /// `[K, Hm, Wm]`: where the mask is read at inference, and so where its loss is normalised
+    /// per object.
+    pub mask_region: Vec<f32>,
+    /// 1 for each label with an object in the sample (visible or not) `[K]`.
+    pub mask_objects: Vec<f32>,
 }
+
+/// Input pixels around the amodal box inside which an object's mask is taught per object:
+/// inference keeps mask pixels up to 2 px outside the predicted box, and boxes are off by a
+/// pixel or two.
+pub const MASK_REGION_MARGIN: f32 = 4.0;
 
 /// Whether an object is taught (and evaluated) as present.
 pub fn is_present(visible_pixels: usize, occluded_fraction: f32, scale: f32) -> bool {
@@ -324,8 +368,11 @@ pub fn encode_targets(config: &ModelConfig, sample: &TrainSample) -> Targets {
         boxes: vec![0.0; BOX_CHANNELS * k * hh * wh],
         box_weight: vec![0.0; BOX_CHANNELS * k * hh * wh],
         mask: vec![0.0; k * hm * wm],
+        mask_region: vec![0.0; k * hm * wm],
+        mask_objects: vec![0.0; k],
     };
     let cell = hh * wh;
+    let ms = config.mask_stride as f32;
     for o in &sample.objects {
         if o.label >= k {
             continue;
@@ -335,13 +382,26 @@ pub fn encode_targets(config: &ModelConfig, sample: &TrainSample) -> Targets {
         let mut area = 0usize;
         for (x, y) in o.visible_mask.pixels() {
             area += 1;
-            let mx = ((x as f32 + 0.5) * sx / MASK_STRIDE as f32) as usize;
-            let my = ((y as f32 + 0.5) * sy / MASK_STRIDE as f32) as usize;
+            let mx = ((x as f32 + 0.5) * sx / ms) as usize;
+            let my = ((y as f32 + 0.5) * sy / ms) as usize;
             if mx < wm && my < hm {
-                t.mask[l * hm * wm + my * wm + mx] += sx * sy / (MASK_STRIDE * MASK_STRIDE) as f32;
+                t.mask[l * hm * wm + my * wm + mx] += sx * sy / (ms * ms);
             }
         }
         let b = o.amodal_bbox.clip(fw, fh);
+        if !b.is_empty() {
+            t.mask_objects[l] = 1.0;
+            let cells = |lo: f32, hi: f32, scale: f32, n: usize| {
+                let a = (((lo - MASK_REGION_MARGIN) * scale / ms).floor().max(0.0)) as usize;
+                let z = (((hi + MASK_REGION_MARGIN) * scale / ms).ceil().max(0.0) as usize).min(n);
+                a..z
+            };
+            for my in cells(b.y, b.y1(), sy, hm) {
+                for mx in cells(b.x, b.x1(), sx, wm) {
+                    t.mask_region[l * hm * wm + my * wm + mx] = 1.0;
+                }
+            }
+        }
         if b.is_empty() || !is_present(area, o.occluded_fraction, sx * sy) {
             continue;
         }
@@ -445,5 +505,45 @@ mod tests {
         let covered: f32 = t.mask[hm * wm..].iter().sum();
         assert!((covered - 96.0 / 4.0).abs() < 1e-3, "{covered}");
         assert!(t.mask[..hm * wm].iter().all(|v| *v == 0.0));
+        // The per-object mask region: the box 8..20 × 4..12 grown by 4 px, in stride-2 cells
+        // 2..12 × 0..8, label 1 only.
+        assert_eq!(t.mask_objects, vec![0.0, 1.0]);
+        let region: f32 = t.mask_region[hm * wm..].iter().sum();
+        assert_eq!(region, 10.0 * 8.0);
+        assert_eq!(t.mask_region[hm * wm + 7 * wm + 11], 1.0);
+        assert_eq!(t.mask_region[hm * wm + 7 * wm + 12], 0.0);
+        assert!(t.mask_region[..hm * wm].iter().all(|v| *v == 0.0));
+        // At full resolution the target is the mask itself.
+        let full = encode_targets(&config.with_mask_stride(1), &sample);
+        assert_eq!(full.mask.iter().sum::<f32>(), 96.0);
+        assert!(full.mask.iter().all(|v| *v == 0.0 || *v == 1.0));
+    }
+
+    #[test]
+    fn black_outs_blacken_colour_and_keep_depth_and_masks() {
+        let src = Synthetic::new(2, 48, 32, 4).unwrap();
+        let plain = Augment {
+            black_outs: 0,
+            ..Augment::none()
+        };
+        let black = Augment {
+            black_outs: 6,
+            black_out_size: 0.3,
+            ..Augment::none()
+        };
+        let mut blackened = 0;
+        for i in 0..10 {
+            let s = src.sample(i).unwrap();
+            let (a, b) = (plain.apply(&s, 1, i), black.apply(&s, 1, i));
+            assert_eq!(a.frame.depth(), b.frame.depth());
+            assert_eq!(a.objects, b.objects);
+            let zeros =
+                |t: &TrainSample| t.frame.rgb().pixels().filter(|p| p.0 == [0, 0, 0]).count();
+            blackened += zeros(&b).saturating_sub(zeros(&a));
+        }
+        assert!(
+            blackened > 100,
+            "{blackened} pixels blackened over 10 images"
+        );
     }
 }

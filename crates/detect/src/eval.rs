@@ -18,6 +18,12 @@ use hotcoco::{COCO, COCOeval};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Reads a figure that JSON holds as `null`: serde_json writes NaN (an empty occlusion bin, a
+/// label never seen) as `null`, so a report read back gets its NaN again.
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// One ground-truth object in one image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GtObject {
@@ -50,13 +56,20 @@ pub struct ApRow {
     pub label: String,
     /// Ground-truth objects of this label (ignore regions not counted).
     pub objects: usize,
+    #[serde(deserialize_with = "nan_from_null")]
     pub box_ap: f64,
+    #[serde(deserialize_with = "nan_from_null")]
     pub box_ap50: f64,
+    #[serde(deserialize_with = "nan_from_null")]
     pub box_ap75: f64,
+    #[serde(deserialize_with = "nan_from_null")]
     pub mask_ap: f64,
+    #[serde(deserialize_with = "nan_from_null")]
     pub mask_ap50: f64,
+    #[serde(deserialize_with = "nan_from_null")]
     pub mask_ap75: f64,
     /// Mean IoU of the predicted box with the amodal box, over objects at most half hidden.
+    #[serde(deserialize_with = "nan_from_null")]
     pub amodal_iou_half_occluded: f64,
     /// Objects that entered the amodal IoU mean.
     pub amodal_objects: usize,
@@ -71,10 +84,13 @@ pub struct OcclusionRow {
     /// Ground-truth objects in the bin (ignore regions not counted).
     pub objects: usize,
     /// Mean IoU of the label's predicted box with the amodal box (0 where none was returned).
+    #[serde(deserialize_with = "nan_from_null")]
     pub mean_amodal_iou: f64,
     /// Fraction of objects whose predicted box overlaps the amodal box with IoU ≥ 0.5.
+    #[serde(deserialize_with = "nan_from_null")]
     pub found_iou50: f64,
     /// Fraction found with IoU ≥ 0.5 *and* a score ≥ 0.5 (what the re-dreaming loop trusts).
+    #[serde(deserialize_with = "nan_from_null")]
     pub found_confident: f64,
 }
 

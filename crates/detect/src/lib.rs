@@ -30,7 +30,7 @@ pub use error::DetectError;
 pub use infer::Detector;
 pub use model::ModelConfig;
 pub use sources::{DatasetSource, DreamSource};
-pub use train::{Budget, Progress, Start, TrainConfig, TrainReport, train};
+pub use train::{Budget, MaskLoss, Progress, Start, TrainConfig, TrainReport, train};
 
 use dreamitate_core::{BBox, Mask};
 

@@ -15,8 +15,9 @@
 //! * the **amodal box** read at the peak: sub-cell offset of the box centre and log width /
 //!   height in cells. Because the box belongs to the label, not to the visible pixels, the head
 //!   learns from dreamed occlusions to extend a half-hidden object to its full size;
-//! * a **visible-mask logit map** at stride 2 (half resolution), from the decoder features
-//!   upsampled and fused with the stride-2 encoder features so mask edges stay sharp.
+//! * a **visible-mask logit map**, from the decoder features upsampled and fused with the
+//!   stride-2 encoder features so mask edges stay sharp; v1/v2 read it at stride 2, v3
+//!   ([`ARCHITECTURE_FULL_MASK`]) at full resolution through a sub-pixel convolution.
 //!
 //! The encoder has three stride-2 stages (16, 32, 64 channels, the last one dilated for context
 //! wide enough to see a whole object and the gripper around it) and an FPN-style top-down step
@@ -39,8 +40,10 @@ use serde::{Deserialize, Serialize};
 pub const HEAD_STRIDE: usize = 4;
 /// Output stride of the centre and box heads of [`ARCHITECTURE_FINE`].
 pub const FINE_HEAD_STRIDE: usize = 2;
-/// Output stride of the mask head.
-pub const MASK_STRIDE: usize = 2;
+/// Stride of the features the mask head reads, and the mask stride of v1 and v2.
+pub const MASK_FEATURE_STRIDE: usize = 2;
+/// Mask stride of [`ARCHITECTURE_FULL_MASK`]: one logit per input pixel.
+pub const FULL_MASK_STRIDE: usize = 1;
 /// Box channels per label: centre offset x, y (cells) and log width, log height (cells).
 pub const BOX_CHANNELS: usize = 4;
 /// Initial heatmap bias: sigmoid(-2.19) ≈ 0.1, the usual CenterNet prior, so the focal loss
@@ -74,10 +77,18 @@ pub struct ModelConfig {
     /// [`ARCHITECTURE_FINE`]. Files written before the field existed are stride 4.
     #[serde(default = "default_head_stride")]
     pub head_stride: usize,
+    /// Output stride of the mask head: 2 for v1 and v2, 1 for [`ARCHITECTURE_FULL_MASK`].
+    /// Files written before the field existed are stride 2.
+    #[serde(default = "default_mask_stride")]
+    pub mask_stride: usize,
 }
 
 fn default_head_stride() -> usize {
     HEAD_STRIDE
+}
+
+fn default_mask_stride() -> usize {
+    MASK_FEATURE_STRIDE
 }
 
 /// The original architecture: centre and box heads at stride 4.
@@ -91,6 +102,16 @@ pub const ARCHITECTURE: &str = "dreamitate-centre-mask-v1";
 /// separate name makes a build that predates it refuse such a model clearly instead of
 /// misreading its weights.
 pub const ARCHITECTURE_FINE: &str = "dreamitate-centre-mask-v2";
+/// The mask at full resolution: the mask convolution predicts the 2×2 pixels of every
+/// stride-2 cell (a sub-pixel convolution, "pixel shuffle"), with the centre and box heads at
+/// stride 4 or 2.
+///
+/// Why: the ring's visible tube is 1–2 px wide and the mostly hidden bowl shows a thin rim, so
+/// a stride-2 cell is often only partly covered; with soft stride-2 targets a calibrated head
+/// gives p < ½ there and the thresholded mask loses the object (an ideal stride-2 mask reaches
+/// a median IoU of only 0.64 on the ring's held-out masks). Predicting the sub-pixels costs one
+/// 1×1 convolution with four times the outputs.
+pub const ARCHITECTURE_FULL_MASK: &str = "dreamitate-centre-mask-v3";
 
 impl ModelConfig {
     /// The default small network for `labels` at `width × height`.
@@ -107,6 +128,7 @@ impl ModelConfig {
             depth_std: 0.3,
             widths: [16, 32, 64],
             head_stride: HEAD_STRIDE,
+            mask_stride: MASK_FEATURE_STRIDE,
         }
     }
 
@@ -114,13 +136,31 @@ impl ModelConfig {
     /// architecture name that goes with it.
     pub fn with_head_stride(mut self, stride: usize) -> Self {
         self.head_stride = stride;
-        self.architecture = if stride == FINE_HEAD_STRIDE {
-            ARCHITECTURE_FINE
-        } else {
-            ARCHITECTURE
-        }
-        .to_owned();
+        self.architecture = Self::architecture_of(self.head_stride, self.mask_stride).to_owned();
         self
+    }
+
+    /// The same network with its mask at `stride` (1: full resolution, or 2), under the
+    /// architecture name that goes with it.
+    pub fn with_mask_stride(mut self, stride: usize) -> Self {
+        self.mask_stride = stride;
+        self.architecture = Self::architecture_of(self.head_stride, self.mask_stride).to_owned();
+        self
+    }
+
+    /// The architecture name of a head/mask stride pair (unsupported pairs are caught by
+    /// [`ModelConfig::validate`]).
+    fn architecture_of(head_stride: usize, mask_stride: usize) -> &'static str {
+        match (head_stride, mask_stride) {
+            (_, FULL_MASK_STRIDE) => ARCHITECTURE_FULL_MASK,
+            (FINE_HEAD_STRIDE, _) => ARCHITECTURE_FINE,
+            _ => ARCHITECTURE,
+        }
+    }
+
+    /// How many mask pixels per side each stride-2 feature cell predicts (1 or 2).
+    pub fn mask_upscale(&self) -> usize {
+        (MASK_FEATURE_STRIDE / self.mask_stride.max(1)).max(1)
     }
 
     /// Number of input channels.
@@ -139,28 +179,38 @@ impl ModelConfig {
     /// Size of the mask grid `[h, w]`.
     pub fn mask_size(&self) -> [usize; 2] {
         [
-            (self.input_height as usize).div_ceil(MASK_STRIDE),
-            (self.input_width as usize).div_ceil(MASK_STRIDE),
+            (self.input_height as usize).div_ceil(self.mask_stride),
+            (self.input_width as usize).div_ceil(self.mask_stride),
         ]
     }
 
     /// Checks what the network needs: a known architecture, labels, an input size the strides
     /// divide, and finite normalisation.
     pub fn validate(&self) -> Result<(), String> {
-        let stride = match self.architecture.as_str() {
-            ARCHITECTURE => HEAD_STRIDE,
-            ARCHITECTURE_FINE => FINE_HEAD_STRIDE,
+        let (head_strides, mask_stride): (&[usize], usize) = match self.architecture.as_str() {
+            ARCHITECTURE => (&[HEAD_STRIDE], MASK_FEATURE_STRIDE),
+            ARCHITECTURE_FINE => (&[FINE_HEAD_STRIDE], MASK_FEATURE_STRIDE),
+            ARCHITECTURE_FULL_MASK => (&[HEAD_STRIDE, FINE_HEAD_STRIDE], FULL_MASK_STRIDE),
             other => {
                 return Err(format!(
                     "architecture '{other}' is not supported (this build knows \
-                     '{ARCHITECTURE}' and '{ARCHITECTURE_FINE}')"
+                     '{ARCHITECTURE}', '{ARCHITECTURE_FINE}' and '{ARCHITECTURE_FULL_MASK}')"
                 ));
             }
         };
-        if self.head_stride != stride {
+        if !head_strides.contains(&self.head_stride) {
+            let allowed: Vec<String> = head_strides.iter().map(usize::to_string).collect();
             return Err(format!(
-                "architecture '{}' has its heads at stride {stride}, not {}",
-                self.architecture, self.head_stride
+                "architecture '{}' has its heads at stride {}, not {}",
+                self.architecture,
+                allowed.join(" or "),
+                self.head_stride
+            ));
+        }
+        if self.mask_stride != mask_stride {
+            return Err(format!(
+                "architecture '{}' has its mask at stride {mask_stride}, not {}",
+                self.architecture, self.mask_stride
             ));
         }
         if self.labels.is_empty() {
@@ -233,7 +283,7 @@ pub struct NetOutput {
     pub heat: Tensor<4>,
     /// Box regression `[B, 4K, H/s, W/s]`: per label offset x, offset y, log w, log h.
     pub boxes: Tensor<4>,
-    /// Visible-mask logits `[B, K, H/2, W/2]`.
+    /// Visible-mask logits `[B, K, H/m, W/m]`, m the mask stride.
     pub mask: Tensor<4>,
 }
 
@@ -258,6 +308,9 @@ pub struct Net {
     head_fuse: Option<ConvBn>,
     /// Stride of the centre and box heads (a constant, not a weight).
     head_stride: usize,
+    /// Mask pixels per side predicted by each stride-2 cell (1, or 2 for the full-resolution
+    /// mask; a constant, not a weight).
+    mask_upscale: usize,
 }
 
 fn conv1x1(cin: usize, cout: usize, device: &Device) -> Conv2d {
@@ -280,6 +333,7 @@ impl Net {
         let [c1, c2, c3] = config.widths;
         let k = config.labels.len();
         // Fine heads read the fused stride-2 features (c1 channels), v1 heads the stride-4 ones.
+        let up = config.mask_upscale();
         let head_in = if config.head_stride == FINE_HEAD_STRIDE {
             c1
         } else {
@@ -297,10 +351,11 @@ impl Net {
             boxes: conv1x1(head_in, BOX_CHANNELS * k, device),
             mask_reduce: conv1x1(c2, c1, device),
             mask_fuse: ConvBn::new(c1, c1, 1, 1, device),
-            mask: conv1x1(c1, k, device),
+            mask: conv1x1(c1, k * up * up, device),
             head_fuse: (config.head_stride == FINE_HEAD_STRIDE)
                 .then(|| ConvBn::new(c1, c1, 1, 1, device)),
             head_stride: config.head_stride,
+            mask_upscale: up,
         };
         let mut init = SeededInit {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -339,9 +394,22 @@ impl Net {
         let m = self.mask_fuse.forward(m);
         let heat = self.heat.forward(head_features.clone());
         let boxes = self.boxes.forward(head_features);
-        let mask = self.mask.forward(m);
+        let mask = pixel_shuffle(self.mask.forward(m), self.mask_upscale);
         NetOutput { heat, boxes, mask }
     }
+}
+
+/// Rearranges `[B, K·r², h, w]` into `[B, K, r·h, r·w]`: channel `k·r² + dy·r + dx` becomes
+/// pixel `(r·y + dy, r·x + dx)` of map `k`.
+fn pixel_shuffle(x: Tensor<4>, r: usize) -> Tensor<4> {
+    if r == 1 {
+        return x;
+    }
+    let [b, c, h, w] = x.dims();
+    let k = c / (r * r);
+    x.reshape([b, k, r, r, h, w])
+        .permute([0, 1, 4, 2, 5, 3])
+        .reshape([b, k, h * r, w * r])
 }
 
 /// Re-initialises convolution weights (Kaiming-uniform over the fan-in; biases zero, the
@@ -446,6 +514,52 @@ mod tests {
     }
 
     #[test]
+    fn pixel_shuffle_puts_each_channel_on_its_sub_pixel() {
+        let device = crate::device();
+        // One map, r = 2: channels 0..4 are the (dy, dx) = (0,0), (0,1), (1,0), (1,1) pixels.
+        let values: Vec<f32> = (0..4 * 2 * 3).map(|v| v as f32).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(values, [1, 4, 2, 3]), &device);
+        let y: Vec<f32> = pixel_shuffle(x, 2).into_data().try_into_vec().unwrap();
+        let at = |c: usize, yy: usize, xx: usize| (c * 6 + yy * 3 + xx) as f32;
+        // Output pixel (row 2·1 + 1, column 2·2 + 0) comes from channel 2 at cell (1, 2).
+        assert_eq!(y[3 * 6 + 4], at(2, 1, 2));
+        assert_eq!(y[0], at(0, 0, 0));
+        assert_eq!(y[1], at(1, 0, 0));
+        assert_eq!(y[6], at(2, 0, 0));
+        assert_eq!(y[7], at(3, 0, 0));
+        assert_eq!(y.len(), 24);
+    }
+
+    #[test]
+    fn the_full_resolution_mask_has_its_own_name_and_old_files_keep_stride_2() {
+        let full = ModelConfig::new(vec!["a".into()], 32, 24).with_mask_stride(1);
+        assert_eq!(full.architecture, ARCHITECTURE_FULL_MASK);
+        assert!(full.validate().is_ok());
+        assert_eq!(full.mask_size(), [24, 32]);
+        assert!(full.clone().with_head_stride(2).validate().is_ok());
+        let mislabelled = ModelConfig {
+            mask_stride: 2,
+            ..full.clone()
+        };
+        assert!(
+            mislabelled
+                .validate()
+                .unwrap_err()
+                .contains("mask at stride 1")
+        );
+        let v1_at_1 = ModelConfig {
+            architecture: ARCHITECTURE.into(),
+            ..full
+        };
+        assert!(v1_at_1.validate().unwrap_err().contains("mask at stride 2"));
+        let mut v = serde_json::to_value(ModelConfig::new(vec!["a".into()], 32, 24)).unwrap();
+        v.as_object_mut().unwrap().remove("mask_stride");
+        let old: ModelConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(old.mask_stride, MASK_FEATURE_STRIDE);
+        assert!(old.validate().is_ok());
+    }
+
+    #[test]
     fn fine_heads_come_out_at_stride_2() {
         let device = crate::device();
         for stride in [4, 2] {
@@ -457,6 +571,10 @@ mod tests {
             assert_eq!(out.heat.dims(), [1, 2, hh, wh]);
             assert_eq!(out.boxes.dims(), [1, 8, hh, wh]);
             assert_eq!(out.mask.dims(), [1, 2, 12, 16]);
+            let full = config.with_mask_stride(1);
+            let out =
+                Net::new(&full, 0, &device).forward(Tensor::<4>::zeros([1, 3, 24, 32], &device));
+            assert_eq!(out.mask.dims(), [1, 2, 24, 32]);
         }
     }
 }

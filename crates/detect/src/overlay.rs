@@ -7,7 +7,7 @@
 use crate::Detection;
 use dreamitate_core::RgbImage;
 
-/// Distinct colours per label index.
+/// Distinct colours for labels whose name says no colour.
 const PALETTE: [[u8; 3]; 8] = [
     [255, 60, 60],
     [60, 140, 255],
@@ -18,6 +18,51 @@ const PALETTE: [[u8; 3]; 8] = [
     [255, 140, 30],
     [255, 255, 255],
 ];
+
+/// Colours for label names that contain a colour word, so that `red_cube` is drawn red
+/// whichever place it has in a detector's label list.
+const NAMED: [(&str, [u8; 3]); 8] = [
+    ("red", [255, 60, 60]),
+    ("blue", [60, 140, 255]),
+    ("green", [60, 220, 90]),
+    ("yellow", [255, 210, 40]),
+    ("purple", [220, 80, 255]),
+    ("cyan", [40, 230, 230]),
+    ("orange", [255, 140, 30]),
+    ("white", [255, 255, 255]),
+];
+
+/// A stable colour per label name: the colour its name says, else one picked by a hash of the
+/// name. Labels of one detector that would share a colour take the next free palette entry,
+/// in label order, so the colours stay distinct within the set.
+pub fn label_colours(labels: &[String]) -> Vec<[u8; 3]> {
+    let mut out: Vec<[u8; 3]> = Vec::with_capacity(labels.len());
+    for label in labels {
+        let lower = label.to_ascii_lowercase();
+        let wanted = NAMED
+            .iter()
+            .find(|(word, _)| lower.contains(word))
+            .map(|(_, c)| *c)
+            .unwrap_or_else(|| {
+                // FNV-1a: the same name gives the same colour in every run and build.
+                let h = lower.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                    (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+                });
+                PALETTE[(h % PALETTE.len() as u64) as usize]
+            });
+        let colour = if out.contains(&wanted) {
+            PALETTE
+                .iter()
+                .copied()
+                .find(|c| !out.contains(c))
+                .unwrap_or(wanted)
+        } else {
+            wanted
+        };
+        out.push(colour);
+    }
+    out
+}
 
 /// Detections below this score are drawn dashed and dimmed: the detector is not sure.
 const CONFIDENT: f32 = 0.5;
@@ -97,12 +142,16 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, colour: [u8; 3]
     }
 }
 
-/// The frame with every detection drawn on it; `labels` fixes each label's colour.
+/// The frame with every detection drawn on it, each label in its [`label_colours`] colour
+/// within `labels` (a label outside `labels` gets its colour alone).
 pub fn draw(rgb: &RgbImage, detections: &[Detection], labels: &[String]) -> RgbImage {
     let mut img = rgb.clone();
+    let colours = label_colours(labels);
     for d in detections {
-        let k = labels.iter().position(|l| *l == d.label).unwrap_or(0);
-        let colour = PALETTE[k % PALETTE.len()];
+        let colour = match labels.iter().position(|l| *l == d.label) {
+            Some(k) => colours[k],
+            None => label_colours(std::slice::from_ref(&d.label))[0],
+        };
         let sure = d.score >= CONFIDENT;
         if d.mask.width() == img.width() && d.mask.height() == img.height() {
             for (x, y) in d.mask.pixels() {
@@ -139,4 +188,31 @@ pub fn draw(rgb: &RgbImage, detections: &[Detection], labels: &[String]) -> RgbI
         draw_text(&mut img, x0.max(0), ty, &text, colour);
     }
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn label_colours_follow_the_name_not_the_position() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let five = label_colours(&names(&["blue_cube", "red_cube", "bowl", "tower", "ring"]));
+        let two = label_colours(&names(&["bowl", "red_cube"]));
+        assert_eq!(five[1], [255, 60, 60], "red_cube is red");
+        assert_eq!(five[0], [60, 140, 255], "blue_cube is blue");
+        assert_eq!(two[1], five[1]);
+        assert_eq!(
+            two[0], five[2],
+            "bowl's hashed colour does not depend on the set"
+        );
+        let mut distinct = five.clone();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(
+            distinct.len(),
+            five.len(),
+            "colours are distinct within a set: {five:?}"
+        );
+    }
 }

@@ -42,6 +42,28 @@ pub enum Budget {
     Minutes(f64),
 }
 
+/// How the visible-mask head is taught.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MaskLoss {
+    /// Binary cross-entropy averaged over every cell of every label, plus a soft Dice term over
+    /// every (image, label) pair, absent labels included (the loss up to session 2).
+    WholeImage,
+    /// The whole-image cross-entropy, plus cross-entropy averaged inside each object's box
+    /// region and a Dice term over that region, both averaged over the objects only.
+    ///
+    /// Why: inference reads a label's mask only inside its predicted box, and the score says
+    /// whether the object is there at all. The whole-image Dice of an absent label pushes that
+    /// label's mask down on every pixel with a weight of about 1/(B·K) per pixel, a hundred
+    /// times the cross-entropy's, wherever something looks like it: the white arm in the
+    /// painted-out scenes for the bowl. The bowl head of such a run gave p = 0.22 on the
+    /// bowl's own mask cells in its training images (the cubes 0.87–0.91).
+    PerObject,
+}
+
+fn whole_image_mask_loss() -> MaskLoss {
+    MaskLoss::WholeImage
+}
+
 /// Hyper-parameters of a training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -57,6 +79,9 @@ pub struct TrainConfig {
     /// Seed of the weights, the sample stream and the augmentation.
     pub seed: u64,
     pub augment: Augment,
+    /// Runs stored before the field existed used [`MaskLoss::WholeImage`].
+    #[serde(default = "whole_image_mask_loss")]
+    pub mask_loss: MaskLoss,
 }
 
 impl Default for TrainConfig {
@@ -70,6 +95,7 @@ impl Default for TrainConfig {
             checkpoint_every: 250,
             seed: 0,
             augment: Augment::default(),
+            mask_loss: MaskLoss::PerObject,
         }
     }
 }
@@ -133,6 +159,8 @@ struct Batch {
     boxes: Vec<f32>,
     box_weight: Vec<f32>,
     mask: Vec<f32>,
+    mask_region: Vec<f32>,
+    mask_objects: Vec<f32>,
 }
 
 fn make_batch(
@@ -162,6 +190,8 @@ fn make_batch(
         boxes: Vec::new(),
         box_weight: Vec::new(),
         mask: Vec::new(),
+        mask_region: Vec::new(),
+        mask_objects: Vec::new(),
     };
     for (input, t) in items {
         batch.input.extend(input);
@@ -170,6 +200,8 @@ fn make_batch(
         batch.boxes.extend(t.boxes);
         batch.box_weight.extend(t.box_weight);
         batch.mask.extend(t.mask);
+        batch.mask_region.extend(t.mask_region);
+        batch.mask_objects.extend(t.mask_objects);
     }
     Ok(batch)
 }
@@ -187,8 +219,14 @@ struct Loss {
 /// * heatmap: CenterNet's penalty-reduced focal loss, normalised by the number of objects;
 /// * box: L1 on offsets and log sizes around each centre, weighted by the Gaussian target;
 /// * mask: binary cross-entropy plus a soft Dice term, which keeps small objects from being
-///   drowned by the background.
-fn loss(out: &NetOutput, batch: &Batch, config: &ModelConfig, device: &Device) -> Loss {
+///   drowned by the background, over the whole image or per object ([`MaskLoss`]).
+fn loss(
+    out: &NetOutput,
+    batch: &Batch,
+    config: &ModelConfig,
+    mask_loss: MaskLoss,
+    device: &Device,
+) -> Loss {
     let k = config.labels.len();
     let b = batch.size;
     let [hh, wh] = config.head_size();
@@ -217,15 +255,41 @@ fn loss(out: &NetOutput, batch: &Batch, config: &ModelConfig, device: &Device) -
     let mask_t = t(&batch.mask, k, hm, wm);
     let x = out.mask.clone();
     // softplus(x) - x·t, the numerically stable form of binary cross-entropy on logits.
-    let bce = (log_sigmoid(x.clone().neg()).neg() - x.clone() * mask_t.clone()).mean();
+    let bce_map = log_sigmoid(x.clone().neg()).neg() - x.clone() * mask_t.clone();
+    let bce = bce_map.clone().mean();
     let p = sigmoid(x);
-    let inter = (p.clone() * mask_t.clone()).sum_dim(3).sum_dim(2);
-    let denom = p.sum_dim(3).sum_dim(2) + mask_t.sum_dim(3).sum_dim(2) + 1.0;
-    let dice = (inter.mul_scalar(2.0).add_scalar(1.0) / denom)
-        .neg()
-        .add_scalar(1.0)
-        .mean();
-    let mask_loss = bce + dice.mul_scalar(0.5);
+    let sum_hw = |v: Tensor<4>| v.sum_dim(3).sum_dim(2);
+    let mask_loss = match mask_loss {
+        MaskLoss::WholeImage => {
+            let inter = sum_hw(p.clone() * mask_t.clone());
+            let denom = sum_hw(p) + sum_hw(mask_t) + 1.0;
+            let dice = (inter.mul_scalar(2.0).add_scalar(1.0) / denom)
+                .neg()
+                .add_scalar(1.0)
+                .mean();
+            bce + dice.mul_scalar(0.5)
+        }
+        MaskLoss::PerObject => {
+            let region = t(&batch.mask_region, k, hm, wm);
+            let objects = Tensor::<4>::from_data(
+                TensorData::new(batch.mask_objects.clone(), [b, k, 1, 1]),
+                device,
+            );
+            let n_obj = batch.mask_objects.iter().sum::<f32>().max(1.0);
+            let area = sum_hw(region.clone()).clamp_min(1.0);
+            let bce_obj =
+                ((sum_hw(bce_map * region.clone()) / area) * objects.clone()).sum() / n_obj;
+            let inter = sum_hw(p.clone() * mask_t.clone() * region.clone());
+            let denom = sum_hw(p * region) + sum_hw(mask_t) + 1.0;
+            let dice = ((inter.mul_scalar(2.0).add_scalar(1.0) / denom)
+                .neg()
+                .add_scalar(1.0)
+                * objects)
+                .sum()
+                / n_obj;
+            bce + bce_obj + dice.mul_scalar(0.5)
+        }
+    };
 
     Loss {
         total: heat_loss.clone() + box_loss.clone() + mask_loss.clone(),
@@ -403,7 +467,7 @@ pub fn train(
                 &device,
             );
             let output = net.forward(input);
-            let l = loss(&output, &batch, &model, &device);
+            let l = loss(&output, &batch, &model, train.mask_loss, &device);
             let value = l.total.clone().into_scalar::<f32>();
             if !value.is_finite() {
                 return Err(DetectError::NonFiniteLoss { step, value });

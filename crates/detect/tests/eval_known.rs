@@ -157,6 +157,14 @@ fn occlusion_bins_count_found_and_confident_objects() {
         "{:?}",
         r.overall
     );
+    // The empty 70–100 % bin is NaN, which JSON holds as null: the report reads back.
+    assert!(bins[4].1.is_nan());
+    let text = serde_json::to_string(&r).unwrap();
+    assert!(text.contains("null"), "{text}");
+    let back: dreamitate_detect::eval::EvalReport = serde_json::from_str(&text).unwrap();
+    assert!(back.by_occlusion[4].mean_amodal_iou.is_nan());
+    assert_eq!(back.overall, r.overall);
+    assert_eq!(back.by_occlusion[..4], r.by_occlusion[..4]);
 }
 
 #[test]

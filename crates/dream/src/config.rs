@@ -50,6 +50,18 @@ pub struct DreamConfig {
     pub per_label_max: BTreeMap<String, usize>,
     /// Distractor crops per image (only when the bank has distractors). Cut-Paste-Learn: 2–4.
     pub distractors: [usize; 2],
+    /// Probability that a distractor is placed over a labelled object already on the canvas
+    /// (its centre within the object's box grown by the distractor's half size) rather than
+    /// anywhere. Distractors placed anywhere rarely touch the small task objects, while in a
+    /// demonstration the arm or the hand holds the carried object and an occluder panel stands
+    /// in front of the bowl: this is what makes partly hidden objects common in dreamed images.
+    pub distractor_near_object: f32,
+    /// Place labelled objects only where the background has depth (their centre on the table
+    /// or another part of the scene, not on the depthless sky), redrawing the position up to
+    /// 20 times. Task objects in the demonstrations stand on the table or are carried above
+    /// it; pasted over the sky they taught the detector that a bowl can float there, and it
+    /// took the white arm's links against the sky for the bowl. Distractors go anywhere.
+    pub objects_on_scene: bool,
     /// Scale factor applied to a crop, relative to its size in its source frame (and to the
     /// background's resolution when that differs from the source frame's).
     pub scale: [f32; 2],
@@ -93,6 +105,8 @@ impl Default for DreamConfig {
             max_per_label: 1,
             per_label_max: BTreeMap::new(),
             distractors: [2, 4],
+            distractor_near_object: 0.0,
+            objects_on_scene: false,
             scale: [0.4, 1.6],
             rotation_deg: [-100.0, 100.0],
             flip_probability: 0.5,
@@ -186,6 +200,7 @@ impl DreamConfig {
         prob("edge_blur_probability", self.edge_blur_probability)?;
         prob("noise_probability", self.noise_probability)?;
         prob("max_occlusion", self.max_occlusion)?;
+        prob("distractor_near_object", self.distractor_near_object)?;
         if !(0.0..0.5).contains(&self.max_truncation) {
             return err(format!(
                 "max_truncation = {} must lie in [0, 0.5)",

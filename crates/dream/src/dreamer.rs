@@ -160,6 +160,17 @@ fn blur_grid(data: &[f32], w: usize, h: usize, kernel: &[f32]) -> Vec<f32> {
     out
 }
 
+/// Positions drawn for a labelled object under `objects_on_scene` before the last one is kept
+/// wherever it falls.
+const SCENE_TRIES: usize = 20;
+
+/// Whether the background has depth under the centre of `pose` (the scene, not the sky).
+fn has_depth(bg: &Frame, pose: &Pose2) -> bool {
+    let x = (pose.cx.max(0.0) as u32).min(bg.width() - 1);
+    let y = (pose.cy.max(0.0) as u32).min(bg.height() - 1);
+    bg.depth().get(x, y) > 0.0
+}
+
 impl Dreamer {
     /// Checks the bank (non-empty, every label has a crop), the backgrounds (at least one, all
     /// the same size: a dataset has one image size, so differently sized backgrounds are an
@@ -337,9 +348,25 @@ impl Dreamer {
                 OcclusionPolicy::Replace => cfg.placement_tries,
                 OcclusionPolicy::Drop => 1,
             };
+            // Drawn only when asked for, so configurations without it dream the same images
+            // as before the option existed.
+            let anchor = if category.is_none() && cfg.distractor_near_object > 0.0 {
+                self.anchor_object(&mut rng, &canvas)
+            } else {
+                None
+            };
+            let on_scene = category.is_some() && cfg.objects_on_scene;
             let mut chosen = None;
             for t in 0..tries {
-                let pose = self.random_pose(&mut rng, crop);
+                let mut pose = self.random_pose(&mut rng, crop);
+                let mut redraws = if on_scene { SCENE_TRIES - 1 } else { 0 };
+                while redraws > 0 && !has_depth(bg, &pose) {
+                    pose = self.random_pose(&mut rng, crop);
+                    redraws -= 1;
+                }
+                if let Some(a) = anchor {
+                    self.move_over(&mut rng, &mut pose, a);
+                }
                 let Some(p) = self.rasterise(crop, &pose, owner_id, category, blur) else {
                     continue;
                 };
@@ -437,6 +464,37 @@ impl Dreamer {
             });
         }
         (objects, dropped)
+    }
+
+    /// With probability `distractor_near_object`, the mask box `(x0, y0, x1, y1)` of a
+    /// labelled object already on the canvas, for a distractor to be placed over.
+    fn anchor_object(&self, rng: &mut ChaCha8Rng, canvas: &Canvas) -> Option<(u32, u32, u32, u32)> {
+        if !rng.random_bool(self.config.distractor_near_object as f64) {
+            return None;
+        }
+        let boxes: Vec<_> = canvas
+            .placed
+            .iter()
+            .filter(|p| p.category.is_some())
+            .filter_map(|p| p.mask_box)
+            .collect();
+        (!boxes.is_empty()).then(|| boxes[rng.random_range(0..boxes.len())])
+    }
+
+    /// Moves `pose` so that its centre lies within the anchor box grown by the paste's half
+    /// size (so it overlaps the object by anything from a sliver to all of it), kept inside the
+    /// placement range `random_pose` allows.
+    fn move_over(&self, rng: &mut ChaCha8Rng, pose: &mut Pose2, anchor: (u32, u32, u32, u32)) {
+        let (x0, y0, x1, y1) = anchor;
+        let keep = 1.0 - 2.0 * self.config.max_truncation;
+        let place = |lo: u32, hi: u32, half: f32, size: u32, rng: &mut ChaCha8Rng| {
+            let (a, b) = (lo as f32 - half, hi as f32 + 1.0 + half);
+            let v = rng.random_range(a..=b);
+            let (min, max) = (half * keep, size as f32 - half * keep);
+            if max > min { v.clamp(min, max) } else { min }
+        };
+        pose.cx = place(x0, x1, pose.half[0], self.width, rng);
+        pose.cy = place(y0, y1, pose.half[1], self.height, rng);
     }
 
     fn random_pose(&self, rng: &mut ChaCha8Rng, crop: &Crop) -> Pose2 {
@@ -1019,5 +1077,72 @@ mod tests {
             occluded > 0,
             "only distractors can hide the single labelled object"
         );
+    }
+
+    #[test]
+    fn distractors_near_objects_hide_them_more_often() {
+        let (mut bank, bg) = demo_bank(96, 72).unwrap();
+        let (_, objects, masks) = crate::bench::demo_scene(96, 72);
+        bank.add_distractor("cup", &objects, &masks[1].1, crate::CropSource::new("t"))
+            .unwrap();
+        let cfg = |near: f32| DreamConfig {
+            min_objects: 1,
+            max_objects: 1,
+            distractors: [1, 1],
+            distractor_near_object: near,
+            max_occlusion: 1.0,
+            occlusion_policy: OcclusionPolicy::Drop,
+            ..DreamConfig::default()
+        };
+        let hidden = |near: f32| {
+            let d = Dreamer::new(bank.clone(), vec![bg.clone()], cfg(near), 5).unwrap();
+            d.samples(0)
+                .take(60)
+                .filter(|s| s.objects.iter().any(|o| o.occluded_fraction > 0.0))
+                .count()
+        };
+        let (anywhere, near) = (hidden(0.0), hidden(1.0));
+        // The distractor comes after the object in about half the images; those it covers
+        // (6 vs 26 of 60 when written).
+        assert!(
+            near >= anywhere + 15,
+            "near-object placement hid {near} of 60, anywhere {anywhere}"
+        );
+        assert!(
+            DreamConfig {
+                distractor_near_object: 1.5,
+                ..DreamConfig::default()
+            }
+            .validate()
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn objects_on_scene_keeps_labelled_objects_off_the_depthless_sky() {
+        let (bank, bg) = demo_bank(96, 72).unwrap();
+        let (rgb, mut depth) = bg.into_parts();
+        // The top half is sky: no depth.
+        for y in 0..36 {
+            for x in 0..96 {
+                depth.set(x, y, 0.0);
+            }
+        }
+        assert!(depth.get(10, 60) > 0.0, "the demo scene has depth below");
+        let sky = Frame::new(rgb, depth).unwrap();
+        let centres_in_sky = |on_scene: bool| {
+            let cfg = DreamConfig {
+                objects_on_scene: on_scene,
+                ..plain()
+            };
+            let d = Dreamer::new(bank.clone(), vec![sky.clone()], cfg, 4).unwrap();
+            d.samples(0)
+                .take(30)
+                .flat_map(|s| s.objects)
+                .filter(|o| o.amodal_bbox.y + 0.5 * o.amodal_bbox.h < 36.0)
+                .count()
+        };
+        assert!(centres_in_sky(false) > 5, "anywhere: some land in the sky");
+        assert_eq!(centres_in_sky(true), 0);
     }
 }
