@@ -12,6 +12,7 @@ use dreamitate_core::bench::median;
 use dreamitate_core::io;
 use dreamitate_detect::Budget;
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::TrackerConfig;
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
@@ -19,7 +20,6 @@ use dreamitate_imitate::run::{
     write_rendered_rollouts,
 };
 use dreamitate_imitate::state::Tracking;
-use dreamitate_imitate::track::TrackerConfig;
 use dreamitate_plot::{LinePlot, Series};
 use dreamitate_sim::tasks::{BlackOut, TaskKind};
 use serde::{Deserialize, Serialize};
@@ -126,6 +126,14 @@ pub struct ExperimentArgs {
     /// Rejected detections in a row after which the track restarts at the latest one.
     #[arg(long, default_value_t = 3)]
     reacquire_after: usize,
+    /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
+    /// (default: the tracker's own).
+    #[arg(long)]
+    measurement_std: Option<f64>,
+    /// Leave φ's appearance entries out of ours (detector + 3D centroids only): a diagnostic
+    /// that separates what the appearance entries cost from what the detector costs.
+    #[arg(long)]
+    spatial_only: bool,
     /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
     /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): at 1
     /// the 64 appearance entries dominate the cost, which then does not fall (last / first
@@ -303,11 +311,15 @@ fn tracker(a: &ExperimentArgs) -> anyhow::Result<TrackerConfig> {
     if !(a.gate.is_finite() && a.gate >= 0.0) || a.reacquire_after == 0 {
         bail!("--gate must be ≥ 0 metres and --reacquire-after at least 1");
     }
-    Ok(TrackerConfig {
+    let mut t = TrackerConfig {
         gate_m: (a.gate > 0.0).then_some(a.gate),
         reacquire_after: a.reacquire_after,
         ..TrackerConfig::default()
-    })
+    };
+    if let Some(m) = a.measurement_std {
+        t.measurement_std = m;
+    }
+    Ok(t)
 }
 
 /// The artefacts the methods need: each given path, or built under OUT/artefacts.
@@ -327,12 +339,13 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
         None => artefacts::demo(stages, &plan)?,
     };
     let ours = methods.contains(&Method::Ours);
+    let ours_appearance = ours && !a.spatial_only;
     let detector = match (&a.detector, ours) {
         (Some(d), _) => Some(d.clone()),
         (None, true) => Some(artefacts::detector(stages, &plan)?),
         (None, false) => None,
     };
-    let embedding = match (&a.embedding, ours) {
+    let embedding = match (&a.embedding, ours_appearance) {
         (Some(e), _) => Some(e.clone()),
         (None, true) => Some(artefacts::embedding(stages, &plan, &demo)?),
         (None, false) => None,
@@ -364,7 +377,11 @@ fn spec_of(
         Method::Ours => (
             PerceptionKind::Detector,
             Some(need(&inputs.detector, "a detector")?),
-            Some(need(&inputs.embedding, "an object embedding")?),
+            if a.spatial_only {
+                None
+            } else {
+                Some(need(&inputs.embedding, "an object embedding")?)
+            },
         ),
         // The frame-wide state never asks for objects; the perception is unused.
         Method::Tcn => (
@@ -392,7 +409,7 @@ fn spec_of(
         perception,
         detector,
         state: StateConfig {
-            appearance: method == Method::Ours,
+            appearance: method == Method::Ours && !a.spatial_only,
             min_score: a.min_score,
             ..StateConfig::default()
         },

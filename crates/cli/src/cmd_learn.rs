@@ -4,11 +4,11 @@
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::TrackerConfig;
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts};
 use dreamitate_imitate::state::Tracking;
-use dreamitate_imitate::track::TrackerConfig;
 use dreamitate_pilqr::Method;
 use dreamitate_pilqr::algorithm::Schedule;
 use dreamitate_sim::tasks::TaskKind;

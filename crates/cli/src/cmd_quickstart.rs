@@ -339,8 +339,8 @@ fn learn_with(
         PerceptionKind::Gt => "gt",
         _ => "other",
     };
+    use dreamitate_embed::track::TrackerConfig;
     use dreamitate_imitate::state::Tracking;
-    use dreamitate_imitate::track::TrackerConfig;
     let spec = RunSpec {
         task: TASK,
         demo: p.demo.clone(),

@@ -10,13 +10,13 @@
 use crate::error::{ImitateError, Result};
 use crate::perceive::ObjectSource;
 use crate::robot::{ArmState, View};
-use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::{
     AppearanceEncoder, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
     frame_state,
 };
+use dreamitate_embed::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use dreamitate_sim::world::wrap_angle;
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};

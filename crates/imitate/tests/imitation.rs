@@ -5,6 +5,7 @@
 use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::TrackerConfig;
 use dreamitate_imitate::agent::{Starts, evaluate};
 use dreamitate_imitate::demo::Demonstration;
 use dreamitate_imitate::diagnose::demonstration_spatial_error;
@@ -16,7 +17,6 @@ use dreamitate_imitate::run::{
 };
 use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::state::{PhiConfig, PhiModel};
-use dreamitate_imitate::track::TrackerConfig;
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_sim::env::EnvConfig;
 use dreamitate_sim::record::{RecordConfig, record_demo};
