@@ -230,13 +230,28 @@ pub struct CentroidArgs {
     /// width (its amodal box's width at the measured depth).
     #[arg(long, default_value_t = 0.3, value_name = "FRACTION")]
     pub width_fraction: f64,
-    /// With `--push-back upright-box`: the quantile of the visible depths taken as the
-    /// object's front.
-    #[arg(long, default_value_t = 0.0, value_name = "QUANTILE")]
+    /// With `--push-back upright-box` or `auto`: the quantile of the visible depths taken as
+    /// the object's front.
+    #[arg(long, default_value_t = auto_default().0, value_name = "QUANTILE")]
     pub near_quantile: f64,
+    /// With `--push-back auto`: a top narrower than this share of the object's width takes the
+    /// top's centre.
+    #[arg(long, default_value_t = auto_default().1, value_name = "FRACTION")]
+    pub narrow_top: f64,
     /// Express centroids in the camera frame instead of the world frame.
     #[arg(long)]
     pub camera_frame: bool,
+}
+
+/// `PushBack::AUTO`'s near quantile and narrow-top fraction.
+fn auto_default() -> (f64, f64) {
+    match PushBack::AUTO {
+        PushBack::Auto {
+            near_quantile,
+            narrow_top,
+        } => (near_quantile, narrow_top),
+        _ => (0.0, 0.5),
+    }
 }
 
 impl CentroidArgs {
@@ -264,7 +279,10 @@ impl CentroidArgs {
                 },
                 PushBackArg::MidHeight => PushBack::MidHeight,
                 PushBackArg::TopCentre => PushBack::TopCentre,
-                PushBackArg::Auto => PushBack::Auto,
+                PushBackArg::Auto => PushBack::Auto {
+                    near_quantile: self.near_quantile,
+                    narrow_top: self.narrow_top,
+                },
             },
             ..CentroidConfig::default()
         }

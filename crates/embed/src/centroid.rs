@@ -87,7 +87,9 @@ impl Default for CentroidConfig {
             // ground-truth masks), median error against the volume centre, resting objects at
             // least 90 % visible: cubes 2.8-3.5 mm, ring 3.4-4.0, tower 3.6-5.5 (fixed 2 cm:
             // 22 mm), bowl 5.5-6.6 mm at 40-90 % visible (fixed: 37-44 mm); held 3.2-3.4 mm.
-            push_back: PushBack::Auto,
+            // With a 5-label detector's masks: tower 25 → 12 mm, ring 22 → 6-9 mm, cubes
+            // about 1 mm worse than the fixed 2 cm (its nearest visible depth sees mask bleed).
+            push_back: PushBack::AUTO,
             min_pixels: 4,
         }
     }
@@ -109,7 +111,12 @@ impl CentroidConfig {
             ));
         }
         match self.push_back {
-            PushBack::WidthFraction { fraction: q } | PushBack::UprightBox { near_quantile: q }
+            PushBack::WidthFraction { fraction: q }
+            | PushBack::UprightBox { near_quantile: q }
+            | PushBack::Auto {
+                near_quantile: q, ..
+            }
+            | PushBack::Auto { narrow_top: q, .. }
                 if !(0.0..1.0).contains(&q) =>
             {
                 Err(EmbedError::Config(format!(
@@ -138,10 +145,10 @@ impl CentroidConfig {
         match self.push_back {
             PushBack::Fixed => med + self.surface_offset_m / along,
             PushBack::WidthFraction { fraction } => med + fraction * w_px * med / k.fx / along,
-            PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto => {
+            PushBack::MidHeight | PushBack::TopCentre => {
                 kept[0] + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
             }
-            PushBack::UprightBox { near_quantile } => {
+            PushBack::UprightBox { near_quantile } | PushBack::Auto { near_quantile, .. } => {
                 let last = kept.len() - 1;
                 let near = kept[((last as f64) * near_quantile).round() as usize];
                 near + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
@@ -157,7 +164,7 @@ impl CentroidConfig {
             PushBack::UprightBox { .. }
             | PushBack::MidHeight
             | PushBack::TopCentre
-            | PushBack::Auto => {
+            | PushBack::Auto { .. } => {
                 let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
                 let along = n / ray[2].abs().max(1e-9);
                 let extent = upright_extent_m(med, box_px, ray, camera) / along;
@@ -194,11 +201,6 @@ fn upright_box_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camer
     let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
     (width * cos + height * sin, height)
 }
-
-/// A top slab whose larger horizontal side is below this share of the object's metric width
-/// (its image box's width at the median visible depth) marks a narrow top. A tower's pole is
-/// 0.24 of its base; a cube's, ring's or bowl's top spans nearly its whole width.
-pub const NARROW_TOP: f64 = 0.5;
 
 /// Thickness of the top slab of visible points whose horizontal box gives
 /// [`PushBack::TopCentre`]'s table-plane position.
@@ -252,7 +254,7 @@ fn mid_height_depth(
 /// near surface, so the visible depths lie in front of the centre by an amount that grows with
 /// the object: one fixed distance is about half a 5 cm cube but not of a 12 cm bowl, whose
 /// visible depths (inside walls, floor) do not even start at its front.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum PushBack {
     /// The median visible depth plus [`CentroidConfig::surface_offset_m`] along the ray.
@@ -278,17 +280,38 @@ pub enum PushBack {
     /// centred on its axis where the image box of a tall object on a wide base is not. Wrong
     /// where something covers the top (a held object under the gripper).
     TopCentre,
-    #[default]
     /// Chosen per object from what the frame shows: [`PushBack::TopCentre`] where the top of
     /// the object is much narrower than the object (the visible points within 1 cm of the
-    /// highest span less than [`NARROW_TOP`] of its metric width: a tower's pole on its wide
-    /// base), else `UprightBox { near_quantile: 0 }`. The ray-based upright box is right for
+    /// highest span less than `narrow_top` of its metric width, i.e. of its image box's width
+    /// at the median visible depth: a tower's pole is 0.24 of its base, a cube's, ring's or
+    /// bowl's top nearly its whole width), else `UprightBox { near_quantile }`. The ray-based upright box is right for
     /// objects that fill their bounding box (cubes, rings, bowls) and does not need their top
     /// (a held object's top is under the gripper, where the top slab is a side and
     /// `TopCentre` is 15-20 mm off); only a narrow top on a wide base defeats the ray (its
     /// nearest visible point lies far behind the bounding box's front, and the box's centre
     /// ray passes beside the axis), and there the top is the object's axis.
-    Auto,
+    Auto { near_quantile: f64, narrow_top: f64 },
+}
+
+impl Default for PushBack {
+    fn default() -> Self {
+        Self::AUTO
+    }
+}
+
+impl PushBack {
+    /// The default automatic choice (see [`CentroidConfig::default`] for what it measures).
+    ///
+    /// `narrow_top` 0.3: with ground-truth masks the tower's median error is 27 mm at 0.2 and
+    /// 3.5 mm from 0.25 up (its top is about 0.24 of its base); with a detector's masks, which bleed
+    /// onto the gripper and the background, 0.5 also took the top of held cubes (24 mm, where
+    /// 0.3 gives 12 mm) and of rings (47 mm, 0.3: 9 mm). `near_quantile` 0: 0.05 already
+    /// doubles the cubes' error with ground-truth masks (3 → 6-7 mm) and never helps the
+    /// detector's.
+    pub const AUTO: PushBack = PushBack::Auto {
+        near_quantile: 0.0,
+        narrow_top: 0.3,
+    };
 }
 
 /// The 3D centroid of the masked object, or `Ok(None)` when fewer than `min_pixels` mask pixels
@@ -351,7 +374,8 @@ pub fn centroid(
         let box_px = [b.w as f64, b.h as f64];
         let mut d = config.centre_depth(&kept, med, box_px, ray, camera);
         let mut top_centre = None;
-        if let PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto = config.push_back {
+        if let PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto { .. } = config.push_back
+        {
             let points: Vec<[f64; 3]> = samples
                 .iter()
                 .filter(|s| (s.2 - med).abs() <= gate)
@@ -360,7 +384,7 @@ pub fn centroid(
             let (top, side) = top_slab(&points);
             let use_top = match config.push_back {
                 PushBack::TopCentre => true,
-                PushBack::Auto => side < NARROW_TOP * box_px[0] * med / k.fx,
+                PushBack::Auto { narrow_top, .. } => side < narrow_top * box_px[0] * med / k.fx,
                 _ => false,
             };
             let z: Vec<f64> = points.iter().map(|p| p[2]).collect();
@@ -759,7 +783,7 @@ mod tests {
                 .sqrt()
         };
         let (auto, top, upright) = (
-            err(PushBack::Auto),
+            err(PushBack::AUTO),
             err(PushBack::TopCentre),
             err(PushBack::UprightBox { near_quantile: 0.0 }),
         );
@@ -775,7 +799,7 @@ mod tests {
             centroid(&mask, Some(&amodal), &depth, &cam, &cfg).unwrap()
         };
         assert_eq!(
-            at(PushBack::Auto),
+            at(PushBack::AUTO),
             at(PushBack::UprightBox { near_quantile: 0.0 })
         );
     }
@@ -795,7 +819,7 @@ mod tests {
             PushBack::UprightBox { near_quantile: 0.0 },
             PushBack::MidHeight,
             PushBack::TopCentre,
-            PushBack::Auto,
+            PushBack::AUTO,
         ]
         .into_iter()
         .map(|push_back| CentroidConfig {
@@ -832,6 +856,10 @@ mod tests {
         for push_back in [
             PushBack::WidthFraction { fraction: -0.1 },
             PushBack::UprightBox { near_quantile: 1.0 },
+            PushBack::Auto {
+                near_quantile: 0.0,
+                narrow_top: f64::NAN,
+            },
         ] {
             let cfg = CentroidConfig {
                 push_back,
