@@ -334,6 +334,10 @@ pub struct TrackingArgs {
     /// Restart a track after this many rejected detections in a row.
     #[arg(long, value_name = "N", default_value_t = TrackerConfig::default().reacquire_after)]
     pub reacquire_after: usize,
+    /// Frames a missed object's centroid is extrapolated at the track's velocity before it is
+    /// held (0: held at once).
+    #[arg(long, value_name = "FRAMES", default_value_t = TrackerConfig::default().max_coast)]
+    pub max_coast: usize,
 }
 
 impl TrackingArgs {
@@ -341,6 +345,7 @@ impl TrackingArgs {
         (!self.no_tracking).then(|| TrackerConfig {
             gate_m: Some(self.gate),
             reacquire_after: self.reacquire_after,
+            max_coast: self.max_coast,
             ..TrackerConfig::default()
         })
     }
