@@ -17,7 +17,7 @@ use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, RunSpec, demonstration_perception_error, save_run, setup,
-    write_rendered_rollouts,
+    tracker_for, write_rendered_rollouts,
 };
 use dreamitate_imitate::state::Tracking;
 use dreamitate_plot::{LinePlot, Series};
@@ -127,7 +127,7 @@ pub struct ExperimentArgs {
     #[arg(long, default_value_t = 3)]
     reacquire_after: usize,
     /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
-    /// (default: the tracker's own).
+    /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
     #[arg(long)]
     measurement_std: Option<f64>,
     /// Leave φ's appearance entries out of ours (detector + 3D centroids only): a diagnostic
@@ -307,14 +307,14 @@ struct Inputs {
 }
 
 /// The tracker the flags describe.
-fn tracker(a: &ExperimentArgs) -> anyhow::Result<TrackerConfig> {
+fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<TrackerConfig> {
     if !(a.gate.is_finite() && a.gate >= 0.0) || a.reacquire_after == 0 {
         bail!("--gate must be ≥ 0 metres and --reacquire-after at least 1");
     }
     let mut t = TrackerConfig {
         gate_m: (a.gate > 0.0).then_some(a.gate),
         reacquire_after: a.reacquire_after,
-        ..TrackerConfig::default()
+        ..tracker_for(perception)
     };
     if let Some(m) = a.measurement_std {
         t.measurement_std = m;
@@ -414,7 +414,7 @@ fn spec_of(
             ..StateConfig::default()
         },
         embedding,
-        tracking: Tracking::Kalman(tracker(a)?),
+        tracking: Tracking::Kalman(tracker(a, perception)?),
         start_radius: 0.10,
         starts: Starts::Random,
         learn,
@@ -517,7 +517,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    tracker(&a)?;
+    tracker(&a, PerceptionKind::Detector)?;
     let mut methods = a.methods.clone();
     methods.dedup();
     let mut stages = Stages::new(a.out.join("artefacts"));

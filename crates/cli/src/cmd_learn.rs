@@ -7,7 +7,9 @@ use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::track::TrackerConfig;
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
-use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts};
+use dreamitate_imitate::run::{
+    PerceptionKind, RunSpec, save_run, setup, tracker_for, write_rendered_rollouts,
+};
 use dreamitate_imitate::state::Tracking;
 use dreamitate_pilqr::Method;
 use dreamitate_pilqr::algorithm::Schedule;
@@ -54,6 +56,10 @@ pub struct LearnArgs {
     /// Rejected detections in a row after which the Kalman track restarts at the latest one.
     #[arg(long, default_value_t = 3)]
     reacquire_after: usize,
+    /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
+    /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
+    #[arg(long)]
+    measurement_std: Option<f64>,
     /// PILQR iterations.
     #[arg(long, default_value_t = 3)]
     iterations: usize,
@@ -176,12 +182,16 @@ impl LearnArgs {
             },
             tracking: match self.tracking {
                 TrackingArg::Hold => Tracking::HoldLast,
-                TrackingArg::Kalman => Tracking::Kalman(TrackerConfig {
-                    max_coast: self.max_coast,
-                    gate_m: (self.gate > 0.0).then_some(self.gate),
-                    reacquire_after: self.reacquire_after,
-                    ..TrackerConfig::default()
-                }),
+                TrackingArg::Kalman => {
+                    let base = tracker_for(self.perception);
+                    Tracking::Kalman(TrackerConfig {
+                        max_coast: self.max_coast,
+                        gate_m: (self.gate > 0.0).then_some(self.gate),
+                        reacquire_after: self.reacquire_after,
+                        measurement_std: self.measurement_std.unwrap_or(base.measurement_std),
+                        ..base
+                    })
+                }
             },
             start_radius: self.start_radius,
             starts: if self.fixed_start {

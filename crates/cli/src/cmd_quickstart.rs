@@ -333,13 +333,12 @@ fn learn_with(
 ) -> anyhow::Result<serde_json::Value> {
     use dreamitate_imitate::agent::{Starts, evaluate};
     use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
-    use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup};
+    use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, tracker_for};
     let name = match perception {
         PerceptionKind::Detector => "detector",
         PerceptionKind::Gt => "gt",
         _ => "other",
     };
-    use dreamitate_embed::track::TrackerConfig;
     use dreamitate_imitate::state::Tracking;
     let spec = RunSpec {
         task: TASK,
@@ -349,7 +348,7 @@ fn learn_with(
         detector: Some(p.detector.clone()),
         embedding: Some(p.embedding.clone()),
         state: StateConfig::default(),
-        tracking: Tracking::Kalman(TrackerConfig::default()),
+        tracking: Tracking::Kalman(tracker_for(perception)),
         start_radius: 0.10,
         starts: Starts::Random,
         learn: LearnConfig {
