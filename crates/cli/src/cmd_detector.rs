@@ -176,10 +176,6 @@ pub struct TrainArgs {
     optim: OptimArgs,
 }
 
-fn progress_bar(total: Option<u64>) -> indicatif::ProgressBar {
-    crate::progress::bar(total.unwrap_or(0), "training")
-}
-
 fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     if a.out.exists() && !a.resume && a.out.join("config.json").exists() {
         tracing::warn!(
@@ -193,16 +189,9 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         (None, None) => Budget::Steps(2000),
     };
     let cfg = a.optim.config(budget);
-    let bar = progress_bar(match budget {
-        Budget::Steps(s) => Some(s),
-        Budget::Minutes(_) => None,
-    });
+    let bar = crate::progress::TrainingBar::new("training");
     let mut on_step = |p: &dreamitate_detect::Progress| {
-        if let Some(t) = p.total_steps {
-            bar.set_length(t);
-        }
-        bar.set_position(p.step);
-        bar.set_message(format!("loss {:.3}", p.loss));
+        bar.step(p.step, p.total_steps, f64::from(p.loss));
         ControlFlow::Continue(())
     };
     let start = if a.resume {
@@ -224,7 +213,7 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         let model = model_config(&a, source_labels(&source), w, h);
         train(&source, model, cfg, &a.out, start, &mut on_step)?
     };
-    bar.finish_and_clear();
+    bar.finish();
     println!(
         "model {}: {} steps in {:.1} min, loss {:.3} -> {:.3}",
         a.out.display(),

@@ -498,7 +498,7 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
         },
         ..TrainConfig::default()
     };
-    let bar = progress::bar(a.steps as u64, "training");
+    let bar = progress::TrainingBar::new("training");
     let trained = train(
         &train_tubes,
         &heldout,
@@ -508,14 +508,9 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
         crop,
         &config,
         a.perception.name(),
-        &mut |step, loss| {
-            bar.set_position(step as u64 + 1);
-            if step % 50 == 0 {
-                bar.set_message(format!("loss {loss:.3}"));
-            }
-        },
+        &mut |step, loss| bar.step(step as u64 + 1, Some(a.steps as u64), f64::from(loss)),
     )?;
-    bar.finish_and_clear();
+    bar.finish();
     trained.embedding.save(&a.out)?;
     let s = &trained.embedding.config.training;
     println!(
