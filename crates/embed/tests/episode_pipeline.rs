@@ -18,6 +18,19 @@ const H: u32 = 48;
 /// Two fronto-parallel squares at 1 m; "b" slides right by `shift(i)` pixels per frame and is
 /// missing from the instance image in frames listed in `hidden`.
 fn write_episode(dir: &Path, n: usize, shift: impl Fn(usize) -> u32, hidden: &[usize]) {
+    write_episode_with_decoy(dir, n, shift, hidden, &[]);
+}
+
+/// [`write_episode`], where in the frames listed in `decoy` the instance labelled "b" is a
+/// third square at the far left (what a detector does when it puts a label on another
+/// object) while the true "b" stays where it was.
+fn write_episode_with_decoy(
+    dir: &Path,
+    n: usize,
+    shift: impl Fn(usize) -> u32,
+    hidden: &[usize],
+    decoy: &[usize],
+) {
     let camera = Camera {
         intrinsics: Intrinsics::from_fov_y(W, H, 60.0),
         pose: Pose::IDENTITY,
@@ -35,6 +48,8 @@ fn write_episode(dir: &Path, n: usize, shift: impl Fn(usize) -> u32, hidden: &[u
         let bx = 30 + shift(i);
         let in_a = |x: u32, y: u32| (10..18).contains(&x) && (20..28).contains(&y);
         let in_b = |x: u32, y: u32| (bx..bx + 8).contains(&x) && (20..28).contains(&y);
+        let in_decoy = |x: u32, y: u32| (0..6).contains(&x) && (20..28).contains(&y);
+        let decoyed = decoy.contains(&i);
         let mut inst = InstanceImage::new(W, H);
         let mut depth = DepthImage::new(W, H);
         let rgb = RgbImage::from_fn(W, H, |x, y| Rgb([(x * 3) as u8, (y * 5) as u8, 90]));
@@ -45,9 +60,12 @@ fn write_episode(dir: &Path, n: usize, shift: impl Fn(usize) -> u32, hidden: &[u
                     inst.set(x, y, 1);
                     depth.set(x, y, 1.0);
                 } else if in_b(x, y) {
-                    if !hidden.contains(&i) {
+                    if !hidden.contains(&i) && !decoyed {
                         inst.set(x, y, 2);
                     }
+                    depth.set(x, y, 1.0);
+                } else if decoyed && in_decoy(x, y) {
+                    inst.set(x, y, 2);
                     depth.set(x, y, 1.0);
                 }
             }
@@ -73,7 +91,11 @@ fn write_episode(dir: &Path, n: usize, shift: impl Fn(usize) -> u32, hidden: &[u
             step: i,
             objects: vec![
                 rec("a", 1, BBox::new(10.0, 20.0, 8.0, 8.0)),
-                rec("b", 2, BBox::new(bx as f32, 20.0, 8.0, 8.0)),
+                if decoyed {
+                    rec("b", 2, BBox::new(0.0, 20.0, 6.0, 8.0))
+                } else {
+                    rec("b", 2, BBox::new(bx as f32, 20.0, 8.0, 8.0))
+                },
             ],
         });
     }
@@ -148,4 +170,35 @@ fn spatial_states_and_rewards_of_synthetic_episodes() {
             r[k].reward
         );
     }
+}
+
+/// A label put on another object about 30 px (0.75 m at 1 m) away for two frames: with the default
+/// tracking those frames are misses (flagged, φ stays within a centimetre of where "b" is),
+/// with the paper's rule φ follows the decoy.
+#[test]
+fn tracking_gates_out_a_decoy_over_an_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("decoy");
+    write_episode_with_decoy(&dir, 8, |_| 0, &[], &[4, 5]);
+    let ep = dreamitate_core::Episode::open(&dir).unwrap();
+    let labels = vec!["a".to_string(), "b".to_string()];
+    let run = |cfg: &StateConfig| {
+        let mut gt = GroundTruth::new(ep.clone());
+        states_of_episode(None, &ep, 0, &labels, cfg, &mut gt).unwrap()
+    };
+    let paper = run(&spatial_config());
+    let tracked = run(&StateConfig {
+        tracking: StateConfig::default().tracking,
+        ..spatial_config()
+    });
+    let x = |s: &dreamitate_embed::state::FrameState| s.state.blocks[0].values[0];
+    for f in [4, 5] {
+        assert_eq!(tracked[f].state.missing, vec![false, true], "frame {f}");
+        assert!((x(&tracked[f]) - x(&tracked[3])).abs() < 0.01, "frame {f}");
+        assert_eq!(paper[f].state.missing, vec![false, false]);
+        assert!(x(&paper[f]) < x(&paper[3]) - 0.5, "frame {f}");
+    }
+    // The true "b" again: measured, where it was before the decoy.
+    assert_eq!(tracked[6].state.missing, vec![false, false]);
+    assert!((x(&tracked[6]) - x(&tracked[3])).abs() < 0.01);
 }
