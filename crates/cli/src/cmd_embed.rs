@@ -338,6 +338,9 @@ pub struct TrackingArgs {
     /// held (0: held at once).
     #[arg(long, value_name = "FRAMES", default_value_t = TrackerConfig::default().max_coast)]
     pub max_coast: usize,
+    /// Standard deviation of one centroid measurement the tracks assume (metres).
+    #[arg(long, value_name = "METRES", default_value_t = TrackerConfig::default().measurement_std)]
+    pub measurement_std: f64,
 }
 
 impl TrackingArgs {
@@ -346,6 +349,7 @@ impl TrackingArgs {
             gate_m: Some(self.gate),
             reacquire_after: self.reacquire_after,
             max_coast: self.max_coast,
+            measurement_std: self.measurement_std,
             ..TrackerConfig::default()
         })
     }
