@@ -47,16 +47,29 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
             },
         )
     }));
-    let fine = config
-        .clone()
-        .with_head_stride(crate::model::FINE_HEAD_STRIDE);
-    let fine_detector = Detector::from_net(fine.clone(), &Net::new(&fine, 0, &crate::device()));
-    out.push(one_core.install(|| {
-        time_ms("detect: same, stride-2 heads (v2) (1 thr)", 5, 30, || {
-            fine_detector.detect(&frames[i % frames.len()]);
-            i += 1;
-        })
-    }));
+    let variants = [
+        (
+            "detect: same, stride-2 heads (v2) (1 thr)",
+            config
+                .clone()
+                .with_head_stride(crate::model::FINE_HEAD_STRIDE),
+        ),
+        (
+            "detect: same, full-resolution mask (v3) (1 thr)",
+            config
+                .clone()
+                .with_mask_stride(crate::model::FULL_MASK_STRIDE),
+        ),
+    ];
+    for (name, variant) in variants {
+        let d = Detector::from_net(variant.clone(), &Net::new(&variant, 0, &crate::device()));
+        out.push(one_core.install(|| {
+            time_ms(name, 5, 30, || {
+                d.detect(&frames[i % frames.len()]);
+                i += 1;
+            })
+        }));
+    }
     let batch = one_core.install(|| {
         time_ms("detect: inference, batch of 16 frames", 1, 5, || {
             detector.detect_batch(&frames);

@@ -71,8 +71,9 @@ pub struct Augment {
     pub occluders: u32,
     /// Most black-out patches per image (uniform 0..=n): rectangles whose colour is set to
     /// black while depth and the object masks stay, as the simulator's `BlackOut` disturbs
-    /// recorded frames (and as the paper's experiment does). Without them the detector took a
-    /// black patch on the table for an object with a score of 0.92.
+    /// recorded frames (the paper's experiment; the Block-in-Bowl imitation records with it).
+    /// With 4, the red cube's box AP50 on held-out black-out frames went 0.52 → 0.60 (one
+    /// 1200-step run, together with distractors placed over objects).
     #[serde(default)]
     pub black_outs: u32,
     /// Largest black-out side as a fraction of the image width (the simulator's 16 px at
@@ -90,7 +91,7 @@ impl Default for Augment {
             bias: 20.0,
             noise: 4.0,
             occluders: 2,
-            black_outs: 0,
+            black_outs: 4,
             black_out_size: 0.1,
         }
     }

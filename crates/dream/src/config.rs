@@ -1,10 +1,18 @@
 //! Ranges of the random choices made for each dreamed image, readable from a TOML file.
 //!
-//! Defaults follow the authors' first generator (`REFERENCES.md`): 3 objects, rotation
-//! U(−100°, 100°), scale U(0.4, 1.6), intensity ×U(0.7, 1.0), whole-image brightness
+//! [`DreamConfig::paper`] is the authors' first generator (`REFERENCES.md`): 3 objects,
+//! rotation U(−100°, 100°), scale U(0.4, 1.6), intensity ×U(0.7, 1.0), whole-image brightness
 //! ×U(0.4, 1.0); their later additions (flips, contrast 0.8–1.2) are on too. Gaussian noise and
-//! edge blur are off by default: neither is in the paper's generator, and no blending is the
-//! mode the ~0.7 s-per-image Python reference is timed with. Every field may be omitted:
+//! edge blur are off: neither is in the paper's generator, and no blending is the mode the
+//! ~0.7 s-per-image Python reference is timed with.
+//!
+//! The default is what trained the best detector on the simulator's demonstrations (held-out
+//! box and mask AP, session 3): the paper's generator with sizes and rotations the fixed view
+//! actually shows (scale U(0.75, 1.2), rotation ±25°: the objects stand upright, and the wide
+//! scale range biased the amodal size of hidden objects), 2–4 objects, 1–4 distractors that
+//! may really hide objects ("drop", up to 80 %), half of them placed over an object, brightness
+//! ×U(0.6, 1.1). (`objects_on_scene` stays off: it cost the bowl 0.08 box AP50 in one
+//! 1200-step run.) Every field may be omitted; omitted fields take these defaults:
 //!
 //! ```toml
 //! min_objects = 1
@@ -100,6 +108,25 @@ pub struct DreamConfig {
 impl Default for DreamConfig {
     fn default() -> Self {
         Self {
+            min_objects: 2,
+            max_objects: 4,
+            distractors: [1, 4],
+            distractor_near_object: 0.5,
+            scale: [0.75, 1.2],
+            rotation_deg: [-25.0, 25.0],
+            brightness: [0.6, 1.1],
+            max_occlusion: 0.8,
+            occlusion_policy: OcclusionPolicy::Drop,
+            ..Self::paper()
+        }
+    }
+}
+
+impl DreamConfig {
+    /// The authors' first generator's ranges (see the module documentation): what the speed
+    /// comparison with their Python reference should dream.
+    pub fn paper() -> Self {
+        Self {
             min_objects: 3,
             max_objects: 3,
             max_per_label: 1,
@@ -125,9 +152,7 @@ impl Default for DreamConfig {
             depth_margin: 0.005,
         }
     }
-}
 
-impl DreamConfig {
     /// Parses a TOML document; unknown keys are errors so a typo is not silently ignored.
     pub fn from_toml_str(text: &str) -> Result<Self, DreamError> {
         let cfg: Self = toml::from_str(text).map_err(|e| DreamError::Config(e.to_string()))?;

@@ -1026,7 +1026,8 @@ mod tests {
             max_occlusion: 0.0,
             occlusion_policy: policy,
             scale: [1.2, 1.6],
-            ..DreamConfig::default()
+            // Exactly 3 objects per image.
+            ..DreamConfig::paper()
         };
         let mut drops = Vec::new();
         for policy in [OcclusionPolicy::Drop, OcclusionPolicy::Replace] {
