@@ -87,8 +87,10 @@ impl Default for CentroidConfig {
             // ground-truth masks), median error against the volume centre, resting objects at
             // least 90 % visible: cubes 2.8-3.5 mm, ring 3.4-4.0, tower 3.6-5.5 (fixed 2 cm:
             // 22 mm), bowl 5.5-6.6 mm at 40-90 % visible (fixed: 37-44 mm); held 3.2-3.4 mm.
-            // With a 5-label detector's masks: tower 25 → 12 mm, ring 22 → 6-9 mm, cubes
-            // about 1 mm worse than the fixed 2 cm (its nearest visible depth sees mask bleed).
+            // With a 5-label detector's masks: tower 25 → 9-12 mm, held ring 10-22 → 6-7 mm;
+            // held cubes 40-60 % visible 14-16 → 15-17 mm (before the height cut on the front:
+            // 36-44, the mask bleeds onto the gripper); resting cubes 0.4-2.6 mm worse than the
+            // fixed 2 cm (the upright box's extent follows the detector's box).
             push_back: PushBack::AUTO,
             min_pixels: 4,
         }
@@ -151,7 +153,18 @@ impl CentroidConfig {
             PushBack::UprightBox { near_quantile } | PushBack::Auto { near_quantile, .. } => {
                 let last = kept.len() - 1;
                 let near = kept[((last as f64) * near_quantile).round() as usize];
-                near + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
+                let extent = upright_extent_m(med, [w_px, h_px], ray, camera) / along;
+                let centre = near + 0.5 * extent;
+                if matches!(self.push_back, PushBack::Auto { .. }) && med > centre {
+                    // Visible depths mostly behind the centre: a container seen into (a bowl's
+                    // floor and far wall). Its silhouette's width is set by the rim's sides, at
+                    // about the centre's depth, not at the median visible depth, which makes
+                    // the metric width and the extent too large (the extent scales with the
+                    // depth it is measured at): solve `c = near + extent(c) / 2` instead.
+                    near / (1.0 - 0.5 * extent / med).max(0.5)
+                } else {
+                    centre
+                }
             }
         }
     }
@@ -200,6 +213,36 @@ fn upright_box_m(med: f64, [w_px, h_px]: [f64; 2], ray: [f64; 3], camera: &Camer
     let image_height = h_px * med / k.fy;
     let height = ((image_height - width * sin) / cos.max(0.2)).max(0.0);
     (width * cos + height * sin, height)
+}
+
+/// How far above the object's top (its lowest visible point plus the upright box's height)
+/// a visible point may lie and still count as the object's: about two pixels at the working
+/// distance (8 mm each at 1 m for the 160 × 120 simulated views), for the sampling of the top
+/// and a held object's tilt. 1 cm cut the bleed slightly better (held cubes with a detector's
+/// masks 16.6 mm where 2 cm gives 17.7) but also cut true points of held objects with
+/// ground-truth masks (held ring 2.9 → 3.2 mm), enough to cost imitate's held-out test 2 of
+/// its 10 successes.
+const ABOVE_TOP_MARGIN_M: f64 = 0.02;
+
+/// Which of the world points `points` (non-empty) can belong to the object: those no higher
+/// than its lowest one plus the height of the upright box its image box `box_px` implies at
+/// depth `med` (plus [`ABOVE_TOP_MARGIN_M`]). A detector's mask of a held object bleeds onto
+/// the gripper above it, which is nearer to an elevated camera than the object's front: the
+/// nearest visible depth then lies on the gripper (held cubes: 3-4 cm too near) and its
+/// points make the top slab look narrow (the gripper's fingers). The bleed sits above the
+/// object, so its height gives it away; an occluder hides the bottom, which only lowers the
+/// cut (it never raises it above the top).
+fn within_height(
+    points: &[[f64; 3]],
+    med: f64,
+    box_px: [f64; 2],
+    ray: [f64; 3],
+    camera: &Camera,
+) -> Vec<bool> {
+    let lowest = points.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
+    let (_, height) = upright_box_m(med, box_px, ray, camera);
+    let cut = lowest + height + ABOVE_TOP_MARGIN_M;
+    points.iter().map(|p| p[2] <= cut).collect()
 }
 
 /// Thickness of the top slab of visible points whose horizontal box gives
@@ -290,6 +333,11 @@ pub enum PushBack {
     /// `TopCentre` is 15-20 mm off); only a narrow top on a wide base defeats the ray (its
     /// nearest visible point lies far behind the bounding box's front, and the box's centre
     /// ray passes beside the axis), and there the top is the object's axis.
+    ///
+    /// Unlike the plain variants, the front and the top are taken only from the visible points
+    /// no higher than the object can reach (`within_height`: a detector's mask bleeding onto
+    /// the gripper above a held object), and a container seen into (median visible depth behind
+    /// the upright box's centre: a bowl) measures its width at its centre's depth.
     Auto { near_quantile: f64, narrow_top: f64 },
 }
 
@@ -361,32 +409,54 @@ pub fn centroid(
     {
         let [u, v] = b.centre();
         let ray = k.back_project(u as f64, v as f64, 1.0);
-        let gate = config.depth_gate_m(med, [b.w as f64, b.h as f64], ray, camera);
-        // `depths` is sorted, so `kept` is too.
-        let kept: Vec<f64> = depths
+        let box_px = [b.w as f64, b.h as f64];
+        let gate = config.depth_gate_m(med, box_px, ray, camera);
+        let gated: Vec<(u32, u32, f64)> = samples
             .iter()
             .copied()
-            .filter(|d| (d - med).abs() <= gate)
+            .filter(|s| (s.2 - med).abs() <= gate)
             .collect();
+        let points: Vec<[f64; 3]> = gated
+            .iter()
+            .map(|&(x, y, d)| camera.back_project_world(x as f64 + 0.5, y as f64 + 0.5, d))
+            .collect();
+        // `Auto` judges the front and the top only from the points that can belong to the
+        // object (see `within_height`); the others use every gated point.
+        let auto = matches!(config.push_back, PushBack::Auto { .. });
+        let own = within_height(&points, med, box_px, ray, camera);
+        let mut kept: Vec<f64> = gated
+            .iter()
+            .zip(&own)
+            .filter(|(_, own)| !auto || **own)
+            .map(|(s, _)| s.2)
+            .collect();
+        kept.sort_by(f64::total_cmp);
         if kept.len() < config.min_pixels.max(1) {
             return Ok(None);
         }
-        let box_px = [b.w as f64, b.h as f64];
         let mut d = config.centre_depth(&kept, med, box_px, ray, camera);
         let mut top_centre = None;
         if let PushBack::MidHeight | PushBack::TopCentre | PushBack::Auto { .. } = config.push_back
         {
-            let points: Vec<[f64; 3]> = samples
+            let owned: Vec<[f64; 3]> = points
                 .iter()
-                .filter(|s| (s.2 - med).abs() <= gate)
-                .map(|&(x, y, d)| camera.back_project_world(x as f64 + 0.5, y as f64 + 0.5, d))
+                .zip(&own)
+                .filter(|(_, own)| !auto || **own)
+                .map(|(p, _)| *p)
                 .collect();
-            let (top, side) = top_slab(&points);
+            // Whether the top is narrow from the object's own points (the gripper's fingers
+            // above a held cube look like a narrow top); where it is, its centre from every
+            // gated point, since the height cut can fall below a tall object's top and the
+            // slab under a cut is a side, not the top.
+            let (_, side) = top_slab(&owned);
+            let (top, _) = top_slab(&points);
             let use_top = match config.push_back {
                 PushBack::TopCentre => true,
                 PushBack::Auto { narrow_top, .. } => side < narrow_top * box_px[0] * med / k.fx,
                 _ => false,
             };
+            // The height from every gated point: a tower's pole can rise above the height its
+            // image box implies, and a wrong top height moves the centre along the ray.
             let z: Vec<f64> = points.iter().map(|p| p[2]).collect();
             if (use_top || config.push_back == PushBack::MidHeight)
                 && let Some(mid) = mid_height_depth(&z, med, box_px, ray, camera)
@@ -849,6 +919,113 @@ mod tests {
             let e_fixed = err(&fixed);
             assert_eq!(e_fixed < 0.01, fixed_ok, "{half:?}: fixed off by {e_fixed}");
         }
+    }
+
+    /// Ray-casts several objects, each a union of axis-aligned boxes `(lo, hi)`: per pixel the
+    /// nearest hit's depth (0 for none) and which object it belongs to.
+    fn scene(
+        cam: &Camera,
+        objects: &[&[([f64; 3], [f64; 3])]],
+    ) -> (DepthImage, Vec<Option<usize>>) {
+        let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+        let mut depth = DepthImage::new(w, h);
+        let mut owner = vec![None; (w * h) as usize];
+        for (i, boxes) in objects.iter().enumerate() {
+            let (mask, d, _) = boxes_on_table(cam, boxes);
+            for (x, y) in mask.pixels() {
+                let (here, old) = (d.get(x, y), depth.get(x, y));
+                if old == 0.0 || here < old {
+                    depth.set(x, y, here);
+                    owner[(y * w + x) as usize] = Some(i);
+                }
+            }
+        }
+        (depth, owner)
+    }
+
+    fn error_to(c: [f64; 3], centre: [f64; 3]) -> f64 {
+        (0..3)
+            .map(|a| (c[a] - centre[a]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// A 5 cm cube with a gripper (a 4 × 6 × 3 cm block) 3 cm above it, and a mask that bleeds
+    /// over the gripper, as a detector's does, with the cube's own amodal box. The gripper is
+    /// nearer to the camera than the cube's front, so the plain upright box starts there and
+    /// lands centimetres in front of the centre; `Auto` drops the points above the cube.
+    #[test]
+    fn auto_push_back_ignores_mask_bleed_onto_a_gripper_above() {
+        let cam = Camera {
+            intrinsics: Intrinsics::from_fov_y(160, 120, 50.0),
+            pose: Pose::look_at([0.8, 0.0, 0.6], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        };
+        let cube: &[([f64; 3], [f64; 3])] = &[([-0.025, -0.025, 0.0], [0.025, 0.025, 0.05])];
+        let gripper: &[([f64; 3], [f64; 3])] = &[([-0.02, -0.03, 0.08], [0.02, 0.03, 0.11])];
+        let (depth, owner) = scene(&cam, &[cube, gripper]);
+        let (_, _, amodal) = boxes_on_table(&cam, cube);
+        let bled = Mask::from_fn(160, 120, |x, y| owner[(y * 160 + x) as usize].is_some());
+        let err = |push_back| {
+            let cfg = CentroidConfig {
+                push_back,
+                ..Default::default()
+            };
+            let c = centroid(&bled, Some(&amodal), &depth, &cam, &cfg)
+                .unwrap()
+                .unwrap();
+            error_to(c, [0.0, 0.0, 0.025])
+        };
+        let (auto, upright) = (
+            err(PushBack::AUTO),
+            err(PushBack::UprightBox { near_quantile: 0.0 }),
+        );
+        assert!(auto < 0.005, "auto {auto}");
+        assert!(upright > 0.01, "upright box {upright}");
+    }
+
+    /// An open 14 × 14 × 6 cm container (5 mm walls and floor): the camera sees its floor and
+    /// far wall, so the median visible depth lies behind its centre and the width measured
+    /// there overstates its extent (the plain upright box: 4.3 mm too far along the ray);
+    /// `Auto` measures the width at the centre's depth (3.5 mm).
+    #[test]
+    fn auto_push_back_finds_the_centre_of_a_container_seen_into() {
+        let cam = Camera {
+            intrinsics: Intrinsics::from_fov_y(160, 120, 50.0),
+            pose: Pose::look_at([0.8, 0.0, 0.6], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
+            depth_scale: 0.001,
+        };
+        let (r, t, h) = (0.07, 0.005, 0.06);
+        let bowl = [
+            ([-r, -r, 0.0], [r, r, t]),
+            ([-r, -r, 0.0], [-r + t, r, h]),
+            ([r - t, -r, 0.0], [r, r, h]),
+            ([-r, -r, 0.0], [r, -r + t, h]),
+            ([-r, r - t, 0.0], [r, r, h]),
+        ];
+        let (mask, depth, amodal) = boxes_on_table(&cam, &bowl);
+        let err = |push_back| {
+            let cfg = CentroidConfig {
+                push_back,
+                ..Default::default()
+            };
+            let c = centroid(&mask, Some(&amodal), &depth, &cam, &cfg)
+                .unwrap()
+                .unwrap();
+            error_to(c, [0.0, 0.0, h / 2.0])
+        };
+        let (auto, upright) = (
+            err(PushBack::AUTO),
+            err(PushBack::UprightBox { near_quantile: 0.0 }),
+        );
+        // What remains (3.5 mm along the ray) is the nearest pixel lying up to a pixel's
+        // depth step behind the rim's front edge, and the box-centre ray passing beside the
+        // centre (perspective).
+        assert!(auto < 0.0055, "auto {auto}");
+        assert!(
+            auto + 0.0005 < upright,
+            "auto {auto}, upright box {upright}"
+        );
     }
 
     #[test]
