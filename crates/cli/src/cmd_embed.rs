@@ -206,8 +206,9 @@ pub enum PushBackArg {
     MidHeight,
     /// That height, at the table-plane centre of the object's top.
     TopCentre,
-    /// Per object from what the frame shows: top centre for a narrow top on a wide object,
-    /// else the upright box.
+    /// Per object from what the frame shows: top centre for a narrow top on a wide object or a
+    /// container seen into (a bowl), else the upright box; the front and the narrow-top test
+    /// ignore visible points above the object's height (a mask bleeding onto the gripper).
     Auto,
 }
 

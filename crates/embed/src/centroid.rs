@@ -85,8 +85,8 @@ impl Default for CentroidConfig {
             surface_offset_m: 0.02,
             // Measured on 36 simulated demonstrations (robot and hand, the three tasks, 3 views,
             // ground-truth masks), median error against the volume centre, resting objects at
-            // least 90 % visible: cubes 2.8-3.5 mm, ring 3.4-4.0, tower 3.6-5.5 (fixed 2 cm:
-            // 22 mm), bowl 5.5-6.6 mm at 40-90 % visible (fixed: 37-44 mm); held 3.2-3.4 mm.
+            // least 90 % visible: cubes 2.9-3.5 mm, ring 3.4, tower 3.6 (fixed 2 cm: 22 mm),
+            // bowl 3.6 (fixed: 40 mm; 5.2 mm at 40-60 % visible); held 2.8-4.2 mm.
             // With a 5-label detector's masks: tower 25 → 9-12 mm, held ring 10-22 → 6-7 mm;
             // held cubes 40-60 % visible 14-16 → 15-17 mm (before the height cut on the front:
             // 36-44, the mask bleeds onto the gripper); resting cubes 0.4-2.6 mm worse than the
@@ -153,18 +153,7 @@ impl CentroidConfig {
             PushBack::UprightBox { near_quantile } | PushBack::Auto { near_quantile, .. } => {
                 let last = kept.len() - 1;
                 let near = kept[((last as f64) * near_quantile).round() as usize];
-                let extent = upright_extent_m(med, [w_px, h_px], ray, camera) / along;
-                let centre = near + 0.5 * extent;
-                if matches!(self.push_back, PushBack::Auto { .. }) && med > centre {
-                    // Visible depths mostly behind the centre: a container seen into (a bowl's
-                    // floor and far wall). Its silhouette's width is set by the rim's sides, at
-                    // about the centre's depth, not at the median visible depth, which makes
-                    // the metric width and the extent too large (the extent scales with the
-                    // depth it is measured at): solve `c = near + extent(c) / 2` instead.
-                    near / (1.0 - 0.5 * extent / med).max(0.5)
-                } else {
-                    centre
-                }
+                near + 0.5 * upright_extent_m(med, [w_px, h_px], ray, camera) / along
             }
         }
     }
@@ -334,10 +323,10 @@ pub enum PushBack {
     /// nearest visible point lies far behind the bounding box's front, and the box's centre
     /// ray passes beside the axis), and there the top is the object's axis.
     ///
-    /// Unlike the plain variants, the front and the top are taken only from the visible points
-    /// no higher than the object can reach (`within_height`: a detector's mask bleeding onto
-    /// the gripper above a held object), and a container seen into (median visible depth behind
-    /// the upright box's centre: a bowl) measures its width at its centre's depth.
+    /// `TopCentre` is also taken for a container seen into (median visible depth behind the
+    /// upright box's centre: a bowl). Unlike the plain variants, the front and the narrow-top
+    /// test use only the visible points no higher than the object can reach (`within_height`:
+    /// a detector's mask bleeding onto the gripper above a held object).
     Auto { near_quantile: f64, narrow_top: f64 },
 }
 
@@ -452,7 +441,14 @@ pub fn centroid(
             let (top, _) = top_slab(&points);
             let use_top = match config.push_back {
                 PushBack::TopCentre => true,
-                PushBack::Auto { narrow_top, .. } => side < narrow_top * box_px[0] * med / k.fx,
+                // A container seen into (a bowl: its floor and far wall) is the one shape whose
+                // median visible depth lies behind the upright box's centre, where a solid
+                // object shows only its near half. Its rim is a circle around its axis whose
+                // front is often hidden (the panels), so the rim's top gives its centre where
+                // the nearest visible depth does not (bowl, ground truth: 6.3 → 3.6 mm).
+                PushBack::Auto { narrow_top, .. } => {
+                    side < narrow_top * box_px[0] * med / k.fx || med > d
+                }
                 _ => false,
             };
             // The height from every gated point: a tower's pole can rise above the height its
@@ -985,9 +981,9 @@ mod tests {
     }
 
     /// An open 14 × 14 × 6 cm container (5 mm walls and floor): the camera sees its floor and
-    /// far wall, so the median visible depth lies behind its centre and the width measured
-    /// there overstates its extent (the plain upright box: 4.3 mm too far along the ray);
-    /// `Auto` measures the width at the centre's depth (3.5 mm).
+    /// far wall, so its median visible depth lies behind the upright box's centre; `Auto` takes
+    /// the centre of its rim (the top), as `TopCentre` does, where the plain upright box is
+    /// pulled off by the box-centre ray passing beside the centre (perspective).
     #[test]
     fn auto_push_back_finds_the_centre_of_a_container_seen_into() {
         let cam = Camera {
@@ -1018,14 +1014,11 @@ mod tests {
             err(PushBack::AUTO),
             err(PushBack::UprightBox { near_quantile: 0.0 }),
         );
-        // What remains (3.5 mm along the ray) is the nearest pixel lying up to a pixel's
-        // depth step behind the rim's front edge, and the box-centre ray passing beside the
-        // centre (perspective).
-        assert!(auto < 0.0055, "auto {auto}");
         assert!(
-            auto + 0.0005 < upright,
-            "auto {auto}, upright box {upright}"
+            auto < 0.005 && auto == err(PushBack::TopCentre),
+            "auto {auto}"
         );
+        assert!(auto + 0.002 < upright, "auto {auto}, upright box {upright}");
     }
 
     #[test]
