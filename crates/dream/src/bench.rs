@@ -2,8 +2,9 @@
 //!
 //! Workload: a textured table background and a bank of three objects (each about a fifth of
 //! the image height, as tabletop objects are in the simulated camera), 3 objects per image,
-//! default augmentations with no edge blending (the mode the Python Cut-Paste-Learn generator
-//! is timed in: ~0.7 s per 640×480 image on this kind of machine, i.e. ~1.4 images/s).
+//! the paper's generator ([`DreamConfig::paper`], not the default tuned for the simulator's
+//! view) with no edge blending: the mode the Python Cut-Paste-Learn generator is timed in
+//! (~0.7 s per 640×480 image on this kind of machine, i.e. ~1.4 images/s).
 
 use crate::bank::{CropSource, ObjectBank};
 use crate::coco::write_dataset;
@@ -86,7 +87,7 @@ pub fn figures() -> Result<Vec<Figure>, DreamError> {
         for (blur, tag) in [(0.0, "in memory"), (1.0, "in memory, edge blur")] {
             let config = DreamConfig {
                 edge_blur_probability: blur,
-                ..DreamConfig::default()
+                ..DreamConfig::paper()
             };
             let dreamer = Dreamer::new(bank.clone(), vec![background.clone()], config, 1)?;
             let mut next = 0u64;
@@ -102,7 +103,7 @@ pub fn figures() -> Result<Vec<Figure>, DreamError> {
                 }
             }));
         }
-        let dreamer = Dreamer::new(bank, vec![background], DreamConfig::default(), 1)?;
+        let dreamer = Dreamer::new(bank, vec![background], DreamConfig::paper(), 1)?;
         let mut failure = None;
         let dir = scratch.join(format!("{w}x{h}"));
         let fig = pool.install(|| {
