@@ -145,7 +145,11 @@ pub struct ExperimentArgs {
     /// seed 0, 20 held-out starts): all 64 → 6/20, 4 → 13/20, 2 → 19/20.
     #[arg(long, default_value_t = 2)]
     appearance_components: usize,
-    /// Detections scoring below this count as missed (ours).
+    /// Detections scoring below this count as missed (ours). No one value suits every task:
+    /// measured with the detectors this pipeline trains (5 seeds, 3 updates, 20 held-out
+    /// starts), Block-on-Block 0.5 → 8 ± 7 %, 0.3 → 72 ± 15 % (the carried cube scores low in
+    /// rollout frames); Block-in-Bowl 0.5 → 78 ± 2 %, 0.3 → 56 ± 22 % (low-scoring labels on
+    /// the black-out patches get through).
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
     /// Output folder: results.json, results.csv, success.png, cost.png, report.md, runs/.

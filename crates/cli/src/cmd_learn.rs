@@ -56,6 +56,10 @@ pub struct LearnArgs {
     /// Rejected detections in a row after which the Kalman track restarts at the latest one.
     #[arg(long, default_value_t = 3)]
     reacquire_after: usize,
+    /// Detections scoring below this count as missed (--perception detector; see
+    /// `experiment --help` for what it does per task).
+    #[arg(long, default_value_t = 0.5)]
+    min_score: f32,
     /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
     /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
     #[arg(long)]
@@ -178,6 +182,7 @@ impl LearnArgs {
             embedding: self.embedding.clone(),
             state: StateConfig {
                 appearance: self.embedding.is_some(),
+                min_score: self.min_score,
                 ..StateConfig::default()
             },
             tracking: match self.tracking {
