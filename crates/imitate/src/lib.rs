@@ -4,12 +4,13 @@
 //! - [`robot`]: the [`robot::Robot`] trait (RGB-D frames, proprioception, Cartesian steps,
 //!   gripper, reset) and its simulator implementation; nothing above it knows which it drives.
 //! - [`perceive`]: per-object observations from segmentation, colour blobs or the detector.
-//! - [`track`]: a constant-velocity Kalman filter that carries a centroid through occlusion.
-//! - [`state`]: x_t = [tool pose, its change, joints, φ(x_t)] (paper III.D).
+//! - [`state`]: x_t = [tool pose, its change, joints, φ(x_t)] (paper III.D); each object's
+//!   centroid is tracked through misses by `dreamitate_embed::track`.
 //! - [`demo`]: the demonstration's φ trajectory, measured once and aligned to the horizon.
 //! - [`agent`]: PILQR's agent over a robot; parallel rollouts with success records;
 //!   evaluation of a controller's mean from held-out starts.
-//! - [`diagnose`]: the dynamics fit's prediction error on the next iteration's rollouts.
+//! - [`diagnose`]: the dynamics fit's prediction error on the next iteration's rollouts, and
+//!   a perception's φ error against the segmentation along the demonstration.
 //! - [`reduce`]: φ's appearance entries on their leading principal components.
 //! - [`learn`]: the cost (Eq. 1 plus an action penalty), initial controller, iteration loop.
 //! - [`sheet`]: contact sheets of rendered rollouts.
@@ -26,6 +27,5 @@ pub mod robot;
 pub mod run;
 pub mod sheet;
 pub mod state;
-pub mod track;
 
 pub use error::{ImitateError, Result};
