@@ -768,10 +768,7 @@ mod tests {
             .unwrap();
         let [u, v] = amodal.centre();
         let surface = cam.intrinsics.back_project(u as f64, v as f64, z as f64);
-        let moved = (0..3)
-            .map(|a| (c[a] - surface[a]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let moved = error_to(c, surface);
         // Half of 10 px at 1 m: 5 px · 1 m / fx.
         let expected = 0.5 * side as f64 * z as f64 / cam.intrinsics.fx;
         assert!((moved - expected).abs() < 1e-6, "{moved} vs {expected}");
@@ -835,19 +832,7 @@ mod tests {
         ];
         let (mask, depth, amodal) = boxes_on_table(&cam, &tower);
         let centre = [0.0, 0.0, 0.045];
-        let err = |push_back| {
-            let cfg = CentroidConfig {
-                push_back,
-                ..Default::default()
-            };
-            let c = centroid(&mask, Some(&amodal), &depth, &cam, &cfg)
-                .unwrap()
-                .unwrap();
-            (0..3)
-                .map(|a| (c[a] - centre[a]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        };
+        let err = |push_back| error_of(push_back, &mask, &amodal, &depth, &cam, centre);
         let (auto, top, upright) = (
             err(PushBack::AUTO),
             err(PushBack::TopCentre),
@@ -877,42 +862,24 @@ mod tests {
             pose: Pose::look_at([0.6, 0.0, 0.45], [0.0, 0.0, 0.03], [0.0, 0.0, 1.0]),
             depth_scale: 0.001,
         };
-        let fixed = CentroidConfig {
-            push_back: PushBack::Fixed,
-            ..Default::default()
-        };
-        let upright: Vec<CentroidConfig> = [
+        let upright = [
             PushBack::UprightBox { near_quantile: 0.0 },
             PushBack::MidHeight,
             PushBack::TopCentre,
             PushBack::AUTO,
-        ]
-        .into_iter()
-        .map(|push_back| CentroidConfig {
-            push_back,
-            ..Default::default()
-        })
-        .collect();
+        ];
         // A 5 cm cube (the fixed 2 cm push-back was tuned on these) and a 14 × 14 × 6 cm box.
         for (half, fixed_ok) in [([0.025; 3], true), ([0.07, 0.07, 0.03], false)] {
             let (mask, depth, amodal) = box_on_table(&cam, half);
             let centre = [0.0, 0.0, half[2]];
-            let err = |cfg: &CentroidConfig| {
-                let c = centroid(&mask, Some(&amodal), &depth, &cam, cfg)
-                    .unwrap()
-                    .unwrap();
-                (0..3)
-                    .map(|a| (c[a] - centre[a]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            };
-            for cfg in &upright {
-                let e = err(cfg);
+            let err = |push_back| error_of(push_back, &mask, &amodal, &depth, &cam, centre);
+            for push_back in upright {
+                let e = err(push_back);
                 // Within 1 mm for the cube; the large box's image-box centre ray passes
                 // beside its centre (perspective), which costs the ray-based variants ~3-6 mm.
-                assert!(e < 0.007, "{half:?}: {:?} off by {e}", cfg.push_back);
+                assert!(e < 0.007, "{half:?}: {push_back:?} off by {e}");
             }
-            let e_fixed = err(&fixed);
+            let e_fixed = err(PushBack::Fixed);
             assert_eq!(e_fixed < 0.01, fixed_ok, "{half:?}: fixed off by {e_fixed}");
         }
     }
@@ -946,6 +913,25 @@ mod tests {
             .sqrt()
     }
 
+    /// Distance from `centre` of the centroid `push_back` gives (world frame, the default).
+    fn error_of(
+        push_back: PushBack,
+        mask: &Mask,
+        amodal: &BBox,
+        depth: &DepthImage,
+        cam: &Camera,
+        centre: [f64; 3],
+    ) -> f64 {
+        let cfg = CentroidConfig {
+            push_back,
+            ..Default::default()
+        };
+        let c = centroid(mask, Some(amodal), depth, cam, &cfg)
+            .unwrap()
+            .expect("the object is seen");
+        error_to(c, centre)
+    }
+
     /// A 5 cm cube with a gripper (a 4 × 6 × 3 cm block) 3 cm above it, and a mask that bleeds
     /// over the gripper, as a detector's does, with the cube's own amodal box. The gripper is
     /// nearer to the camera than the cube's front, so the plain upright box starts there and
@@ -962,16 +948,7 @@ mod tests {
         let (depth, owner) = scene(&cam, &[cube, gripper]);
         let (_, _, amodal) = boxes_on_table(&cam, cube);
         let bled = Mask::from_fn(160, 120, |x, y| owner[(y * 160 + x) as usize].is_some());
-        let err = |push_back| {
-            let cfg = CentroidConfig {
-                push_back,
-                ..Default::default()
-            };
-            let c = centroid(&bled, Some(&amodal), &depth, &cam, &cfg)
-                .unwrap()
-                .unwrap();
-            error_to(c, [0.0, 0.0, 0.025])
-        };
+        let err = |push_back| error_of(push_back, &bled, &amodal, &depth, &cam, [0.0, 0.0, 0.025]);
         let (auto, upright) = (
             err(PushBack::AUTO),
             err(PushBack::UprightBox { near_quantile: 0.0 }),
@@ -1000,16 +977,8 @@ mod tests {
             ([-r, r - t, 0.0], [r, r, h]),
         ];
         let (mask, depth, amodal) = boxes_on_table(&cam, &bowl);
-        let err = |push_back| {
-            let cfg = CentroidConfig {
-                push_back,
-                ..Default::default()
-            };
-            let c = centroid(&mask, Some(&amodal), &depth, &cam, &cfg)
-                .unwrap()
-                .unwrap();
-            error_to(c, [0.0, 0.0, h / 2.0])
-        };
+        let err =
+            |push_back| error_of(push_back, &mask, &amodal, &depth, &cam, [0.0, 0.0, h / 2.0]);
         let (auto, upright) = (
             err(PushBack::AUTO),
             err(PushBack::UprightBox { near_quantile: 0.0 }),
