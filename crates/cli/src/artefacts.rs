@@ -227,13 +227,9 @@ pub fn demo(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
             &rec,
             &out,
             &|_, _| {},
-        )?;
-        if s.success != Some(true) {
-            bail!(
-                "the demonstration failed its success test ({})",
-                s.detail.unwrap_or_default()
-            );
-        }
+        )?
+        .expect_success(true)
+        .context("the demonstration")?;
         Ok(serde_json::json!({
             "frames": s.frames, "views": s.views, "success": s.success,
             "demonstrator": format!("{:?}", plan.demonstrator).to_lowercase(),

@@ -155,11 +155,16 @@ fn stage_trials(p: &Paths, seed: u64) -> anyhow::Result<serde_json::Value> {
         overwrite: true,
         ..RecordConfig::default()
     };
-    let ok = record::record_demo(TASK, &cfg, seed + 1, &rec, &p.trial_ok, &|_, _| {})?;
-    let wrong = record_wrong_trial(&cfg, seed + 1, &rec, &p.trial_wrong)?;
+    // The reward check compares the two, so each must have done what it was recorded for.
+    let ok = record::record_demo(TASK, &cfg, seed + 1, &rec, &p.trial_ok, &|_, _| {})?
+        .expect_success(true)
+        .context("the correct trial")?;
+    let wrong = record_wrong_trial(&cfg, seed + 1, &rec, &p.trial_wrong)?
+        .expect_success(false)
+        .context("the wrong trial")?;
     Ok(serde_json::json!({
         "trial_correct": {"frames": ok.frames, "success": ok.success},
-        "trial_wrong": {"frames": wrong.0, "success": wrong.1},
+        "trial_wrong": {"frames": wrong.frames, "success": wrong.success},
     }))
 }
 
@@ -171,12 +176,19 @@ fn record_wrong_trial(
     seed: u64,
     rec: &RecordConfig,
     out: &Path,
-) -> anyhow::Result<(usize, Option<bool>)> {
+) -> anyhow::Result<record::Summary> {
     let mut mistake = MistakePolicy::new(Mistake::Beside, TASK)?;
     let mut act = |env: &Env| mistake.action(env);
     let mut policy = Policy::new("mistake-beside", &mut act);
-    let s = record::record_policy(TASK, cfg, seed, rec, out, &mut policy, &|_, _| {})?;
-    Ok((s.frames, s.success))
+    Ok(record::record_policy(
+        TASK,
+        cfg,
+        seed,
+        rec,
+        out,
+        &mut policy,
+        &|_, _| {},
+    )?)
 }
 
 // Stage 5: detector evaluation on held-out simulated frames.

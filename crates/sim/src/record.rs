@@ -34,6 +34,27 @@ pub enum RecordError {
     Core(#[from] CoreError),
     #[error("{0}")]
     Config(String),
+    /// The episode was recorded, but its success test did not give the outcome asked for
+    /// (a demonstration that failed, a scripted mistake that succeeded).
+    #[error(
+        "the episode's success test says {}, expected {}{}",
+        outcome_name(*.got),
+        outcome_name(Some(*.want)),
+        .detail.as_deref().map(|d| format!(": {d}")).unwrap_or_default()
+    )]
+    Outcome {
+        want: bool,
+        got: Option<bool>,
+        detail: Option<String>,
+    },
+}
+
+fn outcome_name(success: Option<bool>) -> &'static str {
+    match success {
+        Some(true) => "success",
+        Some(false) => "failure",
+        None => "nothing (no success test)",
+    }
 }
 
 /// Camera and frame settings of a recording.
@@ -114,6 +135,38 @@ pub struct Summary {
     pub views: usize,
     pub success: Option<bool>,
     pub detail: Option<String>,
+}
+
+impl Summary {
+    /// The summary of an episode recorded earlier, from its `episode.json`: what a recording
+    /// returns, for a pipeline that reuses the episode instead of recording it again.
+    pub fn of(meta: &EpisodeMeta) -> Self {
+        Self {
+            frames: meta.frames.len(),
+            views: meta.views.len(),
+            success: meta.success,
+            detail: meta
+                .extra
+                .get("success_detail")
+                .and_then(|d| d.as_str())
+                .map(String::from),
+        }
+    }
+
+    /// The summary when the episode's success test gave `want`, else
+    /// [`RecordError::Outcome`] with the test's detail. Pipelines learn from a demonstration
+    /// and compare against a scripted mistake, so one that did not do what it was recorded for
+    /// must stop them rather than be learned from.
+    pub fn expect_success(self, want: bool) -> Result<Self, RecordError> {
+        if self.success == Some(want) {
+            return Ok(self);
+        }
+        Err(RecordError::Outcome {
+            want,
+            got: self.success,
+            detail: self.detail,
+        })
+    }
 }
 
 fn pose(iso: &Isometry3<f64>) -> Pose {
@@ -638,6 +691,21 @@ mod tests {
         let mut policy = Policy::new("mistake-beside", &mut act);
         let s = record_policy(kind, &cfg, 4, &small(2), &dir, &mut policy, &|_, _| {}).unwrap();
         assert_eq!(s.success, Some(false), "{:?}", s.detail);
+        // Asked to succeed, the mistake is refused with the success test's detail.
+        let err = s.clone().expect_success(true).unwrap_err().to_string();
+        let detail = s.detail.clone().unwrap();
+        assert!(!detail.is_empty());
+        assert_eq!(
+            err,
+            format!("the episode's success test says failure, expected success: {detail}")
+        );
+        assert_eq!(s.clone().expect_success(false).unwrap().frames, s.frames);
+        // Read back from the episode, the summary is the same.
+        let again = Summary::of(Episode::open(&dir).unwrap().meta());
+        assert_eq!(
+            (again.frames, again.views, again.success, again.detail),
+            (s.frames, s.views, s.success, s.detail.clone())
+        );
         let ep = Episode::open(&dir).unwrap();
         let m = ep.meta();
         assert_eq!((m.frames.len(), m.steps.len()), (21, 21));
@@ -651,6 +719,20 @@ mod tests {
             (red.translation[2] - blue.translation[2]).abs() < 0.01,
             "{red:?} {blue:?}"
         );
+    }
+
+    #[test]
+    fn an_episode_without_a_success_test_meets_no_expectation() {
+        let s = Summary {
+            frames: 5,
+            views: 1,
+            success: None,
+            detail: None,
+        };
+        for want in [true, false] {
+            let err = s.clone().expect_success(want).unwrap_err().to_string();
+            assert!(err.contains("says nothing (no success test)"), "{err}");
+        }
     }
 
     #[test]

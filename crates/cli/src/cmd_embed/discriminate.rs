@@ -34,7 +34,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Example: dreamitate embed discriminate --task block-on-block --out runs/fig3
-///          --detector runs/quickstart/4-detector/model
+///          --detector runs/quickstart/detector/model
 #[derive(Debug, clap::Args)]
 pub struct DiscriminateArgs {
     /// Task: block-on-block, block-in-bowl or ring-on-tower.
@@ -425,48 +425,55 @@ fn env_config(a: &DiscriminateArgs, other_ring: bool) -> anyhow::Result<EnvConfi
     Ok(cfg)
 }
 
-fn done(dir: &Path) -> bool {
-    dir.join("episode.json").exists()
+/// The episode in `dir`, recorded by `record` unless an earlier run left it there, once its
+/// success test says `want`. A reused episode is checked as a new one is, so an episode that
+/// failed the check once is refused again instead of being scored on the next run.
+fn recorded(
+    dir: &Path,
+    want: bool,
+    record: impl FnOnce() -> anyhow::Result<record::Summary>,
+) -> anyhow::Result<Episode> {
+    let summary = if dir.join("episode.json").exists() {
+        record::Summary::of(Episode::open(dir)?.meta())
+    } else {
+        record()?
+    };
+    summary.expect_success(want)?;
+    Ok(Episode::open(dir)?)
 }
 
 fn record_demo(a: &DiscriminateArgs) -> anyhow::Result<Episode> {
     let dir = a.out.join("episodes").join("demo");
-    if !done(&dir) {
-        let rec = RecordConfig {
-            views: a.frame_views,
-            fps: Some(a.demo_fps),
-            overwrite: true,
-            ..RecordConfig::default()
-        };
-        let s = record::record_demo(
+    let rec = RecordConfig {
+        views: a.frame_views,
+        fps: Some(a.demo_fps),
+        overwrite: true,
+        ..RecordConfig::default()
+    };
+    recorded(&dir, true, || {
+        let cfg = env_config(a, false)?;
+        Ok(record::record_demo(
             a.task,
-            &env_config(a, false)?,
+            &cfg,
             a.seed,
             &rec,
             &dir,
             &|_, _| {},
-        )?;
-        if s.success != Some(true) {
-            bail!(
-                "the demonstration (seed {}) failed its success test: {}",
-                a.seed,
-                s.detail.unwrap_or_default()
-            );
-        }
-    }
-    Ok(Episode::open(&dir)?)
+        )?)
+    })
+    .with_context(|| format!("the demonstration (seed {})", a.seed))
 }
 
 fn record_execution(a: &DiscriminateArgs, e: &Execution) -> anyhow::Result<Episode> {
     let dir = a.out.join("episodes").join(&e.name);
-    if !done(&dir) {
+    let rec = RecordConfig {
+        overwrite: true,
+        ..RecordConfig::default()
+    };
+    let seed = a.seed + 1;
+    recorded(&dir, e.mistake.is_none(), || {
         let cfg = env_config(a, e.other_ring)?;
-        let rec = RecordConfig {
-            overwrite: true,
-            ..RecordConfig::default()
-        };
-        let seed = a.seed + 1;
-        let s = match e.mistake {
+        Ok(match e.mistake {
             None => record::record_demo(a.task, &cfg, seed, &rec, &dir, &|_, _| {})?,
             Some(m) => {
                 let mut mistake = MistakePolicy::new(m, a.task)?;
@@ -475,18 +482,9 @@ fn record_execution(a: &DiscriminateArgs, e: &Execution) -> anyhow::Result<Episo
                 let mut policy = Policy::new(name, &mut act);
                 record::record_policy(a.task, &cfg, seed, &rec, &dir, &mut policy, &|_, _| {})?
             }
-        };
-        let want = e.mistake.is_none();
-        if s.success != Some(want) {
-            bail!(
-                "{}: the success test says {:?}, expected {want}: {}",
-                e.name,
-                s.success,
-                s.detail.unwrap_or_default()
-            );
-        }
-    }
-    Ok(Episode::open(&dir)?)
+        })
+    })
+    .with_context(|| format!("execution {}", e.name))
 }
 
 /// Trains a TCN on the demonstration (object tubes from `perception` on the first
@@ -557,4 +555,53 @@ fn train_or_load(
         s.train_order_accuracy
     );
     Ok(trained.embedding)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_episode_that_failed_its_check_is_refused_again_when_reused() {
+        let tmp = std::env::temp_dir().join(format!("discriminate-reuse-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let dir = tmp.join("beside");
+        let rec = RecordConfig {
+            width: 64,
+            height: 48,
+            ..RecordConfig::default()
+        };
+        let task = TaskKind::BlockOnBlock;
+        let record_mistake = || -> anyhow::Result<record::Summary> {
+            let mut mistake = MistakePolicy::new(Mistake::Beside, task)?;
+            let mut act = |env: &Env| mistake.action(env);
+            let mut policy = Policy::new("mistake-beside", &mut act);
+            let cfg = EnvConfig::default();
+            Ok(record::record_policy(
+                task,
+                &cfg,
+                4,
+                &rec,
+                &dir,
+                &mut policy,
+                &|_, _| {},
+            )?)
+        };
+        // Taken for a correct execution, the mistake is refused, but its episode stays.
+        let first = recorded(&dir, true, record_mistake)
+            .unwrap_err()
+            .to_string();
+        assert!(first.contains("says failure, expected success"), "{first}");
+        assert!(dir.join("episode.json").exists());
+        // The next run reuses it without recording and refuses it the same way.
+        let again = recorded(&dir, true, || {
+            panic!("a reused episode is not recorded again")
+        })
+        .unwrap_err()
+        .to_string();
+        assert_eq!(again, first);
+        let ep = recorded(&dir, false, || panic!("not recorded again")).unwrap();
+        assert_eq!(ep.meta().success, Some(false));
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
 }
