@@ -14,7 +14,10 @@
 use crate::progress::{self, TrainingBar};
 use anyhow::{Context, bail};
 use dreamitate_core::{Episode, io};
-use dreamitate_detect::{Budget, Detector, DreamSource, ModelConfig, Start, TrainConfig};
+use dreamitate_detect::{
+    Budget, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start, TrainConfig,
+    TrainReport,
+};
 use dreamitate_dream::{
     DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, add_extracted,
     add_instance_distractors, extract_from_episode, iou_against_ground_truth, load_backgrounds,
@@ -142,6 +145,10 @@ pub struct TaskPlan {
     /// Black-out patches in the demonstration's and the clutter demos' frames.
     pub blackout: Option<BlackOut>,
     pub detector_budget: Budget,
+    /// A wall-clock cap on the detector's training (the safety net of a step budget on a
+    /// machine slower than the budget was sized for): past it, the run stops at its last
+    /// checkpoint and the stage's figures say it was cut short.
+    pub detector_max_minutes: Option<f64>,
     pub embed_steps: usize,
     /// Training-only demonstrations (robot and hand in turn) cut into distractor crops and
     /// painted-out scene backgrounds; 0 dreams on the empty scene with the bank alone.
@@ -154,6 +161,20 @@ pub const DEMO_VIEWS: usize = 3;
 /// Frames per simulated second of the demonstration (control runs at 2 Hz): dense enough
 /// that the TCN's positive window (4 frames) spans half a control step.
 pub const DEMO_FPS: f64 = 8.0;
+/// The detector's training budget in optimizer steps. Steps, not minutes, so that the
+/// detector, and every figure after it, is the same on a quiet and on a loaded machine: the
+/// quickstart's former 8 minutes gave 2,199 steps on a quiet 2-core machine (7 / 10 held-out
+/// starts) and 1,106 on a loaded one (0 / 10). At the 0.22 s per step of that quiet run,
+/// 2,400 steps take about 8.8 minutes, which with the other stages' half minute keeps the
+/// quickstart near 9.5 of its 15 minutes.
+pub const DETECTOR_STEPS: u64 = 2_400;
+/// The cap on the detector's wall-clock time: 2,400 steps fit within it up to 0.3 s per step
+/// (1.4× the quiet pace); beyond that the run is cut short, and the quickstart still ends
+/// within about 13.5 minutes.
+pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
+/// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
+/// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
+const CAPPED_CHECKPOINT_EVERY: u64 = 50;
 /// Seeds of the clutter demonstrations start here, far from every demonstration,
 /// trial and evaluation seed the commands use.
 const CLUTTER_SEED: u64 = 300;
@@ -174,7 +195,8 @@ impl TaskPlan {
                 count: 4,
                 max_size: 16,
             }),
-            detector_budget: Budget::Minutes(8.0),
+            detector_budget: Budget::Steps(DETECTOR_STEPS),
+            detector_max_minutes: Some(DETECTOR_MAX_MINUTES),
             embed_steps: 300,
             clutter_demos: 4,
         }
@@ -406,8 +428,8 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<(PathBuf,
 
 /// Trains the detector on images dreamed on the fly from the bank (with the clutter's
 /// distractors and scenes when the plan has clutter demos), the libraries' default settings,
-/// and the plan's budget; returns the model folder. An interrupted training continues from
-/// its last checkpoint.
+/// and the plan's budget and cap; returns the model folder. An interrupted training continues
+/// from its last checkpoint.
 pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf> {
     let bg = background(stages, plan)?;
     let (bank_dir, scenes) = if plan.clutter_demos > 0 {
@@ -432,34 +454,114 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
             let labels = dreamitate_detect::SampleSource::labels(&source).to_vec();
             let round = |v: u32| (v / 8 * 8).max(8);
             let model = ModelConfig::new(labels, round(w), round(h));
+            let defaults = TrainConfig::default();
             let cfg = TrainConfig {
                 budget: plan.detector_budget,
                 seed: plan.seed,
-                ..TrainConfig::default()
-            };
-            let start = if out.join("train.json").exists() {
-                tracing::info!("continuing the detector checkpoint in {}", out.display());
-                Start::Resume
-            } else {
-                Start::Fresh
+                checkpoint_every: match plan.detector_max_minutes {
+                    Some(_) => CAPPED_CHECKPOINT_EVERY,
+                    None => defaults.checkpoint_every,
+                },
+                ..defaults
             };
             let bar = TrainingBar::new("detector");
-            let r = dreamitate_detect::train(&source, model, cfg, &out, start, &mut |p| {
-                bar.step(p.step, p.total_steps, f64::from(p.loss));
-                ControlFlow::Continue(())
-            })?;
+            let run = train_detector(
+                &source,
+                model,
+                cfg,
+                &out,
+                plan.detector_max_minutes,
+                &mut |p| bar.step(p.step, p.total_steps, f64::from(p.loss)),
+            )?;
             bar.finish();
+            if run.cut_short {
+                tracing::warn!(
+                    "the detector's {}-minute cap stopped its training: the model is the \
+                     checkpoint at step {} of {}",
+                    plan.detector_max_minutes.unwrap_or_default(),
+                    run.kept_step,
+                    run.planned_steps
+                );
+            }
             Detector::load(&out).context("the trained detector does not load")?;
             Ok(serde_json::json!({
-                "steps": r.steps,
-                "train_seconds": r.elapsed_s,
-                "first_loss": r.first_loss,
-                "last_loss": r.last_loss,
+                "steps": run.kept_step,
+                "planned_steps": run.planned_steps,
+                "cut_short": run.cut_short,
+                "max_minutes": plan.detector_max_minutes,
+                "train_seconds": run.report.elapsed_s,
+                "first_loss": run.report.first_loss,
+                "last_loss": run.report.last_loss,
                 "backgrounds": n_backgrounds,
             }))
         },
     )?;
     Ok(out)
+}
+
+/// How a detector run under a wall-clock cap ended.
+#[derive(Debug)]
+struct DetectorRun {
+    report: TrainReport,
+    /// The step of the checkpoint the model folder holds: the last planned step, or, when the
+    /// cap stopped the run, its last checkpoint before that.
+    kept_step: u64,
+    /// The steps the run was to take (a step budget's, or a time budget's estimate).
+    planned_steps: u64,
+    /// The cap stopped the run before its planned steps.
+    cut_short: bool,
+}
+
+/// Trains into `out` (continuing the checkpoint there, if any), stopping the run at its last
+/// checkpoint once its training time, over every session of the run, passes `max_minutes`.
+/// The detector crate's step budget has no deadline, and its time budget would make the
+/// step count depend on the machine's load, which a step budget exists to avoid.
+fn train_detector(
+    source: &dyn SampleSource,
+    model: ModelConfig,
+    cfg: TrainConfig,
+    out: &Path,
+    max_minutes: Option<f64>,
+    on_step: &mut dyn FnMut(&Progress),
+) -> anyhow::Result<DetectorRun> {
+    if let Some(m) = max_minutes
+        && !(m.is_finite() && m > 0.0)
+    {
+        bail!("the detector's time cap must be a positive number of minutes, not {m}");
+    }
+    let start = if out.join("train.json").exists() {
+        tracing::info!("continuing the detector checkpoint in {}", out.display());
+        Start::Resume
+    } else {
+        Start::Fresh
+    };
+    let mut stopped_at = None;
+    let report = dreamitate_detect::train(source, model, cfg, out, start, &mut |p| {
+        on_step(p);
+        // Not at the planned last step: its checkpoint is written after this call.
+        let over = max_minutes.is_some_and(|m| p.elapsed_s >= m * 60.0);
+        if over && p.total_steps != Some(p.step) {
+            stopped_at = Some(p.step);
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    })?;
+    if !out.join("train.json").exists() {
+        bail!(
+            "the detector's {}-minute cap stopped its training at step {} before its first \
+             checkpoint",
+            max_minutes.unwrap_or_default(),
+            stopped_at.unwrap_or(report.steps)
+        );
+    }
+    let (_, state) = dreamitate_detect::store::read_train_state(out)
+        .context("reading the detector's training state")?;
+    Ok(DetectorRun {
+        report,
+        kept_step: state.step,
+        planned_steps: state.total_steps.unwrap_or(state.step),
+        cut_short: stopped_at.is_some(),
+    })
 }
 
 /// Trains a time-contrastive network on `demo` (object tubes from ground-truth masks, as
@@ -602,6 +704,46 @@ mod tests {
         assert_eq!(a.figures["n"], 1);
         assert!(!again.get("b").unwrap().skipped);
         assert_eq!(again.records().len(), 2);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    fn synthetic_run(
+        out: &Path,
+        steps: u64,
+        max_minutes: Option<f64>,
+    ) -> anyhow::Result<DetectorRun> {
+        use dreamitate_detect::synthetic::Synthetic;
+        let source = Synthetic::new(2, 32, 24, 3)?;
+        let model = ModelConfig::new(source.labels().to_vec(), 32, 24);
+        let cfg = TrainConfig {
+            budget: Budget::Steps(steps),
+            batch_size: 2,
+            warmup_steps: 2,
+            checkpoint_every: 5,
+            ..TrainConfig::default()
+        };
+        train_detector(&source, model, cfg, out, max_minutes, &mut |_| {})
+    }
+
+    #[test]
+    fn the_detector_cap_cuts_a_step_budget_short_at_its_last_checkpoint() {
+        let root = scratch("cap");
+        // Within the cap: every planned step, not cut short.
+        let done = synthetic_run(&root.join("within"), 7, Some(10.0)).unwrap();
+        assert_eq!((done.kept_step, done.planned_steps), (7, 7));
+        assert!(!done.cut_short);
+        // A cap of 1.2 s on 100,000 steps: stopped, the model is its last checkpoint.
+        let out = root.join("capped");
+        let cut = synthetic_run(&out, 100_000, Some(0.02)).unwrap();
+        assert!(cut.cut_short);
+        assert_eq!(cut.planned_steps, 100_000);
+        assert!(cut.kept_step >= 5 && cut.kept_step.is_multiple_of(5), "{cut:?}");
+        assert!(cut.kept_step <= cut.report.steps, "{cut:?}");
+        assert!(cut.report.elapsed_s >= 1.2, "{cut:?}");
+        Detector::load(&out).unwrap();
+        // A bad cap is refused by name.
+        let err = synthetic_run(&root.join("bad"), 3, Some(0.0)).unwrap_err();
+        assert!(err.to_string().contains("time cap"), "{err}");
         std::fs::remove_dir_all(&root).unwrap();
     }
 

@@ -50,10 +50,17 @@ pub struct QuickstartArgs {
     /// Seed of every random choice (the demonstration uses SEED, the trials SEED + 1).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Detector training budget in wall-clock minutes: the largest share of the run, sized so
-    /// the whole quickstart stays within 15 minutes on a loaded 2-core machine.
-    #[arg(long, default_value_t = 8.0)]
-    detector_minutes: f64,
+    /// Detector training budget in optimizer steps, the largest share of the run: a step
+    /// budget gives the same detector, and the same figures, on any machine. The default takes
+    /// about 9 minutes on a quiet 2-core machine (0.22 s a step), so the quickstart ends
+    /// within about 9.5 of its 15 minutes.
+    #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
+    detector_steps: u64,
+    /// Safety net of the 15-minute target on a slower or loaded machine: past this many
+    /// minutes of training the detector keeps its last checkpoint, and the report says the
+    /// run was cut short (its figures then depend on the machine's speed).
+    #[arg(long, default_value_t = artefacts::DETECTOR_MAX_MINUTES)]
+    detector_max_minutes: f64,
     /// Training-only demonstrations cut into distractors and painted-out scenes for
     /// dreaming (0: dream on the empty scene with the bank alone).
     #[arg(long, default_value_t = 4)]
@@ -91,8 +98,11 @@ struct Paths {
 }
 
 pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
-    if !(a.detector_minutes.is_finite() && a.detector_minutes > 0.0) {
-        bail!("--detector-minutes must be a positive number of minutes");
+    if a.detector_steps == 0 {
+        bail!("--detector-steps must be at least 1");
+    }
+    if !(a.detector_max_minutes.is_finite() && a.detector_max_minutes > 0.0) {
+        bail!("--detector-max-minutes must be a positive number of minutes");
     }
     if a.embed_steps == 0 {
         bail!("--embed-steps must be at least 1");
@@ -115,7 +125,8 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let total = Instant::now();
     let plan = TaskPlan {
-        detector_budget: Budget::Minutes(a.detector_minutes),
+        detector_budget: Budget::Steps(a.detector_steps),
+        detector_max_minutes: Some(a.detector_max_minutes),
         embed_steps: a.embed_steps,
         clutter_demos: a.clutter_demos,
         ..TaskPlan::for_task(TASK, a.seed)
@@ -493,14 +504,25 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     if let Some(f) = get(stage::DETECTOR) {
         let _ = writeln!(
             r,
-            "## 4. Detector (images dreamed on the fly)\n\n{} steps in {} s, loss {} → {}: \
-             `{}/model/`.\n",
+            "## 4. Detector (images dreamed on the fly)\n\n{} of {} steps in {:.1} s, loss {} → \
+             {}: `{}/model/`.\n",
             fig(f, &["steps"]),
-            fig(f, &["train_seconds"]),
+            fig(f, &["planned_steps"]),
+            f["train_seconds"].as_f64().unwrap_or(f64::NAN),
             fig(f, &["first_loss"]),
             fig(f, &["last_loss"]),
             stage::DETECTOR,
         );
+        if f["cut_short"].as_bool() == Some(true) {
+            let _ = writeln!(
+                r,
+                "**Cut short** by the {}-minute cap (`--detector-max-minutes`): the machine \
+                 was slower than the step budget was sized for, so the model is the checkpoint \
+                 at step {} and the figures below are not those of the full budget.\n",
+                f["max_minutes"].as_f64().unwrap_or(f64::NAN),
+                fig(f, &["steps"]),
+            );
+        }
     }
     if let Some(f) = get(TRIALS) {
         let _ = writeln!(
@@ -612,7 +634,8 @@ mod tests {
             out: PathBuf::from("unused"),
             resume: true,
             seed: 3,
-            detector_minutes: 1.0,
+            detector_steps: 10,
+            detector_max_minutes: 1.0,
             clutter_demos: 0,
             embed_steps: 1,
             iterations: 1,
@@ -641,6 +664,13 @@ mod tests {
                 skipped: true,
             },
             StageRecord {
+                name: stage::DETECTOR.into(),
+                seconds: 721.0,
+                figures: serde_json::json!({"steps": 1650, "planned_steps": 2400,
+                    "cut_short": true, "max_minutes": 12.0, "train_seconds": 720.04}),
+                skipped: false,
+            },
+            StageRecord {
                 name: REWARD.into(),
                 seconds: 1000.0,
                 figures: serde_json::json!({
@@ -658,6 +688,25 @@ mod tests {
         assert!(r.contains("NOT met"));
         assert!(r.contains("does NOT separate"));
         assert!(r.contains("seed 3"));
+        assert!(r.contains("1650 of 2400 steps in 720.0 s"), "{r}");
+        assert!(
+            r.contains("**Cut short** by the 12-minute cap") && r.contains("at step 1650"),
+            "{r}"
+        );
+    }
+
+    #[test]
+    fn a_detector_run_within_its_budget_is_not_called_cut_short() {
+        let records = vec![StageRecord {
+            name: stage::DETECTOR.into(),
+            seconds: 500.0,
+            figures: serde_json::json!({"steps": 2400, "planned_steps": 2400,
+                "cut_short": false, "max_minutes": 12.0, "train_seconds": 499.5}),
+            skipped: false,
+        }];
+        let r = render_report(&args(), &records, 500.0);
+        assert!(r.contains("2400 of 2400 steps in 499.5 s"), "{r}");
+        assert!(!r.contains("Cut short"), "{r}");
     }
 
     #[test]
