@@ -94,8 +94,13 @@ impl Stages {
         let dir = self.dir(name);
         let marker = dir.join(MARKER);
         if marker.exists() {
-            let mut rec: StageRecord = io::read_json(&marker)
-                .with_context(|| format!("cannot read the marker {}", marker.display()))?;
+            let mut rec: StageRecord = io::read_json(&marker).with_context(|| {
+                format!(
+                    "stage {name}: its completion marker {} is unreadable; delete it to run \
+                     the stage again",
+                    marker.display()
+                )
+            })?;
             rec.skipped = true;
             tracing::info!("[{name}] {title}: complete, kept ({:.1} s)", rec.seconds);
             self.records.push(rec);
@@ -737,13 +742,32 @@ mod tests {
         let cut = synthetic_run(&out, 100_000, Some(0.02)).unwrap();
         assert!(cut.cut_short);
         assert_eq!(cut.planned_steps, 100_000);
-        assert!(cut.kept_step >= 5 && cut.kept_step.is_multiple_of(5), "{cut:?}");
+        assert!(
+            cut.kept_step >= 5 && cut.kept_step.is_multiple_of(5),
+            "{cut:?}"
+        );
         assert!(cut.kept_step <= cut.report.steps, "{cut:?}");
         assert!(cut.report.elapsed_s >= 1.2, "{cut:?}");
         Detector::load(&out).unwrap();
         // A bad cap is refused by name.
         let err = synthetic_run(&root.join("bad"), 3, Some(0.0)).unwrap_err();
         assert!(err.to_string().contains("time cap"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn a_corrupt_marker_is_named_with_what_to_do() {
+        let root = scratch("corrupt");
+        std::fs::create_dir_all(root.join("a")).unwrap();
+        std::fs::write(root.join("a").join(MARKER), "{\"name\": \"a\", \"seco").unwrap();
+        let err = Stages::new(&root)
+            .run("a", "first", |_| panic!("a stage with a marker is not run"))
+            .unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(
+            msg.starts_with("stage a: its completion marker") && msg.contains("delete it"),
+            "{msg}"
+        );
         std::fs::remove_dir_all(&root).unwrap();
     }
 
