@@ -244,15 +244,16 @@ pub struct CentroidArgs {
     pub camera_frame: bool,
 }
 
-/// `PushBack::AUTO`'s near quantile and narrow-top fraction.
+/// `PushBack::AUTO`'s near quantile and narrow-top fraction, the flags' defaults.
 fn auto_default() -> (f64, f64) {
-    match PushBack::AUTO {
-        PushBack::Auto {
-            near_quantile,
-            narrow_top,
-        } => (near_quantile, narrow_top),
-        _ => (0.0, 0.5),
-    }
+    let PushBack::Auto {
+        near_quantile,
+        narrow_top,
+    } = PushBack::AUTO
+    else {
+        unreachable!("PushBack::AUTO is the Auto variant")
+    };
+    (near_quantile, narrow_top)
 }
 
 impl CentroidArgs {
@@ -589,8 +590,7 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         )?);
     }
     if let Some(path) = &a.samples {
-        std::fs::write(path, serde_json::to_string(&samples)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        io::write_json(path, &samples)?;
     }
     let failed = samples.iter().filter(|s| s.error_m.is_none()).count();
     let from_masks = samples.iter().filter(|s| s.fraction_from_masks).count();
@@ -689,4 +689,28 @@ fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct StateFlags {
+        #[command(flatten)]
+        state: StateArgs,
+    }
+
+    #[test]
+    fn state_flags_default_to_the_library_defaults() {
+        let flags = StateFlags::try_parse_from(["state"]).unwrap();
+        assert_eq!(flags.state.config(0.5), StateConfig::default());
+        let spatial = StateFlags::try_parse_from(["state", "--parts", "spatial", "--no-tracking"])
+            .unwrap()
+            .state
+            .config(0.3);
+        assert!(!spatial.appearance && spatial.spatial && spatial.tracking.is_none());
+        assert_eq!(spatial.min_score, 0.3);
+    }
 }
