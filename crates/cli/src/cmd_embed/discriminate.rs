@@ -530,7 +530,7 @@ fn train_or_load(
     } else {
         "frame-wide TCN"
     };
-    let bar = progress::bar(a.tcn_steps as u64, what);
+    let bar = progress::TrainingBar::new(what);
     let trained = train(
         &tubes,
         &[],
@@ -540,9 +540,9 @@ fn train_or_load(
         crop,
         &config,
         perception,
-        &mut |step, _| bar.set_position(step as u64 + 1),
+        &mut |step, loss| bar.step(step as u64 + 1, Some(a.tcn_steps as u64), f64::from(loss)),
     )?;
-    bar.finish_and_clear();
+    bar.finish();
     trained.embedding.save(dir)?;
     let s = &trained.embedding.config.training;
     tracing::info!(
