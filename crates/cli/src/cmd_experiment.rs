@@ -6,6 +6,7 @@
 //! by [`crate::artefacts`] into OUT/artefacts/, the quickstart's stages, and kept for reruns.
 
 use crate::artefacts::{self, StageRecord, Stages, TaskPlan};
+use crate::cmd_learn::{ScoreFloor, score_weighting};
 use anyhow::{Context, bail};
 use clap::Args;
 use dreamitate_core::bench::median;
@@ -152,6 +153,15 @@ pub struct ExperimentArgs {
     /// the black-out patches get through).
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
+    /// Detections from this score up to --min-score are measurements the Kalman tracker
+    /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
+    /// misses (ours); `off` keeps the hard threshold.
+    #[arg(long, value_name = "SCORE|off")]
+    score_floor: Option<ScoreFloor>,
+    /// Weight of the imitation cost's last 4 steps (the step before the release and the
+    /// object's fall) relative to the others, GPS's final-step ramp.
+    #[arg(long, default_value_t = LearnConfig::default().final_weight)]
+    final_weight: f64,
     /// Output folder: results.json, results.csv, success.png, cost.png, report.md, runs/.
     #[arg(long)]
     out: PathBuf,
@@ -323,6 +333,7 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
     if let Some(m) = a.measurement_std {
         t.measurement_std = m;
     }
+    t.score_weighting = score_weighting(perception, t.score_weighting, a.score_floor, a.min_score)?;
     Ok(t)
 }
 
@@ -400,6 +411,7 @@ fn spec_of(
         iterations: a.iterations,
         samples: a.samples,
         seed,
+        final_weight: a.final_weight,
         ..LearnConfig::default()
     };
     learn

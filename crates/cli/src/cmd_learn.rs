@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_embed::state::StateConfig;
-use dreamitate_embed::track::TrackerConfig;
+use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
@@ -22,6 +22,51 @@ pub enum TrackingArg {
     Hold,
     /// Constant-velocity Kalman filter through gaps.
     Kalman,
+}
+
+/// `--score-floor`: the lowest detection score the tracker weighs, or `off` for the hard
+/// `--min-score` threshold alone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreFloor(Option<f32>);
+
+impl std::str::FromStr for ScoreFloor {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "off" {
+            return Ok(Self(None));
+        }
+        match s.parse::<f32>() {
+            Ok(f) if f.is_finite() && f > 0.0 => Ok(Self(Some(f))),
+            _ => Err(format!("'{s}' is neither 'off' nor a score > 0")),
+        }
+    }
+}
+
+/// The tracker's score weighting: detections from the floor (the flag's, else the
+/// perception's default) up to `min_score` are weighed by score, fully trusted above. Only the
+/// detector's scores vary; the segmentation and the blobs score every object 1.
+pub fn score_weighting(
+    perception: PerceptionKind,
+    base: Option<ScoreWeighting>,
+    floor: Option<ScoreFloor>,
+    min_score: f32,
+) -> anyhow::Result<Option<ScoreWeighting>> {
+    if perception != PerceptionKind::Detector {
+        return Ok(None);
+    }
+    let floor = match floor {
+        Some(ScoreFloor(f)) => f,
+        None => base.map(|w| w.floor),
+    };
+    match floor {
+        Some(f) if f > min_score => {
+            anyhow::bail!("--score-floor {f} lies above --min-score {min_score}")
+        }
+        f => Ok(f.map(|floor| ScoreWeighting {
+            floor,
+            full: min_score,
+        })),
+    }
 }
 
 /// Example: dreamitate learn --task block-on-block --demo runs/demo --perception gt
@@ -60,6 +105,12 @@ pub struct LearnArgs {
     /// `experiment --help` for what it does per task).
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
+    /// Detections from this score up to --min-score are measurements the Kalman tracker
+    /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
+    /// misses; `off` keeps the hard threshold (default: the perception's; see `experiment
+    /// --help`).
+    #[arg(long, value_name = "SCORE|off")]
+    score_floor: Option<ScoreFloor>,
     /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
     /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
     #[arg(long)]
@@ -135,7 +186,7 @@ fn parse_method(s: &str) -> Result<Method, String> {
 }
 
 impl LearnArgs {
-    fn spec(&self) -> RunSpec {
+    fn spec(&self) -> anyhow::Result<RunSpec> {
         let mut learn = LearnConfig {
             iterations: self.iterations,
             samples: self.samples,
@@ -173,7 +224,7 @@ impl LearnArgs {
                 end: k[1],
             };
         }
-        RunSpec {
+        Ok(RunSpec {
             task: self.task,
             demo: self.demo.clone(),
             view: 0,
@@ -194,6 +245,12 @@ impl LearnArgs {
                         gate_m: (self.gate > 0.0).then_some(self.gate),
                         reacquire_after: self.reacquire_after,
                         measurement_std: self.measurement_std.unwrap_or(base.measurement_std),
+                        score_weighting: score_weighting(
+                            self.perception,
+                            base.score_weighting,
+                            self.score_floor,
+                            self.min_score,
+                        )?,
                         ..base
                     })
                 }
@@ -207,7 +264,7 @@ impl LearnArgs {
             learn,
             options: None,
             appearance_components: self.appearance_components,
-        }
+        })
     }
 }
 
@@ -216,7 +273,7 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
         args.gate.is_finite() && args.gate >= 0.0 && args.reacquire_after > 0,
         "--gate must be ≥ 0 metres and --reacquire-after at least 1"
     );
-    let spec = args.spec();
+    let spec = args.spec()?;
     let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
     let cfg = &spec.learn;
     // init_lqr holds the tool where a start leaves it: take one start's state.

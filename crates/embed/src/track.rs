@@ -38,6 +38,43 @@ pub struct TrackerConfig {
     /// a track that began on a false detection must not reject the true object forever.
     #[serde(default = "default_reacquire")]
     pub reacquire_after: usize,
+    /// How far a detection's score is trusted (see [`ScoreWeighting`]); `None` trusts every
+    /// measurement fully, the caller having thresholded the scores.
+    #[serde(default)]
+    pub score_weighting: Option<ScoreWeighting>,
+}
+
+/// Detections between `floor` and `full` are measurements with less trust instead of misses.
+///
+/// A hard score threshold cannot serve every task: the carried cube scores 0.3–0.5 in
+/// Block-on-Block's rollout frames (a 0.5 threshold turns them into misses), while on
+/// Block-in-Bowl a 0.3 threshold lets low-scoring labels on black-out patches and occluders
+/// through. A measurement with score s has trust t = (s − `floor`) / (`full` − `floor`),
+/// clipped to [0, 1]: its standard deviation grows to σ / t and its gate shrinks to t times the
+/// full gate, so a weak detection near the track still counts (a little) while a weak one far
+/// from it is rejected, and trust fades to nothing at the floor instead of jumping there. A
+/// weak detection never restarts a track (only a confident one can say the track was wrong).
+/// `floor` = `full` is the hard threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoreWeighting {
+    /// Detections scoring below this are misses.
+    pub floor: f32,
+    /// Detections scoring at least this are fully trusted.
+    pub full: f32,
+}
+
+impl ScoreWeighting {
+    /// Trust in a detection with `score`: 0 at the floor and below, rising linearly to 1 at
+    /// `full`.
+    pub fn trust(&self, score: f32) -> f64 {
+        if score >= self.full {
+            1.0
+        } else if score <= self.floor {
+            0.0
+        } else {
+            f64::from((score - self.floor) / (self.full - self.floor))
+        }
+    }
 }
 
 fn default_reacquire() -> usize {
@@ -55,6 +92,7 @@ impl Default for TrackerConfig {
             // The arm moves the held object by at most about one 3 cm step per frame.
             gate_m: Some(0.08),
             reacquire_after: default_reacquire(),
+            score_weighting: None,
         }
     }
 }
@@ -66,12 +104,15 @@ impl TrackerConfig {
             && ok(self.acceleration_std)
             && self.gate_m.is_none_or(ok)
             && self.reacquire_after > 0
+            && self.score_weighting.is_none_or(|w| {
+                w.floor.is_finite() && w.floor > 0.0 && w.full.is_finite() && w.full >= w.floor
+            })
         {
             Ok(())
         } else {
             Err(EmbedError::Config(format!(
-                "tracker noise levels and gate must be finite and > 0, reacquire_after > 0: \
-                 {self:?}"
+                "tracker noise levels and gate must be finite and > 0, reacquire_after > 0, \
+                 score weighting 0 < floor <= full: {self:?}"
             )))
         }
     }
@@ -151,16 +192,27 @@ impl CentroidTrack {
         })
     }
 
-    /// Advances one frame with this frame's measurement, if any; `None` until the object has
-    /// been measured once.
+    /// Advances one frame with this frame's measurement, if any, fully trusted; `None` until
+    /// the object has been measured once.
     pub fn step(&mut self, measurement: Option<[f64; 3]>) -> Option<([f64; 3], TrackStatus)> {
-        let measurement = measurement.filter(|z| self.accepts(z));
+        self.step_scored(measurement, 1.0)
+    }
+
+    /// [`Self::step`] with the detection's score, which sets the measurement's trust under
+    /// the configured [`ScoreWeighting`] (without one every score is fully trusted).
+    pub fn step_scored(
+        &mut self,
+        measurement: Option<[f64; 3]>,
+        score: f32,
+    ) -> Option<([f64; 3], TrackStatus)> {
+        let trust = self.config.score_weighting.map_or(1.0, |w| w.trust(score));
+        let measurement = measurement.filter(|z| trust > 0.0 && self.accepts(z, trust));
         if measurement.is_some() && self.rejected > self.config.reacquire_after {
             // The gate has rejected a persistent position long enough: restart there.
             self.axes = None;
             self.rejected = 0;
         }
-        let r = self.config.measurement_std.powi(2);
+        let r = (self.config.measurement_std / trust).powi(2);
         let q = self.config.acceleration_std.powi(2);
         match (&mut self.axes, measurement) {
             (None, None) => None,
@@ -197,29 +249,40 @@ impl CentroidTrack {
         }
     }
 
-    /// Whether the gate lets `z` in; counts rejections and, after `reacquire_after` in a row,
-    /// accepts the next measurement as a restart (see [`Self::step`]).
-    fn accepts(&mut self, z: &[f64; 3]) -> bool {
+    /// Whether the gate, `trust` times its full width, lets `z` in; counts rejections of fully
+    /// trusted measurements and, after `reacquire_after` in a row, accepts the next fully
+    /// trusted one as a restart (see [`Self::step`]).
+    fn accepts(&mut self, z: &[f64; 3], trust: f64) -> bool {
         let (Some(axes), Some(gate)) = (&self.axes, self.config.gate_m) else {
             return true;
         };
-        if self.rejected >= self.config.reacquire_after {
+        let confident = trust >= 1.0;
+        if confident && self.rejected >= self.config.reacquire_after {
             self.rejected += 1;
             return true;
         }
         // A coasting track has already moved through the gap; the gate widens with it, since
-        // the object may have been moved while it went unseen.
-        let steps = (self.gap + 1) as f64;
+        // the object may have been moved while it went unseen. For a weak detection it widens
+        // only while the track coasts: past `max_coast` the prediction is held, and a gate that
+        // kept growing would at length let any weak label anywhere through.
+        let gap = if confident {
+            self.gap
+        } else {
+            self.gap.min(self.config.max_coast)
+        };
+        let steps = (gap + 1) as f64;
         let d2: f64 = axes
             .iter()
             .zip(z)
             .map(|(a, z)| (a.x[0] + a.x[1] - z).powi(2))
             .sum();
-        if d2.sqrt() <= gate * steps {
+        if d2.sqrt() <= gate * trust * steps {
             self.rejected = 0;
             true
         } else {
-            self.rejected += 1;
+            if confident {
+                self.rejected += 1;
+            }
             false
         }
     }
@@ -273,6 +336,100 @@ mod tests {
         assert_eq!(open.step(Some(far)).unwrap().1, TrackStatus::Measured);
     }
 
+    /// A track along x at 1 cm per frame, weighting scores between 0.2 and 0.5 (or not).
+    fn moving_track(score_weighting: Option<ScoreWeighting>) -> CentroidTrack {
+        let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
+            score_weighting,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        for k in 0..6 {
+            t.step(Some([0.01 * k as f64, 0.0, 0.0]));
+        }
+        t
+    }
+
+    const WEIGHTING: ScoreWeighting = ScoreWeighting {
+        floor: 0.2,
+        full: 0.5,
+    };
+
+    #[test]
+    fn weak_detections_count_near_the_track_and_are_rejected_far_from_it() {
+        // The next true position is x = 6 cm. A weak label 5 cm to the side (a black-out
+        // patch): inside the full 8 cm gate, outside a 0.25-score detection's 1.3 cm one.
+        let beside = [0.06, 0.05, 0.0];
+        let (_, s) = moving_track(None).step_scored(Some(beside), 0.25).unwrap();
+        assert_eq!(
+            s,
+            TrackStatus::Measured,
+            "without weighting it gets through"
+        );
+        let (p, s) = moving_track(Some(WEIGHTING))
+            .step_scored(Some(beside), 0.25)
+            .unwrap();
+        assert_eq!(s, TrackStatus::Coasting(1));
+        assert!(p[1].abs() < 1e-3, "{p:?}");
+        // The carried cube at 0.3, 1 cm off the prediction: a measurement, which pulls the
+        // estimate less than a confident one would.
+        let near = [0.06, 0.01, 0.0];
+        let (weak, s) = moving_track(Some(WEIGHTING))
+            .step_scored(Some(near), 0.3)
+            .unwrap();
+        assert_eq!(s, TrackStatus::Measured);
+        let (sure, _) = moving_track(Some(WEIGHTING))
+            .step_scored(Some(near), 0.9)
+            .unwrap();
+        assert!(
+            weak[1] > 0.0 && weak[1] < 0.9 * sure[1],
+            "{weak:?} vs {sure:?}"
+        );
+        // Below the floor a detection is a miss however close.
+        let (_, s) = moving_track(Some(WEIGHTING))
+            .step_scored(Some([0.06, 0.0, 0.0]), 0.15)
+            .unwrap();
+        assert_eq!(s, TrackStatus::Coasting(1));
+    }
+
+    #[test]
+    fn trust_rises_from_nothing_at_the_floor_to_full() {
+        let t = |s| WEIGHTING.trust(s);
+        assert_eq!((t(0.1), t(0.2), t(0.5), t(0.9)), (0.0, 0.0, 1.0, 1.0));
+        assert!((t(0.35) - 0.5).abs() < 1e-6, "{}", t(0.35));
+        // Floor and full together: the hard threshold.
+        let hard = ScoreWeighting {
+            floor: 0.5,
+            full: 0.5,
+        };
+        assert_eq!((hard.trust(0.49), hard.trust(0.5)), (0.0, 1.0));
+    }
+
+    #[test]
+    fn a_persistent_weak_detection_never_restarts_the_track() {
+        let far = [0.5, -0.2, 0.1];
+        let mut t = moving_track(Some(WEIGHTING));
+        for _ in 0..10 {
+            assert!(t.step_scored(Some(far), 0.4).unwrap().1.missing());
+        }
+        // A confident one at the same place restarts it after `reacquire_after` rejections.
+        let mut t = moving_track(Some(WEIGHTING));
+        for _ in 0..3 {
+            assert!(t.step_scored(Some(far), 0.9).unwrap().1.missing());
+        }
+        assert_eq!(
+            t.step_scored(Some(far), 0.9).unwrap(),
+            (far, TrackStatus::Measured)
+        );
+        let bad = TrackerConfig {
+            score_weighting: Some(ScoreWeighting {
+                floor: 0.6,
+                full: 0.5,
+            }),
+            ..TrackerConfig::default()
+        };
+        assert!(CentroidTrack::new::<EmbedError>(bad).is_err());
+    }
+
     #[test]
     fn a_gap_longer_than_max_coast_is_held() {
         let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
@@ -319,6 +476,7 @@ mod tests {
             // The arm moves the held object by at most about one 3 cm step per frame.
             gate_m: Some(0.08),
             reacquire_after: default_reacquire(),
+            score_weighting: None,
         })
         .unwrap();
         let mut held = [0.0; 3];

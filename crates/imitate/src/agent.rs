@@ -370,9 +370,8 @@ mod tests {
     use super::*;
     use crate::perceive::SegmentationTruth;
     use crate::robot::{SimRobot, View};
-    use crate::state::{PhiConfig, Tracking};
+    use crate::state::PhiConfig;
     use dreamitate_embed::perception::ObjectObservation;
-    use dreamitate_embed::state::StateConfig;
     use dreamitate_embed::track::TrackerConfig;
     use dreamitate_sim::env::EnvConfig;
     use dreamitate_sim::record::RecordConfig;
@@ -409,15 +408,10 @@ mod tests {
         probe.reset(0).unwrap();
         let n_joints = probe.observe().unwrap().arm.joints.len();
         let phi = PhiModel::new(
-            PhiConfig {
-                labels: vec!["blue_cube".into(), "red_cube".into()],
-                state: StateConfig {
-                    appearance: false,
-                    ..StateConfig::default()
-                },
-                tracking: Tracking::Kalman(TrackerConfig::default()),
-                frame_wide: false,
-            },
+            PhiConfig::spatial_only(
+                vec!["blue_cube".into(), "red_cube".into()],
+                TrackerConfig::default(),
+            ),
             None,
         )
         .unwrap();

@@ -11,7 +11,7 @@ use crate::error::{ImitateError, Result};
 use crate::perceive::ObjectSource;
 use crate::robot::{ArmState, View};
 use dreamitate_embed::model::Embedding;
-use dreamitate_embed::perception::ObjectObservation;
+use dreamitate_embed::perception::{ObjectObservation, best_of};
 use dreamitate_embed::state::{
     AppearanceEncoder, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
     frame_state,
@@ -112,6 +112,22 @@ pub struct PhiConfig {
     pub frame_wide: bool,
 }
 
+impl PhiConfig {
+    /// φ of centroids alone (no appearance), Kalman-tracked: the state the imitation tests
+    /// and diagnostics use with a perception that has no appearance encoder.
+    pub fn spatial_only(labels: Vec<String>, tracker: TrackerConfig) -> Self {
+        Self {
+            labels,
+            state: StateConfig {
+                appearance: false,
+                ..StateConfig::default()
+            },
+            tracking: Tracking::Kalman(tracker),
+            frame_wide: false,
+        }
+    }
+}
+
 /// φ's measurement model: the configuration and the appearance encoder, shared by rollouts.
 #[derive(Clone)]
 pub struct PhiModel {
@@ -125,8 +141,9 @@ pub struct PhiModel {
 pub struct PhiFrame {
     pub state: State,
     pub status: Vec<TrackStatus>,
-    /// Per object: how this frame's centroid was measured, `None` where it was not (the
-    /// track's `status` then says whether it coasts or holds).
+    /// Per object: how this frame's centroid was measured, `None` where it was not or the
+    /// track rejected the measurement (the track's `status` then says whether it coasts or
+    /// holds).
     pub sources: Vec<Option<CentroidSource>>,
 }
 
@@ -135,6 +152,9 @@ pub struct PhiFrame {
 pub struct PhiTracker {
     tracks: Vec<CentroidTrack>,
     last_centroid: Vec<Option<[f64; 3]>>,
+    /// How each object's last accepted centroid was measured (what a bridged centroid rests
+    /// on, as embed's own state keeps it).
+    last_source: Vec<Option<CentroidSource>>,
     gaps: Vec<usize>,
     appearance: Vec<Option<Vec<f32>>>,
     /// Whether each object has been measured at least once this episode.
@@ -186,6 +206,7 @@ impl PhiModel {
                 .map(|_| CentroidTrack::new(cfg))
                 .collect::<Result<_>>()?,
             last_centroid: vec![None; n],
+            last_source: vec![None; n],
             gaps: vec![0; n],
             appearance: vec![None; n],
             acquired: vec![false; n],
@@ -208,8 +229,31 @@ impl PhiModel {
                 sources: Vec::new(),
             });
         }
-        let builder = self.builder()?;
+        let spatial = self.config.state.spatial;
+        let appearance = self.config.state.appearance;
+        // With score weighting the tracker, not a threshold, judges detections between the
+        // floor and full trust (see `ScoreWeighting`); it can only where it tracks centroids.
+        let weighting = match self.config.tracking {
+            Tracking::Kalman(TrackerConfig {
+                score_weighting: Some(w),
+                ..
+            }) if spatial => Some(w),
+            _ => None,
+        };
+        let min_score = weighting.map_or(self.config.state.min_score, |w| {
+            w.floor.min(self.config.state.min_score)
+        });
+        let builder = self.builder_with(StateConfig {
+            min_score,
+            ..self.config.state.clone()
+        })?;
         let mut estimates = builder.estimate(&view.frame, &view.camera, observations)?;
+        let mut scores: Vec<f32> = self
+            .config
+            .labels
+            .iter()
+            .map(|l| best_of(observations, l, min_score).map_or(0.0, |o| o.score))
+            .collect();
         // Beyond the paper: an object not measured yet this episode is acquired from its best
         // detection whatever the score. Held-out starts put objects where a detector trained
         // on dreamed data may score them below `min_score` in the first frame, and without a
@@ -228,11 +272,11 @@ impl PhiModel {
             for (i, r) in relaxed.into_iter().enumerate() {
                 if unacquired(i, &estimates[i]) {
                     estimates[i] = r;
+                    // Acquisition takes the detection whatever its score.
+                    scores[i] = 1.0;
                 }
             }
         }
-        let spatial = self.config.state.spatial;
-        let appearance = self.config.state.appearance;
         // Acquired means every part the state needs was measured: an object seen only in
         // appearance still has no centroid, and must stay eligible for the relaxed acquisition.
         for (i, e) in estimates.iter().enumerate() {
@@ -257,7 +301,9 @@ impl PhiModel {
                 (None, TrackStatus::Measured)
             } else {
                 let (c, st) = match self.config.tracking {
-                    Tracking::Kalman(_) => tracker.tracks[i].step(measured).ok_or_else(never)?,
+                    Tracking::Kalman(_) => tracker.tracks[i]
+                        .step_scored(measured, scores[i])
+                        .ok_or_else(never)?,
                     Tracking::HoldLast => {
                         if let Some(c) = measured {
                             tracker.gaps[i] = 0;
@@ -272,7 +318,13 @@ impl PhiModel {
                 };
                 (Some(c), st)
             };
-            let app_now = e.and_then(|e| e.appearance);
+            let accepted = measured.is_some() && !st.missing();
+            if accepted {
+                tracker.last_source[i] = measured_source;
+            }
+            // A weak detection the track rejected is a false one: its crop's appearance too.
+            let weak_rejected = weighting.is_some_and(|w| scores[i] < w.full && !accepted);
+            let app_now = e.and_then(|e| e.appearance).filter(|_| !weak_rejected);
             let app_missing = appearance && app_now.is_none();
             if let Some(a) = app_now {
                 tracker.appearance[i] = Some(a);
@@ -282,11 +334,11 @@ impl PhiModel {
             }
             missing.push(st.missing() || app_missing);
             status.push(st);
-            sources.push(measured_source);
+            sources.push(measured_source.filter(|_| accepted));
             full.push(ObjectEstimate {
                 appearance: tracker.appearance[i].clone(),
                 centroid,
-                centroid_source: measured_source,
+                centroid_source: centroid.and(tracker.last_source[i]),
             });
         }
         Ok(PhiFrame {

@@ -5,7 +5,7 @@
 use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::StateConfig;
-use dreamitate_embed::track::TrackerConfig;
+use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_imitate::agent::{Starts, evaluate};
 use dreamitate_imitate::demo::Demonstration;
 use dreamitate_imitate::diagnose::demonstration_spatial_error;
@@ -201,15 +201,10 @@ fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
     record(&demo);
     let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
     let model = PhiModel::new(
-        PhiConfig {
-            labels: vec!["blue_cube".into(), "red_cube".into()],
-            state: StateConfig {
-                appearance: false,
-                ..StateConfig::default()
-            },
-            tracking: Tracking::Kalman(TrackerConfig::default()),
-            frame_wide: false,
-        },
+        PhiConfig::spatial_only(
+            vec!["blue_cube".into(), "red_cube".into()],
+            TrackerConfig::default(),
+        ),
         None,
     )
     .unwrap();
@@ -266,4 +261,54 @@ fn the_perception_error_is_zero_for_the_segmentation_and_grows_where_an_object_i
         .unwrap();
     assert!(e[..6].iter().all(|&x| x == 0.0), "{e:?}");
     assert!(e[steps - 1] > 0.03, "{e:?}");
+}
+
+/// Ground truth whose carried cube scores 0.3 after the first `seen` frames it is asked about
+/// (as the detector scores the carried cube in Block-on-Block's rollout frames).
+struct WeakCube {
+    seen: usize,
+    calls: std::sync::atomic::AtomicUsize,
+}
+
+impl ObjectSource for WeakCube {
+    fn observe(&self, view: &View) -> dreamitate_imitate::Result<Vec<ObjectObservation>> {
+        let n = self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let mut all = SegmentationTruth.observe(view)?;
+        if n >= self.seen {
+            for o in all.iter_mut().filter(|o| o.label == "red_cube") {
+                o.score = 0.3;
+            }
+        }
+        Ok(all)
+    }
+}
+
+#[test]
+fn score_weighting_keeps_a_weakly_detected_carried_cube() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demo = tmp.path().join("demo");
+    record(&demo);
+    let truth = spec(&demo, LearnConfig::default());
+    let labels = vec!["blue_cube".to_string(), "red_cube".to_string()];
+    let weak = || WeakCube {
+        seen: 6,
+        calls: 0.into(),
+    };
+    let error = |score_weighting| {
+        let tracking = Tracking::Kalman(TrackerConfig {
+            score_weighting,
+            ..TrackerConfig::default()
+        });
+        demonstration_spatial_error(&demo, 0, &labels, &truth.state, tracking, &weak()).unwrap()
+    };
+    // The 0.5 threshold alone makes the weak detections misses: centimetres off by the end.
+    let thresholded = error(None);
+    assert!(thresholded[thresholded.len() - 1] > 0.03, "{thresholded:?}");
+    // Weighted, they are measurements (noisier, within their tighter gate): the track follows.
+    let weighted = error(Some(ScoreWeighting {
+        floor: 0.2,
+        full: 0.5,
+    }));
+    let worst = weighted.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 0.01, "{weighted:?}");
 }
