@@ -180,6 +180,10 @@ pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
 /// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
 /// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
+/// Training steps of the time-contrastive networks.
+pub const EMBED_STEPS: usize = 300;
+/// Training-only demonstrations cut into clutter for dreaming.
+pub const CLUTTER_DEMOS: usize = 4;
 /// Seeds of the clutter demonstrations start here, far from every demonstration,
 /// trial and evaluation seed the commands use.
 const CLUTTER_SEED: u64 = 300;
@@ -202,8 +206,8 @@ impl TaskPlan {
             }),
             detector_budget: Budget::Steps(DETECTOR_STEPS),
             detector_max_minutes: Some(DETECTOR_MAX_MINUTES),
-            embed_steps: 300,
-            clutter_demos: 4,
+            embed_steps: EMBED_STEPS,
+            clutter_demos: CLUTTER_DEMOS,
         }
     }
 

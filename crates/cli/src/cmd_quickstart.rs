@@ -44,7 +44,9 @@ pub struct QuickstartArgs {
     /// Output folder (one subfolder per stage, and report.md).
     #[arg(long, default_value = "runs/quickstart")]
     out: PathBuf,
-    /// Skip the stages whose outputs are complete (their stage.json exists).
+    /// Skip the stages whose outputs are complete (their stage.json exists). Every other flag
+    /// but --detector-max-minutes must be what the folder was made with (kept in its
+    /// settings.json).
     #[arg(long)]
     resume: bool,
     /// Seed of every random choice (the demonstration uses SEED, the trials SEED + 1).
@@ -63,10 +65,10 @@ pub struct QuickstartArgs {
     detector_max_minutes: f64,
     /// Training-only demonstrations cut into distractors and painted-out scenes for
     /// dreaming (0: dream on the empty scene with the bank alone).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
     clutter_demos: usize,
     /// Training steps of the time-contrastive network.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
     embed_steps: usize,
     /// PILQR iterations (each runs --samples rollouts with perception in the loop).
     #[arg(long, default_value_t = 3)]
@@ -123,6 +125,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
+    check_settings(&a)?;
     let total = Instant::now();
     let plan = TaskPlan {
         detector_budget: Budget::Steps(a.detector_steps),
@@ -153,6 +156,57 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     let report = render_report(&a, st.records(), total.elapsed().as_secs_f64());
     io::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
     println!("{}", a.out.join("report.md").display());
+    Ok(())
+}
+
+/// The file under `--out` that keeps the settings its stages were made with.
+const SETTINGS: &str = "settings.json";
+
+/// The flags that decide what the stages make (the time cap only stops a slow run).
+fn settings(a: &QuickstartArgs) -> serde_json::Value {
+    serde_json::json!({
+        "seed": a.seed,
+        "detector-steps": a.detector_steps,
+        "clutter-demos": a.clutter_demos,
+        "embed-steps": a.embed_steps,
+        "iterations": a.iterations,
+        "samples": a.samples,
+        "eval-starts": a.eval_starts,
+    })
+}
+
+/// Keeps the settings in `--out` on the first call and refuses a later one with others:
+/// `--resume` skips complete stages whatever the flags say, so resuming with another `--seed`
+/// would report one seed's demonstration beside another seed's trials under one heading.
+/// A folder from before the settings were kept takes the current ones.
+fn check_settings(a: &QuickstartArgs) -> anyhow::Result<()> {
+    let path = a.out.join(SETTINGS);
+    let now = settings(a);
+    if !path.exists() {
+        io::write_json(&path, &now)?;
+        return Ok(());
+    }
+    let kept: serde_json::Value = io::read_json(&path)?;
+    let differ: Vec<String> = now
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(k, v)| kept.get(k.as_str()) != Some(v))
+        .map(|(k, v)| {
+            let was = kept
+                .get(k.as_str())
+                .map_or("none".into(), |w| w.to_string());
+            format!("--{k} {v} (the folder's: {was})")
+        })
+        .collect();
+    if !differ.is_empty() {
+        bail!(
+            "{} was made with other settings: {}; resume it with the folder's settings, or \
+             choose another --out",
+            a.out.display(),
+            differ.join(", ")
+        );
+    }
     Ok(())
 }
 
@@ -707,6 +761,41 @@ mod tests {
         let r = render_report(&args(), &records, 500.0);
         assert!(r.contains("2400 of 2400 steps in 499.5 s"), "{r}");
         assert!(!r.contains("Cut short"), "{r}");
+    }
+
+    #[test]
+    fn a_resume_with_other_settings_is_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("qs-settings-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = QuickstartArgs {
+            out: dir.clone(),
+            ..args()
+        };
+        check_settings(&a).unwrap();
+        assert!(dir.join(SETTINGS).exists());
+        // The same settings, and another time cap, resume.
+        check_settings(&QuickstartArgs {
+            detector_max_minutes: 30.0,
+            ..QuickstartArgs {
+                out: dir.clone(),
+                ..args()
+            }
+        })
+        .unwrap();
+        let other = QuickstartArgs {
+            seed: 4,
+            detector_steps: 20,
+            ..QuickstartArgs {
+                out: dir.clone(),
+                ..args()
+            }
+        };
+        let e = check_settings(&other).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(e.contains("--seed 4 (the folder's: 3)"), "{e}");
+        assert!(e.contains("--detector-steps 20 (the folder's: 10)"), "{e}");
+        assert!(!e.contains("--iterations"), "{e}");
     }
 
     #[test]
