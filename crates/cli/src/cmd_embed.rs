@@ -1,5 +1,6 @@
 //! `dreamitate embed`: train the time-contrastive network on object tubes (or whole frames),
-//! compute φ for every frame of an episode, and measure centroid accuracy.
+//! compute φ for every frame of an episode, measure centroid accuracy, and run the paper's
+//! reward experiments (`discriminate`).
 
 mod discriminate;
 
@@ -36,8 +37,9 @@ pub enum EmbedCommand {
     ///
     /// Example: dreamitate embed run --embedding runs/emb --episode runs/demo --out states.json
     Run(RunArgs),
-    /// Measure 3D centroids (from ground-truth masks) against a simulated episode's true object
-    /// positions: median error binned by visible fraction (visible mask area over the area of
+    /// Measure 3D centroids (from ground-truth masks, or a detector's with `--detector`)
+    /// against a simulated episode's true object positions: median error binned by visible
+    /// fraction (visible mask area over the area of
     /// the object's whole silhouette), for resting and for held objects.
     ///
     /// Example: dreamitate embed centroids --episode runs/demo
@@ -373,13 +375,16 @@ pub struct TrainArgs {
     /// Views left out of training and used to measure time ordering (comma-separated).
     #[arg(long, value_delimiter = ',')]
     holdout_views: Vec<usize>,
+    /// Optimizer steps.
     #[arg(long, default_value_t = 600)]
     steps: usize,
     /// Triplets per step.
     #[arg(long, default_value_t = 16)]
     batch: usize,
+    /// Learning rate.
     #[arg(long, default_value_t = 1e-3)]
     lr: f64,
+    /// Seed of the weights and the triplets drawn.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Positives lie within this many frames of the anchor.
@@ -456,6 +461,13 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
         .iter()
         .map(|d| open(d))
         .collect::<Result<_, _>>()?;
+    let views = episodes.iter().map(Episode::num_views).max().unwrap_or(0);
+    if let Some(v) = a.holdout_views.iter().find(|&&v| v >= views) {
+        bail!(
+            "--holdout-views {v}: the episodes have views 0 to {}",
+            views.saturating_sub(1)
+        );
+    }
     let kind = if a.frame_wide {
         EmbeddingKind::FrameWide
     } else {
@@ -700,6 +712,45 @@ mod tests {
     struct StateFlags {
         #[command(flatten)]
         state: StateArgs,
+    }
+
+    #[derive(Debug, Parser)]
+    struct TrainFlags {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    #[test]
+    fn a_held_out_view_the_episodes_lack_is_refused() {
+        use dreamitate_sim::record::{RecordConfig, record_demo};
+        let tmp = std::env::temp_dir().join(format!("embed-holdout-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let ep = tmp.join("demo");
+        let rec = RecordConfig {
+            views: 2,
+            width: 64,
+            height: 48,
+            ..RecordConfig::default()
+        };
+        let task = dreamitate_sim::tasks::TaskKind::BlockOnBlock;
+        let cfg = dreamitate_sim::env::EnvConfig::default();
+        record_demo(task, &cfg, 0, &rec, &ep, &|_, _| {}).unwrap();
+        let flags = |views: &str| {
+            TrainFlags::try_parse_from([
+                "train",
+                "--episodes",
+                ep.to_str().unwrap(),
+                "--out",
+                tmp.join("emb").to_str().unwrap(),
+                "--holdout-views",
+                views,
+            ])
+            .unwrap()
+            .train
+        };
+        let e = cmd_train(flags("1,2")).unwrap_err().to_string();
+        std::fs::remove_dir_all(&tmp).unwrap();
+        assert_eq!(e, "--holdout-views 2: the episodes have views 0 to 1");
     }
 
     #[test]

@@ -256,7 +256,7 @@ fn record_wrong_trial(
     )?)
 }
 
-// Stage 5: detector evaluation on held-out simulated frames.
+// The detector's evaluation on held-out simulated frames.
 
 fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     let detector = Detector::load(&p.detector)?;
@@ -293,7 +293,7 @@ fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     }))
 }
 
-// Stage 7: states and rewards.
+// States and rewards.
 
 fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     let detector = Detector::load(&p.detector)?;
@@ -381,7 +381,7 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     Ok(serde_json::Value::Object(out))
 }
 
-// Stage 8: imitation with PILQR, perception in the loop.
+// Imitation with PILQR, perception in the loop.
 
 /// Learns with the detector in the loop; where the detector loses an object that the
 /// imitation crate needs from the first frame (it then refuses the rollout), learns again with
