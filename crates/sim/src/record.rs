@@ -783,6 +783,53 @@ mod tests {
     }
 
     #[test]
+    fn background_placements_show_every_object_whole_in_the_default_view() {
+        // The object bank is cut from these frames: an object clipped by the image border or
+        // hidden behind another would give a partial crop. A closer default view must keep
+        // the placements' area in frame.
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = EnvConfig::default();
+        let rec = RecordConfig {
+            overwrite: true,
+            ..RecordConfig::default()
+        };
+        let (w, h) = (rec.width as f32, rec.height as f32);
+        for kind in [
+            TaskKind::BlockOnBlock,
+            TaskKind::BlockInBowl,
+            TaskKind::RingOnTower,
+        ] {
+            for seed in 0..6 {
+                let dir = tmp.path().join(format!("{kind}-{seed}"));
+                record_background(kind, &cfg, seed, 4, &rec, &dir, &|_, _| {}).unwrap();
+                let ep = Episode::open(&dir).unwrap();
+                let m = ep.meta();
+                for f in 1..ep.num_frames() {
+                    let inst = ep.instance(0, f).unwrap().unwrap();
+                    for (k, label) in m.labels.iter().enumerate() {
+                        let at = format!("{kind} seed {seed} frame {f} {label}");
+                        let id = m.instance_id(label).unwrap();
+                        let rec_f = m.frames[f].objects.iter().find(|o| o.instance_id == id);
+                        let b = rec_f.unwrap().amodal_bbox[0].unwrap_or_else(|| panic!("{at}"));
+                        assert!(
+                            b.x >= 1.0 && b.y >= 1.0 && b.x1() <= w - 1.0 && b.y1() <= h - 1.0,
+                            "{at}: {b:?} touches the border"
+                        );
+                        let whole = m.extra["amodal_mask_area"][f][k][0].as_u64().unwrap();
+                        let seen = inst.mask_of(id).area() as u64;
+                        // Not exactly equal: a resting object's base sinks a hair into the
+                        // table, which then hides a row end or two (the bowl up to 9 of 273 px).
+                        assert!(
+                            seen as f64 >= 0.95 * whole as f64,
+                            "{at}: {seen} of {whole} px visible"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn background_episode_starts_empty_then_shows_each_object() {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("bg");
