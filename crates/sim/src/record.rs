@@ -817,8 +817,9 @@ mod tests {
                         );
                         let whole = m.extra["amodal_mask_area"][f][k][0].as_u64().unwrap();
                         let seen = inst.mask_of(id).area() as u64;
-                        // Not exactly equal: a resting object's base sinks a hair into the
-                        // table, which then hides a row end or two (the bowl up to 9 of 273 px).
+                        // Not exactly equal: a resting object's base sinks into the table,
+                        // which then hides a row end or two (the bowl rests 2.4 mm deep and
+                        // loses up to 9 of 273 px; a cube 0.07 mm, at most 1 px).
                         assert!(
                             seen as f64 >= 0.95 * whole as f64,
                             "{at}: {seen} of {whole} px visible"
