@@ -107,18 +107,20 @@ pub struct ExperimentArgs {
     /// demonstration into OUT/artefacts/frame-embedding.
     #[arg(long)]
     frame_embedding: Option<PathBuf>,
-    /// Budget of a detector trained here, in wall-clock minutes.
-    #[arg(long, default_value_t = 8.0, conflicts_with = "detector_steps")]
-    detector_minutes: f64,
-    /// Budget of a detector trained here, in optimizer steps (instead of minutes).
-    #[arg(long)]
-    detector_steps: Option<u64>,
+    /// Budget of a detector trained here, in wall-clock minutes (instead of steps: faster on
+    /// a loaded machine, but the detector then depends on the load).
+    #[arg(long, conflicts_with = "detector_steps")]
+    detector_minutes: Option<f64>,
+    /// Budget of a detector trained here, in optimizer steps (the quickstart's; past the
+    /// plan's time cap training keeps its last checkpoint and the stage says it was cut short).
+    #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
+    detector_steps: u64,
     /// Training-only demonstrations cut into distractors and painted-out scenes for the
     /// detector's dreaming (0: the bank on the empty scene alone).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
     clutter_demos: usize,
     /// Training steps of an embedding trained here.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
     embed_steps: usize,
     /// Tracking gate in metres per frame since the last accepted measurement: a detection
     /// farther from the track is taken for a false one (0 accepts every detection).
@@ -343,9 +345,9 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
     if let Some(b) = &a.blackout {
         plan.blackout = parse_blackout(b)?;
     }
-    plan.detector_budget = match a.detector_steps {
-        Some(s) => Budget::Steps(s),
-        None => Budget::Minutes(a.detector_minutes),
+    plan.detector_budget = match a.detector_minutes {
+        Some(m) => Budget::Minutes(m),
+        None => Budget::Steps(a.detector_steps),
     };
     plan.embed_steps = a.embed_steps;
     plan.clutter_demos = a.clutter_demos;
