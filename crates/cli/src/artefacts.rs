@@ -496,6 +496,7 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
             Ok(serde_json::json!({
                 "steps": run.kept_step,
                 "planned_steps": run.planned_steps,
+                "reached_steps": run.report.steps,
                 "cut_short": run.cut_short,
                 "max_minutes": plan.detector_max_minutes,
                 "train_seconds": run.report.elapsed_s,

@@ -556,13 +556,16 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         );
     }
     if let Some(f) = get(stage::DETECTOR) {
+        let seconds = f["train_seconds"].as_f64().unwrap_or(f64::NAN);
+        // The pace tells how this machine compares with the one the step budget was sized on.
+        let reached = f["reached_steps"].as_f64().or(f["steps"].as_f64());
+        let pace = seconds / reached.unwrap_or(f64::NAN);
         let _ = writeln!(
             r,
-            "## 4. Detector (images dreamed on the fly)\n\n{} of {} steps in {:.1} s, loss {} → \
-             {}: `{}/model/`.\n",
+            "## 4. Detector (images dreamed on the fly)\n\n{} of {} steps in {seconds:.1} s \
+             ({pace:.2} s a step), loss {} → {}: `{}/model/`.\n",
             fig(f, &["steps"]),
             fig(f, &["planned_steps"]),
-            f["train_seconds"].as_f64().unwrap_or(f64::NAN),
             fig(f, &["first_loss"]),
             fig(f, &["last_loss"]),
             stage::DETECTOR,
@@ -721,7 +724,8 @@ mod tests {
                 name: stage::DETECTOR.into(),
                 seconds: 721.0,
                 figures: serde_json::json!({"steps": 1650, "planned_steps": 2400,
-                    "cut_short": true, "max_minutes": 12.0, "train_seconds": 720.04}),
+                    "reached_steps": 1690, "cut_short": true, "max_minutes": 12.0,
+                    "train_seconds": 720.04}),
                 skipped: false,
             },
             StageRecord {
@@ -742,7 +746,10 @@ mod tests {
         assert!(r.contains("NOT met"));
         assert!(r.contains("does NOT separate"));
         assert!(r.contains("seed 3"));
-        assert!(r.contains("1650 of 2400 steps in 720.0 s"), "{r}");
+        assert!(
+            r.contains("1650 of 2400 steps in 720.0 s (0.43 s a step)"),
+            "{r}"
+        );
         assert!(
             r.contains("**Cut short** by the 12-minute cap") && r.contains("at step 1650"),
             "{r}"
@@ -759,7 +766,10 @@ mod tests {
             skipped: false,
         }];
         let r = render_report(&args(), &records, 500.0);
-        assert!(r.contains("2400 of 2400 steps in 499.5 s"), "{r}");
+        assert!(
+            r.contains("2400 of 2400 steps in 499.5 s (0.21 s a step)"),
+            "{r}"
+        );
         assert!(!r.contains("Cut short"), "{r}");
     }
 
