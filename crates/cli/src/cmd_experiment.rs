@@ -148,16 +148,17 @@ pub struct ExperimentArgs {
     /// seed 0, 20 held-out starts): all 64 → 6/20, 4 → 13/20, 2 → 19/20.
     #[arg(long, default_value_t = 2)]
     appearance_components: usize,
-    /// Detections scoring below this count as missed (ours). No one value suits every task:
-    /// measured with the detectors this pipeline trains (5 seeds, 3 updates, 20 held-out
-    /// starts), Block-on-Block 0.5 → 8 ± 7 %, 0.3 → 72 ± 15 % (the carried cube scores low in
-    /// rollout frames); Block-in-Bowl 0.5 → 78 ± 2 %, 0.3 → 56 ± 22 % (low-scoring labels on
-    /// the black-out patches get through).
+    /// Detections scoring below this count as missed (ours), or, with --score-floor, are
+    /// weighed by score. No one threshold suits every task: measured with the detectors this
+    /// pipeline trains (5 seeds, 3 updates, 20 held-out starts), Block-on-Block 0.5 → 46 ± 23 %,
+    /// 0.3 → 88 ± 9 % (the carried cube scores low in rollout frames); Block-in-Bowl 0.5 →
+    /// 90 ± 5 %, 0.3 → 70 ± 22 % (low-scoring labels on the black-out patches get through).
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
-    /// misses (ours); `off` keeps the hard threshold.
+    /// misses (ours); `off` (the default) keeps the hard threshold. Measured as above with
+    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 11 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Weight of the imitation cost's last 4 steps (the step before the release and the
