@@ -12,7 +12,12 @@
 //! scale range biased the amodal size of hidden objects), 2–4 objects, 1–4 distractors that
 //! may really hide objects ("drop", up to 80 %), half of them placed over an object, brightness
 //! ×U(0.6, 1.1). (`objects_on_scene` stays off: it cost the bowl 0.08 box AP50 in one
-//! 1200-step run.) Every field may be omitted; omitted fields take these defaults:
+//! 1200-step run.) The scale is relative to the bank's crops, which are cut in the view the
+//! detector works in, so the range held when the default view zoomed from a 50° to a 30° field
+//! (the objects' sizes relative to their crops do not change). In the 30° view, 80 % instead of
+//! half of the distractors over objects measured mixed in one 1200-step run (Block-in-Bowl box
+//! AP50 red cube 0.74 → 0.84, bowl 0.93 → 0.88, box AP75 lower for every label but the tower),
+//! so half stays. Every field may be omitted; omitted fields take these defaults:
 //!
 //! ```toml
 //! min_objects = 1
