@@ -11,7 +11,7 @@ use crate::Detection;
 use crate::data::MIN_VISIBLE_PIXELS;
 use crate::error::DetectError;
 use crate::infer::Detector;
-use dreamitate_core::{BBox, Episode, Mask};
+use dreamitate_core::{BBox, Episode, EpisodeMeta, Mask};
 use hotcoco::params::IouType;
 use hotcoco::types::{Annotation, Category, Dataset, Image, Segmentation};
 use hotcoco::{COCO, COCOeval};
@@ -367,10 +367,12 @@ impl EvalSet {
 /// would, so a red-cube detection in a ring-on-tower scene is neither a hit nor a false
 /// positive.
 ///
-/// Episodes do not record how much of an object is hidden, so the occluded fraction is
-/// estimated per episode, view and label as one minus the visible area over the largest
-/// visible area of that object in the episode (the camera is fixed, so an unoccluded view of
-/// the object is about its largest).
+/// The occluded fraction is one minus the visible area over the object's whole silhouette where
+/// the recording stores that area (`amodal_mask_area` in `episode.json`'s extras, see
+/// [`recorded_silhouette_area`]); older episodes, and real ones, fall back to the largest
+/// visible area of that object in the episode and view (the camera is fixed, so an unoccluded
+/// view of the object is about its largest). The fallback calls a held cube whose top the
+/// gripper always hides "unoccluded" in its least hidden frame.
 pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet, DetectError> {
     let labels = detector.labels().to_vec();
     let mut set = EvalSet {
@@ -382,6 +384,8 @@ pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet,
         let meta = ep.meta();
         for view in 0..ep.num_views() {
             let mut view_gt: Vec<GtObject> = Vec::new();
+            // Per entry of `view_gt`: its whole silhouette's area where the recording has it.
+            let mut silhouettes: Vec<Option<f64>> = Vec::new();
             for i in 0..ep.num_frames() {
                 let Some(inst) = ep.instance(view, i)? else {
                     continue;
@@ -401,6 +405,7 @@ pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet,
                         continue;
                     };
                     let id = meta.instance_id(label).unwrap_or(rec.instance_id);
+                    silhouettes.push(recorded_silhouette_area(meta, i, label, view));
                     view_gt.push(GtObject {
                         image,
                         label: l,
@@ -411,15 +416,14 @@ pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet,
                 }
             }
             for l in 0..labels.len() {
-                let full = view_gt
-                    .iter()
-                    .filter(|g| g.label == l)
-                    .map(|g| g.mask.area())
-                    .max()
-                    .unwrap_or(0)
-                    .max(1) as f32;
-                for g in view_gt.iter_mut().filter(|g| g.label == l) {
-                    g.occluded_fraction = 1.0 - g.mask.area() as f32 / full;
+                let of_label: Vec<usize> = (0..view_gt.len())
+                    .filter(|&j| view_gt[j].label == l)
+                    .collect();
+                let visible: Vec<usize> =
+                    of_label.iter().map(|&j| view_gt[j].mask.area()).collect();
+                let whole: Vec<Option<f64>> = of_label.iter().map(|&j| silhouettes[j]).collect();
+                for (&j, f) in of_label.iter().zip(occluded_fractions(&visible, &whole)) {
+                    view_gt[j].occluded_fraction = f;
                 }
             }
             set.gt.extend(view_gt);
@@ -431,6 +435,44 @@ pub fn from_episodes(detector: &Detector, episodes: &[&Path]) -> Result<EvalSet,
         ));
     }
     Ok(set)
+}
+
+/// The area in pixels of the whole silhouette of task object `label` in frame `frame` of view
+/// `view`, as if nothing stood in front of it, where the recording stores it (simulated
+/// recordings do: `amodal_mask_area[frame][task index][view]` in the extras); `None` otherwise,
+/// or where the entry is missing or not a number.
+pub fn recorded_silhouette_area(
+    meta: &EpisodeMeta,
+    frame: usize,
+    label: &str,
+    view: usize,
+) -> Option<f64> {
+    let k = meta.labels.iter().position(|l| l == label)?;
+    meta.extra
+        .get("amodal_mask_area")?
+        .get(frame)?
+        .get(k)?
+        .get(view)?
+        .as_f64()
+}
+
+/// Hidden fraction of each of one object's ground-truth instances in one view, from their
+/// visible areas and (where known) whole silhouette areas: `1 - visible / whole`, clamped to
+/// [0, 1]; an instance without a known, positive silhouette area is measured against the
+/// largest visible area of the object.
+pub fn occluded_fractions(visible: &[usize], whole: &[Option<f64>]) -> Vec<f32> {
+    let largest = visible.iter().copied().max().unwrap_or(0).max(1) as f64;
+    visible
+        .iter()
+        .enumerate()
+        .map(|(j, &v)| {
+            let full = match whole.get(j).copied().flatten() {
+                Some(w) if w > 0.0 => w,
+                _ => largest,
+            };
+            (1.0 - v as f64 / full).clamp(0.0, 1.0) as f32
+        })
+        .collect()
 }
 
 /// A fixed-width table of the report, for the terminal.
@@ -478,4 +520,52 @@ pub fn format_table(report: &EvalReport) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn occluded_fraction_uses_the_recorded_silhouette_and_falls_back_to_the_largest_view() {
+        // Three frames of one object: 60, 90 and 30 visible pixels of a 120-pixel silhouette.
+        let visible = [60, 90, 30];
+        let known = [Some(120.0), Some(120.0), Some(120.0)];
+        assert_eq!(occluded_fractions(&visible, &known), vec![0.5, 0.25, 0.75]);
+        // Without silhouettes the least hidden frame counts as whole.
+        let none = [None, None, None];
+        let close = |got: Vec<f32>, want: &[f64]| {
+            got.len() == want.len()
+                && got
+                    .iter()
+                    .zip(want)
+                    .all(|(g, w)| (*g as f64 - w).abs() < 1e-6)
+        };
+        let f = occluded_fractions(&visible, &none);
+        assert!(close(f.clone(), &[1.0 / 3.0, 0.0, 2.0 / 3.0]), "{f:?}");
+        // A zero or missing entry falls back alone; more visible than whole clamps to 0.
+        let mixed = [Some(0.0), Some(80.0)];
+        let f = occluded_fractions(&[60, 90], &mixed);
+        assert!(close(f.clone(), &[1.0 / 3.0, 0.0]), "{f:?}");
+        assert!(occluded_fractions(&[], &[]).is_empty());
+    }
+
+    #[test]
+    fn silhouette_area_reads_the_recording_extras_by_task_order() {
+        let mut meta = EpisodeMeta::new("t", vec!["bowl".into(), "red_cube".into()], vec![]);
+        assert_eq!(recorded_silhouette_area(&meta, 0, "bowl", 0), None);
+        // [frame][task object][view]
+        meta.extra.insert(
+            "amodal_mask_area".into(),
+            serde_json::json!([[[400, 410], [90, 95]], [[401, 411], "bad"]]),
+        );
+        assert_eq!(
+            recorded_silhouette_area(&meta, 0, "red_cube", 1),
+            Some(95.0)
+        );
+        assert_eq!(recorded_silhouette_area(&meta, 1, "bowl", 0), Some(401.0));
+        assert_eq!(recorded_silhouette_area(&meta, 1, "red_cube", 0), None);
+        assert_eq!(recorded_silhouette_area(&meta, 2, "bowl", 0), None);
+        assert_eq!(recorded_silhouette_area(&meta, 0, "ring", 0), None);
+    }
 }
