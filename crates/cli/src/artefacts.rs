@@ -151,8 +151,8 @@ pub struct TaskPlan {
     pub blackout: Option<BlackOut>,
     pub detector_budget: Budget,
     /// A wall-clock cap on the detector's training (the safety net of a step budget on a
-    /// machine slower than the budget was sized for): a run its pace shows cannot fit is
-    /// trained anew for the time left, and the stage's figures say so.
+    /// machine slower than the budget was sized for): past it, the run stops at its last
+    /// checkpoint and the stage's figures say it was cut short.
     pub detector_max_minutes: Option<f64>,
     pub embed_steps: usize,
     /// Training-only demonstrations (robot and hand in turn) cut into distractor crops and
@@ -171,14 +171,18 @@ pub const DEMO_FPS: f64 = 8.0;
 /// quickstart's former 8 minutes gave 2,199 steps on a quiet 2-core machine (7 / 10 held-out
 /// starts) and 1,106 on a loaded one (0 / 10). At the 0.22 s per step of that quiet run,
 /// 2,400 steps take about 8.8 minutes, which with the other stages' half minute keeps the
-/// quickstart near 9.5 of its 15 minutes.
+/// quickstart near 9.5 of its 15 minutes. Fewer are not enough in the 30° view: on one
+/// quickstart's artefacts (seed 0), ours reached 3 of 20 held-out starts with the detector at
+/// 1,700 steps (stopped by the cap) and 1 of 20 with a 1,715-step run whose schedule was
+/// fitted to the cap, against 15 of 20 with that first run continued to 2,400 steps (the
+/// placed cube 35 / 30 / 16 mm from its goal; ground-truth masks 18 of 20).
 pub const DETECTOR_STEPS: u64 = 2_400;
 /// The cap on the detector's wall-clock time: 2,400 steps fit within it up to 0.3 s per step
-/// (1.4× the quiet pace); beyond that the run is refitted to the time left (see
-/// [`train_detector`]), and the quickstart still ends within about 13.5 minutes.
+/// (1.4× the quiet pace); beyond that the run is cut short, and the quickstart still ends
+/// within about 13.5 minutes.
 pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
-/// Checkpoint interval of a capped run: a run stopped at the cap keeps its last checkpoint,
-/// and one costs about 1 MB and a few milliseconds, so a short interval loses few steps.
+/// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
+/// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
 /// Training steps of the time-contrastive networks.
 pub const EMBED_STEPS: usize = 300;
@@ -480,7 +484,6 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
                 cfg,
                 &out,
                 plan.detector_max_minutes,
-                PACE_PROBE_STEPS,
                 &mut |p| bar.step(p.step, p.total_steps, f64::from(p.loss)),
             )?;
             bar.finish();
@@ -498,10 +501,9 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
                 "steps": run.kept_step,
                 "planned_steps": run.planned_steps,
                 "reached_steps": run.report.steps,
-                "refitted_at_pace": run.refitted_at_pace,
                 "cut_short": run.cut_short,
                 "max_minutes": plan.detector_max_minutes,
-                "train_seconds": run.train_seconds,
+                "train_seconds": run.report.elapsed_s,
                 "first_loss": run.report.first_loss,
                 "last_loss": run.report.last_loss,
                 "backgrounds": n_backgrounds,
@@ -515,42 +517,27 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
 #[derive(Debug)]
 struct DetectorRun {
     report: TrainReport,
-    /// Seconds of training, the pace probe of a refitted run included.
-    train_seconds: f64,
-    /// The step of the checkpoint the model folder holds: the run's last step, or, when the
+    /// The step of the checkpoint the model folder holds: the last planned step, or, when the
     /// cap stopped the run, its last checkpoint before that.
     kept_step: u64,
-    /// The steps the budget asked for (a time budget's: its estimate).
+    /// The steps the run was to take (a step budget's, or a time budget's estimate).
     planned_steps: u64,
-    /// The pace probe found the step budget would overrun the cap, and the run was trained
-    /// anew for the time left: its seconds per step over the probe.
-    refitted_at_pace: Option<f64>,
-    /// The cap stopped the run before its planned steps (the last resort, when the machine
-    /// slowed down after the probe).
+    /// The cap stopped the run before its planned steps.
     cut_short: bool,
 }
 
-/// Steps into a capped step-budget session after which its pace is checked against the cap.
-const PACE_PROBE_STEPS: u64 = 50;
-
-/// Trains into `out` (continuing the checkpoint there, if any) within `max_minutes` of
-/// training time over every session of the run.
-///
-/// A step budget keeps the detector the same on any machine, but has no deadline. So,
-/// `probe_steps` into a session, the pace is checked: if the remaining steps would overrun
-/// the cap, the run starts anew with a time budget for the minutes left, whose learning-rate
-/// schedule is fitted to end at the deadline; a run stopped at the cap mid-schedule instead
-/// keeps weights from a high learning rate (the quickstart's detector cut at 1,700 of 2,400
-/// steps: ours 3 / 20 held-out starts; the same run resumed to its 2,400 steps: 15 / 20). If
-/// the machine slows down after the probe, the run still stops at the cap, at its last
-/// checkpoint.
+/// Trains into `out` (continuing the checkpoint there, if any), stopping the run at its last
+/// checkpoint once its training time, over every session of the run, passes `max_minutes`.
+/// The detector crate's step budget has no deadline, and its time budget would make the
+/// step count depend on the machine's load, which a step budget exists to avoid. Restarting
+/// with a schedule fitted to the time left, once the pace shows the budget cannot fit, was
+/// tried and measured no better (see [`DETECTOR_STEPS`]), so the simpler stop stays.
 fn train_detector(
     source: &dyn SampleSource,
     model: ModelConfig,
     cfg: TrainConfig,
     out: &Path,
     max_minutes: Option<f64>,
-    probe_steps: u64,
     on_step: &mut dyn FnMut(&Progress),
 ) -> anyhow::Result<DetectorRun> {
     if let Some(m) = max_minutes
@@ -558,68 +545,23 @@ fn train_detector(
     {
         bail!("the detector's time cap must be a positive number of minutes, not {m}");
     }
-    let cap_s = max_minutes.map(|m| m * 60.0);
-    let (start, budget, first_step, spent_before) = if out.join("train.json").exists() {
+    let start = if out.join("train.json").exists() {
         tracing::info!("continuing the detector checkpoint in {}", out.display());
-        let (_, state) = dreamitate_detect::store::read_train_state(out)
-            .context("reading the detector's checkpoint")?;
-        (
-            Start::Resume,
-            state.config.budget,
-            state.step,
-            state.elapsed_s,
-        )
+        Start::Resume
     } else {
-        (Start::Fresh, cfg.budget, 0, 0.0)
+        Start::Fresh
     };
-    let planned = match budget {
-        Budget::Steps(s) => Some(s),
-        Budget::Minutes(_) => None,
-    };
-    let mut refit = None;
     let mut stopped_at = None;
-    let mut report =
-        dreamitate_detect::train(source, model.clone(), cfg.clone(), out, start, &mut |p| {
-            on_step(p);
-            let Some(cap_s) = cap_s else {
-                return ControlFlow::Continue(());
-            };
-            if let Some(total) = planned
-                && p.step == first_step + probe_steps
-            {
-                let pace = (p.elapsed_s - spent_before) / probe_steps as f64;
-                if p.elapsed_s + pace * total.saturating_sub(p.step) as f64 > cap_s {
-                    refit = Some((p.elapsed_s, pace));
-                    return ControlFlow::Break(());
-                }
-            }
-            // Not at the planned last step: its checkpoint is written after this call.
-            if p.elapsed_s >= cap_s && p.total_steps != Some(p.step) {
-                stopped_at = Some(p.step);
-                return ControlFlow::Break(());
-            }
-            ControlFlow::Continue(())
-        })?;
-    let mut train_seconds = report.elapsed_s;
-    if let (Some((spent, pace)), Some(cap_s), Some(total)) = (refit, cap_s, planned) {
-        let left_min = (cap_s - spent) / 60.0;
-        tracing::warn!(
-            "at {pace:.2} s a step the detector's {total} steps would take {:.1} min, past its \
-             {:.1}-minute cap: training anew for the {left_min:.1} minutes left, its schedule \
-             fitted to them",
-            (spent + pace * (total - first_step - probe_steps) as f64) / 60.0,
-            cap_s / 60.0
-        );
-        let cfg = TrainConfig {
-            budget: Budget::Minutes(left_min),
-            ..cfg
-        };
-        report = dreamitate_detect::train(source, model, cfg, out, Start::Fresh, &mut |p| {
-            on_step(p);
-            ControlFlow::Continue(())
-        })?;
-        train_seconds = spent + report.elapsed_s;
-    }
+    let report = dreamitate_detect::train(source, model, cfg, out, start, &mut |p| {
+        on_step(p);
+        // Not at the planned last step: its checkpoint is written after this call.
+        let over = max_minutes.is_some_and(|m| p.elapsed_s >= m * 60.0);
+        if over && p.total_steps != Some(p.step) {
+            stopped_at = Some(p.step);
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    })?;
     if !out.join("train.json").exists() {
         bail!(
             "the detector's {}-minute cap stopped its training at step {} before its first \
@@ -632,10 +574,8 @@ fn train_detector(
         .context("reading the detector's training state")?;
     Ok(DetectorRun {
         report,
-        train_seconds,
         kept_step: state.step,
-        planned_steps: planned.or(state.total_steps).unwrap_or(state.step),
-        refitted_at_pace: refit.map(|(_, pace)| pace),
+        planned_steps: state.total_steps.unwrap_or(state.step),
         cut_short: stopped_at.is_some(),
     })
 }
@@ -787,7 +727,6 @@ mod tests {
         out: &Path,
         steps: u64,
         max_minutes: Option<f64>,
-        probe_steps: u64,
     ) -> anyhow::Result<DetectorRun> {
         use dreamitate_detect::synthetic::Synthetic;
         let source = Synthetic::new(2, 32, 24, 3)?;
@@ -799,28 +738,19 @@ mod tests {
             checkpoint_every: 5,
             ..TrainConfig::default()
         };
-        train_detector(
-            &source,
-            model,
-            cfg,
-            out,
-            max_minutes,
-            probe_steps,
-            &mut |_| {},
-        )
+        train_detector(&source, model, cfg, out, max_minutes, &mut |_| {})
     }
 
     #[test]
     fn the_detector_cap_cuts_a_step_budget_short_at_its_last_checkpoint() {
         let root = scratch("cap");
         // Within the cap: every planned step, not cut short.
-        let done = synthetic_run(&root.join("within"), 7, Some(10.0), 5).unwrap();
+        let done = synthetic_run(&root.join("within"), 7, Some(10.0)).unwrap();
         assert_eq!((done.kept_step, done.planned_steps), (7, 7));
-        assert!(!done.cut_short && done.refitted_at_pace.is_none());
-        // Without a pace probe, a cap of 1.2 s on 100,000 steps stops the run: the model is
-        // its last checkpoint.
+        assert!(!done.cut_short);
+        // A cap of 1.2 s on 100,000 steps: stopped, the model is its last checkpoint.
         let out = root.join("capped");
-        let cut = synthetic_run(&out, 100_000, Some(0.02), u64::MAX).unwrap();
+        let cut = synthetic_run(&out, 100_000, Some(0.02)).unwrap();
         assert!(cut.cut_short);
         assert_eq!(cut.planned_steps, 100_000);
         assert!(
@@ -831,31 +761,8 @@ mod tests {
         assert!(cut.report.elapsed_s >= 1.2, "{cut:?}");
         Detector::load(&out).unwrap();
         // A bad cap is refused by name.
-        let err = synthetic_run(&root.join("bad"), 3, Some(0.0), 5).unwrap_err();
+        let err = synthetic_run(&root.join("bad"), 3, Some(0.0)).unwrap_err();
         assert!(err.to_string().contains("time cap"), "{err}");
-        std::fs::remove_dir_all(&root).unwrap();
-    }
-
-    #[test]
-    fn a_step_budget_the_cap_cannot_hold_is_refitted_to_the_time_left() {
-        let root = scratch("refit");
-        let out = root.join("refit");
-        // 100,000 steps cannot fit 1.2 s: after 5 steps the run starts anew with a time
-        // budget for what is left, and its schedule ends at its last step.
-        let run = synthetic_run(&out, 100_000, Some(0.02), 5).unwrap();
-        assert!(run.refitted_at_pace.is_some_and(|p| p > 0.0), "{run:?}");
-        assert!(!run.cut_short, "{run:?}");
-        assert_eq!(run.planned_steps, 100_000);
-        let (_, state) = dreamitate_detect::store::read_train_state(&out).unwrap();
-        assert!(
-            matches!(state.config.budget, Budget::Minutes(m) if m < 0.02),
-            "{state:?}"
-        );
-        assert_eq!(Some(state.step), state.total_steps);
-        assert_eq!(run.kept_step, state.step);
-        assert!(run.kept_step > 0 && run.kept_step < 100_000);
-        assert!(run.train_seconds <= 0.02 * 60.0 + 1.0, "{run:?}");
-        Detector::load(&out).unwrap();
         std::fs::remove_dir_all(&root).unwrap();
     }
 

@@ -58,10 +58,9 @@ pub struct QuickstartArgs {
     /// within about 9.5 of its 15 minutes.
     #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
     detector_steps: u64,
-    /// Safety net of the 15-minute target on a slower or loaded machine: when the first 50
-    /// steps show the step budget would take longer, the detector trains anew for the minutes
-    /// left with its schedule fitted to them (past the cap it keeps its last checkpoint), and
-    /// the report says so; its figures then depend on the machine's speed.
+    /// Safety net of the 15-minute target on a slower or loaded machine: past this many
+    /// minutes of training the detector keeps its last checkpoint, and the report says the
+    /// run was cut short (its figures then depend on the machine's speed).
     #[arg(long, default_value_t = artefacts::DETECTOR_MAX_MINUTES)]
     detector_max_minutes: f64,
     /// Training-only demonstrations cut into distractors and painted-out scenes for
@@ -571,18 +570,6 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
             fig(f, &["last_loss"]),
             stage::DETECTOR,
         );
-        if let Some(pace) = f["refitted_at_pace"].as_f64() {
-            let _ = writeln!(
-                r,
-                "**Shortened** to the {}-minute cap (`--detector-max-minutes`): at {pace:.2} s a \
-                 step over its first steps the {} steps would not have fitted, so the detector \
-                 trained anew for the time left, {} steps with the learning-rate schedule \
-                 fitted to them; its figures depend on this machine's speed.\n",
-                f["max_minutes"].as_f64().unwrap_or(f64::NAN),
-                fig(f, &["planned_steps"]),
-                fig(f, &["steps"]),
-            );
-        }
         if f["cut_short"].as_bool() == Some(true) {
             let _ = writeln!(
                 r,
@@ -781,27 +768,6 @@ mod tests {
         let r = render_report(&args(), &records, 500.0);
         assert!(
             r.contains("2400 of 2400 steps in 499.5 s (0.21 s a step)"),
-            "{r}"
-        );
-        assert!(!r.contains("Cut short") && !r.contains("Shortened"), "{r}");
-    }
-
-    #[test]
-    fn a_refitted_detector_run_says_so() {
-        let records = vec![StageRecord {
-            name: stage::DETECTOR.into(),
-            seconds: 720.0,
-            figures: serde_json::json!({"steps": 1650, "planned_steps": 2400,
-                "reached_steps": 1650, "refitted_at_pace": 0.43, "cut_short": false,
-                "max_minutes": 12.0, "train_seconds": 719.0}),
-            skipped: false,
-        }];
-        let r = render_report(&args(), &records, 720.0);
-        assert!(r.contains("1650 of 2400 steps in 719.0 s"), "{r}");
-        assert!(
-            r.contains("**Shortened** to the 12-minute cap")
-                && r.contains("at 0.43 s a step")
-                && r.contains("trained anew for the time left, 1650 steps"),
             "{r}"
         );
         assert!(!r.contains("Cut short"), "{r}");
