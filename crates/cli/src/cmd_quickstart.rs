@@ -512,11 +512,24 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         "## Time per stage\n\n{table}| **all stages** | **{sum:.1}** | this invocation's wall \
          time: {total_s:.1} s |\n"
     );
+    // A detector resumed from a checkpoint spent more than this call's stage time: its
+    // training over every session is what the target is about.
+    let resumed_training = records
+        .iter()
+        .find(|s| s.name == stage::DETECTOR)
+        .and_then(|s| Some(s.figures["train_seconds"].as_f64()? - s.seconds))
+        .filter(|extra| *extra > 1.0);
+    let work = sum + resumed_training.unwrap_or(0.0);
     let _ = writeln!(
         r,
-        "Target: the whole quickstart within 15 minutes; the stages took {:.1} min ({}).\n",
-        sum / 60.0,
-        if sum <= 900.0 { "met" } else { "NOT met" }
+        "Target: the whole quickstart within 15 minutes; the stages took {:.1} min{} ({}).\n",
+        work / 60.0,
+        if resumed_training.is_some() {
+            ", counting the detector's training over every session of its run"
+        } else {
+            ""
+        },
+        if work <= 900.0 { "met" } else { "NOT met" }
     );
     if let (Some(d), Some(b)) = (get(stage::DEMO), get(stage::BACKGROUND)) {
         let _ = writeln!(
@@ -771,6 +784,23 @@ mod tests {
             "{r}"
         );
         assert!(!r.contains("Cut short"), "{r}");
+    }
+
+    #[test]
+    fn a_resumed_detector_counts_its_earlier_sessions_against_the_target() {
+        let records = vec![StageRecord {
+            name: stage::DETECTOR.into(),
+            seconds: 329.0,
+            figures: serde_json::json!({"steps": 2400, "planned_steps": 2400,
+                "reached_steps": 2400, "cut_short": false, "train_seconds": 1049.0}),
+            skipped: false,
+        }];
+        let r = render_report(&args(), &records, 329.0);
+        assert!(
+            r.contains("took 17.5 min, counting the detector's training over every session")
+                && r.contains("(NOT met)"),
+            "{r}"
+        );
     }
 
     #[test]
