@@ -158,7 +158,7 @@ pub struct ExperimentArgs {
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
     /// misses (ours); `off` (the default) keeps the hard threshold. Measured as above with
-    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 11 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
+    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Weight of the imitation cost's last 4 steps (the step before the release and the
