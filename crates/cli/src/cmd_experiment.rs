@@ -150,7 +150,8 @@ pub struct ExperimentArgs {
     appearance_components: usize,
     /// Detections scoring below this count as missed (ours), or, with --score-floor, are
     /// weighed by score. No one threshold suits every task: measured with the detectors this
-    /// pipeline trains (5 seeds, 3 updates, 20 held-out starts), Block-on-Block 0.5 → 46 ± 23 %,
+    /// pipeline trained for the earlier 50° view (5 seeds, 3 updates, 20 held-out starts),
+    /// Block-on-Block 0.5 → 46 ± 23 %,
     /// 0.3 → 88 ± 9 % (the carried cube scores low in rollout frames); Block-in-Bowl 0.5 →
     /// 90 ± 5 %, 0.3 → 70 ± 22 % (low-scoring labels on the black-out patches get through).
     #[arg(long, default_value_t = 0.5)]
@@ -158,7 +159,10 @@ pub struct ExperimentArgs {
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
     /// misses (ours); `off` (the default) keeps the hard threshold. Measured as above with
-    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
+    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %; in the 30°
+    /// view (1,500-step detectors) Block-on-Block 80 ± 24 → 73 ± 22 %, Block-in-Bowl
+    /// 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 → 93 ± 7 %: it never won on both blocks
+    /// tasks in one view, so it stays opt-in.
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Weight of the imitation cost's last 4 steps (the step before the release and the
