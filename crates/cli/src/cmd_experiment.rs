@@ -158,11 +158,12 @@ pub struct ExperimentArgs {
     min_score: f32,
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
-    /// misses (ours); `off` (the default) keeps the hard threshold. Measured as above with
-    /// 0.2: Block-on-Block 46 ± 23 → 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %; in the 30°
-    /// view (1,500-step detectors) Block-on-Block 80 ± 24 → 73 ± 22 %, Block-in-Bowl
-    /// 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 → 93 ± 7 %: it never won on both blocks
-    /// tasks in one view, so it stays opt-in.
+    /// misses (ours; default 0.2); `off` keeps the hard threshold. Hard threshold → 0.2, 5
+    /// seeds, 3 updates, 20 held-out starts, the same artefacts: 30° view, 2,400-step
+    /// detectors, Block-in-Bowl 85 ± 11 → 93 ± 4 %, Block-on-Block 73 ± 14 → 68 ± 27 %;
+    /// 1,500-step detectors Block-in-Bowl 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 →
+    /// 93 ± 7 %, Block-on-Block 80 ± 24 → 73 ± 22 %; 50° view Block-on-Block 46 ± 23 →
+    /// 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Weight of the imitation cost's last 4 steps (the step before the release and the

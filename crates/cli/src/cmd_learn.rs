@@ -56,7 +56,8 @@ pub fn score_weighting(
     }
     let floor = match floor {
         Some(ScoreFloor(f)) => f,
-        None => base.map(|w| w.floor),
+        // The perception's default floor never outranks a lower --min-score the user chose.
+        None => base.map(|w| w.floor.min(min_score)),
     };
     match floor {
         Some(f) if f > min_score => {
@@ -107,8 +108,8 @@ pub struct LearnArgs {
     min_score: f32,
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
-    /// misses; `off` keeps the hard threshold (default: the perception's; see `experiment
-    /// --help`).
+    /// misses; `off` keeps the hard threshold (default: the perception's, 0.2 for the
+    /// detector; see `experiment --help`).
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Standard deviation (metres) the Kalman tracker assumes for one centroid measurement
@@ -316,4 +317,41 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     }
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn score_weighting_takes_the_flag_over_the_perceptions_default() {
+        let base = Some(ScoreWeighting {
+            floor: 0.2,
+            full: 0.5,
+        });
+        let det = PerceptionKind::Detector;
+        let w = |floor, min| score_weighting(det, base, floor, min).unwrap();
+        assert_eq!(w(None, 0.5), base);
+        assert_eq!(w(Some(ScoreFloor(None)), 0.5), None);
+        assert_eq!(
+            w(Some(ScoreFloor(Some(0.3))), 0.6),
+            Some(ScoreWeighting {
+                floor: 0.3,
+                full: 0.6
+            })
+        );
+        // The default floor gives way to a lower minimum score; an explicit one is refused.
+        assert_eq!(
+            w(None, 0.1),
+            Some(ScoreWeighting {
+                floor: 0.1,
+                full: 0.1
+            })
+        );
+        assert!(score_weighting(det, base, Some(ScoreFloor(Some(0.3))), 0.1).is_err());
+        assert_eq!(
+            score_weighting(PerceptionKind::Gt, base, None, 0.5).unwrap(),
+            None
+        );
+    }
 }

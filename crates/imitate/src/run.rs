@@ -20,7 +20,7 @@ use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::state::StateConfig;
-use dreamitate_embed::track::TrackerConfig;
+use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_pilqr::cost::SumCost;
 use dreamitate_sim::env::{Env, EnvConfig};
@@ -53,6 +53,9 @@ impl std::str::FromStr for PerceptionKind {
     }
 }
 
+/// Lowest detection score the detector's tracker weighs (see [`tracker_for`]).
+pub const DETECTOR_SCORE_FLOOR: f32 = 0.2;
+
 /// The tracker for a perception: its measurement noise is the perception's. The sensor's
 /// segmentation gives centroids good to a few millimetres (the tracker's default); the
 /// detector's boxes are coarser (φ's spatial part along Block-on-Block's demonstration lies a
@@ -61,10 +64,22 @@ impl std::str::FromStr for PerceptionKind {
 /// Block-on-Block (ours, the same detector and embedding, 3 updates, 5 seeds, 20 held-out
 /// starts): measurement std 5 mm → 34 ± 8 % held-out, 10 mm → 50 ± 26 %, 20 mm → 64 ± 36 %,
 /// 40 mm → 63 ± 22 %.
+///
+/// The detector's detections from a score of 0.2 up to the minimum score are weighed by score
+/// rather than dropped. In the 30° view with the pipeline's 2,400-step detectors (5 seeds, 3
+/// updates, 20 held-out starts, the same artefacts) the hard threshold → weighting gave
+/// Block-in-Bowl 85 ± 11 → 93 ± 4 % and Block-on-Block 73 ± 14 → 68 ± 27 %; with 1,500-step
+/// detectors Block-in-Bowl 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 → 93 ± 7 %,
+/// Block-on-Block 80 ± 24 → 73 ± 22 %. The Block-on-Block losses lie within its seed spread;
+/// the Block-in-Bowl gains do not.
 pub fn tracker_for(perception: PerceptionKind) -> TrackerConfig {
     match perception {
         PerceptionKind::Detector => TrackerConfig {
             measurement_std: 0.02,
+            score_weighting: Some(ScoreWeighting {
+                floor: DETECTOR_SCORE_FLOOR,
+                full: StateConfig::default().min_score,
+            }),
             ..TrackerConfig::default()
         },
         PerceptionKind::Gt | PerceptionKind::Blob => TrackerConfig::default(),
@@ -387,6 +402,14 @@ mod tests {
         let d = tracker_for(PerceptionKind::Detector);
         assert_eq!(d.measurement_std, 0.02);
         assert_eq!((d.gate_m, d.max_coast), (exact.gate_m, exact.max_coast));
+        let w = d
+            .score_weighting
+            .expect("the detector's scores are weighed");
+        assert_eq!(
+            (w.floor, w.full),
+            (DETECTOR_SCORE_FLOOR, StateConfig::default().min_score)
+        );
+        assert!(exact.score_weighting.is_none());
         d.validate().unwrap();
     }
 
