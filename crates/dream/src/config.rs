@@ -69,6 +69,23 @@ pub struct DreamConfig {
     /// demonstration the arm or the hand holds the carried object and an occluder panel stands
     /// in front of the bowl: this is what makes partly hidden objects common in dreamed images.
     pub distractor_near_object: f32,
+    /// Probability that a distractor pasted after a labelled object *holds* one of them: a
+    /// crop named in `holders` is placed with the middle of its lowest rows horizontally near
+    /// the object's centre and its lower edge a fraction `held_cover` of the object's height
+    /// below the object's top, so it covers the top and reaches upwards as an arm or a hand
+    /// coming down from above does. The detector's box of a held cube stopped at the fingers
+    /// (2–5 px short at the top) because no dreamed image showed an object whose top is hidden
+    /// by a thin thing from above; random and near-object placements cover random sides. The
+    /// held object itself is pasted anywhere (`objects_on_scene` off), so it is as often off
+    /// the table as a carried one. Replaces `distractor_near_object`'s draw for that paste.
+    pub held_probability: f32,
+    /// Fraction of the held object's height, from its top, that the holder covers.
+    pub held_cover: [f32; 2],
+    /// Names of the distractor crops that may hold an object (`bank distractors` names the
+    /// arm `robot` and the human hand `hand`); empty: any distractor. A bank with distractors
+    /// but none of these names is refused when `held_probability` > 0 (a typo would otherwise
+    /// dream no held object); a bank without distractors dreams none.
+    pub holders: Vec<String>,
     /// Place labelled objects only where the background has depth (their centre on the table
     /// or another part of the scene, not on the depthless sky), redrawing the position up to
     /// 20 times. Task objects in the demonstrations stand on the table or are carried above
@@ -138,6 +155,9 @@ impl DreamConfig {
             per_label_max: BTreeMap::new(),
             distractors: [2, 4],
             distractor_near_object: 0.0,
+            held_probability: 0.0,
+            held_cover: [0.15, 0.5],
+            holders: vec!["robot".into(), "hand".into()],
             objects_on_scene: false,
             scale: [0.4, 1.6],
             rotation_deg: [-100.0, 100.0],
@@ -231,6 +251,11 @@ impl DreamConfig {
         prob("noise_probability", self.noise_probability)?;
         prob("max_occlusion", self.max_occlusion)?;
         prob("distractor_near_object", self.distractor_near_object)?;
+        prob("held_probability", self.held_probability)?;
+        range("held_cover", self.held_cover, 0.0, 1.0)?;
+        if self.held_cover[1] <= 0.0 {
+            return err("held_cover must reach above 0 (a holder must cover something)".into());
+        }
         if !(0.0..0.5).contains(&self.max_truncation) {
             return err(format!(
                 "max_truncation = {} must lie in [0, 0.5)",

@@ -56,6 +56,8 @@ pub struct Dreamer {
     /// Per label (category order) the indices of its crops in the bank.
     label_crops: Vec<Vec<usize>>,
     distractor_crops: Vec<usize>,
+    /// The distractor crops named in `DreamConfig::holders` (every distractor if it is empty).
+    holder_crops: Vec<usize>,
     /// Per bank crop: mean of its object pixels over all channels (the contrast pivot).
     crop_mean: Vec<f32>,
     /// Standard normal values; each noisy row reads a run of them from a random offset, which
@@ -94,6 +96,19 @@ struct Canvas {
     /// Visible pixel count per paste, kept current as later pastes cover it.
     visible: Vec<usize>,
 }
+
+/// A distractor chosen to hold a labelled object (`DreamConfig::held_probability`).
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    /// The holder's crop in the bank, in place of the distractor drawn for this paste.
+    crop: usize,
+    /// Mask box `(x0, y0, x1, y1)` of the held object.
+    object: (u32, u32, u32, u32),
+}
+
+/// How far, as a fraction of the held object's width, the middle of a holder's lowest rows may
+/// lie from the object's centre: near the centre, as fingers closing on it, but not always on it.
+const HOLD_SPREAD: f32 = 0.25;
 
 /// Random parameters of one paste.
 struct Pose2 {
@@ -229,13 +244,28 @@ impl Dreamer {
                 "every label has a per-image maximum of 0".into(),
             ));
         }
-        let distractor_crops = bank
+        let distractor_crops: Vec<usize> = bank
             .crops()
             .iter()
             .enumerate()
             .filter(|(_, c)| c.distractor)
             .map(|(i, _)| i)
             .collect();
+        let holder_crops: Vec<usize> = distractor_crops
+            .iter()
+            .copied()
+            .filter(|&i| {
+                config.holders.is_empty() || config.holders.contains(&bank.crops()[i].label)
+            })
+            .collect();
+        if config.held_probability > 0.0 && !distractor_crops.is_empty() && holder_crops.is_empty()
+        {
+            return Err(DreamError::Config(format!(
+                "held_probability is {} but no distractor of the bank is named {}",
+                config.held_probability,
+                config.holders.join(" or ")
+            )));
+        }
         let crop_mean = bank.crops().iter().map(mean_of).collect();
         let mut noise_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6e6f_6973_6500_0000);
         let noise = (0..NOISE_TABLE)
@@ -250,6 +280,7 @@ impl Dreamer {
             seed,
             label_crops,
             distractor_crops,
+            holder_crops,
             crop_mean,
             noise,
             width,
@@ -335,7 +366,15 @@ impl Dreamer {
             placed: Vec::with_capacity(items.len()),
             visible: Vec::with_capacity(items.len()),
         };
-        for &(category, crop_idx) in &items {
+        for &(category, item_crop) in &items {
+            // Drawn only when asked for, so configurations without it dream the same images
+            // as before the option existed.
+            let hold = if category.is_none() && cfg.held_probability > 0.0 {
+                self.holding(&mut rng, &canvas)
+            } else {
+                None
+            };
+            let crop_idx = hold.map_or(item_crop, |h| h.crop);
             let crop = &self.bank.crops()[crop_idx];
             // Owner ids index `placed` (1-based), so a skipped paste leaves no gap.
             let owner_id = if category.is_some() {
@@ -350,7 +389,8 @@ impl Dreamer {
             };
             // Drawn only when asked for, so configurations without it dream the same images
             // as before the option existed.
-            let anchor = if category.is_none() && cfg.distractor_near_object > 0.0 {
+            let anchor = if category.is_none() && hold.is_none() && cfg.distractor_near_object > 0.0
+            {
                 self.anchor_object(&mut rng, &canvas)
             } else {
                 None
@@ -367,7 +407,11 @@ impl Dreamer {
                 if let Some(a) = anchor {
                     self.move_over(&mut rng, &mut pose, a);
                 }
-                let Some(p) = self.rasterise(crop, &pose, owner_id, category, blur) else {
+                let placed = match hold {
+                    Some(h) => self.hold_over(&mut rng, crop, &mut pose, h.object, blur),
+                    None => self.rasterise(crop, &pose, owner_id, category, blur),
+                };
+                let Some(p) = placed else {
                     continue;
                 };
                 let last = t + 1 == tries;
@@ -495,6 +539,69 @@ impl Dreamer {
         };
         pose.cx = place(x0, x1, pose.half[0], self.width, rng);
         pose.cy = place(y0, y1, pose.half[1], self.height, rng);
+    }
+
+    /// With probability `held_probability`, a holder crop and the mask box of a labelled
+    /// object already on the canvas for it to hold.
+    fn holding(&self, rng: &mut ChaCha8Rng, canvas: &Canvas) -> Option<Hold> {
+        if self.holder_crops.is_empty() || !rng.random_bool(self.config.held_probability as f64) {
+            return None;
+        }
+        let boxes: Vec<_> = canvas
+            .placed
+            .iter()
+            .filter(|p| p.category.is_some())
+            .filter_map(|p| p.mask_box)
+            .collect();
+        if boxes.is_empty() {
+            return None;
+        }
+        let object = boxes[rng.random_range(0..boxes.len())];
+        let crop = self.holder_crops[rng.random_range(0..self.holder_crops.len())];
+        Some(Hold { crop, object })
+    }
+
+    /// Rasterises the holder `crop` (a distractor) under `pose` moved so that it holds the
+    /// object whose mask box is `object`: the lowest row of its mask lies a drawn fraction
+    /// `held_cover` of the object's height below the object's top row, and the middle of the
+    /// mask's rows that overlap the object lies within a quarter of the object's width of its
+    /// centre. The fingers or the hand are the lowest part of the crop, so they are what
+    /// meets the object, wherever they sit in a wide arm crop. The move is by whole pixels, so
+    /// the mask keeps the shape it was rasterised with.
+    fn hold_over(
+        &self,
+        rng: &mut ChaCha8Rng,
+        crop: &Crop,
+        pose: &mut Pose2,
+        object: (u32, u32, u32, u32),
+        blur: bool,
+    ) -> Option<Placed> {
+        let (ox0, oy0, ox1, oy1) = object;
+        let (ow, oh) = ((ox1 - ox0 + 1) as f32, (oy1 - oy0 + 1) as f32);
+        let rows = (uniform(rng, self.config.held_cover) * oh).round().max(1.0) as u32;
+        let want_x = (ox0 as f32 + 0.5 * ow) + ow * rng.random_range(-HOLD_SPREAD..=HOLD_SPREAD);
+        // Rasterised first at the image centre, where a crop that fits is not clipped, so the
+        // lowest mask row found is the crop's own.
+        (pose.cx, pose.cy) = (0.5 * self.width as f32, 0.5 * self.height as f32);
+        let first = self.rasterise(crop, pose, DISTRACTOR, None, blur)?;
+        let (_, _, _, by1) = first.mask_box?;
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for ly in 0..first.h {
+            let y = first.y0 + ly;
+            if y + rows <= by1 {
+                continue;
+            }
+            for lx in 0..first.w {
+                if first.mask[(ly * first.w + lx) as usize] {
+                    sum += f64::from(first.x0 + lx) + 0.5;
+                    n += 1;
+                }
+            }
+        }
+        let mid_x = (sum / n.max(1) as f64) as f32;
+        pose.cx += (want_x - mid_x).round();
+        pose.cy += (oy0 + rows - 1) as f32 - by1 as f32;
+        self.rasterise(crop, pose, DISTRACTOR, None, blur)
     }
 
     fn random_pose(&self, rng: &mut ChaCha8Rng, crop: &Crop) -> Pose2 {
@@ -1145,5 +1252,178 @@ mod tests {
         };
         assert!(centres_in_sky(false) > 5, "anywhere: some land in the sky");
         assert_eq!(centres_in_sky(true), 0);
+    }
+
+    /// The demo bank plus an L-shaped "hand" distractor: a 6 px wide, 40 px tall bar with an
+    /// arm along its top to the right, so the middle of its lowest rows is far from its box's
+    /// centre (as a gripper's fingers in a wide arm crop).
+    fn bank_with_holder(width: u32, height: u32) -> ObjectBank {
+        let (mut bank, _) = demo_bank(width, height).unwrap();
+        let (_, objects, _) = crate::bench::demo_scene(width, height);
+        let hand = Mask::from_fn(width, height, |x, y| {
+            (20..26).contains(&x) && (10..50).contains(&y)
+                || (20..60).contains(&x) && (10..16).contains(&y)
+        });
+        bank.add_distractor("hand", &objects, &hand, crate::CropSource::new("t"))
+            .unwrap();
+        bank
+    }
+
+    #[test]
+    fn a_holder_covers_the_top_of_the_held_object_and_reaches_above_it() {
+        let bank = bank_with_holder(160, 120);
+        let (_, bg) = demo_bank(160, 120).unwrap();
+        let cfg = DreamConfig {
+            held_probability: 1.0,
+            max_occlusion: 1.0,
+            ..plain()
+        };
+        let d = Dreamer::new(bank, vec![bg.clone()], cfg, 3).unwrap();
+        let object = &d.bank.crops()[0];
+        let hand = &d.bank.crops()[3];
+        assert!(hand.distractor && hand.label == "hand");
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let (mut lowest, mut highest) = (f32::MAX, f32::MIN);
+        for _ in 0..40 {
+            let alone = d
+                .rasterise(object, &pose(80.0, 70.0, object), 1, Some(0), false)
+                .unwrap();
+            let (ox0, oy0, ox1, oy1) = alone.mask_box.unwrap();
+            let (ow, oh) = ((ox1 - ox0 + 1) as f32, (oy1 - oy0 + 1) as f32);
+            let whole = full_mask(&d, &alone);
+            let mut hp = d.random_pose(&mut rng, hand);
+            let holder = d
+                .hold_over(&mut rng, hand, &mut hp, alone.mask_box.unwrap(), false)
+                .unwrap();
+            let (_, hy0, _, hy1) = holder.mask_box.unwrap();
+            // Its lower edge lies 15-50 % of the object's height below the object's top ...
+            let cover = (hy1 + 1 - oy0) as f32 / oh;
+            assert!(
+                (0.15 - 0.5 / oh..=0.5 + 0.5 / oh).contains(&cover),
+                "covers {cover} of the height"
+            );
+            (lowest, highest) = (lowest.min(cover), highest.max(cover));
+            // ... it reaches upwards past the object's top ...
+            assert!(hy0 < oy0, "holder rows {hy0}..={hy1}, object's top {oy0}");
+            // ... and the middle of its rows over the object is near the object's centre
+            // (the bar, not the middle of the L's box).
+            let hmask = full_mask(&d, &holder);
+            let xs: Vec<f32> = hmask
+                .pixels()
+                .filter(|&(_, y)| y >= oy0)
+                .map(|(x, _)| x as f32 + 0.5)
+                .collect();
+            let mid = xs.iter().sum::<f32>() / xs.len() as f32;
+            let centre = ox0 as f32 + 0.5 * ow;
+            assert!(
+                (mid - centre).abs() <= HOLD_SPREAD * ow + 0.5,
+                "fingers at {mid}, object centre {centre}"
+            );
+            // Labels: the amodal box is the whole paste; the visible mask lacks exactly the
+            // covered top rows and keeps every row below the holder.
+            let mut canvas = Canvas {
+                rgb: bg.rgb().clone(),
+                depth: bg.depth().clone(),
+                owner: vec![0; 160 * 120],
+                placed: vec![],
+                visible: vec![],
+            };
+            d.paste(&mut canvas, alone, 1.0);
+            d.paste(&mut canvas, holder, 1.0);
+            let (objects, _) = d.finish_labels(&canvas);
+            let held = &objects[0];
+            assert_eq!(Some(held.amodal_bbox), whole.bbox());
+            assert!(held.occluded_fraction > 0.0);
+            assert_eq!(held.visible_mask.intersection_area(&hmask).unwrap(), 0);
+            assert_eq!(
+                held.visible_mask.union(&hmask).unwrap(),
+                whole.union(&hmask).unwrap()
+            );
+            for (x, y) in whole.pixels().filter(|&(_, y)| y > hy1) {
+                assert!(
+                    held.visible_mask.get(x, y),
+                    "({x}, {y}) below the holder hidden"
+                );
+            }
+        }
+        assert!(
+            lowest < 0.25 && highest > 0.4,
+            "the covered share is drawn: {lowest}..{highest}"
+        );
+    }
+
+    #[test]
+    fn held_objects_are_hidden_only_at_the_top() {
+        let bank = bank_with_holder(160, 120);
+        let (_, bg) = demo_bank(160, 120).unwrap();
+        // One rectangular block per image (the ball is off), whose amodal mask is its box, and
+        // one distractor: the holder.
+        let cfg = |held: f32| DreamConfig {
+            min_objects: 1,
+            max_objects: 1,
+            per_label_max: [("green_ball".to_string(), 0)].into(),
+            distractors: [1, 1],
+            distractor_near_object: 1.0,
+            held_probability: held,
+            max_occlusion: 1.0,
+            ..plain()
+        };
+        // Per image with a hidden object: whether every hidden pixel lies in its top half.
+        let hidden_tops = |held: f32| {
+            let d = Dreamer::new(bank.clone(), vec![bg.clone()], cfg(held), 8).unwrap();
+            d.samples(0)
+                .take(60)
+                .flat_map(|s| s.objects)
+                .filter(|o| o.occluded_fraction > 0.0)
+                .map(|o| {
+                    let a = o.amodal_bbox;
+                    let half = a.y + 0.5 * a.h;
+                    let (x0, y0, x1, y1) = (a.x as u32, a.y as u32, a.x1() as u32, a.y1() as u32);
+                    // A block pasted at a sub-pixel offset may lose its corner pixels to the
+                    // resampling: they are not hidden.
+                    let corner =
+                        |x: u32, y: u32| (x == x0 || x + 1 == x1) && (y == y0 || y + 1 == y1);
+                    (x0..x1)
+                        .flat_map(|x| (y0..y1).map(move |y| (x, y)))
+                        .filter(|&(x, y)| !corner(x, y) && !o.visible_mask.get(x, y))
+                        .all(|(_, y)| (y as f32) < half)
+                })
+                .collect::<Vec<bool>>()
+        };
+        let held = hidden_tops(1.0);
+        assert!(
+            held.len() >= 15,
+            "the holder follows the object in about half: {}",
+            held.len()
+        );
+        assert!(held.iter().all(|&top| top), "{held:?}");
+        let near = hidden_tops(0.0);
+        assert!(
+            near.iter().filter(|&&top| !top).count() >= 5,
+            "placed over objects anywhere, some hide their lower half: {near:?}"
+        );
+    }
+
+    #[test]
+    fn held_options_are_checked() {
+        let bank = bank_with_holder(96, 72);
+        let (plain_bank, bg) = demo_bank(96, 72).unwrap();
+        let with = |holders: Vec<String>| DreamConfig {
+            held_probability: 0.5,
+            holders,
+            ..DreamConfig::default()
+        };
+        let err =
+            Dreamer::new(bank.clone(), vec![bg.clone()], with(vec!["arm".into()]), 0).unwrap_err();
+        assert!(err.to_string().contains("arm"), "{err}");
+        assert!(Dreamer::new(bank.clone(), vec![bg.clone()], with(vec![]), 0).is_ok());
+        assert!(Dreamer::new(plain_bank, vec![bg], with(vec!["arm".into()]), 0).is_ok());
+        for bad in [
+            "held_probability = 1.5",
+            "held_cover = [0.6, 0.2]",
+            "held_cover = [0.0, 0.0]",
+        ] {
+            assert!(DreamConfig::from_toml_str(bad).is_err(), "{bad}");
+        }
     }
 }
