@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::Args;
 use dreamitate_core::io;
-use dreamitate_imitate::agent::{Starts, evaluate, run_mean};
+use dreamitate_imitate::agent::{Starts, evaluate, held_out_start, run_mean, run_mean_traced};
 use dreamitate_imitate::run::{EVALUATION_FILE, load_run, setup};
 use std::path::PathBuf;
 
@@ -24,6 +24,11 @@ pub struct EvaluateArgs {
     /// separates imprecision from failure to generalise).
     #[arg(long)]
     training_start: bool,
+    /// Also write, per held-out start, every step's measured and tracked centroids with the
+    /// simulator's true ones, the track status, source and score (JSON): where perception
+    /// loses against the truth along the learned controller's rollouts.
+    #[arg(long, value_name = "FILE")]
+    trace: Option<PathBuf>,
 }
 
 #[derive(serde::Serialize)]
@@ -60,6 +65,12 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         );
     }
     let rollouts = evaluate(&s.agent, &controller, args.starts, args.seed)?;
+    if let Some(path) = &args.trace {
+        let traces = (0..args.starts as u64)
+            .map(|i| run_mean_traced(&s.agent, &controller, held_out_start(args.seed, i)))
+            .collect::<Result<Vec<_>, _>>()?;
+        io::write_json(path, &traces)?;
+    }
     let successes = rollouts
         .iter()
         .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))

@@ -133,6 +133,12 @@ pub struct ExperimentArgs {
     /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
     #[arg(long)]
     measurement_std: Option<f64>,
+    /// Standard deviation (metres per step) of a carried object's motion beyond the tool's,
+    /// with which the Kalman tracker moves the object the gripper holds with the tool instead
+    /// of extrapolating its velocity; `off` tracks it at constant velocity (default: the
+    /// perception's, off).
+    #[arg(long, value_name = "METRES|off", value_parser = parse_carried_std)]
+    carried_std: Option<CarriedStd>,
     /// Leave φ's appearance entries out of ours (detector + 3D centroids only): a diagnostic
     /// that separates what the appearance entries cost from what the detector costs.
     #[arg(long)]
@@ -328,6 +334,20 @@ struct Inputs {
     frame_embedding: Option<PathBuf>,
 }
 
+/// `--carried-std`: a standard deviation, or `off`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CarriedStd(Option<f64>);
+
+fn parse_carried_std(s: &str) -> Result<CarriedStd, String> {
+    if s == "off" {
+        return Ok(CarriedStd(None));
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(CarriedStd(Some(v))),
+        _ => Err(format!("expected metres > 0 or `off`, got '{s}'")),
+    }
+}
+
 /// The tracker the flags describe.
 fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<TrackerConfig> {
     if !(a.gate.is_finite() && a.gate >= 0.0) || a.reacquire_after == 0 {
@@ -340,6 +360,9 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
     };
     if let Some(m) = a.measurement_std {
         t.measurement_std = m;
+    }
+    if let Some(CarriedStd(c)) = a.carried_std {
+        t.carried_std = c;
     }
     t.score_weighting = score_weighting(perception, t.score_weighting, a.score_floor, a.min_score)?;
     Ok(t)

@@ -42,6 +42,11 @@ pub struct TrackerConfig {
     /// measurement fully, the caller having thresholded the scores.
     #[serde(default)]
     pub score_weighting: Option<ScoreWeighting>,
+    /// Standard deviation of a carried object's motion per frame beyond the tool's (see
+    /// [`CentroidTrack::step_carried`]); `None` predicts every object with the constant
+    /// velocity model, carried or not.
+    #[serde(default)]
+    pub carried_std: Option<f64>,
 }
 
 /// Detections between `floor` and `full` are measurements with less trust instead of misses.
@@ -93,6 +98,7 @@ impl Default for TrackerConfig {
             gate_m: Some(0.08),
             reacquire_after: default_reacquire(),
             score_weighting: None,
+            carried_std: None,
         }
     }
 }
@@ -103,6 +109,7 @@ impl TrackerConfig {
         if ok(self.measurement_std)
             && ok(self.acceleration_std)
             && self.gate_m.is_none_or(ok)
+            && self.carried_std.is_none_or(ok)
             && self.reacquire_after > 0
             && self.score_weighting.is_none_or(|w| {
                 w.floor.is_finite() && w.floor > 0.0 && w.full.is_finite() && w.full >= w.floor
@@ -112,7 +119,7 @@ impl TrackerConfig {
         } else {
             Err(EmbedError::Config(format!(
                 "tracker noise levels and gate must be finite and > 0, reacquire_after > 0, \
-                 score weighting 0 < floor <= full: {self:?}"
+                 score weighting 0 < floor <= full, carried std > 0: {self:?}"
             )))
         }
     }
@@ -154,6 +161,15 @@ impl Axis {
             [a + b + c + d + q / 4.0, b + d + q / 2.0],
             [c + d + q / 2.0, d + q],
         ];
+    }
+
+    /// Prediction of an object that moved rigidly with the tool by `d`: the tool's motion is
+    /// known, so only `q` (the object's slip against the tool) is uncertain; the velocity is
+    /// set to rest, what a released object does.
+    fn carry(&mut self, d: f64, q: f64) {
+        self.x = [self.x[0] + d, 0.0];
+        let [[a, _], [_, v]] = self.p;
+        self.p = [[a + q, 0.0], [0.0, v]];
     }
 
     fn update(&mut self, z: f64, r: f64) {
@@ -205,8 +221,28 @@ impl CentroidTrack {
         measurement: Option<[f64; 3]>,
         score: f32,
     ) -> Option<([f64; 3], TrackStatus)> {
+        self.step_carried(measurement, score, None)
+    }
+
+    /// [`Self::step_scored`] for an object that the arm may carry: `carried` is the tool's
+    /// displacement since the last frame where the object moved with it. With
+    /// [`TrackerConfig::carried_std`] set the prediction follows the tool instead of the
+    /// constant velocity: a held object starts and stops with the arm, which a
+    /// constant-velocity filter follows with a lag and an overshoot (Block-on-Block, held red
+    /// cube, the detector's centroids: the frame-to-frame change of φ's error had an sd of 8, 5
+    /// and 6 mm per axis with the raw measurements and 2, 4 and 4 mm following the tool; in
+    /// simulation the held cube's centre sits on the tool's to 0.1 mm). Without `carried_std`,
+    /// or without a displacement, this is the constant-velocity step.
+    pub fn step_carried(
+        &mut self,
+        measurement: Option<[f64; 3]>,
+        score: f32,
+        carried: Option<[f64; 3]>,
+    ) -> Option<([f64; 3], TrackStatus)> {
+        let carried = carried.zip(self.config.carried_std);
         let trust = self.config.score_weighting.map_or(1.0, |w| w.trust(score));
-        let measurement = measurement.filter(|z| trust > 0.0 && self.accepts(z, trust));
+        let measurement =
+            measurement.filter(|z| trust > 0.0 && self.accepts(z, trust, carried.map(|(d, _)| d)));
         if measurement.is_some() && self.rejected > self.config.reacquire_after {
             // The gate has rejected a persistent position long enough: restart there.
             self.axes = None;
@@ -227,8 +263,11 @@ impl CentroidTrack {
                 Some((z, TrackStatus::Measured))
             }
             (Some(axes), Some(z)) => {
-                for (a, z) in axes.iter_mut().zip(z) {
-                    a.predict(q);
+                for (k, (a, z)) in axes.iter_mut().zip(z).enumerate() {
+                    match carried {
+                        Some((d, std)) => a.carry(d[k], std * std),
+                        None => a.predict(q),
+                    }
                     a.update(z, r);
                 }
                 self.gap = 0;
@@ -236,7 +275,14 @@ impl CentroidTrack {
             }
             (Some(axes), None) => {
                 self.gap += 1;
-                let status = if self.gap <= self.config.max_coast {
+                let status = if let Some((d, std)) = carried {
+                    // The tool's motion is measured: a carried object is not extrapolated but
+                    // moved, however long the gap.
+                    for (k, a) in axes.iter_mut().enumerate() {
+                        a.carry(d[k], std * std);
+                    }
+                    TrackStatus::Coasting(self.gap)
+                } else if self.gap <= self.config.max_coast {
                     for a in axes.iter_mut() {
                         a.predict(q);
                     }
@@ -252,7 +298,7 @@ impl CentroidTrack {
     /// Whether the gate, `trust` times its full width, lets `z` in; counts rejections of fully
     /// trusted measurements and, after `reacquire_after` in a row, accepts the next fully
     /// trusted one as a restart (see [`Self::step`]).
-    fn accepts(&mut self, z: &[f64; 3], trust: f64) -> bool {
+    fn accepts(&mut self, z: &[f64; 3], trust: f64, carried: Option<[f64; 3]>) -> bool {
         let (Some(axes), Some(gate)) = (&self.axes, self.config.gate_m) else {
             return true;
         };
@@ -274,7 +320,11 @@ impl CentroidTrack {
         let d2: f64 = axes
             .iter()
             .zip(z)
-            .map(|(a, z)| (a.x[0] + a.x[1] - z).powi(2))
+            .enumerate()
+            .map(|(k, (a, z))| {
+                let predicted = a.x[0] + carried.map_or(a.x[1], |d| d[k]);
+                (predicted - z).powi(2)
+            })
             .sum();
         if d2.sqrt() <= gate * trust * steps {
             self.rejected = 0;
@@ -285,6 +335,11 @@ impl CentroidTrack {
             }
             false
         }
+    }
+
+    /// Current position estimate; `None` before the first measurement.
+    pub fn position(&self) -> Option<[f64; 3]> {
+        self.axes.map(|axes| axes.map(|a| a.x[0]))
     }
 
     /// Current velocity estimate (metres per frame).
@@ -430,6 +485,67 @@ mod tests {
         assert!(CentroidTrack::new::<EmbedError>(bad).is_err());
     }
 
+    /// The arm carries an object 3 cm per frame for 6 frames, stops dead for 6, goes back:
+    /// measured with 5 mm noise through a 2 cm measurement std (the detector's), the
+    /// constant-velocity track overshoots every stop and lags every start, the track told the
+    /// tool's displacement does not; blind for 4 frames as the arm sets off again it moves
+    /// with the tool instead of standing where the stop left its velocity. Measured: RMS error
+    /// 8.1 mm at constant velocity, 3.3 mm carried; worst blind error 109 mm against 3.3 mm.
+    #[test]
+    fn a_carried_object_follows_the_tool_through_stops_and_gaps() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let tool = |k: usize| {
+            let x = match k {
+                0..=6 => 0.03 * k as f64,
+                7..=12 => 0.18,
+                _ => 0.18 - 0.03 * (k - 12).min(6) as f64,
+            };
+            [x, 0.0, 0.1]
+        };
+        let run = |carried_std: Option<f64>| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let noise = Normal::new(0.0, 0.005).unwrap();
+            let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
+                measurement_std: 0.02,
+                carried_std,
+                ..TrackerConfig::default()
+            })
+            .unwrap();
+            let (mut sq, mut n, mut blind) = (0.0, 0.0, 0.0f64);
+            for k in 0..24 {
+                let z = tool(k).map(|v| v + noise.sample(&mut rng));
+                let gap = (13..17).contains(&k);
+                let d = (k > 0).then(|| [0, 1, 2].map(|a| tool(k)[a] - tool(k - 1)[a]));
+                let (p, status) = t.step_carried((!gap).then_some(z), 1.0, d).unwrap();
+                let e = (0..3).map(|a| (p[a] - tool(k)[a]).powi(2)).sum::<f64>();
+                assert_eq!(status.missing(), gap, "{k}: {status:?}");
+                if gap {
+                    blind = blind.max(e.sqrt());
+                } else {
+                    sq += e;
+                    n += 1.0;
+                }
+            }
+            ((sq / n).sqrt(), blind)
+        };
+        let (cv_rms, cv_blind) = run(None);
+        let (carried_rms, carried_blind) = run(Some(0.003));
+        assert!(
+            cv_rms > 0.0065 && carried_rms < 0.0045,
+            "{cv_rms} vs {carried_rms}"
+        );
+        assert!(
+            cv_blind > 0.05 && carried_blind < 0.01,
+            "{cv_blind} vs {carried_blind}"
+        );
+        let bad = TrackerConfig {
+            carried_std: Some(0.0),
+            ..TrackerConfig::default()
+        };
+        assert!(CentroidTrack::new::<EmbedError>(bad).is_err());
+    }
+
     #[test]
     fn a_gap_longer_than_max_coast_is_held() {
         let mut t = CentroidTrack::new::<EmbedError>(TrackerConfig {
@@ -477,6 +593,7 @@ mod tests {
             gate_m: Some(0.08),
             reacquire_after: default_reacquire(),
             score_weighting: None,
+            carried_std: None,
         })
         .unwrap();
         let mut held = [0.0; 3];

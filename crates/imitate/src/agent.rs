@@ -2,11 +2,12 @@
 //! updates φ and returns x_t. The robot's success verdict is kept per rollout for the record;
 //! the learner never sees it.
 
+use crate::diagnose::PhiTraceStep;
 use crate::error::{ImitateError, Result};
 use crate::perceive::ObjectSource;
 use crate::reduce::PhiReduction;
 use crate::robot::{Observation, Robot, Verdict};
-use crate::state::{PhiModel, PhiTracker, StateLayout, tool_pose};
+use crate::state::{Grip, PhiModel, PhiTracker, StateLayout, tool_pose};
 use dreamitate_core::RgbImage;
 use dreamitate_embed::track::TrackStatus;
 use dreamitate_pilqr::algorithm::{rollout, rollout_seed};
@@ -57,6 +58,9 @@ struct Live {
     coasting: usize,
     /// The first view's colour image at every step, when the agent records frames.
     frames: Option<Vec<RgbImage>>,
+    /// What perception measured and tracked at every step, against the truth, when the agent
+    /// traces φ.
+    trace: Option<Vec<PhiTraceStep>>,
 }
 
 /// The imitation agent. Cloning gives a fresh agent on the same robot factory and perception
@@ -66,6 +70,7 @@ pub struct ImitationAgent {
     shared: Arc<Shared>,
     live: Mutex<Option<Live>>,
     record_frames: bool,
+    record_trace: bool,
 }
 
 impl Clone for ImitationAgent {
@@ -74,6 +79,7 @@ impl Clone for ImitationAgent {
             shared: self.shared.clone(),
             live: Mutex::new(None),
             record_frames: self.record_frames,
+            record_trace: self.record_trace,
         }
     }
 }
@@ -119,6 +125,7 @@ impl ImitationAgent {
             }),
             live: Mutex::new(None),
             record_frames: false,
+            record_trace: false,
         }
     }
 
@@ -133,6 +140,7 @@ impl ImitationAgent {
             shared: Arc::new(shared),
             live: Mutex::new(None),
             record_frames: self.record_frames,
+            record_trace: self.record_trace,
         })
     }
 
@@ -143,6 +151,24 @@ impl ImitationAgent {
             record_frames: true,
             ..self.clone()
         }
+    }
+
+    /// A fresh agent on the same robot and perception that keeps, at every step, each
+    /// object's measured and tracked centroid next to the robot's true one (a diagnostic).
+    pub fn tracing(&self) -> Self {
+        Self {
+            record_trace: true,
+            ..self.clone()
+        }
+    }
+
+    /// The φ trace of the current (or last) episode; empty unless [`Self::tracing`].
+    pub fn trace(&self) -> Result<Vec<PhiTraceStep>> {
+        let guard = self.lock()?;
+        Ok(guard
+            .as_ref()
+            .and_then(|l| l.trace.clone())
+            .unwrap_or_default())
     }
 
     /// The frames recorded in the current (or last) episode; empty unless [`Self::recording`].
@@ -177,15 +203,30 @@ impl ImitationAgent {
         if let Some(frames) = live.frames.as_mut() {
             frames.push(view.frame.rgb().clone());
         }
-        let f = self
-            .shared
-            .phi
-            .observe(&mut live.tracker, self.shared.source.as_ref(), view)?;
+        let f = self.shared.phi.observe(
+            &mut live.tracker,
+            self.shared.source.as_ref(),
+            view,
+            Some(Grip::of(&obs.arm)),
+        )?;
         live.coasting += f
             .status
             .iter()
             .filter(|s| **s != TrackStatus::Measured)
             .count();
+        if let Some(trace) = live.trace.as_mut() {
+            trace.push(PhiTraceStep {
+                step: live.steps,
+                holding: obs.arm.holding,
+                tool: obs.arm.ee_position,
+                truth: live.robot.true_centres(),
+                measured: f.measured.clone(),
+                tracked: f.centroids.clone(),
+                status: f.status.clone(),
+                sources: f.sources.clone(),
+                scores: f.scores.clone(),
+            });
+        }
         let phi = f.state.vector();
         let phi = match &self.shared.reduction {
             Some(r) => r.apply(&phi),
@@ -214,6 +255,7 @@ impl ImitationAgent {
                 start,
                 coasting: 0,
                 frames: self.record_frames.then(Vec::new),
+                trace: self.record_trace.then(Vec::new),
             };
             match self.state_of(&mut live, &obs, None) {
                 Ok(x) => {
@@ -319,7 +361,7 @@ pub fn run_mean(
     ctrl: &LinearGaussianController,
     start: u64,
 ) -> Result<RolloutRecord> {
-    run_mean_on(agent.clone(), ctrl, start).map(|(r, _)| r)
+    run_mean_on(agent.clone(), ctrl, start).map(|(r, _, _)| r)
 }
 
 /// [`run_mean`] with the first view's colour image of every step.
@@ -328,7 +370,16 @@ pub fn run_mean_rendered(
     ctrl: &LinearGaussianController,
     start: u64,
 ) -> Result<(RolloutRecord, Vec<RgbImage>)> {
-    run_mean_on(agent.recording(), ctrl, start)
+    run_mean_on(agent.recording(), ctrl, start).map(|(r, f, _)| (r, f))
+}
+
+/// [`run_mean`] with the φ trace of every step (see [`ImitationAgent::tracing`]).
+pub fn run_mean_traced(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    start: u64,
+) -> Result<(RolloutRecord, Vec<PhiTraceStep>)> {
+    run_mean_on(agent.tracing(), ctrl, start).map(|(r, _, t)| (r, t))
 }
 
 /// The start number of held-out start `index` for evaluation seed `seed`.
@@ -340,7 +391,7 @@ fn run_mean_on(
     mut a: ImitationAgent,
     ctrl: &LinearGaussianController,
     start: u64,
-) -> Result<(RolloutRecord, Vec<RgbImage>)> {
+) -> Result<(RolloutRecord, Vec<RgbImage>, Vec<PhiTraceStep>)> {
     let mut x = a.reset_to(start)?;
     let zero = DVector::zeros(ctrl.dim_u());
     for t in 0..ctrl.horizon() {
@@ -349,7 +400,7 @@ fn run_mean_on(
             x = a.step_with(&to_action(&u)?)?;
         }
     }
-    Ok((a.record()?, a.frames()?))
+    Ok((a.record()?, a.frames()?, a.trace()?))
 }
 
 /// [`run_mean`] from `count` held-out starts derived from `seed`, in parallel.
@@ -454,5 +505,37 @@ mod tests {
         let err = blind.reset_to(0).unwrap_err();
         assert!(matches!(err, ImitateError::NeverObserved { .. }), "{err}");
         assert_eq!(calls.load(Ordering::SeqCst), ACQUIRE_FRAMES + 1);
+    }
+
+    #[test]
+    fn a_traced_rollout_puts_the_measured_centroids_beside_the_true_ones() {
+        let (a, _) = agent(0);
+        let mut a = a.tracing();
+        a.reset_to(0).unwrap();
+        for _ in 0..3 {
+            a.step_with(&[0.02, 0.0, 0.0, 0.0]).unwrap();
+        }
+        let trace = a.trace().unwrap();
+        assert_eq!(
+            trace.iter().map(|s| s.step).collect::<Vec<_>>(),
+            [0, 1, 2, 3]
+        );
+        for s in &trace {
+            let truth = s.truth.as_ref().unwrap();
+            assert!(s.holding);
+            for (m, t) in s.measured.iter().zip(truth) {
+                let e = (0..3).map(|k| (m.unwrap()[k] - t[k]).powi(2)).sum::<f64>();
+                assert!(e.sqrt() < 0.01, "step {}: {} m off", s.step, e.sqrt());
+            }
+        }
+        // The held cube (red, the second) moves with the tool, 2 cm a step.
+        let red = |k: usize| trace[k].truth.as_ref().unwrap()[1][0];
+        let tool = |k: usize| trace[k].tool[0];
+        assert!(((red(3) - red(0)) - (tool(3) - tool(0))).abs() < 1e-3);
+        assert!(tool(3) - tool(0) > 0.05);
+        // An agent that does not trace keeps nothing.
+        let (mut plain, _) = agent(0);
+        plain.reset_to(0).unwrap();
+        assert!(plain.trace().unwrap().is_empty());
     }
 }

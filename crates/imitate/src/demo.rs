@@ -3,7 +3,7 @@
 
 use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, episode_view};
-use crate::state::PhiModel;
+use crate::state::{Grip, PhiModel};
 use dreamitate_core::{Camera, Episode};
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
@@ -85,7 +85,13 @@ impl Demonstration {
         let mut leading = 0usize;
         for &i in &step_frames {
             let v = episode_view(&episode, view, i)?;
-            let f = match model.observe(&mut tracker, source, &v) {
+            // The demonstrator's tool (or hand) at this frame's step moves what it carries,
+            // as the arm's proprioception does in rollouts.
+            let grip = meta.steps.get(meta.frames[i].step).map(|s| Grip {
+                tool: [0, 1, 2].map(|a| s.ee_pose.translation[a]),
+                holding: s.holding.is_some(),
+            });
+            let f = match model.observe(&mut tracker, source, &v, grip) {
                 Ok(f) => f,
                 Err(ImitateError::NeverObserved { .. }) if rows.is_empty() => {
                     leading += 1;

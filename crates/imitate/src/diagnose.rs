@@ -6,12 +6,34 @@ use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, SegmentationTruth};
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
-use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::state::{CentroidSource, StateConfig};
+use dreamitate_embed::track::TrackStatus;
 use dreamitate_pilqr::SampleList;
 use dreamitate_pilqr::algorithm::Hyperparams;
 use dreamitate_pilqr::dynamics::{GmmPrior, fit_dynamics};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// One step of an episode as perception saw it, next to the truth (see
+/// [`crate::agent::ImitationAgent::tracing`]); per object in task order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhiTraceStep {
+    pub step: usize,
+    /// Whether the gripper held an object.
+    pub holding: bool,
+    /// The tool centre point (world frame).
+    pub tool: [f64; 3],
+    /// Volume centres from the robot, where it knows them (simulation).
+    pub truth: Option<Vec<[f64; 3]>>,
+    /// This frame's centroid measurement before the track judged it.
+    pub measured: Vec<Option<[f64; 3]>>,
+    /// The centroid φ used.
+    pub tracked: Vec<Option<[f64; 3]>>,
+    pub status: Vec<TrackStatus>,
+    /// How an accepted measurement was obtained.
+    pub sources: Vec<Option<CentroidSource>>,
+    pub scores: Vec<f32>,
+}
 
 /// One-step prediction error of dynamics fitted to one iteration's rollouts, on the next
 /// iteration's (rollouts of a controller the fit never saw).

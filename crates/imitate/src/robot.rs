@@ -26,6 +26,7 @@ use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::render::{Renderer, black_out_patches};
 use dreamitate_sim::tasks::TaskKind;
 use dreamitate_sim::world::yaw_of;
+use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -94,6 +95,12 @@ pub trait Robot: Send {
     fn release(&mut self) -> Result<()>;
     /// The success judgement once the episode is over; `None` before.
     fn verdict(&self) -> Option<Verdict>;
+    /// Where each task object's volume centre truly is (world frame, task order), for
+    /// diagnostics that measure perception against it; `None` (the default) for a robot that
+    /// cannot know (hardware). Like the verdict it never feeds the learner.
+    fn true_centres(&self) -> Option<Vec<[f64; 3]>> {
+        None
+    }
 }
 
 /// Where simulated starts may lie: each task object within `radius` of its position in a
@@ -261,5 +268,18 @@ impl Robot for SimRobot {
             success: o.success,
             detail: o.detail.clone(),
         })
+    }
+
+    fn true_centres(&self) -> Option<Vec<[f64; 3]>> {
+        let world = self.env.world();
+        Some(
+            (0..self.env.task().objects.len())
+                .map(|i| {
+                    let c = world.objects()[i].spec.shape.volume_centre();
+                    let p = world.object_pose(i) * Point3::new(c[0], c[1], c[2]);
+                    [p.x, p.y, p.z]
+                })
+                .collect(),
+        )
     }
 }

@@ -145,7 +145,37 @@ pub struct PhiFrame {
     /// track rejected the measurement (the track's `status` then says whether it coasts or
     /// holds).
     pub sources: Vec<Option<CentroidSource>>,
+    /// Per object: this frame's measured centroid before the track judged it (`None` where
+    /// nothing was measured), what the diagnostics compare with the truth.
+    pub measured: Vec<Option<[f64; 3]>>,
+    /// Per object: the centroid φ uses (the track's estimate).
+    pub centroids: Vec<Option<[f64; 3]>>,
+    /// Per object: the score the track weighed the measurement with (0 where none).
+    pub scores: Vec<f32>,
 }
+
+/// What the arm reports that moves the object it carries: where the tool is and whether the
+/// gripper holds something.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grip {
+    /// Tool centre point, world frame (metres).
+    pub tool: [f64; 3],
+    pub holding: bool,
+}
+
+impl Grip {
+    pub fn of(arm: &ArmState) -> Self {
+        Self {
+            tool: arm.ee_position,
+            holding: arm.holding,
+        }
+    }
+}
+
+/// How far from the tool a tracked object's centre may lie and still be the one the gripper
+/// carries (the nearest within this): a held 5 cm cube's centre sits on the simulated tool's
+/// centre point, and the other task objects stand at least a cube's width off.
+pub const CARRY_RADIUS_M: f64 = 0.05;
 
 /// Per-episode memory of φ: one track and the last appearance per object.
 #[derive(Debug, Clone)]
@@ -159,6 +189,40 @@ pub struct PhiTracker {
     appearance: Vec<Option<Vec<f32>>>,
     /// Whether each object has been measured at least once this episode.
     acquired: Vec<bool>,
+    /// The arm at the last frame, where the caller reported it.
+    last_grip: Option<Grip>,
+}
+
+impl PhiTracker {
+    /// Per object, the tool's displacement since the last frame if the gripper held the object
+    /// through it: the object whose track lies nearest the tool (within [`CARRY_RADIUS_M`])
+    /// while the gripper held something in both frames.
+    fn carried(&self, grip: Option<Grip>) -> Vec<Option<[f64; 3]>> {
+        let mut out = vec![None; self.tracks.len()];
+        let (Some(last), Some(now)) = (self.last_grip, grip) else {
+            return out;
+        };
+        if !(last.holding && now.holding) {
+            return out;
+        }
+        let dist = |p: [f64; 3]| {
+            (0..3)
+                .map(|a| (p[a] - last.tool[a]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let nearest = self
+            .tracks
+            .iter()
+            .enumerate()
+            .filter_map(|(i, t)| t.position().map(|p| (i, dist(p))))
+            .filter(|&(_, d)| d <= CARRY_RADIUS_M)
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((i, _)) = nearest {
+            out[i] = Some([0, 1, 2].map(|a| now.tool[a] - last.tool[a]));
+        }
+        out
+    }
 }
 
 impl PhiModel {
@@ -210,15 +274,19 @@ impl PhiModel {
             gaps: vec![0; n],
             appearance: vec![None; n],
             acquired: vec![false; n],
+            last_grip: None,
         })
     }
 
     /// φ of the next frame: this frame's estimates where measured, the tracker's otherwise.
+    /// `grip` is the arm at this frame where known: a Kalman track with
+    /// [`TrackerConfig::carried_std`] then moves the carried object with the tool.
     pub fn step(
         &self,
         tracker: &mut PhiTracker,
         view: &View,
         observations: &[ObjectObservation],
+        grip: Option<Grip>,
     ) -> Result<PhiFrame> {
         if self.config.frame_wide
             && let Some(enc) = &self.encoder
@@ -227,6 +295,9 @@ impl PhiModel {
                 state: frame_state(&view.frame, enc.as_ref() as &dyn AppearanceEncoder)?,
                 status: Vec::new(),
                 sources: Vec::new(),
+                measured: Vec::new(),
+                centroids: Vec::new(),
+                scores: Vec::new(),
             });
         }
         let spatial = self.config.state.spatial;
@@ -290,6 +361,10 @@ impl PhiModel {
         let mut status = Vec::with_capacity(estimates.len());
         let mut missing = Vec::with_capacity(estimates.len());
         let mut sources = Vec::with_capacity(estimates.len());
+        let mut measured_all = Vec::with_capacity(estimates.len());
+        let mut centroids = Vec::with_capacity(estimates.len());
+        let carried = tracker.carried(grip);
+        tracker.last_grip = grip;
         for (i, e) in estimates.into_iter().enumerate() {
             let label = &self.config.labels[i];
             let never = || ImitateError::NeverObserved {
@@ -302,7 +377,7 @@ impl PhiModel {
             } else {
                 let (c, st) = match self.config.tracking {
                     Tracking::Kalman(_) => tracker.tracks[i]
-                        .step_scored(measured, scores[i])
+                        .step_carried(measured, scores[i], carried[i])
                         .ok_or_else(never)?,
                     Tracking::HoldLast => {
                         if let Some(c) = measured {
@@ -335,6 +410,8 @@ impl PhiModel {
             missing.push(st.missing() || app_missing);
             status.push(st);
             sources.push(measured_source.filter(|_| accepted));
+            measured_all.push(measured);
+            centroids.push(centroid);
             full.push(ObjectEstimate {
                 appearance: tracker.appearance[i].clone(),
                 centroid,
@@ -345,22 +422,81 @@ impl PhiModel {
             state: builder.assemble(&full, missing),
             status,
             sources,
+            measured: measured_all,
+            centroids,
+            scores,
         })
     }
 
     /// φ of a view straight from a source (what one rollout step does; the frame-wide
-    /// baseline never asks the source).
+    /// baseline never asks the source), with the arm at that frame where known (see
+    /// [`Self::step`]).
     pub fn observe(
         &self,
         tracker: &mut PhiTracker,
         source: &dyn ObjectSource,
         view: &View,
+        grip: Option<Grip>,
     ) -> Result<PhiFrame> {
         let obs = if self.config.frame_wide {
             Vec::new()
         } else {
             source.observe(view)?
         };
-        self.step(tracker, view, &obs)
+        self.step(tracker, view, &obs, grip)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tracker_at(centres: &[[f64; 3]]) -> PhiTracker {
+        let model = PhiModel::new(
+            PhiConfig::spatial_only(
+                vec!["blue_cube".into(), "red_cube".into()],
+                TrackerConfig::default(),
+            ),
+            None,
+        )
+        .unwrap();
+        let mut t = model.tracker().unwrap();
+        for (track, c) in t.tracks.iter_mut().zip(centres) {
+            track.step(Some(*c));
+        }
+        t
+    }
+
+    #[test]
+    fn the_object_nearest_the_holding_tool_is_carried() {
+        let grip = |x: f64, holding: bool| {
+            Some(Grip {
+                tool: [x, 0.0, 0.1],
+                holding,
+            })
+        };
+        let mut t = tracker_at(&[[0.3, 0.0, 0.025], [0.01, 0.0, 0.1]]);
+        // Before any arm report, nothing is carried.
+        assert_eq!(t.carried(grip(0.04, true)), vec![None, None]);
+        t.last_grip = grip(0.0, true);
+        let c = t.carried(grip(0.03, true));
+        assert!(c[0].is_none());
+        let d = c[1].unwrap();
+        assert!(
+            (d[0] - 0.03).abs() < 1e-12 && d[1] == 0.0 && d[2] == 0.0,
+            "{d:?}"
+        );
+        // Released in this frame, or not yet holding in the last: nothing moves with the tool.
+        assert_eq!(t.carried(grip(0.03, false)), vec![None, None]);
+        t.last_grip = grip(0.0, false);
+        assert_eq!(t.carried(grip(0.03, true)), vec![None, None]);
+        // Holding, but no track within the carry radius of the tool.
+        t.last_grip = grip(0.0, true);
+        let far = tracker_at(&[[0.3, 0.0, 0.025], [0.1, 0.0, 0.1]]);
+        let far = PhiTracker {
+            last_grip: t.last_grip,
+            ..far
+        };
+        assert_eq!(far.carried(grip(0.03, true)), vec![None, None]);
     }
 }
