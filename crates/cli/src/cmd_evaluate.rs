@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::Args;
 use dreamitate_core::io;
 use dreamitate_imitate::agent::{Starts, evaluate, held_out_start, run_mean, run_mean_traced};
-use dreamitate_imitate::run::{EVALUATION_FILE, load_run, setup};
+use dreamitate_imitate::run::{EVALUATION_FILE, demonstration_perception_error, load_run, setup};
 use std::path::PathBuf;
 
 /// Example: dreamitate evaluate --run runs/learn --starts 20
@@ -25,8 +25,10 @@ pub struct EvaluateArgs {
     #[arg(long)]
     training_start: bool,
     /// Also write, per held-out start, every step's measured and tracked centroids with the
-    /// simulator's true ones, the track status, source and score (JSON): where perception
-    /// loses against the truth along the learned controller's rollouts.
+    /// simulator's true ones, the track status, source and score, and per step of the
+    /// demonstration the distance between φ's spatial part as the run's perception measures
+    /// it and as the segmentation does (JSON): where perception loses against the truth along
+    /// the learned controller's rollouts and in the targets.
     #[arg(long, value_name = "FILE")]
     trace: Option<PathBuf>,
 }
@@ -69,7 +71,14 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
         let traces = (0..args.starts as u64)
             .map(|i| run_mean_traced(&s.agent, &controller, held_out_start(args.seed, i)))
             .collect::<Result<Vec<_>, _>>()?;
-        io::write_json(path, &traces)?;
+        let demonstration = demonstration_perception_error(&spec)?;
+        io::write_json(
+            path,
+            &serde_json::json!({
+                "demonstration_spatial_error_m": demonstration,
+                "held_out": traces,
+            }),
+        )?;
     }
     let successes = rollouts
         .iter()
