@@ -6,7 +6,7 @@
 //! by [`crate::artefacts`] into OUT/artefacts/, the quickstart's stages, and kept for reruns.
 
 use crate::artefacts::{self, StageRecord, Stages, TaskPlan};
-use crate::cmd_learn::{ScoreFloor, score_weighting};
+use crate::cmd_learn::{CarriedStd, ScoreFloor, score_weighting};
 use anyhow::{Context, bail};
 use clap::Args;
 use dreamitate_core::bench::median;
@@ -137,7 +137,7 @@ pub struct ExperimentArgs {
     /// with which the Kalman tracker moves the object the gripper holds with the tool instead
     /// of extrapolating its velocity; `off` tracks it at constant velocity (default: the
     /// perception's, off).
-    #[arg(long, value_name = "METRES|off", value_parser = parse_carried_std)]
+    #[arg(long, value_name = "METRES|off")]
     carried_std: Option<CarriedStd>,
     /// Leave φ's appearance entries out of ours (detector + 3D centroids only): a diagnostic
     /// that separates what the appearance entries cost from what the detector costs.
@@ -334,20 +334,6 @@ struct Inputs {
     frame_embedding: Option<PathBuf>,
 }
 
-/// `--carried-std`: a standard deviation, or `off`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct CarriedStd(Option<f64>);
-
-fn parse_carried_std(s: &str) -> Result<CarriedStd, String> {
-    if s == "off" {
-        return Ok(CarriedStd(None));
-    }
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(CarriedStd(Some(v))),
-        _ => Err(format!("expected metres > 0 or `off`, got '{s}'")),
-    }
-}
-
 /// The tracker the flags describe.
 fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<TrackerConfig> {
     if !(a.gate.is_finite() && a.gate >= 0.0) || a.reacquire_after == 0 {
@@ -361,8 +347,8 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
     if let Some(m) = a.measurement_std {
         t.measurement_std = m;
     }
-    if let Some(CarriedStd(c)) = a.carried_std {
-        t.carried_std = c;
+    if let Some(c) = a.carried_std {
+        t.carried_std = c.0;
     }
     t.score_weighting = score_weighting(perception, t.score_weighting, a.score_floor, a.min_score)?;
     Ok(t)

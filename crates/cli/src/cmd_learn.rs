@@ -42,6 +42,24 @@ impl std::str::FromStr for ScoreFloor {
     }
 }
 
+/// `--carried-std`: how far a carried object may slip against the tool per step (metres), or
+/// `off` for the constant-velocity track of every object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CarriedStd(pub Option<f64>);
+
+impl std::str::FromStr for CarriedStd {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "off" {
+            return Ok(Self(None));
+        }
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Ok(Self(Some(v))),
+            _ => Err(format!("'{s}' is neither 'off' nor metres > 0")),
+        }
+    }
+}
+
 /// The tracker's score weighting: detections from the floor (the flag's, else the
 /// perception's default) up to `min_score` are weighed by score, fully trusted above. Only the
 /// detector's scores vary; the segmentation and the blobs score every object 1.
@@ -116,6 +134,12 @@ pub struct LearnArgs {
     /// (default: the perception's, 2 cm for the detector, 5 mm for the others).
     #[arg(long)]
     measurement_std: Option<f64>,
+    /// Standard deviation (metres per step) of a carried object's motion beyond the tool's:
+    /// the Kalman tracker moves the object the gripper holds with the tool instead of
+    /// extrapolating its velocity; `off` tracks it at constant velocity (default: off; see
+    /// `experiment --help`).
+    #[arg(long, value_name = "METRES|off")]
+    carried_std: Option<CarriedStd>,
     /// PILQR iterations.
     #[arg(long, default_value_t = 3)]
     iterations: usize,
@@ -246,6 +270,7 @@ impl LearnArgs {
                         gate_m: (self.gate > 0.0).then_some(self.gate),
                         reacquire_after: self.reacquire_after,
                         measurement_std: self.measurement_std.unwrap_or(base.measurement_std),
+                        carried_std: self.carried_std.map_or(base.carried_std, |c| c.0),
                         score_weighting: score_weighting(
                             self.perception,
                             base.score_weighting,
@@ -353,5 +378,14 @@ mod tests {
             score_weighting(PerceptionKind::Gt, base, None, 0.5).unwrap(),
             None
         );
+    }
+
+    #[test]
+    fn carried_std_parses_metres_or_off() {
+        assert_eq!("0.003".parse::<CarriedStd>(), Ok(CarriedStd(Some(0.003))));
+        assert_eq!("off".parse::<CarriedStd>(), Ok(CarriedStd(None)));
+        assert!("0".parse::<CarriedStd>().is_err());
+        assert!("-1".parse::<CarriedStd>().is_err());
+        assert!("nan".parse::<CarriedStd>().is_err());
     }
 }
