@@ -209,7 +209,14 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     } else {
         let (bank, backgrounds, dream) = a.dream.load()?;
         let (w, h) = (backgrounds[0].width(), backgrounds[0].height());
-        let source = DreamSource::new(Dreamer::new(bank, backgrounds, dream, a.optim.seed)?);
+        let dreamer = Dreamer::new(bank, backgrounds, dream, a.optim.seed)?;
+        if dreamer.config().held_probability > 0.0 && dreamer.holder_count() == 0 {
+            tracing::warn!(
+                "the bank has no distractor named {}: no held objects are dreamed",
+                dreamer.config().holders.join(" or ")
+            );
+        }
+        let source = DreamSource::new(dreamer);
         let model = model_config(&a, source_labels(&source), w, h);
         train(&source, model, cfg, &a.out, start, &mut on_step)?
     };

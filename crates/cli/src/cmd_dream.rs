@@ -38,7 +38,7 @@ pub struct DreamArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// TOML file overriding augmentation ranges (see the `DreamConfig` fields; omitted keys
-    /// keep the paper's defaults).
+    /// keep the defaults tuned for the simulator's view, not the paper's ranges).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Worker threads (default: all cores). The output does not depend on it.

@@ -17,7 +17,19 @@
 //! (the objects' sizes relative to their crops do not change). In the 30° view, 80 % instead of
 //! half of the distractors over objects measured mixed in one 1200-step run (Block-in-Bowl box
 //! AP50 red cube 0.74 → 0.84, bowl 0.93 → 0.88, box AP75 lower for every label but the tower),
-//! so half stays. Every field may be omitted; omitted fields take these defaults:
+//! so half stays. **Held objects** (`held_probability` 0.4, `held_cover` 0.4–0.9): a robot or
+//! hand crop drawn for a distractor pasted after an object holds it from above, its lowest
+//! rows (the fingers) 40–90 % of the object's height down. The detector's box of a carried cube
+//! stopped where the fingers or the hand began (its top 3–4 px low on average, 5–6 px under a
+//! hand), since no dreamed image showed an object whose top and sides are hidden by something
+//! reaching down from above. Merged detector, 1,200 steps, the 30° view, mean of seeds 0–2,
+//! without → with: red cube box AP50 0.72 → 0.91 (Block-in-Bowl), 0.74 → 0.91
+//! (Block-on-Block), 0.70 → 0.90 (Block-in-Bowl with black-outs), box AP75 +0.04–0.08, amodal
+//! IoU up to 50 % hidden 0.66 → 0.71 / 0.63 → 0.69; no other label lost more than its seed
+//! spread (ring box AP75 0.59 → 0.55, per seed −0.20 / −0.18 / +0.25). Covering only the top
+//! 15–50 % measured mixed (seeds 0–1: red cube box AP50 +0.10, the top offset unchanged at
+//! seed 0): in the recordings the fingers reach down the cube's sides. Every field may be
+//! omitted; omitted fields take these defaults:
 //!
 //! ```toml
 //! min_objects = 1
@@ -79,12 +91,13 @@ pub struct DreamConfig {
     /// held object itself is pasted anywhere (`objects_on_scene` off), so it is as often off
     /// the table as a carried one. Replaces `distractor_near_object`'s draw for that paste.
     pub held_probability: f32,
-    /// Fraction of the held object's height, from its top, that the holder covers.
+    /// Fraction of the held object's height, from its top, down to which the holder reaches.
+    /// The default 0.4–0.9 is what the recordings show (the gripper's fingers and the hand
+    /// reach down most of a carried cube's side); 0.15–0.5 helped less (module docs).
     pub held_cover: [f32; 2],
     /// Names of the distractor crops that may hold an object (`bank distractors` names the
-    /// arm `robot` and the human hand `hand`); empty: any distractor. A bank with distractors
-    /// but none of these names is refused when `held_probability` > 0 (a typo would otherwise
-    /// dream no held object); a bank without distractors dreams none.
+    /// arm `robot` and the human hand `hand`); empty: any distractor. A bank without any of
+    /// them dreams no held object (`Dreamer::holder_count` says how many it has).
     pub holders: Vec<String>,
     /// Place labelled objects only where the background has depth (their centre on the table
     /// or another part of the scene, not on the depthless sky), redrawing the position up to
@@ -134,6 +147,8 @@ impl Default for DreamConfig {
             max_objects: 4,
             distractors: [1, 4],
             distractor_near_object: 0.5,
+            held_probability: 0.4,
+            held_cover: [0.4, 0.9],
             scale: [0.75, 1.2],
             rotation_deg: [-25.0, 25.0],
             brightness: [0.6, 1.1],

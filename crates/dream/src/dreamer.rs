@@ -258,14 +258,6 @@ impl Dreamer {
                 config.holders.is_empty() || config.holders.contains(&bank.crops()[i].label)
             })
             .collect();
-        if config.held_probability > 0.0 && !distractor_crops.is_empty() && holder_crops.is_empty()
-        {
-            return Err(DreamError::Config(format!(
-                "held_probability is {} but no distractor of the bank is named {}",
-                config.held_probability,
-                config.holders.join(" or ")
-            )));
-        }
         let crop_mean = bank.crops().iter().map(mean_of).collect();
         let mut noise_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6e6f_6973_6500_0000);
         let noise = (0..NOISE_TABLE)
@@ -291,6 +283,12 @@ impl Dreamer {
     /// Category order: the bank's label order.
     pub fn labels(&self) -> &[String] {
         self.bank.labels()
+    }
+
+    /// How many of the bank's distractors may hold an object (`DreamConfig::holders`): with
+    /// none, no held object is dreamed whatever `held_probability` says.
+    pub fn holder_count(&self) -> usize {
+        self.holder_crops.len()
     }
 
     pub fn config(&self) -> &DreamConfig {
@@ -1273,8 +1271,10 @@ mod tests {
     fn a_holder_covers_the_top_of_the_held_object_and_reaches_above_it() {
         let bank = bank_with_holder(160, 120);
         let (_, bg) = demo_bank(160, 120).unwrap();
+        // The range (the default reaches deeper); the bounds below are its own.
         let cfg = DreamConfig {
             held_probability: 1.0,
+            held_cover: [0.15, 0.5],
             max_occlusion: 1.0,
             ..plain()
         };
@@ -1365,6 +1365,7 @@ mod tests {
             distractors: [1, 1],
             distractor_near_object: 1.0,
             held_probability: held,
+            held_cover: [0.15, 0.5],
             max_occlusion: 1.0,
             ..plain()
         };
@@ -1405,19 +1406,23 @@ mod tests {
     }
 
     #[test]
-    fn held_options_are_checked() {
+    fn held_options_are_checked_and_holders_found_by_name() {
         let bank = bank_with_holder(96, 72);
         let (plain_bank, bg) = demo_bank(96, 72).unwrap();
-        let with = |holders: Vec<String>| DreamConfig {
-            held_probability: 0.5,
-            holders,
-            ..DreamConfig::default()
+        let holders = |bank: &ObjectBank, names: Vec<String>| {
+            let cfg = DreamConfig {
+                held_probability: 0.5,
+                holders: names,
+                ..DreamConfig::default()
+            };
+            Dreamer::new(bank.clone(), vec![bg.clone()], cfg, 0)
+                .unwrap()
+                .holder_count()
         };
-        let err =
-            Dreamer::new(bank.clone(), vec![bg.clone()], with(vec!["arm".into()]), 0).unwrap_err();
-        assert!(err.to_string().contains("arm"), "{err}");
-        assert!(Dreamer::new(bank.clone(), vec![bg.clone()], with(vec![]), 0).is_ok());
-        assert!(Dreamer::new(plain_bank, vec![bg], with(vec!["arm".into()]), 0).is_ok());
+        assert_eq!(holders(&bank, vec!["hand".into()]), 1);
+        assert_eq!(holders(&bank, vec!["arm".into()]), 0);
+        assert_eq!(holders(&bank, vec![]), 1, "empty: any distractor");
+        assert_eq!(holders(&plain_bank, vec![]), 0);
         for bad in [
             "held_probability = 1.5",
             "held_cover = [0.6, 0.2]",
