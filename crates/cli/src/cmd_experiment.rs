@@ -136,22 +136,29 @@ pub struct ExperimentArgs {
     /// Standard deviation (metres per step) of a carried object's motion beyond the tool's,
     /// with which the Kalman tracker moves the object the gripper holds with the tool instead
     /// of extrapolating its velocity; `off` tracks it at constant velocity (default: the
-    /// perception's, off).
+    /// perception's, 3 mm for the detector, off for the others; see `tracker_for`'s figures).
     #[arg(long, value_name = "METRES|off")]
     carried_std: Option<CarriedStd>,
-    /// Leave φ's appearance entries out of ours (detector + 3D centroids only): a diagnostic
-    /// that separates what the appearance entries cost from what the detector costs.
+    /// Keep φ's appearance entries (the object embedding's) in ours, the paper's state; by
+    /// default ours is the detector's 3D centroids alone, as truth and blob are. The
+    /// appearance entries are the state the learner predicts worst (the dynamics' one-step
+    /// error over all of φ 0.9-1.9 with them on Block-on-Block, worse than "nothing moves"):
+    /// 30° view, the lead's 2,400-step artefacts, 10 seeds, 3 updates, 20 held-out starts,
+    /// carried tracking, with → without: Block-on-Block 68 ± 34 → 86 ± 21 %, Block-in-Bowl
+    /// 90 ± 8 → 88 ± 11 %, Ring-on-Tower 96 ± 9 → 97 ± 6 %.
     #[arg(long)]
-    spatial_only: bool,
-    /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
-    /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): at 1
-    /// the 64 appearance entries dominate the cost, which then does not fall (last / first
-    /// iteration 1.01) and no run succeeds; at 0.1 and at 0.01, 6 of 20 held-out starts.
+    appearance: bool,
+    /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours with
+    /// --appearance). Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out
+    /// starts): at 1 the 64 appearance entries dominate the cost, which then does not fall
+    /// (last / first iteration 1.01) and no run succeeds; at 0.1 and at 0.01, 6 of 20
+    /// held-out starts.
     #[arg(long, default_value_t = 0.01)]
     appearance_weight: f64,
-    /// Principal components of φ's appearance entries kept in the state (ours; 0 keeps all
-    /// 32 per object, the paper's state). Measured on Block-on-Block (detector, 3 updates,
-    /// seed 0, 20 held-out starts): all 64 → 6/20, 4 → 13/20, 2 → 19/20.
+    /// Principal components of φ's appearance entries kept in the state (ours with
+    /// --appearance; 0 keeps all 32 per object, the paper's state). Measured on
+    /// Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): all 64 → 6/20,
+    /// 4 → 13/20, 2 → 19/20.
     #[arg(long, default_value_t = 2)]
     appearance_components: usize,
     /// Detections scoring below this count as missed (ours), or, with --score-floor, are
@@ -371,7 +378,7 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
         None => artefacts::demo(stages, &plan)?,
     };
     let ours = methods.contains(&Method::Ours);
-    let ours_appearance = ours && !a.spatial_only;
+    let ours_appearance = ours && a.appearance;
     let detector = match (&a.detector, ours) {
         (Some(d), _) => Some(d.clone()),
         (None, true) => Some(artefacts::detector(stages, &plan)?),
@@ -409,10 +416,10 @@ fn spec_of(
         Method::Ours => (
             PerceptionKind::Detector,
             Some(need(&inputs.detector, "a detector")?),
-            if a.spatial_only {
-                None
-            } else {
+            if a.appearance {
                 Some(need(&inputs.embedding, "an object embedding")?)
+            } else {
+                None
             },
         ),
         // The frame-wide state never asks for objects; the perception is unused.
@@ -442,7 +449,7 @@ fn spec_of(
         perception,
         detector,
         state: StateConfig {
-            appearance: method == Method::Ours && !a.spatial_only,
+            appearance: method == Method::Ours && a.appearance,
             min_score: a.min_score,
             ..StateConfig::default()
         },

@@ -82,8 +82,6 @@ pub struct QuickstartArgs {
     eval_starts: usize,
 }
 
-/// Principal components of φ's appearance entries the learner keeps (as `experiment`).
-const APPEARANCE_COMPONENTS: usize = 2;
 const TASK: TaskKind = TaskKind::BlockOnBlock;
 const TRIALS: &str = "trials";
 const EVAL: &str = "detector-eval";
@@ -423,8 +421,14 @@ fn learn_with(
         view: 0,
         perception,
         detector: Some(p.detector.clone()),
-        embedding: Some(p.embedding.clone()),
-        state: StateConfig::default(),
+        // φ is the detector's centroids alone, as `experiment`'s ours by default: the
+        // appearance entries are the state fifteen rollouts predict worst (see `experiment
+        // --appearance`); the embedding still gives the reward curves above.
+        embedding: None,
+        state: StateConfig {
+            appearance: false,
+            ..StateConfig::default()
+        },
         tracking: Tracking::Kalman(tracker_for(perception)),
         start_radius: 0.10,
         starts: Starts::Random,
@@ -432,16 +436,10 @@ fn learn_with(
             iterations: a.iterations,
             samples: a.samples,
             seed: a.seed,
-            reward: RewardConfig {
-                // As `dreamitate experiment` measured: at weight 1 the 64 appearance entries
-                // dominate the cost and learning stalls.
-                block_weights: [("appearance".to_string(), 0.01)].into(),
-                ..RewardConfig::default()
-            },
             ..LearnConfig::default()
         },
         options: None,
-        appearance_components: Some(APPEARANCE_COMPONENTS),
+        appearance_components: None,
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;
@@ -672,7 +670,7 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     if let Some(f) = get(LEARN) {
         let _ = writeln!(
             r,
-            "## 9. Imitation (PILQR, {} perception + embedding)\n\n{} iterations × {} \
+            "## 9. Imitation (PILQR, {} perception, 3D centroids)\n\n{} iterations × {} \
              rollouts, a new start within 10 cm of the demonstration's for each; held-out \
              starts (seed {}+): **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: `learn/run/`.\n",
             fig(f, &["perception"]),

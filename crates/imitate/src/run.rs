@@ -56,6 +56,10 @@ impl std::str::FromStr for PerceptionKind {
 /// Lowest detection score the detector's tracker weighs (see [`tracker_for`]).
 pub const DETECTOR_SCORE_FLOOR: f32 = 0.2;
 
+/// How far (metres per step) the detector's tracker lets a carried object slip against the
+/// tool (see [`tracker_for`] and `TrackerConfig::carried_std`).
+pub const DETECTOR_CARRIED_STD_M: f64 = 0.003;
+
 /// The tracker for a perception: its measurement noise is the perception's. The sensor's
 /// segmentation gives centroids good to a few millimetres (the tracker's default); the
 /// detector's boxes are coarser (φ's spatial part along Block-on-Block's demonstration lies a
@@ -72,10 +76,21 @@ pub const DETECTOR_SCORE_FLOOR: f32 = 0.2;
 /// detectors Block-in-Bowl 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 → 93 ± 7 %,
 /// Block-on-Block 80 ± 24 → 73 ± 22 %. The Block-on-Block losses lie within its seed spread;
 /// the Block-in-Bowl gains do not.
+///
+/// The object the gripper holds moves with the tool ([`DETECTOR_CARRIED_STD_M`]): with the
+/// detector a constant-velocity track lags every start and overshoots every stop of the arm
+/// (Block-on-Block's held red cube: tracked error sd 7, 7, 6 mm per axis against 4, 5, 3 mm
+/// raw, 2, 5, 2 mm following the tool). 30° view, the lead's 2,400-step artefacts, 10 seeds,
+/// 3 updates, 20 held-out starts, φ without appearance (the default of `experiment`), constant
+/// velocity → carried: Block-on-Block 74 ± 23 → 86 ± 21 %; with appearance Block-on-Block
+/// 68 ± 29 → 68 ± 34 %, Block-in-Bowl 90 ± 8 → 90 ± 8 %, Ring-on-Tower 90 ± 14 → 96 ± 9 %,
+/// and the dynamics' one-step error on φ's spatial part (median over seeds) 0.47 → 0.33,
+/// 0.80 → 0.57 and 0.27 → 0.15.
 pub fn tracker_for(perception: PerceptionKind) -> TrackerConfig {
     match perception {
         PerceptionKind::Detector => TrackerConfig {
             measurement_std: 0.02,
+            carried_std: Some(DETECTOR_CARRIED_STD_M),
             score_weighting: Some(ScoreWeighting {
                 floor: DETECTOR_SCORE_FLOOR,
                 full: StateConfig::default().min_score,
@@ -410,6 +425,8 @@ mod tests {
             (DETECTOR_SCORE_FLOOR, StateConfig::default().min_score)
         );
         assert!(exact.score_weighting.is_none());
+        assert_eq!(d.carried_std, Some(DETECTOR_CARRIED_STD_M));
+        assert!(exact.carried_std.is_none());
         d.validate().unwrap();
     }
 
