@@ -99,8 +99,8 @@ pub struct ExperimentArgs {
     /// Detector model (for ours); without one it is trained into OUT/artefacts/detector.
     #[arg(long)]
     detector: Option<PathBuf>,
-    /// Object time-contrastive embedding (for ours); without one it is trained on the
-    /// demonstration into OUT/artefacts/embedding.
+    /// Object time-contrastive embedding (for ours with --appearance); without one it is
+    /// trained on the demonstration into OUT/artefacts/embedding.
     #[arg(long)]
     embedding: Option<PathBuf>,
     /// Frame-wide time-contrastive embedding (for tcn); without one it is trained on the
