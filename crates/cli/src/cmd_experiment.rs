@@ -34,6 +34,14 @@ use std::time::Instant;
 pub enum Method {
     /// The detector, the object time-contrastive embedding and 3D centroids (the paper's).
     Ours,
+    /// The detector and 3D centroids, without the embedding's appearance entries (the state
+    /// truth and blob have). The appearance entries are the part of φ the learner predicts
+    /// worst (dynamics one-step error over all of φ 0.9-1.9 on Block-on-Block, worse than
+    /// "nothing moves"). 30° view, lead4's 2,400-step artefacts, 10 seeds, 3 updates, 20
+    /// held-out starts, carried tracking, ours → ours-spatial: Block-on-Block 68 ± 34 →
+    /// 86 ± 21 %, Block-in-Bowl 90 ± 8 → 88 ± 11 %, Ring-on-Tower 96 ± 9 → 97 ± 6 %.
+    #[value(name = "ours-spatial")]
+    OursSpatial,
     /// The frame-wide time-contrastive embedding (the paper's TCN baseline).
     Tcn,
     /// Colour blobs and 3D centroids (the paper's colour baseline).
@@ -46,6 +54,7 @@ impl Method {
     fn name(self) -> &'static str {
         match self {
             Self::Ours => "ours",
+            Self::OursSpatial => "ours-spatial",
             Self::Tcn => "tcn",
             Self::Blob => "blob",
             Self::Truth => "truth",
@@ -70,8 +79,12 @@ pub struct ExperimentArgs {
     /// Task: block-on-block, block-in-bowl or ring-on-tower.
     #[arg(long)]
     task: TaskKind,
-    /// Methods to compare: ours, tcn, blob, truth.
-    #[arg(long, value_delimiter = ',', default_value = "ours,tcn,blob")]
+    /// Methods to compare: ours, ours-spatial, tcn, blob, truth.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "ours,ours-spatial,tcn,blob"
+    )]
     methods: Vec<Method>,
     /// Learning runs per method (seeds 0..S: starts, exploration, dynamics prior).
     #[arg(long, default_value_t = 5)]
@@ -99,8 +112,8 @@ pub struct ExperimentArgs {
     /// Detector model (for ours); without one it is trained into OUT/artefacts/detector.
     #[arg(long)]
     detector: Option<PathBuf>,
-    /// Object time-contrastive embedding (for ours with --appearance); without one it is
-    /// trained on the demonstration into OUT/artefacts/embedding.
+    /// Object time-contrastive embedding (for ours); without one it is trained on the
+    /// demonstration into OUT/artefacts/embedding.
     #[arg(long)]
     embedding: Option<PathBuf>,
     /// Frame-wide time-contrastive embedding (for tcn); without one it is trained on the
@@ -139,24 +152,15 @@ pub struct ExperimentArgs {
     /// perception's, 3 mm for the detector, off for the others; see `tracker_for`'s figures).
     #[arg(long, value_name = "METRES|off")]
     carried_std: Option<CarriedStd>,
-    /// Keep φ's appearance entries (the object embedding's) in ours, the paper's state; by
-    /// default ours is the detector's 3D centroids alone, as truth and blob are. The
-    /// appearance entries are the state the learner predicts worst (the dynamics' one-step
-    /// error over all of φ 0.9-1.9 with them on Block-on-Block, worse than "nothing moves"):
-    /// 30° view, the lead's 2,400-step artefacts, 10 seeds, 3 updates, 20 held-out starts,
-    /// carried tracking, with → without: Block-on-Block 68 ± 34 → 86 ± 21 %, Block-in-Bowl
-    /// 90 ± 8 → 88 ± 11 %, Ring-on-Tower 96 ± 9 → 97 ± 6 %.
-    #[arg(long)]
-    appearance: bool,
-    /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours with
-    /// --appearance). Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out
+    /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
+    /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out
     /// starts): at 1 the 64 appearance entries dominate the cost, which then does not fall
     /// (last / first iteration 1.01) and no run succeeds; at 0.1 and at 0.01, 6 of 20
     /// held-out starts.
     #[arg(long, default_value_t = 0.01)]
     appearance_weight: f64,
-    /// Principal components of φ's appearance entries kept in the state (ours with
-    /// --appearance; 0 keeps all 32 per object, the paper's state). Measured on
+    /// Principal components of φ's appearance entries kept in the state (ours; 0 keeps all
+    /// 32 per object, the paper's state). Measured on
     /// Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): all 64 → 6/20,
     /// 4 → 13/20, 2 → 19/20.
     #[arg(long, default_value_t = 2)]
@@ -200,6 +204,9 @@ struct RunResult {
     success: Vec<f64>,
     cost: Vec<f64>,
     model_error_spatial: Vec<Option<f64>>,
+    /// The same over all of φ's entries (appearance included).
+    #[serde(default)]
+    model_error_phi: Vec<Option<f64>>,
     tracked_fraction: Vec<f64>,
     /// The final controller's success on the held-out starts.
     heldout_success: f64,
@@ -244,6 +251,7 @@ struct MethodSummary {
     relative_cost_mean: Vec<f64>,
     relative_cost_std: Vec<f64>,
     model_error_spatial_mean: Vec<f64>,
+    model_error_phi_mean: Vec<f64>,
     tracked_fraction_mean: Vec<f64>,
     heldout_mean: f64,
     heldout_std: f64,
@@ -269,6 +277,13 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
             .flatten()
             .unwrap_or(f64::NAN)
     });
+    let (model_error_phi_mean, _) = column(&|r, i| {
+        r.model_error_phi
+            .get(i)
+            .copied()
+            .flatten()
+            .unwrap_or(f64::NAN)
+    });
     let (tracked_fraction_mean, _) = column(&|r, i| get(&r.tracked_fraction, i));
     let each =
         |f: &dyn Fn(&RunResult) -> f64| mean_std(&ok.iter().map(|r| f(r)).collect::<Vec<_>>());
@@ -282,6 +297,7 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
         relative_cost_mean,
         relative_cost_std,
         model_error_spatial_mean,
+        model_error_phi_mean,
         tracked_fraction_mean,
         heldout_mean,
         heldout_std,
@@ -378,13 +394,13 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
         None => artefacts::demo(stages, &plan)?,
     };
     let ours = methods.contains(&Method::Ours);
-    let ours_appearance = ours && a.appearance;
-    let detector = match (&a.detector, ours) {
+    let detector_needed = ours || methods.contains(&Method::OursSpatial);
+    let detector = match (&a.detector, detector_needed) {
         (Some(d), _) => Some(d.clone()),
         (None, true) => Some(artefacts::detector(stages, &plan)?),
         (None, false) => None,
     };
-    let embedding = match (&a.embedding, ours_appearance) {
+    let embedding = match (&a.embedding, ours) {
         (Some(e), _) => Some(e.clone()),
         (None, true) => Some(artefacts::embedding(stages, &plan, &demo)?),
         (None, false) => None,
@@ -416,11 +432,12 @@ fn spec_of(
         Method::Ours => (
             PerceptionKind::Detector,
             Some(need(&inputs.detector, "a detector")?),
-            if a.appearance {
-                Some(need(&inputs.embedding, "an object embedding")?)
-            } else {
-                None
-            },
+            Some(need(&inputs.embedding, "an object embedding")?),
+        ),
+        Method::OursSpatial => (
+            PerceptionKind::Detector,
+            Some(need(&inputs.detector, "a detector")?),
+            None,
         ),
         // The frame-wide state never asks for objects; the perception is unused.
         Method::Tcn => (
@@ -449,7 +466,7 @@ fn spec_of(
         perception,
         detector,
         state: StateConfig {
-            appearance: method == Method::Ours && a.appearance,
+            appearance: method == Method::Ours,
             min_score: a.min_score,
             ..StateConfig::default()
         },
@@ -535,6 +552,10 @@ fn one_run(
             .iter()
             .map(|r| r.model_error.map(|e| e.spatial))
             .collect(),
+        model_error_phi: records
+            .iter()
+            .map(|r| r.model_error.map(|e| e.phi))
+            .collect(),
         tracked_fraction: records
             .iter()
             .map(|r| tracked_fraction(&r.records, steps, objects))
@@ -585,6 +606,7 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
                     success: Vec::new(),
                     cost: Vec::new(),
                     model_error_spatial: Vec::new(),
+                    model_error_phi: Vec::new(),
                     tracked_fraction: Vec::new(),
                     heldout_success: f64::NAN,
                     heldout_tracked_fraction: f64::NAN,
@@ -810,6 +832,17 @@ fn report(r: &Results) -> String {
             num(m.heldout_median_offset_mm_mean, 1),
         );
     }
+    let find = |method: Method| r.methods.iter().find(|m| m.method == method);
+    if let (Some(o), Some(sp)) = (find(Method::Ours), find(Method::OursSpatial)) {
+        let _ = writeln!(
+            s,
+            "\nOurs and ours-spatial differ only in φ's appearance entries: the dynamics' \
+             one-step error over all of φ (last iteration) is {} with them and {} without \
+             (0 = exact, 1 = no better than \"nothing moves\").",
+            num(o.model_error_phi_mean[last], 3),
+            num(sp.model_error_phi_mean[last], 3)
+        );
+    }
     if let Some(ours) = r.methods.iter().find(|m| m.method == Method::Ours) {
         let _ = writeln!(s, "\n## Ours against the target\n");
         let reached = ours.heldout_mean >= r.target;
@@ -901,6 +934,7 @@ mod tests {
             cost: (0..n).map(|i| 10.0 / (i + 1) as f64).collect(),
             success,
             model_error_spatial: vec![None; n],
+            model_error_phi: vec![None; n],
             tracked_fraction: vec![0.0; n],
             heldout_success: heldout,
             heldout_tracked_fraction: 0.1,
@@ -957,6 +991,46 @@ mod tests {
         let csv = results_csv(results.runs);
         assert!(csv.contains("ours,1,1,1,5,,0\n"), "{csv}");
         assert!(csv.contains("ours,0,heldout,1,,,0.1\n"), "{csv}");
+    }
+
+    #[test]
+    fn the_report_says_what_separates_ours_from_ours_spatial() {
+        let mut a = run_result(Method::Ours, 0, vec![0.0, 0.5], 0.5);
+        a.model_error_phi = vec![None, Some(1.5)];
+        let mut b = run_result(Method::OursSpatial, 0, vec![0.0, 1.0], 1.0);
+        b.model_error_phi = vec![None, Some(0.3)];
+        let methods = vec![
+            summarise(Method::Ours, &[&a], 2),
+            summarise(Method::OursSpatial, &[&b], 2),
+        ];
+        let inputs = Inputs {
+            demo: PathBuf::from("demo"),
+            ..Inputs::default()
+        };
+        let runs = [a.clone(), b.clone()];
+        let results = Results {
+            task: TaskKind::BlockOnBlock,
+            inputs: &inputs,
+            artefacts: &[],
+            iterations: 2,
+            samples: 15,
+            eval_starts: 20,
+            target: 0.95,
+            methods,
+            runs: &runs,
+        };
+        let rep = report(&results);
+        assert!(
+            rep.contains("over all of φ (last iteration) is 1.500 with them and 0.300 without"),
+            "{rep}"
+        );
+        assert!(table(&results).contains("| ours-spatial |"));
+        // Without both methods the line is left out.
+        let results = Results {
+            methods: vec![summarise(Method::Ours, &[&a], 2)],
+            ..results
+        };
+        assert!(!report(&results).contains("differ only"));
     }
 
     #[test]

@@ -421,9 +421,11 @@ fn learn_with(
         view: 0,
         perception,
         detector: Some(p.detector.clone()),
-        // φ is the detector's centroids alone, as `experiment`'s ours by default: the
-        // appearance entries are the state fifteen rollouts predict worst (see `experiment
-        // --appearance`); the embedding still gives the reward curves above.
+        // φ is the detector's centroids alone (`experiment`'s ours-spatial), which measured
+        // better than ours with the appearance entries on Block-on-Block, the quickstart's
+        // task (lead4's artefacts, 10 seeds, 3 updates, both with carried tracking: 86 ± 21
+        // against 68 ± 34 %): the appearance entries are the part of φ fifteen rollouts
+        // predict worst. The embedding still gives the reward curves above.
         embedding: None,
         state: StateConfig {
             appearance: false,
@@ -670,7 +672,7 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     if let Some(f) = get(LEARN) {
         let _ = writeln!(
             r,
-            "## 9. Imitation (PILQR, {} perception, 3D centroids)\n\n{} iterations × {} \
+            "## 9. Imitation (PILQR, {} perception, 3D centroids: ours-spatial)\n\n{} iterations × {} \
              rollouts, a new start within 10 cm of the demonstration's for each; held-out \
              starts (seed {}+): **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: `learn/run/`.\n",
             fig(f, &["perception"]),
