@@ -9,7 +9,8 @@
 //! so a later call skips exactly the complete stages and reruns an interrupted one (each
 //! library writer being atomic itself). The detector and dreaming settings are the libraries'
 //! defaults (`TrainConfig::default()`, `DreamConfig::default()`, `ModelConfig::new`): whatever
-//! the detector crate settles on is what both commands get.
+//! the detector crate settles on is what both commands get, except held objects in dreaming,
+//! which are measured per task (`HELD_PROBABILITY`).
 
 use crate::progress::{self, TrainingBar};
 use anyhow::{Context, bail};
@@ -149,6 +150,8 @@ pub struct TaskPlan {
     pub demonstrator: EffectorKind,
     /// Black-out patches in the demonstration's and the clutter demos' frames.
     pub blackout: Option<BlackOut>,
+    /// How the detector's training images are dreamed.
+    pub dream: DreamConfig,
     pub detector_budget: Budget,
     /// A wall-clock cap on the detector's training (the safety net of a step budget on a
     /// machine slower than the budget was sized for): past it, the run stops at its last
@@ -184,6 +187,13 @@ pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
 /// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
 /// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
+/// How often Block-on-Block's dreamed images show an object held from above
+/// (`DreamConfig::held_probability`; the other tasks dream none). With the 2,400-step detector
+/// (one detector seed, 3 updates, 20 held-out starts) ours went 68 ± 27 % (5 seeds) → 89 ± 13 %
+/// (10 seeds) on Block-on-Block, its red cube's box AP50 0.80 → 0.86 and amodal IoU 0.65 →
+/// 0.75; on Block-in-Bowl the same setting took ours 93 ± 4 % → 18 ± 15 %, the bowl's centroid
+/// (the anchor) being 6.4 → 11.6 mm off at 40–60 % visible, so it is off there.
+pub const HELD_PROBABILITY: f32 = 0.4;
 /// Training steps of the time-contrastive networks.
 pub const EMBED_STEPS: usize = 300;
 /// Training-only demonstrations cut into clutter for dreaming.
@@ -208,6 +218,14 @@ impl TaskPlan {
                 count: 4,
                 max_size: 16,
             }),
+            dream: DreamConfig {
+                held_probability: if task == TaskKind::BlockOnBlock {
+                    HELD_PROBABILITY
+                } else {
+                    0.0
+                },
+                ..DreamConfig::default()
+            },
             detector_budget: Budget::Steps(DETECTOR_STEPS),
             detector_max_minutes: Some(DETECTOR_MAX_MINUTES),
             embed_steps: EMBED_STEPS,
@@ -462,7 +480,7 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
             let backgrounds = load_backgrounds(&paths, &[0], 0, true)?;
             let (w, h) = (backgrounds[0].width(), backgrounds[0].height());
             let n_backgrounds = backgrounds.len();
-            let dreamer = Dreamer::new(bank, backgrounds, DreamConfig::default(), plan.seed)?;
+            let dreamer = Dreamer::new(bank, backgrounds, plan.dream.clone(), plan.seed)?;
             let source = DreamSource::new(dreamer);
             let labels = dreamitate_detect::SampleSource::labels(&source).to_vec();
             let round = |v: u32| (v / 8 * 8).max(8);
@@ -791,5 +809,15 @@ mod tests {
         assert_eq!(bib.demonstrator, EffectorKind::Robot);
         assert_eq!(bib.scene(EffectorKind::Hand).options.blackout, bib.blackout);
         assert!(bib.blackout.is_some());
+        // Held objects only where they were measured to help.
+        assert_eq!(bib.dream.held_probability, 0.0);
+        assert_eq!(rot.dream.held_probability, 0.0);
+        let bob = TaskPlan::for_task(TaskKind::BlockOnBlock, 0);
+        assert_eq!(bob.dream.held_probability, HELD_PROBABILITY);
+        assert_eq!(
+            DreamConfig::default().held_probability,
+            0.0,
+            "off unless a task's plan turns it on"
+        );
     }
 }

@@ -17,8 +17,9 @@
 //! (the objects' sizes relative to their crops do not change). In the 30° view, 80 % instead of
 //! half of the distractors over objects measured mixed in one 1200-step run (Block-in-Bowl box
 //! AP50 red cube 0.74 → 0.84, bowl 0.93 → 0.88, box AP75 lower for every label but the tower),
-//! so half stays. **Held objects** (`held_probability` 0.4, `held_cover` 0.4–0.9): a robot or
-//! hand crop drawn for a distractor pasted after an object holds it from above, its lowest
+//! so half stays. **Held objects** (`held_probability`, off by default; `held_cover` 0.4–0.9
+//! when on): a robot or hand crop drawn for a distractor pasted after an object holds it from
+//! above, its lowest
 //! rows (the fingers) 40–90 % of the object's height down. The detector's box of a carried cube
 //! stopped where the fingers or the hand began (its top 3–4 px low on average, 5–6 px under a
 //! hand), since no dreamed image showed an object whose top and sides are hidden by something
@@ -28,8 +29,14 @@
 //! IoU up to 50 % hidden 0.66 → 0.71 / 0.63 → 0.69; no other label lost more than its seed
 //! spread (ring box AP75 0.59 → 0.55, per seed −0.20 / −0.18 / +0.25). Covering only the top
 //! 15–50 % measured mixed (seeds 0–1: red cube box AP50 +0.10, the top offset unchanged at
-//! seed 0): in the recordings the fingers reach down the cube's sides. Every field may be
-//! omitted; omitted fields take these defaults:
+//! seed 0): in the recordings the fingers reach down the cube's sides. Downstream it is not
+//! a win everywhere, so it stays off by default: with the pipeline's 2,400-step per-task
+//! detectors (one detector seed, `experiment`, 3 updates, 20 held-out starts) held objects at
+//! 0.4 took Block-on-Block from 68 ± 27 % (5 seeds) to 89 ± 13 % (10 seeds), but Block-in-Bowl
+//! from 93 ± 4 % to 18 ± 15 %: the held cube's centroid improved (median 9.0 → 6.5 mm on the
+//! demonstration) while the bowl's, the anchor, got worse (6.4 → 11.6 mm at 40–60 % visible).
+//! The pipeline turns it on for Block-on-Block only. Every field may be omitted; omitted fields
+//! take these defaults:
 //!
 //! ```toml
 //! min_objects = 1
@@ -147,7 +154,6 @@ impl Default for DreamConfig {
             max_objects: 4,
             distractors: [1, 4],
             distractor_near_object: 0.5,
-            held_probability: 0.4,
             held_cover: [0.4, 0.9],
             scale: [0.75, 1.2],
             rotation_deg: [-25.0, 25.0],
