@@ -19,13 +19,13 @@
 //! AP50 red cube 0.74 → 0.84, bowl 0.93 → 0.88, box AP75 lower for every label but the tower),
 //! so half stays. **Held objects** (`held_probability`, off by default; `held_cover` 0.4–0.9
 //! when on): a robot or hand crop drawn for a distractor pasted after an object holds it from
-//! above, its lowest
-//! rows (the fingers) 40–90 % of the object's height down. The detector's box of a carried cube
-//! stopped where the fingers or the hand began (its top 3–4 px low on average, 5–6 px under a
-//! hand), since no dreamed image showed an object whose top and sides are hidden by something
-//! reaching down from above. Merged detector, 1,200 steps, the 30° view, mean of seeds 0–2,
-//! without → with: red cube box AP50 0.72 → 0.91 (Block-in-Bowl), 0.74 → 0.91
-//! (Block-on-Block), 0.70 → 0.90 (Block-in-Bowl with black-outs), box AP75 +0.04–0.08, amodal
+//! above, its lowest rows (the fingers) 40–90 % of the object's height down. The detector's box
+//! of a carried cube stopped where the fingers or the hand began (its top 3–4 px low on
+//! average, 5–6 px under a hand), since no dreamed image showed an object whose top and sides
+//! are hidden by something reaching down from above. Merged detector, 1,200 steps, the 30°
+//! view, mean of seeds 0–2, without → with: red cube box AP50 0.72 → 0.91 (Block-in-Bowl),
+//! 0.74 → 0.91 (Block-on-Block), 0.70 → 0.90 (Block-in-Bowl with black-outs), box AP75
+//! +0.04–0.08, amodal
 //! IoU up to 50 % hidden 0.66 → 0.71 / 0.63 → 0.69; no other label lost more than its seed
 //! spread (ring box AP75 0.59 → 0.55, per seed −0.20 / −0.18 / +0.25). Covering only the top
 //! 15–50 % measured mixed (seeds 0–1: red cube box AP50 +0.10, the top offset unchanged at
