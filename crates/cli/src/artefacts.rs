@@ -189,10 +189,11 @@ pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
 /// How often Block-on-Block's dreamed images show an object held from above
 /// (`DreamConfig::held_probability`; the other tasks dream none). With the 2,400-step detector
-/// (one detector seed, 3 updates, 20 held-out starts) ours went 68 ± 27 % (5 seeds) → 89 ± 13 %
-/// (10 seeds) on Block-on-Block, its red cube's box AP50 0.80 → 0.86 and amodal IoU 0.65 →
-/// 0.75; on Block-in-Bowl the same setting took ours 93 ± 4 % → 18 ± 15 %, the bowl's centroid
-/// (the anchor) being 6.4 → 11.6 mm off at 40–60 % visible, so it is off there.
+/// (one detector seed, 3 updates, 20 held-out starts, 10 learning seeds) ours went 68 ± 29 % →
+/// 89 ± 13 % on Block-on-Block (better on 7 of the 10 seeds), its red cube's box AP50 0.80 →
+/// 0.86 and amodal IoU 0.65 → 0.75; on Block-in-Bowl the same setting took ours 90 ± 8 % →
+/// 18 ± 15 %, the bowl's centroid (the anchor) being 6.4 → 11.6 mm off at 40–60 % visible, so
+/// it is off there.
 pub const HELD_PROBABILITY: f32 = 0.4;
 /// Training steps of the time-contrastive networks.
 pub const EMBED_STEPS: usize = 300;

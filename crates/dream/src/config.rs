@@ -32,9 +32,10 @@
 //! seed 0): in the recordings the fingers reach down the cube's sides. Downstream it is not
 //! a win everywhere, so it stays off by default: with the pipeline's 2,400-step per-task
 //! detectors (one detector seed, `experiment`, 3 updates, 20 held-out starts) held objects at
-//! 0.4 took Block-on-Block from 68 ± 27 % (5 seeds) to 89 ± 13 % (10 seeds), but Block-in-Bowl
-//! from 93 ± 4 % to 18 ± 15 %: the held cube's centroid improved (median 9.0 → 6.5 mm on the
-//! demonstration) while the bowl's, the anchor, got worse (6.4 → 11.6 mm at 40–60 % visible).
+//! 0.4 took Block-on-Block from 68 ± 29 % to 89 ± 13 % (10 learning seeds each), but
+//! Block-in-Bowl from 90 ± 8 % to 18 ± 15 %: the held cube's centroid improved (median 9.0 →
+//! 6.5 mm on the demonstration) while the bowl's, the anchor, got worse (6.4 → 11.6 mm at
+//! 40–60 % visible).
 //! The pipeline turns it on for Block-on-Block only. Every field may be omitted; omitted fields
 //! take these defaults:
 //!
