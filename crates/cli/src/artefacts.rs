@@ -30,7 +30,7 @@ use dreamitate_embed::pipeline::collect_tubes;
 use dreamitate_embed::tube::CropConfig;
 use dreamitate_sim::env::EnvConfig;
 use dreamitate_sim::record::{self, RecordConfig};
-use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
+use dreamitate_sim::tasks::{BlackOut, Task, TaskKind, TaskOptions};
 use dreamitate_sim::world::EffectorKind;
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
@@ -203,6 +203,15 @@ pub const CLUTTER_DEMOS: usize = 4;
 /// trial and evaluation seed the commands use.
 const CLUTTER_SEED: u64 = 300;
 
+/// The label of the object the task's demonstrator carries: the only one an arm or a hand
+/// holds from above in its frames, so the only one dreamed held.
+fn held_label(task: TaskKind) -> Option<String> {
+    // The default options always build the task; were they ever not to, every label may be
+    // held, as before labels could be named.
+    let t = Task::new(task, &TaskOptions::default()).ok()?;
+    t.labels().get(t.held).cloned()
+}
+
 impl TaskPlan {
     /// The paper's setting per task: the robot demonstrates Block-on-Block and Block-in-Bowl,
     /// the hand Ring-on-Tower; Block-in-Bowl's frames carry 4 black-out patches of up to 16 px.
@@ -225,6 +234,7 @@ impl TaskPlan {
                 } else {
                     0.0
                 },
+                held_labels: held_label(task).into_iter().collect(),
                 ..DreamConfig::default()
             },
             detector_budget: Budget::Steps(DETECTOR_STEPS),
@@ -815,6 +825,10 @@ mod tests {
         assert_eq!(rot.dream.held_probability, 0.0);
         let bob = TaskPlan::for_task(TaskKind::BlockOnBlock, 0);
         assert_eq!(bob.dream.held_probability, HELD_PROBABILITY);
+        // Only the carried object, never the anchor, is dreamed held.
+        assert_eq!(bob.dream.held_labels, ["red_cube"]);
+        assert_eq!(bib.dream.held_labels, ["red_cube"]);
+        assert_eq!(rot.dream.held_labels, ["ring"]);
         assert_eq!(
             DreamConfig::default().held_probability,
             0.0,

@@ -37,7 +37,7 @@ pub enum Method {
     /// The detector and 3D centroids, without the embedding's appearance entries (the state
     /// truth and blob have). The appearance entries are the part of φ the learner predicts
     /// worst (dynamics one-step error over all of φ 0.9-1.9 on Block-on-Block, worse than
-    /// "nothing moves"). 30° view, lead4's 2,400-step artefacts, 10 seeds, 3 updates, 20
+    /// "nothing moves"). 30° view, the pipeline's 2,400-step artefacts, 10 seeds, 3 updates, 20
     /// held-out starts, carried tracking, ours → ours-spatial: Block-on-Block 68 ± 34 →
     /// 86 ± 21 %, Block-in-Bowl 90 ± 8 → 88 ± 11 %, Ring-on-Tower 96 ± 9 → 97 ± 6 %.
     #[value(name = "ours-spatial")]
@@ -128,10 +128,21 @@ pub struct ExperimentArgs {
     /// plan's time cap training keeps its last checkpoint and the stage says it was cut short).
     #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
     detector_steps: u64,
+    /// Wall-clock cap (minutes) on a detector trained here, past which it keeps its last
+    /// checkpoint. Default none: an experiment's detector reaches its step budget however
+    /// loaded the machine is, so its figures do not depend on the load (the quickstart's cap
+    /// is there to keep it within its time).
+    #[arg(long, value_parser = positive_minutes)]
+    detector_max_minutes: Option<f64>,
     /// Training-only demonstrations cut into distractors and painted-out scenes for the
     /// detector's dreaming (0: the bank on the empty scene alone).
     #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
     clutter_demos: usize,
+    /// How often the dreamed images of a detector trained here show the task's carried
+    /// object held from above by the arm or the hand (default: the task's plan, 0.4 for
+    /// block-on-block, 0 for the others; see `DreamConfig::held_probability`).
+    #[arg(long, value_parser = probability)]
+    held_probability: Option<f32>,
     /// Training steps of an embedding trained here.
     #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
     embed_steps: usize,
@@ -377,6 +388,26 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
     Ok(t)
 }
 
+/// A probability from the command line: a number in 0..=1 (NaN is refused).
+fn probability(s: &str) -> Result<f32, String> {
+    let p: f32 = s.parse().map_err(|e| format!("'{s}': {e}"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("{p} is not a probability (0 to 1)"))
+    }
+}
+
+/// A wall-clock budget from the command line: a positive, finite number of minutes.
+fn positive_minutes(s: &str) -> Result<f64, String> {
+    let m: f64 = s.parse().map_err(|e| format!("'{s}': {e}"))?;
+    if m.is_finite() && m > 0.0 {
+        Ok(m)
+    } else {
+        Err(format!("{m} is not a positive number of minutes"))
+    }
+}
+
 /// The artefacts the methods need: each given path, or built under OUT/artefacts.
 fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow::Result<Inputs> {
     let mut plan = TaskPlan::for_task(a.task, 0);
@@ -389,6 +420,10 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
     };
     plan.embed_steps = a.embed_steps;
     plan.clutter_demos = a.clutter_demos;
+    plan.detector_max_minutes = a.detector_max_minutes;
+    if let Some(p) = a.held_probability {
+        plan.dream.held_probability = p;
+    }
     let demo = match &a.demo {
         Some(d) => d.clone(),
         None => artefacts::demo(stages, &plan)?,
@@ -942,6 +977,19 @@ mod tests {
             demo_spatial_error_mm: Some(4.0),
             seconds: 1.0,
             error: None,
+        }
+    }
+
+    #[test]
+    fn probabilities_and_minutes_are_checked() {
+        assert_eq!(probability("0.4"), Ok(0.4));
+        assert_eq!(probability("0"), Ok(0.0));
+        for bad in ["1.5", "-0.1", "NaN", "often"] {
+            assert!(probability(bad).is_err(), "{bad}");
+        }
+        assert_eq!(positive_minutes("12"), Ok(12.0));
+        for bad in ["0", "-3", "inf", "NaN", "soon"] {
+            assert!(positive_minutes(bad).is_err(), "{bad}");
         }
     }
 

@@ -423,7 +423,7 @@ fn learn_with(
         detector: Some(p.detector.clone()),
         // φ is the detector's centroids alone (`experiment`'s ours-spatial), which measured
         // better than ours with the appearance entries on Block-on-Block, the quickstart's
-        // task (lead4's artefacts, 10 seeds, 3 updates, both with carried tracking: 86 ± 21
+        // task (the pipeline's artefacts, 10 seeds, 3 updates, both with carried tracking: 86 ± 21
         // against 68 ± 34 %): the appearance entries are the part of φ fifteen rollouts
         // predict worst. The embedding still gives the reward curves above.
         embedding: None,

@@ -107,6 +107,11 @@ pub struct DreamConfig {
     /// arm `robot` and the human hand `hand`); empty: any distractor. A bank without any of
     /// them dreams no held object (`Dreamer::holder_count` says how many it has).
     pub holders: Vec<String>,
+    /// Labels of the objects a holder may hold; empty: any label. A task's carried object is
+    /// the only one a demonstrator's arm or hand covers from above, and dreaming the anchor
+    /// held too teaches the detector that the anchor's top may be hidden, which cost the bowl's
+    /// centroid when every label could be held (module docs).
+    pub held_labels: Vec<String>,
     /// Place labelled objects only where the background has depth (their centre on the table
     /// or another part of the scene, not on the depthless sky), redrawing the position up to
     /// 20 times. Task objects in the demonstrations stand on the table or are carried above
@@ -180,6 +185,7 @@ impl DreamConfig {
             held_probability: 0.0,
             held_cover: [0.15, 0.5],
             holders: vec!["robot".into(), "hand".into()],
+            held_labels: Vec::new(),
             objects_on_scene: false,
             scale: [0.4, 1.6],
             rotation_deg: [-100.0, 100.0],

@@ -58,6 +58,8 @@ pub struct Dreamer {
     distractor_crops: Vec<usize>,
     /// The distractor crops named in `DreamConfig::holders` (every distractor if it is empty).
     holder_crops: Vec<usize>,
+    /// Per category, whether a holder may hold it (`DreamConfig::held_labels`).
+    held_categories: Vec<bool>,
     /// Per bank crop: mean of its object pixels over all channels (the contrast pivot).
     crop_mean: Vec<f32>,
     /// Standard normal values; each noisy row reads a run of them from a random offset, which
@@ -227,6 +229,21 @@ impl Dreamer {
                 bank.labels().join(", ")
             )));
         }
+        if let Some(l) = config
+            .held_labels
+            .iter()
+            .find(|l| !bank.labels().contains(l))
+        {
+            return Err(DreamError::Config(format!(
+                "held_labels names '{l}', which is not a bank label ({})",
+                bank.labels().join(", ")
+            )));
+        }
+        let held_categories: Vec<bool> = bank
+            .labels()
+            .iter()
+            .map(|l| config.held_labels.is_empty() || config.held_labels.contains(l))
+            .collect();
         let label_crops: Vec<Vec<usize>> = bank
             .labels()
             .iter()
@@ -273,6 +290,7 @@ impl Dreamer {
             label_crops,
             distractor_crops,
             holder_crops,
+            held_categories,
             crop_mean,
             noise,
             width,
@@ -548,7 +566,7 @@ impl Dreamer {
         let boxes: Vec<_> = canvas
             .placed
             .iter()
-            .filter(|p| p.category.is_some())
+            .filter(|p| p.category.is_some_and(|c| self.held_categories[c]))
             .filter_map(|p| p.mask_box)
             .collect();
         if boxes.is_empty() {
@@ -1403,6 +1421,62 @@ mod tests {
             near.iter().filter(|&&top| !top).count() >= 5,
             "placed over objects anywhere, some hide their lower half: {near:?}"
         );
+    }
+
+    #[test]
+    fn only_the_held_labels_are_held() {
+        let bank = bank_with_holder(160, 120);
+        let (_, bg) = demo_bank(160, 120).unwrap();
+        let labels = bank.labels().to_vec();
+        let dreamer = |held_labels: Vec<String>| {
+            let cfg = DreamConfig {
+                held_probability: 1.0,
+                held_labels,
+                ..plain()
+            };
+            Dreamer::new(bank.clone(), vec![bg.clone()], cfg, 3)
+        };
+        // Which of two objects on the canvas, one of category 0 and one of category 1, each
+        // of 40 draws holds.
+        let held_boxes = |d: &Dreamer| {
+            let mut canvas = Canvas {
+                rgb: bg.rgb().clone(),
+                depth: bg.depth().clone(),
+                owner: vec![0; 160 * 120],
+                placed: vec![],
+                visible: vec![],
+            };
+            let mut boxes = vec![];
+            for (category, x) in [(0, 40.0), (1, 120.0)] {
+                let crop = &d.bank.crops()[d.label_crops[category][0]];
+                let placed = d
+                    .rasterise(
+                        crop,
+                        &pose(x, 60.0, crop),
+                        category as u16 + 1,
+                        Some(category),
+                        false,
+                    )
+                    .unwrap();
+                boxes.push(placed.mask_box.unwrap());
+                d.paste(&mut canvas, placed, 1.0);
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let held: Vec<usize> = (0..40)
+                .map(|_| d.holding(&mut rng, &canvas).unwrap().object)
+                .map(|b| boxes.iter().position(|&o| o == b).unwrap())
+                .collect();
+            held
+        };
+        let only = held_boxes(&dreamer(vec![labels[1].clone()]).unwrap());
+        assert!(only.iter().all(|&c| c == 1), "{only:?}");
+        let any = held_boxes(&dreamer(vec![]).unwrap());
+        assert!(
+            any.contains(&0) && any.contains(&1),
+            "empty: any label {any:?}"
+        );
+        let err = dreamer(vec!["nope".into()]).unwrap_err().to_string();
+        assert!(err.contains("held_labels") && err.contains("nope"), "{err}");
     }
 
     #[test]

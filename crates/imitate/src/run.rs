@@ -80,7 +80,7 @@ pub const DETECTOR_CARRIED_STD_M: f64 = 0.003;
 /// The object the gripper holds moves with the tool ([`DETECTOR_CARRIED_STD_M`]): with the
 /// detector a constant-velocity track lags every start and overshoots every stop of the arm
 /// (Block-on-Block's held red cube: tracked error sd 7, 7, 6 mm per axis against 4, 5, 3 mm
-/// raw, 2, 5, 2 mm following the tool). 30° view, the lead's 2,400-step artefacts, 10 seeds,
+/// raw, 2, 5, 2 mm following the tool). 30° view, the pipeline's 2,400-step artefacts, 10 seeds,
 /// 3 updates, 20 held-out starts, φ without appearance (the default of `experiment`), constant
 /// velocity → carried: Block-on-Block 74 ± 23 → 86 ± 21 %; with appearance Block-on-Block
 /// 68 ± 29 → 68 ± 34 %, Block-in-Bowl 90 ± 8 → 90 ± 8 %, Ring-on-Tower 90 ± 14 → 96 ± 9 %,
