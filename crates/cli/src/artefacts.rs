@@ -536,6 +536,8 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> anyhow::Result<PathBuf>
                 "first_loss": run.report.first_loss,
                 "last_loss": run.report.last_loss,
                 "backgrounds": n_backgrounds,
+                "held_probability": plan.dream.held_probability,
+                "held_labels": plan.dream.held_labels,
             }))
         },
     )?;

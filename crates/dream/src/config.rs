@@ -29,15 +29,17 @@
 //! IoU up to 50 % hidden 0.66 → 0.71 / 0.63 → 0.69; no other label lost more than its seed
 //! spread (ring box AP75 0.59 → 0.55, per seed −0.20 / −0.18 / +0.25). Covering only the top
 //! 15–50 % measured mixed (seeds 0–1: red cube box AP50 +0.10, the top offset unchanged at
-//! seed 0): in the recordings the fingers reach down the cube's sides. Downstream it is not
-//! a win everywhere, so it stays off by default: with the pipeline's 2,400-step per-task
-//! detectors (one detector seed, `experiment`, 3 updates, 20 held-out starts) held objects at
-//! 0.4 took Block-on-Block from 68 ± 29 % to 89 ± 13 % (10 learning seeds each), but
-//! Block-in-Bowl from 90 ± 8 % to 18 ± 15 %: the held cube's centroid improved (median 9.0 →
-//! 6.5 mm on the demonstration) while the bowl's, the anchor, got worse (6.4 → 11.6 mm at
-//! 40–60 % visible).
-//! The pipeline turns it on for Block-on-Block only. Every field may be omitted; omitted fields
-//! take these defaults:
+//! seed 0): in the recordings the fingers reach down the cube's sides. Downstream, holding
+//! *every* label hurt: with the pipeline's 2,400-step per-task detectors (one detector seed,
+//! `experiment`, 3 updates, 20 held-out starts, 10 learning seeds) held objects at 0.4 took
+//! Block-on-Block from 68 ± 29 % to 89 ± 13 %, but Block-in-Bowl from 90 ± 8 % to 18 ± 15 %:
+//! the held cube's centroid improved (median 9.0 → 6.5 mm on the demonstration) while the
+//! bowl's, the anchor, got worse (6.4 → 11.6 mm at 40–60 % visible). No demonstration holds
+//! the anchor, so `held_labels` names the objects that may be held; holding only the carried
+//! red cube, Block-in-Bowl is 92 ± 6 % (detector + centroids; 88 ± 11 % without held objects)
+//! and Block-on-Block 95 ± 5 % (88 ± 13 % holding both cubes). Off by default, since which
+//! object is carried is the task's to say; the pipeline's plans name it. Every field may be
+//! omitted; omitted fields take these defaults:
 //!
 //! ```toml
 //! min_objects = 1
