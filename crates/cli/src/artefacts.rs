@@ -10,7 +10,7 @@
 //! library writer being atomic itself). The detector and dreaming settings are the libraries'
 //! defaults (`TrainConfig::default()`, `DreamConfig::default()`, `ModelConfig::new`): whatever
 //! the detector crate settles on is what both commands get, except held objects in dreaming,
-//! which are measured per task (`HELD_PROBABILITY`).
+//! which need the task's carried object (`HELD_PROBABILITY`).
 
 use crate::progress::{self, TrainingBar};
 use anyhow::{Context, bail};
@@ -187,13 +187,14 @@ pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
 /// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
 /// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
-/// How often Block-on-Block's dreamed images show an object held from above
-/// (`DreamConfig::held_probability`; the other tasks dream none). With the 2,400-step detector
-/// (one detector seed, 3 updates, 20 held-out starts, 10 learning seeds) ours went 68 ± 29 % →
-/// 89 ± 13 % on Block-on-Block (better on 7 of the 10 seeds), its red cube's box AP50 0.80 →
-/// 0.86 and amodal IoU 0.65 → 0.75; on Block-in-Bowl the same setting took ours 90 ± 8 % →
-/// 18 ± 15 %, the bowl's centroid (the anchor) being 6.4 → 11.6 mm off at 40–60 % visible, so
-/// it is off there.
+/// How often the dreamed images show the task's carried object held from above by the arm or
+/// the hand (`DreamConfig::held_probability`, `held_labels`). 2,400-step per-task detectors,
+/// 10 learning seeds, 3 updates, 20 held-out starts, one detector seed: holding every label,
+/// ours went 68 ± 29 → 89 ± 13 % on Block-on-Block but 90 ± 8 → 18 ± 15 % on Block-in-Bowl
+/// (the bowl, the anchor, 6.4 → 11.6 mm off at 40–60 % visible); holding the carried object
+/// only, detector + centroids (ours-spatial) reach Block-on-Block 95 ± 5 % (86 ± 21 % without
+/// held objects), Block-in-Bowl 92 ± 6 % (88 ± 11 %), Ring-on-Tower 99 ± 2 % (97 ± 6 %), and
+/// ours 84 ± 19 % (68 ± 34 %), 89 ± 16 % (90 ± 8 %), 92 ± 11 % (96 ± 9 %).
 pub const HELD_PROBABILITY: f32 = 0.4;
 /// Training steps of the time-contrastive networks.
 pub const EMBED_STEPS: usize = 300;
@@ -229,11 +230,7 @@ impl TaskPlan {
                 max_size: 16,
             }),
             dream: DreamConfig {
-                held_probability: if task == TaskKind::BlockOnBlock {
-                    HELD_PROBABILITY
-                } else {
-                    0.0
-                },
+                held_probability: HELD_PROBABILITY,
                 held_labels: held_label(task).into_iter().collect(),
                 ..DreamConfig::default()
             },
@@ -822,11 +819,10 @@ mod tests {
         assert_eq!(bib.demonstrator, EffectorKind::Robot);
         assert_eq!(bib.scene(EffectorKind::Hand).options.blackout, bib.blackout);
         assert!(bib.blackout.is_some());
-        // Held objects only where they were measured to help.
-        assert_eq!(bib.dream.held_probability, 0.0);
-        assert_eq!(rot.dream.held_probability, 0.0);
         let bob = TaskPlan::for_task(TaskKind::BlockOnBlock, 0);
-        assert_eq!(bob.dream.held_probability, HELD_PROBABILITY);
+        for plan in [&bob, &bib, &rot] {
+            assert_eq!(plan.dream.held_probability, HELD_PROBABILITY);
+        }
         // Only the carried object, never the anchor, is dreamed held.
         assert_eq!(bob.dream.held_labels, ["red_cube"]);
         assert_eq!(bib.dream.held_labels, ["red_cube"]);

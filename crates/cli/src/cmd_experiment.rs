@@ -139,8 +139,8 @@ pub struct ExperimentArgs {
     #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
     clutter_demos: usize,
     /// How often the dreamed images of a detector trained here show the task's carried
-    /// object held from above by the arm or the hand (default: the task's plan, 0.4 for
-    /// block-on-block, 0 for the others; see `DreamConfig::held_probability`).
+    /// object held from above by the arm or the hand (default: the task's plan, 0.4; see
+    /// `DreamConfig::held_probability`).
     #[arg(long, value_parser = probability)]
     held_probability: Option<f32>,
     /// Training steps of an embedding trained here.

@@ -37,8 +37,9 @@
 //! bowl's, the anchor, got worse (6.4 → 11.6 mm at 40–60 % visible). No demonstration holds
 //! the anchor, so `held_labels` names the objects that may be held; holding only the carried
 //! red cube, Block-in-Bowl is 92 ± 6 % (detector + centroids; 88 ± 11 % without held objects)
-//! and Block-on-Block 95 ± 5 % (88 ± 13 % holding both cubes). Off by default, since which
-//! object is carried is the task's to say; the pipeline's plans name it. Every field may be
+//! and Block-on-Block 95 ± 5 % (88 ± 13 % holding both cubes), and holding the ring,
+//! Ring-on-Tower 99 ± 2 % (97 ± 6 %). Off by default, since which object is carried is the
+//! task's to say; the pipeline's plans name it. Every field may be
 //! omitted; omitted fields take these defaults:
 //!
 //! ```toml
