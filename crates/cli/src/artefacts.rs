@@ -184,6 +184,22 @@ pub const DETECTOR_STEPS: u64 = 2_400;
 /// (1.4× the quiet pace); beyond that the run is cut short, and the quickstart still ends
 /// within about 13.5 minutes.
 pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
+/// The detector's time cap (minutes) from the command line, refused as the training would
+/// refuse it, before any stage runs.
+pub fn parse_cap(s: &str) -> Result<f64, String> {
+    check_cap(s.parse().map_err(|e| format!("'{s}': {e}"))?)
+}
+
+fn check_cap(m: f64) -> Result<f64, String> {
+    if m.is_finite() && m > 0.0 {
+        Ok(m)
+    } else {
+        Err(format!(
+            "the detector's time cap must be a positive number of minutes, not {m}"
+        ))
+    }
+}
+
 /// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
 /// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
 const CAPPED_CHECKPOINT_EVERY: u64 = 50;
@@ -568,10 +584,8 @@ fn train_detector(
     max_minutes: Option<f64>,
     on_step: &mut dyn FnMut(&Progress),
 ) -> anyhow::Result<DetectorRun> {
-    if let Some(m) = max_minutes
-        && !(m.is_finite() && m > 0.0)
-    {
-        bail!("the detector's time cap must be a positive number of minutes, not {m}");
+    if let Some(m) = max_minutes {
+        check_cap(m).map_err(anyhow::Error::msg)?;
     }
     let start = if out.join("train.json").exists() {
         tracing::info!("continuing the detector checkpoint in {}", out.display());

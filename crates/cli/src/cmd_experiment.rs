@@ -132,7 +132,7 @@ pub struct ExperimentArgs {
     /// checkpoint. Default none: an experiment's detector reaches its step budget however
     /// loaded the machine is, so its figures do not depend on the load (the quickstart's cap
     /// is there to keep it within its time).
-    #[arg(long, value_parser = positive_minutes)]
+    #[arg(long, value_parser = artefacts::parse_cap)]
     detector_max_minutes: Option<f64>,
     /// Training-only demonstrations cut into distractors and painted-out scenes for the
     /// detector's dreaming (0: the bank on the empty scene alone).
@@ -141,7 +141,7 @@ pub struct ExperimentArgs {
     /// How often the dreamed images of a detector trained here show the task's carried
     /// object held from above by the arm or the hand (default: the task's plan, 0.4; see
     /// `DreamConfig::held_probability`).
-    #[arg(long, value_parser = probability)]
+    #[arg(long)]
     held_probability: Option<f32>,
     /// Training steps of an embedding trained here.
     #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
@@ -388,26 +388,6 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
     Ok(t)
 }
 
-/// A probability from the command line: a number in 0..=1 (NaN is refused).
-fn probability(s: &str) -> Result<f32, String> {
-    let p: f32 = s.parse().map_err(|e| format!("'{s}': {e}"))?;
-    if (0.0..=1.0).contains(&p) {
-        Ok(p)
-    } else {
-        Err(format!("{p} is not a probability (0 to 1)"))
-    }
-}
-
-/// A wall-clock budget from the command line: a positive, finite number of minutes.
-fn positive_minutes(s: &str) -> Result<f64, String> {
-    let m: f64 = s.parse().map_err(|e| format!("'{s}': {e}"))?;
-    if m.is_finite() && m > 0.0 {
-        Ok(m)
-    } else {
-        Err(format!("{m} is not a positive number of minutes"))
-    }
-}
-
 /// The artefacts the methods need: each given path, or built under OUT/artefacts.
 fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow::Result<Inputs> {
     let mut plan = TaskPlan::for_task(a.task, 0);
@@ -423,6 +403,9 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
     plan.detector_max_minutes = a.detector_max_minutes;
     if let Some(p) = a.held_probability {
         plan.dream.held_probability = p;
+        plan.dream
+            .validate()
+            .context("--held-probability must be a probability (0 to 1)")?;
     }
     let demo = match &a.demo {
         Some(d) => d.clone(),
@@ -980,16 +963,36 @@ mod tests {
         }
     }
 
+    /// The experiment's arguments as the binary parses them.
+    #[derive(clap::Parser)]
+    struct ExperimentCli {
+        #[command(flatten)]
+        args: ExperimentArgs,
+    }
+
     #[test]
     fn probabilities_and_minutes_are_checked() {
-        assert_eq!(probability("0.4"), Ok(0.4));
-        assert_eq!(probability("0"), Ok(0.0));
+        let parse = |args: &[&str]| {
+            let mut argv = vec!["experiment", "--task", "block-on-block", "--out", "x"];
+            argv.extend(args);
+            <ExperimentCli as clap::Parser>::try_parse_from(argv).map(|c| c.args)
+        };
+        let held = |p: &str| {
+            let a = parse(&["--held-probability", p]).map_err(|e| e.to_string())?;
+            let mut plan = TaskPlan::for_task(a.task, 0);
+            plan.dream.held_probability = a.held_probability.unwrap_or_default();
+            plan.dream.validate().map_err(|e| e.to_string())?;
+            Ok::<f32, String>(plan.dream.held_probability)
+        };
+        assert_eq!(held("0.4"), Ok(0.4));
+        assert_eq!(held("0"), Ok(0.0));
         for bad in ["1.5", "-0.1", "NaN", "often"] {
-            assert!(probability(bad).is_err(), "{bad}");
+            assert!(held(bad).is_err(), "{bad}");
         }
-        assert_eq!(positive_minutes("12"), Ok(12.0));
+        assert_eq!(artefacts::parse_cap("12"), Ok(12.0));
         for bad in ["0", "-3", "inf", "NaN", "soon"] {
-            assert!(positive_minutes(bad).is_err(), "{bad}");
+            assert!(artefacts::parse_cap(bad).is_err(), "{bad}");
+            assert!(parse(&["--detector-max-minutes", bad]).is_err(), "{bad}");
         }
     }
 

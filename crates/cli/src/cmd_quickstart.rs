@@ -61,7 +61,7 @@ pub struct QuickstartArgs {
     /// Safety net of the 15-minute target on a slower or loaded machine: past this many
     /// minutes of training the detector keeps its last checkpoint, and the report says the
     /// run was cut short (its figures then depend on the machine's speed).
-    #[arg(long, default_value_t = artefacts::DETECTOR_MAX_MINUTES)]
+    #[arg(long, default_value_t = artefacts::DETECTOR_MAX_MINUTES, value_parser = artefacts::parse_cap)]
     detector_max_minutes: f64,
     /// Training-only demonstrations cut into distractors and painted-out scenes for
     /// dreaming (0: dream on the empty scene with the bank alone).
@@ -100,9 +100,6 @@ struct Paths {
 pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     if a.detector_steps == 0 {
         bail!("--detector-steps must be at least 1");
-    }
-    if !(a.detector_max_minutes.is_finite() && a.detector_max_minutes > 0.0) {
-        bail!("--detector-max-minutes must be a positive number of minutes");
     }
     if a.embed_steps == 0 {
         bail!("--embed-steps must be at least 1");

@@ -99,6 +99,22 @@ struct Canvas {
     visible: Vec<usize>,
 }
 
+/// Refuses a configuration field that names a label the bank does not have (a typo would
+/// otherwise silently match nothing).
+fn known_labels<'a>(
+    bank: &ObjectBank,
+    field: &str,
+    mut names: impl Iterator<Item = &'a String>,
+) -> Result<(), DreamError> {
+    match names.find(|l| !bank.labels().contains(l)) {
+        Some(l) => Err(DreamError::Config(format!(
+            "{field} names '{l}', which is not a bank label ({})",
+            bank.labels().join(", ")
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// A distractor chosen to hold a labelled object (`DreamConfig::held_probability`).
 #[derive(Debug, Clone, Copy)]
 struct Hold {
@@ -219,26 +235,8 @@ impl Dreamer {
                 b.height()
             )));
         }
-        if let Some(l) = config
-            .per_label_max
-            .keys()
-            .find(|l| !bank.labels().contains(l))
-        {
-            return Err(DreamError::Config(format!(
-                "per_label_max names '{l}', which is not a bank label ({})",
-                bank.labels().join(", ")
-            )));
-        }
-        if let Some(l) = config
-            .held_labels
-            .iter()
-            .find(|l| !bank.labels().contains(l))
-        {
-            return Err(DreamError::Config(format!(
-                "held_labels names '{l}', which is not a bank label ({})",
-                bank.labels().join(", ")
-            )));
-        }
+        known_labels(&bank, "per_label_max", config.per_label_max.keys())?;
+        known_labels(&bank, "held_labels", config.held_labels.iter())?;
         let held_categories: Vec<bool> = bank
             .labels()
             .iter()
