@@ -389,7 +389,8 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
 }
 
 /// The artefacts the methods need: each given path, or built under OUT/artefacts.
-fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow::Result<Inputs> {
+/// The task's plan with the command line's settings, checked before anything is written.
+fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
     let mut plan = TaskPlan::for_task(a.task, 0);
     if let Some(b) = &a.blackout {
         plan.blackout = parse_blackout(b)?;
@@ -407,25 +408,34 @@ fn inputs(a: &ExperimentArgs, methods: &[Method], stages: &mut Stages) -> anyhow
             .validate()
             .context("--held-probability must be a probability (0 to 1)")?;
     }
+    Ok(plan)
+}
+
+fn inputs(
+    a: &ExperimentArgs,
+    plan: &TaskPlan,
+    methods: &[Method],
+    stages: &mut Stages,
+) -> anyhow::Result<Inputs> {
     let demo = match &a.demo {
         Some(d) => d.clone(),
-        None => artefacts::demo(stages, &plan)?,
+        None => artefacts::demo(stages, plan)?,
     };
     let ours = methods.contains(&Method::Ours);
     let detector_needed = ours || methods.contains(&Method::OursSpatial);
     let detector = match (&a.detector, detector_needed) {
         (Some(d), _) => Some(d.clone()),
-        (None, true) => Some(artefacts::detector(stages, &plan)?),
+        (None, true) => Some(artefacts::detector(stages, plan)?),
         (None, false) => None,
     };
     let embedding = match (&a.embedding, ours) {
         (Some(e), _) => Some(e.clone()),
-        (None, true) => Some(artefacts::embedding(stages, &plan, &demo)?),
+        (None, true) => Some(artefacts::embedding(stages, plan, &demo)?),
         (None, false) => None,
     };
     let frame_embedding = match (&a.frame_embedding, methods.contains(&Method::Tcn)) {
         (Some(e), _) => Some(e.clone()),
-        (None, true) => Some(artefacts::frame_embedding(stages, &plan, &demo)?),
+        (None, true) => Some(artefacts::frame_embedding(stages, plan, &demo)?),
         (None, false) => None,
     };
     Ok(Inputs {
@@ -594,13 +604,14 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     if a.seeds == 0 || a.iterations == 0 || a.eval_starts == 0 || a.methods.is_empty() {
         bail!("--seeds, --iterations, --eval-starts and --methods must not be zero or empty");
     }
+    let plan = plan(&a)?;
+    tracker(&a, PerceptionKind::Detector)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    tracker(&a, PerceptionKind::Detector)?;
     let mut methods = a.methods.clone();
     methods.dedup();
     let mut stages = Stages::new(a.out.join("artefacts"));
-    let inputs = inputs(&a, &methods, &mut stages)?;
+    let inputs = inputs(&a, &plan, &methods, &mut stages)?;
     let mut runs = Vec::new();
     for &method in &methods {
         for seed in 0..a.seeds {
@@ -979,9 +990,7 @@ mod tests {
         };
         let held = |p: &str| {
             let a = parse(&["--held-probability", p]).map_err(|e| e.to_string())?;
-            let mut plan = TaskPlan::for_task(a.task, 0);
-            plan.dream.held_probability = a.held_probability.unwrap_or_default();
-            plan.dream.validate().map_err(|e| e.to_string())?;
+            let plan = plan(&a).map_err(|e| e.to_string())?;
             Ok::<f32, String>(plan.dream.held_probability)
         };
         assert_eq!(held("0.4"), Ok(0.4));
