@@ -14,9 +14,12 @@
 
 pub mod bench;
 pub mod data;
+pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod infer;
+pub mod kernels;
+pub mod loss;
 pub mod model;
 pub mod overlay;
 pub mod refine;

@@ -2,21 +2,21 @@
 //!
 //! A model directory explains itself: `config.json` holds everything needed to rebuild the
 //! network (architecture, labels, input size, normalisation), `model.safetensors` its weights.
-//! Training adds `optimizer.bpk` and `train.json` so the run can be resumed.
+//! Training adds `optimizer.safetensors` (AdamW's moments) and `train.json` so the run can be resumed.
 
+use crate::engine::{AdamW, Params};
 use crate::error::DetectError;
 use crate::model::{ModelConfig, Net};
 use crate::train::TrainState;
-use burn::optim::{ModuleOptimizer, OptimizerRecord};
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use burn::tensor::{Bytes, Device};
+use burn::tensor::Device;
 use dreamitate_core::io;
 use std::fs;
 use std::path::Path;
 
 pub const CONFIG_FILE: &str = "config.json";
 pub const WEIGHTS_FILE: &str = "model.safetensors";
-pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 pub const STATE_FILE: &str = "train.json";
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, DetectError> {
@@ -61,22 +61,34 @@ pub fn load_weights(
     let path = dir.join(WEIGHTS_FILE);
     let bytes = read_bytes(&path)?;
     let mut net = Net::new(config, seed, device);
+    load_into(&mut net, bytes).map_err(|message| DetectError::BadWeights { path, message })?;
+    Ok(net)
+}
+
+/// The network of `config` with the weights of a safetensors file's bytes.
+pub fn net_from_bytes(
+    bytes: Vec<u8>,
+    config: &ModelConfig,
+    device: &Device,
+) -> Result<Net, String> {
+    let mut net = Net::new(config, 0, device);
+    load_into(&mut net, bytes)?;
+    Ok(net)
+}
+
+fn load_into(net: &mut Net, bytes: Vec<u8>) -> Result<(), String> {
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
-    let bad = |message: String| DetectError::BadWeights {
-        path: path.clone(),
-        message,
-    };
-    let result = net.load_from(&mut store).map_err(|e| bad(e.to_string()))?;
+    let result = net.load_from(&mut store).map_err(|e| e.to_string())?;
     if !result.unused.is_empty() {
-        return Err(bad(format!("unexpected tensors {:?}", result.unused)));
+        return Err(format!("unexpected tensors {:?}", result.unused));
     }
     if !result.errors.is_empty() || !result.missing.is_empty() {
-        return Err(bad(format!(
+        return Err(format!(
             "missing {:?}, errors {:?}",
             result.missing, result.errors
-        )));
+        ));
     }
-    Ok(net)
+    Ok(())
 }
 
 /// Serialises the network's weights as safetensors bytes.
@@ -109,14 +121,44 @@ pub fn read_train_state(dir: &Path) -> Result<(ModelConfig, TrainState), DetectE
     Ok((config, state))
 }
 
-/// Reads the optimizer state of a checkpoint.
-pub fn read_optimizer(dir: &Path) -> Result<OptimizerRecord, DetectError> {
+/// Name prefixes of AdamW's first and second moments in the optimizer file.
+const MOMENT_PREFIXES: [&str; 2] = ["moment_1.", "moment_2."];
+
+/// Reads AdamW's first and second moments of a checkpoint.
+pub fn read_optimizer(dir: &Path) -> Result<(Params, Params), DetectError> {
     let path = dir.join(OPTIMIZER_FILE);
     let bytes = read_bytes(&path)?;
-    OptimizerRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| DetectError::Resume {
-        path,
-        message: format!("unreadable optimizer state ({e})"),
-    })
+    let bad = |message: String| DetectError::Resume {
+        path: path.clone(),
+        message: format!("unreadable optimizer state ({message})"),
+    };
+    let all = Params::from_safetensors(&bytes).map_err(bad)?;
+    let mut moments = [Params::default(), Params::default()];
+    for (name, t) in all.tensors {
+        let Some((i, rest)) = MOMENT_PREFIXES
+            .iter()
+            .enumerate()
+            .find_map(|(i, p)| name.strip_prefix(p).map(|r| (i, r)))
+        else {
+            return Err(bad(format!("unexpected tensor '{name}'")));
+        };
+        moments[i].tensors.insert(rest.to_owned(), t);
+    }
+    let [m, v] = moments;
+    Ok((m, v))
+}
+
+fn optimizer_bytes(optim: &AdamW) -> Result<Vec<u8>, DetectError> {
+    let mut all = Params::default();
+    for (prefix, moment) in MOMENT_PREFIXES
+        .iter()
+        .zip([&optim.moment_1, &optim.moment_2])
+    {
+        for (name, t) in &moment.tensors {
+            all.tensors.insert(format!("{prefix}{name}"), t.clone());
+        }
+    }
+    all.to_safetensors()
 }
 
 /// Writes a model directory (and, while training, the optimizer and run state) next to `dir`
@@ -125,7 +167,7 @@ pub fn save_checkpoint(
     dir: &Path,
     config: &ModelConfig,
     net: &Net,
-    training: Option<(&ModuleOptimizer, &TrainState)>,
+    training: Option<(&AdamW, &TrainState)>,
 ) -> Result<(), DetectError> {
     let staging = io::staging_dir(dir);
     if staging.exists() {
@@ -137,10 +179,7 @@ pub fn save_checkpoint(
     io::write_json(&staging.join(CONFIG_FILE), config)?;
     io::write_atomic(&staging.join(WEIGHTS_FILE), &weights_bytes(net)?)?;
     if let Some((optim, state)) = training {
-        let bytes = optim
-            .into_bytes()
-            .map_err(|e| DetectError::Setup(format!("cannot serialise optimizer state: {e}")))?;
-        io::write_atomic(&staging.join(OPTIMIZER_FILE), &bytes)?;
+        io::write_atomic(&staging.join(OPTIMIZER_FILE), &optimizer_bytes(optim)?)?;
         io::write_json(&staging.join(STATE_FILE), state)?;
     }
     io::replace_dir(&staging, dir)?;

@@ -1,5 +1,7 @@
 //! Training: AdamW with warm-up and cosine decay, on-line augmentation, a budget in steps or
-//! minutes, checkpoints that a run can be resumed from exactly.
+//! minutes, checkpoints that a run can be resumed from exactly. The steps run on the
+//! hand-written [`engine`](crate::engine) (the reason is there); the model it writes is the
+//! burn network's.
 //!
 //! # Exact resume
 //!
@@ -7,24 +9,25 @@
 //! sample `step × batch + j`, and augmentation reseeds per sample. So "the RNG position" is the
 //! step counter, and a checkpoint (weights + AdamW moments + step + the fixed total step count)
 //! is everything needed for the resumed run to compute bit-for-bit what the uninterrupted run
-//! would have. The flex backend runs single-threaded here, so the arithmetic is deterministic
-//! too.
+//! would have. The engine's arithmetic is deterministic too: its reductions over the batch
+//! are summed in image order whatever the number of threads.
 //!
 //! # Checkpoint layout
 //!
 //! `config.json` (the [`ModelConfig`]), `model.safetensors` (weights, batch-norm statistics
-//! included), `optimizer.bpk` (AdamW state, burnpack), `train.json` ([`TrainState`]). The
+//! included), `optimizer.safetensors` (AdamW's first and second moments, named
+//! `moment_1.<weight>` and `moment_2.<weight>`; their update count is the step in
+//! `train.json`), `train.json` ([`TrainState`]). The
 //! directory is written next to its destination and renamed into place, so a killed run leaves
 //! the previous checkpoint or the new one, never a mix.
 
 use crate::data::{Augment, SampleSource, Targets, encode_input, encode_targets};
+use crate::engine::{AdamW, Engine, Params};
 use crate::error::DetectError;
-use crate::model::{BOX_CHANNELS, ModelConfig, Net, NetOutput};
+use crate::kernels::Maps;
+use crate::loss::{self, loss_and_grad};
+use crate::model::{ModelConfig, Net};
 use crate::store;
-use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::{log_sigmoid, sigmoid};
-use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
@@ -163,6 +166,20 @@ struct Batch {
     mask_objects: Vec<f32>,
 }
 
+impl Batch {
+    fn targets(&self) -> loss::Targets<'_> {
+        loss::Targets {
+            heat: &self.heat,
+            peak: &self.peak,
+            boxes: &self.boxes,
+            box_weight: &self.box_weight,
+            mask: &self.mask,
+            mask_region: &self.mask_region,
+            mask_objects: &self.mask_objects,
+        }
+    }
+}
+
 fn make_batch(
     source: &dyn SampleSource,
     config: &ModelConfig,
@@ -206,99 +223,6 @@ fn make_batch(
     Ok(batch)
 }
 
-/// The loss terms of one batch.
-struct Loss {
-    total: Tensor<1>,
-    heat: Tensor<1>,
-    boxes: Tensor<1>,
-    mask: Tensor<1>,
-}
-
-/// Loss of the network outputs against a batch's targets:
-///
-/// * heatmap: CenterNet's penalty-reduced focal loss, normalised by the number of objects;
-/// * box: L1 on offsets and log sizes around each centre, weighted by the Gaussian target;
-/// * mask: binary cross-entropy plus a soft Dice term, which keeps small objects from being
-///   drowned by the background, over the whole image or per object ([`MaskLoss`]).
-fn loss(
-    out: &NetOutput,
-    batch: &Batch,
-    config: &ModelConfig,
-    mask_loss: MaskLoss,
-    device: &Device,
-) -> Loss {
-    let k = config.labels.len();
-    let b = batch.size;
-    let [hh, wh] = config.head_size();
-    let [hm, wm] = config.mask_size();
-    let t = |v: &Vec<f32>, c: usize, h: usize, w: usize| {
-        Tensor::<4>::from_data(TensorData::new(v.clone(), [b, c, h, w]), device)
-    };
-    let heat_t = t(&batch.heat, k, hh, wh);
-    let peak_t = t(&batch.peak, k, hh, wh);
-    let n_pos = batch.peak.iter().sum::<f32>().max(1.0);
-    let x = out.heat.clone();
-    let p = sigmoid(x.clone());
-    let pos =
-        log_sigmoid(x.clone()).neg() * (p.clone().neg() + 1.0).powi_scalar(2) * peak_t.clone();
-    let neg = log_sigmoid(x.neg()).neg()
-        * p.powi_scalar(2)
-        * (heat_t.neg() + 1.0).powi_scalar(4)
-        * (peak_t.neg() + 1.0);
-    let heat_loss = (pos.sum() + neg.sum()) / n_pos;
-
-    let box_t = t(&batch.boxes, BOX_CHANNELS * k, hh, wh);
-    let box_w = t(&batch.box_weight, BOX_CHANNELS * k, hh, wh);
-    let box_norm = (batch.box_weight.iter().sum::<f32>() / BOX_CHANNELS as f32).max(1.0);
-    let box_loss = ((out.boxes.clone() - box_t).abs() * box_w).sum() / box_norm;
-
-    let mask_t = t(&batch.mask, k, hm, wm);
-    let x = out.mask.clone();
-    // softplus(x) - x·t, the numerically stable form of binary cross-entropy on logits.
-    let bce_map = log_sigmoid(x.clone().neg()).neg() - x.clone() * mask_t.clone();
-    let bce = bce_map.clone().mean();
-    let p = sigmoid(x);
-    let sum_hw = |v: Tensor<4>| v.sum_dim(3).sum_dim(2);
-    let mask_loss = match mask_loss {
-        MaskLoss::WholeImage => {
-            let inter = sum_hw(p.clone() * mask_t.clone());
-            let denom = sum_hw(p) + sum_hw(mask_t) + 1.0;
-            let dice = (inter.mul_scalar(2.0).add_scalar(1.0) / denom)
-                .neg()
-                .add_scalar(1.0)
-                .mean();
-            bce + dice.mul_scalar(0.5)
-        }
-        MaskLoss::PerObject => {
-            let region = t(&batch.mask_region, k, hm, wm);
-            let objects = Tensor::<4>::from_data(
-                TensorData::new(batch.mask_objects.clone(), [b, k, 1, 1]),
-                device,
-            );
-            let n_obj = batch.mask_objects.iter().sum::<f32>().max(1.0);
-            let area = sum_hw(region.clone()).clamp_min(1.0);
-            let bce_obj =
-                ((sum_hw(bce_map * region.clone()) / area) * objects.clone()).sum() / n_obj;
-            let inter = sum_hw(p.clone() * mask_t.clone() * region.clone());
-            let denom = sum_hw(p * region) + sum_hw(mask_t) + 1.0;
-            let dice = ((inter.mul_scalar(2.0).add_scalar(1.0) / denom)
-                .neg()
-                .add_scalar(1.0)
-                * objects)
-                .sum()
-                / n_obj;
-            bce + bce_obj + dice.mul_scalar(0.5)
-        }
-    };
-
-    Loss {
-        total: heat_loss.clone() + box_loss.clone() + mask_loss.clone(),
-        heat: heat_loss,
-        boxes: box_loss,
-        mask: mask_loss,
-    }
-}
-
 /// Learning rate at `step`: linear warm-up, then cosine decay to 5 % of the peak at `total`.
 pub fn learning_rate(config: &TrainConfig, step: u64, total: Option<u64>) -> f64 {
     let peak = config.learning_rate;
@@ -315,11 +239,11 @@ pub fn learning_rate(config: &TrainConfig, step: u64, total: Option<u64>) -> f64
     }
 }
 
-fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
-    AdamWConfig::new()
-        .with_weight_decay(config.weight_decay)
-        .with_epsilon(1e-8)
-        .init()
+/// AdamW's epsilon.
+const ADAM_EPSILON: f32 = 1e-8;
+
+fn optimizer(config: &TrainConfig, params: &Params) -> AdamW {
+    AdamW::new(params, config.weight_decay, ADAM_EPSILON)
 }
 
 fn check(config: &TrainConfig) -> Result<(), DetectError> {
@@ -355,8 +279,8 @@ pub fn train(
     start: Start<'_>,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<TrainReport, DetectError> {
-    let device = crate::device().autodiff();
-    let (model, mut state, mut net, mut optim) = match start {
+    let device = crate::device();
+    let (model, mut state, mut params, mut optim) = match start {
         Start::Resume => {
             let (saved_model, saved_state) = store::read_train_state(out)?;
             if saved_model.labels != source.labels() {
@@ -370,8 +294,17 @@ pub fn train(
                 });
             }
             let net = store::load_weights(out, &saved_model, saved_state.config.seed, &device)?;
-            let optim = optimizer(&saved_state.config).load_record(store::read_optimizer(out)?);
-            (saved_model, saved_state, net, optim)
+            let params = Params::from_net(&net)?;
+            let mut optim = optimizer(&saved_state.config, &params);
+            let (m, v) = store::read_optimizer(out)?;
+            if !(m.same_layout(&optim.moment_1) && v.same_layout(&optim.moment_2)) {
+                return Err(DetectError::Resume {
+                    path: out.join(store::OPTIMIZER_FILE),
+                    message: "the optimizer state does not fit the network's tensors".into(),
+                });
+            }
+            (optim.moment_1, optim.moment_2, optim.time) = (m, v, saved_state.step);
+            (saved_model, saved_state, params, optim)
         }
         Start::Fresh | Start::FineTune(_) => {
             check(&train)?;
@@ -408,7 +341,9 @@ pub fn train(
                 loss_history: Vec::new(),
                 elapsed_s: 0.0,
             };
-            (model, state, net, optimizer(&train))
+            let params = Params::from_net(&net)?;
+            let optim = optimizer(&train, &params);
+            (model, state, params, optim)
         }
     };
     let train = state.config.clone();
@@ -421,14 +356,15 @@ pub fn train(
             elapsed_s: state.elapsed_s,
         });
     }
+    let engine = Engine::new(&model);
     let session_start = Instant::now();
     let elapsed_before = state.elapsed_s;
     let mut losses: Vec<f32> = Vec::new();
     let mut block: Vec<f32> = Vec::new();
 
     std::thread::scope(|scope| -> Result<TrainReport, DetectError> {
-        // Batches are prepared on another thread while the network trains on this one: the
-        // flex backend uses one core, dreaming and augmentation the other.
+        // Batches are prepared on another thread while the network trains on this one, so
+        // dreaming and augmentation overlap the step (both use the rayon pool).
         let (tx, rx) = mpsc::sync_channel::<Result<Batch, DetectError>>(2);
         let producer_model = model.clone();
         let producer_train = train.clone();
@@ -454,26 +390,22 @@ pub fn train(
                 .recv()
                 .map_err(|_| DetectError::Source("the data thread stopped".into()))??;
             let lr = learning_rate(&train, step, state.total_steps);
-            let input = Tensor::<4>::from_data(
-                TensorData::new(
-                    batch.input.clone(),
-                    [
-                        batch.size,
-                        model.in_channels(),
-                        model.input_height as usize,
-                        model.input_width as usize,
-                    ],
-                ),
-                &device,
+            let input = Maps::new(
+                batch.input.clone(),
+                batch.size,
+                model.in_channels(),
+                model.input_height as usize,
+                model.input_width as usize,
             );
-            let output = net.forward(input);
-            let l = loss(&output, &batch, &model, train.mask_loss, &device);
-            let value = l.total.clone().into_scalar::<f32>();
+            let (output, tape) = engine.forward(&params, input);
+            let (l, d_output) = loss_and_grad(&output, &batch.targets(), train.mask_loss);
+            let value = l.total;
             if !value.is_finite() {
                 return Err(DetectError::NonFiniteLoss { step, value });
             }
-            let grads = GradientsParams::from_grads(l.total.backward(), &net);
-            net = optim.step(lr, net, grads);
+            let grads = engine.backward(&params, &tape, &d_output);
+            engine.update_running_stats(&mut params, &tape);
+            optim.step(lr, &mut params, &grads);
             step += 1;
             losses.push(value);
             block.push(value);
@@ -492,9 +424,9 @@ pub fn train(
                 step,
                 total_steps: state.total_steps,
                 loss: value,
-                heat_loss: l.heat.into_scalar::<f32>(),
-                box_loss: l.boxes.into_scalar::<f32>(),
-                mask_loss: l.mask.into_scalar::<f32>(),
+                heat_loss: l.heat,
+                box_loss: l.boxes,
+                mask_loss: l.mask,
                 learning_rate: lr,
                 elapsed_s: elapsed,
             });
@@ -516,7 +448,8 @@ pub fn train(
                     .loss_history
                     .push(block.iter().sum::<f32>() / block.len() as f32);
                 block.clear();
-                store::save_checkpoint(out, &model, &net.valid(), Some((&optim, &state)))?;
+                let net = params.to_net(&model, &device)?;
+                store::save_checkpoint(out, &model, &net, Some((&optim, &state)))?;
             }
         }
         drop(rx);

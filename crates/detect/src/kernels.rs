@@ -1,0 +1,636 @@
+//! The training engine's CPU kernels: convolution (im2col + GEMM), batch norm with ReLU,
+//! upsampling, each with its backward pass, on plain `f32` buffers in NCHW order.
+//!
+//! # Why hand-written kernels
+//!
+//! The flex backend's autodiff computes a convolution's weight gradient as a convolution whose
+//! kernel is the whole output gradient (60×80 for the first stages) and materialises every
+//! transposition it needs; on two cores a training step of this small network took 280–350 ms,
+//! of which the 3×3 convolutions' backward passes were 120 ms and element-wise work about 100
+//! ms. Here every image of the batch is one rayon task doing its own im2col and single-threaded
+//! GEMMs (no synchronisation inside a layer), batch norm and ReLU are one fused pass each way,
+//! and nothing is transposed. Reductions over the batch (weight gradients, batch-norm
+//! statistics) are summed image by image in index order, so the result does not depend on the
+//! number of threads.
+
+use rayon::prelude::*;
+
+/// A batch of feature maps, `[b, c, h, w]` in row-major order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Maps {
+    pub data: Vec<f32>,
+    pub b: usize,
+    pub c: usize,
+    pub h: usize,
+    pub w: usize,
+}
+
+impl Maps {
+    pub fn zeros(b: usize, c: usize, h: usize, w: usize) -> Self {
+        Self {
+            data: vec![0.0; b * c * h * w],
+            b,
+            c,
+            h,
+            w,
+        }
+    }
+
+    pub fn new(data: Vec<f32>, b: usize, c: usize, h: usize, w: usize) -> Self {
+        assert_eq!(data.len(), b * c * h * w, "maps of the wrong size");
+        Self { data, b, c, h, w }
+    }
+
+    /// Elements of one image.
+    pub fn image_len(&self) -> usize {
+        self.c * self.h * self.w
+    }
+
+    /// Element-wise sum of two maps of the same shape.
+    pub fn add(&self, other: &Maps) -> Maps {
+        assert_eq!(
+            self.shape(),
+            other.shape(),
+            "adding maps of different shapes"
+        );
+        let data = self
+            .data
+            .iter()
+            .zip(&other.data)
+            .map(|(a, b)| a + b)
+            .collect();
+        Maps::new(data, self.b, self.c, self.h, self.w)
+    }
+
+    pub fn shape(&self) -> [usize; 4] {
+        [self.b, self.c, self.h, self.w]
+    }
+}
+
+/// `dst[m×n] = lhs[m×k] · rhs[k×n]`, every operand given by its row and column strides.
+///
+/// The strides are checked against the slices' lengths before the GEMM runs, so no call can
+/// read or write outside them.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(dst.len() >= m * n, "matmul: destination too small");
+    if k == 0 {
+        dst[..m * n].fill(0.0);
+        return;
+    }
+    assert!(
+        (m - 1) * lhs_rs + (k - 1) * lhs_cs < lhs.len(),
+        "matmul: left operand too small"
+    );
+    assert!(
+        (k - 1) * rhs_rs + (n - 1) * rhs_cs < rhs.len(),
+        "matmul: right operand too small"
+    );
+    // SAFETY: the asserts above bound every index the GEMM touches: dst is m×n row-major,
+    // lhs and rhs are read at i·rs + j·cs for i, j below their extents.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// A convolution's shape: square kernel of side `k` (1 or 3), stride, dilation, and the
+/// symmetric zero padding `dilation · (k − 1) / 2` that keeps stride-1 maps their size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvShape {
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+    pub stride: usize,
+    pub dilation: usize,
+}
+
+impl ConvShape {
+    fn pad(&self) -> usize {
+        self.dilation * (self.k - 1) / 2
+    }
+
+    /// Output height and width for an `h × w` input.
+    pub fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        let span = self.dilation * (self.k - 1);
+        let o = |v: usize| (v + 2 * self.pad() - span - 1) / self.stride + 1;
+        (o(h), o(w))
+    }
+
+    /// Length of the weight tensor `[cout, cin, k, k]`.
+    pub fn weight_len(&self) -> usize {
+        self.cout * self.cin * self.k * self.k
+    }
+
+    fn is_pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1
+    }
+}
+
+/// Along one axis, for one kernel tap: the first input coordinate read and the range of
+/// output coordinates whose input is inside the image (the rest read the zero padding).
+fn tap_range(s: &ConvShape, tap: usize, input: usize, output: usize) -> (isize, usize, usize) {
+    let first = (tap * s.dilation) as isize - s.pad() as isize;
+    let at = |o: usize| first + (o * s.stride) as isize;
+    let lo = (0..output).find(|&o| at(o) >= 0).unwrap_or(output);
+    let hi = (lo..output)
+        .find(|&o| at(o) >= input as isize)
+        .unwrap_or(output);
+    (first, lo, hi)
+}
+
+/// Unfolds one image `[cin, h, w]` into `col[(ci·k + ky)·k + kx][oy·wo + ox]`.
+fn im2col(x: &[f32], s: &ConvShape, h: usize, w: usize, col: &mut [f32]) {
+    let (ho, wo) = s.out_size(h, w);
+    let n = ho * wo;
+    for ci in 0..s.cin {
+        let plane = &x[ci * h * w..][..h * w];
+        for ky in 0..s.k {
+            let (y0, ylo, yhi) = tap_range(s, ky, h, ho);
+            for kx in 0..s.k {
+                let (x0, xlo, xhi) = tap_range(s, kx, w, wo);
+                let row = &mut col[((ci * s.k + ky) * s.k + kx) * n..][..n];
+                for (oy, out) in row.chunks_exact_mut(wo).enumerate() {
+                    if oy < ylo || oy >= yhi || xlo >= xhi {
+                        out.fill(0.0);
+                        continue;
+                    }
+                    let iy = (y0 + (oy * s.stride) as isize) as usize;
+                    let src = &plane[iy * w..][..w];
+                    out[..xlo].fill(0.0);
+                    out[xhi..].fill(0.0);
+                    let start = (x0 + (xlo * s.stride) as isize) as usize;
+                    if s.stride == 1 {
+                        out[xlo..xhi].copy_from_slice(&src[start..start + (xhi - xlo)]);
+                    } else {
+                        for (v, ix) in out[xlo..xhi].iter_mut().zip((start..).step_by(s.stride)) {
+                            *v = src[ix];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Folds `col` back onto one image's gradient, adding every tap's contribution.
+fn col2im(col: &[f32], s: &ConvShape, h: usize, w: usize, dx: &mut [f32]) {
+    let (ho, wo) = s.out_size(h, w);
+    let n = ho * wo;
+    for ci in 0..s.cin {
+        let plane = &mut dx[ci * h * w..][..h * w];
+        for ky in 0..s.k {
+            let (y0, ylo, yhi) = tap_range(s, ky, h, ho);
+            for kx in 0..s.k {
+                let (x0, xlo, xhi) = tap_range(s, kx, w, wo);
+                if xlo >= xhi {
+                    continue;
+                }
+                let row = &col[((ci * s.k + ky) * s.k + kx) * n..][..n];
+                for oy in ylo..yhi {
+                    let iy = (y0 + (oy * s.stride) as isize) as usize;
+                    let dst = &mut plane[iy * w..][..w];
+                    let start = (x0 + (xlo * s.stride) as isize) as usize;
+                    let g = &row[oy * wo + xlo..oy * wo + xhi];
+                    if s.stride == 1 {
+                        dst[start..start + g.len()]
+                            .iter_mut()
+                            .zip(g)
+                            .for_each(|(d, g)| *d += g);
+                    } else {
+                        for (g, ix) in g.iter().zip((start..).step_by(s.stride)) {
+                            dst[ix] += g;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+thread_local! {
+    /// Each worker thread's im2col buffers, kept between calls: a fresh multi-megabyte `Vec`
+    /// per image and layer went to the system allocator and back every step, and the page
+    /// faults of that churn cost more than the unfolding itself.
+    static COLUMNS: std::cell::RefCell<[Vec<f32>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
+}
+
+/// Runs `f` with this thread's two scratch buffers, grown to `len` each (contents arbitrary).
+fn with_columns<R>(len: usize, f: impl FnOnce(&mut [f32], &mut [f32]) -> R) -> R {
+    COLUMNS.with(|c| {
+        let mut c = c.borrow_mut();
+        let [a, b] = &mut *c;
+        for v in [&mut *a, &mut *b] {
+            if v.len() < len {
+                v.resize(len, 0.0);
+            }
+        }
+        f(&mut a[..len], &mut b[..len])
+    })
+}
+
+/// Convolution of every image with `weight` `[cout, cin, k, k]`, plus `bias` if given.
+pub fn conv_forward(x: &Maps, weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Maps {
+    assert_eq!(x.c, s.cin, "convolution input channels");
+    assert_eq!(weight.len(), s.weight_len(), "convolution weight size");
+    let (ho, wo) = s.out_size(x.h, x.w);
+    let n = ho * wo;
+    let kk = s.cin * s.k * s.k;
+    let mut y = Maps::zeros(x.b, s.cout, ho, wo);
+    y.data
+        .par_chunks_mut(s.cout * n)
+        .zip(x.data.par_chunks(x.image_len()))
+        .for_each(|(yi, xi)| {
+            with_columns(kk * n, |col, _| {
+                let col: &[f32] = if s.is_pointwise() {
+                    xi
+                } else {
+                    im2col(xi, s, x.h, x.w, col);
+                    col
+                };
+                matmul(s.cout, n, kk, yi, weight, (kk, 1), col, (n, 1));
+            });
+            if let Some(bias) = bias {
+                for (row, b) in yi.chunks_mut(n).zip(bias) {
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            }
+        });
+    y
+}
+
+/// Gradients of a convolution: of the weight, of the bias (when it has one) and, when asked,
+/// of the input.
+pub struct ConvGrads {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub input: Option<Maps>,
+}
+
+/// One image's share of [`ConvGrads`].
+struct ImageGrads {
+    dw: Vec<f32>,
+    db: Vec<f32>,
+    dx: Option<Vec<f32>>,
+}
+
+pub fn conv_backward(
+    x: &Maps,
+    weight: &[f32],
+    dy: &Maps,
+    s: &ConvShape,
+    need_input: bool,
+) -> ConvGrads {
+    let (ho, wo) = s.out_size(x.h, x.w);
+    assert_eq!(
+        dy.shape(),
+        [x.b, s.cout, ho, wo],
+        "convolution gradient shape"
+    );
+    let n = ho * wo;
+    let kk = s.cin * s.k * s.k;
+    let per_image: Vec<ImageGrads> = x
+        .data
+        .par_chunks(x.image_len())
+        .zip(dy.data.par_chunks(s.cout * n))
+        .map(|(xi, dyi)| {
+            with_columns(kk * n, |col, dcol| {
+                let col: &[f32] = if s.is_pointwise() {
+                    xi
+                } else {
+                    im2col(xi, s, x.h, x.w, col);
+                    col
+                };
+                // dW_i = dY_i · col_iᵀ
+                let mut dw = vec![0.0; s.weight_len()];
+                matmul(s.cout, kk, n, &mut dw, dyi, (n, 1), col, (1, n));
+                let db: Vec<f32> = dyi.chunks(n).map(|r| r.iter().sum()).collect();
+                let dx = need_input.then(|| {
+                    // dcol = Wᵀ · dY_i
+                    matmul(kk, n, s.cout, dcol, weight, (1, kk), dyi, (n, 1));
+                    if s.is_pointwise() {
+                        dcol.to_vec()
+                    } else {
+                        let mut dx = vec![0.0; x.image_len()];
+                        col2im(dcol, s, x.h, x.w, &mut dx);
+                        dx
+                    }
+                });
+                ImageGrads { dw, db, dx }
+            })
+        })
+        .collect();
+    let mut weight_grad = vec![0.0; s.weight_len()];
+    let mut bias_grad = vec![0.0; s.cout];
+    let mut input = need_input.then(|| Vec::with_capacity(x.data.len()));
+    for ImageGrads { dw, db, dx } in per_image {
+        weight_grad.iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
+        bias_grad.iter_mut().zip(&db).for_each(|(a, b)| *a += b);
+        if let (Some(all), Some(dx)) = (input.as_mut(), dx) {
+            all.extend(dx);
+        }
+    }
+    ConvGrads {
+        weight: weight_grad,
+        bias: bias_grad,
+        input: input.map(|d| Maps::new(d, x.b, x.c, x.h, x.w)),
+    }
+}
+
+/// Batch norm's epsilon, as burn's `BatchNorm` default.
+pub const BN_EPSILON: f64 = 1e-5;
+
+/// What batch norm + ReLU in training mode keeps for its backward pass.
+pub struct BnTape {
+    /// The normalised input, `(z − mean) / sqrt(var + ε)`.
+    pub xhat: Maps,
+    /// The output after the ReLU.
+    pub out: Maps,
+    pub inv_std: Vec<f32>,
+    /// The batch's mean and (biased) variance per channel, for the running statistics.
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+}
+
+/// Per-channel sums over batch and space of `f(channel, plane offset, j)` for every plane
+/// element `j`, image by image in order.
+fn channel_sums(m: &Maps, f: impl Fn(usize, usize, usize) -> f64 + Sync) -> Vec<f64> {
+    let hw = m.h * m.w;
+    let per_image: Vec<Vec<f64>> = (0..m.b)
+        .into_par_iter()
+        .map(|b| {
+            (0..m.c)
+                .map(|c| {
+                    let base = (b * m.c + c) * hw;
+                    (0..hw).map(|j| f(c, base, j)).sum()
+                })
+                .collect()
+        })
+        .collect();
+    let mut sums = vec![0.0; m.c];
+    for img in per_image {
+        sums.iter_mut().zip(img).for_each(|(s, v)| *s += v);
+    }
+    sums
+}
+
+/// Batch norm over batch and space with the batch's statistics, then ReLU.
+pub fn bn_relu_forward(z: &Maps, gamma: &[f32], beta: &[f32]) -> BnTape {
+    let count = (z.b * z.h * z.w) as f64;
+    let hw = z.h * z.w;
+    let v = &z.data;
+    let mean: Vec<f64> = channel_sums(z, |_, base, j| f64::from(v[base + j]))
+        .into_iter()
+        .map(|s| s / count)
+        .collect();
+    let var: Vec<f64> = channel_sums(z, |c, base, j| {
+        let d = f64::from(v[base + j]) - mean[c];
+        d * d
+    })
+    .into_iter()
+    .map(|s| s / count)
+    .collect();
+    let inv_std: Vec<f32> = var
+        .iter()
+        .map(|v| (1.0 / (v + BN_EPSILON).sqrt()) as f32)
+        .collect();
+    let mean32: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
+    let mut xhat = Maps::zeros(z.b, z.c, z.h, z.w);
+    let mut out = Maps::zeros(z.b, z.c, z.h, z.w);
+    xhat.data
+        .par_chunks_mut(hw)
+        .zip(out.data.par_chunks_mut(hw))
+        .zip(z.data.par_chunks(hw))
+        .enumerate()
+        .for_each(|(plane, ((xh, o), zi))| {
+            let c = plane % z.c;
+            let (m, s, g, b) = (mean32[c], inv_std[c], gamma[c], beta[c]);
+            for ((xh, o), &v) in xh.iter_mut().zip(o.iter_mut()).zip(zi) {
+                *xh = (v - m) * s;
+                *o = (*xh * g + b).max(0.0);
+            }
+        });
+    BnTape {
+        xhat,
+        out,
+        inv_std,
+        mean: mean32,
+        var: var.iter().map(|&v| v as f32).collect(),
+    }
+}
+
+/// Gradients of batch norm + ReLU: of the input, of gamma and of beta.
+pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: &Maps) -> (Maps, Vec<f32>, Vec<f32>) {
+    let m = &tape.xhat;
+    assert_eq!(dout.shape(), m.shape(), "batch-norm gradient shape");
+    let hw = m.h * m.w;
+    let count = (m.b * hw) as f32;
+    // The gradient through the ReLU: zero where the output was clipped.
+    let mut g = dout.clone();
+    g.data
+        .par_chunks_mut(hw)
+        .zip(tape.out.data.par_chunks(hw))
+        .for_each(|(g, o)| {
+            g.iter_mut()
+                .zip(o)
+                .for_each(|(g, &o)| *g = if o > 0.0 { *g } else { 0.0 })
+        });
+    let (gd, xd) = (&g.data, &m.data);
+    let dbeta: Vec<f32> = channel_sums(m, |_, base, j| f64::from(gd[base + j]))
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+    let dgamma: Vec<f32> = channel_sums(m, |_, base, j| f64::from(gd[base + j] * xd[base + j]))
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+    g.data
+        .par_chunks_mut(hw)
+        .zip(m.data.par_chunks(hw))
+        .enumerate()
+        .for_each(|(plane, (d, xh))| {
+            let c = plane % m.c;
+            let scale = gamma[c] * tape.inv_std[c] / count;
+            let (db, dg) = (dbeta[c], dgamma[c]);
+            for (d, &xh) in d.iter_mut().zip(xh) {
+                *d = scale * (count * *d - db - xh * dg);
+            }
+        });
+    (g, dgamma, dbeta)
+}
+
+/// Nearest-neighbour source index of every output coordinate, as burn's `interpolate`
+/// computes it: `floor(o · in / out)`.
+fn nearest_index(input: usize, output: usize) -> Vec<usize> {
+    let ratio = input as f64 / output as f64;
+    (0..output)
+        .map(|o| ((o as f64 * ratio).floor() as usize).min(input - 1))
+        .collect()
+}
+
+/// Nearest-neighbour resize of every map to `h × w`.
+pub fn upsample_nearest(x: &Maps, h: usize, w: usize) -> Maps {
+    let (iy, ix) = (nearest_index(x.h, h), nearest_index(x.w, w));
+    let mut y = Maps::zeros(x.b, x.c, h, w);
+    y.data
+        .par_chunks_mut(h * w)
+        .zip(x.data.par_chunks(x.h * x.w))
+        .for_each(|(out, src)| {
+            for (oy, row) in out.chunks_mut(w).enumerate() {
+                let s = &src[iy[oy] * x.w..][..x.w];
+                row.iter_mut().zip(&ix).for_each(|(v, &i)| *v = s[i]);
+            }
+        });
+    y
+}
+
+/// Gradient of [`upsample_nearest`] with respect to its `ih × iw` input.
+pub fn upsample_nearest_backward(dy: &Maps, ih: usize, iw: usize) -> Maps {
+    let (iy, ix) = (nearest_index(ih, dy.h), nearest_index(iw, dy.w));
+    let mut dx = Maps::zeros(dy.b, dy.c, ih, iw);
+    dx.data
+        .par_chunks_mut(ih * iw)
+        .zip(dy.data.par_chunks(dy.h * dy.w))
+        .for_each(|(d, g)| {
+            for (oy, row) in g.chunks(dy.w).enumerate() {
+                let dst = &mut d[iy[oy] * iw..][..iw];
+                row.iter().zip(&ix).for_each(|(v, &i)| dst[i] += v);
+            }
+        });
+    dx
+}
+
+/// Bilinear taps of every output coordinate with `align_corners = false`, as burn's
+/// `interpolate` computes them: the two source indices and the weight of the second.
+fn bilinear_taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
+    let ratio = input as f64 / output as f64;
+    (0..output)
+        .map(|o| {
+            let src = (o as f64 + 0.5) * ratio - 0.5;
+            let lo = src.floor().max(0.0) as usize;
+            let hi = (lo + 1).min(input - 1);
+            (lo, hi, (src - lo as f64).max(0.0) as f32)
+        })
+        .collect()
+}
+
+/// Bilinear resize of every map to `h × w` (`align_corners = false`).
+pub fn upsample_bilinear(x: &Maps, h: usize, w: usize) -> Maps {
+    let (ty, tx) = (bilinear_taps(x.h, h), bilinear_taps(x.w, w));
+    let mut y = Maps::zeros(x.b, x.c, h, w);
+    y.data
+        .par_chunks_mut(h * w)
+        .zip(x.data.par_chunks(x.h * x.w))
+        .for_each(|(out, src)| {
+            for (oy, row) in out.chunks_mut(w).enumerate() {
+                let (y0, y1, wy) = ty[oy];
+                let (r0, r1) = (&src[y0 * x.w..][..x.w], &src[y1 * x.w..][..x.w]);
+                for (v, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
+                    *v = r0[x0] * (1.0 - wx) * (1.0 - wy)
+                        + r0[x1] * wx * (1.0 - wy)
+                        + r1[x0] * (1.0 - wx) * wy
+                        + r1[x1] * wx * wy;
+                }
+            }
+        });
+    y
+}
+
+/// Gradient of [`upsample_bilinear`] with respect to its `ih × iw` input.
+pub fn upsample_bilinear_backward(dy: &Maps, ih: usize, iw: usize) -> Maps {
+    let (ty, tx) = (bilinear_taps(ih, dy.h), bilinear_taps(iw, dy.w));
+    let mut dx = Maps::zeros(dy.b, dy.c, ih, iw);
+    dx.data
+        .par_chunks_mut(ih * iw)
+        .zip(dy.data.par_chunks(dy.h * dy.w))
+        .for_each(|(d, g)| {
+            for (oy, row) in g.chunks(dy.w).enumerate() {
+                let (y0, y1, wy) = ty[oy];
+                for (&v, &(x0, x1, wx)) in row.iter().zip(&tx) {
+                    d[y0 * iw + x0] += v * (1.0 - wx) * (1.0 - wy);
+                    d[y0 * iw + x1] += v * wx * (1.0 - wy);
+                    d[y1 * iw + x0] += v * (1.0 - wx) * wy;
+                    d[y1 * iw + x1] += v * wx * wy;
+                }
+            }
+        });
+    dx
+}
+
+/// Rearranges `[b, k·r², h, w]` into `[b, k, r·h, r·w]`: channel `k·r² + dy·r + dx` becomes
+/// pixel `(r·y + dy, r·x + dx)` of map `k` (the model's `pixel_shuffle`).
+pub fn pixel_shuffle(x: &Maps, r: usize) -> Maps {
+    if r == 1 {
+        return x.clone();
+    }
+    let k = x.c / (r * r);
+    let (h, w) = (x.h * r, x.w * r);
+    let mut y = Maps::zeros(x.b, k, h, w);
+    for b in 0..x.b {
+        for c in 0..x.c {
+            let (kk, sub) = (c / (r * r), c % (r * r));
+            let (dy, dx) = (sub / r, sub % r);
+            for yy in 0..x.h {
+                for xx in 0..x.w {
+                    y.data[((b * k + kk) * h + r * yy + dy) * w + r * xx + dx] =
+                        x.data[((b * x.c + c) * x.h + yy) * x.w + xx];
+                }
+            }
+        }
+    }
+    y
+}
+
+/// The inverse permutation of [`pixel_shuffle`], which is also its gradient.
+pub fn pixel_unshuffle(y: &Maps, r: usize) -> Maps {
+    if r == 1 {
+        return y.clone();
+    }
+    let c = y.c * r * r;
+    let (h, w) = (y.h / r, y.w / r);
+    let mut x = Maps::zeros(y.b, c, h, w);
+    for b in 0..y.b {
+        for ch in 0..c {
+            let (kk, sub) = (ch / (r * r), ch % (r * r));
+            let (dy, dx) = (sub / r, sub % r);
+            for yy in 0..h {
+                for xx in 0..w {
+                    x.data[((b * c + ch) * h + yy) * w + xx] =
+                        y.data[((b * y.c + kk) * y.h + r * yy + dy) * y.w + r * xx + dx];
+                }
+            }
+        }
+    }
+    x
+}
