@@ -6,7 +6,8 @@
 //! inference is measured inside a one-thread rayon pool — one core, as the target is stated —
 //! and the training step on the global pool, every core, as training runs. The labels say
 //! which. Weights are freshly initialised: speed does not depend on what the network has
-//! learnt.
+//! learnt. The network's share of a training step is also timed on burn's autodiff, the
+//! reference the training engine replaced, in the same run, with the ratio of the two.
 
 use crate::data::SampleSource;
 use crate::error::DetectError;
@@ -119,5 +120,88 @@ pub fn figures() -> Result<Vec<Figure>, DetectError> {
         max: step.max / steps as f64,
         ..step
     });
+    out.extend(network_step_against_burn(&source, &config, b)?);
     Ok(out)
+}
+
+/// The network's part of a training step, forward + backward + AdamW on one batch, on the
+/// engine and on burn's autodiff (the flex backend: what trained the detector before the
+/// engine), with the same weights and output gradients, and the ratio of the two medians.
+fn network_step_against_burn(
+    source: &Synthetic,
+    config: &ModelConfig,
+    b: usize,
+) -> Result<Vec<Figure>, DetectError> {
+    use crate::engine::{AdamW, Engine, Outputs, Params};
+    use crate::kernels::Maps;
+    use burn::module::Module;
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::tensor::{Tensor, TensorData};
+    let device = crate::device().autodiff();
+    let input: Vec<f32> = (0..b as u64)
+        .map(|i| {
+            source
+                .sample(i)
+                .map(|s| crate::data::encode_input(config, &s.frame))
+        })
+        .collect::<Result<Vec<_>, _>>()?
+        .concat();
+    let (h, w) = (config.input_height as usize, config.input_width as usize);
+    let c = config.in_channels();
+    let engine = Engine::new(config);
+    let net = Net::new(config, 0, &device);
+    let mut params = Params::from_net(&net.valid())?;
+    let mut adam = AdamW::new(&params, 1e-4, 1e-8);
+    // Output gradients: a fixed ramp, so both sides back-propagate the same numbers.
+    let ramp = |m: &Maps| {
+        let data = (0..m.data.len())
+            .map(|i| (i % 7) as f32 / 7.0 - 0.4)
+            .collect();
+        Maps::new(data, m.b, m.c, m.h, m.w)
+    };
+    let ours = time_ms("detect: network fwd+bwd+AdamW, engine", 1, 5, || {
+        let (out, tape) = engine.forward(&params, Maps::new(input.clone(), b, c, h, w));
+        let d = Outputs {
+            heat: ramp(&out.heat),
+            boxes: ramp(&out.boxes),
+            mask: ramp(&out.mask),
+        };
+        let grads = engine.backward(&params, &tape, &d);
+        engine.update_running_stats(&mut params, &tape);
+        adam.step(1e-3, &mut params, &grads);
+    });
+    let mut net = Some(net);
+    let mut optim = AdamWConfig::new()
+        .with_weight_decay(1e-4)
+        .with_epsilon(1e-8)
+        .init();
+    let burn = time_ms(
+        "detect: network fwd+bwd+AdamW, burn autodiff (reference)",
+        1,
+        5,
+        || {
+            let Some(current) = net.take() else { return };
+            let x = Tensor::<4>::from_data(TensorData::new(input.clone(), [b, c, h, w]), &device);
+            let out = current.forward(x);
+            let lin = |o: Tensor<4>| {
+                let dims = o.dims();
+                let m = Maps::zeros(dims[0], dims[1], dims[2], dims[3]);
+                let r = ramp(&m);
+                (o * Tensor::<4>::from_data(TensorData::new(r.data, dims), &device)).sum()
+            };
+            let objective = lin(out.heat) + lin(out.boxes) + lin(out.mask);
+            let grads = GradientsParams::from_grads(objective.backward(), &current);
+            net = Some(optim.step(1e-3, current, grads));
+        },
+    );
+    let ratio = burn.median / ours.median;
+    let speedup = Figure {
+        name: format!("detect: network step, burn / engine (batch {b})"),
+        unit: "x".into(),
+        median: ratio,
+        min: burn.min / ours.max,
+        max: burn.max / ours.min,
+        runs: ours.runs,
+    };
+    Ok(vec![ours, burn, speedup])
 }

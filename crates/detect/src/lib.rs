@@ -5,6 +5,8 @@
 //!   encoder–decoder instead of Mask R-CNN: labels are instances, so no anchors or NMS);
 //! * [`train`]: AdamW with warm-up and cosine decay, on-line augmentation ([`data`]), budgets in
 //!   steps or minutes, checkpoints and exact `--resume` ([`store`] for the directory layout);
+//!   the steps run on [`engine`], the network's forward and backward passes written out over
+//!   [`kernels`], with the loss of [`loss`];
 //! * [`sources`]: training data from the dreaming stream (default) or a dreamed COCO dataset;
 //! * [`infer`]: [`Detector::load`] / [`Detector::detect`] / [`Detector::detect_batch`];
 //! * [`eval`]: COCO box and mask AP per label against episodes' ground truth;
@@ -37,8 +39,9 @@ pub use train::{Budget, MaskLoss, Progress, Start, TrainConfig, TrainReport, tra
 
 use dreamitate_core::{BBox, Mask};
 
-/// The device the network runs on: the pure-Rust flex CPU backend, or with the `cuda` feature
-/// the first NVIDIA GPU.
+/// The device the network runs inference on: the pure-Rust flex CPU backend, or with the
+/// `cuda` feature the first NVIDIA GPU. Training runs on the CPU [`engine`] either way (that
+/// is what makes a detector in minutes on two cores; a GPU would need burn's autodiff back).
 pub fn device() -> burn::tensor::Device {
     #[cfg(feature = "cuda")]
     {
