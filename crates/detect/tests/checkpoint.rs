@@ -115,6 +115,26 @@ fn resume_gives_the_same_weights_as_an_uninterrupted_run() {
     assert!(weights(&whole) != weights(&other));
 }
 
+/// The training engine sums over the batch image by image in order, so one thread and two
+/// give the same weights, bit for bit.
+#[test]
+fn training_does_not_depend_on_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let trained = |threads: usize| {
+        let out = dir.path().join(format!("t{threads}"));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| run(&out, 3, Start::Fresh, None)).unwrap();
+        weights(&out)
+    };
+    assert!(
+        trained(1) == trained(3),
+        "weights differ between 1 and 3 threads"
+    );
+}
+
 #[test]
 fn corrupt_or_mismatched_checkpoints_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
