@@ -127,6 +127,20 @@ const MOMENT_PREFIXES: [&str; 2] = ["moment_1.", "moment_2."];
 /// Reads AdamW's first and second moments of a checkpoint.
 pub fn read_optimizer(dir: &Path) -> Result<(Params, Params), DetectError> {
     let path = dir.join(OPTIMIZER_FILE);
+    if !path.exists() {
+        let message = if dir.join("optimizer.bpk").exists() {
+            format!(
+                "no {OPTIMIZER_FILE}: the checkpoint was written by burn's optimizer, before the \
+                 training engine; it loads as a model and can be fine-tuned, not resumed"
+            )
+        } else {
+            format!("no {OPTIMIZER_FILE}")
+        };
+        return Err(DetectError::Resume {
+            path: dir.to_owned(),
+            message,
+        });
+    }
     let bytes = read_bytes(&path)?;
     let bad = |message: String| DetectError::Resume {
         path: path.clone(),

@@ -185,6 +185,16 @@ fn corrupt_or_mismatched_checkpoints_are_clear_errors() {
     fs::write(bad.join(OPTIMIZER_FILE), b"garbage").unwrap();
     let err = run(&bad, 6, Start::Resume, None).unwrap_err();
     assert!(matches!(err, DetectError::Resume { .. }), "{err}");
+    // A checkpoint of the burn optimizer's days: named, and refused as a resume.
+    let old = dir.path().join("old");
+    copy_dir(&out, &old);
+    fs::rename(old.join(OPTIMIZER_FILE), old.join("optimizer.bpk")).unwrap();
+    let err = run(&old, 6, Start::Resume, None).unwrap_err();
+    assert!(
+        matches!(err, DetectError::Resume { .. })
+            && err.to_string().contains("before the training engine"),
+        "{err}"
+    );
     let three = Synthetic::new(3, W, H, 1).unwrap();
     let model = ModelConfig::new(three.labels().to_vec(), W, H);
     let err = train(&three, model, config(6), &out, Start::Resume, &mut |_| {
