@@ -142,7 +142,8 @@ pub struct Outputs {
     pub mask: Maps,
 }
 
-/// A convolution + batch norm + ReLU block's input and what its backward pass needs.
+/// What a convolution + batch norm + ReLU block's backward pass needs besides its input
+/// (the previous block's output, kept in that block's tape).
 struct BlockTape {
     name: &'static str,
     shape: ConvShape,
