@@ -153,18 +153,14 @@ fn network_step_against_burn(
     let mut params = Params::from_net(&net.valid())?;
     let mut adam = AdamW::new(&params, 1e-4, 1e-8);
     // Output gradients: a fixed ramp, so both sides back-propagate the same numbers.
-    let ramp = |m: &Maps| {
-        let data = (0..m.data.len())
-            .map(|i| (i % 7) as f32 / 7.0 - 0.4)
-            .collect();
-        Maps::new(data, m.b, m.c, m.h, m.w)
-    };
+    let ramp = |len: usize| -> Vec<f32> { (0..len).map(|i| (i % 7) as f32 / 7.0 - 0.4).collect() };
+    let ramp_like = |m: &Maps| Maps::new(ramp(m.data.len()), m.b, m.c, m.h, m.w);
     let ours = time_ms("detect: network fwd+bwd+AdamW, engine", 1, 5, || {
         let (out, tape) = engine.forward(&params, Maps::new(input.clone(), b, c, h, w));
         let d = Outputs {
-            heat: ramp(&out.heat),
-            boxes: ramp(&out.boxes),
-            mask: ramp(&out.mask),
+            heat: ramp_like(&out.heat),
+            boxes: ramp_like(&out.boxes),
+            mask: ramp_like(&out.mask),
         };
         let grads = engine.backward(&params, &tape, &d);
         engine.update_running_stats(&mut params, &tape);
@@ -185,9 +181,8 @@ fn network_step_against_burn(
             let out = current.forward(x);
             let lin = |o: Tensor<4>| {
                 let dims = o.dims();
-                let m = Maps::zeros(dims[0], dims[1], dims[2], dims[3]);
-                let r = ramp(&m);
-                (o * Tensor::<4>::from_data(TensorData::new(r.data, dims), &device)).sum()
+                let r = ramp(dims.iter().product());
+                (o * Tensor::<4>::from_data(TensorData::new(r, dims), &device)).sum()
             };
             let objective = lin(out.heat) + lin(out.boxes) + lin(out.mask);
             let grads = GradientsParams::from_grads(objective.backward(), &current);

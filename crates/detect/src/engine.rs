@@ -91,20 +91,18 @@ impl Params {
             .map_err(|e| DetectError::Setup(format!("cannot serialise tensors: {e}")))
     }
 
-    /// The same names and shapes, every value zero (an optimizer's first moments).
-    pub fn zeros_like(&self) -> Self {
+    /// The trainable tensors' names and shapes, every value zero (an optimizer's moments).
+    pub fn trainable_zeros(&self) -> Self {
         let tensors = self
             .tensors
             .iter()
+            .filter(|(n, _)| is_trainable(n))
             .map(|(n, t)| {
-                let data = vec![0.0; t.data.len()];
-                (
-                    n.clone(),
-                    Tensor {
-                        shape: t.shape.clone(),
-                        data,
-                    },
-                )
+                let zero = Tensor {
+                    shape: t.shape.clone(),
+                    data: vec![0.0; t.data.len()],
+                };
+                (n.clone(), zero)
             })
             .collect();
         Self { tensors }
@@ -304,9 +302,9 @@ impl Engine {
         let (dz, dgamma, dbeta) = kernels::bn_relu_backward(&b.bn, gamma, dout);
         let weight = p.get(&key(b.name, "conv.weight"));
         let g = kernels::conv_backward(input, weight, &dz, &b.shape, need_input);
-        add_grad(grads, &key(b.name, "conv.weight"), &g.weight);
-        add_grad(grads, &key(b.name, "bn.gamma"), &dgamma);
-        add_grad(grads, &key(b.name, "bn.beta"), &dbeta);
+        set_grad(grads, p, key(b.name, "conv.weight"), g.weight);
+        set_grad(grads, p, key(b.name, "bn.gamma"), dgamma);
+        set_grad(grads, p, key(b.name, "bn.beta"), dbeta);
         g.input
     }
 
@@ -334,8 +332,8 @@ impl Engine {
         grads: &mut Params,
     ) -> Maps {
         let g = kernels::conv_backward(x, p.get(&key(name, "weight")), dy, &conv1(x.c, dy.c), true);
-        add_grad(grads, &key(name, "weight"), &g.weight);
-        add_grad(grads, &key(name, "bias"), &g.bias);
+        set_grad(grads, p, key(name, "weight"), g.weight);
+        set_grad(grads, p, key(name, "bias"), g.bias);
         match g.input {
             Some(d) => d,
             None => unreachable!("conv_backward returns the input gradient it is asked for"),
@@ -344,20 +342,8 @@ impl Engine {
 
     /// Gradients of every trainable tensor given the gradients of the three outputs.
     pub fn backward(&self, p: &Params, tape: &Tape, d: &Outputs) -> Params {
-        let mut grads = Params {
-            tensors: p
-                .tensors
-                .iter()
-                .filter(|(name, _)| is_trainable(name))
-                .map(|(name, t)| {
-                    let zero = Tensor {
-                        shape: t.shape.clone(),
-                        data: vec![0.0; t.data.len()],
-                    };
-                    (name.clone(), zero)
-                })
-                .collect(),
-        };
+        // Each trainable tensor is used once in the network, so each gets exactly one gradient.
+        let mut grads = Params::default();
         let g = &mut grads;
         let d_mask_raw = kernels::pixel_unshuffle(&d.mask, self.config.mask_upscale());
         let d_mask_fuse = self.pointwise_grads(p, "mask", &tape.mask_fuse.bn.out, &d_mask_raw, g);
@@ -397,9 +383,13 @@ impl Engine {
     }
 }
 
-fn add_grad(grads: &mut Params, name: &str, g: &[f32]) {
-    let acc = grads.get_mut(name);
-    acc.iter_mut().zip(g).for_each(|(a, b)| *a += b);
+/// Records the gradient of weight `name`, shaped as the weight.
+fn set_grad(grads: &mut Params, p: &Params, name: String, data: Vec<f32>) {
+    let shape = match p.tensors.get(&name) {
+        Some(t) => t.shape.clone(),
+        None => panic!("the network has no tensor '{name}'"),
+    };
+    grads.tensors.insert(name, Tensor { shape, data });
 }
 
 /// AdamW with burn's update rule: moments with bias correction, then
@@ -420,21 +410,13 @@ pub struct AdamW {
 impl AdamW {
     /// A fresh optimizer for the trainable tensors of `params`.
     pub fn new(params: &Params, weight_decay: f32, epsilon: f32) -> Self {
-        let trainable = Params {
-            tensors: params
-                .tensors
-                .iter()
-                .filter(|(n, _)| is_trainable(n))
-                .map(|(n, t)| (n.clone(), t.clone()))
-                .collect(),
-        };
         Self {
             beta_1: 0.9,
             beta_2: 0.999,
             epsilon,
             weight_decay,
-            moment_1: trainable.zeros_like(),
-            moment_2: trainable.zeros_like(),
+            moment_1: params.trainable_zeros(),
+            moment_2: params.trainable_zeros(),
             time: 0,
         }
     }
@@ -605,29 +587,20 @@ mod tests {
     /// correction makes m̂ = g, v̂ = g²) after the decay.
     #[test]
     fn adamw_first_step_is_signed_gradient_descent_after_decay() {
-        let mut params = Params::default();
-        params.tensors.insert(
-            "w".into(),
-            Tensor {
-                shape: vec![3],
-                data: vec![1.0, -2.0, 0.5],
-            },
-        );
-        params.tensors.insert(
-            "bn.running_mean".into(),
-            Tensor {
-                shape: vec![1],
-                data: vec![7.0],
-            },
-        );
-        let mut grads = Params::default();
-        grads.tensors.insert(
-            "w".into(),
-            Tensor {
-                shape: vec![3],
-                data: vec![0.3, -4.0, 0.0],
-            },
-        );
+        let named = |entries: &[(&str, &[f32])]| Params {
+            tensors: entries
+                .iter()
+                .map(|(n, d)| {
+                    let t = Tensor {
+                        shape: vec![d.len()],
+                        data: d.to_vec(),
+                    };
+                    (n.to_string(), t)
+                })
+                .collect(),
+        };
+        let mut params = named(&[("w", &[1.0, -2.0, 0.5]), ("bn.running_mean", &[7.0])]);
+        let grads = named(&[("w", &[0.3, -4.0, 0.0])]);
         let mut adam = AdamW::new(&params, 0.1, 1e-8);
         assert_eq!(
             adam.moment_1.tensors.len(),

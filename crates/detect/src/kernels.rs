@@ -272,7 +272,9 @@ pub fn conv_forward(x: &Maps, weight: &[f32], bias: Option<&[f32]>, s: &ConvShap
         .par_chunks_mut(s.cout * n)
         .zip(x.data.par_chunks(x.image_len()))
         .for_each(|(yi, xi)| {
-            with_columns(kk * n, |col, _| {
+            // A 1×1 convolution reads its input as the columns and needs no scratch.
+            let scratch = if s.is_pointwise() { 0 } else { kk * n };
+            with_columns(scratch, |col, _| {
                 let col: &[f32] = if s.is_pointwise() {
                     xi
                 } else {
@@ -490,6 +492,17 @@ pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: &Maps) -> (Maps, Vec
     (g, dgamma, dbeta)
 }
 
+/// A new `[b, c, h, w]` map whose every plane is `fill(out plane, source plane)` of `src`'s
+/// planes, in parallel (the shape of every resize and its gradient).
+fn map_planes(src: &Maps, h: usize, w: usize, fill: impl Fn(&mut [f32], &[f32]) + Sync) -> Maps {
+    let mut out = Maps::zeros(src.b, src.c, h, w);
+    out.data
+        .par_chunks_mut(h * w)
+        .zip(src.data.par_chunks(src.h * src.w))
+        .for_each(|(o, s)| fill(o, s));
+    out
+}
+
 /// Nearest-neighbour source index of every output coordinate, as burn's `interpolate`
 /// computes it: `floor(o · in / out)`.
 fn nearest_index(input: usize, output: usize) -> Vec<usize> {
@@ -502,33 +515,23 @@ fn nearest_index(input: usize, output: usize) -> Vec<usize> {
 /// Nearest-neighbour resize of every map to `h × w`.
 pub fn upsample_nearest(x: &Maps, h: usize, w: usize) -> Maps {
     let (iy, ix) = (nearest_index(x.h, h), nearest_index(x.w, w));
-    let mut y = Maps::zeros(x.b, x.c, h, w);
-    y.data
-        .par_chunks_mut(h * w)
-        .zip(x.data.par_chunks(x.h * x.w))
-        .for_each(|(out, src)| {
-            for (oy, row) in out.chunks_mut(w).enumerate() {
-                let s = &src[iy[oy] * x.w..][..x.w];
-                row.iter_mut().zip(&ix).for_each(|(v, &i)| *v = s[i]);
-            }
-        });
-    y
+    map_planes(x, h, w, |out, src| {
+        for (oy, row) in out.chunks_mut(w).enumerate() {
+            let s = &src[iy[oy] * x.w..][..x.w];
+            row.iter_mut().zip(&ix).for_each(|(v, &i)| *v = s[i]);
+        }
+    })
 }
 
 /// Gradient of [`upsample_nearest`] with respect to its `ih × iw` input.
 pub fn upsample_nearest_backward(dy: &Maps, ih: usize, iw: usize) -> Maps {
     let (iy, ix) = (nearest_index(ih, dy.h), nearest_index(iw, dy.w));
-    let mut dx = Maps::zeros(dy.b, dy.c, ih, iw);
-    dx.data
-        .par_chunks_mut(ih * iw)
-        .zip(dy.data.par_chunks(dy.h * dy.w))
-        .for_each(|(d, g)| {
-            for (oy, row) in g.chunks(dy.w).enumerate() {
-                let dst = &mut d[iy[oy] * iw..][..iw];
-                row.iter().zip(&ix).for_each(|(v, &i)| dst[i] += v);
-            }
-        });
-    dx
+    map_planes(dy, ih, iw, |d, g| {
+        for (oy, row) in g.chunks(dy.w).enumerate() {
+            let dst = &mut d[iy[oy] * iw..][..iw];
+            row.iter().zip(&ix).for_each(|(v, &i)| dst[i] += v);
+        }
+    })
 }
 
 /// Bilinear taps of every output coordinate with `align_corners = false`, as burn's
@@ -548,66 +551,64 @@ fn bilinear_taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
 /// Bilinear resize of every map to `h × w` (`align_corners = false`).
 pub fn upsample_bilinear(x: &Maps, h: usize, w: usize) -> Maps {
     let (ty, tx) = (bilinear_taps(x.h, h), bilinear_taps(x.w, w));
-    let mut y = Maps::zeros(x.b, x.c, h, w);
-    y.data
-        .par_chunks_mut(h * w)
-        .zip(x.data.par_chunks(x.h * x.w))
-        .for_each(|(out, src)| {
-            for (oy, row) in out.chunks_mut(w).enumerate() {
-                let (y0, y1, wy) = ty[oy];
-                let (r0, r1) = (&src[y0 * x.w..][..x.w], &src[y1 * x.w..][..x.w]);
-                for (v, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
-                    *v = r0[x0] * (1.0 - wx) * (1.0 - wy)
-                        + r0[x1] * wx * (1.0 - wy)
-                        + r1[x0] * (1.0 - wx) * wy
-                        + r1[x1] * wx * wy;
-                }
+    map_planes(x, h, w, |out, src| {
+        for (oy, row) in out.chunks_mut(w).enumerate() {
+            let (y0, y1, wy) = ty[oy];
+            let (r0, r1) = (&src[y0 * x.w..][..x.w], &src[y1 * x.w..][..x.w]);
+            for (v, &(x0, x1, wx)) in row.iter_mut().zip(&tx) {
+                *v = r0[x0] * (1.0 - wx) * (1.0 - wy)
+                    + r0[x1] * wx * (1.0 - wy)
+                    + r1[x0] * (1.0 - wx) * wy
+                    + r1[x1] * wx * wy;
             }
-        });
-    y
+        }
+    })
 }
 
 /// Gradient of [`upsample_bilinear`] with respect to its `ih × iw` input.
 pub fn upsample_bilinear_backward(dy: &Maps, ih: usize, iw: usize) -> Maps {
     let (ty, tx) = (bilinear_taps(ih, dy.h), bilinear_taps(iw, dy.w));
-    let mut dx = Maps::zeros(dy.b, dy.c, ih, iw);
-    dx.data
-        .par_chunks_mut(ih * iw)
-        .zip(dy.data.par_chunks(dy.h * dy.w))
-        .for_each(|(d, g)| {
-            for (oy, row) in g.chunks(dy.w).enumerate() {
-                let (y0, y1, wy) = ty[oy];
-                for (&v, &(x0, x1, wx)) in row.iter().zip(&tx) {
-                    d[y0 * iw + x0] += v * (1.0 - wx) * (1.0 - wy);
-                    d[y0 * iw + x1] += v * wx * (1.0 - wy);
-                    d[y1 * iw + x0] += v * (1.0 - wx) * wy;
-                    d[y1 * iw + x1] += v * wx * wy;
-                }
+    map_planes(dy, ih, iw, |d, g| {
+        for (oy, row) in g.chunks(dy.w).enumerate() {
+            let (y0, y1, wy) = ty[oy];
+            for (&v, &(x0, x1, wx)) in row.iter().zip(&tx) {
+                d[y0 * iw + x0] += v * (1.0 - wx) * (1.0 - wy);
+                d[y0 * iw + x1] += v * wx * (1.0 - wy);
+                d[y1 * iw + x0] += v * (1.0 - wx) * wy;
+                d[y1 * iw + x1] += v * wx * wy;
             }
-        });
-    dx
+        }
+    })
 }
 
-/// Rearranges `[b, k·r², h, w]` into `[b, k, r·h, r·w]`: channel `k·r² + dy·r + dx` becomes
-/// pixel `(r·y + dy, r·x + dx)` of map `k` (the model's `pixel_shuffle`).
+/// Every element of `[b, k·r², h, w]` with the index it takes in `[b, k, r·h, r·w]`:
+/// channel `k·r² + dy·r + dx` becomes pixel `(r·y + dy, r·x + dx)` of map `k`.
+fn shuffle_pairs(
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    r: usize,
+) -> impl Iterator<Item = (usize, usize)> {
+    let k = c / (r * r);
+    let (hr, wr) = (h * r, w * r);
+    (0..b * c * h * w).map(move |i| {
+        let (xx, yy) = (i % w, (i / w) % h);
+        let (ch, bb) = ((i / (w * h)) % c, i / (w * h * c));
+        let (kk, sub) = (ch / (r * r), ch % (r * r));
+        let (dy, dx) = (sub / r, sub % r);
+        (i, ((bb * k + kk) * hr + r * yy + dy) * wr + r * xx + dx)
+    })
+}
+
+/// Rearranges `[b, k·r², h, w]` into `[b, k, r·h, r·w]` (the model's `pixel_shuffle`).
 pub fn pixel_shuffle(x: &Maps, r: usize) -> Maps {
     if r == 1 {
         return x.clone();
     }
-    let k = x.c / (r * r);
-    let (h, w) = (x.h * r, x.w * r);
-    let mut y = Maps::zeros(x.b, k, h, w);
-    for b in 0..x.b {
-        for c in 0..x.c {
-            let (kk, sub) = (c / (r * r), c % (r * r));
-            let (dy, dx) = (sub / r, sub % r);
-            for yy in 0..x.h {
-                for xx in 0..x.w {
-                    y.data[((b * k + kk) * h + r * yy + dy) * w + r * xx + dx] =
-                        x.data[((b * x.c + c) * x.h + yy) * x.w + xx];
-                }
-            }
-        }
+    let mut y = Maps::zeros(x.b, x.c / (r * r), x.h * r, x.w * r);
+    for (low, high) in shuffle_pairs(x.b, x.c, x.h, x.w, r) {
+        y.data[high] = x.data[low];
     }
     y
 }
@@ -617,20 +618,9 @@ pub fn pixel_unshuffle(y: &Maps, r: usize) -> Maps {
     if r == 1 {
         return y.clone();
     }
-    let c = y.c * r * r;
-    let (h, w) = (y.h / r, y.w / r);
-    let mut x = Maps::zeros(y.b, c, h, w);
-    for b in 0..y.b {
-        for ch in 0..c {
-            let (kk, sub) = (ch / (r * r), ch % (r * r));
-            let (dy, dx) = (sub / r, sub % r);
-            for yy in 0..h {
-                for xx in 0..w {
-                    x.data[((b * c + ch) * h + yy) * w + xx] =
-                        y.data[((b * y.c + kk) * y.h + r * yy + dy) * y.w + r * xx + dx];
-                }
-            }
-        }
+    let mut x = Maps::zeros(y.b, y.c * r * r, y.h / r, y.w / r);
+    for (low, high) in shuffle_pairs(x.b, x.c, x.h, x.w, r) {
+        x.data[low] = y.data[high];
     }
     x
 }

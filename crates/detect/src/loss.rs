@@ -142,18 +142,16 @@ fn mask_term(x: &Maps, t: &Targets<'_>, mask_loss: MaskLoss) -> (f32, Maps) {
                 ds[j] = (p[j] - ts[j]) / all;
             }
             let mut loss = bce as f32 / all;
-            let ones;
-            let (rs, weight) = match mask_loss {
-                MaskLoss::WholeImage => {
-                    ones = vec![1.0; cells];
-                    (&ones[..], 1.0 / maps as f32)
-                }
-                MaskLoss::PerObject => (&t.mask_region[range], t.mask_objects[map] / n_obj),
+            // The region a map's Dice is judged in: the whole map, or the object's box.
+            let (region, weight) = match mask_loss {
+                MaskLoss::WholeImage => (None, 1.0 / maps as f32),
+                MaskLoss::PerObject => (Some(&t.mask_region[range]), t.mask_objects[map] / n_obj),
             };
             if weight == 0.0 {
                 return loss;
             }
-            if let MaskLoss::PerObject = mask_loss {
+            let r = |j: usize| region.map_or(1.0, |rs| rs[j]);
+            if let Some(rs) = region {
                 let area = rs.iter().sum::<f32>().max(1.0);
                 let mut region_bce = 0.0f64;
                 for j in 0..cells {
@@ -165,15 +163,15 @@ fn mask_term(x: &Maps, t: &Targets<'_>, mask_loss: MaskLoss) -> (f32, Maps) {
             // Dice: 1 − (2·Σ p·t·r + 1) / (Σ p·r + Σ t + 1), half weight.
             let (mut inter, mut p_sum, mut t_sum) = (0.0f32, 0.0f32, 0.0f32);
             for j in 0..cells {
-                inter += p[j] * ts[j] * rs[j];
-                p_sum += p[j] * rs[j];
+                inter += p[j] * ts[j] * r(j);
+                p_sum += p[j] * r(j);
                 t_sum += ts[j];
             }
             let denom = p_sum + t_sum + 1.0;
             let num = 2.0 * inter + 1.0;
             loss += 0.5 * (1.0 - num / denom) * weight;
             for j in 0..cells {
-                let d_p = -(2.0 * ts[j] * rs[j] * denom - num * rs[j]) / (denom * denom);
+                let d_p = -(2.0 * ts[j] * r(j) * denom - num * r(j)) / (denom * denom);
                 ds[j] += 0.5 * weight * d_p * p[j] * (1.0 - p[j]);
             }
             loss

@@ -386,12 +386,12 @@ pub fn train(
             {
                 break;
             }
-            let batch = rx
+            let mut batch = rx
                 .recv()
                 .map_err(|_| DetectError::Source("the data thread stopped".into()))??;
             let lr = learning_rate(&train, step, state.total_steps);
             let input = Maps::new(
-                batch.input.clone(),
+                std::mem::take(&mut batch.input),
                 batch.size,
                 model.in_channels(),
                 model.input_height as usize,
