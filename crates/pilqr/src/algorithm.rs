@@ -385,7 +385,8 @@ impl<C: Cost> Learner<C> {
     }
 
     /// The 'res_percent' rule, per step: compare the quadratic model's cost of the samples'
-    /// noise replayed through the fitted dynamics with their true cost-to-go; halve the step
+    /// noise replayed through the fitted dynamics, each from its own start
+    /// ([`approximated_cost`]), with their true cost-to-go; halve the step
     /// where the model explains the cost poorly, double it where it explains it well.
     fn adjust_step(
         &self,

@@ -82,8 +82,13 @@ pub fn forward(ctrl: &LinearGaussianController, info: &TrajInfo) -> Result<State
 }
 
 /// The quadratic cost model's prediction of every sample's per-step cost (N×T) when its
-/// noise is replayed through the fitted dynamics under `ctrl` from the mean initial state
-/// (GPS `approximated_cost`).
+/// noise is replayed through the fitted dynamics under `ctrl` (GPS `approximated_cost`).
+///
+/// Each sample is replayed from its own first state, not from the fitted initial mean: the
+/// residual c − ĉ is meant to hold only what the quadratic model and the linear dynamics
+/// miss, and a replay from the mean would add the cost of the difference in starts, which
+/// grows with the spread of the initial states and would make PI² weight samples and the
+/// step-size rule judge the model by where they started rather than by what it explains.
 pub fn approximated_cost(
     samples: &SampleList,
     ctrl: &LinearGaussianController,
@@ -91,17 +96,22 @@ pub fn approximated_cost(
 ) -> Result<DMatrix<f64>> {
     info.check(ctrl)?;
     let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
-    if samples.horizon() != t_len || samples.dim_u() != du {
+    if samples.horizon() != t_len || samples.dim_x() != dx || samples.dim_u() != du {
         return Err(dim_err(
             "samples for approximated cost",
-            format!("T={t_len} dU={du}"),
-            format!("T={} dU={}", samples.horizon(), samples.dim_u()),
+            format!("T={t_len} dX={dx} dU={du}"),
+            format!(
+                "T={} dX={} dU={}",
+                samples.horizon(),
+                samples.dim_x(),
+                samples.dim_u()
+            ),
         ));
     }
     let mut out = DMatrix::zeros(samples.len(), t_len);
     let mut y = DVector::<f64>::zeros(dx + du);
     for (i, s) in samples.samples().iter().enumerate() {
-        let mut x = info.x0.mean.clone();
+        let mut x: DVector<f64> = s.x().row(0).transpose();
         for t in 0..t_len {
             let eps = s.noise().row(t).transpose();
             let u = ctrl.gain(t) * &x + ctrl.bias(t) + ctrl.chol(t) * eps;
@@ -924,7 +934,8 @@ fn check_samples(
 }
 
 /// PILQR: the KL-constrained LQR step, then PI² on the residual cost c − ĉ, where ĉ is the
-/// quadratic model's cost of each sample's noise replayed under the previous controller.
+/// quadratic model's cost of each sample's noise replayed from its own start under the
+/// previous controller ([`approximated_cost`]).
 /// The PI² samples are the LQR controller's feed-forward actions k + L ε with each sample's ε
 /// (`use_lqr_actions`), the temperature comes from the full cost, and K stays K_LQR.
 pub fn pilqr_update(

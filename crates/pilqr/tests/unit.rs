@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use dreamitate_pilqr::algorithm::{Agent, Hyperparams, Learner, Method, rollouts};
+use dreamitate_pilqr::algorithm::{Agent, DynamicsParams, Hyperparams, Learner, Method, rollouts};
 use dreamitate_pilqr::cost::{
     Cost, CostExpansion, QuadraticCost, SmoothL1Cost, SmoothL1Params, SumCost,
 };
@@ -10,7 +10,7 @@ use dreamitate_pilqr::dynamics::{
     GmmPrior, GmmPriorParams, InitialState, LinearDynamics, fit_dynamics,
 };
 use dreamitate_pilqr::systems::{PointMass, point_mass_problem};
-use dreamitate_pilqr::traj_opt::{LqrParams, TrajInfo, backward};
+use dreamitate_pilqr::traj_opt::{LqrParams, TrajInfo, approximated_cost, backward};
 use dreamitate_pilqr::{
     ControllerData, InitLqrParams, LinearGaussianController, PilqrError, Sample, SampleList,
 };
@@ -742,4 +742,122 @@ fn prior_rejects_samples_of_another_shape() {
     ));
     // The prior is still usable with the original shape.
     prior.update(&a).unwrap();
+}
+
+/// Rollouts of `ctrl` on the exact linear system x' = A x + B u + c from starts far apart
+/// (each entry of sample i is offset by 3·(i − 2.5) from the fitted mean 0.5).
+fn spread_start_samples(
+    ctrl: &LinearGaussianController,
+    lin: &Linear,
+    n: usize,
+    seed: u64,
+) -> SampleList {
+    let (t_len, dx, du) = (ctrl.horizon(), ctrl.dim_x(), ctrl.dim_u());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let samples = (0..n)
+        .map(|i| {
+            let mut xt = DVector::from_fn(dx, |j, _| {
+                0.5 + 3.0 * (i as f64 - 2.5) * (j + 1) as f64 / dx as f64
+            });
+            let noise = random_matrix(t_len, du, 1.0, &mut rng);
+            let mut x = DMatrix::zeros(t_len, dx);
+            let mut u = DMatrix::zeros(t_len, du);
+            for t in 0..t_len {
+                let ut = ctrl.act(t, &xt, &noise.row(t).transpose()).unwrap();
+                x.set_row(t, &xt.transpose());
+                u.set_row(t, &ut.transpose());
+                xt = &lin.a * &xt + &lin.b * &ut + &lin.c;
+            }
+            Sample::new(x, u, noise).unwrap()
+        })
+        .collect();
+    SampleList::new(samples).unwrap()
+}
+
+#[test]
+fn approximated_cost_replays_each_sample_from_its_own_start() {
+    // The model is the system itself and the cost exactly quadratic, so replaying a sample's
+    // noise from its own first state retraces it and the model's cost is the true cost: the
+    // residual PI² weighs is zero. A replay from the fitted mean start (0.5 in every entry)
+    // is off by the cost of the difference in starts, several units here.
+    let (t_len, dx, du) = (12, 4, 2);
+    let lin = linear_problem(t_len, dx, du, 7);
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let ctrl = LinearGaussianController::new(
+        vec![random_matrix(du, dx, 0.1, &mut rng); t_len],
+        vec![random_matrix(du, 1, 0.5, &mut rng).column(0).into_owned(); t_len],
+        vec![DMatrix::identity(du, du) * 0.3; t_len],
+    )
+    .unwrap();
+    let samples = spread_start_samples(&ctrl, &lin, 6, 9);
+    let approx = approximated_cost(&samples, &ctrl, &lin.info).unwrap();
+    let info = &lin.info;
+    for (i, s) in samples.samples().iter().enumerate() {
+        for t in 0..t_len {
+            let mut y = DVector::zeros(dx + du);
+            y.rows_mut(0, dx).copy_from(&s.x().row(t).transpose());
+            y.rows_mut(dx, du).copy_from(&s.u().row(t).transpose());
+            let want = info.cc[t] + 0.5 * y.dot(&(&info.cm[t] * &y)) + y.dot(&info.cv[t]);
+            assert!(
+                (approx[(i, t)] - want).abs() < 1e-8 * (1.0 + want.abs()),
+                "sample {i} step {t}: model {} vs true {want}",
+                approx[(i, t)]
+            );
+        }
+    }
+    // Samples of another state dimension are a clear error, not a replay of the wrong size.
+    let (other, _) = linear_samples(3, t_len, dx + 1, du, 0.0, 1, 2);
+    assert!(matches!(
+        approximated_cost(&other, &ctrl, info),
+        Err(PilqrError::Dimension { .. })
+    ));
+}
+
+#[test]
+fn step_size_rule_trusts_an_exact_model_whatever_the_starts() {
+    // A linear point mass with starts spread 1 m around the origin, a quadratic cost and a
+    // plain least-squares fit: the model explains the cost exactly, so the 'res_percent'
+    // rule must double every step's multiplier (ratio < 0.05) on the second iteration.
+    // Replaying every sample from the mean start made the spread of the starts look like a
+    // model error and halved them instead.
+    let t_len = 30;
+    let agent = PointMass::new(DVector::zeros(4), 0.05, 1.0).unwrap();
+    let target = DMatrix::from_fn(t_len, 4, |_, j| [1.0, 0.5, 0.0, 0.0][j]);
+    let q = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 0.0, 0.0]));
+    let cost = QuadraticCost::new(
+        q,
+        DMatrix::identity(2, 2) * 1e-4,
+        target,
+        DVector::from_element(t_len, 1.0),
+    )
+    .unwrap();
+    let init = LinearGaussianController::init_lqr(
+        &InitLqrParams {
+            init_var: 5.0,
+            dt: agent.dt,
+            ..Default::default()
+        },
+        &agent.x0,
+        2,
+        t_len,
+    )
+    .unwrap();
+    let params = Hyperparams {
+        dynamics: DynamicsParams {
+            prior: None,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut learner = Learner::new(params, cost, init).unwrap();
+    for iteration in 0..2 {
+        let samples = rollouts(&agent, learner.controller(), 20, 3, iteration).unwrap();
+        let stats = learner.iterate(&samples).unwrap();
+        let want = if iteration == 0 { 1.0 } else { 2.0 };
+        assert!(
+            stats.step_mult.iter().all(|m| *m == want),
+            "iteration {iteration}: step multipliers {:?}",
+            stats.step_mult
+        );
+    }
 }
