@@ -4,10 +4,11 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_core::{Episode, Frame, Mask, io};
 use dreamitate_dream::{
-    CropSource, ForegroundRule, LabelSpec, ObjectBank, SegmentConfig, add_extracted,
-    add_instance_distractors, extract_from_episode, iou_against_ground_truth, paint_out, segment,
+    CropSource, ForegroundRule, LabelSpec, ObjectBank, SegmentConfig, add_instance_distractors,
+    iou_against_ground_truth, paint_out, segment,
 };
-use std::path::PathBuf;
+use dreamitate_pipeline::bank::{BankBuild, BankSpec, NAMING_OVERLAY};
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
 pub enum BankCommand {
@@ -179,10 +180,12 @@ impl SegmentArgs {
 }
 
 /// `NAME@X,Y`: the object under pixel (X, Y) is NAME.
+/// `NAME=X,Y` (or the older `NAME@X,Y`): a click on the object called NAME.
 fn parse_seed(s: &str) -> Result<(String, u32, u32), String> {
     let (name, at) = s
-        .rsplit_once('@')
-        .ok_or_else(|| format!("'{s}' is not NAME@X,Y"))?;
+        .split_once('=')
+        .or_else(|| s.rsplit_once('@'))
+        .ok_or_else(|| format!("'{s}' is not NAME=X,Y"))?;
     let (x, y) = parse_xy(at)?;
     if name.is_empty() {
         return Err(format!("'{s}' has an empty name"));
@@ -220,13 +223,14 @@ pub struct CreateArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        required_unless_present = "label",
-        conflicts_with = "label"
+        required_unless_present = "at",
+        conflicts_with = "at"
     )]
     labels: Vec<String>,
-    /// Name the object under a pixel: NAME@X,Y (repeat for each object; others are ignored).
-    #[arg(long, value_parser = parse_seed)]
-    label: Vec<(String, u32, u32)>,
+    /// Name the object under a pixel of the first object frame, as a click on it would:
+    /// NAME=X,Y (repeat for each object; objects not clicked are left out).
+    #[arg(long, value_name = "NAME=X,Y", value_parser = parse_seed)]
+    at: Vec<(String, u32, u32)>,
     /// Accept masks that touch the image border (their objects may be cut off).
     #[arg(long)]
     allow_border: bool,
@@ -330,7 +334,10 @@ fn scenes(a: ScenesArgs) -> anyhow::Result<()> {
             let inst = ep
                 .instance(a.view, f)?
                 .with_context(|| format!("{}: frame {f} has no instance image", dir.display()))?;
-            let painted = paint_out(&ep.frame(a.view, f)?, &empty, &inst, &ids)?;
+            let objects = Mask::from_fn(inst.width(), inst.height(), |x, y| {
+                ids.contains(&inst.get(x, y))
+            });
+            let painted = paint_out(&ep.frame(a.view, f)?, &empty, &objects)?;
             io::write_rgb_png(&a.out.join(format!("{name}_{f:06}.png")), painted.rgb())?;
             written += 1;
         }
@@ -350,6 +357,8 @@ fn refuse_overwrite(out: &std::path::Path, overwrite: bool) -> anyhow::Result<()
 }
 
 fn merge(a: MergeArgs) -> anyhow::Result<()> {
+    let inputs: Vec<&Path> = a.banks.iter().map(PathBuf::as_path).collect();
+    io::check_output_apart(&a.out, &inputs)?;
     refuse_overwrite(&a.out, a.overwrite)?;
     let mut bank = ObjectBank::new();
     for dir in &a.banks {
@@ -368,6 +377,9 @@ fn merge(a: MergeArgs) -> anyhow::Result<()> {
 }
 
 fn distractors(a: DistractorArgs) -> anyhow::Result<()> {
+    let mut inputs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
+    inputs.push(&a.bank);
+    io::check_output_apart(&a.out, &inputs)?;
     refuse_overwrite(&a.out, a.overwrite)?;
     if a.every == 0 {
         bail!("--every must be at least 1");
@@ -391,6 +403,8 @@ fn distractors(a: DistractorArgs) -> anyhow::Result<()> {
 }
 
 fn create(a: CreateArgs) -> anyhow::Result<()> {
+    // Even with --overwrite, the bank must not replace the episode it is cut from.
+    io::check_output_apart(&a.out, &[a.episode.as_path()])?;
     if a.out.exists() && !a.overwrite {
         bail!(
             "{} already exists (pass --overwrite to replace it)",
@@ -405,22 +419,27 @@ fn create(a: CreateArgs) -> anyhow::Result<()> {
     } else {
         a.frames.clone()
     };
-    let spec = if a.label.is_empty() {
-        LabelSpec::LeftToRight(a.labels.clone())
-    } else {
-        LabelSpec::Seeds(a.label.clone())
+    let spec = BankSpec {
+        view: a.view,
+        background_frame: a.background_frame,
+        frames: frames.clone(),
+        names: if a.at.is_empty() {
+            LabelSpec::LeftToRight(a.labels.clone())
+        } else {
+            LabelSpec::Seeds(a.at.clone())
+        },
+        segment: a.segment.config(),
+        allow_border: a.allow_border,
     };
-    let cfg = a.segment.config();
-    let found = extract_from_episode(&episode, a.view, a.background_frame, &frames, &spec, &cfg)?;
-    let mut bank = ObjectBank::new();
-    add_extracted(&mut bank, &episode, a.view, &found, a.allow_border)?;
-    bank.save(&a.out)?;
+    let BankBuild { bank, found } =
+        dreamitate_pipeline::bank::build(&episode.recording(), &spec, &a.out)?;
     println!(
-        "bank {}: {} crop(s) of {} label(s) from {} frame(s)",
+        "bank {}: {} crop(s) of {} label(s) from {} frame(s); which object got which name: {}",
         a.out.display(),
         bank.crops().len(),
         bank.labels().len(),
-        frames.len()
+        frames.len(),
+        a.out.join(NAMING_OVERLAY).display()
     );
     for e in &found {
         println!(

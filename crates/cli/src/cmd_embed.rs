@@ -7,20 +7,20 @@ mod discriminate;
 use crate::progress;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use dreamitate_core::{Episode, io};
-use dreamitate_detect::Detector;
+use dreamitate_core::{Episode, Recording, io};
 use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::centroid::{CentroidConfig, CentroidEstimator, CentroidFrame, PushBack};
 use dreamitate_embed::measure::{centroid_errors, median_error};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::net::NetConfig;
-use dreamitate_embed::perception::{FrameRef, GroundTruth, ObjectObservation, Perception};
+use dreamitate_embed::perception::{GroundTruth, Perception};
 use dreamitate_embed::pipeline::{collect_tubes, states_of_episode};
 use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::track::TrackerConfig;
 use dreamitate_embed::train::{TrainConfig, train};
 use dreamitate_embed::triplet::TripletConfig;
 use dreamitate_embed::tube::CropConfig;
+use dreamitate_imitate::perceive::Detected;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
@@ -92,13 +92,15 @@ impl PerceptionArgs {
         }
     }
 
+    /// The blob colours given with `--colour`, else the ones a simulated episode records of
+    /// its objects (read from its `episode.json`).
     fn blob_colours(
         &self,
-        episode: &Episode,
+        episode: &Recording,
         labels: &[String],
     ) -> anyhow::Result<Vec<BlobColour>> {
         if self.colours.is_empty() {
-            return Ok(colours_from_meta(episode.meta(), labels)?);
+            return Ok(colours_from_meta(open(episode.dir())?.meta(), labels)?);
         }
         self.colours
             .iter()
@@ -125,11 +127,12 @@ impl PerceptionArgs {
     /// The perception source for one episode.
     pub fn make(
         &self,
-        episode: &Episode,
+        episode: &Recording,
         labels: &[String],
     ) -> anyhow::Result<Box<dyn Perception>> {
         Ok(match self.perception {
-            PerceptionKind::Gt => Box::new(GroundTruth::new(episode.clone())),
+            // Evaluation only: the simulator's ground truth of the episode on disk.
+            PerceptionKind::Gt => Box::new(GroundTruth::new(open(episode.dir())?)),
             PerceptionKind::Blob => Box::new(ColourBlobs::new(
                 self.blob_colours(episode, labels)?,
                 BlobConfig::default(),
@@ -139,39 +142,9 @@ impl PerceptionArgs {
                     .detector
                     .as_deref()
                     .context("--perception detector needs --detector MODEL")?;
-                Box::new(DetectorPerception::load(dir)?)
+                Box::new(load_detector(dir)?)
             }
         })
-    }
-}
-
-/// The trained detector as a perception source: its detections as observations.
-pub struct DetectorPerception(Detector);
-
-impl DetectorPerception {
-    pub fn new(detector: Detector) -> Self {
-        Self(detector)
-    }
-
-    pub fn load(dir: &Path) -> anyhow::Result<Self> {
-        Ok(Self(Detector::load(dir).with_context(|| {
-            format!("loading the detector {}", dir.display())
-        })?))
-    }
-}
-
-impl Perception for DetectorPerception {
-    fn observe(
-        &mut self,
-        frame: &dreamitate_core::Frame,
-        _at: FrameRef,
-    ) -> dreamitate_embed::Result<Vec<ObjectObservation>> {
-        Ok(self
-            .0
-            .detect(frame)
-            .into_iter()
-            .map(dreamitate_imitate::perceive::observation_of)
-            .collect())
     }
 }
 
@@ -364,9 +337,13 @@ pub struct TrainArgs {
     /// Episodes to train on (the demonstration and any extra videos), every view of each.
     #[arg(long, num_args = 1.., required = true, value_name = "DIR")]
     episodes: Vec<PathBuf>,
-    /// Model directory to write (embedding.json + model.safetensors).
+    /// Model directory to write (embedding.json + model.safetensors); refused if it exists,
+    /// or if another run is writing it.
     #[arg(long, value_name = "EMB")]
     out: PathBuf,
+    /// Replace an existing model at --out (only once the new one is complete).
+    #[arg(long, visible_alias = "force")]
+    overwrite: bool,
     #[command(flatten)]
     perception: PerceptionArgs,
     /// Train the frame-wide baseline on whole frames instead of object tubes.
@@ -451,17 +428,26 @@ pub fn run(command: EmbedCommand) -> anyhow::Result<()> {
     }
 }
 
+/// The trained detector in `dir` as a perception source.
+pub fn load_detector(dir: &Path) -> anyhow::Result<Detected> {
+    Detected::load(dir).with_context(|| format!("loading the detector {}", dir.display()))
+}
+
 fn open(dir: &Path) -> anyhow::Result<Episode> {
     Episode::open(dir).with_context(|| format!("opening episode {}", dir.display()))
 }
 
 fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
-    let episodes: Vec<Episode> = a
+    let inputs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
+    io::check_output_apart(&a.out, &inputs)?;
+    // Claimed before training, so an existing or busy --out fails now rather than after it.
+    let staged = io::StagedDir::create(&a.out, io::Existing::replace_if(a.overwrite))?;
+    let episodes: Vec<Recording> = a
         .episodes
         .iter()
-        .map(|d| open(d))
+        .map(|d| open(d).map(|e| e.recording()))
         .collect::<Result<_, _>>()?;
-    let views = episodes.iter().map(Episode::num_views).max().unwrap_or(0);
+    let views = episodes.iter().map(Recording::num_views).max().unwrap_or(0);
     if let Some(v) = a.holdout_views.iter().find(|&&v| v >= views) {
         bail!(
             "--holdout-views {v}: the episodes have views 0 to {}",
@@ -529,7 +515,8 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
         &mut |step, loss| bar.step(step as u64 + 1, Some(a.steps as u64), f64::from(loss)),
     )?;
     bar.finish();
-    trained.embedding.save(&a.out)?;
+    trained.embedding.write_files(staged.path())?;
+    staged.commit()?;
     let s = &trained.embedding.config.training;
     println!(
         "trained {} steps in {:.1} s: loss {:.3} → {:.3}; time-order accuracy {:.3} (train){}",
@@ -547,7 +534,14 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
 }
 
 fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
-    let episode = open(&a.episode)?;
+    // The states file records the episode's path as text: refuse one that is not, up front.
+    let episode_path = a.episode.to_str().with_context(|| {
+        format!(
+            "{}: the path is not valid UTF-8, so the states file cannot record it; rename it",
+            a.episode.display()
+        )
+    })?;
+    let episode = open(&a.episode)?.recording();
     let embedding = a.embedding.as_deref().map(Embedding::load).transpose()?;
     let labels = match &embedding {
         Some(e) if !e.config.labels.is_empty() => e.config.labels.clone(),
@@ -567,7 +561,7 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
         .map(|s| s.state.missing.iter().filter(|m| **m).count())
         .sum();
     let out = serde_json::json!({
-        "episode": a.episode,
+        "episode": episode_path,
         "view": a.state.view,
         "labels": labels,
         "perception": a.perception.name(),
@@ -586,11 +580,7 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 
 fn cmd_centroids(a: CentroidsArgs) -> anyhow::Result<()> {
     let config = a.centroid.config();
-    let mut detector = a
-        .detector
-        .as_deref()
-        .map(DetectorPerception::load)
-        .transpose()?;
+    let mut detector = a.detector.as_deref().map(load_detector).transpose()?;
     let mut samples = Vec::new();
     for dir in &a.episode {
         let perception = detector.as_mut().map(|d| d as &mut dyn Perception);

@@ -3,26 +3,28 @@
 //! success per iteration and the final controller's success on held-out starts; then the mean
 //! and spread over seeds as JSON, CSV, PNG plots (like the paper's Figs. 7–8) and a report.
 //! Artefacts not given as paths (demonstration, detector, embeddings) are built from nothing
-//! by [`crate::artefacts`] into OUT/artefacts/, the quickstart's stages, and kept for reruns.
+//! by the pipeline's stages ([`dreamitate_pipeline::artefacts`], the quickstart's, which read
+//! no ground truth) into OUT/artefacts/, and kept for reruns.
 
-use crate::artefacts::{self, StageRecord, Stages, TaskPlan};
 use crate::cmd_learn::{CarriedStd, ScoreFloor, score_weighting};
 use anyhow::{Context, bail};
 use clap::Args;
 use dreamitate_core::bench::median;
-use dreamitate_core::io;
+use dreamitate_core::{Recording, io};
 use dreamitate_detect::Budget;
-use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_embed::track::TrackerConfig;
-use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate};
+use dreamitate_imitate::agent::{RolloutRecord, Split, Starts, evaluate_split};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, RunSpec, demonstration_perception_error, save_run, setup,
     tracker_for, write_rendered_rollouts,
 };
 use dreamitate_imitate::state::Tracking;
+use dreamitate_pipeline::artefacts;
+use dreamitate_pipeline::{StageRecord, Stages, TaskPlan, plan as recipe};
 use dreamitate_plot::{LinePlot, Series};
-use dreamitate_sim::tasks::{BlackOut, TaskKind};
+use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -35,18 +37,15 @@ pub enum Method {
     /// The detector, the object time-contrastive embedding and 3D centroids (the paper's).
     Ours,
     /// The detector and 3D centroids, without the embedding's appearance entries (the state
-    /// truth and blob have). The appearance entries are the part of φ the learner predicts
-    /// worst (dynamics one-step error over all of φ 0.9-1.9 on Block-on-Block, worse than
-    /// "nothing moves"). 30° view, the pipeline's 2,400-step artefacts, 10 seeds, 3 updates, 20
-    /// held-out starts, carried tracking, ours → ours-spatial: Block-on-Block 68 ± 34 →
-    /// 86 ± 21 %, Block-in-Bowl 90 ± 8 → 88 ± 11 %, Ring-on-Tower 96 ± 9 → 97 ± 6 %.
+    /// truth and blob have).
     #[value(name = "ours-spatial")]
     OursSpatial,
     /// The frame-wide time-contrastive embedding (the paper's TCN baseline).
     Tcn,
     /// Colour blobs and 3D centroids (the paper's colour baseline).
     Blob,
-    /// Simulator segmentation and 3D centroids: a diagnostic upper bound on perception.
+    /// Simulator segmentation and 3D centroids: a diagnostic upper bound on perception (reads
+    /// ground truth: a copy of the demonstration recorded with it, and the live simulator's).
     Truth,
 }
 
@@ -95,10 +94,14 @@ pub struct ExperimentArgs {
     /// Rollouts per iteration.
     #[arg(long, default_value_t = 15)]
     samples: usize,
-    /// Held-out starts the final controller of every run is evaluated on (the same starts
-    /// for every method and seed).
+    /// Held-out starts the final controller of every run is evaluated on: the first of
+    /// --split (the same starts for every method and seed).
     #[arg(long, default_value_t = 20)]
     eval_starts: usize,
+    /// The held-out starts to evaluate on: `validation` (what any tuning looks at) or `test`
+    /// (the starts reported figures come from). Both are disjoint from every training start.
+    #[arg(long, value_enum, default_value = "validation")]
+    split: SplitArg,
     /// Demonstration episode. Without one, a demonstration is recorded into
     /// OUT/artefacts/demo: the robot for block-on-block and block-in-bowl, the hand for
     /// ring-on-tower.
@@ -126,25 +129,26 @@ pub struct ExperimentArgs {
     detector_minutes: Option<f64>,
     /// Budget of a detector trained here, in optimizer steps (the quickstart's; past the
     /// plan's time cap training keeps its last checkpoint and the stage says it was cut short).
-    #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
+    #[arg(long, default_value_t = recipe::DETECTOR_STEPS)]
     detector_steps: u64,
     /// Wall-clock cap (minutes) on a detector trained here, past which it keeps its last
     /// checkpoint. Default none: an experiment's detector reaches its step budget however
     /// loaded the machine is, so its figures do not depend on the load (the quickstart's cap
     /// is there to keep it within its time).
-    #[arg(long, value_parser = artefacts::parse_cap)]
+    #[arg(long, value_parser = recipe::parse_cap)]
     detector_max_minutes: Option<f64>,
-    /// Training-only demonstrations cut into distractors and painted-out scenes for the
-    /// detector's dreaming (0: the bank on the empty scene alone).
-    #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
-    clutter_demos: usize,
+    /// Extra demonstrations, recorded camera-only and cut into clutter for the detector's
+    /// dreaming like the demonstration (0: the demonstration alone, which is all the method
+    /// has).
+    #[arg(long, default_value_t = 0)]
+    extra_demos: usize,
     /// How often the dreamed images of a detector trained here show the task's carried
     /// object held from above by the arm or the hand (default: the task's plan, 0.4; see
     /// `DreamConfig::held_probability`).
     #[arg(long)]
     held_probability: Option<f32>,
     /// Training steps of an embedding trained here.
-    #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
+    #[arg(long, default_value_t = recipe::EMBED_STEPS)]
     embed_steps: usize,
     /// Tracking gate in metres per frame since the last accepted measurement: a detection
     /// farther from the track is taken for a false one (0 accepts every detection).
@@ -164,34 +168,19 @@ pub struct ExperimentArgs {
     #[arg(long, value_name = "METRES|off")]
     carried_std: Option<CarriedStd>,
     /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
-    /// Measured on Block-on-Block (detector, 3 updates, seed 0, 20 held-out
-    /// starts): at 1 the 64 appearance entries dominate the cost, which then does not fall
-    /// (last / first iteration 1.01) and no run succeeds; at 0.1 and at 0.01, 6 of 20
-    /// held-out starts.
     #[arg(long, default_value_t = 0.01)]
     appearance_weight: f64,
     /// Principal components of φ's appearance entries kept in the state (ours; 0 keeps all
-    /// 32 per object, the paper's state). Measured on
-    /// Block-on-Block (detector, 3 updates, seed 0, 20 held-out starts): all 64 → 6/20,
-    /// 4 → 13/20, 2 → 19/20.
+    /// 32 per object, the paper's state).
     #[arg(long, default_value_t = 2)]
     appearance_components: usize,
     /// Detections scoring below this count as missed (ours), or, with --score-floor, are
-    /// weighed by score. No one threshold suits every task: measured with the detectors this
-    /// pipeline trained for the earlier 50° view (5 seeds, 3 updates, 20 held-out starts),
-    /// Block-on-Block 0.5 → 46 ± 23 %,
-    /// 0.3 → 88 ± 9 % (the carried cube scores low in rollout frames); Block-in-Bowl 0.5 →
-    /// 90 ± 5 %, 0.3 → 70 ± 22 % (low-scoring labels on the black-out patches get through).
+    /// weighed by score.
     #[arg(long, default_value_t = 0.5)]
     min_score: f32,
     /// Detections from this score up to --min-score are measurements the Kalman tracker
     /// trusts less as the score falls (noisier, a tighter gate, never a restart) instead of
-    /// misses (ours; default 0.2); `off` keeps the hard threshold. Hard threshold → 0.2, 5
-    /// seeds, 3 updates, 20 held-out starts, the same artefacts: 30° view, 2,400-step
-    /// detectors, Block-in-Bowl 85 ± 11 → 93 ± 4 %, Block-on-Block 73 ± 14 → 68 ± 27 %;
-    /// 1,500-step detectors Block-in-Bowl 62 ± 21 → 86 ± 10 %, Ring-on-Tower 88 ± 17 →
-    /// 93 ± 7 %, Block-on-Block 80 ± 24 → 73 ± 22 %; 50° view Block-on-Block 46 ± 23 →
-    /// 89 ± 12 %, Block-in-Bowl 90 ± 5 → 85 ± 8 %.
+    /// misses (ours; default 0.2); `off` keeps the hard threshold.
     #[arg(long, value_name = "SCORE|off")]
     score_floor: Option<ScoreFloor>,
     /// Weight of the imitation cost's last 4 steps (the step before the release and the
@@ -332,8 +321,23 @@ struct Results<'a> {
     runs: &'a [RunResult],
 }
 
-/// The seed of the held-out starts: one set for every method and run, disjoint from every
-/// training start (held-out start numbers carry the held-out bit).
+/// `--split`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SplitArg {
+    Validation,
+    Test,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Self {
+        match s {
+            SplitArg::Validation => Split::Validation,
+            SplitArg::Test => Split::Test,
+        }
+    }
+}
+
+/// The seed of the held-out starts whose rollouts are rendered as pictures.
 const EVAL_SEED: u64 = 1000;
 const RUN_FILE: &str = "experiment.json";
 
@@ -362,7 +366,16 @@ fn parse_blackout(s: &str) -> anyhow::Result<Option<BlackOut>> {
 /// The paths every run reads: given or built.
 #[derive(Debug, Clone, Default, Serialize)]
 struct Inputs {
+    /// The demonstration every method learns from (camera-only when built here).
     demo: PathBuf,
+    /// The same demonstration with its ground truth, for the truth method and the perception
+    /// diagnostic alone.
+    demo_truth: PathBuf,
+    /// Where the simulator set the demonstration's objects (the trials' scene), when built here.
+    start_xy: Option<Vec<[f64; 2]>>,
+    /// The trials' scene options (distractors, occluders, black-out), when built here; a given
+    /// demonstration's own otherwise.
+    options: Option<TaskOptions>,
     detector: Option<PathBuf>,
     embedding: Option<PathBuf>,
     frame_embedding: Option<PathBuf>,
@@ -391,20 +404,21 @@ fn tracker(a: &ExperimentArgs, perception: PerceptionKind) -> anyhow::Result<Tra
 /// The artefacts the methods need: each given path, or built under OUT/artefacts.
 /// The task's plan with the command line's settings, checked before anything is written.
 fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
-    let mut plan = TaskPlan::for_task(a.task, 0);
+    let mut plan = TaskPlan::for_task(a.task, 0)?;
     if let Some(b) = &a.blackout {
-        plan.blackout = parse_blackout(b)?;
+        plan.recipe.blackout = parse_blackout(b)?;
     }
-    plan.detector_budget = match a.detector_minutes {
-        Some(m) => Budget::Minutes(m),
-        None => Budget::Steps(a.detector_steps),
-    };
+    plan.set_detector_steps(a.detector_steps)?;
+    if let Some(m) = a.detector_minutes {
+        plan.detector_budget = Budget::Minutes(m);
+    }
     plan.embed_steps = a.embed_steps;
-    plan.clutter_demos = a.clutter_demos;
+    plan.extra_demos = a.extra_demos;
     plan.detector_max_minutes = a.detector_max_minutes;
     if let Some(p) = a.held_probability {
-        plan.dream.held_probability = p;
-        plan.dream
+        plan.recipe.dream.held_probability = p;
+        plan.recipe
+            .dream
             .validate()
             .context("--held-probability must be a probability (0 to 1)")?;
     }
@@ -417,9 +431,17 @@ fn inputs(
     methods: &[Method],
     stages: &mut Stages,
 ) -> anyhow::Result<Inputs> {
-    let demo = match &a.demo {
-        Some(d) => d.clone(),
-        None => artefacts::demo(stages, plan)?,
+    let (demo, demo_truth, start_xy, options) = match &a.demo {
+        Some(d) => (Recording::open(d)?, d.clone(), None, None),
+        None => {
+            let demo = artefacts::demo(stages, plan)?;
+            let truth = stages.root().join("demo-truth");
+            if !truth.join("episode.json").exists() {
+                record_truth_copy(plan, &truth)?;
+            }
+            let options = plan.scene(plan.recipe.demonstrator).options;
+            (demo, truth, artefacts::demo_start_xy(stages), Some(options))
+        }
     };
     let ours = methods.contains(&Method::Ours);
     let detector_needed = ours || methods.contains(&Method::OursSpatial);
@@ -428,10 +450,10 @@ fn inputs(
         (None, true) => Some(artefacts::detector(stages, plan)?),
         (None, false) => None,
     };
-    let embedding = match (&a.embedding, ours) {
-        (Some(e), _) => Some(e.clone()),
-        (None, true) => Some(artefacts::embedding(stages, plan, &demo)?),
-        (None, false) => None,
+    let embedding = match (&a.embedding, ours, &detector) {
+        (Some(e), _, _) => Some(e.clone()),
+        (None, true, Some(d)) => Some(artefacts::embedding(stages, plan, &demo, d)?),
+        (None, _, _) => None,
     };
     let frame_embedding = match (&a.frame_embedding, methods.contains(&Method::Tcn)) {
         (Some(e), _) => Some(e.clone()),
@@ -439,11 +461,35 @@ fn inputs(
         (None, false) => None,
     };
     Ok(Inputs {
-        demo,
+        demo: demo.dir().to_owned(),
+        demo_truth,
+        start_xy,
+        options,
         detector,
         embedding,
         frame_embedding,
     })
+}
+
+/// The demonstration recorded again from its seed with ground truth (the same pixels:
+/// recording is deterministic), for the truth method and the perception diagnostic; no stage
+/// of the pipeline reads it.
+fn record_truth_copy(plan: &TaskPlan, out: &Path) -> anyhow::Result<()> {
+    use dreamitate_sim::record::{self, RecordConfig};
+    record::record_demo(
+        plan.task(),
+        &plan.scene(plan.recipe.demonstrator),
+        plan.seed,
+        &RecordConfig {
+            views: recipe::DEMO_VIEWS,
+            fps: Some(recipe::DEMO_FPS),
+            overwrite: true,
+            ..RecordConfig::default()
+        },
+        out,
+        &|_, _| {},
+    )?;
+    Ok(())
 }
 
 fn spec_of(
@@ -486,10 +532,14 @@ fn spec_of(
     learn
         .reward
         .block_weights
-        .insert("appearance".into(), a.appearance_weight);
+        .insert(BlockKind::Appearance, a.appearance_weight);
     Ok(RunSpec {
         task: a.task,
-        demo: inputs.demo.clone(),
+        demo: if method == Method::Truth {
+            inputs.demo_truth.clone()
+        } else {
+            inputs.demo.clone()
+        },
         view: 0,
         perception,
         detector,
@@ -503,8 +553,9 @@ fn spec_of(
         start_radius: 0.10,
         starts: Starts::Random,
         learn,
-        options: None,
+        options: inputs.options.clone(),
         appearance_components: (a.appearance_components > 0).then_some(a.appearance_components),
+        start_xy: inputs.start_xy.clone(),
     })
 }
 
@@ -536,14 +587,18 @@ fn one_run(
     let spec = spec_of(a, inputs, method, seed)?;
     let mut s = setup(&spec)?;
     let (cost, init) = s.problem(&spec.learn, seed)?;
-    let objects = if s.layout.phi_kinds.iter().any(|k| k == "spatial") {
+    let objects = if s.layout.phi_kinds.contains(&BlockKind::Spatial) {
         s.demo.start_xy.as_ref().map_or(2, Vec::len)
     } else {
         0
     };
     let steps = s.horizon;
     let demo_spatial_error_mm = if objects > 0 {
-        let e = demonstration_perception_error(&spec)?;
+        // A diagnostic: the perception along the demonstration against its ground truth.
+        let e = demonstration_perception_error(&RunSpec {
+            demo: inputs.demo_truth.clone(),
+            ..spec.clone()
+        })?;
         Some(1e3 * median(&e))
     } else {
         None
@@ -564,7 +619,7 @@ fn one_run(
     )?;
     bar.finish_and_clear();
     save_run(&dir, &spec, &controller, &records)?;
-    let heldout = evaluate(&s.agent, &controller, a.eval_starts, EVAL_SEED)?;
+    let heldout = evaluate_split(&s.agent, &controller, a.eval_starts, a.split.into())?;
     io::write_json(&dir.join(EVALUATION_FILE), &heldout)?;
     write_rendered_rollouts(&dir, &s.agent, &controller, 1, EVAL_SEED)?;
     let passed = heldout
@@ -824,7 +879,8 @@ fn report(r: &Results) -> String {
     if r.artefacts.is_empty() {
         let _ = writeln!(s, "All given as paths: nothing was built.");
     } else {
-        let (t, sum) = artefacts::time_table(r.artefacts, "built by an earlier call, kept");
+        let (t, sum) =
+            dreamitate_pipeline::time_table(r.artefacts, "built by an earlier call, kept");
         let _ = writeln!(
             s,
             "Built under `artefacts/` (time per stage; the figures of each stage are in its \

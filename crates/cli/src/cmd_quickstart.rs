@@ -7,19 +7,20 @@
 //! stage writes into its own folder under `--out` and is complete once that folder holds
 //! `stage.json`, so `--resume` skips exactly the stages that finished.
 
-use crate::artefacts::{self, StageRecord, Stages, TaskPlan, stage};
-use crate::cmd_embed::DetectorPerception;
 use crate::progress;
 use anyhow::{Context, bail};
-use dreamitate_core::{Episode, io};
-use dreamitate_detect::{Budget, Detector, eval};
+use dreamitate_core::{Episode, Recording, io};
+use dreamitate_detect::{Detector, eval};
+use dreamitate_dream::{LabelSpec, SegmentConfig, extract_from_episode, iou_against_ground_truth};
 use dreamitate_embed::discriminate::discrimination;
 use dreamitate_embed::model::Embedding;
-use dreamitate_embed::perception::{GroundTruth, Perception};
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::{FrameState, StateConfig};
+use dreamitate_imitate::perceive::Detected;
+use dreamitate_pipeline::artefacts::{self, stage};
+use dreamitate_pipeline::{StageRecord, Stages, TaskPlan, plan, time_table};
 use dreamitate_sim::demo::{Mistake, MistakePolicy};
 use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::record::{self, Policy, RecordConfig};
@@ -30,13 +31,14 @@ use std::time::Instant;
 /// Run the paper on Block-on-Block from nothing and write a report.
 ///
 /// Stages: record the demonstration (several views, denser frames for the time-contrastive
-/// network) and a background episode; cut the objects out by background subtraction (mask
-/// IoU against ground truth); cut the arm, hand and clutter of training-only demonstrations
-/// into distractors and painted-out scenes; train the detector on images dreamed on the fly;
-/// record two trials (a correct one and one that sets the cube beside the other) and
-/// evaluate the detector on them (AP); train the embedding; compute φ along the
-/// demonstration and the reward of both trials; learn with PILQR (perception in the loop)
-/// and evaluate on held-out starts. Everything goes to `OUT/<stage>/` and `OUT/report.md`.
+/// network) and a background episode, both camera-only (no ground truth); cut the objects out
+/// by background subtraction, named by a click on each; train the detector on images dreamed
+/// on the fly from the bank; cut what else the demonstration shows (arm, clutter) into
+/// distractors and painted-out scenes and train the detector on, with them; train the
+/// embedding on the detector's tubes; compute φ along the demonstration and the reward of a
+/// correct and a wrong trial; learn with PILQR (the detector in the loop) and evaluate on the
+/// test starts. Evaluation alone reads ground truth (mask IoU, detector AP on the trials,
+/// success tests). Everything goes to `OUT/<stage>/` and `OUT/report.md`.
 ///
 /// Example: dreamitate quickstart --out runs/quickstart
 #[derive(Debug, clap::Args)]
@@ -52,23 +54,22 @@ pub struct QuickstartArgs {
     /// Seed of every random choice (the demonstration uses SEED, the trials SEED + 1).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Detector training budget in optimizer steps, the largest share of the run: a step
-    /// budget gives the same detector, and the same figures, on any machine. The default takes
-    /// about 9 minutes on a quiet 2-core machine (0.22 s a step), so the quickstart ends
-    /// within about 9.5 of its 15 minutes.
-    #[arg(long, default_value_t = artefacts::DETECTOR_STEPS)]
+    /// Detector training budget in optimizer steps over both rounds (a third on the bank
+    /// alone, the rest with the demonstration's clutter), the largest share of the run: a
+    /// step budget gives the same detector, and the same figures, on any machine.
+    #[arg(long, default_value_t = plan::DETECTOR_STEPS)]
     detector_steps: u64,
     /// Safety net of the 15-minute target on a slower or loaded machine: past this many
     /// minutes of training the detector keeps its last checkpoint, and the report says the
     /// run was cut short (its figures then depend on the machine's speed).
-    #[arg(long, default_value_t = artefacts::DETECTOR_MAX_MINUTES, value_parser = artefacts::parse_cap)]
+    #[arg(long, default_value_t = plan::DETECTOR_MAX_MINUTES, value_parser = plan::parse_cap)]
     detector_max_minutes: f64,
-    /// Training-only demonstrations cut into distractors and painted-out scenes for
-    /// dreaming (0: dream on the empty scene with the bank alone).
-    #[arg(long, default_value_t = artefacts::CLUTTER_DEMOS)]
-    clutter_demos: usize,
+    /// Extra demonstrations, recorded camera-only and cut into clutter for dreaming like the
+    /// demonstration (0: the demonstration alone, which is all the method has).
+    #[arg(long, default_value_t = 0)]
+    extra_demos: usize,
     /// Training steps of the time-contrastive network.
-    #[arg(long, default_value_t = artefacts::EMBED_STEPS)]
+    #[arg(long, default_value_t = plan::EMBED_STEPS)]
     embed_steps: usize,
     /// PILQR iterations (each runs --samples rollouts with perception in the loop).
     #[arg(long, default_value_t = 3)]
@@ -77,7 +78,8 @@ pub struct QuickstartArgs {
     /// than the state has dimensions.
     #[arg(long, default_value_t = 15)]
     samples: usize,
-    /// Held-out starts the learned controller is evaluated on.
+    /// Test starts the learned controller is evaluated on (the first of the test split,
+    /// disjoint from the training and validation starts).
     #[arg(long, default_value_t = 10)]
     eval_starts: usize,
 }
@@ -87,10 +89,13 @@ const TRIALS: &str = "trials";
 const EVAL: &str = "detector-eval";
 const REWARD: &str = "reward";
 const LEARN: &str = "learn";
+const BANK_EVAL: &str = "bank-eval";
 
 /// The artefacts the quickstart's own stages read.
 struct Paths {
     demo: PathBuf,
+    /// Where the simulator set the demonstration's objects: the trials' scene.
+    start_xy: Option<Vec<[f64; 2]>>,
     detector: PathBuf,
     embedding: PathBuf,
     trial_ok: PathBuf,
@@ -122,36 +127,91 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     check_settings(&a)?;
     let total = Instant::now();
-    let plan = TaskPlan {
-        detector_budget: Budget::Steps(a.detector_steps),
-        detector_max_minutes: Some(a.detector_max_minutes),
-        embed_steps: a.embed_steps,
-        clutter_demos: a.clutter_demos,
-        ..TaskPlan::for_task(TASK, a.seed)
-    };
-    let mut st = Stages::new(&a.out);
+    let mut plan = TaskPlan::for_task(TASK, a.seed)?;
+    plan.set_detector_steps(a.detector_steps)?;
+    plan.detector_max_minutes = Some(a.detector_max_minutes);
+    plan.embed_steps = a.embed_steps;
+    plan.extra_demos = a.extra_demos;
+    let bars = progress::Bars::default();
+    let mut st = Stages::with_progress(&a.out, &bars);
     let demo = artefacts::demo(&mut st, &plan)?;
     let detector = artefacts::detector(&mut st, &plan)?;
+    let background = artefacts::background(&mut st, &plan)?;
+    let clicks = artefacts::clicks(&st)?;
+    st.run(
+        BANK_EVAL,
+        "evaluate the bank's masks against ground truth",
+        |dir| staged(stage_bank_eval(&background, &clicks, &plan, dir)),
+    )?;
     let trial_dir = st.dir(TRIALS);
     let paths = Paths {
-        embedding: artefacts::embedding(&mut st, &plan, &demo)?,
-        demo,
+        embedding: artefacts::embedding(&mut st, &plan, &demo, &detector)?,
+        demo: demo.dir().to_owned(),
+        start_xy: artefacts::demo_start_xy(&st),
         detector,
         trial_ok: trial_dir.join("correct"),
         trial_wrong: trial_dir.join("wrong"),
     };
     st.run(TRIALS, "record a correct and a wrong trial", |_| {
-        stage_trials(&paths, a.seed)
+        staged(stage_trials(&paths, a.seed))
     })?;
-    st.run(EVAL, "evaluate the detector", |dir| stage_eval(&paths, dir))?;
-    st.run(REWARD, "state and reward", |dir| stage_reward(&paths, dir))?;
+    st.run(EVAL, "evaluate the detector", |dir| {
+        staged(stage_eval(&paths, dir))
+    })?;
+    st.run(REWARD, "state and reward", |dir| {
+        staged(stage_reward(&paths, dir))
+    })?;
     st.run(LEARN, "learn with PILQR", |dir| {
-        stage_learn(&paths, &a, dir)
+        staged(stage_learn(&paths, &a, dir))
     })?;
     let report = render_report(&a, st.records(), total.elapsed().as_secs_f64());
     io::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
     println!("{}", a.out.join("report.md").display());
     Ok(())
+}
+
+/// A stage of the binary's own as the pipeline's stage runner takes it.
+fn staged<T>(r: anyhow::Result<T>) -> dreamitate_pipeline::Result<T> {
+    r.map_err(|e| dreamitate_pipeline::PipelineError::Other(e.into()))
+}
+
+/// Evaluation of the bank stage: the background recorded again from the same seed with its
+/// ground truth (the same pixels: recording is deterministic), and the IoU of the masks the
+/// clicks name against the instance masks.
+fn stage_bank_eval(
+    background: &Recording,
+    clicks: &[artefacts::Click],
+    plan: &TaskPlan,
+    dir: &Path,
+) -> anyhow::Result<serde_json::Value> {
+    let truth_dir = dir.join("truth");
+    record::record_background(
+        plan.task(),
+        &EnvConfig::default(),
+        plan.seed,
+        background.num_frames() - 1,
+        &RecordConfig {
+            overwrite: true,
+            ..RecordConfig::default()
+        },
+        &truth_dir,
+        &|_, _| {},
+    )?;
+    let truth = Episode::open(&truth_dir)?;
+    if truth.frame(0, 1)? != background.frame(0, 1)? {
+        bail!("the background recorded again differs from the pipeline's: no evaluation");
+    }
+    let found = extract_from_episode(
+        background,
+        0,
+        0,
+        &(1..background.num_frames()).collect::<Vec<_>>(),
+        &LabelSpec::Seeds(clicks.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
+        &SegmentConfig::default(),
+    )?;
+    let iou = iou_against_ground_truth(&truth, 0, &found)?;
+    io::write_json(&dir.join("iou.json"), &iou)?;
+    Ok(serde_json::json!({"iou_mean": iou.mean, "iou_min": iou.min}))
 }
 
 /// The file under `--out` that keeps the settings its stages were made with.
@@ -162,7 +222,7 @@ fn settings(a: &QuickstartArgs) -> serde_json::Value {
     serde_json::json!({
         "seed": a.seed,
         "detector-steps": a.detector_steps,
-        "clutter-demos": a.clutter_demos,
+        "extra-demos": a.extra_demos,
         "embed-steps": a.embed_steps,
         "iterations": a.iterations,
         "samples": a.samples,
@@ -265,7 +325,7 @@ fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     io::write_atomic(&dir.join("ap.txt"), table.as_bytes())?;
     print!("{table}");
     // Overlays of the demonstration's default view: what the later stages see.
-    let demo = Episode::open(&p.demo)?;
+    let demo = Recording::open(&p.demo)?;
     let labels = detector.labels().to_vec();
     let overlays = dir.join("overlays");
     let n = demo.num_frames().max(1);
@@ -293,29 +353,26 @@ fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
 fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     let detector = Detector::load(&p.detector)?;
     let embedding = Embedding::load(&p.embedding)?;
-    let demo = Episode::open(&p.demo)?;
+    let demo = Recording::open(&p.demo)?;
     let trials = [
-        ("correct", Episode::open(&p.trial_ok)?),
-        ("wrong", Episode::open(&p.trial_wrong)?),
+        ("correct", Recording::open(&p.trial_ok)?),
+        ("wrong", Recording::open(&p.trial_wrong)?),
     ];
     let labels = embedding.config.labels.clone();
     let state_cfg = StateConfig::default();
     let reward_cfg = RewardConfig::default();
     let mut out = serde_json::Map::new();
-    for perception in ["detector", "gt"] {
-        let states = |ep: &Episode| -> anyhow::Result<Vec<FrameState>> {
-            let mut p: Box<dyn Perception + '_> = if perception == "detector" {
-                Box::new(DetectorPerception::new(detector.clone()))
-            } else {
-                Box::new(GroundTruth::new(ep.clone()))
-            };
+    // The method's perception only: the demonstration is camera-only.
+    for perception in ["detector"] {
+        let states = |ep: &Recording| -> anyhow::Result<Vec<FrameState>> {
+            let mut p = Detected(std::sync::Arc::new(detector.clone()));
             Ok(states_of_episode(
                 Some(&embedding),
                 ep,
                 0,
                 &labels,
                 &state_cfg,
-                p.as_mut(),
+                &mut p,
             )?)
         };
         let demo_states = states(&demo)?;
@@ -378,23 +435,9 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
 
 // Imitation with PILQR, perception in the loop.
 
-/// Learns with the detector in the loop; where the detector loses an object that the
-/// imitation crate needs from the first frame (it then refuses the rollout), learns again with
-/// ground-truth perception so the stage still shows PILQR, and the report says which was used.
+/// Learns with the detector in the loop, the method's only perception.
 fn stage_learn(p: &Paths, a: &QuickstartArgs, dir: &Path) -> anyhow::Result<serde_json::Value> {
-    use dreamitate_imitate::run::PerceptionKind;
-    match learn_with(p, a, dir, PerceptionKind::Detector) {
-        Ok(v) => Ok(v),
-        Err(e) => {
-            tracing::warn!(
-                "learning with the detector failed ({e:#}); learning with ground-truth \
-                 perception instead"
-            );
-            let mut v = learn_with(p, a, dir, PerceptionKind::Gt)?;
-            v["detector_failure"] = serde_json::json!(format!("{e:#}"));
-            Ok(v)
-        }
-    }
+    learn_with(p, a, dir, dreamitate_imitate::run::PerceptionKind::Detector)
 }
 
 fn learn_with(
@@ -403,7 +446,7 @@ fn learn_with(
     dir: &Path,
     perception: dreamitate_imitate::run::PerceptionKind,
 ) -> anyhow::Result<serde_json::Value> {
-    use dreamitate_imitate::agent::{Starts, evaluate};
+    use dreamitate_imitate::agent::{Split, Starts, evaluate_split};
     use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
     use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, tracker_for};
     let name = match perception {
@@ -437,8 +480,9 @@ fn learn_with(
             seed: a.seed,
             ..LearnConfig::default()
         },
-        options: None,
+        options: Some(EnvConfig::default().options),
         appearance_components: None,
+        start_xy: p.start_xy.clone(),
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;
@@ -456,8 +500,8 @@ fn learn_with(
     bar.finish_and_clear();
     let run_dir = dir.join("run");
     save_run(&run_dir, &spec, &controller, &records)?;
-    // Held-out starts: seeds far from the training start's.
-    let rollouts = evaluate(&s.agent, &controller, a.eval_starts, a.seed + 1000)?;
+    // The test starts, disjoint from the training rollouts' and the validation starts.
+    let rollouts = evaluate_split(&s.agent, &controller, a.eval_starts, Split::Test)?;
     let successes = rollouts
         .iter()
         .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
@@ -503,7 +547,7 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         "# dreamitate quickstart: Block-on-Block (seed {})\n",
         a.seed
     );
-    let (table, sum) = artefacts::time_table(records, "from an earlier run (--resume)");
+    let (table, sum) = time_table(records, "from an earlier run (--resume)");
     let _ = writeln!(
         r,
         "## Time per stage\n\n{table}| **all stages** | **{sum:.1}** | this invocation's wall \
@@ -513,8 +557,9 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     // training over every session is what the target is about.
     let resumed_training = records
         .iter()
-        .find(|s| s.name == stage::DETECTOR)
-        .and_then(|s| Some(s.figures["train_seconds"].as_f64()? - s.seconds))
+        .filter(|s| s.name == stage::DETECTOR || s.name == stage::FIRST_DETECTOR)
+        .filter_map(|s| Some(s.figures["train_seconds"].as_f64()? - s.seconds))
+        .reduce(|a, b| a + b.max(0.0))
         .filter(|extra| *extra > 1.0);
     let work = sum + resumed_training.unwrap_or(0.0);
     let _ = writeln!(
@@ -544,24 +589,37 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     if let Some(f) = get(stage::BANK) {
         let _ = writeln!(
             r,
-            "## 2. Object bank (background subtraction)\n\n{} crops of {}; mask IoU against \
-             ground truth: mean {}, min {} (per mask: `{}/iou.json`).\n",
+            "## 2. Object bank (background subtraction)\n\n{} crops of {}, each object named \
+             by a click on it: [which object got which name]({}/bank/naming.png).\n",
             fig(f, &["crops"]),
             fig(f, &["labels"]),
+            stage::BANK,
+        );
+    }
+    if let Some(f) = get(BANK_EVAL) {
+        let _ = writeln!(
+            r,
+            "Evaluation against the ground truth of the same background recorded separately: \
+             mask IoU mean {}, min {} (per mask: `{BANK_EVAL}/iou.json`).\n",
             fig(f, &["iou_mean"]),
             fig(f, &["iou_min"]),
-            stage::BANK,
         );
     }
     if let Some(f) = get(stage::CLUTTER) {
         let _ = writeln!(
             r,
-            "## 3. Clutter for dreaming\n\n{} training-only demonstrations (robot and hand): \
-             {} distractor crops (arm, hand, distractor objects, occluders) and {} painted-out \
-             scene backgrounds: `{}/`.\n",
-            fig(f, &["demos"]),
+            "## 3. Clutter for dreaming, from the demonstration\n\nThe foreground the \
+             first-round detector (`{}/`) does not explain as a task object, in {} frames ({} \
+             skipped: a task object not found confidently): {} distractor crops ({} touching an \
+             object, used as holders) and {} painted-out scene backgrounds; {} extra \
+             demonstrations: `{}/`.\n",
+            stage::FIRST_DETECTOR,
+            fig(f, &["frames"]),
+            fig(f, &["skipped_frames"]),
             fig(f, &["distractors"]),
+            fig(f, &["holders"]),
             fig(f, &["scenes"]),
+            fig(f, &["extra_demos"]),
             stage::CLUTTER,
         );
     }
@@ -572,8 +630,10 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         let pace = seconds / reached.unwrap_or(f64::NAN);
         let _ = writeln!(
             r,
-            "## 4. Detector (images dreamed on the fly)\n\n{} of {} steps in {seconds:.1} s \
-             ({pace:.2} s a step), loss {} → {}: `{}/model/`.\n",
+            "## 4. Detector (images dreamed on the fly)\n\n{} steps on the bank alone, then {} \
+             of {} steps with the clutter in {seconds:.1} s ({pace:.2} s a step), loss {} → {}: \
+             `{}/model/`.\n",
+            fig(f, &["first_round_steps"]),
             fig(f, &["steps"]),
             fig(f, &["planned_steps"]),
             fig(f, &["first_loss"]),
@@ -642,7 +702,7 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
              | plot |\n|---|---:|---:|---:|---:|---:|---:|---|",
             fig(f, &["detector", "state_dims"]),
         );
-        for p in ["detector", "gt"] {
+        for p in ["detector"] {
             let _ = writeln!(
                 r,
                 "| {p} | {} | {} | {} | {} | {} | {} | [png]({}) |",
@@ -670,24 +730,17 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         let _ = writeln!(
             r,
             "## 9. Imitation (PILQR, {} perception, 3D centroids: ours-spatial)\n\n{} iterations × {} \
-             rollouts, a new start within 10 cm of the demonstration's for each; held-out \
-             starts (seed {}+): **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: `learn/run/`.\n",
+             rollouts, a new start within 10 cm of the demonstration's for each; test starts: \
+             **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: \
+             `learn/run/`.\n",
             fig(f, &["perception"]),
             fig(f, &["iterations"]),
             fig(f, &["samples"]),
-            a.seed + 1000,
             fig(f, &["successes"]),
             fig(f, &["starts"]),
             fig(f, &["success_rate"]),
             fig(f, &["per_iteration"]),
         );
-        if let Some(why) = f["detector_failure"].as_str() {
-            let _ = writeln!(
-                r,
-                "Learning with the detector in the loop failed: {why}. The figures above use \
-                 ground-truth perception.\n"
-            );
-        }
     }
     r
 }
@@ -703,7 +756,7 @@ mod tests {
             seed: 3,
             detector_steps: 10,
             detector_max_minutes: 1.0,
-            clutter_demos: 0,
+            extra_demos: 0,
             embed_steps: 1,
             iterations: 1,
             samples: 1,

@@ -8,6 +8,7 @@ use dreamitate_embed::model::Embedding;
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
+use dreamitate_embed::state::BlockKind;
 use std::path::PathBuf;
 
 /// Example: dreamitate reward --embedding runs/emb --demo runs/demo --trial runs/trial
@@ -39,8 +40,8 @@ pub struct RewardArgs {
     #[arg(long, default_value_t = 1e-5)]
     gamma: f64,
     /// Weight of a block kind (appearance, spatial, frame): KIND=W (repeatable).
-    #[arg(long = "weight", value_name = "KIND=W")]
-    weights: Vec<String>,
+    #[arg(long = "weight", value_name = "KIND=W", value_parser = kind_weight)]
+    weights: Vec<(BlockKind, f64)>,
     #[command(flatten)]
     perception: PerceptionArgs,
     #[command(flatten)]
@@ -50,6 +51,13 @@ pub struct RewardArgs {
     json: bool,
 }
 
+/// `KIND=W` of `--weight`; an unknown kind is an error that lists the valid ones.
+fn kind_weight(s: &str) -> anyhow::Result<(BlockKind, f64)> {
+    let (k, v) = s.split_once('=').context("expected KIND=W")?;
+    let v: f64 = v.parse().context("W must be a number")?;
+    Ok((k.parse()?, v))
+}
+
 pub fn run(a: RewardArgs) -> anyhow::Result<()> {
     let mut config = RewardConfig {
         alpha: a.alpha,
@@ -57,15 +65,7 @@ pub fn run(a: RewardArgs) -> anyhow::Result<()> {
         gamma: a.gamma,
         ..RewardConfig::default()
     };
-    for w in &a.weights {
-        let (k, v) = w
-            .split_once('=')
-            .with_context(|| format!("--weight '{w}': expected KIND=W"))?;
-        let v: f64 = v
-            .parse()
-            .with_context(|| format!("--weight '{w}': W must be a number"))?;
-        config.block_weights.insert(k.to_owned(), v);
-    }
+    config.block_weights.extend(a.weights.iter().copied());
     config.validate()?;
     let embedding = a.embedding.as_deref().map(Embedding::load).transpose()?;
     let demo = Episode::open(&a.demo).with_context(|| format!("opening {}", a.demo.display()))?;
@@ -75,10 +75,11 @@ pub fn run(a: RewardArgs) -> anyhow::Result<()> {
     };
     let state_config = a.state.config(a.perception.min_score);
     let states_of = |ep: &Episode| -> anyhow::Result<_> {
-        let mut p = a.perception.make(ep, &labels)?;
+        let ep = ep.recording();
+        let mut p = a.perception.make(&ep, &labels)?;
         Ok(states_of_episode(
             embedding.as_ref(),
-            ep,
+            &ep,
             a.state.view,
             &labels,
             &state_config,

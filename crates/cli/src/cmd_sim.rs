@@ -117,6 +117,11 @@ pub struct OutputArgs {
     /// Replace DIR if it exists (the old episode stays until the new one is complete).
     #[arg(long)]
     force: bool,
+    /// Write only what a real RGB-D camera and robot give: colour, depth, camera intrinsics
+    /// and pose, the robot's state and actions. No instance images, no object poses or boxes,
+    /// no success flag: the inputs of the pipeline, which never reads ground truth.
+    #[arg(long)]
+    camera_only: bool,
 }
 
 #[derive(Debug, Args)]
@@ -262,6 +267,7 @@ impl OutputArgs {
             height: self.height,
             fps,
             overwrite: self.force,
+            camera_only: self.camera_only,
             ..RecordConfig::default()
         })
     }

@@ -3,7 +3,6 @@
 //! The binary is a thin layer over the library crates: each subcommand parses its arguments,
 //! calls one crate, and reports progress. Everything it can do is also a library call.
 
-mod artefacts;
 mod cmd_bank;
 mod cmd_bench;
 mod cmd_detector;
@@ -11,6 +10,7 @@ mod cmd_dream;
 mod cmd_embed;
 mod cmd_evaluate;
 mod cmd_experiment;
+mod cmd_import;
 mod cmd_learn;
 mod cmd_pilqr;
 mod cmd_quickstart;
@@ -40,6 +40,8 @@ enum Command {
     /// Simulated tabletop: record demonstrations and background episodes.
     #[command(subcommand)]
     Sim(cmd_sim::SimCommand),
+    /// Import a real RGB-D recording (ROS 1 bag, MCAP, TUM RGB-D or plain folder) as an episode.
+    Import(cmd_import::ImportArgs),
     /// Object bank: object masks from background subtraction, and crops added by hand.
     #[command(subcommand)]
     Bank(cmd_bank::BankCommand),
@@ -83,6 +85,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Sim(c) => cmd_sim::run(c),
+        Command::Import(a) => cmd_import::run(a),
         Command::Bank(c) => cmd_bank::run(c),
         Command::Dream(a) => cmd_dream::run(a),
         Command::Detector(c) => cmd_detector::run(c),

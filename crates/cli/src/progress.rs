@@ -37,7 +37,40 @@ impl TrainingBar {
         }
     }
 
+    /// `done` units of `total` (once known) of work that has no loss.
+    pub fn position(&self, done: u64, total: Option<u64>) {
+        if let Some(t) = total {
+            self.0.set_length(t);
+        }
+        self.0.set_position(done);
+    }
+
     pub fn finish(&self) {
         self.0.finish_and_clear();
+    }
+}
+
+/// The pipeline's progress as terminal bars, one per piece of work, made on its first update.
+#[derive(Default)]
+pub struct Bars(std::sync::Mutex<std::collections::BTreeMap<String, TrainingBar>>);
+
+impl dreamitate_pipeline::Progress for Bars {
+    fn update(&self, what: &str, done: u64, total: Option<u64>, loss: Option<f64>) {
+        let Ok(mut bars) = self.0.lock() else { return };
+        let bar = bars
+            .entry(what.to_string())
+            .or_insert_with(|| TrainingBar::new(what));
+        match loss {
+            Some(l) => bar.step(done, total, l),
+            None => bar.position(done, total),
+        }
+    }
+
+    fn finish(&self, what: &str) {
+        if let Ok(mut bars) = self.0.lock()
+            && let Some(bar) = bars.remove(what)
+        {
+            bar.finish();
+        }
     }
 }

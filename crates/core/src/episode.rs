@@ -16,6 +16,7 @@ use crate::error::{CoreError, Result};
 use crate::frame::{DepthImage, Frame, InstanceImage};
 use crate::io;
 use crate::pose::Pose;
+use crate::recording::{Recording, RecordingMeta};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fs;
@@ -45,10 +46,22 @@ pub struct StepRecord {
     pub ee_pose: Pose,
     /// Gripper opening width in metres.
     pub gripper: f64,
-    /// Label of the object held at this step, if any.
+    /// Label of the object held at this step, if any (ground truth: the simulator knows
+    /// which object it is; a camera-only episode leaves it out and keeps `grasping`).
     pub holding: Option<String>,
+    /// The gripper is closed on something, as a real gripper senses it; absent in episodes
+    /// written before the field, where `holding` says it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasping: Option<bool>,
     /// Action applied after this state: `[dx, dy, dz, dyaw]` (metres, radians).
     pub action: Option<[f64; 4]>,
+}
+
+impl StepRecord {
+    /// Whether the gripper holds something at this step.
+    pub fn is_grasping(&self) -> bool {
+        self.grasping.unwrap_or(self.holding.is_some())
+    }
 }
 
 /// Ground truth for one object in one frame, where the recorder knows it.
@@ -122,6 +135,26 @@ impl EpisodeMeta {
         }
     }
 
+    /// The same episode as a real RGB-D camera and robot record it: the ground truth (instance
+    /// map, objects, the held object's label, the success test's outcome, the simulator's
+    /// extras and seed) left out, the gripper's grasp state kept. What `--camera-only`
+    /// recordings write.
+    pub fn camera_only(&self) -> Self {
+        let mut m = self.clone();
+        m.instances.clear();
+        m.success = None;
+        m.seed = None;
+        m.extra.clear();
+        for s in &mut m.steps {
+            s.grasping = Some(s.is_grasping());
+            s.holding = None;
+        }
+        for f in &mut m.frames {
+            f.objects.clear();
+        }
+        m
+    }
+
     /// Instance id of a label, if the episode maps one.
     pub fn instance_id(&self, label: &str) -> Option<u16> {
         self.instances
@@ -185,10 +218,70 @@ fn view_dir(root: &Path, view: usize) -> PathBuf {
     root.join(format!("cam{view}"))
 }
 
-fn frame_file(root: &Path, view: usize, kind: &str, index: usize) -> PathBuf {
+pub(crate) fn frame_file(root: &Path, view: usize, kind: &str, index: usize) -> PathBuf {
     view_dir(root, view)
         .join(kind)
         .join(format!("{index:06}.png"))
+}
+
+/// Camera of a view, or an error naming the views that exist.
+pub(crate) fn view_camera<'a>(dir: &Path, views: &'a [ViewMeta], view: usize) -> Result<&'a Camera> {
+    views.get(view).map(|v| &v.camera).ok_or_else(|| {
+        CoreError::invalid(
+            dir,
+            format!("view {view} does not exist ({} views)", views.len()),
+        )
+    })
+}
+
+fn check_index<'a>(
+    dir: &Path,
+    views: &'a [ViewMeta],
+    frames: usize,
+    view: usize,
+    index: usize,
+) -> Result<&'a Camera> {
+    let cam = view_camera(dir, views, view)?;
+    if index >= frames {
+        return Err(CoreError::invalid(
+            dir,
+            format!("frame {index} does not exist ({frames} frames)"),
+        ));
+    }
+    Ok(cam)
+}
+
+fn check_size(path: &Path, cam: &Camera, w: u32, h: u32) -> Result<()> {
+    let (ew, eh) = (cam.intrinsics.width, cam.intrinsics.height);
+    if (w, h) != (ew, eh) {
+        return Err(CoreError::SizeMismatch {
+            path: path.to_owned(),
+            expected_w: ew,
+            expected_h: eh,
+            found_w: w,
+            found_h: h,
+        });
+    }
+    Ok(())
+}
+
+/// RGB and depth of one frame of one view of the episode in `dir`, checked against the view's
+/// image size: the one reader behind [`Episode::frame`] and [`Recording::frame`].
+pub(crate) fn read_frame(
+    dir: &Path,
+    views: &[ViewMeta],
+    frames: usize,
+    view: usize,
+    index: usize,
+) -> Result<Frame> {
+    let cam = *check_index(dir, views, frames, view, index)?;
+    let rgb_path = frame_file(dir, view, "rgb", index);
+    let rgb = io::read_rgb_png(&rgb_path)?;
+    check_size(&rgb_path, &cam, rgb.width(), rgb.height())?;
+    let depth_path = frame_file(dir, view, "depth", index);
+    let depth = io::read_depth_png(&depth_path, cam.depth_scale)?;
+    check_size(&depth_path, &cam, depth.width(), depth.height())?;
+    Frame::new(rgb, depth)
 }
 
 /// A recorded episode on disk, opened for reading.
@@ -246,26 +339,12 @@ impl Episode {
 
     /// Camera of a view, or an error naming the views that exist.
     pub fn camera(&self, view: usize) -> Result<&Camera> {
-        self.meta.views.get(view).map(|v| &v.camera).ok_or_else(|| {
-            CoreError::invalid(
-                &self.dir,
-                format!("view {view} does not exist ({} views)", self.num_views()),
-            )
-        })
+        view_camera(&self.dir, &self.meta.views, view)
     }
 
-    fn check_index(&self, view: usize, index: usize) -> Result<&Camera> {
-        let cam = self.camera(view)?;
-        if index >= self.num_frames() {
-            return Err(CoreError::invalid(
-                &self.dir,
-                format!(
-                    "frame {index} does not exist ({} frames)",
-                    self.num_frames()
-                ),
-            ));
-        }
-        Ok(cam)
+    /// This episode without its ground truth: what the pipeline's stages read.
+    pub fn recording(&self) -> Recording {
+        Recording::new(self.dir.clone(), RecordingMeta::of(&self.meta))
     }
 
     pub fn rgb_path(&self, view: usize, index: usize) -> PathBuf {
@@ -280,54 +359,33 @@ impl Episode {
         frame_file(&self.dir, view, "instance", index)
     }
 
-    fn check_size(&self, path: &Path, cam: &Camera, w: u32, h: u32) -> Result<()> {
-        let (ew, eh) = (cam.intrinsics.width, cam.intrinsics.height);
-        if (w, h) != (ew, eh) {
-            return Err(CoreError::SizeMismatch {
-                path: path.to_owned(),
-                expected_w: ew,
-                expected_h: eh,
-                found_w: w,
-                found_h: h,
-            });
-        }
-        Ok(())
-    }
-
     /// RGB and depth of one frame of one view, checked against the view's image size.
     pub fn frame(&self, view: usize, index: usize) -> Result<Frame> {
-        let cam = *self.check_index(view, index)?;
-        let rgb_path = self.rgb_path(view, index);
-        let rgb = io::read_rgb_png(&rgb_path)?;
-        self.check_size(&rgb_path, &cam, rgb.width(), rgb.height())?;
-        let depth_path = self.depth_path(view, index);
-        let depth = io::read_depth_png(&depth_path, cam.depth_scale)?;
-        self.check_size(&depth_path, &cam, depth.width(), depth.height())?;
-        Frame::new(rgb, depth)
+        read_frame(&self.dir, &self.meta.views, self.num_frames(), view, index)
     }
 
     /// Ground-truth instance ids of one frame, `None` where the episode has none (real data).
     pub fn instance(&self, view: usize, index: usize) -> Result<Option<InstanceImage>> {
-        let cam = *self.check_index(view, index)?;
+        let cam = *check_index(&self.dir, &self.meta.views, self.num_frames(), view, index)?;
         let path = self.instance_path(view, index);
         if !path.exists() {
             return Ok(None);
         }
         let inst = io::read_instance_png(&path)?;
-        self.check_size(&path, &cam, inst.width(), inst.height())?;
+        check_size(&path, &cam, inst.width(), inst.height())?;
         Ok(Some(inst))
     }
 }
 
 /// Builds an episode in a staging directory; [`EpisodeWriter::finish`] makes it visible.
 ///
-/// Dropping a writer without finishing removes the staging directory.
+/// Dropping a writer without finishing removes the staging directory. The episode's path is
+/// claimed for the writer's life ([`io::OutputLock`]), so a second recording to it fails.
 #[derive(Debug)]
 pub struct EpisodeWriter {
     dest: PathBuf,
-    staging: PathBuf,
+    staged: io::StagedDir,
     views: Vec<ViewMeta>,
-    finished: bool,
 }
 
 impl EpisodeWriter {
@@ -335,30 +393,25 @@ impl EpisodeWriter {
     /// case it is replaced only when the new episode is finished.
     pub fn create(dest: impl AsRef<Path>, views: Vec<ViewMeta>, overwrite: bool) -> Result<Self> {
         let dest = dest.as_ref().to_owned();
-        if dest.exists() && !overwrite {
-            return Err(CoreError::AlreadyExists { path: dest });
-        }
         if views.is_empty() {
             return Err(CoreError::invalid(
                 &dest,
                 "an episode needs at least one view",
             ));
         }
-        let staging = io::staging_dir(&dest);
-        if staging.exists() {
-            fs::remove_dir_all(&staging).map_err(|e| CoreError::io(&staging, e))?;
-        }
+        let staged = io::StagedDir::create(&dest, io::Existing::replace_if(overwrite))?;
+        let staging = staged.path();
         for k in 0..views.len() {
-            for kind in ["rgb", "depth", "instance"] {
-                let d = view_dir(&staging, k).join(kind);
+            // `instance/` is made with its first image: a camera-only episode has none.
+            for kind in ["rgb", "depth"] {
+                let d = view_dir(staging, k).join(kind);
                 fs::create_dir_all(&d).map_err(|e| CoreError::io(&d, e))?;
             }
         }
         Ok(Self {
             dest,
-            staging,
+            staged,
             views,
-            finished: false,
         })
     }
 
@@ -380,7 +433,7 @@ impl EpisodeWriter {
             .ok_or_else(|| CoreError::invalid(&self.dest, format!("view {view} does not exist")))?
             .camera;
         let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-        let rgb_path = frame_file(&self.staging, view, "rgb", index);
+        let rgb_path = frame_file(self.staged.path(), view, "rgb", index);
         if (frame.width(), frame.height()) != (w, h) {
             return Err(CoreError::SizeMismatch {
                 path: rgb_path,
@@ -392,12 +445,15 @@ impl EpisodeWriter {
         }
         io::write_rgb_png(&rgb_path, frame.rgb())?;
         io::write_depth_png(
-            &frame_file(&self.staging, view, "depth", index),
+            &frame_file(self.staged.path(), view, "depth", index),
             frame.depth(),
             cam.depth_scale,
         )?;
         if let Some(inst) = instance {
-            let path = frame_file(&self.staging, view, "instance", index);
+            let path = frame_file(self.staged.path(), view, "instance", index);
+            if let Some(d) = path.parent() {
+                fs::create_dir_all(d).map_err(|e| CoreError::io(d, e))?;
+            }
             if (inst.width(), inst.height()) != (w, h) {
                 return Err(CoreError::SizeMismatch {
                     path,
@@ -414,15 +470,15 @@ impl EpisodeWriter {
 
     /// Checks that every frame of every view was written, writes `episode.json` and moves the
     /// episode into place.
-    pub fn finish(mut self, mut meta: EpisodeMeta) -> Result<Episode> {
+    pub fn finish(self, mut meta: EpisodeMeta) -> Result<Episode> {
         meta.format_version = FORMAT_VERSION;
         meta.views = self.views.clone();
-        let json_path = self.staging.join(META_FILE);
+        let json_path = self.staged.path().join(META_FILE);
         meta.validate(&json_path)?;
         for view in 0..self.views.len() {
             for index in 0..meta.frames.len() {
                 for kind in ["rgb", "depth"] {
-                    let p = frame_file(&self.staging, view, kind, index);
+                    let p = frame_file(self.staged.path(), view, kind, index);
                     if !p.exists() {
                         return Err(CoreError::MissingFrame { path: p });
                     }
@@ -430,20 +486,11 @@ impl EpisodeWriter {
             }
         }
         io::write_json(&json_path, &meta)?;
-        io::replace_dir(&self.staging, &self.dest)?;
-        self.finished = true;
+        self.staged.commit()?;
         Ok(Episode {
-            dir: self.dest.clone(),
+            dir: self.dest,
             meta,
         })
-    }
-}
-
-impl Drop for EpisodeWriter {
-    fn drop(&mut self) {
-        if !self.finished {
-            let _ = fs::remove_dir_all(&self.staging);
-        }
     }
 }
 
@@ -488,6 +535,7 @@ mod tests {
             ee_pose: Pose::IDENTITY,
             gripper: 0.08,
             holding: None,
+            grasping: None,
             action: Some([0.01, 0.0, -0.02, 0.1]),
         });
         for i in 0..n {
@@ -530,7 +578,7 @@ mod tests {
         assert!((f.depth().get(0, 0) - 0.75).abs() < 1e-6);
         let inst = ep.instance(0, 1).unwrap().unwrap();
         assert_eq!(inst.mask_of(2).area(), 1);
-        assert!(!io::staging_dir(&dir).exists());
+        assert!(io::leftovers(&dir).unwrap().is_empty());
     }
 
     #[test]
@@ -546,7 +594,7 @@ mod tests {
             let w = EpisodeWriter::create(&dir, vec![view()], true).unwrap();
             w.write_frame(0, 0, &frame(9), None).unwrap();
         }
-        assert!(!io::staging_dir(&dir).exists());
+        assert!(io::leftovers(&dir).unwrap().is_empty());
         // The old episode is untouched by the abandoned rewrite.
         assert_eq!(
             Episode::open(&dir).unwrap().frame(0, 0).unwrap().rgb(),

@@ -14,6 +14,7 @@ pub mod frame;
 pub mod io;
 pub mod mask;
 pub mod pose;
+pub mod recording;
 
 pub use bbox::BBox;
 pub use camera::{Camera, Intrinsics};
@@ -25,6 +26,7 @@ pub use error::{CoreError, Result};
 pub use frame::{DepthImage, Frame, InstanceImage};
 pub use mask::Mask;
 pub use pose::Pose;
+pub use recording::{FrameTime, Recording, RecordingMeta, RobotStep};
 
 /// Re-exported so downstream crates use the same image types without pinning `image` twice.
 pub use image::{Rgb, RgbImage, Rgba, RgbaImage};

@@ -1,7 +1,7 @@
 //! Loading base images for dreaming: episode frames (RGB-D) or plain PNG images (RGB only).
 
 use crate::error::DreamError;
-use dreamitate_core::{DepthImage, Episode, Frame, InstanceImage, io};
+use dreamitate_core::{DepthImage, Frame, Mask, Recording, io};
 use image::imageops::{self, FilterType};
 use image::{ImageBuffer, Luma};
 use std::path::{Path, PathBuf};
@@ -21,7 +21,7 @@ pub fn load_backgrounds(
     let mut named: Vec<(String, Frame)> = Vec::new();
     for path in paths {
         if path.join("episode.json").exists() {
-            let ep = Episode::open(path)?;
+            let ep = Recording::open(path)?;
             for &f in frames {
                 named.push((format!("{} frame {f}", path.display()), ep.frame(view, f)?));
             }
@@ -68,43 +68,42 @@ pub fn load_backgrounds(
         .collect()
 }
 
-/// `frame` with the pixels of instances `ids` replaced by the same pixels of `empty`, the empty
-/// scene seen by the same fixed camera: a demonstration frame with its task objects painted
-/// out.
+/// `frame` with the pixels of `mask` replaced by the same pixels of `empty`, the empty scene
+/// seen by the same fixed camera: a demonstration frame with its task objects painted out.
 ///
 /// Why: dreaming on the empty scene alone shows the detector the arm only at rest and none of
 /// a demonstration's clutter (the arm or hand reaching over the table, distractor objects,
 /// occluder panels); with the task objects painted out, a demonstration frame becomes a
 /// background in which all of that is present and nothing is labelled. Depth is painted the
 /// same way.
-pub fn paint_out(
-    frame: &Frame,
-    empty: &Frame,
-    instance: &InstanceImage,
-    ids: &[u16],
-) -> Result<Frame, DreamError> {
+pub fn paint_out(frame: &Frame, empty: &Frame, mask: &Mask) -> Result<Frame, DreamError> {
     let size = (frame.width(), frame.height());
-    if (empty.width(), empty.height()) != size || (instance.width(), instance.height()) != size {
+    if (empty.width(), empty.height()) != size || (mask.width(), mask.height()) != size {
         return Err(DreamError::SizeMismatch(format!(
-            "frame {}x{}, empty scene {}x{} and instance image {}x{} must have one size",
+            "frame {}x{}, empty scene {}x{} and mask {}x{} must have one size",
             size.0,
             size.1,
             empty.width(),
             empty.height(),
-            instance.width(),
-            instance.height()
+            mask.width(),
+            mask.height()
         )));
     }
     let (mut rgb, mut depth) = frame.clone().into_parts();
-    for y in 0..size.1 {
-        for x in 0..size.0 {
-            if ids.contains(&instance.get(x, y)) {
-                rgb.put_pixel(x, y, *empty.rgb().get_pixel(x, y));
-                depth.set(x, y, empty.depth().get(x, y));
-            }
-        }
+    for (x, y) in mask.pixels() {
+        rgb.put_pixel(x, y, *empty.rgb().get_pixel(x, y));
+        depth.set(x, y, empty.depth().get(x, y));
     }
     Ok(Frame::new(rgb, depth)?)
+}
+
+/// `mask` grown by `radius` pixels in every direction (a square neighbourhood): the margin a
+/// painted-out or cut-away object needs so its anti-aliased rim does not stay behind.
+pub fn dilate(mask: &Mask, radius: u8) -> Mask {
+    let (w, h) = (mask.width(), mask.height());
+    let gray = image::GrayImage::from_fn(w, h, |x, y| image::Luma([u8::from(mask.get(x, y)) * 255]));
+    let grown = imageproc::morphology::dilate(&gray, imageproc::distance_transform::Norm::LInf, radius);
+    Mask::from_fn(w, h, |x, y| grown.get_pixel(x, y).0[0] > 0)
 }
 
 fn plain_image(path: &Path) -> Result<Frame, DreamError> {
@@ -163,15 +162,22 @@ mod tests {
             DepthImage::from_raw(6, 4, vec![1.0; 24]).unwrap(),
         )
         .unwrap();
-        let mut inst = InstanceImage::new(6, 4);
-        inst.set(1, 1, 3);
-        inst.set(2, 1, 4);
-        let out = paint_out(&frame, &empty, &inst, &[3]).unwrap();
+        let mask = Mask::from_fn(6, 4, |x, y| (x, y) == (1, 1));
+        let out = paint_out(&frame, &empty, &mask).unwrap();
         assert_eq!(out.rgb().get_pixel(1, 1).0, [10, 20, 30]);
         assert_eq!(out.depth().get(1, 1), 1.0);
-        assert_eq!(out.rgb().get_pixel(2, 1).0, [200, 0, 0], "instance 4 stays");
+        assert_eq!(out.rgb().get_pixel(2, 1).0, [200, 0, 0], "outside the mask stays");
         assert_eq!(out.rgb().get_pixel(0, 0).0, [200, 0, 0]);
-        let small = InstanceImage::new(3, 2);
-        assert!(paint_out(&frame, &empty, &small, &[3]).is_err());
+        assert!(paint_out(&frame, &empty, &Mask::new(3, 2)).is_err());
+    }
+
+    #[test]
+    fn dilating_grows_a_mask_by_its_radius_and_stays_in_the_image() {
+        let one = Mask::from_fn(7, 5, |x, y| (x, y) == (3, 2));
+        assert_eq!(dilate(&one, 1).area(), 9);
+        assert_eq!(dilate(&one, 2).area(), 25);
+        assert_eq!(dilate(&one, 0), one);
+        let corner = Mask::from_fn(7, 5, |x, y| (x, y) == (0, 0));
+        assert_eq!(dilate(&corner, 1).area(), 4);
     }
 }

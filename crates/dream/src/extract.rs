@@ -4,7 +4,7 @@
 use crate::bank::{CropSource, ObjectBank};
 use crate::error::DreamError;
 use crate::segment::{Component, LabelSpec, SegmentConfig, find_objects};
-use dreamitate_core::{Episode, Frame};
+use dreamitate_core::{Episode, Frame, Recording};
 use serde::Serialize;
 
 /// One object found in one frame.
@@ -22,7 +22,7 @@ pub struct Extracted {
 /// assignment). Fails on the first frame that does not give exactly the named objects, so a
 /// caller never builds a bank from a partial result.
 pub fn extract_from_episode(
-    episode: &Episode,
+    episode: &Recording,
     view: usize,
     background: usize,
     frames: &[usize],
@@ -145,7 +145,7 @@ fn best_assignment(reference: &[Histogram], found: &[Histogram]) -> Vec<usize> {
 /// Adds every extracted object to `bank` as a crop from its episode frame.
 pub fn add_extracted(
     bank: &mut ObjectBank,
-    episode: &Episode,
+    episode: &Recording,
     view: usize,
     extracted: &[Extracted],
     allow_border: bool,

@@ -17,7 +17,7 @@ pub mod error;
 pub mod extract;
 pub mod segment;
 
-pub use background::{load_backgrounds, paint_out, resize_frame};
+pub use background::{dilate, load_backgrounds, paint_out, resize_frame};
 pub use bank::{Crop, CropSource, ObjectBank};
 pub use coco::{Dataset, DatasetSummary, rle_decode, rle_encode, write_dataset};
 pub use config::{DreamConfig, OcclusionPolicy};

@@ -10,16 +10,17 @@ use crate::state::{
     step_states,
 };
 use crate::tube::{CropConfig, Tube, frame_tubes, object_tubes};
-use dreamitate_core::Episode;
+use dreamitate_core::Recording;
 use serde::{Deserialize, Serialize};
 
-/// Makes a perception source for an episode (ground truth reads the episode itself).
-pub type PerceptionFactory<'a> = &'a mut dyn FnMut(&Episode) -> Result<Box<dyn Perception>>;
+/// Makes a perception source for a recording (an evaluation's ground truth reopens the
+/// episode it came from).
+pub type PerceptionFactory<'a> = &'a mut dyn FnMut(&Recording) -> Result<Box<dyn Perception>>;
 
 /// Training tubes from several episodes: object tubes of `labels` (the first episode's task
 /// labels when empty), or one whole-frame tube per view for the frame-wide baseline.
 pub fn collect_tubes(
-    episodes: &[Episode],
+    episodes: &[Recording],
     kind: EmbeddingKind,
     labels: &[String],
     crop: &CropConfig,
@@ -43,7 +44,7 @@ pub fn collect_tubes(
 /// through the perception source; a frame-wide embedding embeds whole frames.
 pub fn states_of_episode(
     embedding: Option<&Embedding>,
-    episode: &Episode,
+    episode: &Recording,
     view: usize,
     labels: &[String],
     config: &StateConfig,

@@ -13,7 +13,7 @@ use crate::error::{EmbedError, Result};
 use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
 use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
 use crate::tube::{Crop, CropConfig, crop, frame_box};
-use dreamitate_core::{Camera, Episode, Frame};
+use dreamitate_core::{Camera, Frame, Recording};
 use serde::{Deserialize, Serialize};
 
 /// Anything that maps crops to appearance vectors (the trained TCN, or a test double).
@@ -24,21 +24,76 @@ pub trait AppearanceEncoder {
     fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>>;
 }
 
+/// What a block of φ measures; per-kind reward weights and the learner's appearance
+/// reduction refer to blocks by it.
+///
+/// Written in files as `appearance`, `frame`, `spatial` (the strings the state and reward
+/// files always held). The variants are declared in that alphabetical order because a map
+/// keyed by kind (`RewardConfig::block_weights`) is written in the order of the keys, so
+/// weight files stay byte-identical to those written with string keys.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlockKind {
+    /// One object's appearance embedding.
+    Appearance,
+    /// The frame-wide embedding of the whole image (the frame-wide TCN baseline).
+    Frame,
+    /// One object's centroid offset from the anchor object.
+    Spatial,
+}
+
+impl BlockKind {
+    /// Every kind, in file order.
+    pub const ALL: [BlockKind; 3] = [BlockKind::Appearance, BlockKind::Frame, BlockKind::Spatial];
+
+    /// The name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            BlockKind::Appearance => "appearance",
+            BlockKind::Frame => "frame",
+            BlockKind::Spatial => "spatial",
+        }
+    }
+}
+
+impl std::fmt::Display for BlockKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for BlockKind {
+    type Err = EmbedError;
+
+    /// A kind by its name; an unknown name is an error that lists the valid ones.
+    fn from_str(s: &str) -> Result<Self> {
+        BlockKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let valid: Vec<&str> = BlockKind::ALL.iter().map(|k| k.name()).collect();
+                EmbedError::Config(format!(
+                    "unknown block kind '{s}' (valid: {})",
+                    valid.join(", ")
+                ))
+            })
+    }
+}
+
 /// One named part of the state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Block {
     /// e.g. `appearance:red_cube`, `spatial:blue_cube-red_cube`, `frame`.
     pub name: String,
-    /// `appearance`, `spatial` or `frame`: what per-block reward weights refer to.
-    pub kind: String,
+    pub kind: BlockKind,
     pub values: Vec<f64>,
 }
 
 impl Block {
-    pub fn new(name: impl Into<String>, kind: impl Into<String>, values: Vec<f64>) -> Self {
+    pub fn new(name: impl Into<String>, kind: BlockKind, values: Vec<f64>) -> Self {
         Self {
             name: name.into(),
-            kind: kind.into(),
+            kind,
             values,
         }
     }
@@ -286,7 +341,7 @@ impl<'a> StateBuilder<'a> {
                 let v = e.appearance.as_deref().unwrap_or(&[]);
                 blocks.push(Block::new(
                     format!("appearance:{l}"),
-                    "appearance",
+                    BlockKind::Appearance,
                     v.iter().map(|&x| x as f64).collect(),
                 ));
             }
@@ -296,7 +351,7 @@ impl<'a> StateBuilder<'a> {
             for (l, e) in self.labels.iter().zip(estimates).skip(1) {
                 blocks.push(Block::new(
                     format!("spatial:{l}-{}", self.labels[0]),
-                    "spatial",
+                    BlockKind::Spatial,
                     spatial_offsets(anchor, &[e.centroid.unwrap_or_default()]),
                 ));
             }
@@ -377,7 +432,7 @@ pub struct FrameState {
 /// estimate, leading gaps from the first later one; all filled objects are flagged.
 pub fn episode_states(
     builder: &StateBuilder<'_>,
-    episode: &Episode,
+    episode: &Recording,
     view: usize,
     perception: &mut dyn Perception,
 ) -> Result<Vec<FrameState>> {
@@ -454,7 +509,7 @@ pub fn frame_state(frame: &Frame, encoder: &dyn AppearanceEncoder) -> Result<Sta
     Ok(State {
         blocks: vec![Block::new(
             "frame",
-            "frame",
+            BlockKind::Frame,
             v.into_iter().map(|x| x as f64).collect(),
         )],
         missing: Vec::new(),

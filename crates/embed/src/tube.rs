@@ -7,7 +7,7 @@
 
 use crate::error::{EmbedError, Result};
 use crate::perception::{FrameRef, Perception, best_of};
-use dreamitate_core::{BBox, Episode, Frame};
+use dreamitate_core::{BBox, Frame, Recording};
 use serde::{Deserialize, Serialize};
 
 /// How crops are cut and normalised.
@@ -141,7 +141,7 @@ pub struct Tube {
 /// Object tubes of every task object in every view of an episode; `labels` empty means the
 /// episode's task labels.
 pub fn object_tubes(
-    episode: &Episode,
+    episode: &Recording,
     perception: &mut dyn Perception,
     labels: &[String],
     config: &CropConfig,
@@ -179,7 +179,7 @@ pub fn object_tubes(
 }
 
 /// Whole-frame "tubes" (one per view) for the frame-wide TCN baseline.
-pub fn frame_tubes(episode: &Episode, config: &CropConfig) -> Result<Vec<Tube>> {
+pub fn frame_tubes(episode: &Recording, config: &CropConfig) -> Result<Vec<Tube>> {
     let mut tubes = Vec::new();
     let cfg = CropConfig {
         padding: 0.0,

@@ -78,6 +78,7 @@ fn write_episode_with_decoy(
             ee_pose: Pose::IDENTITY,
             gripper: 0.0,
             holding: None,
+            grasping: None,
             action: None,
         });
         let rec = |label: &str, id, b: BBox| ObjectRecord {

@@ -403,6 +403,53 @@ fn run_mean_on(
     Ok((a.record()?, a.frames()?, a.trace()?))
 }
 
+/// The sets of held-out starts, disjoint by construction: training rollouts draw start numbers
+/// with [`HELD_OUT_BIT`] clear, validation starts have it set and [`TEST_BIT`] clear, test
+/// starts have both set. Tuning looks at validation starts only; reported figures are test
+/// figures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Split {
+    Validation,
+    Test,
+}
+
+/// The bit that puts a held-out start in the test split.
+pub const TEST_BIT: u64 = 1 << 62;
+/// The seed the held-out starts of both splits derive from.
+const SPLIT_SEED: u64 = 1000;
+
+impl Split {
+    /// The start number of start `index` of this split.
+    pub fn start(self, index: u64) -> u64 {
+        let base = held_out_start(SPLIT_SEED, index);
+        match self {
+            Split::Validation => base & !TEST_BIT,
+            Split::Test => base | TEST_BIT,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Validation => "validation",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// [`run_mean`] from the first `count` starts of `split`, in parallel.
+pub fn evaluate_split(
+    agent: &ImitationAgent,
+    ctrl: &LinearGaussianController,
+    count: usize,
+    split: Split,
+) -> Result<Vec<RolloutRecord>> {
+    (0..count as u64)
+        .into_par_iter()
+        .map(|i| run_mean(agent, ctrl, split.start(i)))
+        .collect()
+}
+
 /// [`run_mean`] from `count` held-out starts derived from `seed`, in parallel.
 pub fn evaluate(
     agent: &ImitationAgent,
@@ -414,6 +461,22 @@ pub fn evaluate(
         .into_par_iter()
         .map(|i| run_mean(agent, ctrl, held_out_start(seed, i)))
         .collect()
+}
+
+#[cfg(test)]
+mod split_tests {
+    use super::*;
+
+    #[test]
+    fn the_splits_of_starts_are_disjoint_and_fixed() {
+        let val: Vec<u64> = (0..200).map(|i| Split::Validation.start(i)).collect();
+        let test: Vec<u64> = (0..200).map(|i| Split::Test.start(i)).collect();
+        assert!(val.iter().all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT == 0));
+        assert!(test.iter().all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT != 0));
+        let distinct: std::collections::BTreeSet<u64> = val.iter().chain(&test).copied().collect();
+        assert_eq!(distinct.len(), 400);
+        assert_eq!(Split::Test.start(3), Split::Test.start(3));
+    }
 }
 
 #[cfg(test)]
@@ -468,7 +531,7 @@ mod tests {
         .unwrap();
         let layout = StateLayout {
             n_joints,
-            phi_kinds: vec!["spatial".into(); 3],
+            phi_kinds: vec![dreamitate_embed::state::BlockKind::Spatial; 3],
         };
         let calls = Arc::new(AtomicUsize::new(0));
         let source = LateTruth {

@@ -62,15 +62,38 @@ impl ObjectSource for Blobs {
 #[derive(Debug, Clone)]
 pub struct Detected(pub Arc<Detector>);
 
-impl ObjectSource for Detected {
-    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
-        Ok(self
-            .0
-            .detect(&view.frame)
+impl Detected {
+    /// The detector in model folder `dir`.
+    pub fn load(dir: &std::path::Path) -> Result<Self> {
+        Ok(Self(Arc::new(Detector::load(dir)?)))
+    }
+
+    /// The detections of `frame` that have a box, as observations.
+    pub fn observations(&self, frame: &dreamitate_core::Frame) -> Vec<ObjectObservation> {
+        self.0
+            .detect(frame)
             .into_iter()
             .filter(has_area)
             .map(observation_of)
-            .collect())
+            .collect()
+    }
+}
+
+impl ObjectSource for Detected {
+    fn observe(&self, view: &View) -> Result<Vec<ObjectObservation>> {
+        Ok(self.observations(&view.frame))
+    }
+}
+
+/// The same detections for the embedding stage's recorded episodes (object tubes, φ along a
+/// demonstration), so a recording and a live rollout are perceived alike.
+impl Perception for Detected {
+    fn observe(
+        &mut self,
+        frame: &dreamitate_core::Frame,
+        _at: FrameRef,
+    ) -> dreamitate_embed::Result<Vec<ObjectObservation>> {
+        Ok(self.observations(frame))
     }
 }
 

@@ -19,7 +19,7 @@ use dreamitate_core::{Episode, io};
 use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
-use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_pilqr::cost::SumCost;
@@ -123,6 +123,12 @@ pub struct RunSpec {
     /// demonstration's, so rollouts see the scene the demonstration was recorded in.
     #[serde(default)]
     pub options: Option<TaskOptions>,
+    /// Reference (x, y) of each task object around which simulated starts are drawn (within
+    /// `start_radius`); `None` takes the demonstration's object records where it has them (a
+    /// simulated episode with ground truth). The pipeline gives the position the simulator
+    /// set the demonstration's objects at, as a person would set up the scene again.
+    #[serde(default)]
+    pub start_xy: Option<Vec<[f64; 2]>>,
     /// Keep only this many principal components of φ's appearance entries (see
     /// [`crate::reduce`]); `None` keeps them all (the paper's state).
     #[serde(default)]
@@ -212,8 +218,43 @@ pub fn demonstration_perception_error(spec: &RunSpec) -> Result<Vec<f64>> {
     )
 }
 
+impl RunSpec {
+    /// The input paths the run reads: demonstration, detector, embedding.
+    fn paths_mut(&mut self) -> impl Iterator<Item = &mut PathBuf> {
+        std::iter::once(&mut self.demo)
+            .chain(self.detector.as_mut())
+            .chain(self.embedding.as_mut())
+    }
+
+    /// Fails on a path that is not text: `run.json` keeps paths as JSON strings, and a run
+    /// that could not record its inputs should fail before it trains, not after.
+    pub fn check_paths(&self) -> Result<()> {
+        self.with_absolute_paths().map(|_| ())
+    }
+
+    /// The spec with absolute input paths, so `run.json` names the same files whatever folder
+    /// a later `evaluate` runs in.
+    fn with_absolute_paths(&self) -> Result<RunSpec> {
+        let mut spec = self.clone();
+        for p in spec.paths_mut() {
+            let bad = |message: String| ImitateError::Run {
+                path: p.clone(),
+                message,
+            };
+            if p.to_str().is_none() {
+                return Err(bad(
+                    "the path is not valid UTF-8, so run.json cannot record it; rename it".into(),
+                ));
+            }
+            *p = std::path::absolute(&*p).map_err(|e| bad(e.to_string()))?;
+        }
+        Ok(spec)
+    }
+}
+
 /// Builds demonstration, perception, φ and agent for `spec`.
 pub fn setup(spec: &RunSpec) -> Result<Setup> {
+    spec.check_paths()?;
     let episode = Episode::open(&spec.demo)?;
     let labels = episode.meta().labels.clone();
     let encoder = spec
@@ -248,7 +289,7 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
     let mut demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
     let reduction = spec
         .appearance_components
-        .filter(|_| demo.phi_kinds.iter().any(|k| k == "appearance"))
+        .filter(|_| demo.phi_kinds.contains(&BlockKind::Appearance))
         .map(|k| PhiReduction::fit(&demo.phi, &demo.phi_kinds, k))
         .transpose()?;
     if let Some(r) = &reduction {
@@ -261,7 +302,7 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
             message: format!("is a {} demonstration, not {}", demo.task, spec.task),
         });
     }
-    let region = demo.start_xy.clone().map(|centres| StartRegion {
+    let region = spec.start_xy.clone().or_else(|| demo.start_xy.clone()).map(|centres| StartRegion {
         centres,
         radius: spec.start_radius,
     });
@@ -328,7 +369,7 @@ pub fn save_run(
         path: dir.to_owned(),
         message: e.to_string(),
     })?;
-    io::write_json(&dir.join(SPEC_FILE), spec)?;
+    io::write_json(&dir.join(SPEC_FILE), &spec.with_absolute_paths()?)?;
     io::write_json(&dir.join(CONTROLLER_FILE), controller)?;
     io::write_json(&dir.join(ITERATIONS_FILE), &iterations)?;
     let mut csv = String::from(IterationRecord::CSV_HEADER);
@@ -406,6 +447,7 @@ mod tests {
             learn: LearnConfig::default(),
             options: None,
             appearance_components: None,
+            start_xy: None,
         }
     }
 
@@ -442,7 +484,16 @@ mod tests {
         .unwrap();
         save_run(&run, &spec(), &c, &[]).unwrap();
         let (back_spec, back) = load_run(&run).unwrap();
-        assert_eq!(back_spec, spec());
+        // Paths are recorded absolute, so the run works from any folder.
+        assert!(back_spec.demo.is_absolute());
+        assert_eq!(back_spec.demo, std::env::current_dir().unwrap().join("demo"));
+        assert_eq!(
+            RunSpec {
+                demo: spec().demo,
+                ..back_spec
+            },
+            spec()
+        );
         assert_eq!(
             (back.gain(2), back.bias(1), back.cov(0)),
             (c.gain(2), c.bias(1), c.cov(0))
@@ -457,5 +508,20 @@ mod tests {
         assert!(e.contains(CONTROLLER_FILE), "{e}");
         let missing = load_run(dir.path()).unwrap_err().to_string();
         assert!(missing.contains("not a learning run"), "{missing}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_path_that_is_not_text_is_refused_before_anything_runs() {
+        use std::os::unix::ffi::OsStrExt;
+        let bad = PathBuf::from(std::ffi::OsStr::from_bytes(b"bad\xffname/ep"));
+        let spec = RunSpec {
+            demo: bad,
+            ..spec()
+        };
+        let e = spec.check_paths().unwrap_err().to_string();
+        assert!(e.contains("not valid UTF-8"), "{e}");
+        let e = setup(&spec).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("not valid UTF-8"), "{e}");
     }
 }

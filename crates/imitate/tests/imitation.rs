@@ -4,7 +4,7 @@
 
 use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
-use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_imitate::agent::{Starts, evaluate};
 use dreamitate_imitate::demo::Demonstration;
@@ -42,6 +42,7 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         learn,
         options: None,
         appearance_components: None,
+        start_xy: None,
     }
 }
 
@@ -88,7 +89,7 @@ fn evaluate_passes_a_good_controller_and_fails_a_zero_one() {
     let demo = tmp.path().join("demo");
     record(&demo);
     let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
-    assert_eq!(s.layout.phi_kinds, vec!["spatial"; 3]);
+    assert_eq!(s.layout.phi_kinds, vec![BlockKind::Spatial; 3]);
     assert_eq!(s.demo.release_step, Some(17));
     let good = evaluate(&s.agent, &follow_demo(&s), 4, 11).unwrap();
     let ok = good

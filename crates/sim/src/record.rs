@@ -69,6 +69,10 @@ pub struct RecordConfig {
     pub renderer: Renderer,
     /// Replace an existing episode directory.
     pub overwrite: bool,
+    /// Write only what a real RGB-D camera and robot give (colour, depth, cameras, the robot's
+    /// log): no instance images and no ground truth in `episode.json`
+    /// ([`EpisodeMeta::camera_only`]). The [`Summary`] still carries what the simulator knows.
+    pub camera_only: bool,
 }
 
 impl Default for RecordConfig {
@@ -80,6 +84,7 @@ impl Default for RecordConfig {
             fps: None,
             renderer: Renderer::default(),
             overwrite: false,
+            camera_only: false,
         }
     }
 }
@@ -135,6 +140,10 @@ pub struct Summary {
     pub views: usize,
     pub success: Option<bool>,
     pub detail: Option<String>,
+    /// Per frame, per task object (task order): the world-frame centre of its bounding volume.
+    /// The simulator's knowledge, returned even for a camera-only recording so a pipeline can
+    /// stand in for a user who clicks on each object (a click is an input the method has).
+    pub object_centres: Vec<Vec<[f64; 3]>>,
 }
 
 impl Summary {
@@ -150,6 +159,11 @@ impl Summary {
                 .get("success_detail")
                 .and_then(|d| d.as_str())
                 .map(String::from),
+            object_centres: meta
+                .extra
+                .get("volume_centre")
+                .and_then(|v| serde_json::from_value(v.clone()).ok())
+                .unwrap_or_default(),
         }
     }
 
@@ -177,6 +191,8 @@ fn pose(iso: &Isometry3<f64>) -> Pose {
 /// ground truth.
 struct FrameSink<'a> {
     writer: &'a EpisodeWriter,
+    /// Leave the instance images out ([`RecordConfig::camera_only`]).
+    camera_only: bool,
     cameras: Vec<Camera>,
     renderer: &'a Renderer,
     blackout: Option<crate::tasks::BlackOut>,
@@ -225,7 +241,7 @@ impl FrameSink<'_> {
             }
             if let Err(e) = self
                 .writer
-                .write_frame(v, index, &r.frame, Some(&r.instance))
+                .write_frame(v, index, &r.frame, (!self.camera_only).then_some(&r.instance))
             {
                 self.error = Some(e.into());
                 return;
@@ -284,6 +300,7 @@ fn step_record(env: &Env, action: Option<[f64; 4]>) -> StepRecord {
         ee_pose: pose(&s.ee_pose),
         gripper: s.gripper,
         holding: s.holding,
+        grasping: None,
         action,
     }
 }
@@ -354,6 +371,7 @@ pub fn record_policy(
     let n_timed = (total * frame_rate + 1e-9).floor() as usize; // frames at 0..n_timed-1 periods
     let mut sink = FrameSink {
         writer: &writer,
+        camera_only: rec.camera_only,
         cameras,
         renderer: &rec.renderer,
         blackout: task.blackout,
@@ -416,12 +434,18 @@ pub fn record_policy(
         );
     }
     let n = meta.frames.len();
-    writer.finish(meta)?;
+    let object_centres = std::mem::take(&mut sink.volume_centres);
+    writer.finish(if rec.camera_only {
+        meta.camera_only()
+    } else {
+        meta
+    })?;
     Ok(Summary {
         frames: n,
         views: rec.views,
         success: outcome.as_ref().map(|o| o.success),
         detail: outcome.map(|o| o.detail),
+        object_centres,
     })
 }
 
@@ -478,6 +502,7 @@ pub fn record_background(
     let writer = EpisodeWriter::create(out, views, rec.overwrite)?;
     let mut sink = FrameSink {
         writer: &writer,
+        camera_only: rec.camera_only,
         cameras,
         renderer: &rec.renderer,
         blackout: None,
@@ -499,6 +524,7 @@ pub fn record_background(
             ee_pose: pose(&s.ee_pose),
             gripper: s.gripper,
             holding: None,
+            grasping: None,
             action: None,
         }
     };
@@ -541,12 +567,18 @@ pub fn record_background(
         serde_json::to_value(&task.objects).unwrap_or(serde_json::Value::Null),
     );
     let n = meta.frames.len();
-    writer.finish(meta)?;
+    let object_centres = std::mem::take(&mut sink.volume_centres);
+    writer.finish(if rec.camera_only {
+        meta.camera_only()
+    } else {
+        meta
+    })?;
     Ok(Summary {
         frames: n,
         views: rec.views,
         success: None,
         detail: None,
+        object_centres,
     })
 }
 
@@ -620,6 +652,41 @@ mod tests {
         let c = tmp.path().join("c");
         record_demo(TaskKind::BlockInBowl, &cfg, 6, &small(2), &c, &|_, _| {}).unwrap();
         assert_ne!(fa["episode.json"], files(&c)["episode.json"]);
+    }
+
+    #[test]
+    fn a_camera_only_demo_is_the_same_video_without_ground_truth() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = EnvConfig::default();
+        let (full, cam) = (tmp.path().join("full"), tmp.path().join("cam"));
+        let only = RecordConfig {
+            camera_only: true,
+            ..small(1)
+        };
+        let a = record_demo(TaskKind::BlockOnBlock, &cfg, 3, &small(1), &full, &|_, _| {});
+        let b = record_demo(TaskKind::BlockOnBlock, &cfg, 3, &only, &cam, &|_, _| {}).unwrap();
+        let a = a.unwrap();
+        assert_eq!(b.success, a.success, "the simulator still knows the outcome");
+        assert_eq!(b.object_centres, a.object_centres);
+        let (fa, fb) = (files(&full), files(&cam));
+        assert!(fb.keys().all(|k| !k.contains("instance")), "{:?}", fb.keys());
+        for (k, v) in fb.iter().filter(|(k, _)| k.ends_with(".png")) {
+            assert_eq!(&fa[k], v, "{k}: the same pixels");
+        }
+        let (e, r) = (
+            Episode::open(&full).unwrap(),
+            Episode::open(&cam).unwrap(),
+        );
+        assert_eq!(e.recording().meta(), r.recording().meta());
+        assert!(r.meta().instances.is_empty() && r.meta().success.is_none());
+        assert!(r.meta().frames.iter().all(|f| f.objects.is_empty()));
+        assert!(r.meta().steps.iter().any(|s| s.is_grasping()));
+        // A camera-only background episode likewise.
+        let bg = tmp.path().join("bg");
+        let s = record_background(TaskKind::BlockOnBlock, &cfg, 3, 2, &only, &bg, &|_, _| {})
+            .unwrap();
+        assert_eq!(s.object_centres.len(), 3);
+        assert!(Episode::open(&bg).unwrap().instance(0, 1).unwrap().is_none());
     }
 
     #[test]
@@ -728,6 +795,7 @@ mod tests {
             views: 1,
             success: None,
             detail: None,
+            object_centres: Vec::new(),
         };
         for want in [true, false] {
             let err = s.clone().expect_success(want).unwrap_err().to_string();

@@ -106,7 +106,8 @@ impl Default for PhysicsConfig {
 }
 
 /// What carries objects: the URDF arm with its gripper, or a floating hand.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum EffectorKind {
     Robot,
     Hand,

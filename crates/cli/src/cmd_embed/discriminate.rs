@@ -10,7 +10,7 @@
 //! (markdown and JSON). Everything already in the output folder (episodes, models) is reused,
 //! so a rerun only redoes what is missing.
 
-use super::DetectorPerception;
+use super::load_detector;
 use crate::progress;
 use anyhow::{Context, bail};
 use dreamitate_core::{Episode, io};
@@ -22,7 +22,7 @@ use dreamitate_embed::perception::{GroundTruth, Perception};
 use dreamitate_embed::pipeline::{collect_tubes, states_of_episode, step_rewards};
 use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
-use dreamitate_embed::state::{FrameState, StateConfig};
+use dreamitate_embed::state::{BlockKind, FrameState, StateConfig};
 use dreamitate_embed::train::{TrainConfig, train};
 use dreamitate_embed::tube::CropConfig;
 use dreamitate_sim::demo::{Mistake, MistakePolicy};
@@ -235,7 +235,7 @@ pub fn run(a: DiscriminateArgs) -> anyhow::Result<()> {
             let mut p = perceive(ep)?;
             Ok(states_of_episode(
                 v.embedding,
-                ep,
+                &ep.recording(),
                 0,
                 &labels,
                 &v.state,
@@ -255,7 +255,7 @@ pub fn run(a: DiscriminateArgs) -> anyhow::Result<()> {
             }
         };
         if v.name == "full-balanced" {
-            let w = balanced_part_weights(&demo_states, "appearance")?;
+            let w = balanced_part_weights(&demo_states, BlockKind::Appearance)?;
             weights_json.insert(key.clone(), serde_json::to_value(&w)?);
             v.reward.block_weights = w;
         }
@@ -390,7 +390,7 @@ fn perception_for(
     detector: Option<&Path>,
 ) -> anyhow::Result<Box<dyn Perception>> {
     Ok(match kind {
-        "detector" => Box::new(DetectorPerception::load(
+        "detector" => Box::new(load_detector(
             detector.context("the detector variant needs --detector")?,
         )?),
         "blob" => Box::new(ColourBlobs::new(
@@ -504,13 +504,13 @@ fn train_or_load(
     let crop = CropConfig::default();
     let object = kind == EmbeddingKind::ObjectTubes;
     let tubes = collect_tubes(
-        std::slice::from_ref(demo),
+        &[demo.recording()],
         kind,
         if object { labels } else { &[] },
         &crop,
         a.min_score,
-        &mut |ep| {
-            perception_for(perception, ep, demo, labels, a.detector.as_deref())
+        &mut |_| {
+            perception_for(perception, demo, demo, labels, a.detector.as_deref())
                 .map_err(|e| dreamitate_embed::EmbedError::Config(format!("{e:#}")))
         },
     )?;

@@ -1,0 +1,783 @@
+//! The artefacts one task's imitation is learned from, built from what the method gets and
+//! nothing else: the demonstration and the background episode (recorded camera-only), the
+//! object bank (background subtraction, named by a click per object), the detector (trained
+//! on dreamed images in two rounds: on the bank alone, then with the clutter the demonstration
+//! itself shows), and the object and frame-wide time-contrastive embeddings.
+//!
+//! Every stage reads its episodes as [`Recording`]s, the type without ground truth, and the
+//! recordings it makes are camera-only: no instance images or object records exist on disk for
+//! a stage to reach. `quickstart` and `experiment` both build through here, so every stage
+//! exists once.
+
+use crate::bank::{self, BankSpec};
+use crate::error::{PipelineError, Result};
+use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, TaskPlan, check_cap};
+use crate::stages::Stages;
+use dreamitate_core::{Mask, Recording, io};
+use dreamitate_detect::{
+    Budget, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start, TrainConfig,
+    TrainReport,
+};
+use dreamitate_dream::segment::components;
+use dreamitate_dream::{
+    CropSource, DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, dilate,
+    load_backgrounds, paint_out,
+};
+use dreamitate_embed::model::EmbeddingKind;
+use dreamitate_embed::perception::{Perception, best_of};
+use dreamitate_embed::pipeline::collect_tubes;
+use dreamitate_embed::tube::CropConfig;
+use dreamitate_imitate::perceive::Detected;
+use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::{self, RecordConfig};
+use dreamitate_sim::world::EffectorKind;
+use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Stage names.
+pub mod stage {
+    pub const DEMO: &str = "demo";
+    pub const BACKGROUND: &str = "background";
+    pub const BANK: &str = "bank";
+    pub const FIRST_DETECTOR: &str = "detector-bank";
+    pub const CLUTTER: &str = "clutter";
+    pub const DETECTOR: &str = "detector";
+    pub const EMBEDDING: &str = "embedding";
+    pub const FRAME_EMBEDDING: &str = "frame-embedding";
+}
+
+/// A user's click on an object in the first object frame of the background episode (view 0):
+/// the input that names it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Click {
+    pub label: String,
+    pub x: u32,
+    pub y: u32,
+}
+
+/// The clicks, in the background stage's folder.
+pub const CLICKS: &str = "clicks.json";
+/// Placements of the objects in the background episode (frames 1..).
+const PLACEMENTS: usize = 4;
+/// A detection counts as explaining its object in a demonstration frame from this score up;
+/// a frame where a task object has no such detection gives no clutter (its object could be
+/// cut out as a distractor and taught as "not an object").
+pub const CLUTTER_MIN_SCORE: f32 = 0.5;
+/// Explained objects are grown by this many pixels before the rest of the foreground is cut,
+/// so their anti-aliased rims stay with them.
+const EXPLAINED_MARGIN: u8 = 2;
+/// Foreground pieces smaller than this are noise, not clutter.
+const MIN_CLUTTER_PIXELS: usize = 30;
+/// Distractor crops are cut from every 4th demonstration frame, scenes painted from every 2nd.
+const CROP_EVERY: usize = 4;
+const SCENE_EVERY: usize = 2;
+/// Name of a distractor piece that touched a task object: the arm or hand holding or reaching
+/// for it (the recipes' dream `holders`).
+pub const HOLDER: &str = "holder";
+/// Name of every other unexplained piece of foreground.
+pub const CLUTTER: &str = "clutter";
+/// Checkpoint interval of a capped run: a cut-short run keeps its last checkpoint, and one
+/// costs about 1 MB and a few milliseconds, so a short interval loses few steps.
+const CAPPED_CHECKPOINT_EVERY: u64 = 50;
+
+fn episode_dir(stages: &Stages, name: &str) -> PathBuf {
+    stages.dir(name).join("episode")
+}
+
+/// The model folder a detector or embedding stage writes.
+pub fn model_dir(stages: &Stages, name: &str) -> PathBuf {
+    stages.dir(name).join("model")
+}
+
+fn camera_only(views: usize, fps: Option<f64>) -> RecordConfig {
+    RecordConfig {
+        views,
+        fps,
+        overwrite: true,
+        camera_only: true,
+        ..RecordConfig::default()
+    }
+}
+
+/// Records the demonstration camera-only (several views, dense frames) and opens it.
+pub fn demo(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
+    let out = episode_dir(stages, stage::DEMO);
+    stages.run(stage::DEMO, "record the demonstration", |_| {
+        let s = record::record_demo(
+            plan.task(),
+            &plan.scene(plan.recipe.demonstrator),
+            plan.seed,
+            &camera_only(DEMO_VIEWS, Some(DEMO_FPS)),
+            &out,
+            &|_, _| {},
+        )?
+        .expect_success(true)?;
+        let start_xy: Option<Vec<[f64; 2]>> = s
+            .object_centres
+            .first()
+            .map(|c| c.iter().map(|p| [p[0], p[1]]).collect());
+        Ok(serde_json::json!({
+            "frames": s.frames, "views": s.views, "success": s.success,
+            "demonstrator": plan.recipe.demonstrator,
+            "blackout": plan.recipe.blackout,
+            "start_xy": start_xy,
+        }))
+    })?;
+    Ok(Recording::open(&out)?)
+}
+
+/// Where the simulator set the demonstration's objects at its start, (x, y) per task object:
+/// the scene a learner's simulated trials are set up around, as a person would set up the
+/// table again for a real robot's trials. Not an input of any stage.
+pub fn demo_start_xy(stages: &Stages) -> Option<Vec<[f64; 2]>> {
+    let v = stages.get(stage::DEMO)?.figures.get("start_xy")?.clone();
+    serde_json::from_value(v).ok()
+}
+
+/// Records the background episode camera-only (frame 0 the empty scene, frames 1.. the
+/// objects apart; no black-out: background subtraction needs clean frames) and the clicks
+/// that name its objects, and opens it.
+///
+/// The clicks stand in for a user's: the simulator's object centres in frame 1 projected
+/// through the camera, where a person would click, never the instance images.
+pub fn background(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
+    let out = episode_dir(stages, stage::BACKGROUND);
+    stages.run(stage::BACKGROUND, "record the background episode", |dir| {
+        let s = record::record_background(
+            plan.task(),
+            &EnvConfig::default(),
+            plan.seed,
+            PLACEMENTS,
+            &camera_only(1, None),
+            &out,
+            &|_, _| {},
+        )?;
+        let rec = Recording::open(&out)?;
+        let camera = *rec.camera(0)?;
+        let centres = s.object_centres.get(1).ok_or_else(|| {
+            PipelineError::Invalid("the background episode has no object frame".into())
+        })?;
+        let clicks = rec
+            .labels()
+            .iter()
+            .zip(centres)
+            .map(|(label, &c)| {
+                let [x, y] = camera.project_world(c).ok_or_else(|| {
+                    PipelineError::Invalid(format!("'{label}' is behind the camera"))
+                })?;
+                Ok(Click {
+                    label: label.clone(),
+                    x: x.round().max(0.0) as u32,
+                    y: y.round().max(0.0) as u32,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        io::write_json(&dir.join(CLICKS), &clicks)?;
+        Ok(serde_json::json!({"frames": s.frames, "views": s.views, "clicks": clicks}))
+    })?;
+    Ok(Recording::open(&out)?)
+}
+
+/// The clicks the background stage wrote.
+pub fn clicks(stages: &Stages) -> Result<Vec<Click>> {
+    Ok(io::read_json(&stages.dir(stage::BACKGROUND).join(CLICKS))?)
+}
+
+/// Cuts the objects out of the background episode by background subtraction, named by the
+/// clicks, and returns the bank's folder (with its naming overlay).
+pub fn bank(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
+    let bg = background(stages, plan)?;
+    let named = clicks(stages)?;
+    let out = stages.dir(stage::BANK).join("bank");
+    stages.run(stage::BANK, "object bank (background subtraction)", |_| {
+        let spec = BankSpec {
+            view: 0,
+            background_frame: 0,
+            frames: (1..bg.num_frames()).collect(),
+            names: LabelSpec::Seeds(named.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
+            segment: SegmentConfig::default(),
+            allow_border: false,
+        };
+        let built = bank::build(&bg, &spec, &out)?;
+        Ok(serde_json::json!({
+            "crops": built.bank.crops().len(),
+            "labels": built.bank.labels(),
+            "overlay": out.join(bank::NAMING_OVERLAY),
+        }))
+    })?;
+    Ok(out)
+}
+
+/// Stride-8 size the detector takes for images of `w × h` (its heads work at strides 4 and 8).
+pub fn model_size(w: u32, h: u32) -> (u32, u32) {
+    let round = |v: u32| (v / 8 * 8).max(8);
+    (round(w), round(h))
+}
+
+/// The minutes of the cap a round has left after `spent_s` seconds of earlier rounds.
+fn remaining_cap(plan: &TaskPlan, spent_s: f64) -> Result<Option<f64>> {
+    match plan.detector_max_minutes {
+        None => Ok(None),
+        Some(m) => {
+            let left = m - spent_s / 60.0;
+            if left <= 0.0 {
+                return Err(PipelineError::Invalid(format!(
+                    "the detector's {m}-minute cap was spent by its first round"
+                )));
+            }
+            Ok(Some(left))
+        }
+    }
+}
+
+fn detector_figures(run: &DetectorRun, cap: Option<f64>, backgrounds: usize) -> serde_json::Value {
+    serde_json::json!({
+        "steps": run.kept_step,
+        "planned_steps": run.planned_steps,
+        "reached_steps": run.report.steps,
+        "cut_short": run.cut_short,
+        "max_minutes": cap,
+        "train_seconds": run.report.elapsed_s,
+        "first_loss": run.report.first_loss,
+        "last_loss": run.report.last_loss,
+        "backgrounds": backgrounds,
+    })
+}
+
+/// The detector's first round: dreamed from the bank alone over the empty scene (nothing is
+/// held: there are no holder crops yet). Returns its model folder.
+pub fn first_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
+    let bg = background(stages, plan)?;
+    let bank_dir = bank(stages, plan)?;
+    let out = model_dir(stages, stage::FIRST_DETECTOR);
+    let progress = stages.progress();
+    stages.run(
+        stage::FIRST_DETECTOR,
+        "train the detector on the bank alone",
+        |_| {
+            let backgrounds = load_backgrounds(&[bg.dir().to_owned()], &[0], 0, true)?;
+            let config = DreamConfig {
+                held_probability: 0.0,
+                ..plan.recipe.dream.clone()
+            };
+            let cap = remaining_cap(plan, 0.0)?;
+            let run = train_round(
+                plan,
+                ObjectBank::load(&bank_dir)?,
+                backgrounds,
+                config,
+                Budget::Steps(plan.first_round_steps),
+                None,
+                &out,
+                cap,
+                progress,
+            )?;
+            Ok(detector_figures(&run, cap, 1))
+        },
+    )?;
+    Ok(out)
+}
+
+/// Clutter for the second round, from the demonstration itself (and the plan's extra
+/// demonstrations, recorded camera-only): in each frame, the foreground against the empty
+/// scene that the first-round detector does not explain as a task object is the arm, the hand
+/// or clutter. It is cut into the bank as unlabelled distractors ([`HOLDER`] where it touched
+/// an object, [`CLUTTER`] elsewhere), and the frame with the detected objects painted out by
+/// the empty scene becomes a cluttered background. Frames where a task object is not found
+/// confidently give nothing. Returns the bank with distractors and the folder of scenes.
+pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf)> {
+    let demo = demo(stages, plan)?;
+    let bg = background(stages, plan)?;
+    let bank_dir = bank(stages, plan)?;
+    let first = first_detector(stages, plan)?;
+    let out_bank = stages.dir(stage::CLUTTER).join("bank");
+    let out_scenes = stages.dir(stage::CLUTTER).join("scenes");
+    let progress = stages.progress();
+    stages.run(
+        stage::CLUTTER,
+        "distractors and scenes from the demonstration",
+        |dir| {
+            let detector = Detected(Arc::new(Detector::load(&first)?));
+            let mut bank = ObjectBank::load(&bank_dir)?;
+            let empty = bg.frame(0, 0)?;
+            let mut recordings = vec![demo.clone()];
+            for k in 0..plan.extra_demos {
+                let effector = if k % 2 == 0 {
+                    EffectorKind::Robot
+                } else {
+                    EffectorKind::Hand
+                };
+                let ep_dir = dir.join(format!("extra-{k}"));
+                record::record_demo(
+                    plan.task(),
+                    &plan.scene(effector),
+                    EXTRA_DEMO_SEED + plan.seed * 100 + k as u64,
+                    &camera_only(1, None),
+                    &ep_dir,
+                    &|_, _| {},
+                )?;
+                recordings.push(Recording::open(&ep_dir)?);
+            }
+            std::fs::create_dir_all(&out_scenes)
+                .map_err(|e| PipelineError::Invalid(format!("{}: {e}", out_scenes.display())))?;
+            let mut cut = CutCounts::default();
+            let total: usize = recordings.iter().map(|r| r.num_frames()).sum();
+            for (k, rec) in recordings.iter().enumerate() {
+                if rec.camera(0)? != bg.camera(0)? {
+                    return Err(PipelineError::Invalid(format!(
+                        "{}: view 0 is not the camera of the background episode; cutting clutter \
+                     needs the same fixed view",
+                        rec.dir().display()
+                    )));
+                }
+                for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
+                    let frame = rec.frame(0, f)?;
+                    let Some(explained) = explained_objects(&detector, &frame, rec.labels()) else {
+                        cut.skipped_frames += 1;
+                        continue;
+                    };
+                    cut.frames += 1;
+                    let painted = paint_out(&frame, &empty, &explained)?;
+                    io::write_rgb_png(
+                        &out_scenes.join(format!("demo{k}_{f:06}.png")),
+                        painted.rgb(),
+                    )?;
+                    cut.scenes += 1;
+                    if f % CROP_EVERY == 0 {
+                        for c in components(&empty, &frame, &SegmentConfig::default())? {
+                            let rest = c.mask.subtract(&explained)?;
+                            if rest.area() < MIN_CLUTTER_PIXELS {
+                                continue;
+                            }
+                            let touched = c.mask.intersection_area(&explained)? > 0;
+                            let name = if touched { HOLDER } else { CLUTTER };
+                            let source = CropSource::episode_frame(rec.dir(), 0, f);
+                            bank.add_distractor(name, &frame, &rest, source)?;
+                            if touched {
+                                cut.holders += 1;
+                            } else {
+                                cut.clutter += 1;
+                            }
+                        }
+                    }
+                    progress.update("clutter", (f + 1) as u64, Some(total as u64), None);
+                }
+            }
+            progress.finish("clutter");
+            bank.save(&out_bank)?;
+            Ok(serde_json::json!({
+                "extra_demos": plan.extra_demos,
+                "frames": cut.frames,
+                "skipped_frames": cut.skipped_frames,
+                "holders": cut.holders,
+                "clutter": cut.clutter,
+                "distractors": cut.holders + cut.clutter,
+                "scenes": cut.scenes,
+            }))
+        },
+    )?;
+    Ok((out_bank, out_scenes))
+}
+
+#[derive(Debug, Default)]
+struct CutCounts {
+    frames: usize,
+    skipped_frames: usize,
+    holders: usize,
+    clutter: usize,
+    scenes: usize,
+}
+
+/// The union of the task objects' detected masks in `frame`, each grown by a small margin, or
+/// `None` where some task object has no confident detection.
+fn explained_objects(
+    detector: &Detected,
+    frame: &dreamitate_core::Frame,
+    labels: &[String],
+) -> Option<Mask> {
+    let seen = detector.observations(frame);
+    let mut explained = Mask::new(frame.width(), frame.height());
+    for label in labels {
+        let o = best_of(&seen, label, CLUTTER_MIN_SCORE)?;
+        explained = explained.union(&dilate(&o.mask, EXPLAINED_MARGIN)).ok()?;
+    }
+    Some(explained)
+}
+
+/// The detector's second round: fine-tuned from the first on images dreamed from the bank with
+/// the demonstration's distractors, over the empty scene and the painted-out demonstration
+/// frames, with the recipe's held objects. An interrupted training continues from its last
+/// checkpoint. Returns the model folder.
+pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
+    let bg = background(stages, plan)?;
+    let first = first_detector(stages, plan)?;
+    let (bank_dir, scenes) = clutter(stages, plan)?;
+    let spent = stages
+        .get(stage::FIRST_DETECTOR)
+        .and_then(|r| r.figures["train_seconds"].as_f64())
+        .unwrap_or(0.0);
+    let scene_count = stages
+        .get(stage::CLUTTER)
+        .and_then(|r| r.figures["scenes"].as_u64())
+        .unwrap_or(0);
+    let out = model_dir(stages, stage::DETECTOR);
+    let progress = stages.progress();
+    stages.run(
+        stage::DETECTOR,
+        "train the detector on dreamed images with the demonstration's clutter",
+        |_| {
+            let mut sources = vec![bg.dir().to_owned()];
+            // A first round that found the objects nowhere leaves no scenes.
+            if scene_count > 0 {
+                sources.push(scenes.clone());
+            }
+            let backgrounds = load_backgrounds(&sources, &[0], 0, true)?;
+            let n_backgrounds = backgrounds.len();
+            let cap = remaining_cap(plan, spent)?;
+            let bank = ObjectBank::load(&bank_dir)?;
+            let holders = bank.distractors().filter(|c| c.label == HOLDER).count();
+            let run = train_round(
+                plan,
+                bank,
+                backgrounds,
+                plan.recipe.dream.clone(),
+                plan.detector_budget,
+                Some(&first),
+                &out,
+                cap,
+                progress,
+            )?;
+            Detector::load(&out)?;
+            let mut figures = detector_figures(&run, cap, n_backgrounds);
+            figures["first_round_steps"] = plan.first_round_steps.into();
+            figures["first_round_seconds"] = spent.into();
+            figures["held_probability"] = plan.recipe.dream.held_probability.into();
+            figures["held_labels"] = serde_json::json!(plan.recipe.dream.held_labels);
+            figures["holder_crops"] = holders.into();
+            Ok(figures)
+        },
+    )?;
+    Ok(out)
+}
+
+/// One round of detector training on images dreamed on the fly.
+#[allow(clippy::too_many_arguments)]
+fn train_round(
+    plan: &TaskPlan,
+    bank: ObjectBank,
+    backgrounds: Vec<dreamitate_core::Frame>,
+    config: DreamConfig,
+    budget: Budget,
+    fine_tune: Option<&Path>,
+    out: &Path,
+    max_minutes: Option<f64>,
+    progress: &dyn crate::progress::Progress,
+) -> Result<DetectorRun> {
+    let (w, h) = model_size(backgrounds[0].width(), backgrounds[0].height());
+    let dreamer = Dreamer::new(bank, backgrounds, config, plan.detector_seed)?;
+    let source = DreamSource::new(dreamer);
+    let model = ModelConfig::new(SampleSource::labels(&source).to_vec(), w, h);
+    let defaults = TrainConfig::default();
+    let cfg = TrainConfig {
+        budget,
+        seed: plan.detector_seed,
+        checkpoint_every: match max_minutes {
+            Some(_) => CAPPED_CHECKPOINT_EVERY,
+            None => defaults.checkpoint_every,
+        },
+        ..defaults
+    };
+    let name = out
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "detector".into());
+    let run = train_detector(&source, model, cfg, out, fine_tune, max_minutes, &mut |p| {
+        progress.update(&name, p.step, p.total_steps, Some(f64::from(p.loss)));
+    })?;
+    progress.finish(&name);
+    if run.cut_short {
+        tracing::warn!(
+            "the detector's time cap stopped its training: the model is the checkpoint at step \
+             {} of {}",
+            run.kept_step,
+            run.planned_steps
+        );
+    }
+    Ok(run)
+}
+
+/// How a detector run under a wall-clock cap ended.
+#[derive(Debug)]
+pub(crate) struct DetectorRun {
+    report: TrainReport,
+    /// The step of the checkpoint the model folder holds: the last planned step, or, when the
+    /// cap stopped the run, its last checkpoint before that.
+    kept_step: u64,
+    /// The steps the run was to take (a step budget's, or a time budget's estimate).
+    planned_steps: u64,
+    /// The cap stopped the run before its planned steps.
+    cut_short: bool,
+}
+
+/// Trains into `out` (continuing the checkpoint there, if any; else fresh or from
+/// `fine_tune`'s weights), stopping the run at its last checkpoint once its training time, over
+/// every session of the run, passes `max_minutes`. The detector crate's step budget has no
+/// deadline, and its time budget would make the step count depend on the machine's load,
+/// which a step budget exists to avoid.
+pub(crate) fn train_detector(
+    source: &dyn SampleSource,
+    model: ModelConfig,
+    cfg: TrainConfig,
+    out: &Path,
+    fine_tune: Option<&Path>,
+    max_minutes: Option<f64>,
+    on_step: &mut dyn FnMut(&Progress),
+) -> Result<DetectorRun> {
+    if let Some(m) = max_minutes {
+        check_cap(m).map_err(PipelineError::Invalid)?;
+    }
+    let start = if out.join("train.json").exists() {
+        tracing::info!("continuing the detector checkpoint in {}", out.display());
+        Start::Resume
+    } else if let Some(from) = fine_tune {
+        Start::FineTune(from)
+    } else {
+        Start::Fresh
+    };
+    let mut stopped_at = None;
+    let report = dreamitate_detect::train(source, model, cfg, out, start, &mut |p| {
+        on_step(p);
+        // Not at the planned last step: its checkpoint is written after this call.
+        let over = max_minutes.is_some_and(|m| p.elapsed_s >= m * 60.0);
+        if over && p.total_steps != Some(p.step) {
+            stopped_at = Some(p.step);
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    })?;
+    if !out.join("train.json").exists() {
+        return Err(PipelineError::Invalid(format!(
+            "the detector's {}-minute cap stopped its training at step {} before its first \
+             checkpoint",
+            max_minutes.unwrap_or_default(),
+            stopped_at.unwrap_or(report.steps)
+        )));
+    }
+    let (_, state) = dreamitate_detect::store::read_train_state(out)?;
+    Ok(DetectorRun {
+        report,
+        kept_step: state.step,
+        planned_steps: state.total_steps.unwrap_or(state.step),
+        cut_short: stopped_at.is_some(),
+    })
+}
+
+/// Trains a time-contrastive network on `demo` (object tubes from the detector's boxes along
+/// the demonstration, as in the paper, or whole frames for the frame-wide baseline), holding
+/// out the last view to measure time ordering on a view it never saw; returns the model folder.
+fn tcn(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    demo: &Recording,
+    detector: Option<&Path>,
+    kind: EmbeddingKind,
+) -> Result<PathBuf> {
+    let (name, title) = match kind {
+        EmbeddingKind::ObjectTubes => (stage::EMBEDDING, "train the object embedding"),
+        EmbeddingKind::FrameWide => (stage::FRAME_EMBEDDING, "train the frame-wide embedding"),
+    };
+    let out = model_dir(stages, name);
+    let progress = stages.progress();
+    stages.run(name, title, |_| {
+        let labels = match kind {
+            EmbeddingKind::ObjectTubes => demo.labels().to_vec(),
+            EmbeddingKind::FrameWide => Vec::new(),
+        };
+        let detected = detector
+            .map(|d| Ok::<_, PipelineError>(Detected(Arc::new(Detector::load(d)?))))
+            .transpose()?;
+        let crop = CropConfig::default();
+        let tubes = collect_tubes(
+            std::slice::from_ref(demo),
+            kind,
+            &labels,
+            &crop,
+            0.5,
+            &mut |_| match &detected {
+                Some(d) => Ok(Box::new(d.clone()) as Box<dyn Perception>),
+                None => Err(dreamitate_embed::EmbedError::Config(
+                    "object tubes need the detector".into(),
+                )),
+            },
+        )?;
+        let held_view = demo.num_views().saturating_sub(1);
+        let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
+            .into_iter()
+            .partition(|t| demo.num_views() > 1 && t.view == held_view);
+        if train_tubes.is_empty() {
+            return Err(PipelineError::Invalid(
+                "no training tubes: nothing was detected in the demonstration".into(),
+            ));
+        }
+        let config = dreamitate_embed::train::TrainConfig {
+            steps: plan.embed_steps,
+            seed: plan.seed,
+            ..Default::default()
+        };
+        let trained = dreamitate_embed::train::train(
+            &train_tubes,
+            &heldout,
+            kind,
+            labels,
+            dreamitate_embed::net::NetConfig::default(),
+            crop,
+            &config,
+            match kind {
+                EmbeddingKind::ObjectTubes => "detector",
+                EmbeddingKind::FrameWide => "frame",
+            },
+            &mut |step, loss| {
+                progress.update(
+                    name,
+                    step as u64 + 1,
+                    Some(plan.embed_steps as u64),
+                    Some(f64::from(loss)),
+                )
+            },
+        )?;
+        progress.finish(name);
+        trained.embedding.save(&out)?;
+        let s = &trained.embedding.config.training;
+        Ok(serde_json::json!({
+            "steps": s.steps,
+            "first_loss": s.first_loss,
+            "final_loss": s.final_loss,
+            "train_order_accuracy": s.train_order_accuracy,
+            "heldout_order_accuracy": s.heldout_order_accuracy,
+            "heldout_view": held_view,
+            "tubes": train_tubes.len() + heldout.len(),
+        }))
+    })?;
+    Ok(out)
+}
+
+/// The object time-contrastive embedding of `demo`, on the tubes `detector` finds in it.
+pub fn embedding(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    demo: &Recording,
+    detector: &Path,
+) -> Result<PathBuf> {
+    tcn(
+        stages,
+        plan,
+        demo,
+        Some(detector),
+        EmbeddingKind::ObjectTubes,
+    )
+}
+
+/// The frame-wide time-contrastive embedding of `demo` (the TCN baseline).
+pub fn frame_embedding(stages: &mut Stages, plan: &TaskPlan, demo: &Recording) -> Result<PathBuf> {
+    tcn(stages, plan, demo, None, EmbeddingKind::FrameWide)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dreamitate_sim::tasks::TaskKind;
+
+    fn synthetic_run(out: &Path, steps: u64, max_minutes: Option<f64>) -> Result<DetectorRun> {
+        use dreamitate_detect::synthetic::Synthetic;
+        let source = Synthetic::new(2, 32, 24, 3)?;
+        let model = ModelConfig::new(source.labels().to_vec(), 32, 24);
+        let cfg = TrainConfig {
+            budget: Budget::Steps(steps),
+            batch_size: 2,
+            warmup_steps: 2,
+            checkpoint_every: 5,
+            ..TrainConfig::default()
+        };
+        train_detector(&source, model, cfg, out, None, max_minutes, &mut |_| {})
+    }
+
+    #[test]
+    fn the_detector_cap_cuts_a_step_budget_short_at_its_last_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        // Within the cap: every planned step, not cut short.
+        let done = synthetic_run(&root.join("within"), 7, Some(10.0)).unwrap();
+        assert_eq!((done.kept_step, done.planned_steps), (7, 7));
+        assert!(!done.cut_short);
+        // A cap of 1.2 s on 100,000 steps: stopped, the model is its last checkpoint.
+        let out = root.join("capped");
+        let cut = synthetic_run(&out, 100_000, Some(0.02)).unwrap();
+        assert!(cut.cut_short);
+        assert_eq!(cut.planned_steps, 100_000);
+        assert!(
+            cut.kept_step >= 5 && cut.kept_step.is_multiple_of(5),
+            "{cut:?}"
+        );
+        assert!(cut.kept_step <= cut.report.steps, "{cut:?}");
+        assert!(cut.report.elapsed_s >= 1.2, "{cut:?}");
+        Detector::load(&out).unwrap();
+        // A bad cap is refused by name.
+        let err = synthetic_run(&root.join("bad"), 3, Some(0.0)).unwrap_err();
+        assert!(err.to_string().contains("time cap"), "{err}");
+    }
+
+    #[test]
+    fn the_background_stage_names_objects_by_clicks_on_them_without_ground_truth() {
+        let tmp = tempfile::tempdir().unwrap();
+        for task in [
+            TaskKind::BlockOnBlock,
+            TaskKind::BlockInBowl,
+            TaskKind::RingOnTower,
+        ] {
+            let plan = TaskPlan::for_task(task, 3).unwrap();
+            let mut stages_t = Stages::new(tmp.path().join(task.name()));
+            let bg = background(&mut stages_t, &plan).unwrap();
+            // Camera-only on disk.
+            assert!(!bg.dir().join("cam0").join("instance").exists());
+            let clicks = clicks(&stages_t).unwrap();
+            assert_eq!(
+                clicks.iter().map(|c| c.label.as_str()).collect::<Vec<_>>(),
+                bg.labels()
+            );
+            let bank_dir = bank(&mut stages_t, &plan).unwrap();
+            let b = ObjectBank::load(&bank_dir).unwrap();
+            assert_eq!(b.labels(), bg.labels());
+            assert_eq!(b.crops().len(), PLACEMENTS * bg.labels().len());
+            assert!(bank_dir.join(bank::NAMING_OVERLAY).exists());
+            // Each named mask lies where the simulator put its object: checked against the
+            // ground truth of the same seed recorded separately, for evaluation only.
+            let truth_dir = tmp.path().join(format!("{}-truth", task.name()));
+            record::record_background(
+                task,
+                &EnvConfig::default(),
+                plan.seed,
+                PLACEMENTS,
+                &RecordConfig::default(),
+                &truth_dir,
+                &|_, _| {},
+            )
+            .unwrap();
+            let truth = dreamitate_core::Episode::open(&truth_dir).unwrap();
+            assert_eq!(truth.frame(0, 1).unwrap(), bg.frame(0, 1).unwrap());
+            let found = dreamitate_dream::extract_from_episode(
+                &bg,
+                0,
+                0,
+                &(1..bg.num_frames()).collect::<Vec<_>>(),
+                &LabelSpec::Seeds(clicks.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
+                &SegmentConfig::default(),
+            )
+            .unwrap();
+            let iou = dreamitate_dream::iou_against_ground_truth(&truth, 0, &found).unwrap();
+            assert!(iou.min > 0.9, "{task:?}: {iou:?}");
+        }
+    }
+}
