@@ -8,7 +8,7 @@ use dreamitate_detect::eval::{self, EvalSet};
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
     Budget, DatasetSource, Detector, DreamSource, MaskLoss, ModelConfig, Start, TrainConfig,
-    overlay, train,
+    overlay, store, train,
 };
 use dreamitate_dream::{Dataset, DreamConfig, Dreamer, ObjectBank, load_backgrounds};
 use std::ops::ControlFlow;
@@ -142,9 +142,15 @@ pub struct TrainArgs {
     /// Train on this dreamed COCO dataset instead of dreaming on the fly.
     #[arg(long)]
     data: Option<PathBuf>,
-    /// Model directory to write (config.json, model.safetensors, training state).
+    /// Model directory to write (config.json, model.safetensors, training state); an
+    /// existing one is refused unless --resume or --overwrite, and a second training to it
+    /// fails while the first runs.
     #[arg(long)]
     out: PathBuf,
+    /// Start a new training over an existing model at --out (it is replaced at the first
+    /// checkpoint).
+    #[arg(long, visible_alias = "force", conflicts_with = "resume")]
+    overwrite: bool,
     /// Budget in wall-clock minutes.
     #[arg(long, conflicts_with = "steps")]
     minutes: Option<f64>,
@@ -154,10 +160,12 @@ pub struct TrainArgs {
     /// Continue the interrupted run in --out exactly where its last checkpoint left it.
     #[arg(long)]
     resume: bool,
-    /// Network input width (default: the backgrounds' width).
+    /// Network input width, a multiple of 8 up to 2048 (default: the backgrounds' width,
+    /// rounded down to a multiple of 8).
     #[arg(long)]
     width: Option<u32>,
-    /// Network input height (default: the backgrounds' height).
+    /// Network input height, a multiple of 8 up to 2048 (default: the backgrounds' height,
+    /// rounded down to a multiple of 8).
     #[arg(long)]
     height: Option<u32>,
     /// Feed depth to the network as a fourth channel (`--depth` or `--depth true|false`;
@@ -177,12 +185,34 @@ pub struct TrainArgs {
 }
 
 fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
-    if a.out.exists() && !a.resume && a.out.join("config.json").exists() {
-        tracing::warn!(
-            "{} holds a model; it is replaced at the first checkpoint",
+    if a.out.exists() && !a.resume && !a.overwrite {
+        bail!(
+            "{} already exists (pass --resume to continue its training, or --overwrite to \
+             replace it)",
             a.out.display()
         );
     }
+    if a.resume
+        && let store::Completion::Trained { steps } = store::completion(&a.out)?
+    {
+        println!(
+            "model {}: its training is finished ({steps} steps); nothing to resume",
+            a.out.display()
+        );
+        return Ok(());
+    }
+    for (flag, v) in [("--width", a.width), ("--height", a.height)] {
+        if let Some(v) = v.filter(|v| !v.is_multiple_of(8)) {
+            bail!(
+                "{flag} {v} is not a multiple of 8 (the network's stride); try {}",
+                v / 8 * 8
+            );
+        }
+    }
+    let mut inputs = vec![a.dream.bank.as_path()];
+    inputs.extend(a.dream.backgrounds.iter().map(PathBuf::as_path));
+    inputs.extend(a.data.as_deref());
+    io::check_output_apart(&a.out, &inputs)?;
     let budget = match (a.minutes, a.steps) {
         (Some(m), _) => Budget::Minutes(m),
         (None, Some(s)) => Budget::Steps(s),
@@ -271,20 +301,62 @@ pub struct EvalArgs {
     /// Write the detections as COCO results JSON here.
     #[arg(long)]
     results: Option<PathBuf>,
+    /// Replace existing --out and --results files.
+    #[arg(long, visible_alias = "force")]
+    overwrite: bool,
+    /// Accept a model whose training stopped before its last step.
+    #[arg(long)]
+    allow_incomplete: bool,
+}
+
+/// Loads `--model`: a model whose training stopped early only with --allow-incomplete.
+fn load_model(dir: &Path, allow_incomplete: bool) -> anyhow::Result<Detector> {
+    Ok(if allow_incomplete {
+        Detector::load(dir)?
+    } else {
+        Detector::load_finished(dir)?
+    })
+}
+
+/// Claims a JSON output file of `detector run`/`eval` before the work starts: refused if it
+/// lies on one of the command's `inputs`, exists (without --overwrite), or is being written.
+fn claim_output(path: &Path, inputs: &[&Path], overwrite: bool) -> anyhow::Result<io::OutputLock> {
+    io::check_output_apart(path, inputs)?;
+    Ok(io::OutputLock::acquire(
+        path,
+        io::Existing::replace_if(overwrite),
+    )?)
+}
+
+fn write_json_output(lock: &io::OutputLock, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    lock.write_file(&serde_json::to_vec_pretty(value)?)?;
+    Ok(())
 }
 
 fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
-    let detector = Detector::load(&a.model)?;
+    let mut inputs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
+    inputs.push(&a.model);
+    let out = a
+        .out
+        .as_deref()
+        .map(|p| claim_output(p, &inputs, a.overwrite))
+        .transpose()?;
+    let results = a
+        .results
+        .as_deref()
+        .map(|p| claim_output(p, &inputs, a.overwrite))
+        .transpose()?;
+    let detector = load_model(&a.model, a.allow_incomplete)?;
     let dirs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
     let set = eval::from_episodes(&detector, &dirs)?;
     let report = set.evaluate()?;
     println!("{} frames", report.images);
     print!("{}", eval::format_table(&report));
-    if let Some(p) = &a.out {
-        io::write_json(p, &report)?;
+    if let Some(lock) = &out {
+        write_json_output(lock, &report)?;
     }
-    if let Some(p) = &a.results {
-        set.write_results(p)?;
+    if let Some(lock) = &results {
+        write_json_output(lock, &set.coco_results_json()?)?;
     }
     Ok(())
 }
@@ -295,19 +367,38 @@ pub struct RunArgs {
     model: PathBuf,
     #[arg(long)]
     episode: PathBuf,
-    /// COCO results JSON (image id = frame index + 1 of the view).
+    /// COCO results JSON (image id = frame index + 1 of the view); never inside --episode
+    /// or --model.
     #[arg(long)]
     out: PathBuf,
     /// Camera view.
     #[arg(long, default_value_t = 0)]
     view: usize,
-    /// Folder for overlay PNGs (boxes, masks, labels, scores).
+    /// Folder for overlay PNGs (boxes, masks, labels, scores); it appears when complete.
     #[arg(long)]
     overlay: Option<PathBuf>,
+    /// Replace an existing --out file and --overlay folder.
+    #[arg(long, visible_alias = "force")]
+    overwrite: bool,
+    /// Accept a model whose training stopped before its last step.
+    #[arg(long)]
+    allow_incomplete: bool,
 }
 
 fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
-    let detector = Detector::load(&a.model)?;
+    let inputs = [a.model.as_path(), a.episode.as_path()];
+    let out = claim_output(&a.out, &inputs, a.overwrite)?;
+    let overlay = match &a.overlay {
+        Some(dir) => {
+            io::check_output_apart(dir, &inputs)?;
+            Some(io::StagedDir::create(
+                dir,
+                io::Existing::replace_if(a.overwrite),
+            )?)
+        }
+        None => None,
+    };
+    let detector = load_model(&a.model, a.allow_incomplete)?;
     let ep = Episode::open(&a.episode)?;
     let labels = detector.labels().to_vec();
     let task_labels: Vec<String> = if ep.meta().labels.is_empty() {
@@ -325,16 +416,19 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
         let mut dets = detector.detect(&frame);
         // A detector over several tasks' objects reports only this episode's task labels.
         dets.retain(|d| task_labels.contains(&d.label));
-        if let Some(dir) = &a.overlay {
+        if let Some(dir) = &overlay {
             let img = overlay::draw(frame.rgb(), &dets, &labels);
-            io::write_rgb_png(&dir.join(format!("{i:06}.png")), &img)?;
+            io::write_rgb_png(&dir.path().join(format!("{i:06}.png")), &img)?;
         }
         set.images.push((frame.width(), frame.height()));
         set.detections.push(dets);
         bar.inc(1);
     }
     bar.finish_and_clear();
-    set.write_results(&a.out)?;
+    write_json_output(&out, &set.coco_results_json()?)?;
+    if let Some(dir) = overlay {
+        dir.commit()?;
+    }
     for label in labels.iter().filter(|l| task_labels.contains(l)) {
         let confident = set
             .detections

@@ -1,6 +1,7 @@
 //! `dreamitate dream`: write a synthetic COCO dataset dreamed from an object bank.
 
 use anyhow::{Context, bail};
+use dreamitate_core::io;
 use dreamitate_dream::{DreamConfig, Dreamer, ObjectBank, load_backgrounds, write_dataset};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -11,7 +12,8 @@ use std::time::Instant;
 /// colour-jittered, pasted in random depth order; labels are the amodal box (`bbox`), the
 /// visible mask (RLE `segmentation`), the visible box and the occluded fraction. Output:
 /// `annotations.json`, `images/` (RGB PNG) and `depth/` (16-bit PNG, millimetres). The dataset
-/// is byte-identical for a seed whatever the thread count, and appears only when complete.
+/// is byte-identical for a seed whatever the thread count, and appears only when complete; a
+/// second run to the same --out fails while the first is writing.
 #[derive(Debug, clap::Args)]
 pub struct DreamArgs {
     /// Object bank directory (from `dreamitate bank create`).
@@ -41,24 +43,38 @@ pub struct DreamArgs {
     /// keep the defaults tuned for the simulator's view, not the paper's ranges).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Worker threads (default: all cores). The output does not depend on it.
+    /// Worker threads, at most the machine's cores (default: all cores). The output does not
+    /// depend on it.
     #[arg(long)]
     threads: Option<usize>,
-    /// Output dataset directory.
+    /// Output dataset directory (refused if it exists, or if another run is writing it).
     #[arg(long)]
     out: PathBuf,
     /// Replace an existing dataset at --out (only once the new one is complete).
-    #[arg(long)]
+    #[arg(long, visible_alias = "force")]
     overwrite: bool,
 }
 
-pub fn run(a: DreamArgs) -> anyhow::Result<()> {
-    if a.out.exists() && !a.overwrite {
-        bail!(
-            "{} already exists (pass --overwrite to replace it)",
-            a.out.display()
-        );
+/// The worker threads for `--threads`: all cores by default, never more than the machine
+/// has (more only adds scheduling overhead, and an absurd count exhausts the process).
+pub fn worker_threads(requested: Option<usize>) -> anyhow::Result<usize> {
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+    match requested {
+        None => Ok(cores),
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(t) if t > cores => {
+            bail!("--threads {t} is more than this machine's {cores} cores (the limit)")
+        }
+        Some(t) => Ok(t),
     }
+}
+
+pub fn run(a: DreamArgs) -> anyhow::Result<()> {
+    let threads = worker_threads(a.threads)?;
+    let mut inputs = vec![a.bank.as_path()];
+    inputs.extend(a.backgrounds.iter().map(PathBuf::as_path));
+    inputs.extend(a.config.as_deref());
+    io::check_output_apart(&a.out, &inputs)?;
     let config = match &a.config {
         Some(p) => DreamConfig::load(p)?,
         None => DreamConfig::default(),
@@ -67,18 +83,21 @@ pub fn run(a: DreamArgs) -> anyhow::Result<()> {
     let backgrounds = load_backgrounds(&a.backgrounds, &a.background_frames, a.view, a.resize)?;
     let n_backgrounds = backgrounds.len();
     let dreamer = Dreamer::new(bank, backgrounds, config, a.seed)?;
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = a.threads {
-        if t == 0 {
-            bail!("--threads must be at least 1");
-        }
-        builder = builder.num_threads(t);
-    }
-    let pool = builder.build().context("cannot start the worker threads")?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")?;
     let bar = crate::progress::bar(a.count, "dreaming");
     let start = Instant::now();
-    let summary =
-        pool.install(|| write_dataset(&a.out, &dreamer, a.count, &|done| bar.set_position(done)))?;
+    let summary = pool.install(|| {
+        write_dataset(
+            &a.out,
+            &dreamer,
+            a.count,
+            io::Existing::replace_if(a.overwrite),
+            &|done| bar.set_position(done),
+        )
+    })?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     println!(

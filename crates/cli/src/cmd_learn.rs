@@ -3,6 +3,7 @@
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use dreamitate_core::io;
 use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
@@ -196,9 +197,13 @@ pub struct LearnArgs {
     /// sheets (one tile per step, the view the controller saw).
     #[arg(long, default_value_t = 2)]
     render: usize,
-    /// Run directory to write.
+    /// Run directory to write (refused if it exists, or if another run is writing it). It
+    /// appears only when complete.
     #[arg(long)]
     out: PathBuf,
+    /// Replace an existing run directory at --out (only once the new one is complete).
+    #[arg(long, visible_alias = "force")]
+    overwrite: bool,
 }
 
 fn parse_method(s: &str) -> Result<Method, String> {
@@ -301,6 +306,12 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     );
     let spec = args.spec()?;
     let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
+    let mut inputs = vec![args.demo.as_path()];
+    inputs.extend(args.detector.as_deref());
+    inputs.extend(args.embedding.as_deref());
+    io::check_output_apart(&args.out, &inputs)?;
+    // Claimed before learning, so an existing or busy --out fails now rather than after it.
+    let staged = io::StagedDir::create(&args.out, io::Existing::replace_if(args.overwrite))?;
     let cfg = &spec.learn;
     // init_lqr holds the tool where a start leaves it: take one start's state.
     let (cost, init) = s.problem(cfg, spec.learn.seed)?;
@@ -329,11 +340,17 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
             bar.inc(1);
         })?;
     bar.finish_and_clear();
-    save_run(&args.out, &spec, &controller, &records)?;
+    save_run(staged.path(), &spec, &controller, &records)?;
     // Seed 1 is `evaluate`'s default, so the rendered starts are among the evaluated ones.
-    for (path, r) in write_rendered_rollouts(&args.out, &s.agent, &controller, args.render, 1)? {
+    let rendered = write_rendered_rollouts(staged.path(), &s.agent, &controller, args.render, 1)?;
+    let staging = staged.path().to_owned();
+    staged.commit()?;
+    for (path, r) in rendered {
         let v = r.verdict.as_ref();
         eprintln!(
+        let path = path
+            .strip_prefix(&staging)
+            .map_or(path.clone(), |p| args.out.join(p));
             "rendered held-out start {}: success {} → {}",
             r.start & !HELD_OUT_BIT,
             v.is_some_and(|v| v.success),

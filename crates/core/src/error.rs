@@ -44,6 +44,10 @@ pub enum CoreError {
     MissingFrame { path: PathBuf },
     #[error("{}: already exists (refusing to overwrite)", path.display())]
     AlreadyExists { path: PathBuf },
+    #[error("{}: another process is writing this output (it holds {})", path.display(), lock.display())]
+    Busy { path: PathBuf, lock: PathBuf },
+    #[error("{}: the output would overwrite the input {}", output.display(), input.display())]
+    OutputOverlapsInput { output: PathBuf, input: PathBuf },
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
     #[error("{0}")]

@@ -16,6 +16,17 @@ pub enum DetectError {
     BadWeights { path: PathBuf, message: String },
     #[error("{}: cannot resume: {message}", path.display())]
     Resume { path: PathBuf, message: String },
+    #[error(
+        "{}: the training that wrote this model stopped at step {step} of {}; finish it with \
+         `detector train --resume`, or accept it as it is (--allow-incomplete)",
+        path.display(),
+        total_steps.map_or("an unknown number".to_string(), |t| t.to_string())
+    )]
+    Incomplete {
+        path: PathBuf,
+        step: u64,
+        total_steps: Option<u64>,
+    },
     #[error("training loss became {value} at step {step}; the last good checkpoint is kept")]
     NonFiniteLoss { step: u64, value: f32 },
     #[error("invalid training setup: {0}")]

@@ -341,6 +341,12 @@ impl EvalSet {
 
     /// Writes the detections as a COCO results JSON file.
     pub fn write_results(&self, path: &Path) -> Result<(), DetectError> {
+        dreamitate_core::io::write_json(path, &self.coco_results_json()?)?;
+        Ok(())
+    }
+
+    /// The detections as COCO results JSON (what [`EvalSet::write_results`] writes).
+    pub fn coco_results_json(&self) -> Result<serde_json::Value, DetectError> {
         let results: Vec<serde_json::Value> = self
             .coco_results()?
             .into_iter()
@@ -354,8 +360,7 @@ impl EvalSet {
                 })
             })
             .collect();
-        dreamitate_core::io::write_json(path, &results)?;
-        Ok(())
+        Ok(serde_json::Value::Array(results))
     }
 }
 

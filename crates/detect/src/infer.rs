@@ -8,7 +8,7 @@ use crate::store;
 use burn::module::Module;
 use burn::store::ModuleSnapshot;
 use burn::tensor::{Device, Tensor, TensorData};
-use dreamitate_core::{BBox, Frame, Mask};
+use dreamitate_core::{BBox, Frame, Mask, io};
 use std::path::Path;
 
 /// Pixels of slack around the predicted box inside which mask pixels are kept: the box and the
@@ -24,7 +24,8 @@ pub struct Detector {
 }
 
 impl Detector {
-    /// Loads a model directory (`config.json` + `model.safetensors`).
+    /// Loads a model directory (`config.json` + `model.safetensors`), finished or not (see
+    /// [`Detector::load_finished`]).
     pub fn load(dir: impl AsRef<Path>) -> Result<Self, DetectError> {
         let dir = dir.as_ref();
         let (config, _) = store::read_config(dir)?;
@@ -37,6 +38,20 @@ impl Detector {
         })
     }
 
+    /// Loads a model directory whose training finished; the checkpoint of a stopped training
+    /// is refused with [`DetectError::Incomplete`] (use [`Detector::load`] to accept it).
+    pub fn load_finished(dir: impl AsRef<Path>) -> Result<Self, DetectError> {
+        let dir = dir.as_ref();
+        if let store::Completion::Interrupted { step, total_steps } = store::completion(dir)? {
+            return Err(DetectError::Incomplete {
+                path: dir.to_owned(),
+                step,
+                total_steps,
+            });
+        }
+        Self::load(dir)
+    }
+
     /// Wraps a network already in memory (e.g. straight after training).
     pub fn from_net(config: ModelConfig, net: &Net) -> Self {
         let device = crate::device();
@@ -47,9 +62,12 @@ impl Detector {
         }
     }
 
-    /// Writes the detector as a model directory (without training state).
+    /// Writes the detector as a model directory (without training state), replacing an
+    /// existing one only once the new one is complete.
     pub fn save(&self, dir: impl AsRef<Path>) -> Result<(), DetectError> {
-        store::save_checkpoint(dir.as_ref(), &self.config, &self.net, None)
+        let lock = io::OutputLock::acquire(dir.as_ref(), io::Existing::Replace)?;
+        store::save_checkpoint(lock, &self.config, &self.net, None)?;
+        Ok(())
     }
 
     /// Every weight tensor as `(name, raw little-endian bytes)`, sorted by name: what two models

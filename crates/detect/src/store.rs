@@ -175,27 +175,52 @@ fn optimizer_bytes(optim: &AdamW) -> Result<Vec<u8>, DetectError> {
     all.to_safetensors()
 }
 
-/// Writes a model directory (and, while training, the optimizer and run state) next to `dir`
-/// and renames it into place.
+/// Writes a model directory (and, while training, the optimizer and run state) under the
+/// claim `lock` on it: built in a staging folder beside it and renamed into place, so a
+/// killed run keeps the previous checkpoint. The claim is handed back, still held, for the
+/// next checkpoint.
 pub fn save_checkpoint(
-    dir: &Path,
+    lock: io::OutputLock,
     config: &ModelConfig,
     net: &Net,
     training: Option<(&AdamW, &TrainState)>,
-) -> Result<(), DetectError> {
-    let staging = io::staging_dir(dir);
-    if staging.exists() {
-        fs::remove_dir_all(&staging).map_err(|e| DetectError::Io {
-            path: staging.clone(),
-            message: e.to_string(),
-        })?;
-    }
+) -> Result<io::OutputLock, DetectError> {
+    let staged = lock.stage_dir()?;
+    let staging = staged.path();
     io::write_json(&staging.join(CONFIG_FILE), config)?;
     io::write_atomic(&staging.join(WEIGHTS_FILE), &weights_bytes(net)?)?;
     if let Some((optim, state)) = training {
         io::write_atomic(&staging.join(OPTIMIZER_FILE), &optimizer_bytes(optim)?)?;
         io::write_json(&staging.join(STATE_FILE), state)?;
     }
-    io::replace_dir(&staging, dir)?;
-    Ok(())
+    Ok(staged.commit()?)
+}
+
+/// How far the training that wrote a model directory got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Completion {
+    /// No training state: a model saved as finished (after training or refining).
+    Saved,
+    /// The checkpoint of a training that reached its last step.
+    Trained { steps: u64 },
+    /// The checkpoint of a training stopped before its last step (killed, interrupted, or
+    /// cut short by a cap): usable, but not the model the run was meant to give.
+    Interrupted { step: u64, total_steps: Option<u64> },
+}
+
+/// Reads from `train.json` whether the model in `dir` is finished.
+pub fn completion(dir: &Path) -> Result<Completion, DetectError> {
+    let path = dir.join(STATE_FILE);
+    if !path.exists() {
+        return Ok(Completion::Saved);
+    }
+    let state: TrainState = io::read_json(&path)?;
+    Ok(if state.is_complete() {
+        Completion::Trained { steps: state.step }
+    } else {
+        Completion::Interrupted {
+            step: state.step,
+            total_steps: state.total_steps,
+        }
+    })
 }

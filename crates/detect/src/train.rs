@@ -28,6 +28,7 @@ use crate::kernels::Maps;
 use crate::loss::{self, loss_and_grad};
 use crate::model::{ModelConfig, Net};
 use crate::store;
+use dreamitate_core::io;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
@@ -127,6 +128,14 @@ pub struct TrainState {
     pub loss_history: Vec<f32>,
     /// Wall-clock seconds spent training so far, over all sessions of the run.
     pub elapsed_s: f64,
+}
+
+impl TrainState {
+    /// Whether the run reached its last step. This is what marks a checkpoint folder complete:
+    /// a run stopped early, or a time budget whose length was never fixed, is not.
+    pub fn is_complete(&self) -> bool {
+        self.total_steps.is_some_and(|t| self.step >= t)
+    }
 }
 
 /// One step's report to the progress callback.
@@ -289,6 +298,9 @@ pub fn train(
                     message: format!(
                         "the checkpoint's labels {:?} differ from the data's {:?}",
                         saved_model.labels,
+    // The output is claimed for the whole run, so a second training to it fails at once
+    // instead of interleaving its checkpoints with this one's.
+    let mut claim = Some(io::OutputLock::acquire(out, io::Existing::Replace)?);
                         source.labels()
                     ),
                 });
@@ -348,7 +360,7 @@ pub fn train(
     };
     let train = state.config.clone();
     let first_step = state.step;
-    if state.total_steps.is_some_and(|t| first_step >= t) {
+    if state.is_complete() {
         return Ok(TrainReport {
             steps: first_step,
             first_loss: f32::NAN,
@@ -449,7 +461,15 @@ pub fn train(
                     .push(block.iter().sum::<f32>() / block.len() as f32);
                 block.clear();
                 let net = params.to_net(&model, &device)?;
-                store::save_checkpoint(out, &model, &net, Some((&optim, &state)))?;
+                let lock = claim.take().ok_or_else(|| {
+                    DetectError::Setup("the output's claim was lost by a failed save".into())
+                })?;
+                claim = Some(store::save_checkpoint(
+                    lock,
+                    &model,
+                    &net,
+                    Some((&optim, &state)),
+                )?);
             }
         }
         drop(rx);

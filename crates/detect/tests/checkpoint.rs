@@ -243,3 +243,52 @@ fn copy_dir(from: &Path, to: &Path) {
         fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
 }
+
+/// A training stopped at step 3 of 6 leaves a checkpoint marked incomplete: `load_finished`
+/// refuses it (naming the steps), `load` accepts it, and resuming to the end makes it complete.
+#[test]
+fn an_interrupted_training_is_marked_incomplete_until_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    run(&out, 6, Start::Fresh, Some(4)).unwrap();
+    assert_eq!(
+        store::completion(&out).unwrap(),
+        store::Completion::Interrupted {
+            step: 3,
+            total_steps: Some(6)
+        }
+    );
+    let err = Detector::load_finished(&out).unwrap_err();
+    assert!(
+        matches!(err, DetectError::Incomplete { step: 3, .. })
+            && err.to_string().contains("step 3 of 6"),
+        "{err}"
+    );
+    Detector::load(&out).unwrap();
+    run(&out, 6, Start::Resume, None).unwrap();
+    assert_eq!(
+        store::completion(&out).unwrap(),
+        store::Completion::Trained { steps: 6 }
+    );
+    Detector::load_finished(&out).unwrap();
+    let saved = dir.path().join("saved");
+    Detector::load(&out).unwrap().save(&saved).unwrap();
+    assert_eq!(store::completion(&saved).unwrap(), store::Completion::Saved);
+}
+
+/// A second training to a folder another training is writing fails at once, and the first's
+/// checkpoints are its own.
+#[test]
+fn a_second_training_to_one_folder_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    let claim =
+        dreamitate_core::io::OutputLock::acquire(&out, dreamitate_core::io::Existing::Replace)
+            .unwrap();
+    let err = run(&out, 3, Start::Fresh, None).unwrap_err();
+    assert!(err.to_string().contains("another process"), "{err}");
+    assert!(!out.exists());
+    drop(claim);
+    run(&out, 3, Start::Fresh, None).unwrap();
+    assert!(dreamitate_core::io::leftovers(&out).unwrap().is_empty());
+}

@@ -95,7 +95,14 @@ fn training_on_dreamed_images_learns() {
 fn training_from_a_coco_dataset_directory_learns() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("dataset");
-    dreamitate_dream::write_dataset(&data, &dreamer(2), 64, &|_| {}).unwrap();
+    dreamitate_dream::write_dataset(
+        &data,
+        &dreamer(2),
+        64,
+        dreamitate_core::io::Existing::Refuse,
+        &|_| {},
+    )
+    .unwrap();
     let dataset = dreamitate_dream::Dataset::open(&data).unwrap();
     assert_eq!(dataset.len(), 64);
     let source = DatasetSource::new(dataset, 3).unwrap();

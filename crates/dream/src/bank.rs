@@ -13,7 +13,6 @@
 use crate::error::DreamError;
 use dreamitate_core::{BBox, DepthImage, Frame, Mask, RgbaImage, io};
 use serde::{Deserialize, Serialize};
-use std::fs;
 use std::path::Path;
 
 /// Version of `bank.json` this build writes and reads.
@@ -270,23 +269,21 @@ impl ObjectBank {
         Ok(())
     }
 
-    /// Writes the bank to `dir` atomically (staging directory, then rename); an existing bank
-    /// there is replaced only once the new one is complete.
+    /// Writes the bank to `dir`, replacing an existing bank there only once the new one is
+    /// complete ([`ObjectBank::save_with`] with [`io::Existing::Replace`]).
     pub fn save(&self, dir: &Path) -> Result<(), DreamError> {
+        self.save_with(dir, io::Existing::Replace)
+    }
+
+    /// Writes the bank to `dir` under the output policy of [`io::StagedDir`] (claimed against a
+    /// second writer, built in a staging folder, renamed into place); an existing bank is
+    /// refused unless `existing` is `Replace`.
+    pub fn save_with(&self, dir: &Path, existing: io::Existing) -> Result<(), DreamError> {
         self.check_complete()?;
-        let staging = io::staging_dir(dir);
-        if staging.exists() {
-            fs::remove_dir_all(&staging).map_err(|e| DreamError::io(&staging, e))?;
-        }
-        let result = self.write_into(&staging);
-        if let Err(e) = result {
-            let _ = fs::remove_dir_all(&staging);
-            return Err(e);
-        }
-        io::replace_dir(&staging, dir).map_err(|e| {
-            let _ = fs::remove_dir_all(&staging);
-            DreamError::from(e)
-        })
+        let staged = io::StagedDir::create(dir, existing)?;
+        self.write_into(staged.path())?;
+        staged.commit()?;
+        Ok(())
     }
 
     fn write_into(&self, root: &Path) -> Result<(), DreamError> {
@@ -408,6 +405,7 @@ enum CropKind {
 mod tests {
     use super::*;
     use dreamitate_core::{Rgb, RgbImage};
+    use std::fs;
 
     fn frame() -> Frame {
         let rgb = RgbImage::from_fn(20, 10, |x, y| Rgb([x as u8 * 10, y as u8 * 20, 7]));
@@ -474,7 +472,9 @@ mod tests {
                 assert!((x - y).abs() < 1e-3);
             }
         }
-        assert!(!io::staging_dir(&dir).exists());
+        assert!(io::leftovers(&dir).unwrap().is_empty());
+        let err = bank.save_with(&dir, io::Existing::Refuse).unwrap_err();
+        assert!(err.to_string().contains("already exists"), "{err}");
     }
 
     #[test]
@@ -497,7 +497,7 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("bank");
         assert!(matches!(bank.save(&dir), Err(DreamError::EmptyBank)));
-        assert!(!dir.exists() && !io::staging_dir(&dir).exists());
+        assert!(!dir.exists() && io::leftovers(&dir).unwrap().is_empty());
         bank.add_crop_allowing_border("edge", &f, &border, CropSource::new("t"))
             .unwrap();
         bank.save(&dir).unwrap();

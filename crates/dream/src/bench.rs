@@ -12,6 +12,7 @@ use crate::config::DreamConfig;
 use crate::dreamer::Dreamer;
 use crate::error::DreamError;
 use dreamitate_core::bench::{Figure, rate_per_s};
+use dreamitate_core::io::Existing;
 use dreamitate_core::{DepthImage, Frame, Mask, Rgb, RgbImage};
 
 /// A `width × height` scene: a textured table on a depth ramp (background) and the same scene
@@ -114,7 +115,9 @@ pub fn figures() -> Result<Vec<Figure>, DreamError> {
                 1,
                 5,
                 || {
-                    if let Err(e) = write_dataset(&dir, &dreamer, n_disk, &|_| {}) {
+                    if let Err(e) =
+                        write_dataset(&dir, &dreamer, n_disk, Existing::Replace, &|_| {})
+                    {
                         failure = Some(e);
                     }
                 },

@@ -8,8 +8,9 @@
 //!
 //! Per annotation: `bbox` = the amodal box (what the detector learns), `segmentation` = the
 //! visible mask as compressed RLE, `area` = visible area, plus `amodal_bbox`, `visible_bbox`
-//! and `occluded_fraction`. The dataset is built in `DATASET.partial` and renamed into place
-//! when complete, so a failed or killed run never leaves a half-written dataset.
+//! and `occluded_fraction`. The dataset is built in a staging folder beside `DATASET` and renamed
+//! into place when complete ([`io::StagedDir`]), so a failed or killed run never leaves a
+//! half-written dataset and two runs to one folder cannot mix their images.
 
 use crate::dreamer::{DreamedObject, DreamedSample, Dreamer};
 use crate::error::DreamError;
@@ -165,13 +166,16 @@ fn annotation(o: &DreamedObject, image_id: u64) -> CocoAnnotation {
 }
 
 /// Dreams images `0..count` in parallel on the current rayon pool and writes them as a COCO
-/// dataset at `dir` (replacing an existing one only once the new one is complete). The output
-/// is byte-identical for a seed whatever the number of threads. `progress` is called after
-/// each image with the number of images finished so far.
+/// dataset at `dir`. The dataset is built under the output policy of [`io::StagedDir`]: a
+/// second writer to `dir` fails at once, an existing dataset is refused unless `existing` is
+/// `Replace` (and then replaced only once the new one is complete). The output is
+/// byte-identical for a seed whatever the number of threads. `progress` is called after each
+/// image with the number of images finished so far.
 pub fn write_dataset(
     dir: &Path,
     dreamer: &Dreamer,
     count: u64,
+    existing: io::Existing,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<DatasetSummary, DreamError> {
     if count == 0 {
@@ -179,25 +183,11 @@ pub fn write_dataset(
             "a dataset needs at least one image".into(),
         ));
     }
-    let staging = io::staging_dir(dir);
-    if staging.exists() {
-        fs::remove_dir_all(&staging).map_err(|e| DreamError::io(&staging, e))?;
-    }
-    let result = write_into(&staging, dreamer, count, progress).and_then(|s| {
-        io::replace_dir(&staging, dir)
-            .map_err(DreamError::from)
-            .map(|_| s)
-    });
-    match result {
-        Ok(mut s) => {
-            s.dir = dir.to_owned();
-            Ok(s)
-        }
-        Err(e) => {
-            let _ = fs::remove_dir_all(&staging);
-            Err(e)
-        }
-    }
+    let staged = io::StagedDir::create(dir, existing)?;
+    let mut summary = write_into(staged.path(), dreamer, count, progress)?;
+    staged.commit()?;
+    summary.dir = dir.to_owned();
+    Ok(summary)
 }
 
 fn write_into(
@@ -527,13 +517,13 @@ mod tests {
             let calls = AtomicU64::new(0);
             let s = pool
                 .install(|| {
-                    write_dataset(&dir, &d, 12, &|_| {
+                    write_dataset(&dir, &d, 12, io::Existing::Refuse, &|_| {
                         calls.fetch_add(1, Ordering::Relaxed);
                     })
                 })
                 .unwrap();
             assert_eq!((s.images, calls.into_inner()), (12, 12));
-            assert!(!io::staging_dir(&dir).exists());
+            assert!(io::leftovers(&dir).unwrap().is_empty());
             trees.push(files(&dir));
         }
         assert_eq!(trees[0].len(), 1 + 12 + 12);
@@ -548,7 +538,7 @@ mod tests {
         let d = dreamer();
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("ds");
-        let summary = write_dataset(&dir, &d, 8, &|_| {}).unwrap();
+        let summary = write_dataset(&dir, &d, 8, io::Existing::Refuse, &|_| {}).unwrap();
         let ds = Dataset::open(&dir).unwrap();
         assert_eq!(ds.len(), 8);
         assert_eq!(ds.labels(), d.labels());
@@ -597,11 +587,49 @@ mod tests {
         let blocker = tmp.path().join("file");
         fs::write(&blocker, b"x").unwrap();
         let dir = blocker.join("ds");
-        assert!(write_dataset(&dir, &d, 2, &|_| {}).is_err());
-        assert!(write_dataset(&tmp.path().join("ds"), &d, 0, &|_| {}).is_err());
+        assert!(write_dataset(&dir, &d, 2, io::Existing::Refuse, &|_| {}).is_err());
+        let empty = write_dataset(&tmp.path().join("ds"), &d, 0, io::Existing::Refuse, &|_| {});
+        assert!(empty.is_err());
         let names: Vec<_> = fs::read_dir(tmp.path()).unwrap().collect();
         assert_eq!(names.len(), 1, "only the blocking file remains");
         let err = Dataset::open(tmp.path()).unwrap_err();
         assert!(err.to_string().contains("annotations.json"), "{err}");
+    }
+
+    /// Two dreams to one folder, the second started while the first is writing: the second
+    /// fails at once and the first's dataset is whole (every listed image on disk).
+    #[test]
+    fn a_second_dream_to_one_folder_fails_and_the_first_is_whole() {
+        let d = dreamer();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ds");
+        let started = std::sync::Barrier::new(2);
+        let (first, second) = std::thread::scope(|s| {
+            let first = s.spawn(|| {
+                write_dataset(&dir, &d, 24, io::Existing::Refuse, &|done| {
+                    if done == 1 {
+                        started.wait();
+                    }
+                    if done == 2 {
+                        // Keep writing while the second run tries.
+                        std::thread::sleep(std::time::Duration::from_millis(300));
+                    }
+                })
+            });
+            started.wait();
+            let second = write_dataset(&dir, &d, 24, io::Existing::Replace, &|_| {});
+            (first.join().unwrap(), second)
+        });
+        first.unwrap();
+        let err = second.unwrap_err();
+        assert!(err.to_string().contains("another process"), "{err}");
+        let ds = Dataset::open(&dir).unwrap();
+        assert_eq!(ds.len(), 24);
+        for i in 0..ds.len() {
+            ds.get(i).unwrap();
+        }
+        assert!(io::leftovers(&dir).unwrap().is_empty());
+        let again = write_dataset(&dir, &d, 2, io::Existing::Refuse, &|_| {}).unwrap_err();
+        assert!(again.to_string().contains("already exists"), "{again}");
     }
 }

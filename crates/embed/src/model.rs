@@ -82,12 +82,25 @@ impl Embedding {
         &self.net
     }
 
-    /// Writes `dir/embedding.json` and `dir/model.safetensors`, each atomically.
+    /// Writes the model directory `dir`, replacing an existing one only once the new one is
+    /// complete ([`Embedding::save_with`] with [`io::Existing::Replace`]).
     pub fn save(&self, dir: &Path) -> Result<()> {
-        std::fs::create_dir_all(dir).map_err(|e| EmbedError::Model {
-            path: dir.to_owned(),
-            message: e.to_string(),
-        })?;
+        self.save_with(dir, io::Existing::Replace)
+    }
+
+    /// Writes the model directory `dir` under the output policy of [`io::StagedDir`]: claimed
+    /// against a second writer, built beside it and renamed into place; an existing one is
+    /// refused unless `existing` is `Replace`.
+    pub fn save_with(&self, dir: &Path, existing: io::Existing) -> Result<()> {
+        let staged = io::StagedDir::create(dir, existing)?;
+        self.write_files(staged.path())?;
+        staged.commit()?;
+        Ok(())
+    }
+
+    /// Writes `dir/embedding.json` and `dir/model.safetensors` into an existing folder (a
+    /// staging folder: see [`Embedding::save_with`]).
+    pub fn write_files(&self, dir: &Path) -> Result<()> {
         let weights = dir.join(WEIGHTS_FILE);
         let mut store = SafetensorsStore::from_bytes(None);
         self.net
