@@ -305,13 +305,13 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
         "--gate must be ≥ 0 metres and --reacquire-after at least 1"
     );
     let spec = args.spec()?;
-    let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
     let mut inputs = vec![args.demo.as_path()];
     inputs.extend(args.detector.as_deref());
     inputs.extend(args.embedding.as_deref());
     io::check_output_apart(&args.out, &inputs)?;
     // Claimed before learning, so an existing or busy --out fails now rather than after it.
     let staged = io::StagedDir::create(&args.out, io::Existing::replace_if(args.overwrite))?;
+    let mut s = setup(&spec).with_context(|| format!("setting up from {}", args.demo.display()))?;
     let cfg = &spec.learn;
     // init_lqr holds the tool where a start leaves it: take one start's state.
     let (cost, init) = s.problem(cfg, spec.learn.seed)?;
@@ -347,10 +347,10 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     staged.commit()?;
     for (path, r) in rendered {
         let v = r.verdict.as_ref();
-        eprintln!(
         let path = path
             .strip_prefix(&staging)
             .map_or(path.clone(), |p| args.out.join(p));
+        eprintln!(
             "rendered held-out start {}: success {} → {}",
             r.start & !HELD_OUT_BIT,
             v.is_some_and(|v| v.success),

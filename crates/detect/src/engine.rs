@@ -53,6 +53,14 @@ impl Params {
             .map_err(|e| DetectError::Setup(format!("cannot build the network: {e}")))
     }
 
+    /// The first tensor holding a NaN or an infinity, if any.
+    pub fn first_non_finite(&self) -> Option<&str> {
+        self.tensors
+            .iter()
+            .find(|(_, t)| t.data.iter().any(|v| !v.is_finite()))
+            .map(|(name, _)| name.as_str())
+    }
+
     /// Reads every F32 tensor of a safetensors file.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, String> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;

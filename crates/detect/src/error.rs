@@ -29,6 +29,11 @@ pub enum DetectError {
     },
     #[error("training loss became {value} at step {step}; the last good checkpoint is kept")]
     NonFiniteLoss { step: u64, value: f32 },
+    #[error(
+        "the weight '{tensor}' became NaN or infinite by step {step} (lower the learning \
+         rate); the last good checkpoint is kept"
+    )]
+    NonFiniteWeights { step: u64, tensor: String },
     #[error("invalid training setup: {0}")]
     Setup(String),
     #[error("sample source: {0}")]

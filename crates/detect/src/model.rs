@@ -46,6 +46,12 @@ pub const MASK_FEATURE_STRIDE: usize = 2;
 pub const FULL_MASK_STRIDE: usize = 1;
 /// Box channels per label: centre offset x, y (cells) and log width, log height (cells).
 pub const BOX_CHANNELS: usize = 4;
+
+/// Largest network input side (pixels). Well above any camera the pipeline uses (640x480), and
+/// small enough that one training image's activations fit in memory.
+pub const MAX_INPUT_SIDE: u32 = 2048;
+/// Largest layer width (channels) a `config.json` may ask for.
+pub const MAX_LAYER_WIDTH: usize = 1024;
 /// Initial heatmap bias: sigmoid(-2.19) ≈ 0.1, the usual CenterNet prior, so the focal loss
 /// does not start by shouting down millions of easy negatives.
 const HEAT_PRIOR_BIAS: f32 = -2.19;
@@ -185,7 +191,9 @@ impl ModelConfig {
     }
 
     /// Checks what the network needs: a known architecture, labels, an input size the strides
-    /// divide, and finite normalisation.
+    /// divide and within the limits, and finite normalisation. It runs before anything is
+    /// allocated from the config: a `config.json` or a command line asking for a 100,000-pixel
+    /// input would otherwise abort on allocation.
     pub fn validate(&self) -> Result<(), String> {
         let (head_strides, mask_stride): (&[usize], usize) = match self.architecture.as_str() {
             ARCHITECTURE => (&[HEAD_STRIDE], MASK_FEATURE_STRIDE),
@@ -231,8 +239,20 @@ impl ModelConfig {
                 self.input_width, self.input_height
             ));
         }
+        if self.input_width > MAX_INPUT_SIDE || self.input_height > MAX_INPUT_SIDE {
+            return Err(format!(
+                "input_width x input_height {}x{} exceeds the limit of {MAX_INPUT_SIDE} pixels a \
+                 side",
+                self.input_width, self.input_height
+            ));
+        }
         if self.widths.contains(&0) {
             return Err("layer widths must be positive".into());
+        }
+        if let Some(w) = self.widths.iter().find(|w| **w > MAX_LAYER_WIDTH) {
+            return Err(format!(
+                "layer width {w} exceeds the limit of {MAX_LAYER_WIDTH} channels"
+            ));
         }
         let norm = self
             .rgb_mean

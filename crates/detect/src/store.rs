@@ -76,7 +76,29 @@ pub fn net_from_bytes(
     Ok(net)
 }
 
+/// The first tensor of a safetensors file holding a NaN or an infinity: such a network gives no
+/// detections (every score NaN) without saying why, so it is refused on load.
+fn first_non_finite(bytes: &[u8]) -> Result<Option<String>, String> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    for (name, view) in st.tensors() {
+        let non_finite = match view.dtype() {
+            safetensors::Dtype::F32 => view
+                .data()
+                .chunks_exact(4)
+                .any(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+            _ => false,
+        };
+        if non_finite {
+            return Ok(Some(name));
+        }
+    }
+    Ok(None)
+}
+
 fn load_into(net: &mut Net, bytes: Vec<u8>) -> Result<(), String> {
+    if let Some(name) = first_non_finite(&bytes)? {
+        return Err(format!("tensor '{name}' holds NaN or infinite values"));
+    }
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = net.load_from(&mut store).map_err(|e| e.to_string())?;
     if !result.unused.is_empty() {

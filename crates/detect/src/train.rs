@@ -248,6 +248,10 @@ pub fn learning_rate(config: &TrainConfig, step: u64, total: Option<u64>) -> f64
     }
 }
 
+/// Most images a training step takes: each holds its activations for the backward pass, so a
+/// batch of thousands exhausts memory instead of training.
+pub const MAX_BATCH: usize = 256;
+
 /// AdamW's epsilon.
 const ADAM_EPSILON: f32 = 1e-8;
 
@@ -258,6 +262,12 @@ fn optimizer(config: &TrainConfig, params: &Params) -> AdamW {
 fn check(config: &TrainConfig) -> Result<(), DetectError> {
     if config.batch_size == 0 {
         return Err(DetectError::Setup("batch size must be positive".into()));
+    }
+    if config.batch_size > MAX_BATCH {
+        return Err(DetectError::Setup(format!(
+            "batch size {} exceeds the limit of {MAX_BATCH} images a step",
+            config.batch_size
+        )));
     }
     match config.budget {
         Budget::Steps(0) => return Err(DetectError::Setup("a run needs at least one step".into())),
@@ -288,6 +298,9 @@ pub fn train(
     start: Start<'_>,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<TrainReport, DetectError> {
+    // The output is claimed for the whole run, so a second training to it fails at once
+    // instead of interleaving its checkpoints with this one's.
+    let mut claim = Some(io::OutputLock::acquire(out, io::Existing::Replace)?);
     let device = crate::device();
     let (model, mut state, mut params, mut optim) = match start {
         Start::Resume => {
@@ -298,9 +311,6 @@ pub fn train(
                     message: format!(
                         "the checkpoint's labels {:?} differ from the data's {:?}",
                         saved_model.labels,
-    // The output is claimed for the whole run, so a second training to it fails at once
-    // instead of interleaving its checkpoints with this one's.
-    let mut claim = Some(io::OutputLock::acquire(out, io::Existing::Replace)?);
                         source.labels()
                     ),
                 });
@@ -460,6 +470,12 @@ pub fn train(
                     .loss_history
                     .push(block.iter().sum::<f32>() / block.len() as f32);
                 block.clear();
+                if let Some(tensor) = params.first_non_finite() {
+                    return Err(DetectError::NonFiniteWeights {
+                        step,
+                        tensor: tensor.to_owned(),
+                    });
+                }
                 let net = params.to_net(&model, &device)?;
                 let lock = claim.take().ok_or_else(|| {
                     DetectError::Setup("the output's claim was lost by a failed save".into())

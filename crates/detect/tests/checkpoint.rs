@@ -223,12 +223,17 @@ fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
         ControlFlow::Continue(())
     })
     .unwrap_err();
-    let DetectError::NonFiniteLoss { step, .. } = err else {
-        panic!("expected a non-finite loss, got {err}");
+    // Steps done with finite weights and loss: the checkpoint to keep.
+    let good = match err {
+        DetectError::NonFiniteLoss { step, .. } => step,
+        // The weights blew up at step `step`; they are not written.
+        DetectError::NonFiniteWeights { step, .. } => step - 1,
+        other => panic!("expected a non-finite loss or weights, got {other}"),
     };
-    assert!(step >= 1, "the first step already failed; nothing to keep");
+    assert!(good >= 1, "the first step already failed; nothing to keep");
     let (_, state) = dreamitate_detect::store::read_train_state(&out).unwrap();
-    assert_eq!(state.step, step, "the checkpoint is not the last good step");
+    assert_eq!(state.step, good, "the checkpoint is not the last good step");
+    // Its weights are finite, or it would not load.
     Detector::load(&out).unwrap();
 }
 
@@ -291,4 +296,74 @@ fn a_second_training_to_one_folder_is_refused() {
     drop(claim);
     run(&out, 3, Start::Fresh, None).unwrap();
     assert!(dreamitate_core::io::leftovers(&out).unwrap().is_empty());
+}
+
+/// Sizes are checked before anything is allocated: a `config.json` asking for a 100,000-pixel
+/// input and a 100,000-image batch are errors naming the field and the limit.
+#[test]
+fn oversized_inputs_and_batches_are_refused_before_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    run(&out, 1, Start::Fresh, None).unwrap();
+    let mut cfg: ModelConfig = dreamitate_core::io::read_json(&out.join(CONFIG_FILE)).unwrap();
+    cfg.input_width = 100_000;
+    dreamitate_core::io::write_json(&out.join(CONFIG_FILE), &cfg).unwrap();
+    let err = Detector::load(&out).unwrap_err();
+    assert!(
+        matches!(err, DetectError::BadConfig { .. })
+            && err.to_string().contains("input_width")
+            && err.to_string().contains(&model::MAX_INPUT_SIDE.to_string()),
+        "{err}"
+    );
+    let src = source();
+    let huge = ModelConfig::new(src.labels().to_vec(), 80_000, 80_000);
+    let err = train(
+        &src,
+        huge,
+        config(1),
+        &dir.path().join("huge"),
+        Start::Fresh,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("exceeds the limit"), "{err}");
+    let model = ModelConfig::new(src.labels().to_vec(), W, H);
+    let cfg = TrainConfig {
+        batch_size: 100_000,
+        ..config(1)
+    };
+    let err = train(
+        &src,
+        model,
+        cfg,
+        &dir.path().join("batch"),
+        Start::Fresh,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("batch size 100000 exceeds the limit of 256"),
+        "{err}"
+    );
+}
+
+/// A model whose weights are all NaN is refused on load, naming the tensor, instead of
+/// loading and detecting nothing.
+#[test]
+fn non_finite_weights_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    run(&out, 1, Start::Fresh, None).unwrap();
+    let bytes = fs::read(out.join(WEIGHTS_FILE)).unwrap();
+    let mut params = engine::Params::from_safetensors(&bytes).unwrap();
+    for t in params.tensors.values_mut() {
+        t.data.iter_mut().for_each(|v| *v = f32::NAN);
+    }
+    fs::write(out.join(WEIGHTS_FILE), params.to_safetensors().unwrap()).unwrap();
+    let err = Detector::load(&out).unwrap_err();
+    assert!(
+        matches!(err, DetectError::BadWeights { .. }) && err.to_string().contains("NaN"),
+        "{err}"
+    );
 }
