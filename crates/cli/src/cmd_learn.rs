@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dreamitate_core::io;
-use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
@@ -243,7 +243,7 @@ impl LearnArgs {
             learn.action_penalty = v;
         }
         if let Some(v) = self.appearance_weight {
-            learn.reward.block_weights.insert("appearance".into(), v);
+            learn.reward.block_weights.insert(BlockKind::Appearance, v);
         }
         if let Some(m) = self.method {
             learn.hyper.method = m;

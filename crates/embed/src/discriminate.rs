@@ -3,7 +3,7 @@
 //! drowning the other.
 
 use crate::error::{EmbedError, Result};
-use crate::state::FrameState;
+use crate::state::{BlockKind, FrameState};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -90,15 +90,15 @@ pub fn discrimination(correct: &[f64], wrong: &[f64]) -> Result<Discrimination> 
 /// demonstration gets no weight (it carries no information about the task's progress).
 pub fn balanced_part_weights(
     demo: &[FrameState],
-    reference: &str,
-) -> Result<BTreeMap<String, f64>> {
+    reference: BlockKind,
+) -> Result<BTreeMap<BlockKind, f64>> {
     let steps = crate::state::step_states(demo);
     let Some(first) = steps.first() else {
         return Err(EmbedError::NotEnoughData(
             "the demonstration has no frames".into(),
         ));
     };
-    let mut variance: BTreeMap<String, f64> = BTreeMap::new();
+    let mut variance: BTreeMap<BlockKind, f64> = BTreeMap::new();
     for (b, block) in first.state.blocks.iter().enumerate() {
         let mut v = 0.0;
         for d in 0..block.values.len() {
@@ -119,9 +119,9 @@ pub fn balanced_part_weights(
             let m = xs.iter().sum::<f64>() / n;
             v += xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
         }
-        *variance.entry(block.kind.clone()).or_default() += v;
+        *variance.entry(block.kind).or_default() += v;
     }
-    let v_ref = *variance.get(reference).ok_or_else(|| {
+    let v_ref = *variance.get(&reference).ok_or_else(|| {
         EmbedError::Config(format!(
             "the state has no '{reference}' blocks to balance against"
         ))
@@ -143,7 +143,7 @@ pub fn balanced_part_weights(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::state::{Block, State};
+    use crate::state::{Block, BlockKind, State};
 
     #[test]
     fn discrimination_is_the_gap_over_the_pooled_spread() {
@@ -168,8 +168,8 @@ mod tests {
             time: step as f64,
             state: State {
                 blocks: vec![
-                    Block::new("appearance:a", "appearance", vec![app, 0.0]),
-                    Block::new("spatial:b-a", "spatial", vec![spatial, 0.0, 0.0]),
+                    Block::new("appearance:a", BlockKind::Appearance, vec![app, 0.0]),
+                    Block::new("spatial:b-a", BlockKind::Spatial, vec![spatial, 0.0, 0.0]),
                 ],
                 missing: vec![false, false],
             },
@@ -180,11 +180,11 @@ mod tests {
     fn balanced_weights_equalise_the_parts_variation() {
         // Appearance swings ±1 (variance 1), spatial ±0.01 (variance 1e-4): weight 100.
         let demo = vec![frame(0, -1.0, -0.01), frame(1, 1.0, 0.01)];
-        let w = balanced_part_weights(&demo, "appearance").unwrap();
-        assert!((w["appearance"] - 1.0).abs() < 1e-12);
-        assert!((w["spatial"] - 100.0).abs() < 1e-9, "{w:?}");
-        assert!(balanced_part_weights(&demo, "frame").is_err());
+        let w = balanced_part_weights(&demo, BlockKind::Appearance).unwrap();
+        assert!((w[&BlockKind::Appearance] - 1.0).abs() < 1e-12);
+        assert!((w[&BlockKind::Spatial] - 100.0).abs() < 1e-9, "{w:?}");
+        assert!(balanced_part_weights(&demo, BlockKind::Frame).is_err());
         let still = vec![frame(0, 0.5, 0.0), frame(1, 0.5, 0.0)];
-        assert!(balanced_part_weights(&still, "appearance").is_err());
+        assert!(balanced_part_weights(&still, BlockKind::Appearance).is_err());
     }
 }

@@ -5,7 +5,7 @@
 //! ("l1-like") term keeps a useful gradient close to it, and γ keeps that term smooth at Δ = 0.
 
 use crate::error::{EmbedError, Result};
-use crate::state::State;
+use crate::state::{BlockKind, State};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -15,10 +15,11 @@ pub struct RewardConfig {
     pub alpha: f64,
     pub beta: f64,
     pub gamma: f64,
-    /// Weight of each state block by kind (`appearance`, `spatial`, `frame`); a missing kind
-    /// weighs 1. A weight of 0 removes that block from the reward.
+    /// Weight of each state block by kind; a missing kind weighs 1. A weight of 0 removes
+    /// that block from the reward. Keyed by [`BlockKind`] so that a misspelt kind in a file is
+    /// an error when it is read, not a weight that silently applies to nothing.
     #[serde(default)]
-    pub block_weights: BTreeMap<String, f64>,
+    pub block_weights: BTreeMap<BlockKind, f64>,
 }
 
 impl Default for RewardConfig {
@@ -51,8 +52,9 @@ impl RewardConfig {
         }
     }
 
-    fn weight(&self, kind: &str) -> f64 {
-        self.block_weights.get(kind).copied().unwrap_or(1.0)
+    /// The weight of blocks of `kind` (1 where none is set).
+    pub fn weight(&self, kind: BlockKind) -> f64 {
+        self.block_weights.get(&kind).copied().unwrap_or(1.0)
     }
 
     /// Eq. 1 for an already-weighted squared distance ‖Δ‖².
@@ -80,7 +82,7 @@ impl RewardConfig {
                     b.values.len()
                 )));
             }
-            let w = self.weight(&a.kind);
+            let w = self.weight(a.kind);
             d2 += w
                 * w
                 * a.values
@@ -115,8 +117,8 @@ mod tests {
     fn state(app: Vec<f64>, spatial: Vec<f64>) -> State {
         State {
             blocks: vec![
-                Block::new("appearance:red", "appearance", app),
-                Block::new("spatial:blue-red", "spatial", spatial),
+                Block::new("appearance:red", BlockKind::Appearance, app),
+                Block::new("spatial:blue-red", BlockKind::Spatial, spatial),
             ],
             missing: vec![false, false],
         }
@@ -147,13 +149,44 @@ mod tests {
             gamma: 1e-6,
             block_weights: BTreeMap::new(),
         };
-        cfg.block_weights.insert("appearance".into(), 0.0);
-        cfg.block_weights.insert("spatial".into(), 2.0);
+        cfg.block_weights.insert(BlockKind::Appearance, 0.0);
+        cfg.block_weights.insert(BlockKind::Spatial, 2.0);
         let demo = state(vec![0.0, 0.0], vec![0.0, 0.0, 0.0]);
         let trial = state(vec![100.0, 100.0], vec![0.0, 0.5, 0.0]);
         // Appearance weighs 0; spatial Δ = 2·0.5 = 1.
         let expected = -0.001 * 0.5 - (1.0f64 + 1e-6).sqrt();
         assert!((cfg.reward(&trial, &demo).unwrap() - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn weights_files_keep_their_bytes_and_a_misspelt_kind_is_an_error() {
+        // As written when the keys were strings (sorted by name).
+        let text = r#"{"alpha":10.0,"beta":0.001,"gamma":1e-5,"block_weights":{"appearance":0.25,"frame":0.5,"spatial":2.0}}"#;
+        let cfg: RewardConfig = serde_json::from_str(text).unwrap();
+        assert_eq!(cfg.weight(BlockKind::Appearance), 0.25);
+        assert_eq!(cfg.weight(BlockKind::Frame), 0.5);
+        assert_eq!(cfg.weight(BlockKind::Spatial), 2.0);
+        let old: BTreeMap<String, f64> = [("appearance", 0.25), ("frame", 0.5), ("spatial", 2.0)]
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        assert_eq!(
+            serde_json::to_string(&cfg.block_weights).unwrap(),
+            serde_json::to_string(&old).unwrap()
+        );
+        let typo = text.replace("\"spatial\"", "\"spacial\"");
+        let err = serde_json::from_str::<RewardConfig>(&typo).unwrap_err();
+        assert!(err.to_string().contains("spacial"), "{err}");
+        // The same names on the command line; an unknown one lists the valid ones.
+        for k in BlockKind::ALL {
+            assert_eq!(k.name().parse::<BlockKind>().unwrap(), k);
+            assert_eq!(serde_json::to_string(&k).unwrap(), format!("\"{k}\""));
+        }
+        let err = "apperance".parse::<BlockKind>().unwrap_err().to_string();
+        assert!(
+            err.contains("apperance") && err.contains("appearance, frame, spatial"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -5,6 +5,7 @@ use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, episode_view};
 use crate::state::{Grip, PhiModel};
 use dreamitate_core::{Camera, Episode};
+use dreamitate_embed::state::BlockKind;
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
 
@@ -20,7 +21,7 @@ pub struct Demonstration {
     /// frame after the release settled), one row per step.
     pub phi: DMatrix<f64>,
     /// Kind of each φ entry.
-    pub phi_kinds: Vec<String>,
+    pub phi_kinds: Vec<BlockKind>,
     /// The control step at whose start the demonstrator let go, if it did.
     pub release_step: Option<usize>,
     /// (x, y) of each task object in the first frame, where the recording has ground truth.
@@ -104,7 +105,7 @@ impl Demonstration {
                     .state
                     .blocks
                     .iter()
-                    .flat_map(|b| std::iter::repeat_n(b.kind.clone(), b.values.len()))
+                    .flat_map(|b| std::iter::repeat_n(b.kind, b.values.len()))
                     .collect();
             }
             rows.push(f.state.vector());

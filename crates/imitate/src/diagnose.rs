@@ -6,7 +6,7 @@ use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, SegmentationTruth};
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
-use dreamitate_embed::state::{CentroidSource, StateConfig};
+use dreamitate_embed::state::{BlockKind, CentroidSource, StateConfig};
 use dreamitate_embed::track::TrackStatus;
 use dreamitate_pilqr::SampleList;
 use dreamitate_pilqr::algorithm::Hyperparams;
@@ -68,7 +68,7 @@ pub fn model_error(
         .phi_kinds
         .iter()
         .enumerate()
-        .filter(|(_, k)| k.as_str() == "spatial")
+        .filter(|(_, k)| **k == BlockKind::Spatial)
         .map(|(i, _)| p0 + i)
         .collect();
     let all: Vec<usize> = (p0..p0 + layout.phi_kinds.len()).collect();
@@ -135,7 +135,7 @@ pub fn demonstration_spatial_error(
         )));
     }
     let spatial: Vec<usize> = (0..truth.phi_kinds.len())
-        .filter(|&c| truth.phi_kinds[c] == "spatial")
+        .filter(|&c| truth.phi_kinds[c] == BlockKind::Spatial)
         .collect();
     Ok((0..truth.phi.nrows())
         .map(|r| {

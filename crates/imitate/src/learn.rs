@@ -51,13 +51,7 @@ pub fn imitation_cost(
         )));
     }
     let (dx, du, t_len) = (layout.dim(), 4, target_phi.nrows());
-    let weights = DVector::from_iterator(
-        m,
-        layout
-            .phi_kinds
-            .iter()
-            .map(|k| reward.block_weights.get(k).copied().unwrap_or(1.0)),
-    );
+    let weights = DVector::from_iterator(m, layout.phi_kinds.iter().map(|k| reward.weight(*k)));
     let phi = SmoothL1Cost::new(
         dx,
         du,
@@ -278,7 +272,7 @@ mod tests {
     fn cost_is_smallest_on_the_demonstration() {
         let layout = StateLayout {
             n_joints: 1,
-            phi_kinds: vec!["spatial".into(); 3],
+            phi_kinds: vec![dreamitate_embed::state::BlockKind::Spatial; 3],
         };
         let target = DMatrix::from_fn(4, 3, |r, c| 0.01 * (r + c) as f64);
         let cost = imitation_cost(

@@ -10,6 +10,7 @@
 //! keep for the cost.
 
 use crate::error::{ImitateError, Result};
+use dreamitate_embed::state::BlockKind;
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
 /// φ' = [the non-appearance entries as they are, Wᵀ(a − μ)] with a φ's appearance entries,
@@ -23,13 +24,13 @@ pub struct PhiReduction {
     mean: DVector<f64>,
     /// One column per component.
     basis: DMatrix<f64>,
-    kinds: Vec<String>,
+    kinds: Vec<BlockKind>,
 }
 
 impl PhiReduction {
     /// Fits the projection on the demonstration's φ (one row per step) whose entries have
     /// `kinds`, keeping `components` appearance directions (at most the number of entries).
-    pub fn fit(phi: &DMatrix<f64>, kinds: &[String], components: usize) -> Result<Self> {
+    pub fn fit(phi: &DMatrix<f64>, kinds: &[BlockKind], components: usize) -> Result<Self> {
         if phi.ncols() != kinds.len() || phi.nrows() < 2 {
             return Err(ImitateError::Config(format!(
                 "appearance reduction needs ≥ 2 rows of {} entries, got {}×{}",
@@ -39,10 +40,10 @@ impl PhiReduction {
             )));
         }
         let appearance: Vec<usize> = (0..kinds.len())
-            .filter(|&i| kinds[i] == "appearance")
+            .filter(|&i| kinds[i] == BlockKind::Appearance)
             .collect();
         let keep: Vec<usize> = (0..kinds.len())
-            .filter(|&i| kinds[i] != "appearance")
+            .filter(|&i| kinds[i] != BlockKind::Appearance)
             .collect();
         let k = components.min(appearance.len());
         let a = DMatrix::from_fn(phi.nrows(), appearance.len(), |r, c| {
@@ -60,8 +61,8 @@ impl PhiReduction {
         let basis = DMatrix::from_fn(appearance.len(), k, |r, c| eig.eigenvectors[(r, order[c])]);
         let kinds = keep
             .iter()
-            .map(|&i| kinds[i].clone())
-            .chain(std::iter::repeat_n("appearance".to_string(), k))
+            .map(|&i| kinds[i])
+            .chain(std::iter::repeat_n(BlockKind::Appearance, k))
             .collect();
         Ok(Self {
             keep,
@@ -73,7 +74,7 @@ impl PhiReduction {
     }
 
     /// Kind of each reduced entry.
-    pub fn kinds(&self) -> &[String] {
+    pub fn kinds(&self) -> &[BlockKind] {
         &self.kinds
     }
 
@@ -108,20 +109,15 @@ mod tests {
     #[test]
     fn keeps_spatial_entries_and_the_direction_appearance_moves_along() {
         // Appearance moves along (1, 1, 0)/√2 over time; spatial entries pass through.
-        let kinds: Vec<String> = ["appearance", "spatial", "appearance", "appearance"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        use BlockKind::{Appearance, Spatial};
+        let kinds = [Appearance, Spatial, Appearance, Appearance];
         let phi = DMatrix::from_fn(5, 4, |r, c| match c {
             1 => 0.1 * r as f64,
             3 => 0.5,
             _ => r as f64,
         });
         let red = PhiReduction::fit(&phi, &kinds, 1).unwrap();
-        assert_eq!(
-            red.kinds(),
-            &["spatial".to_string(), "appearance".to_string()]
-        );
+        assert_eq!(red.kinds(), &[Spatial, Appearance]);
         let out = red.apply_rows(&phi);
         for r in 0..5 {
             assert!((out[(r, 0)] - 0.1 * r as f64).abs() < 1e-12);

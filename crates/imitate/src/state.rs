@@ -13,7 +13,7 @@ use crate::robot::{ArmState, View};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::perception::{ObjectObservation, best_of};
 use dreamitate_embed::state::{
-    AppearanceEncoder, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
+    AppearanceEncoder, BlockKind, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
     frame_state,
 };
 use dreamitate_embed::track::{CentroidTrack, TrackStatus, TrackerConfig};
@@ -29,8 +29,8 @@ pub const POSE_DIMS: usize = 8;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StateLayout {
     pub n_joints: usize,
-    /// Kind of each φ entry (`appearance`, `spatial`), in order, for per-kind reward weights.
-    pub phi_kinds: Vec<String>,
+    /// Kind of each φ entry, in order, for per-kind reward weights.
+    pub phi_kinds: Vec<BlockKind>,
 }
 
 impl StateLayout {
