@@ -9,7 +9,6 @@ use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::plot::{Series, reward_plot};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::BlockKind;
-use dreamitate_embed::state::BlockKind;
 use std::path::PathBuf;
 
 /// Example: dreamitate reward --embedding runs/emb --demo runs/demo --trial runs/trial
@@ -50,13 +49,6 @@ pub struct RewardArgs {
     /// Print the table as JSON.
     #[arg(long)]
     json: bool,
-}
-
-/// `KIND=W` of `--weight`; an unknown kind is an error that lists the valid ones.
-fn kind_weight(s: &str) -> anyhow::Result<(BlockKind, f64)> {
-    let (k, v) = s.split_once('=').context("expected KIND=W")?;
-    let v: f64 = v.parse().context("W must be a number")?;
-    Ok((k.parse()?, v))
 }
 
 /// `KIND=W` of `--weight`; an unknown kind is an error that lists the valid ones.
