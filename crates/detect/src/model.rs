@@ -17,7 +17,7 @@
 //!   learns from dreamed occlusions to extend a half-hidden object to its full size;
 //! * a **visible-mask logit map**, from the decoder features upsampled and fused with the
 //!   stride-2 encoder features so mask edges stay sharp; v1/v2 read it at stride 2, v3
-//!   ([`ARCHITECTURE_FULL_MASK`]) at full resolution through a sub-pixel convolution.
+//!   ([`Architecture::FullMaskV3`]) at full resolution through a sub-pixel convolution.
 //!
 //! The encoder has three stride-2 stages (16, 32, 64 channels, the last one dilated for context
 //! wide enough to see a whole object and the gripper around it) and an FPN-style top-down step
@@ -36,13 +36,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// Output stride of the centre and box heads of the original architecture ([`ARCHITECTURE`]).
+/// Output stride of the centre and box heads of the original architecture
+/// ([`Architecture::CentreMaskV1`]).
 pub const HEAD_STRIDE: usize = 4;
-/// Output stride of the centre and box heads of [`ARCHITECTURE_FINE`].
+/// Output stride of the centre and box heads of [`Architecture::FineHeadsV2`].
 pub const FINE_HEAD_STRIDE: usize = 2;
 /// Stride of the features the mask head reads, and the mask stride of v1 and v2.
 pub const MASK_FEATURE_STRIDE: usize = 2;
-/// Mask stride of [`ARCHITECTURE_FULL_MASK`]: one logit per input pixel.
+/// Mask stride of [`Architecture::FullMaskV3`]: one logit per input pixel.
 pub const FULL_MASK_STRIDE: usize = 1;
 /// Box channels per label: centre offset x, y (cells) and log width, log height (cells).
 pub const BOX_CHANNELS: usize = 4;
@@ -59,8 +60,9 @@ const HEAT_PRIOR_BIAS: f32 = -2.19;
 /// Everything needed to rebuild the network; stored as `config.json` beside the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
-    /// Architecture name, checked on load so a file from another network is refused clearly.
-    pub architecture: String,
+    /// Which network the weights belong to; an unknown name in a file is refused when it is
+    /// read, so a file from another network is never misread.
+    pub architecture: Architecture,
     /// Task labels in order; one heatmap/box/mask channel group per label.
     pub labels: Vec<String>,
     /// Network input width in pixels (frames of other sizes are resized).
@@ -79,12 +81,15 @@ pub struct ModelConfig {
     pub depth_std: f32,
     /// Encoder widths of the three stride-2 stages.
     pub widths: [usize; 3],
-    /// Output stride of the centre and box heads: 4 for [`ARCHITECTURE`], 2 for
-    /// [`ARCHITECTURE_FINE`]. Files written before the field existed are stride 4.
+    /// Output stride of the centre and box heads: 4 for v1, 2 for v2, either for v3 (so it is
+    /// not implied by the architecture). Files written before the field existed are stride 4.
     #[serde(default = "default_head_stride")]
     pub head_stride: usize,
-    /// Output stride of the mask head: 2 for v1 and v2, 1 for [`ARCHITECTURE_FULL_MASK`].
-    /// Files written before the field existed are stride 2.
+    /// Output stride of the mask head: 2 for v1 and v2, 1 for v3. Implied by the
+    /// architecture ([`Architecture::mask_stride`], checked by [`ModelConfig::validate`]) but
+    /// kept in the file: every `config.json` written so far holds it, and the networks and the
+    /// training engine read the strides, not the name. Files written before the field existed
+    /// are stride 2.
     #[serde(default = "default_mask_stride")]
     pub mask_stride: usize,
 }
@@ -97,33 +102,125 @@ fn default_mask_stride() -> usize {
     MASK_FEATURE_STRIDE
 }
 
-/// The original architecture: centre and box heads at stride 4.
-pub const ARCHITECTURE: &str = "dreamitate-centre-mask-v1";
-/// Centre and box heads at stride 2, on their own convolution over the stride-2 fusion that
-/// feeds the mask.
+/// The detector networks this build can rebuild, written in `config.json` by name.
 ///
-/// Why: at the simulator's 160×120 the task objects are 8–20 px across, two to five stride-4
-/// cells, and the stride-4 boxes of v1 were off by 1–3 px (AP75 ≈ 0.02). The stride-2 fusion
-/// already exists for the mask, so the finer heads cost one 3×3 and two 1×1 convolutions. A
-/// separate name makes a build that predates it refuse such a model clearly instead of
-/// misreading its weights.
-pub const ARCHITECTURE_FINE: &str = "dreamitate-centre-mask-v2";
-/// The mask at full resolution: the mask convolution predicts the 2×2 pixels of every
-/// stride-2 cell (a sub-pixel convolution, "pixel shuffle"), with the centre and box heads at
-/// stride 4 or 2.
-///
-/// Why: the ring's visible tube is 1–2 px wide and the mostly hidden bowl shows a thin rim, so
-/// a stride-2 cell is often only partly covered; with soft stride-2 targets a calibrated head
-/// gives p < ½ there and the thresholded mask loses the object (an ideal stride-2 mask reaches
-/// a median IoU of only 0.64 on the ring's held-out masks). Predicting the sub-pixels costs one
-/// 1×1 convolution with four times the outputs.
-pub const ARCHITECTURE_FULL_MASK: &str = "dreamitate-centre-mask-v3";
+/// The name is what a model directory says it is; an unknown one (a file from another network
+/// or a newer build) is refused when the file is read, with the names this build knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum Architecture {
+    /// `dreamitate-centre-mask-v1`, the original network: centre and box heads at stride 4,
+    /// mask at stride 2.
+    CentreMaskV1,
+    /// `dreamitate-centre-mask-v2`: centre and box heads at stride 2, on their own
+    /// convolution over the stride-2 fusion that feeds the mask.
+    ///
+    /// Why: at the simulator's 160×120 the task objects are 8–20 px across, two to five
+    /// stride-4 cells, and the stride-4 boxes of v1 were off by 1–3 px (AP75 ≈ 0.02). The
+    /// stride-2 fusion already exists for the mask, so the finer heads cost one 3×3 and two
+    /// 1×1 convolutions. A separate name makes a build that predates it refuse such a model
+    /// clearly instead of misreading its weights.
+    FineHeadsV2,
+    /// `dreamitate-centre-mask-v3`: the mask at full resolution; the mask convolution
+    /// predicts the 2×2 pixels of every stride-2 cell (a sub-pixel convolution, "pixel
+    /// shuffle"), with the centre and box heads at stride 4 or 2.
+    ///
+    /// Why: the ring's visible tube is 1–2 px wide and the mostly hidden bowl shows a thin
+    /// rim, so a stride-2 cell is often only partly covered; with soft stride-2 targets a
+    /// calibrated head gives p < ½ there and the thresholded mask loses the object (an ideal
+    /// stride-2 mask reaches a median IoU of only 0.64 on the ring's held-out masks).
+    /// Predicting the sub-pixels costs one 1×1 convolution with four times the outputs.
+    FullMaskV3,
+}
+
+impl Architecture {
+    /// Every architecture, oldest first.
+    pub const ALL: [Architecture; 3] = [
+        Architecture::CentreMaskV1,
+        Architecture::FineHeadsV2,
+        Architecture::FullMaskV3,
+    ];
+
+    /// The name written in `config.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Architecture::CentreMaskV1 => "dreamitate-centre-mask-v1",
+            Architecture::FineHeadsV2 => "dreamitate-centre-mask-v2",
+            Architecture::FullMaskV3 => "dreamitate-centre-mask-v3",
+        }
+    }
+
+    /// The head strides the network may have.
+    pub fn head_strides(self) -> &'static [usize] {
+        match self {
+            Architecture::CentreMaskV1 => &[HEAD_STRIDE],
+            Architecture::FineHeadsV2 => &[FINE_HEAD_STRIDE],
+            Architecture::FullMaskV3 => &[HEAD_STRIDE, FINE_HEAD_STRIDE],
+        }
+    }
+
+    /// The mask stride of the network.
+    pub fn mask_stride(self) -> usize {
+        match self {
+            Architecture::CentreMaskV1 | Architecture::FineHeadsV2 => MASK_FEATURE_STRIDE,
+            Architecture::FullMaskV3 => FULL_MASK_STRIDE,
+        }
+    }
+
+    /// The architecture of a head/mask stride pair (unsupported pairs are caught by
+    /// [`ModelConfig::validate`]).
+    fn of_strides(head_stride: usize, mask_stride: usize) -> Self {
+        match (head_stride, mask_stride) {
+            (_, FULL_MASK_STRIDE) => Architecture::FullMaskV3,
+            (FINE_HEAD_STRIDE, _) => Architecture::FineHeadsV2,
+            _ => Architecture::CentreMaskV1,
+        }
+    }
+}
+
+impl std::fmt::Display for Architecture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Architecture {
+    type Err = String;
+
+    /// An architecture by its name; an unknown name is an error that lists the known ones.
+    fn from_str(s: &str) -> Result<Self, String> {
+        Architecture::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<String> =
+                    Architecture::ALL.iter().map(|a| format!("'{a}'")).collect();
+                format!(
+                    "architecture '{s}' is not supported (this build knows {})",
+                    known.join(", ")
+                )
+            })
+    }
+}
+
+impl TryFrom<String> for Architecture {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<Architecture> for String {
+    fn from(a: Architecture) -> Self {
+        a.name().to_owned()
+    }
+}
 
 impl ModelConfig {
     /// The default small network for `labels` at `width × height`.
     pub fn new(labels: Vec<String>, width: u32, height: u32) -> Self {
         Self {
-            architecture: ARCHITECTURE.to_owned(),
+            architecture: Architecture::CentreMaskV1,
             labels,
             input_width: width,
             input_height: height,
@@ -142,7 +239,7 @@ impl ModelConfig {
     /// architecture name that goes with it.
     pub fn with_head_stride(mut self, stride: usize) -> Self {
         self.head_stride = stride;
-        self.architecture = Self::architecture_of(self.head_stride, self.mask_stride).to_owned();
+        self.architecture = Architecture::of_strides(self.head_stride, self.mask_stride);
         self
     }
 
@@ -150,18 +247,8 @@ impl ModelConfig {
     /// architecture name that goes with it.
     pub fn with_mask_stride(mut self, stride: usize) -> Self {
         self.mask_stride = stride;
-        self.architecture = Self::architecture_of(self.head_stride, self.mask_stride).to_owned();
+        self.architecture = Architecture::of_strides(self.head_stride, self.mask_stride);
         self
-    }
-
-    /// The architecture name of a head/mask stride pair (unsupported pairs are caught by
-    /// [`ModelConfig::validate`]).
-    fn architecture_of(head_stride: usize, mask_stride: usize) -> &'static str {
-        match (head_stride, mask_stride) {
-            (_, FULL_MASK_STRIDE) => ARCHITECTURE_FULL_MASK,
-            (FINE_HEAD_STRIDE, _) => ARCHITECTURE_FINE,
-            _ => ARCHITECTURE,
-        }
     }
 
     /// How many mask pixels per side each stride-2 feature cell predicts (1 or 2).
@@ -195,17 +282,8 @@ impl ModelConfig {
     /// allocated from the config: a `config.json` or a command line asking for a 100,000-pixel
     /// input would otherwise abort on allocation.
     pub fn validate(&self) -> Result<(), String> {
-        let (head_strides, mask_stride): (&[usize], usize) = match self.architecture.as_str() {
-            ARCHITECTURE => (&[HEAD_STRIDE], MASK_FEATURE_STRIDE),
-            ARCHITECTURE_FINE => (&[FINE_HEAD_STRIDE], MASK_FEATURE_STRIDE),
-            ARCHITECTURE_FULL_MASK => (&[HEAD_STRIDE, FINE_HEAD_STRIDE], FULL_MASK_STRIDE),
-            other => {
-                return Err(format!(
-                    "architecture '{other}' is not supported (this build knows \
-                     '{ARCHITECTURE}', '{ARCHITECTURE_FINE}' and '{ARCHITECTURE_FULL_MASK}')"
-                ));
-            }
-        };
+        let head_strides = self.architecture.head_strides();
+        let mask_stride = self.architecture.mask_stride();
         if !head_strides.contains(&self.head_stride) {
             let allowed: Vec<String> = head_strides.iter().map(usize::to_string).collect();
             return Err(format!(
@@ -508,7 +586,7 @@ mod tests {
         v.as_object_mut().unwrap().remove("head_stride");
         let old: ModelConfig = serde_json::from_value(v).unwrap();
         assert_eq!(old.head_stride, HEAD_STRIDE);
-        assert_eq!(old.architecture, ARCHITECTURE);
+        assert_eq!(old.architecture, Architecture::CentreMaskV1);
         assert!(old.validate().is_ok());
         assert_eq!(old.head_size(), [6, 8]);
     }
@@ -516,7 +594,7 @@ mod tests {
     #[test]
     fn architecture_and_head_stride_must_agree() {
         let fine = ModelConfig::new(vec!["a".into()], 32, 24).with_head_stride(2);
-        assert_eq!(fine.architecture, ARCHITECTURE_FINE);
+        assert_eq!(fine.architecture, Architecture::FineHeadsV2);
         assert!(fine.validate().is_ok());
         assert_eq!(fine.head_size(), [12, 16]);
         let mixed = ModelConfig {
@@ -526,11 +604,39 @@ mod tests {
         assert!(mixed.validate().unwrap_err().contains("stride 2"));
         let odd = ModelConfig::new(vec!["a".into()], 32, 24).with_head_stride(3);
         assert!(odd.validate().is_err());
-        let unknown = ModelConfig {
-            architecture: "mask-rcnn".into(),
-            ..fine
-        };
-        assert!(unknown.validate().unwrap_err().contains("not supported"));
+        // An unknown name is refused when the file is read, naming what this build knows.
+        let mut v = serde_json::to_value(&fine).unwrap();
+        v["architecture"] = "mask-rcnn".into();
+        let err = serde_json::from_value::<ModelConfig>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("'mask-rcnn' is not supported")
+                && err.contains("'dreamitate-centre-mask-v1', 'dreamitate-centre-mask-v2'"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn architecture_names_in_files_are_the_strings_they_always_were() {
+        for (a, name) in Architecture::ALL.into_iter().zip([
+            "dreamitate-centre-mask-v1",
+            "dreamitate-centre-mask-v2",
+            "dreamitate-centre-mask-v3",
+        ]) {
+            assert_eq!(serde_json::to_string(&a).unwrap(), format!("\"{name}\""));
+            assert_eq!(name.parse::<Architecture>().unwrap(), a);
+        }
+        // A whole config round-trips to the same bytes.
+        let c = ModelConfig::new(vec!["a".into()], 32, 24).with_mask_stride(1);
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(
+            text.contains(r#""architecture":"dreamitate-centre-mask-v3""#),
+            "{text}"
+        );
+        let back: ModelConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        assert_eq!(serde_json::to_string(&back).unwrap(), text);
     }
 
     #[test]
@@ -553,7 +659,7 @@ mod tests {
     #[test]
     fn the_full_resolution_mask_has_its_own_name_and_old_files_keep_stride_2() {
         let full = ModelConfig::new(vec!["a".into()], 32, 24).with_mask_stride(1);
-        assert_eq!(full.architecture, ARCHITECTURE_FULL_MASK);
+        assert_eq!(full.architecture, Architecture::FullMaskV3);
         assert!(full.validate().is_ok());
         assert_eq!(full.mask_size(), [24, 32]);
         assert!(full.clone().with_head_stride(2).validate().is_ok());
@@ -568,7 +674,7 @@ mod tests {
                 .contains("mask at stride 1")
         );
         let v1_at_1 = ModelConfig {
-            architecture: ARCHITECTURE.into(),
+            architecture: Architecture::CentreMaskV1,
             ..full
         };
         assert!(v1_at_1.validate().unwrap_err().contains("mask at stride 2"));

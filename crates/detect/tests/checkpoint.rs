@@ -165,8 +165,9 @@ fn corrupt_or_mismatched_checkpoints_are_clear_errors() {
     // Another architecture, and a config that is not JSON.
     let bad = dir.path().join("arch");
     copy_dir(&out, &bad);
-    let mut cfg: ModelConfig = dreamitate_core::io::read_json(&bad.join(CONFIG_FILE)).unwrap();
-    cfg.architecture = "mask-rcnn".into();
+    let mut cfg: serde_json::Value =
+        dreamitate_core::io::read_json(&bad.join(CONFIG_FILE)).unwrap();
+    cfg["architecture"] = "mask-rcnn".into();
     dreamitate_core::io::write_json(&bad.join(CONFIG_FILE), &cfg).unwrap();
     let err = Detector::load(&bad).unwrap_err();
     assert!(
