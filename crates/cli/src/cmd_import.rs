@@ -88,7 +88,10 @@ fn list(a: &ImportArgs) -> anyhow::Result<()> {
         .max()
         .unwrap_or(5)
         .max(5);
-    println!("{:width$}  {:<32} {:>8} {:>9}", "topic", "type", "count", "rate");
+    println!(
+        "{:width$}  {:<32} {:>8} {:>9}",
+        "topic", "type", "count", "rate"
+    );
     for s in &listing.streams {
         let rate = s
             .rate_hz()
@@ -154,7 +157,11 @@ pub fn run(a: ImportArgs) -> anyhow::Result<()> {
         None => println!("camera pose unknown: the identity was written"),
     }
     if !report.joints.is_empty() {
-        println!("robot state: {} joints ({})", report.joints.len(), report.joints.join(", "));
+        println!(
+            "robot state: {} joints ({})",
+            report.joints.len(),
+            report.joints.join(", ")
+        );
     }
     Ok(())
 }

@@ -33,8 +33,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 /// The input layouts the importer reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
     /// Recognise the input by its extension, first bytes or folder contents.
     Auto,
@@ -252,7 +251,7 @@ pub enum Progress {
 }
 
 /// One stream of a recording, as [`list`] shows it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StreamInfo {
     /// Topic name, or `colour` / `depth` for folders.
     pub name: String,
@@ -271,14 +270,14 @@ impl StreamInfo {
 }
 
 /// What [`list`] found.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Listing {
     pub format: Format,
     pub streams: Vec<StreamInfo>,
 }
 
 /// What an import did.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ImportReport {
     pub format: Format,
     /// Frames written.
@@ -366,26 +365,16 @@ pub fn resolve(input: &Path, format: Format) -> Result<(Format, PathBuf)> {
     }
 }
 
-fn open(
-    format: Format,
-    path: &Path,
-    options: &ImportOptions,
-    for_listing: bool,
-) -> Result<Box<dyn Recording>> {
+fn open(format: Format, path: &Path, options: &ImportOptions) -> Result<Box<dyn Recording>> {
     Ok(match format {
         Format::Tum => Box::new(folder::FolderRecording::tum(path, options.depth_scale)?),
         Format::Folder => {
-            let fps = match options.fps {
-                Some(f) => f,
-                // Listing shows counts only, for which the rate does not matter.
-                None if for_listing => 1.0,
-                None => {
-                    return Err(ImportError::Options(format!(
-                        "{}: a plain folder has no timestamps; give its frame rate (--fps)",
-                        path.display()
-                    )));
-                }
-            };
+            let fps = options.fps.ok_or_else(|| {
+                ImportError::Options(format!(
+                    "{}: a plain folder has no timestamps; give its frame rate (--fps)",
+                    path.display()
+                ))
+            })?;
             Box::new(folder::FolderRecording::plain(
                 path,
                 fps,
@@ -412,7 +401,9 @@ pub fn list(input: &Path, format: Format, progress: &mut dyn FnMut(Progress)) ->
         Format::Rosbag => ros::list(&mut ros::bag::Bag::open(&path)?, progress)?,
         Format::Mcap => ros::list(&mut ros::mcap::Mcap::open(&path)?, progress)?,
         Format::Tum => folder::FolderRecording::tum(&path, None)?.list(),
-        _ => folder::FolderRecording::plain(&path, 1.0, 0.001)?.list(),
+        // `resolve` never answers `Auto`. A plain folder's listing has counts but no times, so
+        // the frame rate given here does not show.
+        Format::Folder | Format::Auto => folder::FolderRecording::plain(&path, 1.0, 0.001)?.list(),
     };
     Ok(Listing { format, streams })
 }
@@ -446,7 +437,7 @@ pub fn import(
         .into());
     }
     let (format, path) = resolve(input, options.format)?;
-    let mut recording = open(format, &path, options, false)?;
+    let mut recording = open(format, &path, options)?;
     let mut scan = recording.scan(progress)?;
 
     if scan.colour_size != scan.depth_size {

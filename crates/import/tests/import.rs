@@ -167,6 +167,30 @@ fn rosbag_with_default_topics() {
 }
 
 #[test]
+fn an_import_opens_as_a_recording_with_its_joints() {
+    let (_tmp, out, _) = run(&fixture("camera.bag"), &options(""));
+    let rec = dreamitate_core::Recording::open(&out).unwrap();
+    assert_eq!(rec.num_frames(), 5);
+    assert_eq!(rec.labels(), ["cup".to_string()]);
+    let steps = &rec.meta().steps;
+    assert!(close(&steps[2].joints, &[0.4, -0.8, 0.3], 1e-12));
+    assert!(steps.iter().all(|s| !s.grasping));
+    let f = rec.frame(0, 4).unwrap();
+    assert_eq!(f.rgb().get_pixel(2, 1).0, colour(4, 2, 1));
+}
+
+#[test]
+fn a_ros2_bag_folder_is_read_through_its_mcap_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = tmp.path().join("rosbag2_run");
+    std::fs::create_dir(&bag).unwrap();
+    std::fs::copy(fixture("camera.mcap"), bag.join("rosbag2_run_0.mcap")).unwrap();
+    let (_t, out, report) = run(&bag, &options(""));
+    assert_eq!(report.format, Format::Mcap);
+    check_frames(&out, &[0, 1, 2, 3, 4], 0);
+}
+
+#[test]
 fn rosbag_bgr8_and_32fc1_in_both_byte_orders() {
     let (_tmp, out, _) = run(
         &fixture("camera.bag"),
