@@ -26,7 +26,7 @@ use dreamitate_core::{
     ViewMeta,
 };
 use serde::{Deserialize, Serialize};
-use source::Recording;
+use source::{PoseSource, Recording};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -514,6 +514,11 @@ pub fn import(
 
     let t0 = times[0];
     let first_pose = scan.camera_pose.at(t0);
+    if let (None, PoseSource::Tf { frame, .. }) = (&first_pose, &scan.camera_pose) {
+        scan.warnings.push(format!(
+            "the camera's frame '{frame}' is not connected to a root in the tf tree: camera pose unknown, the identity was written"
+        ));
+    }
     let camera_motion = first_pose.as_ref().map(|(_, first)| {
         times.iter().fold((0.0f64, 0.0f64), |(dist, angle), &t| {
             match scan.camera_pose.at(t) {

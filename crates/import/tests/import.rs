@@ -191,6 +191,25 @@ fn a_ros2_bag_folder_is_read_through_its_mcap_file() {
 }
 
 #[test]
+fn a_camera_frame_outside_the_tf_tree_leaves_the_pose_unknown() {
+    // Without /tf_static the optical frame is not linked to camera_link.
+    let (_tmp, out, report) = run(&fixture("camera.bag"), &options("tf=/tf"));
+    assert_eq!(report.camera_pose, None);
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("camera_color_optical_frame")),
+        "{:?}",
+        report.warnings
+    );
+    assert_eq!(
+        Episode::open(&out).unwrap().camera(0).unwrap().pose,
+        Pose::IDENTITY
+    );
+}
+
+#[test]
 fn rosbag_bgr8_and_32fc1_in_both_byte_orders() {
     let (_tmp, out, _) = run(
         &fixture("camera.bag"),
