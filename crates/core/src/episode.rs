@@ -167,7 +167,7 @@ impl EpisodeMeta {
         if self.format_version != FORMAT_VERSION {
             return Err(CoreError::UnsupportedVersion {
                 path: path.to_owned(),
-                found: self.format_version,
+                found: self.format_version.into(),
                 supported: FORMAT_VERSION,
             });
         }
@@ -175,22 +175,29 @@ impl EpisodeMeta {
             return Err(CoreError::invalid(path, "episode has no camera views"));
         }
         for (k, v) in self.views.iter().enumerate() {
-            let i = &v.camera.intrinsics;
-            let ok = [i.fx, i.fy, i.cx, i.cy, v.camera.depth_scale]
-                .iter()
-                .all(|x| x.is_finite())
-                && i.fx > 0.0
-                && i.fy > 0.0
-                && i.width > 0
-                && i.height > 0
-                && v.camera.depth_scale > 0.0
-                && v.camera.pose.is_finite();
-            if !ok {
+            if let Some(problem) = camera_problem(&v.camera) {
                 return Err(CoreError::invalid(
                     path,
-                    format!("view {k} ('{}') has an invalid camera", v.name),
+                    format!("view {k} ('{}') has an invalid camera: {problem}", v.name),
                 ));
             }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(dup) = self.labels.iter().find(|l| !seen.insert(l.as_str())) {
+            return Err(CoreError::invalid(
+                path,
+                format!("label '{dup}' appears twice in labels"),
+            ));
+        }
+        // With an instance map (ground truth), every task label must be one of its names, or
+        // the object would be silently missing from every mask.
+        if !self.instances.is_empty()
+            && let Some(unknown) = self.labels.iter().find(|l| self.instance_id(l).is_none())
+        {
+            return Err(CoreError::invalid(
+                path,
+                format!("label '{unknown}' is not among the instance names"),
+            ));
         }
         for (f, rec) in self.frames.iter().enumerate() {
             if !self.steps.is_empty() && rec.step >= self.steps.len() {
@@ -203,15 +210,65 @@ impl EpisodeMeta {
                     ),
                 ));
             }
-            if let Some(o) = rec.objects.iter().find(|o| !o.pose.is_finite()) {
+            if let Some(o) = rec
+                .objects
+                .iter()
+                .find(|o| !(o.pose.is_finite() && o.pose.has_unit_rotation()))
+            {
                 return Err(CoreError::invalid(
                     path,
-                    format!("frame {f}: object '{}' has a non-finite pose", o.label),
+                    format!(
+                        "frame {f}: object '{}' has an invalid pose (non-finite, or a rotation \
+                         that is not a unit quaternion)",
+                        o.label
+                    ),
                 ));
             }
         }
         Ok(())
     }
+}
+
+/// Largest image side an episode may declare (pixels): well above any RGB-D camera, small
+/// enough that one frame's buffers fit in memory.
+pub const MAX_IMAGE_SIDE: u32 = 16_384;
+
+/// What is wrong with a view's camera, if anything: finite, positive and plausible intrinsics
+/// (a focal length beyond 100 image widths is a field of view under a degree, a corrupt
+/// number), a depth unit of at most a metre, a finite pose with a unit quaternion.
+fn camera_problem(camera: &Camera) -> Option<String> {
+    let i = &camera.intrinsics;
+    let side = f64::from(i.width.max(i.height));
+    if i.width == 0 || i.height == 0 || i.width > MAX_IMAGE_SIDE || i.height > MAX_IMAGE_SIDE {
+        return Some(format!(
+            "image size {}x{} (each side must be 1 to {MAX_IMAGE_SIDE})",
+            i.width, i.height
+        ));
+    }
+    let focal_ok = |f: f64| f.is_finite() && f > 0.0 && f <= 100.0 * side;
+    if !(focal_ok(i.fx) && focal_ok(i.fy)) {
+        return Some(format!(
+            "focal lengths fx {:?} fy {:?} (must be positive and at most 100 image widths)",
+            i.fx, i.fy
+        ));
+    }
+    let centre_ok = |c: f64, len: u32| c.is_finite() && c.abs() <= 10.0 * f64::from(len);
+    if !(centre_ok(i.cx, i.width) && centre_ok(i.cy, i.height)) {
+        return Some(format!(
+            "principal point ({:?}, {:?}) is far outside the image",
+            i.cx, i.cy
+        ));
+    }
+    let d = camera.depth_scale;
+    if !(d.is_finite() && d > 0.0 && d <= 1.0) {
+        return Some(format!(
+            "depth_scale {d:?} (metres per depth unit, must be in (0, 1])"
+        ));
+    }
+    if !(camera.pose.is_finite() && camera.pose.has_unit_rotation()) {
+        return Some("the pose is non-finite or its rotation is not a unit quaternion".into());
+    }
+    None
 }
 
 fn view_dir(root: &Path, view: usize) -> PathBuf {
@@ -225,7 +282,11 @@ pub(crate) fn frame_file(root: &Path, view: usize, kind: &str, index: usize) -> 
 }
 
 /// Camera of a view, or an error naming the views that exist.
-pub(crate) fn view_camera<'a>(dir: &Path, views: &'a [ViewMeta], view: usize) -> Result<&'a Camera> {
+pub(crate) fn view_camera<'a>(
+    dir: &Path,
+    views: &'a [ViewMeta],
+    view: usize,
+) -> Result<&'a Camera> {
     views.get(view).map(|v| &v.camera).ok_or_else(|| {
         CoreError::invalid(
             dir,
@@ -309,7 +370,7 @@ impl Episode {
         {
             return Err(CoreError::UnsupportedVersion {
                 path,
-                found: v as u32,
+                found: v,
                 supported: FORMAT_VERSION,
             });
         }
@@ -661,6 +722,69 @@ mod tests {
         assert!(
             matches!(err, CoreError::UnsupportedVersion { found: 99, .. }),
             "{err}"
+        );
+    }
+
+    #[test]
+    fn a_version_beyond_32_bits_is_reported_as_read() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        write(&dir, 1);
+        let path = dir.join(META_FILE);
+        let mut v: serde_json::Value = io::read_json(&path).unwrap();
+        v["format_version"] = serde_json::json!((1u64 << 40) + 1);
+        io::write_json(&path, &v).unwrap();
+        let err = Episode::open(&dir).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("version 1099511627777 is not supported"),
+            "{err}"
+        );
+    }
+
+    /// Edits one field of a written episode's `episode.json` and returns the open error.
+    fn open_with(edit: impl FnOnce(&mut serde_json::Value)) -> String {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ep");
+        write(&dir, 1);
+        let path = dir.join(META_FILE);
+        let mut v: serde_json::Value = io::read_json(&path).unwrap();
+        edit(&mut v);
+        io::write_json(&path, &v).unwrap();
+        let err = Episode::open(&dir).unwrap_err().to_string();
+        assert!(err.contains("episode.json"), "{err}");
+        err
+    }
+
+    #[test]
+    fn semantically_wrong_episodes_are_refused_naming_the_problem() {
+        let e = open_with(|v| v["labels"] = serde_json::json!(["red", "red"]));
+        assert!(e.contains("label 'red' appears twice"), "{e}");
+        let e = open_with(|v| v["labels"] = serde_json::json!(["red", "green"]));
+        assert!(
+            e.contains("label 'green' is not among the instance names"),
+            "{e}"
+        );
+        let e = open_with(|v| {
+            v["views"][0]["camera"]["pose"]["rotation"] = serde_json::json!([0.0, 0.0, 0.0, 0.0])
+        });
+        assert!(e.contains("unit quaternion"), "{e}");
+        let e =
+            open_with(|v| v["views"][0]["camera"]["intrinsics"]["fx"] = serde_json::json!(1e308));
+        assert!(e.contains("focal lengths fx 1e308"), "{e}");
+        let e = open_with(|v| {
+            v["views"][0]["camera"]["intrinsics"]["width"] = serde_json::json!(100_000)
+        });
+        assert!(e.contains("image size 100000x12"), "{e}");
+        let e = open_with(|v| v["views"][0]["camera"]["depth_scale"] = serde_json::json!(1e300));
+        assert!(e.contains("depth_scale 1e300"), "{e}");
+        let e = open_with(|v| {
+            v["frames"][0]["objects"][0]["pose"]["rotation"] =
+                serde_json::json!([0.0, 0.0, 2.0, 0.0])
+        });
+        assert!(
+            e.contains("frame 0: object 'red' has an invalid pose"),
+            "{e}"
         );
     }
 

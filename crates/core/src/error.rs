@@ -29,7 +29,8 @@ pub enum CoreError {
     #[error("{}: format version {found} is not supported (this build reads version {supported})", path.display())]
     UnsupportedVersion {
         path: PathBuf,
-        found: u32,
+        /// As read: a version too large for the format's own type is still reported as is.
+        found: u64,
         supported: u32,
     },
     #[error("{}: image is {found_w}x{found_h}, expected {expected_w}x{expected_h}", path.display())]

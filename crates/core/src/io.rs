@@ -111,9 +111,23 @@ pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<()> {
     encode_png(path, img)
 }
 
-/// Reads an 8-bit RGB PNG (other colour types are converted).
+/// Reads an 8-bit colour PNG as RGB (8-bit grey and an alpha channel are converted without
+/// loss); a 16-bit or floating-point image is refused, since converting it would silently
+/// throw away what it holds (a depth map given as a colour image, say).
 pub fn read_rgb_png(path: &Path) -> Result<RgbImage> {
-    Ok(open_image(path)?.into_rgb8())
+    match open_image(path)? {
+        image::DynamicImage::ImageRgb8(i) => Ok(i),
+        img @ (image::DynamicImage::ImageRgba8(_)
+        | image::DynamicImage::ImageLuma8(_)
+        | image::DynamicImage::ImageLumaA8(_)) => Ok(img.into_rgb8()),
+        other => Err(CoreError::invalid(
+            path,
+            format!(
+                "a colour image must be an 8-bit RGB PNG, found {:?}",
+                other.color()
+            ),
+        )),
+    }
 }
 
 pub fn write_rgba_png(path: &Path, img: &image::RgbaImage) -> Result<()> {
@@ -535,6 +549,23 @@ mod tests {
         let err = read_rgb_png(&path).unwrap_err();
         assert!(matches!(err, CoreError::Image { .. }), "{err}");
         assert!(err.to_string().contains("000001.png"), "{err}");
+    }
+
+    #[test]
+    fn a_sixteen_bit_grey_png_is_not_read_as_colour() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("000000.png");
+        let d = DepthImage::from_raw(2, 2, vec![0.5; 4]).unwrap();
+        write_depth_png(&path, &d, 0.001).unwrap();
+        let err = read_rgb_png(&path).unwrap_err();
+        assert!(
+            err.to_string().contains("8-bit RGB") && err.to_string().contains("000000.png"),
+            "{err}"
+        );
+        // 8-bit grey converts without loss.
+        let grey = image::GrayImage::from_pixel(2, 2, Luma([7]));
+        grey.save(&path).unwrap();
+        assert_eq!(read_rgb_png(&path).unwrap().get_pixel(1, 1).0, [7, 7, 7]);
     }
 
     #[test]

@@ -24,6 +24,14 @@ impl Pose {
         rotation: [0.0, 0.0, 0.0, 1.0],
     };
 
+    /// Whether the rotation is a unit quaternion (to 1e-3: files round their numbers, and
+    /// the isometry re-normalises). A zero or scaled quaternion is a corrupt pose, not a
+    /// rotation.
+    pub fn has_unit_rotation(&self) -> bool {
+        let norm = self.rotation.iter().map(|v| v * v).sum::<f64>().sqrt();
+        (norm - 1.0).abs() < 1e-3
+    }
+
     /// The isometry this pose describes (the quaternion is re-normalised).
     pub fn isometry(&self) -> Isometry3<f64> {
         let [x, y, z, w] = self.rotation;

@@ -341,6 +341,11 @@ impl ObjectBank {
         for l in &file.labels {
             check_label(l)?;
         }
+        // Two labels of one name would become two COCO categories of one name.
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(dup) = file.labels.iter().find(|l| !seen.insert(l.as_str())) {
+            return Err(bad(format!("label '{dup}' appears twice in labels")));
+        }
         let mut crops = Vec::with_capacity(file.crops.len());
         for (i, r) in file.crops.into_iter().enumerate() {
             if !r.distractor && !file.labels.contains(&r.label) {
@@ -500,6 +505,18 @@ mod tests {
         assert!(!dir.exists() && io::leftovers(&dir).unwrap().is_empty());
         bank.add_crop_allowing_border("edge", &f, &border, CropSource::new("t"))
             .unwrap();
+        bank.save(&dir).unwrap();
+        // Duplicate labels in bank.json are refused, naming the label.
+        let json = dir.join(BANK_FILE);
+        let mut v: serde_json::Value = io::read_json(&json).unwrap();
+        let first = v["labels"][0].clone();
+        v["labels"].as_array_mut().unwrap().push(first);
+        io::write_json(&json, &v).unwrap();
+        let err = ObjectBank::load(&dir).unwrap_err();
+        assert!(
+            err.to_string().contains("label 'edge' appears twice"),
+            "{err}"
+        );
         bank.save(&dir).unwrap();
         // A damaged crop file is named when loading.
         fs::write(dir.join("crops/0000.png"), b"not a png").unwrap();
