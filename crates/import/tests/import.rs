@@ -210,6 +210,14 @@ fn a_camera_frame_outside_the_tf_tree_leaves_the_pose_unknown() {
 }
 
 #[test]
+fn compressed_bag_chunks() {
+    for name in ["bz2.bag", "lz4.bag"] {
+        let (_tmp, out, _) = run(&fixture(name), &options(""));
+        check_frames(&out, &[0, 1], 0);
+    }
+}
+
+#[test]
 fn rosbag_bgr8_and_32fc1_in_both_byte_orders() {
     let (_tmp, out, _) = run(
         &fixture("camera.bag"),
