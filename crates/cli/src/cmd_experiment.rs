@@ -85,9 +85,16 @@ pub struct ExperimentArgs {
         default_value = "ours,ours-spatial,tcn,blob"
     )]
     methods: Vec<Method>,
-    /// Learning runs per method (seeds 0..S: starts, exploration, dynamics prior).
+    /// Learning runs per method and detector (seeds 0..S: starts, exploration, dynamics
+    /// prior).
     #[arg(long, default_value_t = 5)]
     seeds: u64,
+    /// Detectors trained here per task (detector seeds 0..D: their own dreamed images and
+    /// weights, and an object embedding on each one's tubes); a method that uses the detector
+    /// runs every learning seed with each, so its figures include the spread one detector
+    /// instance against another gives. A given --detector counts as one.
+    #[arg(long, default_value_t = 3)]
+    detector_seeds: u64,
     /// PILQR iterations per run.
     #[arg(long, default_value_t = 3)]
     iterations: usize,
@@ -198,6 +205,9 @@ pub struct ExperimentArgs {
 struct RunResult {
     method: Method,
     seed: u64,
+    /// The detector instance the run perceived through (methods that use one).
+    #[serde(default)]
+    detector_seed: Option<u64>,
     /// Per iteration: the training rollouts' success rate and mean cost, the dynamics fit's
     /// one-step error on φ's spatial entries, and the fraction of object-frames bridged by
     /// the tracker (perception misses).
@@ -222,6 +232,20 @@ struct RunResult {
     seconds: f64,
     /// Why the run stopped, when it did not finish.
     error: Option<String>,
+}
+
+/// The 97.5 % quantile of Student's t with `df` degrees of freedom (a 95 % two-sided interval).
+fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => T[df - 1],
+        _ => 1.96 + 2.4 / df as f64,
+    }
 }
 
 /// Mean and (population) standard deviation of the finite values; NaN for none.
@@ -255,6 +279,10 @@ struct MethodSummary {
     tracked_fraction_mean: Vec<f64>,
     heldout_mean: f64,
     heldout_std: f64,
+    /// 95 % interval of the mean held-out success over every run (Student's t).
+    heldout_ci95: [f64; 2],
+    /// Per detector seed (none for methods without one): the mean held-out success of its runs.
+    heldout_per_detector: Vec<(Option<u64>, f64)>,
     heldout_tracked_fraction_mean: f64,
     heldout_median_offset_mm_mean: f64,
     demo_spatial_error_mm_mean: f64,
@@ -288,6 +316,28 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
     let each =
         |f: &dyn Fn(&RunResult) -> f64| mean_std(&ok.iter().map(|r| f(r)).collect::<Vec<_>>());
     let (heldout_mean, heldout_std) = each(&|r| r.heldout_success);
+    let n = ok.iter().filter(|r| r.heldout_success.is_finite()).count();
+    let half = if n > 1 {
+        // The sample sd from the population one.
+        let sd = heldout_std * (n as f64 / (n as f64 - 1.0)).sqrt();
+        t975(n - 1) * sd / (n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    let mut detector_seeds: Vec<Option<u64>> = ok.iter().map(|r| r.detector_seed).collect();
+    detector_seeds.sort_unstable();
+    detector_seeds.dedup();
+    let heldout_per_detector = detector_seeds
+        .into_iter()
+        .map(|d| {
+            let v: Vec<f64> = ok
+                .iter()
+                .filter(|r| r.detector_seed == d)
+                .map(|r| r.heldout_success)
+                .collect();
+            (d, mean_std(&v).0)
+        })
+        .collect();
     MethodSummary {
         method,
         runs: runs.len(),
@@ -301,6 +351,8 @@ fn summarise(method: Method, runs: &[&RunResult], iterations: usize) -> MethodSu
         tracked_fraction_mean,
         heldout_mean,
         heldout_std,
+        heldout_ci95: [heldout_mean - half, heldout_mean + half],
+        heldout_per_detector,
         heldout_tracked_fraction_mean: each(&|r| r.heldout_tracked_fraction).0,
         heldout_median_offset_mm_mean: each(&|r| r.heldout_median_offset_mm.unwrap_or(f64::NAN)).0,
         demo_spatial_error_mm_mean: each(&|r| r.demo_spatial_error_mm.unwrap_or(f64::NAN)).0,
@@ -376,9 +428,18 @@ struct Inputs {
     /// The trials' scene options (distractors, occluders, black-out), when built here; a given
     /// demonstration's own otherwise.
     options: Option<TaskOptions>,
-    detector: Option<PathBuf>,
-    embedding: Option<PathBuf>,
+    /// Per detector seed, its detector and the object embedding on its tubes.
+    detectors: Vec<DetectorInputs>,
     frame_embedding: Option<PathBuf>,
+}
+
+/// One detector instance and what was built on it.
+#[derive(Debug, Clone, Serialize)]
+struct DetectorInputs {
+    /// `None` for a detector given with --detector.
+    seed: Option<u64>,
+    detector: PathBuf,
+    embedding: Option<PathBuf>,
 }
 
 /// The tracker the flags describe.
@@ -445,16 +506,38 @@ fn inputs(
     };
     let ours = methods.contains(&Method::Ours);
     let detector_needed = ours || methods.contains(&Method::OursSpatial);
-    let detector = match (&a.detector, detector_needed) {
-        (Some(d), _) => Some(d.clone()),
-        (None, true) => Some(artefacts::detector(stages, plan)?),
-        (None, false) => None,
-    };
-    let embedding = match (&a.embedding, ours, &detector) {
-        (Some(e), _, _) => Some(e.clone()),
-        (None, true, Some(d)) => Some(artefacts::embedding(stages, plan, &demo, d)?),
-        (None, _, _) => None,
-    };
+    let mut detectors = Vec::new();
+    match (&a.detector, detector_needed) {
+        (Some(d), _) => detectors.push(DetectorInputs {
+            seed: None,
+            detector: d.clone(),
+            embedding: a.embedding.clone(),
+        }),
+        (None, true) => {
+            for k in 0..a.detector_seeds {
+                // Each detector's stages in a folder of its own (the recordings in it are the
+                // same: recording is deterministic).
+                let mut own = Stages::new(stages.root().join(format!("detector-seed-{k}")));
+                let plan = TaskPlan {
+                    detector_seed: k,
+                    ..plan.clone()
+                };
+                let detector = artefacts::detector(&mut own, &plan)?;
+                let embedding = match (&a.embedding, ours) {
+                    (Some(e), _) => Some(e.clone()),
+                    (None, true) => Some(artefacts::embedding(&mut own, &plan, &demo, &detector)?),
+                    (None, false) => None,
+                };
+                stages.absorb(own, &format!("detector-seed-{k}/"));
+                detectors.push(DetectorInputs {
+                    seed: Some(k),
+                    detector,
+                    embedding,
+                });
+            }
+        }
+        (None, false) => {}
+    }
     let frame_embedding = match (&a.frame_embedding, methods.contains(&Method::Tcn)) {
         (Some(e), _) => Some(e.clone()),
         (None, true) => Some(artefacts::frame_embedding(stages, plan, &demo)?),
@@ -465,8 +548,7 @@ fn inputs(
         demo_truth,
         start_xy,
         options,
-        detector,
-        embedding,
+        detectors,
         frame_embedding,
     })
 }
@@ -496,28 +578,35 @@ fn spec_of(
     a: &ExperimentArgs,
     inputs: &Inputs,
     method: Method,
+    det: Option<&DetectorInputs>,
     seed: u64,
 ) -> anyhow::Result<RunSpec> {
-    let need = |p: &Option<PathBuf>, what: &str| {
-        p.clone()
+    let need = |p: Option<&PathBuf>, what: &str| {
+        p.cloned()
             .with_context(|| format!("method {} needs {what}", method.name()))
     };
     let (perception, detector, embedding) = match method {
         Method::Ours => (
             PerceptionKind::Detector,
-            Some(need(&inputs.detector, "a detector")?),
-            Some(need(&inputs.embedding, "an object embedding")?),
+            Some(need(det.map(|d| &d.detector), "a detector")?),
+            Some(need(
+                det.and_then(|d| d.embedding.as_ref()),
+                "an object embedding",
+            )?),
         ),
         Method::OursSpatial => (
             PerceptionKind::Detector,
-            Some(need(&inputs.detector, "a detector")?),
+            Some(need(det.map(|d| &d.detector), "a detector")?),
             None,
         ),
         // The frame-wide state never asks for objects; the perception is unused.
         Method::Tcn => (
             PerceptionKind::Gt,
             None,
-            Some(need(&inputs.frame_embedding, "a frame-wide embedding")?),
+            Some(need(
+                inputs.frame_embedding.as_ref(),
+                "a frame-wide embedding",
+            )?),
         ),
         Method::Blob => (PerceptionKind::Blob, None, None),
         Method::Truth => (PerceptionKind::Gt, None, None),
@@ -573,18 +662,24 @@ fn offset_mm(r: &RolloutRecord) -> Option<f64> {
         .and_then(|(v, _)| v.parse().ok())
 }
 
+/// The folder of one run: `METHOD-dD-sS` for a run with detector seed D, `METHOD-sS` else.
+fn run_dir(out: &Path, method: Method, detector_seed: Option<u64>, seed: u64) -> PathBuf {
+    let d = detector_seed.map_or(String::new(), |d| format!("-d{d}"));
+    out.join("runs")
+        .join(format!("{}{d}-s{seed}", method.name()))
+}
+
 fn one_run(
     a: &ExperimentArgs,
     inputs: &Inputs,
     method: Method,
+    det: Option<&DetectorInputs>,
     seed: u64,
 ) -> anyhow::Result<RunResult> {
-    let dir = a
-        .out
-        .join("runs")
-        .join(format!("{}-s{seed}", method.name()));
+    let detector_seed = det.and_then(|d| d.seed);
+    let dir = run_dir(&a.out, method, detector_seed, seed);
     let t0 = Instant::now();
-    let spec = spec_of(a, inputs, method, seed)?;
+    let spec = spec_of(a, inputs, method, det, seed)?;
     let mut s = setup(&spec)?;
     let (cost, init) = s.problem(&spec.learn, seed)?;
     let objects = if s.layout.phi_kinds.contains(&BlockKind::Spatial) {
@@ -629,6 +724,7 @@ fn one_run(
     Ok(RunResult {
         method,
         seed,
+        detector_seed,
         success: records.iter().map(IterationRecord::success_rate).collect(),
         cost: records.iter().map(|r| r.mean_cost).collect(),
         model_error_spatial: records
@@ -669,48 +765,55 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
     let inputs = inputs(&a, &plan, &methods, &mut stages)?;
     let mut runs = Vec::new();
     for &method in &methods {
-        for seed in 0..a.seeds {
-            let file = a
-                .out
-                .join("runs")
-                .join(format!("{}-s{seed}", method.name()))
-                .join(RUN_FILE);
-            if let Ok(done) = io::read_json::<RunResult>(&file)
-                && done.success.len() == a.iterations
-            {
-                tracing::info!("{} seed {seed}: done earlier, kept", method.name());
-                runs.push(done);
-                continue;
-            }
-            let r = one_run(&a, &inputs, method, seed).unwrap_or_else(|e| {
-                tracing::warn!("{} seed {seed} failed: {e:#}", method.name());
-                RunResult {
-                    method,
-                    seed,
-                    success: Vec::new(),
-                    cost: Vec::new(),
-                    model_error_spatial: Vec::new(),
-                    model_error_phi: Vec::new(),
-                    tracked_fraction: Vec::new(),
-                    heldout_success: f64::NAN,
-                    heldout_tracked_fraction: f64::NAN,
-                    heldout_median_offset_mm: None,
-                    demo_spatial_error_mm: None,
-                    seconds: 0.0,
-                    error: Some(format!("{e:#}")),
+        let uses_detector = matches!(method, Method::Ours | Method::OursSpatial);
+        let dets: Vec<Option<&DetectorInputs>> = if uses_detector {
+            inputs.detectors.iter().map(Some).collect()
+        } else {
+            vec![None]
+        };
+        for det in dets {
+            for seed in 0..a.seeds {
+                let detector_seed = det.and_then(|d| d.seed);
+                let file = run_dir(&a.out, method, detector_seed, seed).join(RUN_FILE);
+                if let Ok(done) = io::read_json::<RunResult>(&file)
+                    && done.success.len() == a.iterations
+                {
+                    tracing::info!("{} seed {seed}: done earlier, kept", method.name());
+                    runs.push(done);
+                    continue;
                 }
-            });
-            if r.error.is_none() {
-                io::write_json(&file, &r)?;
+                let r = one_run(&a, &inputs, method, det, seed).unwrap_or_else(|e| {
+                    tracing::warn!("{} seed {seed} failed: {e:#}", method.name());
+                    RunResult {
+                        method,
+                        seed,
+                        detector_seed,
+                        success: Vec::new(),
+                        cost: Vec::new(),
+                        model_error_spatial: Vec::new(),
+                        model_error_phi: Vec::new(),
+                        tracked_fraction: Vec::new(),
+                        heldout_success: f64::NAN,
+                        heldout_tracked_fraction: f64::NAN,
+                        heldout_median_offset_mm: None,
+                        demo_spatial_error_mm: None,
+                        seconds: 0.0,
+                        error: Some(format!("{e:#}")),
+                    }
+                });
+                if r.error.is_none() {
+                    io::write_json(&file, &r)?;
+                }
+                tracing::info!(
+                    "{} detector {:?} seed {seed}: success per iteration {:?}, held-out {:.2} ({:.0} s)",
+                    method.name(),
+                    detector_seed,
+                    r.success,
+                    r.heldout_success,
+                    r.seconds
+                );
+                runs.push(r);
             }
-            tracing::info!(
-                "{} seed {seed}: success per iteration {:?}, held-out {:.2} ({:.0} s)",
-                method.name(),
-                r.success,
-                r.heldout_success,
-                r.seconds
-            );
-            runs.push(r);
         }
     }
     let summaries: Vec<MethodSummary> = methods
@@ -822,20 +925,39 @@ fn table(r: &Results) -> String {
     for i in 0..r.iterations {
         let _ = write!(t, " iteration {i} |");
     }
-    t.push_str(" held-out (final controller) | runs |\n|---|");
+    t.push_str(" held-out (final controller) | 95 % interval | per detector | runs |\n|---|");
     for _ in 0..=r.iterations {
         t.push_str("---:|");
     }
-    t.push_str("---:|\n");
+    t.push_str("---:|---|---:|\n");
     for m in &r.methods {
         let _ = write!(t, "| {} |", m.method.name());
         for i in 0..r.iterations {
             let _ = write!(t, " {} |", pct(m.success_mean[i], m.success_std[i]));
         }
+        let per: Vec<String> = m
+            .heldout_per_detector
+            .iter()
+            .filter_map(|(d, v)| Some(format!("d{}: {:.0} %", (*d)?, 100.0 * v)))
+            .collect();
         let _ = writeln!(
             t,
-            " **{}** | {}{} |",
+            " **{}** | {} | {} | {}{} |",
             pct(m.heldout_mean, m.heldout_std),
+            if m.heldout_ci95[0].is_finite() {
+                format!(
+                    "{:.0}–{:.0} %",
+                    100.0 * m.heldout_ci95[0].max(0.0),
+                    100.0 * m.heldout_ci95[1].min(1.0)
+                )
+            } else {
+                "–".into()
+            },
+            if per.is_empty() {
+                "–".into()
+            } else {
+                per.join(", ")
+            },
             m.runs - m.failed_runs,
             if m.failed_runs > 0 {
                 format!(" ({} failed)", m.failed_runs)
@@ -869,11 +991,18 @@ fn report(r: &Results) -> String {
         p.as_ref()
             .map_or("–".into(), |p| format!("`{}`", p.display()))
     };
+    for d in &r.inputs.detectors {
+        let _ = writeln!(
+            s,
+            "Detector{} `{}`, object embedding {}.",
+            d.seed.map_or(String::new(), |k| format!(" (seed {k})")),
+            d.detector.display(),
+            given(&d.embedding),
+        );
+    }
     let _ = writeln!(
         s,
-        "Detector {}, object embedding {}, frame-wide embedding {}.\n",
-        given(&r.inputs.detector),
-        given(&r.inputs.embedding),
+        "Frame-wide embedding {}.\n",
         given(&r.inputs.frame_embedding)
     );
     if r.artefacts.is_empty() {
@@ -1016,6 +1145,7 @@ mod tests {
         RunResult {
             method,
             seed,
+            detector_seed: None,
             cost: (0..n).map(|i| 10.0 / (i + 1) as f64).collect(),
             success,
             model_error_spatial: vec![None; n],
@@ -1047,16 +1177,16 @@ mod tests {
         let held = |p: &str| {
             let a = parse(&["--held-probability", p]).map_err(|e| e.to_string())?;
             let plan = plan(&a).map_err(|e| e.to_string())?;
-            Ok::<f32, String>(plan.dream.held_probability)
+            Ok::<f32, String>(plan.recipe.dream.held_probability)
         };
         assert_eq!(held("0.4"), Ok(0.4));
         assert_eq!(held("0"), Ok(0.0));
         for bad in ["1.5", "-0.1", "NaN", "often"] {
             assert!(held(bad).is_err(), "{bad}");
         }
-        assert_eq!(artefacts::parse_cap("12"), Ok(12.0));
+        assert_eq!(recipe::parse_cap("12"), Ok(12.0));
         for bad in ["0", "-3", "inf", "NaN", "soon"] {
-            assert!(artefacts::parse_cap(bad).is_err(), "{bad}");
+            assert!(recipe::parse_cap(bad).is_err(), "{bad}");
             assert!(parse(&["--detector-max-minutes", bad]).is_err(), "{bad}");
         }
     }
@@ -1094,7 +1224,9 @@ mod tests {
         };
         let t = table(&results);
         assert!(
-            t.contains("| ours | 0 ± 0 % | 75 ± 25 % | **75 ± 25 %** | 2 (1 failed) |"),
+            t.contains(
+                "| ours | 0 ± 0 % | 75 ± 25 % | **75 ± 25 %** | 0–100 % | – | 2 (1 failed) |"
+            ),
             "{t}"
         );
         let rep = report(&results);
@@ -1107,6 +1239,46 @@ mod tests {
         let csv = results_csv(results.runs);
         assert!(csv.contains("ours,1,1,1,5,,0\n"), "{csv}");
         assert!(csv.contains("ours,0,heldout,1,,,0.1\n"), "{csv}");
+    }
+
+    #[test]
+    fn a_summary_gives_each_detectors_mean_and_a_t_interval_over_every_run() {
+        let runs: Vec<RunResult> = (0..6)
+            .map(|k| RunResult {
+                detector_seed: Some(k % 2),
+                ..run_result(
+                    Method::OursSpatial,
+                    k / 2,
+                    vec![0.5],
+                    [0.8, 1.0][k as usize % 2],
+                )
+            })
+            .collect();
+        let refs: Vec<&RunResult> = runs.iter().collect();
+        let s = summarise(Method::OursSpatial, &refs, 1);
+        let per: Vec<(Option<u64>, f64)> = s.heldout_per_detector.clone();
+        assert_eq!(
+            per.iter().map(|p| p.0).collect::<Vec<_>>(),
+            [Some(0), Some(1)]
+        );
+        assert!(
+            (per[0].1 - 0.8).abs() < 1e-12 && (per[1].1 - 1.0).abs() < 1e-12,
+            "{per:?}"
+        );
+        assert!((s.heldout_mean - 0.9).abs() < 1e-12);
+        // Sample sd of three 0.8s and three 1.0s: 0.1095; t(5) = 2.571.
+        let half = 2.571 * (0.06f64 / 5.0).sqrt() / 6f64.sqrt();
+        assert!(
+            (s.heldout_ci95[1] - 0.9 - half).abs() < 1e-9,
+            "{:?}",
+            s.heldout_ci95
+        );
+        assert!((0.9 - s.heldout_ci95[0] - half).abs() < 1e-9);
+        assert!(
+            run_dir(Path::new("o"), Method::OursSpatial, Some(2), 4)
+                .ends_with("ours-spatial-d2-s4")
+        );
+        assert!(run_dir(Path::new("o"), Method::Blob, None, 4).ends_with("blob-s4"));
     }
 
     #[test]

@@ -779,8 +779,13 @@ mod tests {
             StageRecord {
                 name: stage::BANK.into(),
                 seconds: 1.5,
-                figures: serde_json::json!({"crops": 8, "labels": ["a"], "iou_mean": 0.97,
-                    "iou_min": 0.9}),
+                figures: serde_json::json!({"crops": 8, "labels": ["a"]}),
+                skipped: true,
+            },
+            StageRecord {
+                name: BANK_EVAL.into(),
+                seconds: 0.1,
+                figures: serde_json::json!({"iou_mean": 0.97, "iou_min": 0.9}),
                 skipped: true,
             },
             StageRecord {
@@ -788,7 +793,7 @@ mod tests {
                 seconds: 721.0,
                 figures: serde_json::json!({"steps": 1650, "planned_steps": 2400,
                     "reached_steps": 1690, "cut_short": true, "max_minutes": 12.0,
-                    "train_seconds": 720.04}),
+                    "train_seconds": 720.04, "first_round_steps": 800}),
                 skipped: false,
             },
             StageRecord {
@@ -810,7 +815,10 @@ mod tests {
         assert!(r.contains("does NOT separate"));
         assert!(r.contains("seed 3"));
         assert!(
-            r.contains("1650 of 2400 steps in 720.0 s (0.43 s a step)"),
+            r.contains(
+                "800 steps on the bank alone, then 1650 of 2400 steps with the clutter in 720.0 \
+                 s (0.43 s a step)"
+            ),
             "{r}"
         );
         assert!(
@@ -830,7 +838,7 @@ mod tests {
         }];
         let r = render_report(&args(), &records, 500.0);
         assert!(
-            r.contains("2400 of 2400 steps in 499.5 s (0.21 s a step)"),
+            r.contains("then 2400 of 2400 steps with the clutter in 499.5 s (0.21 s a step)"),
             "{r}"
         );
         assert!(!r.contains("Cut short"), "{r}");

@@ -26,3 +26,39 @@ pub use error::{PipelineError, Result};
 pub use plan::{Recipe, TaskPlan};
 pub use progress::{Progress, Silent};
 pub use stages::{StageRecord, Stages, time_table};
+
+#[cfg(test)]
+mod tests {
+    /// The stages take and return `Recording`s, which have no ground truth; this keeps the
+    /// other door shut too: no stage's code names a type or accessor that reaches it (their
+    /// tests may, to evaluate against it).
+    #[test]
+    fn no_stage_names_a_ground_truth_accessor() {
+        let sources = [
+            ("artefacts.rs", include_str!("artefacts.rs")),
+            ("bank.rs", include_str!("bank.rs")),
+            ("plan.rs", include_str!("plan.rs")),
+            ("stages.rs", include_str!("stages.rs")),
+            ("progress.rs", include_str!("progress.rs")),
+        ];
+        let forbidden = [
+            "Episode::",
+            "Episode}",
+            "Episode,",
+            ".instance(",
+            "instance_id",
+            "GroundTruth",
+            "SegmentationTruth",
+            "iou_against_ground_truth",
+            "add_instance_distractors",
+            "PerceptionKind::Gt",
+            "colours_from_meta",
+        ];
+        for (file, src) in sources {
+            let code = src.split("#[cfg(test)]").next().unwrap_or(src);
+            for f in forbidden {
+                assert!(!code.contains(f), "{file} names `{f}` outside its tests");
+            }
+        }
+    }
+}

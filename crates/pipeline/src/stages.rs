@@ -68,6 +68,15 @@ impl<'p> Stages<'p> {
         &self.records
     }
 
+    /// Takes in the records of stages run under another root (one of this root's folders),
+    /// their names prefixed with `prefix`, so one report lists every stage a command ran.
+    pub fn absorb(&mut self, other: Stages<'_>, prefix: &str) {
+        for mut r in other.records {
+            r.name = format!("{prefix}{}", r.name);
+            self.records.push(r);
+        }
+    }
+
     /// The record of stage `name`, once it ran or was found complete.
     pub fn get(&self, name: &str) -> Option<&StageRecord> {
         self.records.iter().find(|r| r.name == name)

@@ -1,0 +1,77 @@
+//! The quickstart end to end at small budgets: every stage runs from camera-only recordings,
+//! and no file a pipeline stage reads holds ground truth.
+
+use std::path::Path;
+use std::process::Command;
+
+fn no_ground_truth_in(episode: &Path) {
+    assert!(
+        !episode.join("cam0").join("instance").exists(),
+        "{}: instance images in a pipeline input",
+        episode.display()
+    );
+    let meta = std::fs::read_to_string(episode.join("episode.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&meta).unwrap();
+    assert!(
+        v["instances"].as_object().is_none_or(|m| m.is_empty()),
+        "{meta}"
+    );
+    assert!(v["success"].is_null(), "{}", episode.display());
+    assert!(v["extra"].as_object().is_none_or(|m| m.is_empty()));
+    for f in v["frames"].as_array().unwrap() {
+        assert!(f["objects"].as_array().is_none_or(|o| o.is_empty()));
+    }
+    for s in v["steps"].as_array().unwrap() {
+        assert!(
+            s["holding"].is_null(),
+            "the held object's label is ground truth"
+        );
+    }
+}
+
+#[test]
+fn the_quickstart_runs_end_to_end_on_camera_only_recordings() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("qs");
+    let status = Command::new(env!("CARGO_BIN_EXE_dreamitate"))
+        .args(["quickstart", "--out"])
+        .arg(&out)
+        .args([
+            "--detector-steps",
+            "90",
+            "--embed-steps",
+            "10",
+            "--iterations",
+            "1",
+            "--samples",
+            "15",
+            "--eval-starts",
+            "2",
+        ])
+        .status()
+        .unwrap();
+    assert!(status.success(), "quickstart failed: {status}");
+    for stage in [
+        "demo",
+        "background",
+        "bank",
+        "detector-bank",
+        "clutter",
+        "detector",
+        "embedding",
+        "learn",
+    ] {
+        assert!(
+            out.join(stage).join("stage.json").exists(),
+            "{stage} incomplete"
+        );
+    }
+    no_ground_truth_in(&out.join("demo").join("episode"));
+    no_ground_truth_in(&out.join("background").join("episode"));
+    assert!(out.join("bank").join("bank").join("naming.png").exists());
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("test starts"), "{report}");
+    assert!(!report.contains("ground-truth perception"), "{report}");
+    // Ground truth appears only in evaluation: the bank's IoU and the trials.
+    assert!(out.join("bank-eval").join("iou.json").exists());
+}
