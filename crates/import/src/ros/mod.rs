@@ -76,6 +76,18 @@ fn wire_of(encoding: &str) -> Option<Wire> {
     }
 }
 
+/// One message kept by the first pass: its log time and bytes.
+#[derive(Debug)]
+struct Kept {
+    log_time_ns: i64,
+    data: Vec<u8>,
+}
+
+/// A header stamp, or the log time where the driver left the stamp unset (0).
+fn stamp_or_log(stamp_ns: i64, log_time_ns: i64) -> i64 {
+    if stamp_ns > 0 { stamp_ns } else { log_time_ns }
+}
+
 /// What the first pass keeps of one topic.
 #[derive(Debug)]
 struct TopicScan {
@@ -89,8 +101,9 @@ struct TopicScan {
     stamps: Vec<i64>,
     /// The first message whose header did not decode, with its index.
     bad_header: Option<(usize, DecodeError)>,
-    /// Images and CameraInfo: the first message; tf and joint states: all of them.
-    kept: Vec<Vec<u8>>,
+    /// Images and CameraInfo: the first message; tf and joint states: all of them; each with
+    /// its log time.
+    kept: Vec<Kept>,
 }
 
 /// Everything the first pass learned, topic by topic.
@@ -117,24 +130,28 @@ fn survey(source: &mut dyn MessageSource, progress: &mut dyn FnMut(Progress)) ->
             });
         let index = t.count;
         t.count += 1;
+        // Only the messages the scan needs again are copied.
+        let keep = || Kept {
+            log_time_ns: m.log_time_ns,
+            data: m.data.to_vec(),
+        };
         t.first_log_ns = t.first_log_ns.min(m.log_time_ns);
         t.last_log_ns = t.last_log_ns.max(m.log_time_ns);
         match (t.kind, wire_of(m.encoding)) {
             (kind, Some(w)) if kind.is_image() => {
                 match wire::header(m.data, w) {
-                    Ok(h) if h.stamp_ns > 0 => t.stamps.push(h.stamp_ns),
-                    Ok(_) => t.stamps.push(m.log_time_ns),
+                    Ok(h) => t.stamps.push(stamp_or_log(h.stamp_ns, m.log_time_ns)),
                     Err(e) => {
                         t.bad_header.get_or_insert((index, e));
                         t.stamps.push(m.log_time_ns);
                     }
                 }
                 if index == 0 {
-                    t.kept.push(m.data.to_vec());
+                    t.kept.push(keep());
                 }
             }
-            (Kind::CameraInfo, _) if index == 0 => t.kept.push(m.data.to_vec()),
-            (Kind::Tf | Kind::JointState, _) => t.kept.push(m.data.to_vec()),
+            (Kind::CameraInfo, _) if index == 0 => t.kept.push(keep()),
+            (Kind::Tf | Kind::JointState, _) => t.kept.push(keep()),
             _ => {}
         }
         messages += 1;
@@ -446,7 +463,7 @@ impl Recording for RosRecording {
                 .kept
                 .first()
                 .ok_or_else(|| message_err(&path, topic, 0, "topic has no messages"))?;
-            let (img, frame_id) = decode_image(&path, topic, 0, t.kind, w, role, first)?;
+            let (img, frame_id) = decode_image(&path, topic, 0, t.kind, w, role, &first.data)?;
             sizes[k] = size_of(&img);
             frame_ids[k] = frame_id;
         }
@@ -471,8 +488,8 @@ impl Recording for RosRecording {
                     .kept
                     .first()
                     .ok_or_else(|| message_err(&path, topic, 0, "topic has no messages"))?;
-                let info =
-                    wire::camera_info(first, w).map_err(|e| message_err(&path, topic, 0, e.0))?;
+                let info = wire::camera_info(&first.data, w)
+                    .map_err(|e| message_err(&path, topic, 0, e.0))?;
                 let [fx, _, cx, _, fy, cy, ..] = info.k;
                 if camera_frame.is_empty() {
                     camera_frame = info.header.frame_id.clone();
@@ -507,9 +524,9 @@ impl Recording for RosRecording {
         for topic in &chosen.tf {
             let t = &s.topics[topic];
             let w = wire_for(&path, topic, t)?;
-            for (index, data) in t.kept.iter().enumerate() {
-                let transforms =
-                    wire::tf_message(data, w).map_err(|e| message_err(&path, topic, index, e.0))?;
+            for (index, kept) in t.kept.iter().enumerate() {
+                let transforms = wire::tf_message(&kept.data, w)
+                    .map_err(|e| message_err(&path, topic, index, e.0))?;
                 for tr in transforms {
                     let pose = isometry(tr.translation, tr.rotation).ok_or_else(|| {
                         message_err(
@@ -525,7 +542,7 @@ impl Recording for RosRecording {
                     tree.insert(
                         &tr.header.frame_id,
                         &tr.child_frame_id,
-                        tr.header.stamp_ns,
+                        stamp_or_log(tr.header.stamp_ns, kept.log_time_ns),
                         pose,
                     )
                     .map_err(|m| message_err(&path, topic, index, m))?;
@@ -545,11 +562,15 @@ impl Recording for RosRecording {
         if let Some(topic) = &chosen.joints {
             let t = &s.topics[topic];
             let w = wire_for(&path, topic, t)?;
-            for (index, data) in t.kept.iter().enumerate() {
-                let js = wire::joint_state(data, w)
+            for (index, kept) in t.kept.iter().enumerate() {
+                let js = wire::joint_state(&kept.data, w)
                     .map_err(|e| message_err(&path, topic, index, e.0))?;
                 joints
-                    .push(js.header.stamp_ns, &js.name, &js.position)
+                    .push(
+                        stamp_or_log(js.header.stamp_ns, kept.log_time_ns),
+                        &js.name,
+                        &js.position,
+                    )
                     .map_err(|m| message_err(&path, topic, index, m))?;
             }
         }
@@ -658,5 +679,37 @@ impl Recording for RosRecording {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_of_both_ros_versions() {
+        assert_eq!(Kind::of("sensor_msgs/Image"), Kind::Image);
+        assert_eq!(
+            Kind::of("sensor_msgs/msg/CompressedImage"),
+            Kind::CompressedImage
+        );
+        assert_eq!(Kind::of("tf/tfMessage"), Kind::Tf);
+        assert_eq!(Kind::of("tf2_msgs/msg/TFMessage"), Kind::Tf);
+        assert_eq!(Kind::of("std_msgs/String"), Kind::Other);
+        assert_eq!(wire_of("json"), None);
+    }
+
+    #[test]
+    fn unset_stamps_fall_back_to_log_time_and_info_is_matched_by_namespace() {
+        assert_eq!(stamp_or_log(0, 7), 7);
+        assert_eq!(stamp_or_log(5, 7), 5);
+        assert_eq!(
+            shared_prefix("/camera/color/image_raw", "/camera/color/camera_info"),
+            3
+        );
+        assert_eq!(
+            shared_prefix("/camera/depth/camera_info", "/camera/color/x"),
+            2
+        );
     }
 }
