@@ -5,19 +5,25 @@ use anyhow::Context;
 use dreamitate_import::{Format, GivenIntrinsics, ImportOptions, Progress, Topics};
 use std::path::{Path, PathBuf};
 
-/// Import a real RGB-D recording as an episode (camera only: colour, registered depth,
-/// intrinsics, the camera pose where /tf or groundtruth.txt gives it, joint states where
-/// recorded; no ground truth).
-///
-/// Inputs: ROS 1 bags; MCAP files (ROS 2, or a ROS 2 bag folder holding one); TUM RGB-D
-/// folders (rgb.txt, depth.txt, depth in 1/5000 m, optional groundtruth.txt); plain folders
-/// (color/NNNNNN.png|jpg, depth/NNNNNN.png, intrinsics.json). Depth must be registered to
-/// colour (same size and frame).
+/// Arguments of `dreamitate import` (its one-line help is the subcommand's doc in `main.rs`;
+/// the inputs and examples are in `after_help`, which `--help` shows).
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Examples:\n  \
+#[command(
+    after_help = "The episode is camera-only: colour, depth registered to colour (same size and frame), \
+    intrinsics, the camera pose where /tf or groundtruth.txt gives it, the joint positions where \
+    the recording has a JointState topic; no ground truth.\n\n\
+    Inputs:\n  \
+    ROS 1 bag       sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, 16UC1, 32FC1),\n                  \
+    CompressedImage (PNG, JPEG, compressedDepth), CameraInfo, /tf, JointState\n  \
+    MCAP (ROS 2)    the same messages in CDR; a ROS 2 bag folder holding one .mcap file\n  \
+    TUM RGB-D       rgb.txt, depth.txt (depth in 1/5000 m), optional groundtruth.txt and intrinsics.json\n  \
+    plain folder    color/NNNNNN.png|jpg, depth/NNNNNN.png (16-bit), intrinsics.json; needs --fps\n\n\
+    Examples:\n  \
     dreamitate import --list recording.bag\n  \
     dreamitate import recording.bag --out runs/real0 --task block-on-block --labels red,blue --fps 10\n  \
-    dreamitate import rgbd_dataset_freiburg1_xyz --intrinsics 517.3,516.5,318.6,255.3 --out runs/tum0")]
+    dreamitate import recording.mcap --topics colour=/cam/color/image_raw/compressed --out runs/real1\n  \
+    dreamitate import rgbd_dataset_freiburg1_xyz --intrinsics 517.3,516.5,318.6,255.3 --out runs/tum0"
+)]
 pub struct ImportArgs {
     /// The recording: a .bag or .mcap file, or a folder (TUM, plain, or ROS 2 bag with MCAP).
     #[arg(value_name = "INPUT")]
