@@ -507,7 +507,7 @@ fn learn_with(
         .filter(|r| r.verdict.as_ref().is_some_and(|v| v.success))
         .count();
     io::write_json(&run_dir.join("quickstart-evaluation.json"), &rollouts)?;
-    tracing::info!("  held-out starts: {successes}/{} succeeded", a.eval_starts);
+    tracing::info!("  test starts: {successes}/{} succeeded", a.eval_starts);
     Ok(serde_json::json!({
         "iterations": a.iterations,
         "samples": a.samples,
