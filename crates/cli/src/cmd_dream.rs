@@ -117,3 +117,21 @@ pub fn run(a: DreamArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn threads_default_to_the_cores_and_are_capped_by_them() {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        assert_eq!(worker_threads(None).unwrap(), cores);
+        assert_eq!(worker_threads(Some(1)).unwrap(), 1);
+        let err = worker_threads(Some(100_000)).unwrap_err().to_string();
+        assert!(
+            err.contains("--threads 100000 is more than this machine's"),
+            "{err}"
+        );
+        assert!(worker_threads(Some(0)).is_err());
+    }
+}

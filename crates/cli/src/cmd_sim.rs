@@ -157,7 +157,7 @@ pub struct BackgroundArgs {
     /// Seed of the object placements and random views.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Frames with the objects placed (after the empty frame 0).
+    /// Frames with the objects placed (after the empty frame 0), at most 1000.
     #[arg(long, default_value_t = 4)]
     placements: usize,
     #[command(flatten)]
@@ -314,6 +314,14 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             println!("{}", a.output.out.display());
         }
         SimCommand::Background(a) => {
+            // Each placement is a frame of every view: bounded before anything is recorded.
+            const MAX_PLACEMENTS: usize = 1000;
+            if a.placements > MAX_PLACEMENTS {
+                bail!(
+                    "--placements {} exceeds the limit of {MAX_PLACEMENTS}",
+                    a.placements
+                );
+            }
             let cfg = a.world.env_config(EffectorKind::Robot)?;
             let rec = a.output.record_config(None)?;
             let bar = progress::bar(1, "background");

@@ -169,8 +169,18 @@ fn dist_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
 }
 
+/// Most distractor objects a task takes: the free table around the task objects and the
+/// carrying path fits about this many, and a larger count would be recorded but not placed.
+pub const MAX_DISTRACTORS: usize = 12;
+
 impl Task {
     pub fn new(kind: TaskKind, options: &TaskOptions) -> Result<Task, String> {
+        if options.distractors > MAX_DISTRACTORS {
+            return Err(format!(
+                "distractors {} exceeds the limit of {MAX_DISTRACTORS} (the table fits no more)",
+                options.distractors
+            ));
+        }
         let red = [0.8, 0.06, 0.05];
         let blue = [0.05, 0.15, 0.75];
         let (objects, nominal) = match kind {
@@ -579,6 +589,29 @@ mod tests {
         w.physics.bodies[body].set_position(crate::objects::to_pose(&target), true);
         w.wait(2.0, &mut |_| {});
         task.evaluate(&w)
+    }
+
+    #[test]
+    fn more_distractors_than_the_table_fits_are_refused() {
+        let many = TaskOptions {
+            distractors: 100_000,
+            ..TaskOptions::default()
+        };
+        let err = Task::new(TaskKind::BlockOnBlock, &many).unwrap_err();
+        assert!(
+            err.contains("distractors 100000 exceeds the limit of 12"),
+            "{err}"
+        );
+        let most = TaskOptions {
+            distractors: MAX_DISTRACTORS,
+            ..TaskOptions::default()
+        };
+        assert_eq!(
+            Task::new(TaskKind::BlockOnBlock, &most)
+                .unwrap()
+                .distractors,
+            MAX_DISTRACTORS
+        );
     }
 
     #[test]
