@@ -133,10 +133,19 @@ impl JointTrack {
                 names
                     .iter()
                     .position(|m| m == n)
-                    .map(|i| positions[i])
-                    .ok_or_else(|| format!("joint '{n}' is missing from this message"))
+                    .and_then(|i| positions.get(i).copied())
+                    .ok_or_else(|| format!("joint '{n}' has no position in this message"))
             })
             .collect::<std::result::Result<Vec<f64>, String>>()?;
+        // A NaN would be written as JSON null, which no reader takes back as a position.
+        if let Some((n, v)) = self
+            .names
+            .iter()
+            .zip(&ordered)
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(format!("joint '{n}' has position {v}"));
+        }
         let at = self.samples.partition_point(|(t, _)| *t <= time_ns);
         self.samples.insert(at, (time_ns, ordered));
         Ok(())
@@ -205,6 +214,10 @@ mod tests {
         assert_eq!(j.nearest(4), Some(&[1.0, 2.0][..]));
         assert_eq!(j.nearest(6), Some(&[3.0, 4.0][..]));
         assert!(j.push(20, &names(&["a"]), &[0.0]).is_err());
+        let err = j
+            .push(30, &names(&["a", "b"]), &[0.0, f64::NAN])
+            .unwrap_err();
+        assert!(err.contains("'b'"), "{err}");
     }
 
     #[test]

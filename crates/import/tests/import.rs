@@ -386,6 +386,38 @@ fn truncated_bag_and_mcap_are_clear_errors() {
     );
 }
 
+/// `camera.bag` with every CameraInfo's fx replaced by `value` (the bag's chunks are not
+/// compressed, so K's doubles are in the file as written).
+fn bag_with_fx(dir: &Path, value: f64) -> PathBuf {
+    let k: Vec<u8> = [20.0f64, 0.0, 7.5, 0.0, 21.0]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let mut bytes = std::fs::read(fixture("camera.bag")).unwrap();
+    let mut found = 0;
+    for at in 0..bytes.len() - k.len() {
+        if bytes[at..at + k.len()] == k[..] {
+            bytes[at..at + 8].copy_from_slice(&value.to_le_bytes());
+            found += 1;
+        }
+    }
+    assert_eq!(found, 5);
+    let path = dir.join("nan.bag");
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+#[test]
+fn nan_intrinsics_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let err = refused(&bag_with_fx(tmp.path(), f64::NAN), &options(""));
+    assert!(
+        matches!(err, ImportError::MissingIntrinsics { .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("not finite"), "{err}");
+}
+
 #[test]
 fn unknown_encoding_is_named() {
     let err = refused(

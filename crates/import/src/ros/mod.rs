@@ -500,11 +500,12 @@ impl Recording for RosRecording {
                         info.distortion_model
                     ));
                 }
-                if !(fx > 0.0 && fy > 0.0) {
+                let finite = [fx, fy, cx, cy].iter().all(|v| v.is_finite());
+                if !(finite && fx > 0.0 && fy > 0.0) {
                     return Err(ImportError::MissingIntrinsics {
                         path,
                         message: format!(
-                            "{topic}: the camera matrix K is zero (an uncalibrated camera); give --intrinsics"
+                            "{topic}: the camera matrix K is zero or not finite (an uncalibrated camera); give --intrinsics"
                         ),
                     });
                 }
