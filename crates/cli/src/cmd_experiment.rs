@@ -428,6 +428,9 @@ struct Inputs {
     /// The trials' scene options (distractors, occluders, black-out), when built here; a given
     /// demonstration's own otherwise.
     options: Option<TaskOptions>,
+    /// The blob baseline's colours, from the object bank, when built here; a given
+    /// demonstration's record of its objects otherwise.
+    blob_colours: Option<Vec<dreamitate_embed::blob::BlobColour>>,
     /// Per detector seed, its detector and the object embedding on its tubes.
     detectors: Vec<DetectorInputs>,
     frame_embedding: Option<PathBuf>,
@@ -492,8 +495,8 @@ fn inputs(
     methods: &[Method],
     stages: &mut Stages,
 ) -> anyhow::Result<Inputs> {
-    let (demo, demo_truth, start_xy, options) = match &a.demo {
-        Some(d) => (Recording::open(d)?, d.clone(), None, None),
+    let (demo, demo_truth, start_xy, options, blob_colours) = match &a.demo {
+        Some(d) => (Recording::open(d)?, d.clone(), None, None, None),
         None => {
             let demo = artefacts::demo(stages, plan)?;
             let truth = stages.root().join("demo-truth");
@@ -501,7 +504,19 @@ fn inputs(
                 record_truth_copy(plan, &truth)?;
             }
             let options = plan.scene(plan.recipe.demonstrator).options;
-            (demo, truth, artefacts::demo_start_xy(stages), Some(options))
+            let colours = if methods.contains(&Method::Blob) {
+                let bank = dreamitate_dream::ObjectBank::load(&artefacts::bank(stages, plan)?)?;
+                Some(artefacts::blob_colours(&bank)?)
+            } else {
+                None
+            };
+            (
+                demo,
+                truth,
+                artefacts::demo_start_xy(stages),
+                Some(options),
+                colours,
+            )
         }
     };
     let ours = methods.contains(&Method::Ours);
@@ -548,6 +563,7 @@ fn inputs(
         demo_truth,
         start_xy,
         options,
+        blob_colours,
         detectors,
         frame_embedding,
     })
@@ -645,6 +661,7 @@ fn spec_of(
         options: inputs.options.clone(),
         appearance_components: (a.appearance_components > 0).then_some(a.appearance_components),
         start_xy: inputs.start_xy.clone(),
+        blob_colours: inputs.blob_colours.clone(),
     })
 }
 
@@ -805,9 +822,9 @@ pub fn run(a: ExperimentArgs) -> anyhow::Result<()> {
                     io::write_json(&file, &r)?;
                 }
                 tracing::info!(
-                    "{} detector {:?} seed {seed}: success per iteration {:?}, held-out {:.2} ({:.0} s)",
+                    "{}{} seed {seed}: success per iteration {:?}, held-out {:.2} ({:.0} s)",
                     method.name(),
-                    detector_seed,
+                    detector_seed.map_or(String::new(), |d| format!(" detector {d}")),
                     r.success,
                     r.heldout_success,
                     r.seconds

@@ -295,6 +295,8 @@ impl LearnArgs {
             learn,
             options: None,
             appearance_components: self.appearance_components,
+            start_xy: None,
+            blob_colours: None,
         })
     }
 }

@@ -483,6 +483,7 @@ fn learn_with(
         options: Some(EnvConfig::default().options),
         appearance_components: None,
         start_xy: p.start_xy.clone(),
+        blob_colours: None,
     };
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;

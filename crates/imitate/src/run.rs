@@ -17,7 +17,7 @@ use crate::sheet::contact_sheet;
 use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
 use dreamitate_core::{Episode, io};
 use dreamitate_detect::Detector;
-use dreamitate_embed::blob::{BlobConfig, ColourBlobs, colours_from_meta};
+use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
@@ -129,6 +129,10 @@ pub struct RunSpec {
     /// set the demonstration's objects at, as a person would set up the scene again.
     #[serde(default)]
     pub start_xy: Option<Vec<[f64; 2]>>,
+    /// The blob baseline's reference colour per label (what the object bank showed it);
+    /// `None` takes a simulated episode's record of its objects' colours.
+    #[serde(default)]
+    pub blob_colours: Option<Vec<BlobColour>>,
     /// Keep only this many principal components of φ's appearance entries (see
     /// [`crate::reduce`]); `None` keeps them all (the paper's state).
     #[serde(default)]
@@ -190,7 +194,10 @@ fn source_of(spec: &RunSpec, episode: &Episode) -> Result<Box<dyn ObjectSource>>
     Ok(match spec.perception {
         PerceptionKind::Gt => Box::new(SegmentationTruth),
         PerceptionKind::Blob => {
-            let colours = colours_from_meta(episode.meta(), &episode.meta().labels)?;
+            let colours = match &spec.blob_colours {
+                Some(c) => c.clone(),
+                None => colours_from_meta(episode.meta(), &episode.meta().labels)?,
+            };
             Box::new(Blobs(ColourBlobs::new(colours, BlobConfig::default())?))
         }
         PerceptionKind::Detector => {
@@ -302,10 +309,14 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
             message: format!("is a {} demonstration, not {}", demo.task, spec.task),
         });
     }
-    let region = spec.start_xy.clone().or_else(|| demo.start_xy.clone()).map(|centres| StartRegion {
-        centres,
-        radius: spec.start_radius,
-    });
+    let region = spec
+        .start_xy
+        .clone()
+        .or_else(|| demo.start_xy.clone())
+        .map(|centres| StartRegion {
+            centres,
+            radius: spec.start_radius,
+        });
     let cameras = vec![demo.camera];
     let kind = spec.task;
     let factory = move || -> Result<Box<dyn Robot>> {
@@ -448,6 +459,7 @@ mod tests {
             options: None,
             appearance_components: None,
             start_xy: None,
+            blob_colours: None,
         }
     }
 
@@ -486,7 +498,10 @@ mod tests {
         let (back_spec, back) = load_run(&run).unwrap();
         // Paths are recorded absolute, so the run works from any folder.
         assert!(back_spec.demo.is_absolute());
-        assert_eq!(back_spec.demo, std::env::current_dir().unwrap().join("demo"));
+        assert_eq!(
+            back_spec.demo,
+            std::env::current_dir().unwrap().join("demo")
+        );
         assert_eq!(
             RunSpec {
                 demo: spec().demo,

@@ -43,6 +43,7 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         options: None,
         appearance_components: None,
         start_xy: None,
+        blob_colours: None,
     }
 }
 

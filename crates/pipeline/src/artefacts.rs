@@ -23,6 +23,7 @@ use dreamitate_dream::{
     CropSource, DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, dilate,
     load_backgrounds, paint_out,
 };
+use dreamitate_embed::blob::BlobColour;
 use dreamitate_embed::model::EmbeddingKind;
 use dreamitate_embed::perception::{Perception, best_of};
 use dreamitate_embed::pipeline::collect_tubes;
@@ -208,6 +209,38 @@ pub fn bank(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
         }))
     })?;
     Ok(out)
+}
+
+/// The colour-blob baseline's reference colour of each label: the per-channel median of the
+/// bank's crops of it, the colours the object bank showed it (shaded as the camera sees them).
+pub fn blob_colours(bank: &ObjectBank) -> Result<Vec<BlobColour>> {
+    bank.labels()
+        .iter()
+        .map(|label| {
+            let mut channels: [Vec<u8>; 3] = Default::default();
+            for c in bank.crops_of(label).filter(|c| !c.distractor) {
+                for p in c.rgba.pixels().filter(|p| p.0[3] > 127) {
+                    for (k, v) in channels.iter_mut().enumerate() {
+                        v.push(p.0[k]);
+                    }
+                }
+            }
+            let median = |v: &mut Vec<u8>| -> Option<u8> {
+                v.sort_unstable();
+                v.get(v.len() / 2).copied()
+            };
+            let [r, g, b] = &mut channels;
+            match (median(r), median(g), median(b)) {
+                (Some(r), Some(g), Some(b)) => Ok(BlobColour {
+                    label: label.clone(),
+                    rgb: [r, g, b],
+                }),
+                _ => Err(PipelineError::Invalid(format!(
+                    "the bank has no crop of '{label}' to take its colour from"
+                ))),
+            }
+        })
+        .collect()
 }
 
 /// Stride-8 size the detector takes for images of `w × h` (its heads work at strides 4 and 8).
@@ -752,6 +785,16 @@ mod tests {
             assert_eq!(b.labels(), bg.labels());
             assert_eq!(b.crops().len(), PLACEMENTS * bg.labels().len());
             assert!(bank_dir.join(bank::NAMING_OVERLAY).exists());
+            // The blob baseline's colours from the bank: each cube reads as its own colour.
+            let colours = blob_colours(&b).unwrap();
+            for c in &colours {
+                let [r, g, bl] = c.rgb.map(i32::from);
+                match c.label.as_str() {
+                    "red_cube" => assert!(r > g + 40 && r > bl + 40, "{c:?}"),
+                    "blue_cube" => assert!(bl > r + 40, "{c:?}"),
+                    _ => {}
+                }
+            }
             // Each named mask lies where the simulator put its object: checked against the
             // ground truth of the same seed recorded separately, for evaluation only.
             let truth_dir = tmp.path().join(format!("{}-truth", task.name()));
