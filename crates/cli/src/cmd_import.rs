@@ -43,7 +43,7 @@ pub struct ImportArgs {
     #[arg(long)]
     list: bool,
     /// Frame rate of the episode: a timed recording is resampled to it (each recorded frame
-    /// kept at most once); a plain folder, which has no timestamps, is taken as recorded at
+    /// kept at most once, so above the recording's rate every frame is kept); a plain folder, which has no timestamps, is taken as recorded at
     /// it. Left out: every frame, at the recording's mean rate.
     #[arg(long, value_name = "HZ")]
     fps: Option<f64>,

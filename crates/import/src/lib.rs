@@ -211,7 +211,8 @@ pub struct ImportOptions {
     pub format: Format,
     pub topics: Topics,
     /// The episode's frame rate: timed recordings are resampled to it (each source frame kept
-    /// at most once); a plain folder, which has no timestamps, is taken as recorded at it.
+    /// at most once, so a rate above the recording's keeps every frame at the recording's
+    /// rate); a plain folder, which has no timestamps, is taken as recorded at it.
     /// `None`: every associated frame, at the recording's mean rate.
     pub fps: Option<f64>,
     /// Metres per unit of 16-bit depth files in a folder (plain default 0.001; TUM 1/5000).
@@ -502,9 +503,19 @@ pub fn import(
         });
     }
     let times: Vec<i64> = frames.iter().map(|p| p.time_ns).collect();
-    let frame_rate_hz = match options.fps.or_else(|| plan::mean_rate(&times)) {
-        Some(r) => r,
-        None => {
+    let measured = plan::mean_rate(&times);
+    let frame_rate_hz = match (options.fps, measured) {
+        // Asked for more than the recording has: each frame is kept once, so the episode's
+        // rate is the recording's, not the one asked for.
+        (Some(fps), Some(m)) if m < 0.9 * fps => {
+            scan.warnings.push(format!(
+                "the recording has {m:.2} frames per second, fewer than the {fps} asked for; the episode keeps every frame at {m:.2} Hz"
+            ));
+            m
+        }
+        (Some(fps), _) => fps,
+        (None, Some(m)) => m,
+        (None, None) => {
             return Err(ImportError::Options(format!(
                 "{}: one frame has no frame rate; give --fps",
                 path.display()

@@ -238,6 +238,26 @@ fn resampling_keeps_the_frames_nearest_the_target_rate() {
 }
 
 #[test]
+fn a_rate_above_the_recordings_keeps_every_frame_at_its_own_rate() {
+    let mut o = options("");
+    o.fps = Some(30.0);
+    let (_tmp, out, report) = run(&fixture("camera.bag"), &o);
+    assert_eq!(report.frames, 5);
+    assert!(
+        (report.frame_rate_hz - 10.0).abs() < 1e-4,
+        "{}",
+        report.frame_rate_hz
+    );
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("fewer than the 30"))
+    );
+    check_frames(&out, &[0, 1, 2, 3, 4], 0);
+}
+
+#[test]
 fn mcap_raw_colour_and_compressed_depth() {
     let (_tmp, out, report) = run(&fixture("camera.mcap"), &options(""));
     assert_eq!(report.format, Format::Mcap);
