@@ -2,7 +2,8 @@
 
 use crate::error::{CoreError, Result};
 use crate::mask::Mask;
-use image::RgbImage;
+use image::{Rgb, RgbImage};
+use std::ops::RangeInclusive;
 
 /// Metric depth image, row-major, metres along the optical axis; `0.0` means "no reading"
 /// (the value a 16-bit depth PNG stores for missing depth).
@@ -191,9 +192,86 @@ impl Frame {
     }
 }
 
+/// The paper's artificial black-out of the colour image: `count` rectangles of `rgb` set to
+/// black. The simulator's disturbance and the detector's augmentation both draw it, so they
+/// share this one definition of what a black-out patch is.
+///
+/// Per rectangle, in this order: its width from `1..=max_side` (at most the image width), its
+/// height from `1..=max_side` (at most the image height), then the column and the row of its
+/// top-left corner, so that it lies inside the image. `draw` returns a uniform integer in the
+/// range it is given: the caller's seeded random source (`|r| rng.random_range(r)`), which
+/// keeps this crate free of a random-number dependency and each caller's random stream its
+/// own. A value outside the range is clamped into it.
+pub fn black_out_rects(
+    rgb: &mut RgbImage,
+    count: usize,
+    max_side: u32,
+    mut draw: impl FnMut(RangeInclusive<u32>) -> u32,
+) {
+    let (w, h) = rgb.dimensions();
+    if count == 0 || max_side == 0 || w == 0 || h == 0 {
+        return;
+    }
+    let mut pick = |lo: u32, hi: u32| draw(lo..=hi).clamp(lo, hi);
+    for _ in 0..count {
+        let pw = pick(1, max_side.min(w));
+        let ph = pick(1, max_side.min(h));
+        let x0 = pick(0, w - pw);
+        let y0 = pick(0, h - ph);
+        for y in y0..y0 + ph {
+            for x in x0..x0 + pw {
+                rgb.put_pixel(x, y, Rgb([0, 0, 0]));
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn black_out_draws_sizes_then_corners_and_blackens_exactly_those_pixels() {
+        let white = RgbImage::from_pixel(5, 4, Rgb([255, 255, 255]));
+        let mut img = white.clone();
+        let mut asked = Vec::new();
+        // Width 2, height 3 at column 1, row 1; then a second patch whose drawn width (9) is
+        // clamped to the largest allowed (max_side 3).
+        let mut answers = [2, 3, 1, 1, 9, 1, 0, 3].into_iter();
+        black_out_rects(&mut img, 2, 3, |r| {
+            asked.push(r);
+            answers.next().unwrap_or(0)
+        });
+        assert_eq!(
+            asked,
+            vec![1..=3, 1..=3, 0..=3, 0..=1, 1..=3, 1..=3, 0..=2, 0..=3]
+        );
+        let black: Vec<(u32, u32)> = img
+            .enumerate_pixels()
+            .filter(|(_, _, p)| p.0 == [0, 0, 0])
+            .map(|(x, y, _)| (x, y))
+            .collect();
+        assert_eq!(
+            black,
+            vec![(1, 1), (2, 1), (1, 2), (2, 2), (0, 3), (1, 3), (2, 3)]
+        );
+        // A side larger than the image is capped by the image; nothing to do draws nothing.
+        let mut tiny = RgbImage::from_pixel(2, 1, Rgb([9, 9, 9]));
+        let mut ranges = Vec::new();
+        black_out_rects(&mut tiny, 1, 100, |r| {
+            ranges.push(r.clone());
+            *r.end()
+        });
+        assert_eq!(ranges, vec![1..=2, 1..=1, 0..=0, 0..=0]);
+        assert!(tiny.pixels().all(|p| p.0 == [0, 0, 0]));
+        let mut same = white.clone();
+        for (count, side) in [(0, 3), (2, 0)] {
+            black_out_rects(&mut same, count, side, |_| panic!("no draw expected"));
+        }
+        assert_eq!(same, white);
+        let mut empty = RgbImage::new(0, 0);
+        black_out_rects(&mut empty, 3, 5, |_| panic!("no draw expected"));
+    }
 
     #[test]
     fn frame_rejects_size_mismatch() {

@@ -8,6 +8,7 @@
 
 use crate::error::DetectError;
 use crate::model::{BOX_CHANNELS, ModelConfig};
+use dreamitate_core::frame::black_out_rects;
 use dreamitate_core::{BBox, DepthImage, Frame, Mask, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -210,17 +211,7 @@ impl Augment {
             0
         };
         let side = ((self.black_out_size * w as f32).round() as u32).clamp(1, w.min(h).max(1));
-        for _ in 0..n_black {
-            let pw = rng.random_range(1..=side);
-            let ph = rng.random_range(1..=side);
-            let x0 = rng.random_range(0..=w - pw);
-            let y0 = rng.random_range(0..=h - ph);
-            for y in y0..y0 + ph {
-                for x in x0..x0 + pw {
-                    rgb.put_pixel(x, y, dreamitate_core::Rgb([0, 0, 0]));
-                }
-            }
-        }
+        black_out_rects(&mut rgb, n_black as usize, side, |r| rng.random_range(r));
         let frame = Frame::new(rgb, depth).expect("sizes agree by construction");
         let objects = sample
             .objects

@@ -15,6 +15,7 @@
 //! Rays are built with a direction whose camera-frame z component is 1, so a ray's time of impact
 //! *is* the depth along the optical axis, the quantity a depth camera reports.
 
+use dreamitate_core::frame::black_out_rects;
 use dreamitate_core::{BBox, Camera, DepthImage, Frame, InstanceImage, RgbImage};
 use rapier3d::math::{Pose, Vector};
 use rapier3d::parry::query::Ray;
@@ -292,17 +293,7 @@ pub fn black_out_patches(frame: &mut Frame, count: usize, max_size: u32, rng: &m
     }
     let empty = Frame::new(RgbImage::new(0, 0), DepthImage::new(0, 0)).expect("0x0 sizes agree");
     let (mut rgb, depth) = std::mem::replace(frame, empty).into_parts();
-    for _ in 0..count {
-        let pw = rng.random_range(1..=max_size.min(w));
-        let ph = rng.random_range(1..=max_size.min(h));
-        let x0 = rng.random_range(0..=w - pw);
-        let y0 = rng.random_range(0..=h - ph);
-        for y in y0..y0 + ph {
-            for x in x0..x0 + pw {
-                rgb.put_pixel(x, y, dreamitate_core::Rgb([0, 0, 0]));
-            }
-        }
-    }
+    black_out_rects(&mut rgb, count, max_size, |r| rng.random_range(r));
     *frame = Frame::new(rgb, depth).expect("black-out keeps the image size");
 }
 
