@@ -12,6 +12,7 @@
 use crate::bank::{Crop, ObjectBank};
 use crate::config::{DreamConfig, OcclusionPolicy};
 use crate::error::DreamError;
+use crate::segment::gaussian_kernel;
 use dreamitate_core::{BBox, Frame, Mask};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -149,16 +150,6 @@ fn uniform(rng: &mut ChaCha8Rng, r: [f32; 2]) -> f32 {
     } else {
         r[0]
     }
-}
-
-fn gaussian_kernel(sigma: f32) -> Vec<f32> {
-    let r = (3.0 * sigma).ceil() as i32;
-    let mut k: Vec<f32> = (-r..=r)
-        .map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let s: f32 = k.iter().sum();
-    k.iter_mut().for_each(|v| *v /= s);
-    k
 }
 
 /// Separable blur of a `w × h` grid, zero outside.
@@ -789,7 +780,10 @@ impl Dreamer {
                 &hard,
                 w as usize,
                 h as usize,
-                &gaussian_kernel(self.config.edge_blur_sigma),
+                &gaussian_kernel(
+                    (3.0 * self.config.edge_blur_sigma).ceil() as u32,
+                    self.config.edge_blur_sigma,
+                ),
             )
         } else {
             hard

@@ -138,15 +138,18 @@ pub struct Component {
     pub touches_border: bool,
 }
 
-fn gaussian_kernel(size: u32, sigma: f32) -> Vec<f32> {
-    let sigma = if sigma > 0.0 {
-        sigma
-    } else {
-        0.3 * ((size as f32 - 1.0) * 0.5 - 1.0) + 0.8
-    };
-    let r = (size / 2) as i32;
+/// The normalised 1-D Gaussian exp(−i²/2σ²) for i in −radius..=radius, the one kernel of
+/// this crate's separable blurs (the segmentation's colour blur and the dreamer's soft paste
+/// edges).
+///
+/// imageproc's `gaussian_blur_f32` does neither job: its kernel radius is always ⌈2σ⌉, while
+/// the segmentation takes the authors' odd kernel side (OpenCV's `GaussianBlur`) and the paste
+/// edges reach ⌈3σ⌉; and it repeats the edge pixel at the border, while a paste's alpha is zero
+/// outside its grid. The segmentation still filters with imageproc's separable filter.
+pub(crate) fn gaussian_kernel(radius: u32, sigma: f32) -> Vec<f32> {
+    let r = radius as i32;
     let mut k: Vec<f32> = (-r..=r)
-        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp())
         .collect();
     let sum: f32 = k.iter().sum();
     k.iter_mut().for_each(|v| *v /= sum);
@@ -157,7 +160,13 @@ fn blur(img: &RgbImage, cfg: &SegmentConfig) -> RgbImage {
     if cfg.blur_size <= 1 {
         return img.clone();
     }
-    imageproc::filter::separable_filter_equal(img, &gaussian_kernel(cfg.blur_size, cfg.blur_sigma))
+    // OpenCV's σ for a kernel side when none is given (`GaussianBlur` with σ = 0).
+    let sigma = if cfg.blur_sigma > 0.0 {
+        cfg.blur_sigma
+    } else {
+        0.3 * ((cfg.blur_size as f32 - 1.0) * 0.5 - 1.0) + 0.8
+    };
+    imageproc::filter::separable_filter_equal(img, &gaussian_kernel(cfg.blur_size / 2, sigma))
 }
 
 fn check_sizes(background: &Frame, frame: &Frame) -> Result<(), DreamError> {
@@ -533,6 +542,27 @@ fn describe(comps: &[Component]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaussian_kernel_is_the_normalised_gaussian() {
+        let k = gaussian_kernel(1, 1.0);
+        let e = (-0.5f32).exp();
+        let want = [
+            e / (1.0 + 2.0 * e),
+            1.0 / (1.0 + 2.0 * e),
+            e / (1.0 + 2.0 * e),
+        ];
+        assert_eq!(k.len(), 3);
+        for (a, b) in k.iter().zip(want) {
+            assert!((a - b).abs() < 1e-7, "{k:?}");
+        }
+        // The authors' 7 px kernel with OpenCV's σ (1.4): symmetric, summing to 1.
+        let k = gaussian_kernel(3, 1.4);
+        assert_eq!(k.len(), 7);
+        assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!((0..3).all(|i| k[i] == k[6 - i] && k[i] < k[i + 1]));
+        assert_eq!(gaussian_kernel(0, 2.0), vec![1.0]);
+    }
     use dreamitate_core::{DepthImage, Rgb};
 
     /// `(x0, y0, x1, y1, colour, depth)`.
