@@ -489,9 +489,13 @@ fn refine_cmd(a: RefineArgs) -> anyhow::Result<()> {
         seed: a.optim.seed,
     };
     let bar = crate::progress::bar(a.steps, "refining");
+    // The loop reads the recording alone; an episode's ground truth, where it has one, only
+    // adds recall to the report.
+    let episode = dreamitate_core::Episode::open(&a.episode)?;
     let report = refine(
         &a.model,
-        &a.episode,
+        &episode.recording(),
+        Some(&episode),
         bank,
         backgrounds,
         &config,

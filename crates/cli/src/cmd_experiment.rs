@@ -149,6 +149,9 @@ pub struct ExperimentArgs {
     /// has).
     #[arg(long, default_value_t = 0)]
     extra_demos: usize,
+    /// Rounds of re-dreaming on the demonstration after each detector's training (0: none).
+    #[arg(long, default_value_t = 0)]
+    redream_rounds: usize,
     /// How often the dreamed images of a detector trained here show the task's carried
     /// object held from above by the arm or the hand (default: the task's plan, 0.4; see
     /// `DreamConfig::held_probability`).
@@ -478,6 +481,7 @@ fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
     }
     plan.embed_steps = a.embed_steps;
     plan.extra_demos = a.extra_demos;
+    plan.redream_rounds = a.redream_rounds;
     plan.detector_max_minutes = a.detector_max_minutes;
     if let Some(p) = a.held_probability {
         plan.recipe.dream.held_probability = p;
@@ -537,7 +541,7 @@ fn inputs(
                     detector_seed: k,
                     ..plan.clone()
                 };
-                let detector = artefacts::detector(&mut own, &plan)?;
+                let detector = artefacts::refined_detector(&mut own, &plan)?;
                 let embedding = match (&a.embedding, ours) {
                     (Some(e), _) => Some(e.clone()),
                     (None, true) => Some(artefacts::embedding(&mut own, &plan, &demo, &detector)?),

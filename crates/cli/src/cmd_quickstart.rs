@@ -68,6 +68,11 @@ pub struct QuickstartArgs {
     /// demonstration (0: the demonstration alone, which is all the method has).
     #[arg(long, default_value_t = 0)]
     extra_demos: usize,
+    /// Rounds of re-dreaming after the detector's training: where the detector loses a task
+    /// object along the demonstration, its last confident detection is cut into the bank and
+    /// the detector fine-tuned on images dreamed with it (0: none).
+    #[arg(long, default_value_t = 0)]
+    redream_rounds: usize,
     /// Training steps of the time-contrastive network.
     #[arg(long, default_value_t = plan::EMBED_STEPS)]
     embed_steps: usize,
@@ -132,10 +137,11 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     plan.detector_max_minutes = Some(a.detector_max_minutes);
     plan.embed_steps = a.embed_steps;
     plan.extra_demos = a.extra_demos;
+    plan.redream_rounds = a.redream_rounds;
     let bars = progress::Bars::default();
     let mut st = Stages::with_progress(&a.out, &bars);
     let demo = artefacts::demo(&mut st, &plan)?;
-    let detector = artefacts::detector(&mut st, &plan)?;
+    let detector = artefacts::refined_detector(&mut st, &plan)?;
     let background = artefacts::background(&mut st, &plan)?;
     let clicks = artefacts::clicks(&st)?;
     st.run(
@@ -223,6 +229,7 @@ fn settings(a: &QuickstartArgs) -> serde_json::Value {
         "seed": a.seed,
         "detector-steps": a.detector_steps,
         "extra-demos": a.extra_demos,
+        "redream-rounds": a.redream_rounds,
         "embed-steps": a.embed_steps,
         "iterations": a.iterations,
         "samples": a.samples,
@@ -652,6 +659,19 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
             );
         }
     }
+    if let Some(f) = get(stage::REDREAM) {
+        let _ = writeln!(
+            r,
+            "Re-dreaming on the demonstration: {} round(s), {} crops added; confident frames \
+             of {} per label before {} and after {}: `{}/`.\n",
+            fig(f, &["rounds"]),
+            fig(f, &["crops"]),
+            fig(f, &["frames"]),
+            fig(f, &["confident_frames_before"]),
+            fig(f, &["confident_frames_after"]),
+            stage::REDREAM,
+        );
+    }
     if let Some(f) = get(TRIALS) {
         let _ = writeln!(
             r,
@@ -758,6 +778,7 @@ mod tests {
             detector_steps: 10,
             detector_max_minutes: 1.0,
             extra_demos: 0,
+            redream_rounds: 0,
             embed_steps: 1,
             iterations: 1,
             samples: 1,

@@ -47,6 +47,8 @@ fn the_quickstart_runs_end_to_end_on_camera_only_recordings() {
             "15",
             "--eval-starts",
             "2",
+            "--redream-rounds",
+            "1",
         ])
         .status()
         .unwrap();
@@ -58,6 +60,7 @@ fn the_quickstart_runs_end_to_end_on_camera_only_recordings() {
         "detector-bank",
         "clutter",
         "detector",
+        "redream",
         "embedding",
         "learn",
     ] {

@@ -15,7 +15,7 @@ use crate::infer::Detector;
 use crate::sources::DreamSource;
 use crate::store;
 use crate::train::{Progress, Start, TrainConfig, train};
-use dreamitate_core::{BBox, Episode};
+use dreamitate_core::{BBox, Episode, Recording};
 use dreamitate_dream::{CropSource, DreamConfig, Dreamer, ObjectBank};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
@@ -122,19 +122,24 @@ fn crop_frames(detections: &[Vec<Detection>], l: usize, threshold: f32) -> Vec<u
     out
 }
 
-/// Runs the loop on one episode, writing the refined model (and the grown bank, under
+/// Runs the loop on one recording, writing the refined model (and the grown bank, under
 /// `out/bank`) to `out`. `progress` receives each fine-tuning step with the round number.
+///
+/// The loop itself reads no ground truth: which frames it cuts and when it stops follow from
+/// the detections alone. `truth`, the same episode with its ground truth where one exists
+/// (evaluation only), adds each pass's recall to the report.
 #[allow(clippy::too_many_arguments)]
 pub fn refine(
     model: &Path,
-    episode: &Path,
+    recording: &Recording,
+    truth: Option<&Episode>,
     mut bank: ObjectBank,
     backgrounds: Vec<dreamitate_core::Frame>,
     config: &RefineConfig,
     out: &Path,
     progress: &mut dyn FnMut(usize, &Progress),
 ) -> Result<RefineReport, DetectError> {
-    let ep = Episode::open(episode)?;
+    let ep = recording;
     let mut detector = Detector::load(model)?;
     let labels = detector.labels().to_vec();
     if bank.labels() != labels.as_slice() {
@@ -147,32 +152,23 @@ pub fn refine(
     // A detector over several tasks' objects is refined on this episode's task labels only:
     // the others are not in the scene, and a stray confident detection of one must not be cut
     // into the bank (an episode without a label list refines every label).
-    let task = &ep.meta().labels;
+    let task = ep.labels();
     let refined: Vec<bool> = labels
         .iter()
         .map(|l| task.is_empty() || task.contains(l))
         .collect();
     let view = config.view;
     let mut frames = Vec::new();
-    let mut truth = Vec::new();
+    let mut visible = Vec::new();
     for i in 0..ep.num_frames() {
         let frame = ep.frame(view, i)?;
-        let inst = ep.instance(view, i)?;
-        let rec = &ep.meta().frames[i];
-        truth.push(
-            labels
-                .iter()
-                .map(|label| {
-                    let o = rec.objects.iter().find(|o| o.label == *label)?;
-                    let b = o.amodal_bbox.get(view).copied().flatten()?;
-                    let id = ep.meta().instance_id(label).unwrap_or(o.instance_id);
-                    let area = inst.as_ref().map_or(0, |m| m.mask_of(id).area());
-                    Some((b.clip(frame.width(), frame.height()), area))
-                })
-                .collect::<Vec<_>>(),
-        );
+        visible.push(match truth {
+            Some(t) => truth_boxes(t, &labels, view, i, &frame)?,
+            None => vec![None; labels.len()],
+        });
         frames.push(frame);
     }
+    let truth = visible;
     let run = |d: &Detector| -> Vec<Vec<Detection>> {
         frames.chunks(16).flat_map(|c| d.detect_batch(c)).collect()
     };
@@ -202,7 +198,7 @@ pub fn refine(
                     continue;
                 }
                 let mask = &detections[f][l].mask;
-                let source = CropSource::episode_frame(episode, view, f);
+                let source = CropSource::episode_frame(ep.dir(), view, f);
                 // A crop touching the border is probably cut off; such a frame is skipped.
                 if bank.add_crop(&labels[l], &frames[f], mask, source).is_ok() {
                     crops.push((labels[l].clone(), f));
@@ -252,6 +248,31 @@ pub fn refine(
         rounds,
         final_coverage: task_coverage(&detections),
     })
+}
+
+/// Per label, the ground-truth amodal box (clipped) and visible area of frame `index`, where
+/// the episode has them.
+fn truth_boxes(
+    ep: &Episode,
+    labels: &[String],
+    view: usize,
+    index: usize,
+    frame: &dreamitate_core::Frame,
+) -> Result<Vec<Option<(BBox, usize)>>, DetectError> {
+    let inst = ep.instance(view, index)?;
+    let Some(rec) = ep.meta().frames.get(index) else {
+        return Ok(vec![None; labels.len()]);
+    };
+    Ok(labels
+        .iter()
+        .map(|label| {
+            let o = rec.objects.iter().find(|o| o.label == *label)?;
+            let b = o.amodal_bbox.get(view).copied().flatten()?;
+            let id = ep.meta().instance_id(label).unwrap_or(o.instance_id);
+            let area = inst.as_ref().map_or(0, |m| m.mask_of(id).area());
+            Some((b.clip(frame.width(), frame.height()), area))
+        })
+        .collect())
 }
 
 #[cfg(test)]

@@ -139,9 +139,11 @@ fn one_round_of_re_dreaming_regains_recall() {
         seed: 3,
     };
     let out = tmp.path().join("refined");
+    let truth = dreamitate_core::Episode::open(&episode).unwrap();
     let report = refine(
         &base,
-        &episode,
+        &truth.recording(),
+        Some(&truth),
         bank,
         vec![background],
         &config,

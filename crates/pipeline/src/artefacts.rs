@@ -14,6 +14,7 @@ use crate::error::{PipelineError, Result};
 use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, TaskPlan, check_cap};
 use crate::stages::Stages;
 use dreamitate_core::{Mask, Recording, io};
+use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
     Budget, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start, TrainConfig,
     TrainReport,
@@ -45,6 +46,7 @@ pub mod stage {
     pub const FIRST_DETECTOR: &str = "detector-bank";
     pub const CLUTTER: &str = "clutter";
     pub const DETECTOR: &str = "detector";
+    pub const REDREAM: &str = "redream";
     pub const EMBEDDING: &str = "embedding";
     pub const FRAME_EMBEDDING: &str = "frame-embedding";
 }
@@ -490,6 +492,83 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
             figures["held_labels"] = serde_json::json!(plan.recipe.dream.held_labels);
             figures["holder_crops"] = holders.into();
             Ok(figures)
+        },
+    )?;
+    Ok(out)
+}
+
+/// The detector after the paper's re-dreaming loop on the demonstration: wherever a task object
+/// is missed along view 0 after a confident detection, the mask of that last confident
+/// detection is cut into the bank, images are dreamed with it and the detector is fine-tuned
+/// (`plan.redream_rounds` rounds of `plan.redream_steps` steps at most; the loop stops early
+/// once every frame is covered). The loop reads the recording alone, no ground truth. With no
+/// rounds it is [`detector`] itself. Returns the model folder.
+pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
+    let model = detector(stages, plan)?;
+    if plan.redream_rounds == 0 {
+        return Ok(model);
+    }
+    let demo = demo(stages, plan)?;
+    let bg = background(stages, plan)?;
+    let (bank_dir, scenes) = clutter(stages, plan)?;
+    let scene_count = stages
+        .get(stage::CLUTTER)
+        .and_then(|r| r.figures["scenes"].as_u64())
+        .unwrap_or(0);
+    let out = model_dir(stages, stage::REDREAM);
+    let progress = stages.progress();
+    stages.run(
+        stage::REDREAM,
+        "re-dream where the detector loses an object",
+        |_| {
+            let mut sources = vec![bg.dir().to_owned()];
+            if scene_count > 0 {
+                sources.push(scenes.clone());
+            }
+            let defaults = TrainConfig::default();
+            let config = RefineConfig {
+                threshold: CLUTTER_MIN_SCORE,
+                rounds: plan.redream_rounds,
+                crops_per_label: 2,
+                view: 0,
+                train: TrainConfig {
+                    budget: Budget::Steps(plan.redream_steps),
+                    warmup_steps: 20,
+                    learning_rate: defaults.learning_rate / 4.0,
+                    seed: plan.detector_seed,
+                    ..defaults
+                },
+                dream: plan.recipe.dream.clone(),
+                seed: plan.detector_seed,
+            };
+            let report = refine(
+                &model,
+                &demo,
+                None,
+                ObjectBank::load(&bank_dir)?,
+                load_backgrounds(&sources, &[0], 0, true)?,
+                &config,
+                &out,
+                &mut |_, p| {
+                    progress.update(
+                        stage::REDREAM,
+                        p.step,
+                        p.total_steps,
+                        Some(f64::from(p.loss)),
+                    );
+                },
+            )?;
+            progress.finish(stage::REDREAM);
+            io::write_json(&out.join("redream.json"), &report)?;
+            Ok(serde_json::json!({
+                "rounds": report.rounds.len(),
+                "crops": report.rounds.iter().map(|r| r.crops.len()).sum::<usize>(),
+                "confident_frames_before": report.rounds.first().map(|r| r.coverage.iter()
+                    .map(|c| (c.label.clone(), c.confident_frames)).collect::<Vec<_>>()),
+                "confident_frames_after": report.final_coverage.iter()
+                    .map(|c| (c.label.clone(), c.confident_frames)).collect::<Vec<_>>(),
+                "frames": report.final_coverage.first().map(|c| c.frames),
+            }))
         },
     )?;
     Ok(out)

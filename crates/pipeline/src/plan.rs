@@ -28,6 +28,8 @@ pub const FIRST_ROUND_STEPS: u64 = 800;
 /// budget on a slow or loaded machine: past it, a round stops at its last checkpoint and the
 /// stage's figures say it was cut short.
 pub const DETECTOR_MAX_MINUTES: f64 = 12.0;
+/// Fine-tuning steps of one re-dreaming round.
+pub const REDREAM_STEPS: u64 = 200;
 /// Training steps of the time-contrastive networks.
 pub const EMBED_STEPS: usize = 300;
 /// Seeds of the extra demonstrations a plan may ask for start here, far from every
@@ -111,6 +113,11 @@ pub struct TaskPlan {
     /// Extra demonstrations recorded camera-only and cut into clutter like the demonstration
     /// (0: the demonstration alone, as the method has).
     pub extra_demos: usize,
+    /// Rounds of re-dreaming on the demonstration after the detector's training (0: none).
+    /// Off by default until its effect is measured against a control out of sample.
+    pub redream_rounds: usize,
+    /// Fine-tuning steps of each re-dreaming round.
+    pub redream_steps: u64,
 }
 
 impl TaskPlan {
@@ -125,6 +132,8 @@ impl TaskPlan {
             detector_max_minutes: Some(DETECTOR_MAX_MINUTES),
             embed_steps: EMBED_STEPS,
             extra_demos: 0,
+            redream_rounds: 0,
+            redream_steps: REDREAM_STEPS,
         })
     }
 
