@@ -41,8 +41,13 @@ pub fn load_backgrounds(
             for f in files {
                 named.push((f.display().to_string(), plain_image(&f)?));
             }
-        } else {
+        } else if path.exists() {
             named.push((path.display().to_string(), plain_image(path)?));
+        } else {
+            return Err(DreamError::Invalid(format!(
+                "{}: no such episode, folder or PNG image",
+                path.display()
+            )));
         }
     }
     let Some((_, first)) = named.first() else {
