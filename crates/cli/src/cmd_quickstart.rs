@@ -370,7 +370,8 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     let reward_cfg = RewardConfig::default();
     let mut out = serde_json::Map::new();
     // The method's perception only: the demonstration is camera-only.
-    for perception in ["detector"] {
+    {
+        let perception = "detector";
         let states = |ep: &Recording| -> anyhow::Result<Vec<FrameState>> {
             let mut p = Detected(std::sync::Arc::new(detector.clone()));
             Ok(states_of_episode(
@@ -723,7 +724,8 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
              | plot |\n|---|---:|---:|---:|---:|---:|---:|---|",
             fig(f, &["detector", "state_dims"]),
         );
-        for p in ["detector"] {
+        {
+            let p = "detector";
             let _ = writeln!(
                 r,
                 "| {p} | {} | {} | {} | {} | {} | {} | [png]({}) |",

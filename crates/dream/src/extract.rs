@@ -353,8 +353,15 @@ mod tests {
         }
         let ep = w.finish(meta).unwrap();
         let spec = LabelSpec::LeftToRight(labels.clone());
-        let found =
-            extract_from_episode(&ep, 0, 0, &[1, 2], &spec, &SegmentConfig::default()).unwrap();
+        let found = extract_from_episode(
+            &ep.recording(),
+            0,
+            0,
+            &[1, 2],
+            &spec,
+            &SegmentConfig::default(),
+        )
+        .unwrap();
         let report = iou_against_ground_truth(&ep, 0, &found).unwrap();
         assert_eq!(report.objects.len(), 6);
         assert_eq!(found[3].frame, 2);
@@ -364,15 +371,22 @@ mod tests {
         );
         assert!(report.min > 0.97, "{report:?}");
         let mut bank = ObjectBank::new();
-        add_extracted(&mut bank, &ep, 0, &found, false).unwrap();
+        add_extracted(&mut bank, &ep.recording(), 0, &found, false).unwrap();
         assert_eq!(bank.labels(), labels.as_slice());
         assert_eq!(bank.crops().len(), 6);
         assert_eq!(
             bank.crops()[1].source,
             CropSource::episode_frame(&dir, 0, 1)
         );
-        let err =
-            extract_from_episode(&ep, 0, 0, &[0], &spec, &SegmentConfig::default()).unwrap_err();
+        let err = extract_from_episode(
+            &ep.recording(),
+            0,
+            0,
+            &[0],
+            &spec,
+            &SegmentConfig::default(),
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("background frame"), "{err}");
 
         // The same episode's instances cut as distractors: the bank's labels are skipped, so

@@ -134,7 +134,7 @@ fn spatial_states_and_rewards_of_synthetic_episodes() {
     let cfg = spatial_config();
     let states = |ep: &dreamitate_core::Episode| {
         let mut gt = GroundTruth::new(ep.clone());
-        states_of_episode(None, ep, 0, &labels, &cfg, &mut gt).unwrap()
+        states_of_episode(None, &ep.recording(), 0, &labels, &cfg, &mut gt).unwrap()
     };
     let (ds, ts) = (states(&demo), states(&trial));
     assert_eq!(ds.len(), 6);
@@ -185,7 +185,7 @@ fn tracking_gates_out_a_decoy_over_an_episode() {
     let labels = vec!["a".to_string(), "b".to_string()];
     let run = |cfg: &StateConfig| {
         let mut gt = GroundTruth::new(ep.clone());
-        states_of_episode(None, &ep, 0, &labels, cfg, &mut gt).unwrap()
+        states_of_episode(None, &ep.recording(), 0, &labels, cfg, &mut gt).unwrap()
     };
     let paper = run(&spatial_config());
     let tracked = run(&StateConfig {
