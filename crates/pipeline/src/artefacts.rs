@@ -441,6 +441,20 @@ fn explained_objects(
     Some(explained)
 }
 
+/// Where the second round's backgrounds come from: the empty scene and the clutter stage's
+/// painted-out scenes (none where the first round found the objects nowhere).
+fn second_round_backgrounds(stages: &Stages, bg: &Recording, scenes: &Path) -> Vec<PathBuf> {
+    let painted = stages
+        .get(stage::CLUTTER)
+        .and_then(|r| r.figures["scenes"].as_u64())
+        .unwrap_or(0);
+    let mut sources = vec![bg.dir().to_owned()];
+    if painted > 0 {
+        sources.push(scenes.to_owned());
+    }
+    sources
+}
+
 /// The detector's second round: fine-tuned from the first on images dreamed from the bank with
 /// the demonstration's distractors, over the empty scene and the painted-out demonstration
 /// frames, with the recipe's held objects. An interrupted training continues from its last
@@ -453,21 +467,13 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
         .get(stage::FIRST_DETECTOR)
         .and_then(|r| r.figures["train_seconds"].as_f64())
         .unwrap_or(0.0);
-    let scene_count = stages
-        .get(stage::CLUTTER)
-        .and_then(|r| r.figures["scenes"].as_u64())
-        .unwrap_or(0);
+    let sources = second_round_backgrounds(stages, &bg, &scenes);
     let out = model_dir(stages, stage::DETECTOR);
     let progress = stages.progress();
     stages.run(
         stage::DETECTOR,
         "train the detector on dreamed images with the demonstration's clutter",
         |_| {
-            let mut sources = vec![bg.dir().to_owned()];
-            // A first round that found the objects nowhere leaves no scenes.
-            if scene_count > 0 {
-                sources.push(scenes.clone());
-            }
             let backgrounds = load_backgrounds(&sources, &[0], 0, true)?;
             let n_backgrounds = backgrounds.len();
             let cap = remaining_cap(plan, spent)?;
@@ -511,20 +517,13 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
     let demo = demo(stages, plan)?;
     let bg = background(stages, plan)?;
     let (bank_dir, scenes) = clutter(stages, plan)?;
-    let scene_count = stages
-        .get(stage::CLUTTER)
-        .and_then(|r| r.figures["scenes"].as_u64())
-        .unwrap_or(0);
+    let sources = second_round_backgrounds(stages, &bg, &scenes);
     let out = model_dir(stages, stage::REDREAM);
     let progress = stages.progress();
     stages.run(
         stage::REDREAM,
         "re-dream where the detector loses an object",
         |_| {
-            let mut sources = vec![bg.dir().to_owned()];
-            if scene_count > 0 {
-                sources.push(scenes.clone());
-            }
             let defaults = TrainConfig::default();
             let config = RefineConfig {
                 threshold: CLUTTER_MIN_SCORE,

@@ -239,10 +239,12 @@ impl FrameSink<'_> {
             if let Some(b) = self.blackout {
                 black_out_patches(&mut r.frame, b.count, b.max_size, &mut self.rng);
             }
-            if let Err(e) = self
-                .writer
-                .write_frame(v, index, &r.frame, (!self.camera_only).then_some(&r.instance))
-            {
+            if let Err(e) = self.writer.write_frame(
+                v,
+                index,
+                &r.frame,
+                (!self.camera_only).then_some(&r.instance),
+            ) {
                 self.error = Some(e.into());
                 return;
             }
@@ -435,11 +437,7 @@ pub fn record_policy(
     }
     let n = meta.frames.len();
     let object_centres = std::mem::take(&mut sink.volume_centres);
-    writer.finish(if rec.camera_only {
-        meta.camera_only()
-    } else {
-        meta
-    })?;
+    finish(writer, meta, rec)?;
     Ok(Summary {
         frames: n,
         views: rec.views,
@@ -447,6 +445,16 @@ pub fn record_policy(
         detail: outcome.map(|o| o.detail),
         object_centres,
     })
+}
+
+/// Writes `meta` (camera-only where `rec` says so) and moves the episode into place.
+fn finish(writer: EpisodeWriter, meta: EpisodeMeta, rec: &RecordConfig) -> Result<(), RecordError> {
+    writer.finish(if rec.camera_only {
+        meta.camera_only()
+    } else {
+        meta
+    })?;
+    Ok(())
 }
 
 fn extras(
@@ -568,11 +576,7 @@ pub fn record_background(
     );
     let n = meta.frames.len();
     let object_centres = std::mem::take(&mut sink.volume_centres);
-    writer.finish(if rec.camera_only {
-        meta.camera_only()
-    } else {
-        meta
-    })?;
+    finish(writer, meta, rec)?;
     Ok(Summary {
         frames: n,
         views: rec.views,
@@ -663,30 +667,47 @@ mod tests {
             camera_only: true,
             ..small(1)
         };
-        let a = record_demo(TaskKind::BlockOnBlock, &cfg, 3, &small(1), &full, &|_, _| {});
+        let a = record_demo(
+            TaskKind::BlockOnBlock,
+            &cfg,
+            3,
+            &small(1),
+            &full,
+            &|_, _| {},
+        );
         let b = record_demo(TaskKind::BlockOnBlock, &cfg, 3, &only, &cam, &|_, _| {}).unwrap();
         let a = a.unwrap();
-        assert_eq!(b.success, a.success, "the simulator still knows the outcome");
+        assert_eq!(
+            b.success, a.success,
+            "the simulator still knows the outcome"
+        );
         assert_eq!(b.object_centres, a.object_centres);
         let (fa, fb) = (files(&full), files(&cam));
-        assert!(fb.keys().all(|k| !k.contains("instance")), "{:?}", fb.keys());
+        assert!(
+            fb.keys().all(|k| !k.contains("instance")),
+            "{:?}",
+            fb.keys()
+        );
         for (k, v) in fb.iter().filter(|(k, _)| k.ends_with(".png")) {
             assert_eq!(&fa[k], v, "{k}: the same pixels");
         }
-        let (e, r) = (
-            Episode::open(&full).unwrap(),
-            Episode::open(&cam).unwrap(),
-        );
+        let (e, r) = (Episode::open(&full).unwrap(), Episode::open(&cam).unwrap());
         assert_eq!(e.recording().meta(), r.recording().meta());
         assert!(r.meta().instances.is_empty() && r.meta().success.is_none());
         assert!(r.meta().frames.iter().all(|f| f.objects.is_empty()));
         assert!(r.meta().steps.iter().any(|s| s.is_grasping()));
         // A camera-only background episode likewise.
         let bg = tmp.path().join("bg");
-        let s = record_background(TaskKind::BlockOnBlock, &cfg, 3, 2, &only, &bg, &|_, _| {})
-            .unwrap();
+        let s =
+            record_background(TaskKind::BlockOnBlock, &cfg, 3, 2, &only, &bg, &|_, _| {}).unwrap();
         assert_eq!(s.object_centres.len(), 3);
-        assert!(Episode::open(&bg).unwrap().instance(0, 1).unwrap().is_none());
+        assert!(
+            Episode::open(&bg)
+                .unwrap()
+                .instance(0, 1)
+                .unwrap()
+                .is_none()
+        );
     }
 
     #[test]
