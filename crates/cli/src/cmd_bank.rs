@@ -405,6 +405,11 @@ fn distractors(a: DistractorArgs) -> anyhow::Result<()> {
 fn create(a: CreateArgs) -> anyhow::Result<()> {
     // Even with --overwrite, the bank must not replace the episode it is cut from.
     io::check_output_apart(&a.out, &[a.episode.as_path()])?;
+    let mut seen = std::collections::BTreeSet::new();
+    let mut names = a.labels.iter().chain(a.at.iter().map(|(name, _, _)| name));
+    if let Some(dup) = names.find(|l| !seen.insert(l.as_str())) {
+        bail!("'{dup}' is named twice: every object needs a name of its own");
+    }
     if a.out.exists() && !a.overwrite {
         bail!(
             "{} already exists (pass --overwrite to replace it)",
@@ -540,4 +545,54 @@ fn add(a: AddArgs) -> anyhow::Result<()> {
         bank.labels().join(", ")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        create: CreateArgs,
+    }
+
+    fn create_with(args: &[&str]) -> String {
+        let mut argv = vec!["bank", "--episode", "nowhere", "--out", "bank"];
+        argv.extend(args);
+        create(Cli::try_parse_from(argv).unwrap().create)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn one_name_given_to_two_objects_is_refused() {
+        let e = create_with(&["--labels", "red_cube,red_cube"]);
+        assert!(e.contains("'red_cube' is named twice"), "{e}");
+        let e = create_with(&["--at", "ring=1,2", "--at", "ring=5,6"]);
+        assert!(e.contains("'ring' is named twice"), "{e}");
+    }
+
+    #[test]
+    fn the_bank_may_not_replace_its_episode() {
+        let dir = tempfile::tempdir().unwrap();
+        let ep = dir.path().join("ep");
+        std::fs::create_dir(&ep).unwrap();
+        let ep = ep.to_str().unwrap();
+        let argv = [
+            "bank",
+            "--episode",
+            ep,
+            "--out",
+            ep,
+            "--overwrite",
+            "--labels",
+            "a",
+        ];
+        let e = create(Cli::try_parse_from(argv).unwrap().create)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("would overwrite the input"), "{e}");
+    }
 }
