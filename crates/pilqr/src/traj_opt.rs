@@ -195,7 +195,10 @@ pub fn backward(
 ///
 /// Hand-written because the dual search factorises a dU×dU matrix at every step of every
 /// evaluation (up to 220 × T times per iteration) and nalgebra's `Cholesky::new` takes an
-/// owned copy each time; this one works in a reused buffer.
+/// owned copy each time; this one works in a reused buffer. nalgebra factorising in place in a
+/// reused buffer (`new_unchecked`, `unpack_dirty`, `solve_mut`) was tried: the same factor bit
+/// for bit, but its generic loops cost 11 % more instructions in the backward pass (3 % of a
+/// `bench pilqr` iteration, counted with callgrind).
 fn small_cholesky(a: &DMatrix<f64>, l: &mut DMatrix<f64>) -> bool {
     let n = a.nrows();
     if !a.iter().all(|v| v.is_finite()) {
