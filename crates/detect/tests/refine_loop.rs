@@ -47,7 +47,10 @@ fn write_episode(dir: &Path) {
     let writer = EpisodeWriter::create(dir, vec![view], false).unwrap();
     let labels: Vec<String> = masks.iter().map(|(l, _)| l.clone()).collect();
     let mut meta = EpisodeMeta::new("drift", labels.clone(), vec![]);
-    meta.instances.insert(1, labels[0].clone());
+    // Every label has an instance id; only the red block's shows in the images.
+    for (id, label) in (1u16..).zip(&labels) {
+        meta.instances.insert(id, label.clone());
+    }
     for i in 0..FRAMES {
         let t = i as f32 / (FRAMES - 1) as f32;
         let dx = i as u32;

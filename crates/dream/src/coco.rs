@@ -413,7 +413,12 @@ impl Dataset {
                     category,
                     amodal_bbox: a.amodal_bbox,
                     visible_bbox: a.visible_bbox,
-                    visible_mask: rle_decode(&a.segmentation.counts, im.width, im.height)?,
+                    visible_mask: rle_decode(&a.segmentation.counts, im.width, im.height).map_err(
+                        |e| DreamError::Dataset {
+                            path: self.dir.join(ANNOTATIONS),
+                            message: format!("annotation {}: {e}", a.id),
+                        },
+                    )?,
                     occluded_fraction: a.occluded_fraction,
                 })
             })
@@ -594,6 +599,28 @@ mod tests {
         assert_eq!(names.len(), 1, "only the blocking file remains");
         let err = Dataset::open(tmp.path()).unwrap_err();
         assert!(err.to_string().contains("annotations.json"), "{err}");
+    }
+
+    #[test]
+    fn a_bad_mask_names_the_file_and_the_annotation() {
+        let d = dreamer();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("ds");
+        write_dataset(&dir, &d, 1, io::Existing::Refuse, &|_| {}).unwrap();
+        let path = dir.join(ANNOTATIONS);
+        let mut v: serde_json::Value = io::read_json(&path).unwrap();
+        v["annotations"][0]["segmentation"]["counts"] = serde_json::json!("é");
+        io::write_json(&path, &v).unwrap();
+        let err = Dataset::open(&dir)
+            .unwrap()
+            .get(0)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("annotations.json") && err.contains("annotation 1"),
+            "{err}"
+        );
     }
 
     /// Two dreams to one folder, the second started while the first is writing: the second
