@@ -1,7 +1,7 @@
 //! Time-contrastive training of the two-stream network on tubes (object tubes, or whole-frame
 //! tubes for the frame-wide baseline), each view's tube separately.
 
-use crate::error::Result;
+use crate::error::{EmbedError, Result};
 use crate::model::{
     EMBEDDING_FORMAT_VERSION, Embedding, EmbeddingConfig, EmbeddingKind, TrainingSummary,
     batch_tensors, embed_with,
@@ -42,6 +42,9 @@ impl Default for TrainConfig {
     }
 }
 
+/// Most triplets a training step takes, checked before anything is allocated.
+pub const MAX_BATCH: usize = 1024;
+
 /// Progress after each step: (step, loss).
 pub type Progress<'a> = &'a mut dyn FnMut(usize, f32);
 
@@ -65,6 +68,13 @@ pub fn train(
     progress: Progress<'_>,
 ) -> Result<Trained> {
     crop.validate()?;
+    if !(1..=MAX_BATCH).contains(&config.batch) {
+        return Err(EmbedError::Config(format!(
+            "batch {} must be 1 to {MAX_BATCH} triplets a step (each holds three crops and \
+             their activations)",
+            config.batch
+        )));
+    }
     let net_config = NetConfig {
         input_size: crop.size,
         ..net_config
@@ -233,6 +243,34 @@ mod tests {
             frames: (0..n).collect(),
             crops,
         }
+    }
+
+    #[test]
+    fn an_oversized_batch_is_refused_before_training() {
+        let crop = CropConfig {
+            size: 32,
+            ..Default::default()
+        };
+        let tubes = vec![synthetic_tube(10, 0, crop.size)];
+        let cfg = TrainConfig {
+            batch: 100_000,
+            ..Default::default()
+        };
+        let err = train(
+            &tubes,
+            &[],
+            EmbeddingKind::ObjectTubes,
+            vec!["obj".into()],
+            NetConfig::default(),
+            crop,
+            &cfg,
+            "synthetic",
+            &mut |_, _| {},
+        )
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("batch 100000 must be 1 to 1024"), "{err}");
     }
 
     #[test]
