@@ -106,8 +106,10 @@ pub fn paint_out(frame: &Frame, empty: &Frame, mask: &Mask) -> Result<Frame, Dre
 /// painted-out or cut-away object needs so its anti-aliased rim does not stay behind.
 pub fn dilate(mask: &Mask, radius: u8) -> Mask {
     let (w, h) = (mask.width(), mask.height());
-    let gray = image::GrayImage::from_fn(w, h, |x, y| image::Luma([u8::from(mask.get(x, y)) * 255]));
-    let grown = imageproc::morphology::dilate(&gray, imageproc::distance_transform::Norm::LInf, radius);
+    let gray =
+        image::GrayImage::from_fn(w, h, |x, y| image::Luma([u8::from(mask.get(x, y)) * 255]));
+    let grown =
+        imageproc::morphology::dilate(&gray, imageproc::distance_transform::Norm::LInf, radius);
     Mask::from_fn(w, h, |x, y| grown.get_pixel(x, y).0[0] > 0)
 }
 
@@ -171,7 +173,11 @@ mod tests {
         let out = paint_out(&frame, &empty, &mask).unwrap();
         assert_eq!(out.rgb().get_pixel(1, 1).0, [10, 20, 30]);
         assert_eq!(out.depth().get(1, 1), 1.0);
-        assert_eq!(out.rgb().get_pixel(2, 1).0, [200, 0, 0], "outside the mask stays");
+        assert_eq!(
+            out.rgb().get_pixel(2, 1).0,
+            [200, 0, 0],
+            "outside the mask stays"
+        );
         assert_eq!(out.rgb().get_pixel(0, 0).0, [200, 0, 0]);
         assert!(paint_out(&frame, &empty, &Mask::new(3, 2)).is_err());
     }

@@ -169,7 +169,14 @@ pub fn object_tubes(
             for tube in &mut per_label {
                 if let Some(o) = best_of(&obs, &tube.label, min_score) {
                     tube.frames.push(index);
-                    tube.crops.push(crop(&frame, &o.bbox, config)?);
+                    let c = crop(&frame, &o.bbox, config).map_err(|e| {
+                        EmbedError::Size(format!(
+                            "{} ('{}'): {e}",
+                            episode.rgb_path(view, index).display(),
+                            tube.label
+                        ))
+                    })?;
+                    tube.crops.push(c);
                 }
             }
         }

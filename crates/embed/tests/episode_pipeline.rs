@@ -203,3 +203,44 @@ fn tracking_gates_out_a_decoy_over_an_episode() {
     assert_eq!(tracked[6].state.missing, vec![false, false]);
     assert!((x(&tracked[6]) - x(&tracked[3])).abs() < 0.01);
 }
+
+/// A perception whose box for "a" has no area.
+struct EmptyBox;
+
+impl dreamitate_embed::perception::Perception for EmptyBox {
+    fn observe(
+        &mut self,
+        frame: &Frame,
+        _at: dreamitate_embed::perception::FrameRef,
+    ) -> dreamitate_embed::Result<Vec<dreamitate_embed::perception::ObjectObservation>> {
+        Ok(vec![dreamitate_embed::perception::ObjectObservation {
+            label: "a".into(),
+            score: 1.0,
+            bbox: BBox::new(3.0, 3.0, 0.0, 4.0),
+            mask: dreamitate_core::Mask::from_fn(frame.width(), frame.height(), |x, y| {
+                (x, y) == (3, 3)
+            }),
+        }])
+    }
+}
+
+#[test]
+fn a_box_that_cannot_be_cropped_is_named_with_its_frame_file_and_label() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ep");
+    write_episode(&dir, 2, |_| 0, &[]);
+    let rec = dreamitate_core::Episode::open(&dir).unwrap().recording();
+    let err = dreamitate_embed::tube::object_tubes(
+        &rec,
+        &mut EmptyBox,
+        &["a".to_string()],
+        &dreamitate_embed::tube::CropConfig::default(),
+        0.5,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("000000.png") && err.contains("('a')") && err.contains("cannot crop"),
+        "{err}"
+    );
+}

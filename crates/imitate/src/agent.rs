@@ -471,8 +471,14 @@ mod split_tests {
     fn the_splits_of_starts_are_disjoint_and_fixed() {
         let val: Vec<u64> = (0..200).map(|i| Split::Validation.start(i)).collect();
         let test: Vec<u64> = (0..200).map(|i| Split::Test.start(i)).collect();
-        assert!(val.iter().all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT == 0));
-        assert!(test.iter().all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT != 0));
+        assert!(
+            val.iter()
+                .all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT == 0)
+        );
+        assert!(
+            test.iter()
+                .all(|s| s & HELD_OUT_BIT != 0 && s & TEST_BIT != 0)
+        );
         let distinct: std::collections::BTreeSet<u64> = val.iter().chain(&test).copied().collect();
         assert_eq!(distinct.len(), 400);
         assert_eq!(Split::Test.start(3), Split::Test.start(3));
