@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cases=${1:-10000}
-for crate in ${FUZZ_CRATES:-core dream detect imitate}; do
+for crate in ${FUZZ_CRATES:-core dream detect imitate pipeline import}; do
   bin=$(cargo test --release -p "dreamitate-$crate" --test fuzz_readers --no-run 2>&1 |
     grep -o 'target/release/deps/fuzz_readers-[0-9a-f]*' | tail -1)
   log=$(mktemp)
@@ -19,6 +19,6 @@ for crate in ${FUZZ_CRATES:-core dream detect imitate}; do
   tests=$(grep -c '^test .* ok$' "$log" || true)
   wall=$(grep 'Elapsed (wall clock)' "$log" | awk '{print $NF}')
   echo "$crate: $tests reader test(s) x $cases cases: $status, peak RSS ${peak} KiB, wall $wall"
-  if [ "$status" != ok ]; then grep -E 'panicked|minimal failing|Test failed' "$log" | head -20; fi
+  if [ "$status" != ok ]; then grep -E 'panicked|minimal failing|Test failed|memory allocation|signal' "$log" | head -20; fi
   rm -f "$log"
 done
