@@ -36,6 +36,10 @@ impl Mcap {
     }
 }
 
+/// The largest record or chunk read: far above any one RGB-D message (a 4K 32-bit depth frame
+/// is 33 MB) and the chunks recorders write, far below what the machine can allocate.
+const RECORD_LENGTH_LIMIT: usize = 512 << 20;
+
 impl MessageSource for Mcap {
     fn path(&self) -> &Path {
         &self.path
@@ -43,7 +47,13 @@ impl MessageSource for Mcap {
 
     fn for_each(&mut self, f: &mut dyn FnMut(RawMessage<'_>) -> Result<()>) -> Result<()> {
         let file = std::fs::File::open(&self.path).map_err(|e| ImportError::io(&self.path, e))?;
-        for message in mcap::io::MessageReader::new(BufReader::new(file)) {
+        // A damaged length field must be an error, not an allocation of gigabytes: records
+        // (and, with chunk CRCs checked first, chunks compressed or not) above the limit are
+        // refused by the reader.
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_record_length_limit(RECORD_LENGTH_LIMIT)
+            .with_prevalidate_chunk_crcs(true);
+        for message in mcap::io::MessageReader::new_with_options(BufReader::new(file), options) {
             let message = message.map_err(|e| ImportError::corrupt(&self.path, e.to_string()))?;
             let channel = &message.channel;
             let message_type = channel

@@ -67,8 +67,11 @@ pub fn colour_from_image(img: &Image<'_>) -> Pixels<RgbImage> {
         "mono8" => (1, |p| [p[0]; 3]),
         other => return Err(PixelError::Unsupported(other.to_string())),
     };
+    // The rows are checked against the data first, so a damaged header cannot ask for more
+    // memory than the message holds.
+    let rows = rows(img, bpp)?;
     let mut out = Vec::with_capacity(img.width as usize * img.height as usize * 3);
-    for row in rows(img, bpp)? {
+    for row in rows {
         for p in row.chunks_exact(bpp) {
             out.extend(order(p));
         }
@@ -97,8 +100,9 @@ pub fn depth_from_image(img: &Image<'_>) -> Pixels<DepthImage> {
         DepthUnit::Millimetres => 2,
         DepthUnit::Metres => 4,
     };
+    let rows = rows(img, bpp)?;
     let mut out = Vec::with_capacity(img.width as usize * img.height as usize);
-    for row in rows(img, bpp)? {
+    for row in rows {
         for p in row.chunks_exact(bpp) {
             out.push(match (unit, img.is_bigendian) {
                 (DepthUnit::Millimetres, false) => {
