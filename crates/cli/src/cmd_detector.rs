@@ -269,12 +269,8 @@ fn source_labels(s: &dyn dreamitate_detect::SampleSource) -> Vec<String> {
 /// The network for the run: the input size rounded down to a multiple of 8 (the network's
 /// total stride), frames are resized to it.
 fn model_config(a: &TrainArgs, labels: Vec<String>, w: u32, h: u32) -> ModelConfig {
-    let round = |v: u32| (v / 8 * 8).max(8);
-    let mut m = ModelConfig::new(
-        labels,
-        round(a.width.unwrap_or(w)),
-        round(a.height.unwrap_or(h)),
-    );
+    let (w, h) = ModelConfig::stride_size(a.width.unwrap_or(w), a.height.unwrap_or(h));
+    let mut m = ModelConfig::new(labels, w, h);
     if let Some(depth) = a.depth {
         m.use_depth = depth;
     }

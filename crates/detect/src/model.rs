@@ -217,6 +217,13 @@ impl From<Architecture> for String {
 }
 
 impl ModelConfig {
+    /// The input size the network takes for images of `w × h`: each side rounded down to a
+    /// multiple of 8, its total stride (at least 8); frames are resized to it.
+    pub fn stride_size(w: u32, h: u32) -> (u32, u32) {
+        let round = |v: u32| (v / 8 * 8).max(8);
+        (round(w), round(h))
+    }
+
     /// The default small network for `labels` at `width × height`.
     pub fn new(labels: Vec<String>, width: u32, height: u32) -> Self {
         Self {

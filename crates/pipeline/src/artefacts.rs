@@ -245,12 +245,6 @@ pub fn blob_colours(bank: &ObjectBank) -> Result<Vec<BlobColour>> {
         .collect()
 }
 
-/// Stride-8 size the detector takes for images of `w × h` (its heads work at strides 4 and 8).
-pub fn model_size(w: u32, h: u32) -> (u32, u32) {
-    let round = |v: u32| (v / 8 * 8).max(8);
-    (round(w), round(h))
-}
-
 /// The minutes of the cap a round has left after `spent_s` seconds of earlier rounds.
 fn remaining_cap(plan: &TaskPlan, spent_s: f64) -> Result<Option<f64>> {
     match plan.detector_max_minutes {
@@ -586,7 +580,7 @@ fn train_round(
     max_minutes: Option<f64>,
     progress: &dyn crate::progress::Progress,
 ) -> Result<DetectorRun> {
-    let (w, h) = model_size(backgrounds[0].width(), backgrounds[0].height());
+    let (w, h) = ModelConfig::stride_size(backgrounds[0].width(), backgrounds[0].height());
     let dreamer = Dreamer::new(bank, backgrounds, config, plan.detector_seed)?;
     let source = DreamSource::new(dreamer);
     let model = ModelConfig::new(SampleSource::labels(&source).to_vec(), w, h);
