@@ -34,6 +34,26 @@ pub enum CalibError {
     Degenerate(String),
     #[error("the calibration did not converge: {0}")]
     Diverged(String),
+    #[error(
+        "the board was found in {found} of {frames} frames; hand-eye calibration needs at \
+         least {need} (10 to 15 arm poses, each turning the board about a different axis, are \
+         recommended). {why}"
+    )]
+    TooFewBoards {
+        found: usize,
+        frames: usize,
+        need: usize,
+        /// Why the first frames left out were.
+        why: String,
+    },
+    #[error(
+        "the recording has no robot log (no control steps with tool poses); hand-eye \
+         calibration pairs each view with the tool pose it was taken at"
+    )]
+    NoRobotLog,
+    /// Reading the recording failed.
+    #[error(transparent)]
+    Core(#[from] dreamitate_core::CoreError),
 }
 
 pub type Result<T> = std::result::Result<T, CalibError>;

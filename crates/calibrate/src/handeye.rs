@@ -58,6 +58,12 @@ pub struct HandEye {
     pub rms_px: f64,
     /// The same per view.
     pub view_rms_px: Vec<f64>,
+    /// Per view, how far the camera pose that view alone gives (`E_k · Y · C_k⁻¹`, with the
+    /// board pose `C_k` from that view's corners) lies from the joint solution: metres and
+    /// degrees. A view far off the others points to a board that slipped, a pose logged at the
+    /// wrong time or a mis-detected board.
+    pub view_position_m: Vec<f64>,
+    pub view_rotation_deg: Vec<f64>,
     /// One standard deviation of the camera's position (metres) and orientation (degrees),
     /// from the refinement's covariance with the noise level its residuals show.
     pub sigma_position_m: f64,
@@ -211,6 +217,14 @@ pub fn calibrate(
             (r.iter().map(|e| e * e).sum::<f64>() / points.len() as f64).sqrt()
         })
         .collect();
+    let (view_position_m, view_rotation_deg) = tools
+        .iter()
+        .zip(&boards)
+        .map(|(e, c)| {
+            let d = x.inverse() * (e * y * c.inverse());
+            (d.translation.vector.norm(), d.rotation.angle().to_degrees())
+        })
+        .unzip();
     let dof = (sol.residuals as f64 - 12.0).max(1.0);
     let (sigma_position_m, sigma_rotation_deg) = match sol.jtj.clone().try_inverse() {
         Some(inv) => {
@@ -226,6 +240,8 @@ pub fn calibrate(
         closed_form: x0,
         rms_px,
         view_rms_px,
+        view_position_m,
+        view_rotation_deg,
         sigma_position_m,
         sigma_rotation_deg,
     })

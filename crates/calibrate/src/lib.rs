@@ -11,6 +11,8 @@
 //! - [`handeye`]: `AX = XB` for the camera's pose `X` (Park–Martin), then one joint
 //!   Levenberg–Marquardt refinement of the camera's pose and the board's pose on the tool
 //!   against every corner of every view.
+//! - [`recording`]: all of it on a recording (an episode of board views and the robot's log),
+//!   skipping the frames where the board is not found.
 //!
 //! Poses use nalgebra's `Isometry3` inside; what is written to disk is
 //! [`dreamitate_core::Pose`], the episode format's one pose type.
@@ -20,8 +22,10 @@ pub mod error;
 pub mod handeye;
 mod lm;
 pub mod pnp;
+pub mod recording;
 
 pub use board::{Checkerboard, detect_corners};
 pub use error::{CalibError, Result};
 pub use handeye::{CalibrationView, HandEye, MIN_VIEWS, calibrate};
 pub use pnp::{BoardPose, board_pose};
+pub use recording::{RecordingCalibration, calibrate_recording};

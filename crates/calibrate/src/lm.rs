@@ -2,6 +2,19 @@
 //! (poses are updated on the manifold, not as raw numbers), with a central-difference
 //! Jacobian: the problems here have at most a dozen unknowns, where differencing costs far
 //! less than the bugs of hand-written derivatives.
+//!
+//! Why not the `levenberg-marquardt` crate (a MINPACK port; 0.15.0, the latest release, was
+//! checked): it is built on nalgebra 0.34 while the workspace uses 0.35, so it would compile a
+//! second nalgebra and simba and every residual vector and Jacobian would be copied between
+//! the two versions' types. It also works on a plain parameter vector (a pose needs a fixed
+//! chart around the start) and does not hand back `JᵀJ`, which the calibration's covariance
+//! needs. Measured on the board-pose problem (6 unknowns, 30 corners with 0.3 px noise, the
+//! same residuals and start, 2000 seeded trials, release build on a 2-core machine busy with
+//! another build): both reach the same minima (mean cost 4.876117 px², the same worst
+//! position error), the crate in 174 µs per solve against 370 µs here. That does not pay
+//! for the second nalgebra: in a 12-view 640×480 calibration (RealSense model, seed 1) the
+//! board poses and the hand-eye solve, all the least squares there is, take 9 ms of 366 ms
+//! (corner detection and image decoding take the rest), so the crate would save about 1 %.
 
 use nalgebra::{DMatrix, DVector, Isometry3, Vector3};
 

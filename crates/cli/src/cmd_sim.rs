@@ -36,6 +36,11 @@ pub enum SimCommand {
     ///
     /// Example: dreamitate sim background --task ring-on-tower --out runs/bg
     Background(BackgroundArgs),
+    /// Record a calibration episode: the arm holds a checkerboard at seeded poses in front of
+    /// the default camera, one frame per pose, for `dreamitate calibrate`.
+    ///
+    /// Example: dreamitate sim calibration --poses 12 --sensor realsense --out runs/calib
+    Calibration(crate::cmd_calibrate::SimCalibrationArgs),
     /// Run the scripted demonstrator on many seeds (no rendering) and report its success rate.
     ///
     /// Example: dreamitate sim eval --task all --seeds 50
@@ -352,6 +357,7 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             );
             println!("{}", a.output.out.display());
         }
+        SimCommand::Calibration(a) => crate::cmd_calibrate::record(a)?,
         SimCommand::Eval(a) => {
             let tasks: Vec<TaskKind> = if a.task == "all" {
                 TaskKind::ALL.to_vec()

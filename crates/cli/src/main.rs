@@ -5,6 +5,7 @@
 
 mod cmd_bank;
 mod cmd_bench;
+mod cmd_calibrate;
 mod cmd_detector;
 mod cmd_dream;
 mod cmd_embed;
@@ -42,6 +43,9 @@ enum Command {
     /// Simulated tabletop: record demonstrations and background episodes.
     #[command(subcommand)]
     Sim(cmd_sim::SimCommand),
+    /// The camera's pose in the robot's base frame from views of a checkerboard held by the
+    /// gripper (hand-eye calibration), written as JSON and into episodes.
+    Calibrate(cmd_calibrate::CalibrateArgs),
     /// Import a real RGB-D recording (ROS 1 bag, MCAP, TUM RGB-D or plain folder) as an episode.
     Import(cmd_import::ImportArgs),
     /// Object bank: object masks from background subtraction, and crops added by hand.
@@ -90,6 +94,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Sim(c) => cmd_sim::run(c),
+        Command::Calibrate(a) => cmd_calibrate::run(a),
         Command::Import(a) => cmd_import::run(a),
         Command::Bank(c) => cmd_bank::run(c),
         Command::Dream(a) => cmd_dream::run(a),

@@ -14,11 +14,14 @@
 //!   a mistake, a learned controller), and background episodes.
 //! - [`render`], [`views`], [`bench`](mod@bench): the camera, its placements, the render benchmark.
 //! - [`sensor`]: the errors of a real RGB-D sensor (RealSense, Kinect) applied after rendering.
+//! - [`calibration`]: a checkerboard held by the arm, drawn into rendered views, and
+//!   recordings of it for hand-eye calibration.
 //!
 //! World frame: z up, table top at z = 0, table centred on the origin, the arm's base at the
 //! table's −x edge, the default camera looking from +x.
 
 pub mod bench;
+pub mod calibration;
 pub mod render;
 pub mod sensor;
 pub mod views;
