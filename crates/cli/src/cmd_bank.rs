@@ -5,7 +5,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_core::{Episode, Frame, Mask, io};
 use dreamitate_dream::{
     CropSource, ForegroundRule, LabelSpec, ObjectBank, SegmentConfig, add_instance_distractors,
-    iou_against_ground_truth, paint_out, segment,
+    background_of, iou_against_ground_truth, leading_empty_frames, paint_out, segment,
 };
 use dreamitate_pipeline::bank::{BankBuild, BankSpec, NAMING_OVERLAY};
 use std::path::{Path, PathBuf};
@@ -14,9 +14,13 @@ use std::path::{Path, PathBuf};
 pub enum BankCommand {
     /// Cut the objects out of episode frames by background subtraction and save them as a bank.
     ///
-    /// Frame I of the episode is the empty scene; in frames J, K, … the objects stand apart.
-    /// Each object frame must give exactly the named objects, else nothing is written and the
-    /// message says how many were found and which threshold to change.
+    /// Some frames of the episode show the empty scene (by default the frames it starts with
+    /// before the objects appear); in frames J, K, … the objects stand apart. The empty frames'
+    /// per-pixel median is the background and their spread, with the published depth noise of
+    /// the sensor the episode names, sets how far each pixel must change, so a noisy camera's
+    /// far wall is not taken for an object. Each object frame must give exactly the named
+    /// objects, else nothing is written and the message says how many were found and which
+    /// threshold to change.
     Create(CreateArgs),
     /// Add one crop (a frame and the object's mask) to a bank, creating the bank if needed.
     ///
@@ -135,9 +139,17 @@ struct SegmentArgs {
     /// Per-channel colour difference (0-255) above which a pixel is foreground.
     #[arg(long, default_value_t = SegmentConfig::default().colour_threshold)]
     colour_threshold: f32,
-    /// Depth difference in metres above which a pixel is foreground.
+    /// Depth difference in metres above which a pixel is foreground: the least threshold,
+    /// raised per pixel with the depth noise (--noise-sigmas).
     #[arg(long, default_value_t = SegmentConfig::default().depth_threshold)]
     depth_threshold: f32,
+    /// How many standard deviations of the background's noise a pixel must change by: each
+    /// pixel's depth threshold is max(--depth-threshold, K·σ), σ from the spread of the empty
+    /// frames and the recorded sensor's published σ(z) (e.g. a RealSense's 4 mm at 1 m, 35 mm
+    /// at 3 m), and its colour threshold likewise. Exact (ideal) depth has σ = 0; 0 turns the
+    /// noise model off (fixed thresholds).
+    #[arg(long, default_value_t = SegmentConfig::default().noise_sigmas)]
+    noise_sigmas: f32,
     /// How the colour and depth tests combine.
     #[arg(long, value_enum, default_value = "either")]
     rule: Rule,
@@ -163,6 +175,7 @@ impl SegmentArgs {
         SegmentConfig {
             colour_threshold: self.colour_threshold,
             depth_threshold: self.depth_threshold,
+            noise_sigmas: self.noise_sigmas,
             rule: match self.rule {
                 Rule::Either => ForegroundRule::Either,
                 Rule::Both => ForegroundRule::Both,
@@ -177,6 +190,35 @@ impl SegmentArgs {
             fill_holes: !self.no_fill_holes,
         }
     }
+}
+
+/// A set of frame indices from the command line.
+#[derive(Debug, Clone, PartialEq)]
+struct FrameSet(Vec<usize>);
+
+/// `A-B` (inclusive, at most 100 000 frames), or `I,J,K`, or one index.
+fn parse_frame_set(s: &str) -> Result<FrameSet, String> {
+    let index = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("'{v}' is not a frame index (give A-B or I,J,K)"))
+    };
+    let frames: Vec<usize> = if let Some((a, b)) = s.split_once('-') {
+        let (a, b) = (index(a)?, index(b)?);
+        if a > b || b - a >= 100_000 {
+            return Err(format!(
+                "'{s}': a range A-B needs A <= B, at most 100000 frames"
+            ));
+        }
+        (a..=b).collect()
+    } else {
+        s.split(',').map(index).collect::<Result<_, _>>()?
+    };
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(d) = frames.iter().find(|&&f| !seen.insert(f)) {
+        return Err(format!("'{s}' names frame {d} twice"));
+    }
+    Ok(FrameSet(frames))
 }
 
 /// `NAME@X,Y`: the object under pixel (X, Y) is NAME.
@@ -213,10 +255,14 @@ pub struct CreateArgs {
     /// Camera view to use.
     #[arg(long, default_value_t = 0)]
     view: usize,
-    /// Frame showing the empty scene.
-    #[arg(long, default_value_t = 0)]
-    background_frame: usize,
-    /// Frames in which the objects stand apart (default: every other frame).
+    /// Frames showing the empty scene: a range A-B (inclusive) or a list I,J,K. Default: the
+    /// frames the episode starts with before the objects appear (frame 0, and each next frame
+    /// in which background subtraction against the ones before it finds nothing), at most 60.
+    /// Several frames of a still, empty scene let background subtraction measure each pixel's
+    /// noise; one frame of a noisy sensor carries its noise into every comparison.
+    #[arg(long, alias = "background-frame", value_name = "A-B|I,J,..", value_parser = parse_frame_set)]
+    background_frames: Option<FrameSet>,
+    /// Frames in which the objects stand apart (default: every frame but the background ones).
     #[arg(long, value_delimiter = ',')]
     frames: Vec<usize>,
     /// Object names, given to the objects found in each frame from left to right.
@@ -417,23 +463,36 @@ fn create(a: CreateArgs) -> anyhow::Result<()> {
         );
     }
     let episode = Episode::open(&a.episode)?;
+    let segment = a.segment.config();
+    let background: Vec<usize> = match &a.background_frames {
+        Some(FrameSet(f)) => f.clone(),
+        None => {
+            let n = leading_empty_frames(&episode.recording(), a.view, &segment)?;
+            (0..n).collect()
+        }
+    };
     let frames: Vec<usize> = if a.frames.is_empty() {
         (0..episode.num_frames())
-            .filter(|&f| f != a.background_frame)
+            .filter(|f| !background.contains(f))
             .collect()
     } else {
         a.frames.clone()
     };
+    println!(
+        "background: {} frame(s) of the empty scene ({})",
+        background.len(),
+        describe_frames(&background)
+    );
     let spec = BankSpec {
         view: a.view,
-        background_frame: a.background_frame,
+        background_frames: background,
         frames: frames.clone(),
         names: if a.at.is_empty() {
             LabelSpec::LeftToRight(a.labels.clone())
         } else {
             LabelSpec::Seeds(a.at.clone())
         },
-        segment: a.segment.config(),
+        segment,
         allow_border: a.allow_border,
     };
     let BankBuild { bank, found } =
@@ -470,6 +529,22 @@ fn create(a: CreateArgs) -> anyhow::Result<()> {
         println!("  mean {:.4}  min {:.4}", report.mean, report.min);
     }
     Ok(())
+}
+
+/// `0-4` for a run of frames, `0, 2, 3` otherwise.
+fn describe_frames(f: &[usize]) -> String {
+    match (f.first(), f.last()) {
+        (Some(&a), Some(&b)) if f.len() > 2 && f.windows(2).all(|w| w[1] == w[0] + 1) => {
+            format!("frames {a}-{b}")
+        }
+        _ => format!(
+            "frame(s) {}",
+            f.iter()
+                .map(|i| i.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
 }
 
 fn add(a: AddArgs) -> anyhow::Result<()> {
@@ -516,7 +591,8 @@ fn add(a: AddArgs) -> anyhow::Result<()> {
             m
         }
         (None, Some(b), Some((x, y)), Some(ep)) => {
-            let bg = ep.frame(a.view, b)?;
+            // With the sensor's noise model the episode names, as `bank create` has it.
+            let bg = background_of(&ep.recording(), a.view, &[b])?;
             let spec = LabelSpec::Seeds(vec![(a.label.clone(), x, y)]);
             let mut found = segment::find_objects(&bg, &frame, &spec, &a.segment.config())?;
             found.remove(0).1.mask
@@ -564,6 +640,32 @@ mod tests {
         create(Cli::try_parse_from(argv).unwrap().create)
             .unwrap_err()
             .to_string()
+    }
+
+    #[test]
+    fn background_frames_parse_as_ranges_or_lists() {
+        assert_eq!(parse_frame_set("0-4"), Ok(FrameSet(vec![0, 1, 2, 3, 4])));
+        assert_eq!(parse_frame_set("3"), Ok(FrameSet(vec![3])));
+        assert_eq!(parse_frame_set("0,2,5"), Ok(FrameSet(vec![0, 2, 5])));
+        for bad in ["4-2", "a", "1,1", "-3", "", "0-99999999"] {
+            assert!(parse_frame_set(bad).is_err(), "'{bad}' parsed");
+        }
+        // The older singular flag still names the empty scene.
+        let argv = [
+            "bank",
+            "--episode",
+            "e",
+            "--out",
+            "b",
+            "--labels",
+            "a",
+            "--background-frame",
+            "0",
+        ];
+        let args = Cli::try_parse_from(argv).unwrap().create;
+        assert_eq!(args.background_frames, Some(FrameSet(vec![0])));
+        assert_eq!(describe_frames(&[0, 1, 2, 3]), "frames 0-3");
+        assert_eq!(describe_frames(&[0, 2]), "frame(s) 0, 2");
     }
 
     #[test]

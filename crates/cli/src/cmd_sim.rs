@@ -31,10 +31,13 @@ pub enum SimCommand {
     Demo(DemoArgs),
     /// Record a background episode for background subtraction.
     ///
-    /// Frame 0 is the empty scene (table and arm, no objects); frames 1..=N show the task's
-    /// objects placed apart and unoccluded at seeded positions.
+    /// Frames 0..E are the empty scene (table and arm, no objects; E = --empty-frames, 1 by
+    /// default); the next N frames show the task's objects placed apart and unoccluded at
+    /// seeded positions. With a noisy --sensor, record several empty frames: background
+    /// subtraction then models each pixel's noise from them (`bank create` finds them).
     ///
-    /// Example: dreamitate sim background --task ring-on-tower --out runs/bg
+    /// Example: dreamitate sim background --task ring-on-tower --sensor realsense
+    /// --empty-frames 5 --out runs/bg
     Background(BackgroundArgs),
     /// Record a calibration episode: the arm holds a checkerboard at seeded poses in front of
     /// the default camera, one frame per pose, for `dreamitate calibrate`.
@@ -175,9 +178,14 @@ pub struct BackgroundArgs {
     /// Seed of the object placements and random views.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Frames with the objects placed (after the empty frame 0), at most 1000.
+    /// Frames with the objects placed (after the empty frames), at most 1000.
     #[arg(long, default_value_t = 4)]
     placements: usize,
+    /// Frames of the empty scene before the objects are placed, each with its own sensor
+    /// noise (1 to 1000): their per-pixel median and spread are the background that `bank
+    /// create` subtracts, so a noisy sensor (realsense, kinect) wants 5 or more.
+    #[arg(long, default_value_t = 1)]
+    empty_frames: usize,
     #[command(flatten)]
     output: OutputArgs,
     #[command(flatten)]
@@ -334,7 +342,10 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
                 );
             }
             let cfg = a.world.env_config(EffectorKind::Robot)?;
-            let rec = a.output.record_config(None)?;
+            let rec = RecordConfig {
+                empty_frames: a.empty_frames,
+                ..a.output.record_config(None)?
+            };
             let bar = progress::bar(1, "background");
             let summary = record::record_background(
                 a.task,
@@ -350,10 +361,11 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
             )?;
             bar.finish_and_clear();
             tracing::info!(
-                "{}: {} frames x {} views (frame 0 empty)",
+                "{}: {} frames x {} views (frames 0..{} empty)",
                 a.output.out.display(),
                 summary.frames,
-                summary.views
+                summary.views,
+                a.empty_frames
             );
             println!("{}", a.output.out.display());
         }

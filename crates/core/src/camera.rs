@@ -139,6 +139,89 @@ impl std::str::FromStr for SensorModel {
     }
 }
 
+impl SensorModel {
+    /// The model's published depth error, `None` for [`SensorModel::Ideal`] (exact depth). Here
+    /// rather than in the simulator so that a reader of a recording (background subtraction)
+    /// can scale its depth tests with the noise of the sensor the recording names, from the one
+    /// formula the simulator draws its noise with.
+    pub fn depth_noise(self) -> Option<DepthNoise> {
+        match self {
+            Self::Ideal => None,
+            Self::RealSense => Some(DepthNoise::REALSENSE_D435),
+            Self::Kinect => Some(DepthNoise::KINECT_V1),
+        }
+    }
+}
+
+/// How the depth error's standard deviation depends on the distance (and the surface angle).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AxialNoise {
+    /// Stereo matching: a Gaussian disparity error of `rms_px` pixels of the depth imager, so
+    /// the depth error is σ_z = z²·rms / (f·B) (Intel's depth-tuning white papers; the RMS
+    /// error model of the D4xx family).
+    Disparity { rms_px: f32 },
+    /// An empirical fit σ_z = a + b·(z − z0)² + c/√z · θ²/(π/2 − θ)² in metres, θ the angle
+    /// between the surface normal and the viewing ray (Nguyen, Izadi & Lovell 2012, "Modeling
+    /// Kinect sensor noise for improved 3D reconstruction and tracking").
+    Fitted { a: f32, b: f32, z0: f32, c: f32 },
+}
+
+impl AxialNoise {
+    /// σ_z in metres at depth `z` (metres), given the angle term θ²/(π/2 − θ)² of the viewing
+    /// angle (0 for a surface facing the camera) and the product `focal_baseline` of the depth
+    /// imager's focal length (its native pixels) and the triangulation baseline (metres).
+    #[inline]
+    pub fn sigma(&self, z: f32, angle_term: f32, focal_baseline: f32) -> f32 {
+        match *self {
+            Self::Disparity { rms_px } => z * z * rms_px / focal_baseline,
+            Self::Fitted { a, b, z0, c } => a + b * (z - z0) * (z - z0) + c / z.sqrt() * angle_term,
+        }
+    }
+}
+
+/// A sensor model's published depth error: the axial model and the triangulation geometry it
+/// is stated in. The simulator's sensor presets (`dreamitate_sim::sensor::SensorParams`, where
+/// the sources of every value are given) take these values, so what a recording is drawn with
+/// and what a reader expects of it are one set of numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DepthNoise {
+    pub axial: AxialNoise,
+    /// Focal length of the depth imager in its own pixels at its native resolution.
+    pub focal_px: f32,
+    /// Distance between the two viewpoints of the triangulation, metres.
+    pub baseline_m: f32,
+}
+
+impl DepthNoise {
+    /// Intel RealSense D435 at 848×480: 0.08 px RMS disparity, f ≈ 424 px, B = 50 mm
+    /// (σ_z = 3.8 mm at 1 m, 15 mm at 2 m).
+    pub const REALSENSE_D435: Self = Self {
+        axial: AxialNoise::Disparity { rms_px: 0.08 },
+        focal_px: 424.0,
+        baseline_m: 0.050,
+    };
+    /// The first Kinect at 640×480: σ_z = 0.0012 + 0.0019·(z − 0.4)² m plus the angle term
+    /// (Nguyen, Izadi & Lovell 2012), f = 580 px, B = 75 mm (1.9 mm at 1 m, 6.1 mm at 2 m).
+    pub const KINECT_V1: Self = Self {
+        axial: AxialNoise::Fitted {
+            a: 0.0012,
+            b: 0.0019,
+            z0: 0.4,
+            c: 0.0001,
+        },
+        focal_px: 580.0,
+        baseline_m: 0.075,
+    };
+
+    /// σ_z in metres at depth `z` with the angle term θ²/(π/2 − θ)² (see [`AxialNoise::sigma`]).
+    #[inline]
+    pub fn sigma(&self, z: f32, angle_term: f32) -> f32 {
+        self.axial
+            .sigma(z, angle_term, self.focal_px * self.baseline_m)
+    }
+}
+
 /// How a view's images were made: the sensor and the compression its colour went through.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SensorInfo {
@@ -163,6 +246,21 @@ mod tests {
             );
         }
         assert!("RealSense".parse::<SensorModel>().is_err());
+    }
+
+    #[test]
+    fn published_depth_noise_has_its_known_values() {
+        assert_eq!(SensorModel::Ideal.depth_noise(), None);
+        let rs = SensorModel::RealSense.depth_noise().unwrap();
+        // z²·0.08 / (424·0.05): 3.77 mm at 1 m, 15.1 mm at 2 m, four times per doubling.
+        assert!((rs.sigma(1.0, 0.0) - 0.08 / 21.2).abs() < 1e-7);
+        assert!((rs.sigma(2.0, 0.0) / rs.sigma(1.0, 0.0) - 4.0).abs() < 1e-5);
+        let k = SensorModel::Kinect.depth_noise().unwrap();
+        assert!((k.sigma(1.0, 0.0) - (0.0012 + 0.0019 * 0.36)).abs() < 1e-7);
+        assert!((k.sigma(2.0, 0.0) - 0.006064).abs() < 1e-6);
+        // The angle term raises the Kinect's σ only.
+        assert!(k.sigma(1.0, 4.0) > k.sigma(1.0, 0.0) + 3e-4);
+        assert_eq!(rs.sigma(1.0, 4.0), rs.sigma(1.0, 0.0));
     }
 
     #[test]

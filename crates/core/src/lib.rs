@@ -19,7 +19,7 @@ pub mod recording;
 pub mod stats;
 
 pub use bbox::BBox;
-pub use camera::{Camera, Intrinsics, SensorInfo, SensorModel};
+pub use camera::{AxialNoise, Camera, DepthNoise, Intrinsics, SensorInfo, SensorModel};
 pub use episode::{
     Episode, EpisodeMeta, EpisodeWriter, FORMAT_VERSION, FrameRecord, ObjectRecord, StepRecord,
     ViewMeta,

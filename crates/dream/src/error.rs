@@ -38,9 +38,10 @@ pub enum DreamError {
     },
     /// Background subtraction found nothing at all.
     #[error(
-        "no objects found (the frame looks like the background); lower --colour-threshold \
-         (now {colour_threshold}) or --depth-threshold (now {depth_threshold} m), or \
-         --min-area (now {min_area} px)"
+        "no objects found (the frame looks like the background: is it a frame of the empty \
+         scene?); lower --colour-threshold (now {colour_threshold}), --depth-threshold (now \
+         {depth_threshold} m) or --noise-sigmas, or --min-area-fraction (least area now \
+         {min_area} px)"
     )]
     NoObjects {
         colour_threshold: f32,

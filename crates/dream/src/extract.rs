@@ -3,8 +3,8 @@
 
 use crate::bank::{CropSource, ObjectBank};
 use crate::error::DreamError;
-use crate::segment::{Component, LabelSpec, SegmentConfig, find_objects};
-use dreamitate_core::{Episode, Frame, Recording};
+use crate::segment::{Background, Component, LabelSpec, SegmentConfig, components, find_objects};
+use dreamitate_core::{DepthNoise, Episode, Frame, Recording};
 use serde::Serialize;
 
 /// One object found in one frame.
@@ -15,16 +15,72 @@ pub struct Extracted {
     pub component: Component,
 }
 
-/// Finds and names the objects of each of `frames` (of view `view`) against frame
-/// `background`. `spec` names the objects of the first object frame (left to right, or by
-/// pixel seeds); in later frames, where the objects stand elsewhere, each object takes the
-/// name of the first-frame object it looks most like (colour histograms, best one-to-one
-/// assignment). Fails on the first frame that does not give exactly the named objects, so a
-/// caller never builds a bank from a partial result.
+/// The background model of frames `frames` (of view `view`) of a recording, the empty scene:
+/// their per-pixel median and spread, with the published depth noise of the sensor the view's
+/// camera record names (none where it names none, or the ideal sensor).
+pub fn background_of(
+    episode: &Recording,
+    view: usize,
+    frames: &[usize],
+) -> Result<Background, DreamError> {
+    if frames.is_empty() {
+        return Err(DreamError::Invalid(
+            "no background frames given (frames of the empty scene)".into(),
+        ));
+    }
+    let shown: Vec<Frame> = frames
+        .iter()
+        .map(|&f| episode.frame(view, f))
+        .collect::<Result<_, _>>()?;
+    Background::new(&shown, sensor_noise(episode, view))
+}
+
+/// The published depth noise of the sensor view `view`'s camera record names, if any.
+fn sensor_noise(episode: &Recording, view: usize) -> Option<DepthNoise> {
+    episode
+        .meta()
+        .views
+        .get(view)
+        .and_then(|v| v.sensor)
+        .and_then(|s| s.model.depth_noise())
+}
+
+/// Most leading frames [`leading_empty_frames`] looks at.
+pub const MAX_LEADING_EMPTY: usize = 60;
+
+/// How many frames the recording starts with that show the empty scene (at least 1, frame 0
+/// taken as empty, at most [`MAX_LEADING_EMPTY`]): frame k counts as empty while background
+/// subtraction against the frames before it finds no object in it. The default background of a
+/// recording that shows a still, empty table for a moment before the objects are placed, as
+/// one records it with a real camera; without such frames it is frame 0 alone.
+pub fn leading_empty_frames(
+    episode: &Recording,
+    view: usize,
+    cfg: &SegmentConfig,
+) -> Result<usize, DreamError> {
+    let mut shown = vec![episode.frame(view, 0)?];
+    let noise = sensor_noise(episode, view);
+    while shown.len() < episode.num_frames().min(MAX_LEADING_EMPTY) {
+        let next = episode.frame(view, shown.len())?;
+        let bg = Background::new(&shown, noise)?;
+        if !components(&bg, &next, cfg)?.is_empty() {
+            break;
+        }
+        shown.push(next);
+    }
+    Ok(shown.len())
+}
+
+/// Finds and names the objects of each of `frames` (of view `view`) against the empty scene of
+/// frames `background` (one or more: see [`background_of`]). `spec` names the objects of the
+/// first object frame (left to right, or by pixel seeds); in later frames, where the objects
+/// stand elsewhere, each object takes the name of the first-frame object it looks most like
+/// (colour histograms, best one-to-one assignment). Fails on the first frame that does not
+/// give exactly the named objects, so a caller never builds a bank from a partial result.
 pub fn extract_from_episode(
     episode: &Recording,
     view: usize,
-    background: usize,
+    background: &[usize],
     frames: &[usize],
     spec: &LabelSpec,
     cfg: &SegmentConfig,
@@ -32,12 +88,12 @@ pub fn extract_from_episode(
     let Some((&first, rest)) = frames.split_first() else {
         return Err(DreamError::Invalid("no object frames given".into()));
     };
-    if frames.contains(&background) {
+    if let Some(f) = frames.iter().find(|f| background.contains(f)) {
         return Err(DreamError::Invalid(format!(
-            "frame {background} is the background frame; pick other frames for the objects"
+            "frame {f} is a background frame; pick other frames for the objects"
         )));
     }
-    let bg = episode.frame(view, background)?;
+    let bg = background_of(episode, view, background)?;
     let frame = episode.frame(view, first)?;
     let named = find_objects(&bg, &frame, spec, cfg)
         .map_err(|e| DreamError::Invalid(format!("frame {first}: {e}")))?;
@@ -357,7 +413,7 @@ mod tests {
         let found = extract_from_episode(
             &ep.recording(),
             0,
-            0,
+            &[0],
             &[1, 2],
             &spec,
             &SegmentConfig::default(),
@@ -382,13 +438,16 @@ mod tests {
         let err = extract_from_episode(
             &ep.recording(),
             0,
-            0,
+            &[0],
             &[0],
             &spec,
             &SegmentConfig::default(),
         )
         .unwrap_err();
-        assert!(err.to_string().contains("background frame"), "{err}");
+        assert!(err.to_string().contains("a background frame"), "{err}");
+        // The recording starts with one empty frame: frame 1 shows the objects.
+        let cfg = SegmentConfig::default();
+        assert_eq!(leading_empty_frames(&ep.recording(), 0, &cfg).unwrap(), 1);
 
         // The same episode's instances cut as distractors: the bank's labels are skipped, so
         // naming every instance takes none of them; naming one takes it in both frames.

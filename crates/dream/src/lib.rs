@@ -25,7 +25,7 @@ pub use dreamer::{DreamedObject, DreamedSample, Dreamer};
 pub use dreamitate_core::BBox;
 pub use error::DreamError;
 pub use extract::{
-    Extracted, IouReport, MaskIou, add_extracted, add_instance_distractors, extract_from_episode,
-    iou_against_ground_truth,
+    Extracted, IouReport, MaskIou, add_extracted, add_instance_distractors, background_of,
+    extract_from_episode, iou_against_ground_truth, leading_empty_frames,
 };
-pub use segment::{Component, ForegroundRule, LabelSpec, SegmentConfig};
+pub use segment::{Background, Component, ForegroundRule, LabelSpec, SegmentConfig};

@@ -17,8 +17,10 @@ pub const NAMING_OVERLAY: &str = "naming.png";
 pub struct BankSpec {
     /// Camera view the objects are cut from.
     pub view: usize,
-    /// Frame showing the empty scene.
-    pub background_frame: usize,
+    /// Frames showing the empty scene (one or more): background subtraction compares with
+    /// their per-pixel median and spread, so several frames of a noisy sensor are better than
+    /// one (see `dreamitate_dream::segment::Background`).
+    pub background_frames: Vec<usize>,
     /// Frames in which the objects stand apart.
     pub frames: Vec<usize>,
     /// Left to right, or a point per label (a user's click).
@@ -42,7 +44,7 @@ pub fn build(rec: &Recording, spec: &BankSpec, out: &Path) -> Result<BankBuild> 
     let found = dreamitate_dream::extract_from_episode(
         rec,
         spec.view,
-        spec.background_frame,
+        &spec.background_frames,
         &spec.frames,
         &spec.names,
         &spec.segment,

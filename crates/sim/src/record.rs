@@ -60,6 +60,9 @@ fn outcome_name(success: Option<bool>) -> &'static str {
     }
 }
 
+/// Most frames of the empty scene a background episode may start with.
+pub const MAX_EMPTY_FRAMES: usize = 1000;
+
 /// Camera and frame settings of a recording.
 #[derive(Debug, Clone)]
 pub struct RecordConfig {
@@ -82,6 +85,11 @@ pub struct RecordConfig {
     /// Store the colour as JPEG of this quality (1..=100) decoded again, as a recorder of
     /// `sensor_msgs/CompressedImage` does; `None` keeps it lossless.
     pub jpeg_quality: Option<u8>,
+    /// Frames of the empty scene a background episode starts with (at least 1), each with the
+    /// sensor's own noise: background subtraction takes their per-pixel median and spread, as
+    /// one would record a second of the empty table with a real camera. Only
+    /// [`record_background`] reads it.
+    pub empty_frames: usize,
 }
 
 impl Default for RecordConfig {
@@ -96,6 +104,7 @@ impl Default for RecordConfig {
             camera_only: false,
             sensor: SensorModel::Ideal,
             jpeg_quality: None,
+            empty_frames: 1,
         }
     }
 }
@@ -125,6 +134,12 @@ impl RecordConfig {
             && !(1..=100).contains(&q)
         {
             return Err(SensorError::JpegQuality(q).into());
+        }
+        if !(1..=MAX_EMPTY_FRAMES).contains(&self.empty_frames) {
+            return Err(RecordError::Config(format!(
+                "empty frames must be within 1..={MAX_EMPTY_FRAMES}, got {}",
+                self.empty_frames
+            )));
         }
         Ok(())
     }
@@ -528,9 +543,10 @@ fn extras(
     m
 }
 
-/// Records a background episode: frame 0 shows the empty scene (table and arm), frames
-/// `1..=placements` show the task's objects placed apart and unoccluded at seeded positions
-/// (no distractors or occluders), for background subtraction.
+/// Records a background episode: frames `0..E` show the empty scene (table and arm; E =
+/// [`RecordConfig::empty_frames`], 1 by default), frames `E..E + placements` the task's objects
+/// placed apart and unoccluded at seeded positions (no distractors or occluders), for
+/// background subtraction. Several empty frames let it model the sensor's noise per pixel.
 pub fn record_background(
     kind: TaskKind,
     config: &EnvConfig,
@@ -579,11 +595,18 @@ pub fn record_background(
             action: None,
         }
     };
-    steps.push(state_record(&empty, 0.0));
-    sink.capture(&empty, 0.0, 0);
+    let e = rec.empty_frames;
+    let total = (e + placements) as u64;
+    // The empty frames are one step each, a second apart: a still scene seen again, whose
+    // only change from frame to frame is the sensor's noise.
+    for k in 0..e {
+        steps.push(state_record(&empty, k as f64));
+        sink.capture(&empty, k as f64, k);
+        progress(k as u64 + 1, total);
+    }
     instances.extend(empty.instances().clone());
-    progress(1, placements as u64 + 1);
-    for k in 1..=placements {
+    for p in 1..=placements {
+        let k = e - 1 + p;
         let mut w = World::new(config.effector, config.physics)?;
         let xy = apart_positions(&task, &mut rng);
         for (spec, p) in task.objects.iter().zip(&xy) {
@@ -599,7 +622,7 @@ pub fn record_background(
         steps.push(state_record(&w, t));
         sink.capture(&w, t, k);
         instances.extend(w.instances().clone());
-        progress(k as u64 + 1, placements as u64 + 1);
+        progress(k as u64 + 1, total);
     }
     if let Some(e) = sink.error.take() {
         return Err(e);
@@ -1060,5 +1083,42 @@ mod tests {
         let e = record("bad", SensorModel::Ideal, Some(0)).unwrap_err();
         assert!(e.to_string().contains("1..=100"), "{e}");
         assert!(!tmp.path().join("bad").exists());
+    }
+
+    #[test]
+    fn several_empty_frames_differ_only_by_the_sensors_noise() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = EnvConfig::default();
+        let record = |name: &str, sensor, empty_frames| {
+            let rec = RecordConfig {
+                sensor,
+                empty_frames,
+                ..small(1)
+            };
+            let dir = tmp.path().join(name);
+            record_background(TaskKind::BlockOnBlock, &cfg, 2, 2, &rec, &dir, &|_, _| {})
+                .map(|s| (s, Episode::open(&dir).unwrap()))
+        };
+        let (s, ep) = record("ideal", SensorModel::Ideal, 3).unwrap();
+        assert_eq!((s.frames, ep.num_frames()), (5, 5));
+        let (one_s, one) = record("one", SensorModel::Ideal, 1).unwrap();
+        // The same empty scene three times, then the placements of a one-frame episode.
+        for f in 0..3 {
+            assert_eq!(ep.frame(0, f).unwrap(), one.frame(0, 0).unwrap());
+            assert!(
+                ep.meta().frames[f]
+                    .objects
+                    .iter()
+                    .all(|o| o.label != "red_cube")
+            );
+        }
+        assert_eq!(ep.frame(0, 3).unwrap(), one.frame(0, 1).unwrap());
+        assert_eq!(s.object_centres[3], one_s.object_centres[1]);
+        // Through a RealSense the empty frames differ, by noise alone.
+        let (_, real) = record("real", SensorModel::RealSense, 3).unwrap();
+        let (a, b) = (real.frame(0, 0).unwrap(), real.frame(0, 1).unwrap());
+        assert_ne!(a.depth().as_raw(), b.depth().as_raw());
+        let e = record("none", SensorModel::Ideal, 0).unwrap_err();
+        assert!(e.to_string().contains("empty frames"), "{e}");
     }
 }

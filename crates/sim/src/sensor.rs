@@ -23,8 +23,8 @@
 //! [`SensorParams::kinect_v1`]; values chosen here rather than published say so.
 
 use crate::render::{encode_srgb, srgb_decode_lut, srgb_lut};
+pub use dreamitate_core::{AxialNoise, DepthNoise, SensorInfo, SensorModel};
 use dreamitate_core::{Camera, DepthImage, Frame, RgbImage};
-pub use dreamitate_core::{SensorInfo, SensorModel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -42,20 +42,6 @@ pub enum SensorError {
         height: u32,
         message: String,
     },
-}
-
-/// How the depth error's standard deviation depends on the distance (and the surface angle).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum AxialNoise {
-    /// Stereo matching: a Gaussian disparity error of `rms_px` pixels of the depth imager, so
-    /// the depth error is σ_z = z²·rms / (f·B) (Intel's depth-tuning white papers; the RMS
-    /// error model of the D4xx family).
-    Disparity { rms_px: f32 },
-    /// An empirical fit σ_z = a + b·(z − z0)² + c/√z · θ²/(π/2 − θ)² in metres, θ the angle
-    /// between the surface normal and the viewing ray (Nguyen, Izadi & Lovell 2012, "Modeling
-    /// Kinect sensor noise for improved 3D reconstruction and tracking").
-    Fitted { a: f32, b: f32, z0: f32, c: f32 },
 }
 
 /// The depth half of a sensor model.
@@ -149,12 +135,14 @@ impl SensorParams {
     ///   4 levels of 255 RMS at mid-grey), exposure ±0.3 stops, white balance ±8 %, vignetting
     ///   0.3 of cos⁴, blur 0.5 px: chosen, typical of the D435's RGB module, not a datasheet.
     pub fn realsense_d435() -> Self {
+        // The error model a reader of the recording also uses (core's `DepthNoise`).
+        let noise = DepthNoise::REALSENSE_D435;
         Self {
             depth: DepthParams {
-                focal_px: 424.0,
-                baseline_m: 0.050,
+                focal_px: noise.focal_px,
+                baseline_m: noise.baseline_m,
                 baseline_side: 1.0,
-                axial: AxialNoise::Disparity { rms_px: 0.08 },
+                axial: noise.axial,
                 disparity_step_px: 1.0 / 32.0,
                 min_range_m: 0.28,
                 max_range_m: 6.0,
@@ -188,17 +176,13 @@ impl SensorParams {
     /// - Edge, grazing, dark and colour parameters chosen as for the RealSense, with a noisier
     ///   colour camera (full well 600 e⁻, read noise 4 e⁻) and stronger vignetting.
     pub fn kinect_v1() -> Self {
+        let noise = DepthNoise::KINECT_V1;
         Self {
             depth: DepthParams {
-                focal_px: 580.0,
-                baseline_m: 0.075,
+                focal_px: noise.focal_px,
+                baseline_m: noise.baseline_m,
                 baseline_side: 1.0,
-                axial: AxialNoise::Fitted {
-                    a: 0.0012,
-                    b: 0.0019,
-                    z0: 0.4,
-                    c: 0.0001,
-                },
+                axial: noise.axial,
                 disparity_step_px: 1.0 / 8.0,
                 min_range_m: 0.5,
                 max_range_m: 4.5,
@@ -242,14 +226,11 @@ impl DepthParams {
     }
 
     /// σ_z at depth `z` given the angle term θ²/(π/2 − θ)² of the viewing angle.
+    /// (The formula is core's [`AxialNoise::sigma`], shared with the readers of recordings.)
     #[inline(always)]
     fn sigma(&self, z: f32, angle_term: f32) -> f32 {
-        match self.axial {
-            AxialNoise::Disparity { rms_px } => z * z * rms_px / (self.focal_px * self.baseline_m),
-            AxialNoise::Fitted { a, b, z0, c } => {
-                a + b * (z - z0) * (z - z0) + c / z.sqrt() * angle_term
-            }
-        }
+        self.axial
+            .sigma(z, angle_term, self.focal_px * self.baseline_m)
     }
 }
 
