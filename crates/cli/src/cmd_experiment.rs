@@ -424,7 +424,7 @@ fn inputs(
             (
                 demo,
                 truth,
-                artefacts::demo_start_xy(stages),
+                artefacts::demo_start_xy(stages)?,
                 Some(options),
                 colours,
             )

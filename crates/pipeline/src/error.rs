@@ -35,6 +35,13 @@ pub enum PipelineError {
         path: PathBuf,
         reason: String,
     },
+    /// A stage's figures that do not have the shape of its type: a `stage.json` of another
+    /// build, or figures that cannot be written as JSON.
+    #[error(
+        "stage {stage}: its figures do not read as this build's ({reason}); delete the stage's \
+         folder to run it again"
+    )]
+    Figures { stage: String, reason: String },
     /// A recipe file that does not parse or names something unknown.
     #[error("recipe {name}: {message}")]
     Recipe { name: String, message: String },

@@ -13,11 +13,13 @@
 //! - [`plan`]: per-task recipes (data files in `recipes/`) and budgets;
 //! - [`bank`]: the object bank from background subtraction, with its naming overlay;
 //! - [`artefacts`]: the stage functions, from recording to the embeddings;
+//! - [`figures`]: what each stage's `stage.json` reports, one type per stage;
 //! - [`progress`]: how long work reports progress.
 
 pub mod artefacts;
 pub mod bank;
 pub mod error;
+pub mod figures;
 pub mod plan;
 pub mod progress;
 pub mod stages;
@@ -39,6 +41,7 @@ mod tests {
             ("bank.rs", include_str!("bank.rs")),
             ("plan.rs", include_str!("plan.rs")),
             ("stages.rs", include_str!("stages.rs")),
+            ("figures.rs", include_str!("figures.rs")),
             ("progress.rs", include_str!("progress.rs")),
         ];
         let forbidden = [

@@ -6,6 +6,7 @@
 use crate::error::{PipelineError, Result};
 use crate::progress::{Progress, Silent};
 use dreamitate_core::io;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -19,10 +20,23 @@ pub const MARKER: &str = "stage.json";
 pub struct StageRecord {
     pub name: String,
     pub seconds: f64,
+    /// The stage's figures, one of the types of [`crate::figures`], kept as JSON because one
+    /// runner and one list hold every stage's: write them with [`Stages::run`], read them
+    /// with [`StageRecord::figures_as`].
     pub figures: serde_json::Value,
     /// Found complete from an earlier call rather than run by this one.
     #[serde(skip)]
     pub skipped: bool,
+}
+
+impl StageRecord {
+    /// The figures as the stage's own type.
+    pub fn figures_as<F: DeserializeOwned>(&self) -> Result<F> {
+        F::deserialize(&self.figures).map_err(|e| PipelineError::Figures {
+            stage: self.name.clone(),
+            reason: e.to_string(),
+        })
+    }
 }
 
 /// Runs stages into folders under one root, skipping the complete ones, and keeps their
@@ -82,13 +96,18 @@ impl<'p> Stages<'p> {
         self.records.iter().find(|r| r.name == name)
     }
 
+    /// The figures of stage `name` as its type, once it ran or was found complete.
+    pub fn figures<F: DeserializeOwned>(&self, name: &str) -> Result<Option<F>> {
+        self.get(name).map(StageRecord::figures_as).transpose()
+    }
+
     /// Runs `work` into the folder of stage `name` unless that stage is complete; `work`
     /// returns the stage's figures. A stage asked for twice runs once.
-    pub fn run(
+    pub fn run<F: Serialize>(
         &mut self,
         name: &str,
         title: &str,
-        work: impl FnOnce(&Path) -> Result<serde_json::Value>,
+        work: impl FnOnce(&Path) -> Result<F>,
     ) -> Result<()> {
         if self.get(name).is_some() {
             return Ok(());
@@ -119,7 +138,10 @@ impl<'p> Stages<'p> {
         let rec = StageRecord {
             name: name.to_string(),
             seconds: start.elapsed().as_secs_f64(),
-            figures,
+            figures: serde_json::to_value(&figures).map_err(|e| PipelineError::Figures {
+                stage: name.to_string(),
+                reason: e.to_string(),
+            })?,
             skipped: false,
         };
         io::write_json(&marker, &rec)?;
@@ -158,7 +180,7 @@ mod tests {
         })
         .unwrap();
         let err = s
-            .run("b", "second", |_| {
+            .run("b", "second", |_| -> Result<serde_json::Value> {
                 Err(PipelineError::Invalid("killed".into()))
             })
             .unwrap_err();
@@ -201,7 +223,9 @@ mod tests {
         std::fs::create_dir_all(root.join("a")).unwrap();
         std::fs::write(root.join("a").join(MARKER), "{\"name\": \"a\", \"seco").unwrap();
         let err = Stages::new(root)
-            .run("a", "first", |_| panic!("a stage with a marker is not run"))
+            .run("a", "first", |_| -> Result<serde_json::Value> {
+                panic!("a stage with a marker is not run")
+            })
             .unwrap_err();
         let msg = err.to_string();
         assert!(

@@ -428,12 +428,7 @@ impl Episode {
         let times = match frame_times {
             Some(t) => {
                 let t = t.as_array();
-                if t.len() != f {
-                    return Err(PyValueError::new_err(format!(
-                        "frame_times has {} entries for {f} frames",
-                        t.len()
-                    )));
-                }
+                frame_count("frame_times", t.len(), f)?;
                 t.to_vec()
             }
             None => (0..f).map(|k| k as f64 / frame_rate_hz).collect(),
@@ -441,12 +436,7 @@ impl Episode {
         let step_of = match frame_steps {
             Some(s) => {
                 let s = s.as_array();
-                if s.len() != f {
-                    return Err(PyValueError::new_err(format!(
-                        "frame_steps has {} entries for {f} frames",
-                        s.len()
-                    )));
-                }
+                frame_count("frame_steps", s.len(), f)?;
                 s.iter()
                     .map(|v| {
                         usize::try_from(*v).map_err(|_| {
@@ -497,6 +487,18 @@ impl Episode {
             })
             .map_err(err)?;
         Ok(Self { inner })
+    }
+}
+
+/// The one length check of [`Episode::write`]'s per-frame arrays: `len` entries of array
+/// `name` for the `frames` frames of `rgb`, so every such array is refused in the same words.
+fn frame_count(name: &str, len: usize, frames: usize) -> PyResult<()> {
+    if len == frames {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name} has {len} entries for {frames} frames"
+        )))
     }
 }
 
