@@ -1,7 +1,7 @@
 """Type stubs of the native module (crates/python)."""
 
 from os import PathLike
-from typing import Optional, Sequence, TypedDict, Union
+from typing import Any, Callable, Literal, Mapping, Optional, Sequence, TypedDict, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -169,6 +169,12 @@ class SimEnv(_Facts):
     def __init__(
         self, task: str, width: int = 160, height: int = 120, distractors: Optional[int] = None
     ) -> None: ...
+    @staticmethod
+    def like_demonstration(episode: Union[_Path, Episode], start_radius: float = 0.1) -> SimEnv:
+        """The environment ``learn`` rolls out for the demonstration: its task, scene, camera and
+        sensor, start ``n`` placed as the built-in simulator's start ``n``."""
+    def arm_state(self) -> ArmStateDict:
+        """The arm in the last observation, float64 (what ``Robot.read_state`` returns)."""
     def reset(self, start: int) -> Observation: ...
     def step(
         self, action: Sequence[float]
@@ -191,3 +197,266 @@ class SimVecEnv(_Facts):
     def step(
         self, actions: npt.NDArray[np.float64], resets: Sequence[Optional[int]]
     ) -> tuple[Observation, list[bool], list[bool]]: ...
+
+class ArmStateDict(TypedDict):
+    ee_position: list[float]
+    ee_yaw: float
+    gripper: float
+    holding: bool
+    joints: list[float]
+
+#: ``progress(stage, done, total)``: called on the calling thread as long work advances; an
+#: exception it raises (``KeyboardInterrupt`` included) stops the work, leaving no output.
+Progress = Callable[[str, int, Optional[int]], Any]
+#: An object with ``.path`` (an :class:`Episode`, :class:`ObjectBank`, a training's result) or
+#: a path.
+_Folder = Union[_Path, Any]
+
+class Background:
+    """A simulated background episode and where a person would click on each object."""
+
+    @property
+    def episode(self) -> Episode: ...
+    @property
+    def clicks(self) -> dict[str, tuple[int, int]]: ...
+
+def record_background(
+    task: str,
+    out: _Path,
+    *,
+    seed: int = 0,
+    placements: int = 4,
+    width: int = 160,
+    height: int = 120,
+    overwrite: bool = False,
+) -> Background:
+    """Records the camera-only background episode: the empty scene, then ``placements`` frames
+    of the objects apart."""
+
+class ObjectBank:
+    """Objects cut out of a recording by background subtraction, named."""
+
+    @staticmethod
+    def build(
+        recording: _Folder,
+        out: _Path,
+        *,
+        clicks: Optional[Mapping[str, tuple[int, int]]] = None,
+        labels: Optional[Sequence[str]] = None,
+        view: int = 0,
+        background_frames: Sequence[int] = (0,),
+        frames: Optional[Sequence[int]] = None,
+        allow_border: bool = False,
+        overwrite: bool = False,
+    ) -> ObjectBank:
+        """Builds a bank as ``dreamitate bank create`` does (names by clicks, or left to
+        right by labels)."""
+    @staticmethod
+    def load(path: _Path) -> ObjectBank: ...
+    @property
+    def path(self) -> str: ...
+    @property
+    def labels(self) -> list[str]: ...
+    @property
+    def crops(self) -> dict[str, int]:
+        """Crops per label (distractors not counted)."""
+    @property
+    def distractors(self) -> int: ...
+    @property
+    def naming_overlay(self) -> Optional[str]:
+        """The picture of which object got which name."""
+
+class Dataset:
+    """A COCO dataset written by :func:`dream`."""
+
+    path: str
+    annotations_file: str
+    images: int
+    annotations: int
+    dropped_occluded: int
+    labels: list[str]
+    width: int
+    height: int
+
+def dream(
+    bank: _Folder,
+    backgrounds: Union[_Folder, Sequence[_Folder]],
+    out: _Path,
+    *,
+    count: int,
+    seed: int = 0,
+    background_frames: Sequence[int] = (0,),
+    view: int = 0,
+    resize: bool = False,
+    config: Optional[_Path] = None,
+    overwrite: bool = False,
+    progress: Optional[Progress] = None,
+) -> Dataset:
+    """Dreams ``count`` images from the bank over the backgrounds into a COCO dataset."""
+
+class States:
+    """φ along one view of an episode, one row per frame."""
+
+    @property
+    def path(self) -> str: ...
+    @property
+    def labels(self) -> list[str]: ...
+    @property
+    def phi(self) -> npt.NDArray[np.float64]:
+        """frames × dim."""
+    @property
+    def blocks(self) -> list[tuple[str, str, int, int]]:
+        """``(name, kind, start, stop)`` per block of φ."""
+    @property
+    def offsets(self) -> npt.NDArray[np.float64]:
+        """frames × (objects − 1) × 3 centroid offsets from the anchor (metres)."""
+    @property
+    def missing(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def steps(self) -> npt.NDArray[np.int64]: ...
+    def __len__(self) -> int: ...
+
+def states(
+    episode: _Folder,
+    detector: Union[Detector, Literal["ground-truth"]],
+    *,
+    embedding: Optional[_Folder] = None,
+    view: int = 0,
+    min_score: float = 0.5,
+    labels: Optional[Sequence[str]] = None,
+) -> States:
+    """φ on every frame of ``view`` of ``episode``, objects found by ``detector``."""
+
+class Reward:
+    """Eq. 1's reward of a trial against a demonstration, per control step."""
+
+    @property
+    def per_step(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def mean(self) -> float: ...
+    @property
+    def block_sq_dist(self) -> dict[str, npt.NDArray[np.float64]]: ...
+    @property
+    def trial_missing(self) -> list[list[str]]: ...
+    def __len__(self) -> int: ...
+
+def reward(
+    demonstration: States,
+    trial: States,
+    *,
+    alpha: float = 10.0,
+    beta: float = 0.001,
+    gamma: float = 1e-5,
+) -> Reward:
+    """R = −α·½‖Δ‖² − β·√(‖Δ‖² + γ) per control step, Δ = φ(trial) − φ(demonstration)."""
+
+class DetectorTraining:
+    path: str
+    steps: int
+    first_loss: float
+    last_loss: float
+    seconds: float
+    labels: list[str]
+
+def train_detector(
+    bank: _Folder,
+    backgrounds: Union[_Folder, Sequence[_Folder]],
+    out: _Path,
+    *,
+    steps: int = 300,
+    seed: int = 0,
+    batch_size: Optional[int] = None,
+    background_frames: Sequence[int] = (0,),
+    view: int = 0,
+    config: Optional[_Path] = None,
+    overwrite: bool = False,
+    progress: Optional[Progress] = None,
+) -> DetectorTraining:
+    """Trains the detector on images dreamed on the fly; stops cleanly on Ctrl-C."""
+
+class EmbeddingTraining:
+    path: str
+    steps: int
+    first_loss: float
+    final_loss: float
+    train_order_accuracy: float
+    heldout_order_accuracy: Optional[float]
+    tubes: int
+    seconds: float
+
+def train_embedding(
+    demo: _Folder,
+    detector: Detector,
+    out: _Path,
+    *,
+    steps: int = 300,
+    seed: int = 0,
+    min_score: float = 0.5,
+    overwrite: bool = False,
+    progress: Optional[Progress] = None,
+) -> EmbeddingTraining:
+    """Trains the object time-contrastive embedding on the detector's tubes."""
+
+class Iteration:
+    iteration: int
+    mean_cost: float
+    std_cost: float
+    successes: int
+    rollouts: int
+    seconds: float
+
+class LearnResult:
+    @property
+    def path(self) -> str: ...
+    @property
+    def iterations(self) -> list[Iteration]: ...
+    @property
+    def state_dim(self) -> int: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def mean_cost(self) -> npt.NDArray[np.float64]: ...
+
+def learn(
+    task: str,
+    demo: _Folder,
+    out: _Path,
+    *,
+    perception: Literal["detector", "blob", "gt"] = "detector",
+    detector: Optional[_Folder] = None,
+    embedding: Optional[_Folder] = None,
+    iterations: int = 3,
+    samples: int = 15,
+    seed: int = 0,
+    start_radius: float = 0.1,
+    fixed_start: bool = False,
+    min_score: float = 0.5,
+    render: int = 0,
+    robot: Optional[Any] = None,
+    overwrite: bool = False,
+    progress: Optional[Progress] = None,
+) -> LearnResult:
+    """Learns a controller with PILQR (``dreamitate learn``); ``robot``: a
+    :class:`dreamitate.Robot`, a callable making one per rollout, or ``None`` (simulator)."""
+
+class Rollout:
+    start: int
+    success: bool
+    detail: str
+    tracked_frames: int
+
+class Evaluation:
+    starts: int
+    successes: int
+    success_rate: float
+    rollouts: list[Rollout]
+
+def evaluate(
+    run: _Folder,
+    *,
+    starts: int = 20,
+    seed: int = 1,
+    robot: Optional[Any] = None,
+    progress: Optional[Progress] = None,
+) -> Evaluation:
+    """Runs the learned controller's mean from held-out starts (``dreamitate evaluate``)."""

@@ -469,7 +469,10 @@ fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
         crop,
         &config,
         a.perception.name(),
-        &mut |step, loss| bar.step(step as u64 + 1, Some(a.steps as u64), f64::from(loss)),
+        &mut |step, loss| {
+            bar.step(step as u64 + 1, Some(a.steps as u64), f64::from(loss));
+            std::ops::ControlFlow::Continue(())
+        },
     )?;
     bar.finish();
     trained.embedding.write_files(staged.path())?;

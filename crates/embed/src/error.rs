@@ -28,6 +28,9 @@ pub enum EmbedError {
     /// Not enough frames to draw a triplet with the configured windows.
     #[error("{0}")]
     NotEnoughData(String),
+    /// The caller's progress callback stopped the training (see `train::Progress`).
+    #[error("the training was stopped at step {step} of {steps}")]
+    Stopped { step: usize, steps: usize },
     /// A model directory is missing a file or holds an unusable one.
     #[error("{}: {message}", path.display())]
     Model { path: PathBuf, message: String },

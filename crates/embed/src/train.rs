@@ -14,6 +14,7 @@ use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 /// Optimisation settings.
@@ -45,8 +46,10 @@ impl Default for TrainConfig {
 /// Most triplets a training step takes, checked before anything is allocated.
 pub const MAX_BATCH: usize = 1024;
 
-/// Progress after each step: (step, loss).
-pub type Progress<'a> = &'a mut dyn FnMut(usize, f32);
+/// Progress after each step: (step, loss). Returning `Break` stops the training there (a
+/// user's Ctrl-C): [`train`] then fails with [`EmbedError::Stopped`] and returns no model, so
+/// a caller cannot save a half-trained network by mistake.
+pub type Progress<'a> = &'a mut dyn FnMut(usize, f32) -> ControlFlow<()>;
 
 /// Everything the training produced: the model and the per-step losses.
 pub struct Trained {
@@ -108,7 +111,12 @@ pub fn train(
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         net = optim.step(config.learning_rate, net, grads);
         losses.push(value);
-        progress(step, value);
+        if progress(step, value).is_break() {
+            return Err(EmbedError::Stopped {
+                step: step + 1,
+                steps: config.steps,
+            });
+        }
     }
     let seconds = start.elapsed().as_secs_f64();
     let tenth = (losses.len() / 10).max(1);
@@ -265,12 +273,58 @@ mod tests {
             crop,
             &cfg,
             "synthetic",
-            &mut |_, _| {},
+            &mut |_, _| ControlFlow::Continue(()),
         )
         .map(|_| ())
         .unwrap_err()
         .to_string();
         assert!(err.contains("batch 100000 must be 1 to 1024"), "{err}");
+    }
+
+    #[test]
+    fn a_progress_callback_stops_the_training_at_its_step() {
+        let crop = CropConfig {
+            size: 32,
+            ..Default::default()
+        };
+        let tubes = vec![synthetic_tube(10, 0, crop.size)];
+        let cfg = TrainConfig {
+            steps: 1000,
+            batch: 2,
+            ..Default::default()
+        };
+        let mut seen = Vec::new();
+        let err = train(
+            &tubes,
+            &[],
+            EmbeddingKind::ObjectTubes,
+            vec!["obj".into()],
+            NetConfig::default(),
+            crop,
+            &cfg,
+            "synthetic",
+            &mut |step, _| {
+                seen.push(step);
+                if step == 2 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            },
+        )
+        .map(|_| ())
+        .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                EmbedError::Stopped {
+                    step: 3,
+                    steps: 1000
+                }
+            ),
+            "{err}"
+        );
+        assert_eq!(seen, [0, 1, 2]);
     }
 
     #[test]
@@ -307,7 +361,7 @@ mod tests {
             crop,
             &cfg,
             "synthetic",
-            &mut |_, _| {},
+            &mut |_, _| ControlFlow::Continue(()),
         )
         .unwrap();
         let s = &out.embedding.config.training;

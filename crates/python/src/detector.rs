@@ -10,6 +10,7 @@ use numpy::{IntoPyArray, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 /// One task object in one frame: the detector returns one per label, in label order.
 #[pyclass(module = "dreamitate", frozen)]
@@ -56,7 +57,15 @@ impl Detection {
 /// A trained detector (a model directory written by ``dreamitate detector train``).
 #[pyclass(module = "dreamitate", frozen)]
 pub struct Detector {
-    inner: dreamitate_detect::Detector,
+    /// Shared with the perception of `states`, `learn` and `evaluate`.
+    inner: Arc<dreamitate_detect::Detector>,
+}
+
+impl Detector {
+    /// The network, for a perception that runs it on its own threads.
+    pub(crate) fn shared(&self) -> Arc<dreamitate_detect::Detector> {
+        self.inner.clone()
+    }
 }
 
 #[pymethods]
@@ -75,7 +84,9 @@ impl Detector {
                 }
             })
             .map_err(err)?;
-        Ok(Self { inner })
+        Ok(Self {
+            inner: Arc::new(inner),
+        })
     }
 
     /// A network with freshly initialised weights (from ``seed`` alone) for ``labels`` at an
@@ -96,7 +107,7 @@ impl Detector {
         config.validate().map_err(PyValueError::new_err)?;
         let net = Net::new(&config, seed, &dreamitate_detect::device());
         Ok(Self {
-            inner: dreamitate_detect::Detector::from_net(config, &net),
+            inner: Arc::new(dreamitate_detect::Detector::from_net(config, &net)),
         })
     }
 

@@ -8,8 +8,9 @@
 
 use crate::arrays;
 use crate::err;
-use dreamitate_core::Camera;
-use dreamitate_imitate::robot::{Observation, Robot, SimRobot, Verdict};
+use dreamitate_core::{Camera, Episode, SensorInfo};
+use dreamitate_imitate::robot::{ArmState, Observation, Robot, SimRobot, StartRegion, Verdict};
+use dreamitate_imitate::run::task_options_of;
 use dreamitate_sim::env::{EnvConfig, MAX_STEP_TRANSLATION, MAX_STEP_YAW};
 use dreamitate_sim::tasks::{Task, TaskKind, TaskOptions};
 use dreamitate_sim::views::default_view;
@@ -30,6 +31,11 @@ struct Setup {
     config: EnvConfig,
     camera: Camera,
     steps: usize,
+    /// Where starts are drawn (`SimEnv.like_demonstration`); `None`: the task's own
+    /// distribution.
+    region: Option<StartRegion>,
+    /// The sensor model images pass through (the demonstration's); `None`: ideal.
+    sensor: Option<SensorInfo>,
 }
 
 impl Setup {
@@ -55,11 +61,61 @@ impl Setup {
             },
             camera: default_view(width, height),
             steps,
+            region: None,
+            sensor: None,
+        })
+    }
+
+    /// The simulated robot `learn` rolls out for the demonstration in `dir`: its task, scene
+    /// options, camera (view 0) and sensor, and starts within `radius` of its objects' starting
+    /// places (what `dreamitate_imitate::run::setup` builds).
+    fn like_demonstration(dir: &std::path::Path, radius: f64) -> PyResult<Self> {
+        if !(radius.is_finite() && radius > 0.0) {
+            return Err(PyValueError::new_err("start_radius must be > 0 metres"));
+        }
+        let episode = Episode::open(dir).map_err(err)?;
+        let meta = episode.meta();
+        let kind: TaskKind = meta.task.parse().map_err(PyValueError::new_err)?;
+        let options = task_options_of(&episode);
+        let steps = Task::new(kind, &options)
+            .map_err(PyValueError::new_err)?
+            .steps;
+        let centres = meta.frames.first().and_then(|f| {
+            meta.labels
+                .iter()
+                .map(|l| {
+                    f.objects
+                        .iter()
+                        .find(|o| &o.label == l)
+                        .map(|o| [o.pose.translation[0], o.pose.translation[1]])
+                })
+                .collect::<Option<Vec<_>>>()
+        });
+        Ok(Self {
+            kind,
+            config: EnvConfig {
+                options,
+                ..EnvConfig::default()
+            },
+            camera: *episode.camera(0).map_err(err)?,
+            steps,
+            region: centres.map(|centres| StartRegion { centres, radius }),
+            sensor: meta.views.first().and_then(|v| v.sensor),
         })
     }
 
     fn robot(&self) -> PyResult<SimRobot> {
-        SimRobot::new(self.kind, self.config.clone(), vec![self.camera], None).map_err(err)
+        let r = SimRobot::new(
+            self.kind,
+            self.config.clone(),
+            vec![self.camera],
+            self.region.clone(),
+        )
+        .map_err(err)?;
+        match self.sensor {
+            Some(s) => r.with_sensor(s).map_err(err),
+            None => Ok(r),
+        }
     }
 }
 
@@ -68,6 +124,8 @@ struct Obs {
     rgb: Array3<u8>,
     depth: Array2<f32>,
     state: Vec<f32>,
+    /// The arm's state in full precision (`SimEnv.arm_state`).
+    arm: ArmState,
 }
 
 fn obs_of(o: Observation) -> Obs {
@@ -83,6 +141,7 @@ fn obs_of(o: Observation) -> Obs {
         rgb: arrays::rgb_array(v.frame.rgb()),
         depth: arrays::depth_array(v.frame.depth()),
         state,
+        arm: o.arm.clone(),
     }
 }
 
@@ -202,9 +261,25 @@ pub struct SimEnv {
     setup: Setup,
     robot: SimRobot,
     state_dim: usize,
+    /// The arm in the last observation returned.
+    arm: ArmState,
 }
 
 facts!(SimEnv);
+
+impl SimEnv {
+    fn with_setup(py: Python<'_>, setup: Setup) -> PyResult<Self> {
+        let mut robot = setup.robot()?;
+        // The state's length is the arm's: read it from the robot before any episode.
+        let arm = py.detach(|| robot.observe().map(|o| o.arm)).map_err(err)?;
+        Ok(Self {
+            setup,
+            state_dim: TOOL_STATE + arm.joints.len(),
+            robot,
+            arm,
+        })
+    }
+}
 
 #[pymethods]
 impl SimEnv {
@@ -219,15 +294,37 @@ impl SimEnv {
         height: u32,
         distractors: Option<usize>,
     ) -> PyResult<Self> {
-        let setup = Setup::new(task, width, height, distractors)?;
-        let mut robot = setup.robot()?;
-        // The state's length is the arm's: read it from the robot before any episode.
-        let state_dim = py.detach(|| robot.observe().map(|o| TOOL_STATE + o.arm.joints.len()));
-        Ok(Self {
-            setup,
-            state_dim: state_dim.map_err(err)?,
-            robot,
-        })
+        Self::with_setup(py, Setup::new(task, width, height, distractors)?)
+    }
+
+    /// The environment ``learn`` rolls out for the demonstration ``episode`` (an
+    /// :class:`Episode` or its folder): its task, scene, camera and sensor, with start numbers
+    /// mapped to starts within ``start_radius`` metres of where its objects began, so start
+    /// ``n`` here is start ``n`` of the built-in simulator (a Python robot wrapping it runs the
+    /// same episodes).
+    #[staticmethod]
+    #[pyo3(signature = (episode, start_radius = 0.1))]
+    fn like_demonstration(
+        py: Python<'_>,
+        episode: &Bound<'_, PyAny>,
+        start_radius: f64,
+    ) -> PyResult<Self> {
+        let dir = crate::existing_path(episode, "demonstration")?;
+        Self::with_setup(py, Setup::like_demonstration(&dir, start_radius)?)
+    }
+
+    /// The arm's state now, in float64 as the imitation loop reads it: a dict of
+    /// ``ee_position`` (3 m), ``ee_yaw`` (rad), ``gripper`` (m), ``holding`` (bool) and
+    /// ``joints`` (rad) — what a :class:`dreamitate.Robot`'s ``read_state`` returns.
+    fn arm_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let a = &self.arm;
+        let d = PyDict::new(py);
+        d.set_item("ee_position", a.ee_position.to_vec())?;
+        d.set_item("ee_yaw", a.ee_yaw)?;
+        d.set_item("gripper", a.gripper)?;
+        d.set_item("holding", a.holding)?;
+        d.set_item("joints", a.joints.clone())?;
+        Ok(d)
     }
 
     /// Starts the episode of start number ``start`` (objects placed from it, the held object
@@ -236,6 +333,7 @@ impl SimEnv {
     fn reset<'py>(&mut self, py: Python<'py>, start: u64) -> PyResult<Bound<'py, PyDict>> {
         let robot = &mut self.robot;
         let o = py.detach(|| reset_one(robot, start))?;
+        self.arm = o.arm.clone();
         obs_dict(py, o)
     }
 
@@ -246,6 +344,7 @@ impl SimEnv {
         let action = action_of(&action)?;
         let robot = &mut self.robot;
         let s = py.detach(|| step_one(robot, action))?;
+        self.arm = s.obs.arm.clone();
         let verdict = s
             .verdict
             .as_ref()

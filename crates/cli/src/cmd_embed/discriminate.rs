@@ -570,7 +570,10 @@ fn train_or_load(
         crop,
         &config,
         perception.name(),
-        &mut |step, loss| bar.step(step as u64 + 1, Some(a.tcn_steps as u64), f64::from(loss)),
+        &mut |step, loss| {
+            bar.step(step as u64 + 1, Some(a.tcn_steps as u64), f64::from(loss));
+            std::ops::ControlFlow::Continue(())
+        },
     )?;
     bar.finish();
     trained.embedding.save(dir)?;
