@@ -7,7 +7,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use dreamitate_sim::demo::{Mistake, MistakePolicy};
 use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::record::{self, Policy, RecordConfig};
-use dreamitate_sim::robot::Robot;
+use dreamitate_sim::robot::{Robot, ToolOffset, ToolSpec};
 use dreamitate_sim::sensor::SensorModel;
 use dreamitate_sim::tasks::{BlackOutSetting, TaskKind, TaskOptions};
 use dreamitate_sim::world::{EffectorKind, PhysicsConfig};
@@ -104,9 +104,14 @@ pub struct WorldArgs {
     /// Use this 7-DOF serial-chain URDF instead of the shipped iiwa 14.
     #[arg(long, value_name = "FILE")]
     urdf: Option<PathBuf>,
-    /// Tip link of the URDF's chain (default: the deepest leaf).
-    #[arg(long, value_name = "LINK", requires = "urdf")]
+    /// Tip link of the URDF's chain (default: the deepest leaf): the tool centre point, or the
+    /// flange that `--tool-offset` mounts the gripper on.
+    #[arg(long, visible_alias = "tcp-link", value_name = "LINK", requires = "urdf")]
     tip: Option<String>,
+    /// For a URDF that ends at the flange: mount the built-in gripper there with its tool
+    /// centre point at X,Y,Z metres in the flange (tip link) frame, e.g. `0,0,0.115`.
+    #[arg(long, value_name = "X,Y,Z", requires = "urdf", allow_hyphen_values = true)]
+    tool_offset: Option<ToolOffset>,
 }
 
 /// Camera and output options.
@@ -254,7 +259,13 @@ impl WorldArgs {
             options.overrides.entry(label).or_default().scale = Some(f);
         }
         let robot = match &self.urdf {
-            Some(path) => Some(Arc::new(Robot::from_urdf_file(path, self.tip.as_deref())?)),
+            Some(path) => Some(Arc::new(Robot::from_urdf_file_with_tool(
+                path,
+                &ToolSpec {
+                    tcp_link: self.tip.clone(),
+                    offset: self.tool_offset,
+                },
+            )?)),
             None => None,
         };
         Ok(EnvConfig {

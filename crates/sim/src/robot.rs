@@ -6,7 +6,9 @@
 //! its path). Fixed joints are folded into the body they hang from; movable branches off the
 //! chain (fingers modelled in the URDF, say) are held at zero and folded in the same way, with a
 //! warning. Collision geometry may be boxes, cylinders, capsules, spheres, or STL/OBJ meshes
-//! (used through their convex hull).
+//! (used through their convex hull). A URDF that ends at the flange, without a gripper, is
+//! fitted with the built-in one by [`Robot::with_tool`] (a [`ToolSpec`] names the flange link
+//! and the tool centre point's offset from it).
 
 use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3};
 use std::collections::{BTreeMap, BTreeSet};
@@ -440,6 +442,107 @@ impl Robot {
             }
         }
         (tip, jac)
+    }
+}
+
+/// Palm of the built-in parallel gripper (half extents in the tool frame) and how far behind
+/// the tool centre point its centre sits: the shipped arm's `gripper_base` box, whose top face
+/// is on the flange 0.07 m behind the tool centre point. Mounting it on a bare flange gives
+/// such an arm the same hand the demonstrator's grasp and release are tuned for.
+const PALM_HALF: [f64; 3] = [0.025, 0.06, 0.015];
+const PALM_BEHIND_TCP: f64 = 0.055;
+
+/// Longest tool offset accepted: a gripper a metre off the flange is a typo, not a tool.
+const MAX_TOOL_OFFSET: f64 = 1.0;
+
+/// Where the tool centre point lies in the flange frame, metres (`X,Y,Z` on the command line).
+///
+/// A URDF that ends at the flange has no point between the fingers, so IK and the grasp would
+/// put the flange where the fingers should be; this offset says where the fingers are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToolOffset(pub Vector3<f64>);
+
+/// Text that is not a tool offset.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("tool offset '{text}': {reason}")]
+pub struct ToolOffsetError {
+    pub text: String,
+    pub reason: String,
+}
+
+impl std::str::FromStr for ToolOffset {
+    type Err = ToolOffsetError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let fail = |reason: String| ToolOffsetError {
+            text: s.to_owned(),
+            reason,
+        };
+        let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+        let [x, y, z] = parts.as_slice() else {
+            return Err(fail(format!(
+                "expected three comma-separated numbers X,Y,Z in metres, got {} field(s)",
+                parts.len()
+            )));
+        };
+        let mut v = [0.0; 3];
+        for (out, (axis, text)) in v.iter_mut().zip([("X", x), ("Y", y), ("Z", z)]) {
+            *out = text
+                .parse::<f64>()
+                .ok()
+                .filter(|f| f.is_finite())
+                .ok_or_else(|| fail(format!("{axis} '{text}' is not a finite number")))?;
+        }
+        let v = Vector3::from(v);
+        if v.norm() > MAX_TOOL_OFFSET {
+            return Err(fail(format!(
+                "{:.3} m from the flange is more than {MAX_TOOL_OFFSET} m (metres, not millimetres?)",
+                v.norm()
+            )));
+        }
+        Ok(ToolOffset(v))
+    }
+}
+
+/// The tool on the arm: which link carries it and, for a bare flange, where its centre is.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ToolSpec {
+    /// Link whose frame is the flange (with `offset`) or the tool centre point itself
+    /// (without); `None` is the chain's deepest leaf.
+    pub tcp_link: Option<String>,
+    /// Mount the built-in gripper on that link with its centre point here; `None` takes the
+    /// link's frame as the tool centre point (a URDF that models its own gripper).
+    pub offset: Option<ToolOffset>,
+}
+
+impl Robot {
+    /// Loads a URDF file and fits it with `tool`.
+    pub fn from_urdf_file_with_tool(
+        path: impl AsRef<Path>,
+        tool: &ToolSpec,
+    ) -> Result<Robot, RobotError> {
+        let robot = Self::from_urdf_file(path, tool.tcp_link.as_deref())?;
+        Ok(match tool.offset {
+            Some(offset) => robot.with_tool(offset),
+            None => robot,
+        })
+    }
+
+    /// This arm with the built-in gripper mounted on its tip (the flange): the tip moves to the
+    /// tool centre point `offset` away in the flange frame, with the flange's orientation, and
+    /// the palm is added to the last body. The fingers belong to the world, placed about the
+    /// tip, so IK, the grasp and the release all act at the tool centre point.
+    pub fn with_tool(mut self, offset: ToolOffset) -> Robot {
+        self.tip *= Translation3::from(offset.0);
+        let palm = self.tip * Translation3::new(0.0, 0.0, -PALM_BEHIND_TCP);
+        if let Some(last) = self.bodies.last_mut() {
+            last.shapes.push(BodyShape {
+                link: format!("{}+gripper", self.tip_link),
+                origin: palm,
+                geom: Geom::Box { half: PALM_HALF },
+            });
+        }
+        self
     }
 }
 
