@@ -162,7 +162,7 @@ fn network_step_against_burn(
             boxes: ramp_like(&out.boxes),
             mask: ramp_like(&out.mask),
         };
-        let grads = engine.backward(&params, &tape, &d);
+        let grads = engine.backward(&params, &tape, d);
         engine.update_running_stats(&mut params, &tape);
         adam.step(1e-3, &mut params, &grads);
     });

@@ -2,11 +2,13 @@
 //! into an ordered set of (label, score, amodal box, visible mask), one entry per task label.
 //!
 //! * [`model`]: the network and why it is shaped as it is (a per-label centre/box/mask
-//!   encoder–decoder instead of Mask R-CNN: labels are instances, so no anchors or NMS);
+//!   encoder–decoder instead of Mask R-CNN: labels are instances, so no anchors or NMS),
+//!   declared once as a layer [`graph`] from which both the burn module and the training
+//!   engine are derived;
 //! * [`train`]: AdamW with warm-up and cosine decay, on-line augmentation ([`data`]), budgets in
 //!   steps or minutes, checkpoints and exact `--resume` ([`store`] for the directory layout);
-//!   the steps run on [`engine`], the network's forward and backward passes written out over
-//!   [`kernels`], with the loss of [`loss`];
+//!   the steps run on [`engine`], the graph's forward and backward passes over [`kernels`],
+//!   with the loss of [`loss`];
 //! * [`sources`]: training data from the dreaming stream (default) or a dreamed COCO dataset;
 //! * [`infer`]: [`Detector::load`] / [`Detector::detect`] / [`Detector::detect_batch`];
 //! * [`eval`]: COCO box and mask AP per label against episodes' ground truth;
@@ -19,6 +21,7 @@ pub mod data;
 pub mod engine;
 pub mod error;
 pub mod eval;
+pub mod graph;
 pub mod infer;
 pub mod kernels;
 pub mod loss;

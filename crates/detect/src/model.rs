@@ -25,7 +25,8 @@
 //! frame (Mask R-CNN with a ResNet-50 FPN needs on the order of 100 G at its usual input size):
 //! that is what lets it run in a few milliseconds on one CPU core and train in minutes on two.
 
-use burn::module::{Module, ModuleMapper, Param, ParamId};
+use crate::graph::{Graph, LayerKind, Op, Value};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
@@ -35,6 +36,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// Output stride of the centre and box heads of the original architecture
 /// ([`Architecture::CentreMaskV1`]).
@@ -53,9 +55,6 @@ pub const BOX_CHANNELS: usize = 4;
 pub const MAX_INPUT_SIDE: u32 = 2048;
 /// Largest layer width (channels) a `config.json` may ask for.
 pub const MAX_LAYER_WIDTH: usize = 1024;
-/// Initial heatmap bias: sigmoid(-2.19) ≈ 0.1, the usual CenterNet prior, so the focal loss
-/// does not start by shouting down millions of easy negatives.
-const HEAT_PRIOR_BIAS: f32 = -2.19;
 
 /// Everything needed to rebuild the network; stored as `config.json` beside the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -354,7 +353,7 @@ impl ModelConfig {
     }
 }
 
-/// Convolution + batch norm + ReLU, the network's only building block.
+/// Convolution + batch norm + ReLU ([`LayerKind::ConvBn`]).
 #[derive(Module, Debug)]
 pub struct ConvBn {
     conv: Conv2d,
@@ -381,6 +380,54 @@ impl ConvBn {
     }
 }
 
+/// The burn module of one [`Layer`](crate::graph::Layer).
+// A network holds a dozen of these, built once: boxing the larger variant would save nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Module, Debug)]
+enum LayerModule {
+    ConvBn(ConvBn),
+    Conv1x1(Conv2d),
+}
+
+impl LayerModule {
+    fn new(kind: LayerKind, device: &Device) -> Self {
+        match kind {
+            LayerKind::ConvBn {
+                cin,
+                cout,
+                stride,
+                dilation,
+            } => LayerModule::ConvBn(ConvBn::new(cin, cout, stride, dilation, device)),
+            LayerKind::Conv1x1 { cin, cout, .. } => {
+                LayerModule::Conv1x1(Conv2dConfig::new([cin, cout], [1, 1]).init(device))
+            }
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        match self {
+            LayerModule::ConvBn(m) => m.forward(x),
+            LayerModule::Conv1x1(m) => m.forward(x),
+        }
+    }
+
+    // The two below skip the enum's own level, which burn's derive would name after the
+    // variant (`enc1.ConvBn.conv.weight`): parameters keep the paths of the model files.
+    fn visit_params<V: ModuleVisitor>(&self, visitor: &mut V) {
+        match self {
+            LayerModule::ConvBn(m) => m.visit(visitor),
+            LayerModule::Conv1x1(m) => m.visit(visitor),
+        }
+    }
+
+    fn map_params<M: ModuleMapper>(self, mapper: &mut M) -> Self {
+        match self {
+            LayerModule::ConvBn(m) => LayerModule::ConvBn(m.map(mapper)),
+            LayerModule::Conv1x1(m) => LayerModule::Conv1x1(m.map(mapper)),
+        }
+    }
+}
+
 /// Raw network outputs for a batch.
 #[derive(Debug, Clone)]
 pub struct NetOutput {
@@ -392,34 +439,171 @@ pub struct NetOutput {
     pub mask: Tensor<4>,
 }
 
-/// The detector network.
-#[derive(Module, Debug)]
+/// The detector network: one burn module per layer of its [`Graph`], each under the layer's
+/// name (so `enc1.conv.weight` is the parameter path, as in every model file), evaluated
+/// op by op.
+#[derive(Debug, Clone)]
 pub struct Net {
-    enc1: ConvBn,
-    enc2: ConvBn,
-    enc2b: ConvBn,
-    enc3: ConvBn,
-    enc3b: ConvBn,
-    lateral3: Conv2d,
-    dec2: ConvBn,
-    heat: Conv2d,
-    boxes: Conv2d,
-    mask_reduce: Conv2d,
-    mask_fuse: ConvBn,
-    mask: Conv2d,
-    /// The fine heads' own stride-2 convolution (v2 only). Sharing the mask's fused features
-    /// let the centre loss, ~4× larger at stride 2, starve the mask: mask AP fell to 0 in a
-    /// 10-minute run. v1 networks have none, so their weight files load unchanged.
-    head_fuse: Option<ConvBn>,
-    /// Stride of the centre and box heads (a constant, not a weight).
-    head_stride: usize,
-    /// Mask pixels per side predicted by each stride-2 cell (1, or 2 for the full-resolution
-    /// mask; a constant, not a weight).
-    mask_upscale: usize,
+    graph: Arc<Graph>,
+    /// One per [`Graph::layers`], in that order.
+    layers: Vec<LayerModule>,
 }
 
-fn conv1x1(cin: usize, cout: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [1, 1]).init(device)
+/// Container type the parameter paths report for the network's own level.
+const NET_CONTAINER: &str = "Struct:Net";
+
+impl Net {
+    /// A freshly initialised network. Weights come from `seed` alone (not from the backend's
+    /// global generator), so the same seed gives the same network in any thread or process.
+    pub fn new(config: &ModelConfig, seed: u64, device: &Device) -> Self {
+        let graph = Arc::new(Graph::of(config));
+        let mut init = SeededInit {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            next_id: 1,
+            layer: None,
+            path: Vec::new(),
+            device: device.clone(),
+        };
+        // Initial values are drawn layer by layer in the graph's layer order.
+        let layers = graph
+            .layers()
+            .iter()
+            .map(|layer| {
+                init.layer = Some(layer.kind);
+                LayerModule::new(layer.kind, device).map_params(&mut init)
+            })
+            .collect();
+        Self { graph, layers }
+    }
+
+    /// The graph the network was built from.
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    /// Runs the network on a normalised batch `[B, C, H, W]`.
+    pub fn forward(&self, x: Tensor<4>) -> NetOutput {
+        let ops = self.graph.ops();
+        // How many ops still read each value: the last reader takes it, the others a clone.
+        let mut readers = vec![0usize; ops.len()];
+        for op in ops {
+            for v in Graph::inputs(op) {
+                readers[v.index()] += 1;
+            }
+        }
+        for v in self.graph.outputs() {
+            readers[v.index()] += 1;
+        }
+        let mut values: Vec<Option<Tensor<4>>> = vec![None; ops.len()];
+        let mut input = Some(x);
+        let mut take = |values: &mut Vec<Option<Tensor<4>>>, v: Value| -> Tensor<4> {
+            let i = v.index();
+            readers[i] -= 1;
+            let value = if readers[i] == 0 {
+                values[i].take()
+            } else {
+                values[i].clone()
+            };
+            match value {
+                Some(t) => t,
+                None => unreachable!("the graph's ops read only values computed before them"),
+            }
+        };
+        for (i, op) in ops.iter().enumerate() {
+            let out = match *op {
+                Op::Input => match input.take() {
+                    Some(x) => x,
+                    None => unreachable!("a graph has one input"),
+                },
+                Op::Apply { layer, x } => {
+                    let x = take(&mut values, x);
+                    self.layers[layer.index()].forward(x)
+                }
+                Op::UpsampleNearest { x, like } | Op::UpsampleBilinear { x, like } => {
+                    let x = take(&mut values, x);
+                    let [_, _, h, w] = take(&mut values, like).dims();
+                    let mode = if matches!(op, Op::UpsampleNearest { .. }) {
+                        InterpolateMode::Nearest
+                    } else {
+                        InterpolateMode::Bilinear
+                    };
+                    upsample(x, [h, w], mode)
+                }
+                Op::Add(a, b) => {
+                    let a = take(&mut values, a);
+                    a + take(&mut values, b)
+                }
+                Op::PixelShuffle { x, r } => pixel_shuffle(take(&mut values, x), r),
+            };
+            values[i] = Some(out);
+        }
+        let [heat, boxes, mask] = self.graph.outputs().map(|v| take(&mut values, v));
+        NetOutput { heat, boxes, mask }
+    }
+}
+
+/// `Module` by hand rather than derived, because the children are a list named after the
+/// graph's layers (a derived `Vec` field would name them `layers.0`, `layers.1`, …); every
+/// method but `visit` and `map` hands each layer to its module as the derive would.
+impl Module for Net {
+    fn collect_devices(&self, devices: burn::module::Devices) -> burn::module::Devices {
+        self.layers
+            .iter()
+            .fold(devices, |d, l| l.collect_devices(d))
+    }
+
+    fn fork(self, device: &Device) -> Self {
+        self.each(|l| l.fork(device))
+    }
+
+    fn to_device(self, device: &Device) -> Self {
+        self.each(|l| l.to_device(device))
+    }
+
+    fn train(self) -> Self {
+        self.each(Module::train)
+    }
+
+    fn valid(&self) -> Self {
+        self.clone().each(|l| l.valid())
+    }
+
+    fn materialize(self) -> Self {
+        self.each(Module::materialize)
+    }
+
+    fn visit<V: ModuleVisitor>(&self, visitor: &mut V) {
+        for (layer, module) in self.graph.layers().iter().zip(&self.layers) {
+            visitor.enter_module(layer.name, NET_CONTAINER);
+            module.visit_params(visitor);
+            visitor.exit_module(layer.name, NET_CONTAINER);
+        }
+    }
+
+    fn map<M: ModuleMapper>(self, mapper: &mut M) -> Self {
+        let Self { graph, layers } = self;
+        let layers = graph
+            .layers()
+            .iter()
+            .zip(layers)
+            .map(|(layer, module)| {
+                mapper.enter_module(layer.name, NET_CONTAINER);
+                let module = module.map_params(mapper);
+                mapper.exit_module(layer.name, NET_CONTAINER);
+                module
+            })
+            .collect();
+        Self { graph, layers }
+    }
+}
+
+impl Net {
+    fn each(self, f: impl FnMut(LayerModule) -> LayerModule) -> Self {
+        Self {
+            graph: self.graph,
+            layers: self.layers.into_iter().map(f).collect(),
+        }
+    }
 }
 
 fn upsample(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> {
@@ -429,79 +613,6 @@ fn upsample(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> 
             .with_output_size(size)
             .with_align_corners(false),
     )
-}
-
-impl Net {
-    /// A freshly initialised network. Weights come from `seed` alone (not from the backend's
-    /// global generator), so the same seed gives the same network in any thread or process.
-    pub fn new(config: &ModelConfig, seed: u64, device: &Device) -> Self {
-        let [c1, c2, c3] = config.widths;
-        let k = config.labels.len();
-        // Fine heads read the fused stride-2 features (c1 channels), v1 heads the stride-4 ones.
-        let up = config.mask_upscale();
-        let head_in = if config.head_stride == FINE_HEAD_STRIDE {
-            c1
-        } else {
-            c2
-        };
-        let net = Self {
-            enc1: ConvBn::new(config.in_channels(), c1, 2, 1, device),
-            enc2: ConvBn::new(c1, c2, 2, 1, device),
-            enc2b: ConvBn::new(c2, c2, 1, 1, device),
-            enc3: ConvBn::new(c2, c3, 2, 1, device),
-            enc3b: ConvBn::new(c3, c3, 1, 2, device),
-            lateral3: conv1x1(c3, c2, device),
-            dec2: ConvBn::new(c2, c2, 1, 1, device),
-            heat: conv1x1(head_in, k, device),
-            boxes: conv1x1(head_in, BOX_CHANNELS * k, device),
-            mask_reduce: conv1x1(c2, c1, device),
-            mask_fuse: ConvBn::new(c1, c1, 1, 1, device),
-            mask: conv1x1(c1, k * up * up, device),
-            head_fuse: (config.head_stride == FINE_HEAD_STRIDE)
-                .then(|| ConvBn::new(c1, c1, 1, 1, device)),
-            head_stride: config.head_stride,
-            mask_upscale: up,
-        };
-        let mut init = SeededInit {
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            next_id: 1,
-            path: Vec::new(),
-            device: device.clone(),
-        };
-        net.map(&mut init)
-    }
-
-    /// Runs the network on a normalised batch `[B, C, H, W]`.
-    pub fn forward(&self, x: Tensor<4>) -> NetOutput {
-        let e1 = self.enc1.forward(x);
-        let e2 = self.enc2b.forward(self.enc2.forward(e1.clone()));
-        let e3 = self.enc3b.forward(self.enc3.forward(e2.clone()));
-        let [_, _, h4, w4] = e2.dims();
-        // FPN-style top-down path: project, upsample and add rather than concatenate, which
-        // keeps the stride-4 convolution at 32 input channels (a third of the cost).
-        let up = upsample(
-            self.lateral3.forward(e3),
-            [h4, w4],
-            InterpolateMode::Nearest,
-        );
-        let d2 = self.dec2.forward(up + e2);
-        let [_, _, h2, w2] = e1.dims();
-        let m = upsample(
-            self.mask_reduce.forward(d2.clone()),
-            [h2, w2],
-            InterpolateMode::Bilinear,
-        );
-        let m = m + e1;
-        let head_features = match &self.head_fuse {
-            Some(fuse) => fuse.forward(m.clone()),
-            None => d2,
-        };
-        let m = self.mask_fuse.forward(m);
-        let heat = self.heat.forward(head_features.clone());
-        let boxes = self.boxes.forward(head_features);
-        let mask = pixel_shuffle(self.mask.forward(m), self.mask_upscale);
-        NetOutput { heat, boxes, mask }
-    }
 }
 
 /// Rearranges `[B, K·r², h, w]` into `[B, K, r·h, r·w]`: channel `k·r² + dy·r + dx` becomes
@@ -517,16 +628,18 @@ fn pixel_shuffle(x: Tensor<4>, r: usize) -> Tensor<4> {
         .reshape([b, k, h * r, w * r])
 }
 
-/// Re-initialises convolution weights (Kaiming-uniform over the fan-in; biases zero, the
-/// heatmap's at the prior) from a
-/// seeded generator and gives every parameter an id from its position in the network.
+/// Re-initialises a layer's convolution weight (Kaiming-uniform over the fan-in) and bias
+/// (zero, or the layer's `bias_init`) from a seeded generator, leaving batch norm as burn
+/// makes it, and gives every parameter an id from its position in the network.
 ///
-/// Position-based ids matter for `--resume`: optimizer state is keyed by parameter id, and
-/// safetensors files carry no ids, so a network rebuilt from a checkpoint must get the same ids
-/// as the one that was saved.
+/// Position-based ids matter for burn's optimizer (the benchmark's reference step): its state
+/// is keyed by parameter id, and safetensors files carry no ids, so a network rebuilt from a
+/// file must get the same ids as the one that was saved.
 struct SeededInit {
     rng: ChaCha8Rng,
     next_id: u64,
+    /// The layer being initialised.
+    layer: Option<LayerKind>,
     path: Vec<String>,
     device: Device,
 }
@@ -544,22 +657,16 @@ impl ModuleMapper for SeededInit {
         let mut param = param;
         param.id = ParamId::from(self.next_id);
         self.next_id += 1;
-        let field = self.path.last().map(String::as_str).unwrap_or("");
-        let in_conv = self.path.iter().rev().nth(1).is_some_and(|p| {
-            matches!(
-                p.as_str(),
-                "conv" | "lateral3" | "heat" | "boxes" | "mask_reduce" | "mask"
-            )
-        });
+        // Inside a ConvBn the convolution is the `conv` child; a 1×1 layer is the convolution.
+        let (in_conv, bias_value) = match self.layer {
+            Some(LayerKind::ConvBn { .. }) => (self.path.first().is_some_and(|p| p == "conv"), 0.0),
+            Some(LayerKind::Conv1x1 { bias_init, .. }) => (true, bias_init),
+            None => (false, 0.0),
+        };
         if !in_conv {
             return param;
         }
-        let is_weight = field == "weight" && D == 4;
-        let bias_value = if self.path.iter().rev().nth(1).is_some_and(|p| p == "heat") {
-            HEAT_PRIOR_BIAS
-        } else {
-            0.0
-        };
+        let is_weight = self.path.last().is_some_and(|f| f == "weight") && D == 4;
         let device = self.device.clone();
         let rng = &mut self.rng;
         param.map(|old| {

@@ -4,7 +4,7 @@
 //! network (architecture, labels, input size, normalisation), `model.safetensors` its weights.
 //! Training adds `optimizer.safetensors` (AdamW's moments) and `train.json` so the run can be resumed.
 
-use crate::engine::{AdamW, Params};
+use crate::engine::{self, AdamW, Tensor};
 use crate::error::DetectError;
 use crate::model::{ModelConfig, Net};
 use crate::train::TrainState;
@@ -146,8 +146,13 @@ pub fn read_train_state(dir: &Path) -> Result<(ModelConfig, TrainState), DetectE
 /// Name prefixes of AdamW's first and second moments in the optimizer file.
 const MOMENT_PREFIXES: [&str; 2] = ["moment_1.", "moment_2."];
 
-/// Reads AdamW's first and second moments of a checkpoint.
-pub fn read_optimizer(dir: &Path) -> Result<(Params, Params), DetectError> {
+/// Reads AdamW's first and second moments of a checkpoint, in the order of `like` (a fresh
+/// optimizer's moments for the network being resumed): a tensor that is missing, of another
+/// shape or left over is refused.
+pub fn read_optimizer(
+    dir: &Path,
+    like: &[Tensor],
+) -> Result<(Vec<Tensor>, Vec<Tensor>), DetectError> {
     let path = dir.join(OPTIMIZER_FILE);
     if !path.exists() {
         let message = if dir.join("optimizer.bpk").exists() {
@@ -168,33 +173,51 @@ pub fn read_optimizer(dir: &Path) -> Result<(Params, Params), DetectError> {
         path: path.clone(),
         message: format!("unreadable optimizer state ({message})"),
     };
-    let all = Params::from_safetensors(&bytes).map_err(bad)?;
-    let mut moments = [Params::default(), Params::default()];
-    for (name, t) in all.tensors {
-        let Some((i, rest)) = MOMENT_PREFIXES
-            .iter()
-            .enumerate()
-            .find_map(|(i, p)| name.strip_prefix(p).map(|r| (i, r)))
-        else {
-            return Err(bad(format!("unexpected tensor '{name}'")));
-        };
-        moments[i].tensors.insert(rest.to_owned(), t);
+    let mut all = engine::read_tensors(&bytes).map_err(bad)?;
+    if let Some(name) = all
+        .keys()
+        .find(|n| !MOMENT_PREFIXES.iter().any(|p| n.starts_with(p)))
+    {
+        return Err(bad(format!("unexpected tensor '{name}'")));
     }
-    let [m, v] = moments;
+    let misfit = |e: String| DetectError::Resume {
+        path: path.clone(),
+        message: format!("the optimizer state does not fit the network's tensors ({e})"),
+    };
+    let mut moment = |prefix: &str| -> Result<Vec<Tensor>, DetectError> {
+        let names: Vec<String> = like.iter().map(|t| format!("{prefix}{}", t.name)).collect();
+        let specs = names
+            .iter()
+            .zip(like)
+            .map(|(n, t)| (n.as_str(), t.shape.as_slice()));
+        let mut tensors = engine::take_tensors(&mut all, specs).map_err(misfit)?;
+        for (t, l) in tensors.iter_mut().zip(like) {
+            t.name.clone_from(&l.name);
+        }
+        Ok(tensors)
+    };
+    let [first, second] = MOMENT_PREFIXES;
+    let (m, v) = (moment(first)?, moment(second)?);
+    if let Some(extra) = all.keys().next() {
+        return Err(misfit(format!("unexpected tensor '{extra}'")));
+    }
     Ok((m, v))
 }
 
 fn optimizer_bytes(optim: &AdamW) -> Result<Vec<u8>, DetectError> {
-    let mut all = Params::default();
+    let mut all = Vec::new();
     for (prefix, moment) in MOMENT_PREFIXES
         .iter()
         .zip([&optim.moment_1, &optim.moment_2])
     {
-        for (name, t) in &moment.tensors {
-            all.tensors.insert(format!("{prefix}{name}"), t.clone());
+        for t in moment {
+            all.push(Tensor {
+                name: format!("{prefix}{}", t.name),
+                ..t.clone()
+            });
         }
     }
-    all.to_safetensors()
+    engine::write_tensors(&all)
 }
 
 /// Writes a model directory (and, while training, the optimizer and run state) under the

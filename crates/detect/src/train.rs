@@ -318,13 +318,7 @@ pub fn train(
             let net = store::load_weights(out, &saved_model, saved_state.config.seed, &device)?;
             let params = Params::from_net(&net)?;
             let mut optim = optimizer(&saved_state.config, &params);
-            let (m, v) = store::read_optimizer(out)?;
-            if !(m.same_layout(&optim.moment_1) && v.same_layout(&optim.moment_2)) {
-                return Err(DetectError::Resume {
-                    path: out.join(store::OPTIMIZER_FILE),
-                    message: "the optimizer state does not fit the network's tensors".into(),
-                });
-            }
+            let (m, v) = store::read_optimizer(out, &optim.moment_1)?;
             (optim.moment_1, optim.moment_2, optim.time) = (m, v, saved_state.step);
             (saved_model, saved_state, params, optim)
         }
@@ -425,7 +419,7 @@ pub fn train(
             if !value.is_finite() {
                 return Err(DetectError::NonFiniteLoss { step, value });
             }
-            let grads = engine.backward(&params, &tape, &d_output);
+            let grads = engine.backward(&params, &tape, d_output);
             engine.update_running_stats(&mut params, &tape);
             optim.step(lr, &mut params, &grads);
             step += 1;

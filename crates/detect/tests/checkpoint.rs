@@ -357,11 +357,15 @@ fn non_finite_weights_are_refused() {
     let out = dir.path().join("m");
     run(&out, 1, Start::Fresh, None).unwrap();
     let bytes = fs::read(out.join(WEIGHTS_FILE)).unwrap();
-    let mut params = engine::Params::from_safetensors(&bytes).unwrap();
-    for t in params.tensors.values_mut() {
+    let mut tensors = engine::read_tensors(&bytes).unwrap();
+    for t in tensors.values_mut() {
         t.data.iter_mut().for_each(|v| *v = f32::NAN);
     }
-    fs::write(out.join(WEIGHTS_FILE), params.to_safetensors().unwrap()).unwrap();
+    fs::write(
+        out.join(WEIGHTS_FILE),
+        engine::write_tensors(tensors.values()).unwrap(),
+    )
+    .unwrap();
     let err = Detector::load(&out).unwrap_err();
     assert!(
         matches!(err, DetectError::BadWeights { .. }) && err.to_string().contains("NaN"),
