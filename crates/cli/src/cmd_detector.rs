@@ -297,7 +297,12 @@ pub struct EvalArgs {
     /// Write the detections as COCO results JSON here.
     #[arg(long)]
     results: Option<PathBuf>,
-    /// Replace existing --out and --results files.
+    /// Write a page of the evaluation into this folder (report.html: AP per class, precision-
+    /// recall curves, the frames with misses and false positives marked, worst first; and
+    /// report.md); `dreamitate view DIR` finds it.
+    #[arg(long, value_name = "DIR")]
+    report: Option<PathBuf>,
+    /// Replace existing --out and --results files (and an earlier --report page).
     #[arg(long, visible_alias = "force")]
     overwrite: bool,
     /// Accept a model whose training stopped before its last step.
@@ -342,6 +347,15 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(|p| claim_output(p, &inputs, a.overwrite))
         .transpose()?;
+    if let Some(dir) = &a.report {
+        io::check_output_apart(dir, &inputs)?;
+        if dir.join(dreamitate_report::PAGE).exists() && !a.overwrite {
+            anyhow::bail!(
+                "{} already holds a report page: give --overwrite to replace it",
+                dir.display()
+            );
+        }
+    }
     let detector = load_model(&a.model, a.allow_incomplete)?;
     let dirs: Vec<&Path> = a.episodes.iter().map(PathBuf::as_path).collect();
     let set = eval::from_episodes(&detector, &dirs)?;
@@ -353,6 +367,10 @@ fn eval_cmd(a: EvalArgs) -> anyhow::Result<()> {
     }
     if let Some(lock) = &results {
         write_json_output(lock, &set.coco_results_json()?)?;
+    }
+    if let Some(dir) = &a.report {
+        let page = dreamitate_report::detector::write(dir, &a.model, &dirs, &set, &report)?;
+        println!("{}", page.display());
     }
     Ok(())
 }

@@ -218,6 +218,7 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
         })?;
     bar.finish_and_clear();
     save_run(staged.path(), &spec, &controller, &records)?;
+    dreamitate_imitate::run::save_demonstration_track(staged.path(), &s.demo)?;
     // Seed 1 is `evaluate`'s default, so the rendered starts are among the evaluated ones.
     let rendered = write_rendered_rollouts(staged.path(), &s.agent, &controller, args.render, 1)?;
     let staging = staged.path().to_owned();

@@ -11,7 +11,7 @@ use crate::progress;
 use anyhow::{Context, bail};
 use dreamitate_core::{Episode, Recording, SensorModel, io};
 use dreamitate_detect::{Detector, eval};
-use dreamitate_dream::{LabelSpec, SegmentConfig, extract_from_episode, iou_against_ground_truth};
+use dreamitate_dream::{extract_from_episode, iou_against_ground_truth};
 use dreamitate_embed::discriminate::discrimination;
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
@@ -20,6 +20,10 @@ use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::{FrameState, StateConfig};
 use dreamitate_imitate::perceive::Detected;
 use dreamitate_pipeline::artefacts::{self, stage};
+use dreamitate_pipeline::figures::{
+    BankEvalFigures, EvalFigures, LearnFigures, PerceptionReward, RewardCurve, RewardFigures,
+    TrialFigures, TrialsFigures,
+};
 use dreamitate_pipeline::{StageRecord, Stages, TaskPlan, plan, time_table};
 use dreamitate_sim::demo::{Mistake, MistakePolicy};
 use dreamitate_sim::env::{Env, EnvConfig};
@@ -155,7 +159,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     let paths = Paths {
         embedding: artefacts::embedding(&mut st, &plan, &demo, &detector)?,
         demo: demo.dir().to_owned(),
-        start_xy: artefacts::demo_start_xy(&st),
+        start_xy: artefacts::demo_start_xy(&st)?,
         detector,
         trial_ok: trial_dir.join("correct"),
         trial_wrong: trial_dir.join("wrong"),
@@ -172,7 +176,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     st.run(LEARN, "learn with PILQR", |dir| {
         staged(stage_learn(&paths, &a, dir))
     })?;
-    let report = render_report(&a, st.records(), total.elapsed().as_secs_f64());
+    let report = render_report(&a, st.records(), total.elapsed().as_secs_f64())?;
     io::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
     println!("{}", a.out.join("report.md").display());
     let page = dreamitate_report::quickstart::write(&a.out, &plan)?;
@@ -193,54 +197,160 @@ fn stage_bank_eval(
     clicks: &[artefacts::Click],
     plan: &TaskPlan,
     dir: &Path,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<BankEvalFigures> {
     let truth_dir = dir.join("truth");
+    // The bank stage's own spec: its empty frames, object frames and thresholds.
+    let spec = artefacts::bank_spec(background, clicks);
+    let empty = spec.background_frames.len();
     record::record_background(
         plan.task(),
         &EnvConfig::default(),
         plan.seed,
-        background.num_frames() - 1,
+        background.num_frames() - empty,
         &RecordConfig {
             overwrite: true,
             sensor: plan.sensor.model,
+            empty_frames: empty,
             ..RecordConfig::default()
         },
         &truth_dir,
         &|_, _| {},
     )?;
     let truth = Episode::open(&truth_dir)?;
-    if truth.frame(0, 1)? != background.frame(0, 1)? {
+    if truth.frame(0, empty)? != background.frame(0, empty)? {
         bail!("the background recorded again differs from the pipeline's: no evaluation");
     }
     let found = extract_from_episode(
         background,
         0,
-        0,
-        &(1..background.num_frames()).collect::<Vec<_>>(),
-        &LabelSpec::Seeds(clicks.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
-        &SegmentConfig::default(),
+        &spec.background_frames,
+        &spec.frames,
+        &spec.names,
+        &spec.segment,
     )?;
     let iou = iou_against_ground_truth(&truth, 0, &found)?;
     io::write_json(&dir.join("iou.json"), &iou)?;
-    Ok(serde_json::json!({"iou_mean": iou.mean, "iou_min": iou.min}))
+    Ok(BankEvalFigures {
+        iou_mean: iou.mean,
+        iou_min: iou.min,
+    })
 }
 
 /// The file under `--out` that keeps the settings its stages were made with.
 const SETTINGS: &str = "settings.json";
 
-/// The flags that decide what the stages make (the time cap only stops a slow run).
-fn settings(a: &QuickstartArgs) -> serde_json::Value {
-    serde_json::json!({
-        "seed": a.seed,
-        "detector-steps": a.detector_steps,
-        "extra-demos": a.extra_demos,
-        "redream-rounds": a.redream_rounds,
-        "embed-steps": a.embed_steps,
-        "iterations": a.iterations,
-        "samples": a.samples,
-        "eval-starts": a.eval_starts,
-        "sensor": a.sensor.name(),
-    })
+/// The flags that decide what the stages make (the time cap only stops a slow run), as
+/// [`SETTINGS`] keeps them. Versioned, so a folder written by an older build is migrated on
+/// resume by one function ([`Settings::read`]) rather than patched field by field, and one
+/// written by a newer build is refused instead of misread.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+struct Settings {
+    /// [`Settings::VERSION`] for files this build writes.
+    version: u32,
+    seed: u64,
+    detector_steps: u64,
+    extra_demos: usize,
+    redream_rounds: usize,
+    embed_steps: usize,
+    iterations: usize,
+    samples: usize,
+    eval_starts: usize,
+    sensor: SensorModel,
+}
+
+/// Settings files from before the version field (version 1): the same flags, the sensor
+/// absent from folders made before it was a setting.
+#[derive(Debug, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+struct SettingsV1 {
+    seed: u64,
+    detector_steps: u64,
+    extra_demos: usize,
+    redream_rounds: usize,
+    embed_steps: usize,
+    iterations: usize,
+    samples: usize,
+    eval_starts: usize,
+    sensor: Option<SensorModel>,
+}
+
+impl Settings {
+    /// The layout this build writes: 2 added `version` and made `sensor` required.
+    const VERSION: u32 = 2;
+
+    fn of(a: &QuickstartArgs) -> Self {
+        Self {
+            version: Self::VERSION,
+            seed: a.seed,
+            detector_steps: a.detector_steps,
+            extra_demos: a.extra_demos,
+            redream_rounds: a.redream_rounds,
+            embed_steps: a.embed_steps,
+            iterations: a.iterations,
+            samples: a.samples,
+            eval_starts: a.eval_starts,
+            sensor: a.sensor,
+        }
+    }
+
+    /// Reads a settings file of any version this build knows, migrated to the current one.
+    fn read(path: &Path) -> anyhow::Result<Self> {
+        let raw: serde_json::Value = io::read_json(path)?;
+        let version = match raw.get("version") {
+            None => 1,
+            Some(v) => v
+                .as_u64()
+                .and_then(|v| u32::try_from(v).ok())
+                .with_context(|| format!("{}: version {v} is not a number", path.display()))?,
+        };
+        let parse = |e: serde_json::Error| anyhow::anyhow!("{}: {e}", path.display());
+        match version {
+            1 => Ok(Self::from_v1(serde_json::from_value(raw).map_err(parse)?)),
+            Self::VERSION => serde_json::from_value(raw).map_err(parse),
+            v => bail!(
+                "{}: settings version {v}, but this build knows versions 1 to {}: resume the \
+                 folder with the build that made it, or choose another --out",
+                path.display(),
+                Self::VERSION
+            ),
+        }
+    }
+
+    /// Version 1 to the current version. Folders from before the sensor was a setting were
+    /// recorded through the ideal camera.
+    fn from_v1(old: SettingsV1) -> Self {
+        Self {
+            version: Self::VERSION,
+            seed: old.seed,
+            detector_steps: old.detector_steps,
+            extra_demos: old.extra_demos,
+            redream_rounds: old.redream_rounds,
+            embed_steps: old.embed_steps,
+            iterations: old.iterations,
+            samples: old.samples,
+            eval_starts: old.eval_starts,
+            sensor: old.sensor.unwrap_or(SensorModel::Ideal),
+        }
+    }
+
+    /// Each flag whose value differs from `kept`'s, as `--flag now (the folder's: kept)`.
+    fn differences(&self, kept: &Self) -> anyhow::Result<Vec<String>> {
+        let now = serde_json::to_value(self)?;
+        let kept = serde_json::to_value(kept)?;
+        Ok(now
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter(|(k, v)| k.as_str() != "version" && kept.get(k.as_str()) != Some(v))
+            .map(|(k, v)| {
+                let was = kept
+                    .get(k.as_str())
+                    .map_or("none".into(), |w| w.to_string());
+                format!("--{k} {v} (the folder's: {was})")
+            })
+            .collect())
+    }
 }
 
 /// Keeps the settings in `--out` on the first call and refuses a later one with others:
@@ -249,29 +359,14 @@ fn settings(a: &QuickstartArgs) -> serde_json::Value {
 /// A folder from before the settings were kept takes the current ones.
 fn check_settings(a: &QuickstartArgs) -> anyhow::Result<()> {
     let path = a.out.join(SETTINGS);
-    let now = settings(a);
+    let now = Settings::of(a);
     if !path.exists() {
-        io::write_json(&path, &now)?;
+        // Through a JSON map, whose keys are written sorted as the untyped settings were: a
+        // new folder's file differs from an older build's by the version line alone.
+        io::write_json(&path, &serde_json::to_value(&now)?)?;
         return Ok(());
     }
-    let mut kept: serde_json::Value = io::read_json(&path)?;
-    // Folders from before the sensor was a setting were recorded through the ideal camera.
-    if let Some(k) = kept.as_object_mut() {
-        k.entry("sensor")
-            .or_insert_with(|| SensorModel::Ideal.name().into());
-    }
-    let differ: Vec<String> = now
-        .as_object()
-        .into_iter()
-        .flatten()
-        .filter(|(k, v)| kept.get(k.as_str()) != Some(v))
-        .map(|(k, v)| {
-            let was = kept
-                .get(k.as_str())
-                .map_or("none".into(), |w| w.to_string());
-            format!("--{k} {v} (the folder's: {was})")
-        })
-        .collect();
+    let differ = now.differences(&Settings::read(&path)?)?;
     if !differ.is_empty() {
         bail!(
             "{} was made with other settings: {}; resume it with the folder's settings, or \
@@ -286,7 +381,7 @@ fn check_settings(a: &QuickstartArgs) -> anyhow::Result<()> {
 /// The correct trial is a second demonstration from another start and the wrong one the
 /// simulator's "beside" mistake from the same start; two views each, so the detector is also
 /// evaluated on a view it never saw dreamed backgrounds of.
-fn stage_trials(p: &Paths, seed: u64, sensor: SensorModel) -> anyhow::Result<serde_json::Value> {
+fn stage_trials(p: &Paths, seed: u64, sensor: SensorModel) -> anyhow::Result<TrialsFigures> {
     let cfg = EnvConfig::default();
     let rec = RecordConfig {
         views: 2,
@@ -301,10 +396,14 @@ fn stage_trials(p: &Paths, seed: u64, sensor: SensorModel) -> anyhow::Result<ser
     let wrong = record_wrong_trial(&cfg, seed + 1, &rec, &p.trial_wrong)?
         .expect_success(false)
         .context("the wrong trial")?;
-    Ok(serde_json::json!({
-        "trial_correct": {"frames": ok.frames, "success": ok.success},
-        "trial_wrong": {"frames": wrong.frames, "success": wrong.success},
-    }))
+    let trial = |s: &record::Summary| TrialFigures {
+        frames: s.frames,
+        success: s.success,
+    };
+    Ok(TrialsFigures {
+        trial_correct: trial(&ok),
+        trial_wrong: trial(&wrong),
+    })
 }
 
 /// A wrong execution for the reward check: the simulator's scripted "beside" mistake (the
@@ -332,7 +431,7 @@ fn record_wrong_trial(
 
 // The detector's evaluation on held-out simulated frames.
 
-fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
+fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<EvalFigures> {
     let detector = Detector::load(&p.detector)?;
     let dirs = [p.trial_ok.clone(), p.trial_wrong.clone()];
     let paths: Vec<&Path> = dirs.iter().map(PathBuf::as_path).collect();
@@ -357,19 +456,19 @@ fn stage_eval(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
         io::write_rgb_png(&overlays.join(&name), &img)?;
         files.push(format!("{EVAL}/overlays/{name}"));
     }
-    Ok(serde_json::json!({
-        "images": report.images,
-        "table": table,
-        "overall_box_ap": report.overall.box_ap,
-        "overall_box_ap50": report.overall.box_ap50,
-        "overall_mask_ap": report.overall.mask_ap,
-        "overlays": files,
-    }))
+    Ok(EvalFigures {
+        images: report.images,
+        table,
+        overall_box_ap: report.overall.box_ap,
+        overall_box_ap50: report.overall.box_ap50,
+        overall_mask_ap: report.overall.mask_ap,
+        overlays: files,
+    })
 }
 
 // States and rewards.
 
-fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
+fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<RewardFigures> {
     let detector = Detector::load(&p.detector)?;
     let embedding = Embedding::load(&p.embedding)?;
     let demo = Recording::open(&p.demo)?;
@@ -380,10 +479,9 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
     let labels = embedding.config.labels.clone();
     let state_cfg = StateConfig::default();
     let reward_cfg = RewardConfig::default();
-    let mut out = serde_json::Map::new();
     // The method's perception only: the demonstration is camera-only.
-    {
-        let perception = "detector";
+    let perception = dreamitate_report::quickstart::PERCEPTION;
+    let per = {
         let p = Detected(std::sync::Arc::new(detector.clone()));
         let states = |ep: &Recording| -> anyhow::Result<Vec<FrameState>> {
             Ok(states_of_episode(
@@ -401,7 +499,6 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
             &demo_states,
         )?;
         let mut curves = Vec::new();
-        let mut per = serde_json::Map::new();
         for (name, ep) in &trials {
             let steps = step_rewards(&reward_cfg, &labels, &demo_states, &states(ep)?)?;
             let values: Vec<f64> = steps.iter().map(|s| s.reward).collect();
@@ -424,22 +521,11 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
         .write_png(&dir.join(format!("reward-{perception}.png")))?;
         // The embedding crate's one definition: gap / √((σ_correct² + σ_wrong²)/2).
         let d = discrimination(&curves[0].1, &curves[1].1)?;
-        for (name, c) in [("correct", &d.correct), ("wrong", &d.wrong)] {
-            per.insert(
-                name.into(),
-                serde_json::json!({"mean": c.mean, "std": c.std, "final": c.last}),
-            );
-        }
-        per.insert("gap".into(), serde_json::json!(d.gap));
-        per.insert("discrimination".into(), serde_json::json!(d.score));
-        per.insert(
-            "plot".into(),
-            serde_json::json!(format!("{REWARD}/reward-{perception}.png")),
-        );
-        per.insert(
-            "state_dims".into(),
-            serde_json::json!(demo_states.first().map_or(0, |s| s.state.vector().len())),
-        );
+        let curve = |c: &dreamitate_embed::discriminate::CurveStats| RewardCurve {
+            mean: c.mean,
+            std: c.std,
+            last: c.last,
+        };
         tracing::info!(
             "  {perception}: mean reward correct {:.5}, wrong {:.5}, gap {:.5}, \
              discrimination {:.2}",
@@ -448,15 +534,22 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<serde_json::Value> {
             d.gap,
             d.score
         );
-        out.insert(perception.into(), serde_json::Value::Object(per));
-    }
-    Ok(serde_json::Value::Object(out))
+        PerceptionReward {
+            correct: curve(&d.correct),
+            wrong: curve(&d.wrong),
+            gap: d.gap,
+            discrimination: d.score,
+            plot: format!("{REWARD}/reward-{perception}.png"),
+            state_dims: demo_states.first().map_or(0, |s| s.state.vector().len()),
+        }
+    };
+    Ok(RewardFigures { detector: per })
 }
 
 // Imitation with PILQR, perception in the loop.
 
 /// Learns with the detector in the loop, the method's only perception.
-fn stage_learn(p: &Paths, a: &QuickstartArgs, dir: &Path) -> anyhow::Result<serde_json::Value> {
+fn stage_learn(p: &Paths, a: &QuickstartArgs, dir: &Path) -> anyhow::Result<LearnFigures> {
     learn_with(p, a, dir, dreamitate_imitate::run::PerceptionKind::Detector)
 }
 
@@ -465,12 +558,11 @@ fn learn_with(
     a: &QuickstartArgs,
     dir: &Path,
     perception: dreamitate_imitate::run::PerceptionKind,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<LearnFigures> {
     use dreamitate_imitate::agent::{Split, Starts, evaluate_split_rendered};
     use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
     use dreamitate_imitate::run::{RunSpec, save_run, setup, tracker_for};
     use dreamitate_imitate::state::Tracking;
-    let name = perception.name();
     let spec = RunSpec {
         task: TASK,
         demo: p.demo.clone(),
@@ -517,6 +609,7 @@ fn learn_with(
     bar.finish_and_clear();
     let run_dir = dir.join(dreamitate_report::quickstart::RUN_DIR);
     save_run(&run_dir, &spec, &controller, &records)?;
+    dreamitate_imitate::run::save_demonstration_track(&run_dir, &s.demo)?;
     // The test starts, disjoint from the training rollouts' and the validation starts.
     let rendered = evaluate_split_rendered(&s.agent, &controller, a.eval_starts, Split::Test)?;
     let (rollouts, frames): (Vec<_>, Vec<_>) = rendered.into_iter().unzip();
@@ -531,40 +624,59 @@ fn learn_with(
         &rollouts,
     )?;
     tracing::info!("  test starts: {successes}/{} succeeded", a.eval_starts);
-    Ok(serde_json::json!({
-        "iterations": a.iterations,
-        "samples": a.samples,
-        "starts": a.eval_starts,
-        "successes": successes,
-        "success_rate": successes as f64 / a.eval_starts as f64,
-        "per_iteration": per_iteration.join("; "),
-        "perception": name,
-    }))
+    Ok(LearnFigures {
+        iterations: a.iterations,
+        samples: a.samples,
+        starts: a.eval_starts,
+        successes,
+        success_rate: successes as f64 / a.eval_starts as f64,
+        per_iteration: per_iteration.join("; "),
+        perception,
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
 // Report.
 
-fn fig(v: &serde_json::Value, path: &[&str]) -> String {
-    let mut v = v;
-    for p in path {
-        v = &v[*p];
-    }
-    match v {
+/// A figure as the report prints it: a fraction to four decimals, a whole number plainly,
+/// a missing value (JSON's null: `None`, or a float that is not finite) as a dash, text as
+/// itself, anything else as its JSON. Through the figure's JSON, which is how the report
+/// printed figures when they were untyped, so report.md reads as it did.
+fn fig<T: serde::Serialize>(v: &T) -> String {
+    match serde_json::to_value(v).unwrap_or(serde_json::Value::Null) {
         serde_json::Value::Number(n) => match n.as_f64() {
             Some(f) if f.fract() != 0.0 => format!("{f:.4}"),
             _ => n.to_string(),
         },
         serde_json::Value::Null => "–".into(),
-        serde_json::Value::String(s) => s.clone(),
+        serde_json::Value::String(s) => s,
         other => other.to_string(),
     }
 }
 
-fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> String {
+/// The figures of stage `name` among `records` as its type, if it ran or was kept.
+fn figures<F: serde::de::DeserializeOwned>(
+    records: &[StageRecord],
+    name: &str,
+) -> anyhow::Result<Option<F>> {
+    Ok(records
+        .iter()
+        .find(|s| s.name == name)
+        .map(StageRecord::figures_as)
+        .transpose()?)
+}
+
+fn render_report(
+    a: &QuickstartArgs,
+    records: &[StageRecord],
+    total_s: f64,
+) -> anyhow::Result<String> {
+    use dreamitate_pipeline::figures::{
+        BackgroundFigures, BankFigures, ClutterFigures, DemoFigures, DetectorFigures,
+        EmbeddingFigures, RedreamFigures,
+    };
     use std::fmt::Write;
     let mut r = String::new();
-    let get = |name: &str| records.iter().find(|s| s.name == name).map(|s| &s.figures);
     let _ = writeln!(
         r,
         "# dreamitate quickstart: Block-on-Block (seed {})\n",
@@ -578,10 +690,15 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
     );
     // A detector resumed from a checkpoint spent more than this call's stage time: its
     // training over every session is what the target is about.
-    let resumed_training = records
+    let mut extra = Vec::new();
+    for s in records
         .iter()
         .filter(|s| s.name == stage::DETECTOR || s.name == stage::FIRST_DETECTOR)
-        .filter_map(|s| Some(s.figures["train_seconds"].as_f64()? - s.seconds))
+    {
+        extra.push(s.figures_as::<DetectorFigures>()?.train_seconds - s.seconds);
+    }
+    let resumed_training = extra
+        .into_iter()
         .reduce(|a, b| a + b.max(0.0))
         .filter(|extra| *extra > 1.0);
     let work = sum + resumed_training.unwrap_or(0.0);
@@ -596,39 +713,42 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
         },
         if work <= 900.0 { "met" } else { "NOT met" }
     );
-    if let (Some(d), Some(b)) = (get(stage::DEMO), get(stage::BACKGROUND)) {
+    if let (Some(d), Some(b)) = (
+        figures::<DemoFigures>(records, stage::DEMO)?,
+        figures::<BackgroundFigures>(records, stage::BACKGROUND)?,
+    ) {
         let _ = writeln!(
             r,
             "## 1. Episodes\n\nDemonstration: {} frames × {} views, success {}: `{}/`; \
              background: {} frames: `{}/`.\n",
-            fig(d, &["frames"]),
-            fig(d, &["views"]),
-            fig(d, &["success"]),
+            fig(&d.frames),
+            fig(&d.views),
+            fig(&d.success),
             stage::DEMO,
-            fig(b, &["frames"]),
+            fig(&b.frames),
             stage::BACKGROUND,
         );
     }
-    if let Some(f) = get(stage::BANK) {
+    if let Some(f) = figures::<BankFigures>(records, stage::BANK)? {
         let _ = writeln!(
             r,
             "## 2. Object bank (background subtraction)\n\n{} crops of {}, each object named \
              by a click on it: [which object got which name]({}/bank/naming.png).\n",
-            fig(f, &["crops"]),
-            fig(f, &["labels"]),
+            fig(&f.crops),
+            fig(&f.labels),
             stage::BANK,
         );
     }
-    if let Some(f) = get(BANK_EVAL) {
+    if let Some(f) = figures::<BankEvalFigures>(records, BANK_EVAL)? {
         let _ = writeln!(
             r,
             "Evaluation against the ground truth of the same background recorded separately: \
              mask IoU mean {}, min {} (per mask: `{BANK_EVAL}/iou.json`).\n",
-            fig(f, &["iou_mean"]),
-            fig(f, &["iou_min"]),
+            fig(&f.iou_mean),
+            fig(&f.iou_min),
         );
     }
-    if let Some(f) = get(stage::CLUTTER) {
+    if let Some(f) = figures::<ClutterFigures>(records, stage::CLUTTER)? {
         let _ = writeln!(
             r,
             "## 3. Clutter for dreaming, from the demonstration\n\nThe foreground the \
@@ -637,154 +757,150 @@ fn render_report(a: &QuickstartArgs, records: &[StageRecord], total_s: f64) -> S
              object, used as holders) and {} painted-out scene backgrounds; {} extra \
              demonstrations: `{}/`.\n",
             stage::FIRST_DETECTOR,
-            fig(f, &["frames"]),
-            fig(f, &["skipped_frames"]),
-            fig(f, &["distractors"]),
-            fig(f, &["holders"]),
-            fig(f, &["scenes"]),
-            fig(f, &["extra_demos"]),
+            fig(&f.frames),
+            fig(&f.skipped_frames),
+            fig(&f.distractors),
+            fig(&f.holders),
+            fig(&f.scenes),
+            fig(&f.extra_demos),
             stage::CLUTTER,
         );
     }
-    if let Some(f) = get(stage::DETECTOR) {
-        let seconds = f["train_seconds"].as_f64().unwrap_or(f64::NAN);
+    if let Some(f) = figures::<DetectorFigures>(records, stage::DETECTOR)? {
+        let seconds = f.train_seconds;
         // The pace tells how this machine compares with the one the step budget was sized on.
-        let reached = f["reached_steps"].as_f64().or(f["steps"].as_f64());
-        let pace = seconds / reached.unwrap_or(f64::NAN);
+        let pace = seconds / f.reached_steps as f64;
         let _ = writeln!(
             r,
             "## 4. Detector (images dreamed on the fly)\n\n{} steps on the bank alone, then {} \
              of {} steps with the clutter in {seconds:.1} s ({pace:.2} s a step), loss {} → {}: \
              `{}/model/`.\n",
-            fig(f, &["first_round_steps"]),
-            fig(f, &["steps"]),
-            fig(f, &["planned_steps"]),
-            fig(f, &["first_loss"]),
-            fig(f, &["last_loss"]),
+            fig(&f.first_round_steps),
+            fig(&f.steps),
+            fig(&f.planned_steps),
+            fig(&f.first_loss),
+            fig(&f.last_loss),
             stage::DETECTOR,
         );
-        if f["cut_short"].as_bool() == Some(true) {
+        if f.cut_short {
             let _ = writeln!(
                 r,
                 "**Cut short** by the {}-minute cap (`--detector-max-minutes`): the machine \
                  was slower than the step budget was sized for, so the model is the checkpoint \
                  at step {} and the figures below are not those of the full budget.\n",
-                f["max_minutes"].as_f64().unwrap_or(f64::NAN),
-                fig(f, &["steps"]),
+                f.max_minutes.unwrap_or(f64::NAN),
+                fig(&f.steps),
             );
         }
     }
-    if let Some(f) = get(stage::REDREAM) {
+    if let Some(f) = figures::<RedreamFigures>(records, stage::REDREAM)? {
         let _ = writeln!(
             r,
             "Re-dreaming on the demonstration: {} round(s), {} crops added; confident frames \
              of {} per label before {} and after {}: `{}/`.\n",
-            fig(f, &["rounds"]),
-            fig(f, &["crops"]),
-            fig(f, &["frames"]),
-            fig(f, &["confident_frames_before"]),
-            fig(f, &["confident_frames_after"]),
+            fig(&f.rounds),
+            fig(&f.crops),
+            fig(&f.frames),
+            fig(&f.confident_frames_before),
+            fig(&f.confident_frames_after),
             stage::REDREAM,
         );
     }
-    if let Some(f) = get(TRIALS) {
+    if let Some(f) = figures::<TrialsFigures>(records, TRIALS)? {
         let _ = writeln!(
             r,
             "## 5. Trials\n\nCorrect trial (seed {}): success {}; wrong trial (the cube set \
              down beside the other): success {}: `{TRIALS}/`.\n",
             a.seed + 1,
-            fig(f, &["trial_correct", "success"]),
-            fig(f, &["trial_wrong", "success"]),
+            fig(&f.trial_correct.success),
+            fig(&f.trial_wrong.success),
         );
     }
-    if let Some(f) = get(EVAL) {
+    if let Some(f) = figures::<EvalFigures>(records, EVAL)? {
         let _ = writeln!(
             r,
             "## 6. Detector on held-out simulated frames\n\n{} frames of the two trials \
              (seed {}, 2 views each), never dreamed from.\n\n```\n{}```\n",
-            fig(f, &["images"]),
+            fig(&f.images),
             a.seed + 1,
-            fig(f, &["table"]),
+            f.table,
         );
-        if let Some(list) = f["overlays"].as_array() {
-            let links: Vec<String> = list
-                .iter()
-                .filter_map(|v| v.as_str())
-                .map(|p| format!("[{}]({p})", p.rsplit('/').next().unwrap_or(p)))
-                .collect();
-            let _ = writeln!(r, "Overlays on the demonstration: {}\n", links.join(", "));
-        }
+        let links: Vec<String> = f
+            .overlays
+            .iter()
+            .map(|p| format!("[{}]({p})", p.rsplit('/').next().unwrap_or(p)))
+            .collect();
+        let _ = writeln!(r, "Overlays on the demonstration: {}\n", links.join(", "));
     }
-    if let Some(f) = get(stage::EMBEDDING) {
+    if let Some(f) = figures::<EmbeddingFigures>(records, stage::EMBEDDING)? {
         let _ = writeln!(
             r,
             "## 7. Embedding (time-contrastive network on object tubes)\n\n{} steps, loss {} → \
              {}; time-order accuracy {} (training views), {} (held-out view {}): \
              `embedding/model/`.\n",
-            fig(f, &["steps"]),
-            fig(f, &["first_loss"]),
-            fig(f, &["final_loss"]),
-            fig(f, &["train_order_accuracy"]),
-            fig(f, &["heldout_order_accuracy"]),
-            fig(f, &["heldout_view"]),
+            fig(&f.steps),
+            fig(&f.first_loss),
+            fig(&f.final_loss),
+            fig(&f.train_order_accuracy),
+            fig(&f.heldout_order_accuracy),
+            fig(&f.heldout_view),
         );
     }
-    if let Some(f) = get(REWARD) {
+    if let Some(f) = figures::<RewardFigures>(records, REWARD)? {
+        let p = &f.detector;
         let _ = writeln!(
             r,
             "## 8. State and reward (Eq. 1)\n\nφ has {} values per frame. Mean reward per step \
              against the demonstration (and at the last step, where the placement shows):\n\n\
              | perception | correct | wrong | gap | discrimination | last step: correct | wrong \
              | plot |\n|---|---:|---:|---:|---:|---:|---:|---|",
-            fig(f, &["detector", "state_dims"]),
+            fig(&p.state_dims),
         );
-        {
-            let p = "detector";
-            let _ = writeln!(
-                r,
-                "| {p} | {} | {} | {} | {} | {} | {} | [png]({}) |",
-                fig(f, &[p, "correct", "mean"]),
-                fig(f, &[p, "wrong", "mean"]),
-                fig(f, &[p, "gap"]),
-                fig(f, &[p, "discrimination"]),
-                fig(f, &[p, "correct", "final"]),
-                fig(f, &[p, "wrong", "final"]),
-                fig(f, &[p, "plot"]),
-            );
-        }
-        let separates = f["detector"]["gap"].as_f64().is_some_and(|g| g > 0.0);
+        let _ = writeln!(
+            r,
+            "| {} | {} | {} | {} | {} | {} | {} | [png]({}) |",
+            dreamitate_report::quickstart::PERCEPTION,
+            fig(&p.correct.mean),
+            fig(&p.wrong.mean),
+            fig(&p.gap),
+            fig(&p.discrimination),
+            fig(&p.correct.last),
+            fig(&p.wrong.last),
+            p.plot,
+        );
         let _ = writeln!(
             r,
             "\nWith the detector, the reward {} the correct execution from the wrong one.\n",
-            if separates {
+            if p.gap > 0.0 {
                 "separates"
             } else {
                 "does NOT separate"
             }
         );
     }
-    if let Some(f) = get(LEARN) {
+    if let Some(f) = figures::<LearnFigures>(records, LEARN)? {
         let _ = writeln!(
             r,
             "## 9. Imitation (PILQR, {} perception, 3D centroids: ours-spatial)\n\n{} iterations × {} \
              rollouts, a new start within 10 cm of the demonstration's for each; test starts: \
              **{} / {} succeeded** ({}). Per iteration (mean cost, successes): {}. Run: \
              `learn/run/`.\n",
-            fig(f, &["perception"]),
-            fig(f, &["iterations"]),
-            fig(f, &["samples"]),
-            fig(f, &["successes"]),
-            fig(f, &["starts"]),
-            fig(f, &["success_rate"]),
-            fig(f, &["per_iteration"]),
+            fig(&f.perception),
+            fig(&f.iterations),
+            fig(&f.samples),
+            fig(&f.successes),
+            fig(&f.starts),
+            fig(&f.success_rate),
+            f.per_iteration,
         );
     }
-    r
+    Ok(r)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dreamitate_pipeline::figures::{BankFigures, DetectorFigures};
 
     fn args() -> QuickstartArgs {
         QuickstartArgs {
@@ -803,60 +919,117 @@ mod tests {
         }
     }
 
+    /// The record of a stage that ran (or was kept: `skipped`) with `figures`.
+    fn record(
+        name: &str,
+        seconds: f64,
+        figures: impl serde::Serialize,
+        skipped: bool,
+    ) -> StageRecord {
+        StageRecord {
+            name: name.into(),
+            seconds,
+            figures: serde_json::to_value(figures).unwrap(),
+            skipped,
+        }
+    }
+
+    /// A second-round detector's figures.
+    fn detector(steps: u64, reached: u64, cut_short: bool, train_seconds: f64) -> DetectorFigures {
+        DetectorFigures {
+            steps,
+            planned_steps: 2400,
+            reached_steps: reached,
+            cut_short,
+            max_minutes: Some(12.0),
+            train_seconds,
+            first_loss: 2.5,
+            last_loss: 1.25,
+            backgrounds: 1,
+            first_round_steps: Some(800),
+            first_round_seconds: Some(100.0),
+            held_probability: Some(0.4),
+            held_labels: Some(vec!["red_cube".into()]),
+            holder_crops: Some(3),
+        }
+    }
+
+    fn reward(gap: f64) -> RewardFigures {
+        let curve = |mean| RewardCurve {
+            mean,
+            std: 1.0,
+            last: mean,
+        };
+        RewardFigures {
+            detector: PerceptionReward {
+                correct: curve(-1.0),
+                wrong: curve(-1.0 - gap),
+                gap,
+                discrimination: gap,
+                plot: "reward/reward-detector.png".into(),
+                state_dims: 67,
+            },
+        }
+    }
+
     #[test]
     fn figures_print_whole_numbers_plain_and_missing_ones_as_a_dash() {
-        let v = serde_json::json!({"a": {"b": 0.123456}, "n": 7, "s": "x"});
-        assert_eq!(fig(&v, &["a", "b"]), "0.1235");
-        assert_eq!(fig(&v, &["n"]), "7");
-        assert_eq!(fig(&v, &["s"]), "x");
-        assert_eq!(fig(&v, &["nothing", "here"]), "–");
+        assert_eq!(fig(&0.123456), "0.1235");
+        assert_eq!(fig(&7u64), "7");
+        // A whole float prints as JSON writes it, as report.md always did.
+        assert_eq!(fig(&3.0f64), "3.0");
+        assert_eq!(fig(&"x"), "x");
+        assert_eq!(fig(&None::<f64>), "–");
+        assert_eq!(fig(&f64::NAN), "–");
+        assert_eq!(fig(&Some(true)), "true");
+        assert_eq!(fig(&["a", "b"]), r#"["a","b"]"#);
     }
 
     #[test]
     fn report_names_resumed_stages_and_the_time_target() {
         let records = vec![
-            StageRecord {
-                name: stage::BANK.into(),
-                seconds: 1.5,
-                figures: serde_json::json!({"crops": 8, "labels": ["a"]}),
-                skipped: true,
-            },
-            StageRecord {
-                name: BANK_EVAL.into(),
-                seconds: 0.1,
-                figures: serde_json::json!({"iou_mean": 0.97, "iou_min": 0.9}),
-                skipped: true,
-            },
-            StageRecord {
-                name: stage::DETECTOR.into(),
-                seconds: 721.0,
-                figures: serde_json::json!({"steps": 1650, "planned_steps": 2400,
-                    "reached_steps": 1690, "cut_short": true, "max_minutes": 12.0,
-                    "train_seconds": 720.04, "first_round_steps": 800}),
-                skipped: false,
-            },
-            StageRecord {
-                name: REWARD.into(),
-                seconds: 1000.0,
-                figures: serde_json::json!({
-                    "detector": {"state_dims": 67, "gap": -1.0},
-                    "gt": {"gap": 2.0}}),
-                skipped: false,
-            },
+            record(
+                stage::BANK,
+                1.5,
+                BankFigures {
+                    crops: 8,
+                    labels: vec!["a".into()],
+                    overlay: "bank/bank/naming.png".into(),
+                },
+                true,
+            ),
+            record(
+                BANK_EVAL,
+                0.1,
+                BankEvalFigures {
+                    iou_mean: 0.97,
+                    iou_min: 0.9,
+                },
+                true,
+            ),
+            record(
+                stage::DETECTOR,
+                721.0,
+                detector(1650, 1690, true, 720.04),
+                false,
+            ),
+            record(REWARD, 1000.0, reward(-1.0), false),
         ];
-        let r = render_report(&args(), &records, 1001.5);
+        let r = render_report(&args(), &records, 1001.5).unwrap();
         assert!(
             r.contains("| bank | 1.5 | from an earlier run (--resume) |"),
             "{r}"
         );
+        assert!(r.contains(r#"8 crops of ["a"]"#), "{r}");
         assert!(r.contains("mean 0.97"));
         assert!(r.contains("NOT met"));
         assert!(r.contains("does NOT separate"));
+        assert!(r.contains("| detector | -1.0 | 0.0 | -1.0 | -1.0 |"), "{r}");
         assert!(r.contains("seed 3"));
         assert!(
             r.contains(
                 "800 steps on the bank alone, then 1650 of 2400 steps with the clutter in 720.0 \
-                 s (0.43 s a step)"
+                 s (0.43 s a step), loss 2.5000 → 1.2500"
             ),
             "{r}"
         );
@@ -868,14 +1041,13 @@ mod tests {
 
     #[test]
     fn a_detector_run_within_its_budget_is_not_called_cut_short() {
-        let records = vec![StageRecord {
-            name: stage::DETECTOR.into(),
-            seconds: 500.0,
-            figures: serde_json::json!({"steps": 2400, "planned_steps": 2400,
-                "cut_short": false, "max_minutes": 12.0, "train_seconds": 499.5}),
-            skipped: false,
-        }];
-        let r = render_report(&args(), &records, 500.0);
+        let records = vec![record(
+            stage::DETECTOR,
+            500.0,
+            detector(2400, 2400, false, 499.5),
+            false,
+        )];
+        let r = render_report(&args(), &records, 500.0).unwrap();
         assert!(
             r.contains("then 2400 of 2400 steps with the clutter in 499.5 s (0.21 s a step)"),
             "{r}"
@@ -885,14 +1057,13 @@ mod tests {
 
     #[test]
     fn a_resumed_detector_counts_its_earlier_sessions_against_the_target() {
-        let records = vec![StageRecord {
-            name: stage::DETECTOR.into(),
-            seconds: 329.0,
-            figures: serde_json::json!({"steps": 2400, "planned_steps": 2400,
-                "reached_steps": 2400, "cut_short": false, "train_seconds": 1049.0}),
-            skipped: false,
-        }];
-        let r = render_report(&args(), &records, 329.0);
+        let records = vec![record(
+            stage::DETECTOR,
+            329.0,
+            detector(2400, 2400, false, 1049.0),
+            false,
+        )];
+        let r = render_report(&args(), &records, 329.0).unwrap();
         assert!(
             r.contains("took 17.5 min, counting the detector's training over every session")
                 && r.contains("(NOT met)"),
@@ -901,16 +1072,44 @@ mod tests {
     }
 
     #[test]
-    fn a_resume_with_other_settings_is_refused_by_name() {
-        let dir = std::env::temp_dir().join(format!("qs-settings-{}", std::process::id()));
+    fn figures_of_another_shape_are_an_error_that_names_the_stage() {
+        let records = vec![StageRecord {
+            name: REWARD.into(),
+            seconds: 1.0,
+            figures: serde_json::json!({"detector": {"gap": 1.0}}),
+            skipped: true,
+        }];
+        let e = render_report(&args(), &records, 1.0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("stage reward: its figures do not read") && e.contains("missing field"),
+            "{e}"
+        );
+    }
+
+    /// A fresh folder for a settings test.
+    fn settings_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("qs-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_resume_with_other_settings_is_refused_by_name() {
+        let dir = settings_dir("settings");
         let a = QuickstartArgs {
             out: dir.clone(),
             ..args()
         };
         check_settings(&a).unwrap();
-        assert!(dir.join(SETTINGS).exists());
+        // The file of the build before the version field, keys in the same order, and the
+        // version.
+        let text = std::fs::read_to_string(dir.join(SETTINGS)).unwrap();
+        let mut old = v1(Some("ideal"));
+        old["version"] = Settings::VERSION.into();
+        assert_eq!(text, serde_json::to_string_pretty(&old).unwrap());
         // The same settings, and another time cap, resume.
         check_settings(&QuickstartArgs {
             detector_max_minutes: 30.0,
@@ -933,20 +1132,29 @@ mod tests {
         assert!(e.contains("--seed 4 (the folder's: 3)"), "{e}");
         assert!(e.contains("--detector-steps 20 (the folder's: 10)"), "{e}");
         assert!(!e.contains("--iterations"), "{e}");
+        assert!(!e.contains("version"), "{e}");
+    }
+
+    /// Version 1 as the builds before the version field wrote it, with or without `sensor`.
+    fn v1(sensor: Option<&str>) -> serde_json::Value {
+        let mut v = serde_json::json!({
+            "detector-steps": 10, "embed-steps": 1, "eval-starts": 1, "extra-demos": 0,
+            "iterations": 1, "redream-rounds": 0, "samples": 1, "seed": 3,
+        });
+        if let Some(s) = sensor {
+            v["sensor"] = s.into();
+        }
+        v
     }
 
     #[test]
     fn a_folder_from_before_the_sensor_setting_resumes_as_ideal_only() {
-        let dir = std::env::temp_dir().join(format!("qs-sensor-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = settings_dir("sensor");
         let a = QuickstartArgs {
             out: dir.clone(),
             ..args()
         };
-        let mut old = settings(&a);
-        old.as_object_mut().unwrap().remove("sensor");
-        io::write_json(&dir.join(SETTINGS), &old).unwrap();
+        io::write_json(&dir.join(SETTINGS), &v1(None)).unwrap();
         check_settings(&a).unwrap();
         let e = check_settings(&QuickstartArgs {
             sensor: SensorModel::RealSense,
@@ -962,6 +1170,35 @@ mod tests {
             e.contains(r#"--sensor "realsense" (the folder's: "ideal")"#),
             "{e}"
         );
+    }
+
+    #[test]
+    fn settings_of_every_version_migrate_and_an_unknown_one_is_refused() {
+        let dir = settings_dir("versions");
+        let path = dir.join(SETTINGS);
+        let now = Settings::of(&QuickstartArgs {
+            sensor: SensorModel::Kinect,
+            ..args()
+        });
+        // The build before the version field, with the sensor.
+        io::write_json(&path, &v1(Some("kinect"))).unwrap();
+        assert_eq!(Settings::read(&path).unwrap(), now);
+        io::write_json(&path, &now).unwrap();
+        assert_eq!(Settings::read(&path).unwrap(), now);
+        let mut newer = serde_json::to_value(&now).unwrap();
+        newer["version"] = 3.into();
+        io::write_json(&path, &newer).unwrap();
+        let e = Settings::read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("settings version 3") && e.contains("1 to 2"),
+            "{e}"
+        );
+        let mut unknown = v1(None);
+        unknown["camera"] = "x".into();
+        io::write_json(&path, &unknown).unwrap();
+        let e = Settings::read(&path).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(e.contains("unknown field `camera`"), "{e}");
     }
 
     #[test]

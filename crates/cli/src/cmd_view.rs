@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 /// Print the path of the report page (report.html) of a run folder or an episode folder.
 ///
-/// A run folder's page is written by the command that made the run (quickstart, experiment);
+/// A run folder's page is written by the command that made the run (quickstart, experiment,
+/// learn and evaluate, detector eval --report);
 /// an episode folder without a page gets one (an animation of every view).
 ///
 /// Example: dreamitate view runs/quickstart --open
@@ -31,7 +32,8 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
     } else {
         bail!(
             "{} has no {} and is not an episode folder (no episode.json): give a run folder \
-             made by quickstart or experiment, or an episode",
+             made by quickstart, experiment, learn, evaluate or detector eval --report, or an \
+             episode",
             a.path.display(),
             dreamitate_report::PAGE
         );

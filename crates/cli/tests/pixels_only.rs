@@ -90,7 +90,34 @@ fn the_quickstart_runs_end_to_end_on_camera_only_recordings() {
             html.contains(&format!("learn/run/rollouts/test-{i}.png")),
             "{i}"
         );
+        // Drawn with the tracked centroids the rollout recorded.
+        assert!(
+            html.contains(&format!("report-files/test-{i}-tracked.png")),
+            "{i}"
+        );
     }
+    // The demonstration's track as the learner measured it: one step per control step, every
+    // task object with a centroid, drawn on the page.
+    use dreamitate_imitate::tracked::TrackLog;
+    let run = out.join("learn").join("run");
+    let demo_track = TrackLog::load(&run.join(dreamitate_imitate::run::DEMO_TRACK_FILE)).unwrap();
+    assert!(demo_track.steps.len() > 5, "{}", demo_track.steps.len());
+    assert!(
+        demo_track
+            .steps
+            .iter()
+            .all(|s| s.objects.len() == demo_track.labels.len())
+    );
+    assert!(html.contains("report-files/tracked.png"));
+    let rollouts: Vec<dreamitate_imitate::agent::RolloutRecord> = serde_json::from_str(
+        &std::fs::read_to_string(run.join("quickstart-evaluation.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        rollouts
+            .iter()
+            .all(|r| r.track.as_ref().is_some_and(|t| !t.steps.is_empty()))
+    );
     let view = Command::new(env!("CARGO_BIN_EXE_dreamitate"))
         .arg("view")
         .arg(&out)

@@ -8,6 +8,7 @@ use crate::perceive::ObjectSource;
 use crate::reduce::PhiReduction;
 use crate::robot::{Observation, Robot, Verdict};
 use crate::state::{Grip, PhiModel, PhiTracker, StateLayout, tool_pose};
+use crate::tracked::TrackLog;
 use dreamitate_core::RgbImage;
 use dreamitate_embed::track::TrackStatus;
 use dreamitate_pilqr::algorithm::{rollout, rollout_seed};
@@ -58,6 +59,8 @@ struct Live {
     coasting: usize,
     /// The first view's colour image at every step, when the agent records frames.
     frames: Option<Vec<RgbImage>>,
+    /// What the tracker made of each object at every step, recorded with the frames.
+    track: Option<TrackLog>,
     /// What perception measured and tracked at every step, against the truth, when the agent
     /// traces φ.
     trace: Option<Vec<PhiTraceStep>>,
@@ -102,6 +105,10 @@ pub struct RolloutRecord {
     pub verdict: Option<Verdict>,
     /// Object-frames whose centroid came from the tracker instead of a measurement.
     pub tracked_frames: usize,
+    /// The tracked centroids and their status at every step, for rollouts that recorded
+    /// their frames (what a page draws over them); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub track: Option<TrackLog>,
 }
 
 impl ImitationAgent {
@@ -145,7 +152,8 @@ impl ImitationAgent {
     }
 
     /// A fresh agent on the same robot and perception that keeps the first view's colour
-    /// image of every step (what the controller saw), for rendered rollouts.
+    /// image of every step (what the controller saw) and the tracked state of every step
+    /// ([`RolloutRecord::track`]), for rendered rollouts.
     pub fn recording(&self) -> Self {
         Self {
             record_frames: true,
@@ -209,6 +217,9 @@ impl ImitationAgent {
             view,
             Some(Grip::of(&obs.arm)),
         )?;
+        if let Some(track) = live.track.as_mut() {
+            track.push(live.steps, view.camera, &f);
+        }
         live.coasting += f
             .status
             .iter()
@@ -255,6 +266,9 @@ impl ImitationAgent {
                 start,
                 coasting: 0,
                 frames: self.record_frames.then(Vec::new),
+                track: self
+                    .record_frames
+                    .then(|| TrackLog::new(self.shared.phi.config().labels.clone())),
                 trace: self.record_trace.then(Vec::new),
             };
             match self.state_of(&mut live, &obs, None) {
@@ -300,6 +314,7 @@ impl ImitationAgent {
             start: live.start,
             verdict: live.robot.verdict(),
             tracked_frames: live.coasting,
+            track: live.track.clone(),
         })
     }
 }

@@ -4,6 +4,7 @@
 use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, episode_view};
 use crate::state::{Grip, PhiModel};
+use crate::tracked::TrackLog;
 use dreamitate_core::{Camera, Episode, SensorInfo};
 use dreamitate_embed::state::BlockKind;
 use nalgebra::DMatrix;
@@ -30,6 +31,9 @@ pub struct Demonstration {
     pub release_step: Option<usize>,
     /// (x, y) of each task object in the first frame, where the recording has ground truth.
     pub start_xy: Option<Vec<[f64; 2]>>,
+    /// What φ's tracker made of each object at each measured step frame (frames before every
+    /// object was first seen are not in it).
+    pub track: TrackLog,
 }
 
 fn demo_err(dir: &Path, message: impl Into<String>) -> ImitateError {
@@ -82,6 +86,7 @@ impl Demonstration {
             ));
         }
         let mut tracker = model.tracker()?;
+        let mut track = TrackLog::new(labels.clone());
         let mut rows: Vec<Vec<f64>> = Vec::with_capacity(step_frames.len());
         let mut kinds = Vec::new();
         // Frames before every object has been seen once (a held object hidden or missed at
@@ -104,6 +109,7 @@ impl Demonstration {
                 }
                 Err(e) => return Err(e),
             };
+            track.push(i, v.camera, &f);
             if kinds.is_empty() {
                 kinds = f
                     .state
@@ -148,6 +154,7 @@ impl Demonstration {
             phi_kinds: kinds,
             release_step,
             start_xy,
+            track,
         })
     }
 

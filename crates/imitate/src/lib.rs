@@ -27,5 +27,6 @@ pub mod robot;
 pub mod run;
 pub mod sheet;
 pub mod state;
+pub mod tracked;
 
 pub use error::{ImitateError, Result};

@@ -317,8 +317,19 @@ fn absolute_text_path(p: &Path) -> Result<PathBuf> {
     std::path::absolute(p).map_err(|e| bad(e.to_string()))
 }
 
-/// Builds demonstration, perception, φ and agent for `spec`.
+/// Builds demonstration, perception, φ and agent for `spec`, on the simulated robot.
 pub fn setup(spec: &RunSpec) -> Result<Setup> {
+    setup_with_robots(spec, |sim| sim)
+}
+
+/// [`setup`] with the rollouts' robots chosen by `robots`, which receives the factory of the
+/// simulated robot the spec describes and returns the factory the agent uses: that one, one
+/// wrapped (a stop flag checked before each rollout starts), or another robot altogether (an
+/// arm driven from Python), so every robot runs the same loop.
+pub fn setup_with_robots(
+    spec: &RunSpec,
+    robots: impl FnOnce(Box<RobotFactory>) -> Box<RobotFactory>,
+) -> Result<Setup> {
     spec.check_paths()?;
     let episode = Episode::open(&spec.demo)?;
     let labels = episode.meta().labels.clone();
@@ -378,22 +389,23 @@ pub fn setup(spec: &RunSpec) -> Result<Setup> {
     let cameras = vec![demo.camera];
     let sensor = demo.sensor;
     let kind = spec.task;
-    let factory = move || -> Result<Box<dyn Robot>> {
+    let sim = move || -> Result<Box<dyn Robot>> {
         let robot = SimRobot::new(kind, env_config.clone(), cameras.clone(), region.clone())?;
         Ok(Box::new(match sensor {
             Some(s) => robot.with_sensor(s)?,
             None => robot,
         }))
     };
+    let factory = robots(Box::new(sim));
     let probe = Env::new(kind, EnvConfig::default())?;
     let horizon = probe.task().steps + 1;
-    let n_joints = factory_joints(&factory)?;
+    let n_joints = factory_joints(&*factory)?;
     let layout = StateLayout {
         n_joints,
         phi_kinds: demo.phi_kinds.clone(),
     };
     let mut agent = ImitationAgent::new(
-        Box::new(factory) as Box<RobotFactory>,
+        factory,
         source,
         phi,
         layout.clone(),
@@ -453,10 +465,29 @@ pub fn save_run(
 
 /// Folder of a run's rendered rollouts.
 pub const ROLLOUTS_DIR: &str = "rollouts";
+/// The demonstration's tracked state in a run folder ([`save_demonstration_track`]).
+pub const DEMO_TRACK_FILE: &str = "demonstration-track.json";
+/// Columns of a rendered rollout's contact sheet.
+pub const SHEET_COLUMNS: usize = 7;
+
+/// The tracked file of rendered rollout `i` under [`ROLLOUTS_DIR`]: its record with the
+/// tracked state of every step, beside its sheet `heldout-<i>.png`.
+pub fn rendered_record_file(i: usize) -> String {
+    format!("heldout-{i}.json")
+}
+
+/// Writes what φ's tracker made of the demonstration (its centroids and their status per
+/// step frame) as [`DEMO_TRACK_FILE`] in a run folder, so a page draws it without measuring
+/// the demonstration again.
+pub fn save_demonstration_track(dir: &Path, demo: &Demonstration) -> Result<()> {
+    demo.track.save(&dir.join(DEMO_TRACK_FILE))
+}
 
 /// Runs `ctrl`'s mean from `count` held-out starts of evaluation seed `seed` with the first
 /// view recorded, and writes each as a contact sheet `rollouts/heldout-<i>.png` (one tile
-/// per step, what the controller saw). Returns the files written and the rollouts' records.
+/// per step, what the controller saw, [`SHEET_COLUMNS`] to a row) with its record, the
+/// tracked state included, as [`rendered_record_file`]. Returns the sheets written and the
+/// rollouts' records.
 pub fn write_rendered_rollouts(
     dir: &Path,
     agent: &ImitationAgent,
@@ -468,12 +499,13 @@ pub fn write_rendered_rollouts(
     let mut written = Vec::with_capacity(count);
     for i in 0..count {
         let (record, frames) = run_mean_rendered(agent, ctrl, held_out_start(seed, i as u64))?;
-        let sheet = contact_sheet(&frames, 7).ok_or_else(|| ImitateError::Run {
+        let sheet = contact_sheet(&frames, SHEET_COLUMNS).ok_or_else(|| ImitateError::Run {
             path: out.clone(),
             message: "a rollout recorded no frames of one size".into(),
         })?;
         let path = out.join(format!("heldout-{i}.png"));
         io::write_rgb_png(&path, &sheet)?;
+        io::write_json(&out.join(rendered_record_file(i)), &record)?;
         written.push((path, record));
     }
     Ok(written)

@@ -11,6 +11,10 @@
 
 use crate::bank::{self, BankSpec};
 use crate::error::{PipelineError, Result};
+use crate::figures::{
+    BackgroundFigures, BankFigures, ClutterFigures, DemoFigures, DetectorFigures, EmbeddingFigures,
+    RedreamFigures,
+};
 use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, TaskPlan, check_cap};
 use crate::stages::Stages;
 use dreamitate_core::{Mask, Recording, io};
@@ -21,7 +25,7 @@ use dreamitate_detect::{
 };
 use dreamitate_dream::segment::components;
 use dreamitate_dream::{
-    CropSource, DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, dilate,
+    CropSource, DreamConfig, Dreamer, LabelSpec, ObjectBank, SegmentConfig, background_of, dilate,
     load_backgrounds, paint_out,
 };
 use dreamitate_embed::blob::BlobColour;
@@ -64,6 +68,12 @@ pub struct Click {
 pub const CLICKS: &str = "clicks.json";
 /// Placements of the objects in the background episode (frames 1..).
 const PLACEMENTS: usize = 4;
+/// Frames of the empty scene the background episode starts with, as one records a few seconds
+/// of the empty table with a real camera: background subtraction takes their per-pixel median
+/// and spread, which a noisy depth sensor needs (one frame of a RealSense carries its own
+/// noise and holes into every comparison); with the ideal sensor they are one image five
+/// times, so the masks are those of one frame.
+pub const EMPTY_FRAMES: usize = 5;
 /// A detection counts as explaining its object in a demonstration frame from this score up;
 /// a frame where a task object has no such detection gives no clutter (its object could be
 /// cut out as a distractor and taught as "not an object").
@@ -124,12 +134,14 @@ pub fn demo(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
             .object_centres
             .first()
             .map(|c| c.iter().map(|p| [p[0], p[1]]).collect());
-        Ok(serde_json::json!({
-            "frames": s.frames, "views": s.views, "success": s.success,
-            "demonstrator": plan.recipe.demonstrator,
-            "blackout": plan.recipe.blackout,
-            "start_xy": start_xy,
-        }))
+        Ok(DemoFigures {
+            frames: s.frames,
+            views: s.views,
+            success: s.success,
+            demonstrator: plan.recipe.demonstrator,
+            blackout: plan.recipe.blackout,
+            start_xy,
+        })
     })?;
     Ok(Recording::open(&out)?)
 }
@@ -137,17 +149,18 @@ pub fn demo(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
 /// Where the simulator set the demonstration's objects at its start, (x, y) per task object:
 /// the scene a learner's simulated trials are set up around, as a person would set up the
 /// table again for a real robot's trials. Not an input of any stage.
-pub fn demo_start_xy(stages: &Stages) -> Option<Vec<[f64; 2]>> {
-    let v = stages.get(stage::DEMO)?.figures.get("start_xy")?.clone();
-    serde_json::from_value(v).ok()
+pub fn demo_start_xy(stages: &Stages) -> Result<Option<Vec<[f64; 2]>>> {
+    Ok(stages
+        .figures::<DemoFigures>(stage::DEMO)?
+        .and_then(|f| f.start_xy))
 }
 
-/// Records the background episode camera-only (frame 0 the empty scene, frames 1.. the
-/// objects apart; no black-out: background subtraction needs clean frames) and the clicks
-/// that name its objects, and opens it.
+/// Records the background episode camera-only (frames `0..EMPTY_FRAMES` the empty scene, the
+/// rest the objects apart; no black-out: background subtraction needs clean frames) and the
+/// clicks that name its objects, and opens it.
 ///
-/// The clicks stand in for a user's: the simulator's object centres in frame 1 projected
-/// through the camera, where a person would click, never the instance images.
+/// The clicks stand in for a user's: the simulator's object centres in the first object frame
+/// projected through the camera, where a person would click, never the instance images.
 pub fn background(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
     let out = episode_dir(stages, stage::BACKGROUND);
     stages.run(stage::BACKGROUND, "record the background episode", |dir| {
@@ -156,13 +169,16 @@ pub fn background(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
             &EnvConfig::default(),
             plan.seed,
             PLACEMENTS,
-            &camera_only(plan, 1, None),
+            &RecordConfig {
+                empty_frames: EMPTY_FRAMES,
+                ..camera_only(plan, 1, None)
+            },
             &out,
             &|_, _| {},
         )?;
         let rec = Recording::open(&out)?;
         let camera = *rec.camera(0)?;
-        let centres = s.object_centres.get(1).ok_or_else(|| {
+        let centres = s.object_centres.get(EMPTY_FRAMES).ok_or_else(|| {
             PipelineError::Invalid("the background episode has no object frame".into())
         })?;
         let clicks = rec
@@ -181,7 +197,11 @@ pub fn background(stages: &mut Stages, plan: &TaskPlan) -> Result<Recording> {
             })
             .collect::<Result<Vec<_>>>()?;
         io::write_json(&dir.join(CLICKS), &clicks)?;
-        Ok(serde_json::json!({"frames": s.frames, "views": s.views, "clicks": clicks}))
+        Ok(BackgroundFigures {
+            frames: s.frames,
+            views: s.views,
+            clicks,
+        })
     })?;
     Ok(Recording::open(&out)?)
 }
@@ -191,6 +211,28 @@ pub fn clicks(stages: &Stages) -> Result<Vec<Click>> {
     Ok(io::read_json(&stages.dir(stage::BACKGROUND).join(CLICKS))?)
 }
 
+/// The background episode's frames of the empty scene: all but its last `PLACEMENTS` (the
+/// first [`EMPTY_FRAMES`]; frame 0 alone in a folder recorded before the empty scene was
+/// recorded several times).
+pub fn empty_frames(bg: &Recording) -> Vec<usize> {
+    (0..bg.num_frames().saturating_sub(PLACEMENTS).max(1)).collect()
+}
+
+/// How the bank stage cuts the objects out of the background episode: against its empty
+/// frames, in every other frame, named by the clicks, with the default thresholds. The
+/// quickstart's evaluation of the bank builds the same.
+pub fn bank_spec(bg: &Recording, clicks: &[Click]) -> BankSpec {
+    let empty = empty_frames(bg);
+    BankSpec {
+        view: 0,
+        frames: (empty.len()..bg.num_frames()).collect(),
+        background_frames: empty,
+        names: LabelSpec::Seeds(clicks.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
+        segment: SegmentConfig::default(),
+        allow_border: false,
+    }
+}
+
 /// Cuts the objects out of the background episode by background subtraction, named by the
 /// clicks, and returns the bank's folder (with its naming overlay).
 pub fn bank(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
@@ -198,20 +240,12 @@ pub fn bank(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let named = clicks(stages)?;
     let out = stages.dir(stage::BANK).join("bank");
     stages.run(stage::BANK, "object bank (background subtraction)", |_| {
-        let spec = BankSpec {
-            view: 0,
-            background_frame: 0,
-            frames: (1..bg.num_frames()).collect(),
-            names: LabelSpec::Seeds(named.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
-            segment: SegmentConfig::default(),
-            allow_border: false,
-        };
-        let built = bank::build(&bg, &spec, &out)?;
-        Ok(serde_json::json!({
-            "crops": built.bank.crops().len(),
-            "labels": built.bank.labels(),
-            "overlay": out.join(bank::NAMING_OVERLAY),
-        }))
+        let built = bank::build(&bg, &bank_spec(&bg, &named), &out)?;
+        Ok(BankFigures {
+            crops: built.bank.crops().len(),
+            labels: built.bank.labels().to_vec(),
+            overlay: out.join(bank::NAMING_OVERLAY),
+        })
     })?;
     Ok(out)
 }
@@ -264,18 +298,24 @@ fn remaining_cap(plan: &TaskPlan, spent_s: f64) -> Result<Option<f64>> {
     }
 }
 
-fn detector_figures(run: &DetectorRun, cap: Option<f64>, backgrounds: usize) -> serde_json::Value {
-    serde_json::json!({
-        "steps": run.kept_step,
-        "planned_steps": run.planned_steps,
-        "reached_steps": run.report.steps,
-        "cut_short": run.cut_short,
-        "max_minutes": cap,
-        "train_seconds": run.report.elapsed_s,
-        "first_loss": run.report.first_loss,
-        "last_loss": run.report.last_loss,
-        "backgrounds": backgrounds,
-    })
+/// A round's figures; the second round adds its own.
+fn detector_figures(run: &DetectorRun, cap: Option<f64>, backgrounds: usize) -> DetectorFigures {
+    DetectorFigures {
+        steps: run.kept_step,
+        planned_steps: run.planned_steps,
+        reached_steps: run.report.steps,
+        cut_short: run.cut_short,
+        max_minutes: cap,
+        train_seconds: run.report.elapsed_s,
+        first_loss: run.report.first_loss,
+        last_loss: run.report.last_loss,
+        backgrounds,
+        first_round_steps: None,
+        first_round_seconds: None,
+        held_probability: None,
+        held_labels: None,
+        holder_crops: None,
+    }
 }
 
 /// The detector's first round: dreamed from the bank alone over the empty scene (nothing is
@@ -334,6 +374,9 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
             let detector = Detected(Arc::new(Detector::load(&first)?));
             let mut bank = ObjectBank::load(&bank_dir)?;
             let empty = bg.frame(0, 0)?;
+            // The foreground is found against the model of all empty frames (noise-aware);
+            // painting out takes one real frame of the empty scene.
+            let empty_model = background_of(&bg, 0, &empty_frames(&bg))?;
             let mut recordings = vec![demo.clone()];
             for k in 0..plan.extra_demos {
                 let effector = if k % 2 == 0 {
@@ -378,7 +421,7 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
                     )?;
                     cut.scenes += 1;
                     if f % CROP_EVERY == 0 {
-                        for c in components(&empty, &frame, &SegmentConfig::default())? {
+                        for c in components(&empty_model, &frame, &SegmentConfig::default())? {
                             let rest = c.mask.subtract(&explained)?;
                             if rest.area() < MIN_CLUTTER_PIXELS {
                                 continue;
@@ -399,15 +442,15 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
             }
             progress.finish("clutter");
             bank.save(&out_bank)?;
-            Ok(serde_json::json!({
-                "extra_demos": plan.extra_demos,
-                "frames": cut.frames,
-                "skipped_frames": cut.skipped_frames,
-                "holders": cut.holders,
-                "clutter": cut.clutter,
-                "distractors": cut.holders + cut.clutter,
-                "scenes": cut.scenes,
-            }))
+            Ok(ClutterFigures {
+                extra_demos: plan.extra_demos,
+                frames: cut.frames,
+                skipped_frames: cut.skipped_frames,
+                holders: cut.holders,
+                clutter: cut.clutter,
+                distractors: cut.holders + cut.clutter,
+                scenes: cut.scenes,
+            })
         },
     )?;
     Ok((out_bank, out_scenes))
@@ -440,16 +483,19 @@ fn explained_objects(
 
 /// Where the second round's backgrounds come from: the empty scene and the clutter stage's
 /// painted-out scenes (none where the first round found the objects nowhere).
-fn second_round_backgrounds(stages: &Stages, bg: &Recording, scenes: &Path) -> Vec<PathBuf> {
+fn second_round_backgrounds(
+    stages: &Stages,
+    bg: &Recording,
+    scenes: &Path,
+) -> Result<Vec<PathBuf>> {
     let painted = stages
-        .get(stage::CLUTTER)
-        .and_then(|r| r.figures["scenes"].as_u64())
-        .unwrap_or(0);
+        .figures::<ClutterFigures>(stage::CLUTTER)?
+        .map_or(0, |f| f.scenes);
     let mut sources = vec![bg.dir().to_owned()];
     if painted > 0 {
         sources.push(scenes.to_owned());
     }
-    sources
+    Ok(sources)
 }
 
 /// The detector's second round: fine-tuned from the first on images dreamed from the bank with
@@ -461,10 +507,9 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let first = first_detector(stages, plan)?;
     let (bank_dir, scenes) = clutter(stages, plan)?;
     let spent = stages
-        .get(stage::FIRST_DETECTOR)
-        .and_then(|r| r.figures["train_seconds"].as_f64())
-        .unwrap_or(0.0);
-    let sources = second_round_backgrounds(stages, &bg, &scenes);
+        .figures::<DetectorFigures>(stage::FIRST_DETECTOR)?
+        .map_or(0.0, |f| f.train_seconds);
+    let sources = second_round_backgrounds(stages, &bg, &scenes)?;
     let out = model_dir(stages, stage::DETECTOR);
     let progress = stages.progress();
     stages.run(
@@ -488,13 +533,14 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
                 progress,
             )?;
             Detector::load(&out)?;
-            let mut figures = detector_figures(&run, cap, n_backgrounds);
-            figures["first_round_steps"] = plan.first_round_steps.into();
-            figures["first_round_seconds"] = spent.into();
-            figures["held_probability"] = plan.recipe.dream.held_probability.into();
-            figures["held_labels"] = serde_json::json!(plan.recipe.dream.held_labels);
-            figures["holder_crops"] = holders.into();
-            Ok(figures)
+            Ok(DetectorFigures {
+                first_round_steps: Some(plan.first_round_steps),
+                first_round_seconds: Some(spent),
+                held_probability: Some(plan.recipe.dream.held_probability),
+                held_labels: Some(plan.recipe.dream.held_labels.clone()),
+                holder_crops: Some(holders),
+                ..detector_figures(&run, cap, n_backgrounds)
+            })
         },
     )?;
     Ok(out)
@@ -514,7 +560,7 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
     let demo = demo(stages, plan)?;
     let bg = background(stages, plan)?;
     let (bank_dir, scenes) = clutter(stages, plan)?;
-    let sources = second_round_backgrounds(stages, &bg, &scenes);
+    let sources = second_round_backgrounds(stages, &bg, &scenes)?;
     let out = model_dir(stages, stage::REDREAM);
     let progress = stages.progress();
     stages.run(
@@ -556,15 +602,18 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
             )?;
             progress.finish(stage::REDREAM);
             io::write_json(&out.join("redream.json"), &report)?;
-            Ok(serde_json::json!({
-                "rounds": report.rounds.len(),
-                "crops": report.rounds.iter().map(|r| r.crops.len()).sum::<usize>(),
-                "confident_frames_before": report.rounds.first().map(|r| r.coverage.iter()
-                    .map(|c| (c.label.clone(), c.confident_frames)).collect::<Vec<_>>()),
-                "confident_frames_after": report.final_coverage.iter()
-                    .map(|c| (c.label.clone(), c.confident_frames)).collect::<Vec<_>>(),
-                "frames": report.final_coverage.first().map(|c| c.frames),
-            }))
+            let confident = |cov: &[dreamitate_detect::refine::Coverage]| {
+                cov.iter()
+                    .map(|c| (c.label.clone(), c.confident_frames))
+                    .collect()
+            };
+            Ok(RedreamFigures {
+                rounds: report.rounds.len(),
+                crops: report.rounds.iter().map(|r| r.crops.len()).sum(),
+                confident_frames_before: report.rounds.first().map(|r| confident(&r.coverage)),
+                confident_frames_after: confident(&report.final_coverage),
+                frames: report.final_coverage.first().map(|c| c.frames),
+            })
         },
     )?;
     Ok(out)
@@ -753,21 +802,22 @@ fn tcn(
                     step as u64 + 1,
                     Some(plan.embed_steps as u64),
                     Some(f64::from(loss)),
-                )
+                );
+                ControlFlow::Continue(())
             },
         )?;
         progress.finish(name);
         trained.embedding.save(&out)?;
         let s = &trained.embedding.config.training;
-        Ok(serde_json::json!({
-            "steps": s.steps,
-            "first_loss": s.first_loss,
-            "final_loss": s.final_loss,
-            "train_order_accuracy": s.train_order_accuracy,
-            "heldout_order_accuracy": s.heldout_order_accuracy,
-            "heldout_view": held_view,
-            "tubes": train_tubes.len() + heldout.len(),
-        }))
+        Ok(EmbeddingFigures {
+            steps: s.steps,
+            first_loss: s.first_loss,
+            final_loss: s.final_loss,
+            train_order_accuracy: s.train_order_accuracy,
+            heldout_order_accuracy: s.heldout_order_accuracy,
+            heldout_view: held_view,
+            tubes: train_tubes.len() + heldout.len(),
+        })
     })?;
     Ok(out)
 }
@@ -878,20 +928,26 @@ mod tests {
                 &EnvConfig::default(),
                 plan.seed,
                 PLACEMENTS,
-                &RecordConfig::default(),
+                &RecordConfig {
+                    empty_frames: EMPTY_FRAMES,
+                    ..RecordConfig::default()
+                },
                 &truth_dir,
                 &|_, _| {},
             )
             .unwrap();
             let truth = dreamitate_core::Episode::open(&truth_dir).unwrap();
-            assert_eq!(truth.frame(0, 1).unwrap(), bg.frame(0, 1).unwrap());
+            assert_eq!(empty_frames(&bg), (0..EMPTY_FRAMES).collect::<Vec<_>>());
+            let first = EMPTY_FRAMES;
+            assert_eq!(truth.frame(0, first).unwrap(), bg.frame(0, first).unwrap());
+            let spec = bank_spec(&bg, &clicks);
             let found = dreamitate_dream::extract_from_episode(
                 &bg,
                 0,
-                0,
-                &(1..bg.num_frames()).collect::<Vec<_>>(),
-                &LabelSpec::Seeds(clicks.iter().map(|c| (c.label.clone(), c.x, c.y)).collect()),
-                &SegmentConfig::default(),
+                &spec.background_frames,
+                &spec.frames,
+                &spec.names,
+                &spec.segment,
             )
             .unwrap();
             let iou = dreamitate_dream::iou_against_ground_truth(&truth, 0, &found).unwrap();

@@ -9,7 +9,7 @@
 
 use crate::episode;
 use crate::html::{Cell, Img, Page, num};
-use crate::{FILES, ReportError, Result, read, write_page};
+use crate::{FILES, ReportError, Result, read, track, write_page};
 use dreamitate_core::Recording;
 use dreamitate_imitate::agent::RolloutRecord;
 use dreamitate_imitate::run::{EVALUATION_FILE, ROLLOUTS_DIR};
@@ -84,6 +84,65 @@ fn write_thumbnail(src: &Path, dst: &Path) -> Result<()> {
     };
     dreamitate_core::io::write_rgb_png(dst, &small)?;
     Ok(())
+}
+
+/// Bytes of rollout animations a page carries at most. Measured on the 10-seed test page
+/// (3 methods × 10 runs, 40-step rollouts at 160 × 120): the demonstration's animation weighs
+/// 4.2 MB and a contact-sheet thumbnail 0.4 MB, so 30 thumbnails made a 16 MB page; a
+/// rollout animated at 40 frames weighed 0.95 MB, and animating the 10 the first budget
+/// (12 MB) allowed made 21.9 MB. At [`ROLLOUT_FRAMES`] frames an animation weighs about half
+/// that, and this budget keeps the page under 20 MB with room for larger frames.
+pub const ANIMATION_BUDGET: u64 = 6_000_000;
+/// Frames of a rollout's animation on this page at most (spread over its steps).
+pub const ROLLOUT_FRAMES: usize = 20;
+
+/// Which runs' rollouts get animated: while under [`ANIMATION_BUDGET`], every failed rollout
+/// and the first successful one of each method (in the page's worst-first order), then more
+/// successes while the budget lasts; the others are shown as contact-sheet thumbnails.
+#[derive(Debug, Default)]
+struct Animated {
+    bytes: u64,
+    shown: usize,
+    failures: usize,
+    skipped: usize,
+    /// Methods that have an animated success.
+    succeeded: Vec<String>,
+}
+
+impl Animated {
+    /// Whether the run in `dir` gets an animation: it must fit the budget, and a success of a
+    /// method that already has one waits until every failure is in (the runs come worst first,
+    /// and a run whose own held-out rollout failed reads so from its record).
+    fn wanted(&mut self, dir: &Path, method: &str) -> bool {
+        let record = dir
+            .join(ROLLOUTS_DIR)
+            .join(dreamitate_imitate::run::rendered_record_file(0));
+        let failed = read::<RolloutRecord>(&record)
+            .ok()
+            .is_some_and(|r| !r.verdict.is_some_and(|v| v.success));
+        let want = self.bytes < ANIMATION_BUDGET
+            && (failed
+                || !self.succeeded.iter().any(|m| m == method)
+                || self.bytes < ANIMATION_BUDGET / 2);
+        if !want {
+            self.skipped += 1;
+        }
+        want
+    }
+
+    fn count(&mut self, path: &Path, method: &str, ok: bool) -> Result<()> {
+        self.bytes += path
+            .metadata()
+            .map_err(|e| ReportError::input(path, e.to_string()))?
+            .len();
+        self.shown += 1;
+        if ok {
+            self.succeeded.push(method.to_string());
+        } else {
+            self.failures += 1;
+        }
+        Ok(())
+    }
 }
 
 fn finite(v: &[Option<f64>]) -> Vec<f64> {
@@ -280,31 +339,67 @@ pub fn write(out: &Path) -> Result<PathBuf> {
             ));
         }
         page.subsection(
-            "A rendered held-out rollout of each run (one tile per control step; click for \
-             full size)",
+            "A rendered held-out rollout of each run, the worst runs first (animated with the \
+             tracked centroids where the run kept its rollout's track and the page's budget \
+             allows; click for the contact sheet)",
         );
+        let demo = Recording::open(&demo_dir).ok();
+        let hz = demo.as_ref().map_or(10.0, |r| r.meta().control_rate_hz);
+        let delay = episode::delay_ms(1.0 / hz.max(1e-3), 1);
         let mut imgs = Vec::new();
+        let mut animated = Animated::default();
         for (dir, v) in &order {
             let sheet = dir.join(ROLLOUTS_DIR).join("heldout-0.png");
             let (Ok(rel), Some(name)) = (sheet.strip_prefix(out), dir.file_name()) else {
                 continue;
             };
-            if sheet.is_file() {
-                let thumb = format!("rollout-{}.png", name.to_string_lossy());
-                write_thumbnail(&sheet, &files.join(&thumb))?;
-                imgs.push(Img {
-                    src: format!("{FILES}/{thumb}"),
-                    alt: format!("{} seed {}", v.method, v.seed),
-                    width: Some(THUMB_WIDTH / 2),
-                    caption: format!(
-                        "{} seed {}: held-out success {}",
-                        v.method,
-                        v.seed,
-                        num(v.heldout_success.map(|s| 100.0 * s), 0, " %")
-                    ),
-                    link: Some(rel.to_string_lossy().replace('\\', "/")),
-                });
+            if !sheet.is_file() {
+                continue;
             }
+            let name = format!("rollout-{}.png", name.to_string_lossy());
+            let link = Some(rel.to_string_lossy().replace('\\', "/"));
+            let title = format!("{} seed {}", v.method, v.seed);
+            let heldout = num(v.heldout_success.map(|s| 100.0 * s), 0, " %");
+            if animated.wanted(dir, &v.method)
+                && let Some((t, r)) =
+                    track::rollout_animation(dir, 0, files, &name, delay, ROLLOUT_FRAMES)?
+            {
+                let ok = r.verdict.as_ref().is_some_and(|x| x.success);
+                animated.count(&files.join(&name), &v.method, ok)?;
+                imgs.push(Img {
+                    src: format!("{FILES}/{name}"),
+                    alt: title.clone(),
+                    width: Some(t.width * 2),
+                    caption: format!(
+                        "{title}: held-out success {heldout}; this rollout {} ({} of {} \
+                         steps banded: coast or re-acquired)",
+                        if ok { "succeeded" } else { "FAILED" },
+                        t.banded,
+                        t.steps
+                    ),
+                    link,
+                });
+                continue;
+            }
+            write_thumbnail(&sheet, &files.join(&name))?;
+            imgs.push(Img {
+                src: format!("{FILES}/{name}"),
+                alt: title.clone(),
+                width: Some(THUMB_WIDTH / 2),
+                caption: format!("{title}: held-out success {heldout}"),
+                link,
+            });
+        }
+        if animated.skipped > 0 {
+            page.note(&format!(
+                "{} animated ({} of them failures); {} more shown as contact sheets: every \
+                 failure and one success per method are animated first, and animations stop \
+                 at {} MB so that the page stays light.",
+                animated.shown,
+                animated.failures,
+                animated.skipped,
+                ANIMATION_BUDGET / 1_000_000
+            ));
         }
         page.figures(&imgs);
         page.linked(&[

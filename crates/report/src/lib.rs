@@ -13,17 +13,21 @@
 //! - [`quickstart`]: the page of a quickstart run folder;
 //! - [`experiment`]: the page of an `experiment` output folder;
 //! - [`run`]: the page of a learning run folder (`learn`, `evaluate`);
+//! - [`detector`]: the page of a detector evaluation (`detector eval --report`);
 //! - [`links`]: the relative links of a written page, for checking them;
+//! - [`track`]: tracked centroids and coasted / re-acquired frames drawn over the frames;
 //! - [`browser`]: a page opened in headless Chromium (what loaded, the console, a screenshot).
 
 pub mod anim;
 pub mod browser;
+pub mod detector;
 pub mod episode;
 pub mod experiment;
 pub mod html;
 pub mod links;
 pub mod quickstart;
 pub mod run;
+pub mod track;
 
 use std::path::{Path, PathBuf};
 

@@ -21,10 +21,10 @@ use dreamitate_imitate::agent::RolloutRecord;
 use dreamitate_imitate::learn::IterationRecord;
 use dreamitate_imitate::run::ITERATIONS_FILE;
 use dreamitate_pipeline::artefacts::{CLUTTER_MIN_SCORE, stage as pstage};
+use dreamitate_pipeline::figures::LearnFigures;
 use dreamitate_pipeline::stages::MARKER;
 use dreamitate_pipeline::{StageRecord, TaskPlan};
 use dreamitate_plot::{LinePlot, Series};
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// The quickstart's own stage folders (beside the pipeline's [`pstage`] ones).
@@ -77,15 +77,6 @@ pub fn write_rollouts(run_dir: &Path, rollouts: &[Vec<RgbImage>], control_hz: f6
         )?;
     }
     Ok(())
-}
-
-/// The learn stage's figures the page shows.
-#[derive(Debug, Deserialize)]
-struct LearnFigures {
-    iterations: usize,
-    samples: usize,
-    starts: usize,
-    successes: usize,
 }
 
 /// The stage record of `name`, if that stage finished.
@@ -153,6 +144,8 @@ pub fn write(out: &Path, plan: &TaskPlan) -> Result<PathBuf> {
 
         page.section("4. The detector along the demonstration (view 0)");
         detections_section(&mut page, &demo, &detector, files, &prefix)?;
+        let tracked = "tracked.png";
+        crate::track::demonstration_section(&mut page, &demo, &run_dir, files, &prefix, tracked)?;
         if out.join(stage::EVAL).join("ap.txt").exists() {
             let ap =
                 std::fs::read_to_string(out.join(stage::EVAL).join("ap.txt")).map_err(|e| {
@@ -185,7 +178,8 @@ pub fn write(out: &Path, plan: &TaskPlan) -> Result<PathBuf> {
 
 fn summary(page: &mut Page, out: &Path) -> Result<()> {
     if let Some(r) = record(out, stage::LEARN)? {
-        let f: LearnFigures = serde_json::from_value(r.figures)
+        let f: LearnFigures = r
+            .figures_as()
             .map_err(|e| ReportError::input(&out.join(stage::LEARN).join(MARKER), e.to_string()))?;
         page.text(&format!(
             "The learned controller succeeded from {} of {} test starts, after {} PILQR \
@@ -533,12 +527,29 @@ fn rollouts_section(
         ));
         let mut imgs = Vec::new();
         if out.join(&anim_rel).is_file() {
+            // With the tracked centroids drawn where the rollout kept its track (a click
+            // shows the plain animation).
+            let tracked = format!("test-{i}-tracked.png");
+            let drawn = match &r.track {
+                Some(log) => {
+                    crate::track::over_animation(&out.join(&anim_rel), log, files, &tracked)?
+                }
+                None => None,
+            };
             imgs.push(Img {
-                src,
+                src: drawn
+                    .as_ref()
+                    .map_or(src.clone(), |n| format!("{prefix}{n}")),
                 alt: format!("test start {i}"),
                 width: Some(w),
-                caption: format!("learned controller from test start {i} ({verdict})"),
-                link: None,
+                caption: match drawn {
+                    Some(_) => format!(
+                        "learned controller from test start {i} ({verdict}); {}",
+                        crate::track::LEGEND
+                    ),
+                    None => format!("learned controller from test start {i} ({verdict})"),
+                },
+                link: drawn.map(|_| src),
             });
         } else {
             page.note("(no animation: this run was made before rollouts were rendered)");

@@ -6,11 +6,14 @@
 //! Read from the run's own files: `run.json` (only the fields shown: the command's spec type
 //! resolves its paths privately, so the demonstration's path is resolved here the same way,
 //! relative to the run folder), `iterations.json`, `evaluation.json` (as `evaluate` writes it,
-//! with its totals, or as `experiment` writes it, the bare list) and `rollouts/heldout-*.png`.
+//! with its totals, or as `experiment` writes it, the bare list), `rollouts/heldout-*.png`
+//! with their records `rollouts/heldout-*.json` (animated with the tracked centroids drawn,
+//! see [`crate::track`]) and `demonstration-track.json`.
 
+use crate::anim::MAX_FRAMES;
 use crate::episode;
 use crate::html::{Cell, Img, Page, num};
-use crate::{FILES, Result, read, write_page};
+use crate::{FILES, Result, read, track, write_page};
 use dreamitate_core::Recording;
 use dreamitate_imitate::agent::RolloutRecord;
 use dreamitate_imitate::learn::IterationRecord;
@@ -42,6 +45,11 @@ impl EvaluationView {
             EvaluationView::Totals { rollouts } | EvaluationView::List(rollouts) => rollouts,
         }
     }
+}
+
+/// Placement error of a rollout, millimetres.
+fn offset_mm(r: &RolloutRecord) -> Option<f64> {
+    r.verdict.as_ref()?.placement_offset_m.map(|m| 1000.0 * m)
 }
 
 fn success(r: &RolloutRecord) -> bool {
@@ -111,11 +119,7 @@ pub fn write(dir: &Path) -> Result<PathBuf> {
                 let rows: Vec<Vec<Cell>> = order
                     .iter()
                     .map(|&(i, r)| {
-                        let offset = r
-                            .verdict
-                            .as_ref()
-                            .and_then(|v| v.placement_offset_m)
-                            .map(|m| 1000.0 * m);
+                        let offset = offset_mm(r);
                         vec![
                             Cell::Text(i.to_string()),
                             if success(r) {
@@ -145,26 +149,62 @@ pub fn write(dir: &Path) -> Result<PathBuf> {
                 );
             }
         }
+        let demo = Recording::open(&demo_dir);
         if !sheets.is_empty() {
-            page.subsection("Rendered held-out rollouts (one tile per control step)");
-            let imgs: Vec<Img> = sheets
-                .iter()
-                .map(|(i, src)| Img {
-                    src: src.clone(),
-                    alt: format!("held-out rollout {i}"),
-                    width: Some(520),
-                    caption: format!("held-out rollout {i}: what the controller saw"),
-                    link: None,
-                })
-                .collect();
+            page.subsection(
+                "Rendered held-out rollouts (what the controller saw, with the tracked \
+                 centroids; click for the contact sheet)",
+            );
+            let hz = demo.as_ref().map_or(10.0, |r| r.meta().control_rate_hz);
+            let delay = episode::delay_ms(1.0 / hz.max(1e-3), 1);
+            let mut imgs = Vec::new();
+            for (i, src) in &sheets {
+                let name = format!("heldout-{i}.png");
+                imgs.push(
+                    match track::rollout_animation(dir, *i, files, &name, delay, MAX_FRAMES)? {
+                        Some((t, r)) => Img {
+                            src: format!("{FILES}/{name}"),
+                            alt: format!("held-out rollout {i}"),
+                            width: Some(t.width * 2),
+                            caption: format!(
+                                "held-out rollout {i} ({}, placement error {}): {}; {} of {} \
+                             steps banded",
+                                if success(&r) { "success" } else { "FAILED" },
+                                num(offset_mm(&r), 1, " mm"),
+                                track::LEGEND,
+                                t.banded,
+                                t.steps
+                            ),
+                            link: Some(src.clone()),
+                        },
+                        None => Img {
+                            src: src.clone(),
+                            alt: format!("held-out rollout {i}"),
+                            width: Some(520),
+                            caption: format!(
+                                "held-out rollout {i}: what the controller saw, one tile per step"
+                            ),
+                            link: None,
+                        },
+                    },
+                );
+            }
             page.figures(&imgs);
         }
 
         page.section("The demonstration");
-        match Recording::open(&demo_dir) {
+        match demo {
             Ok(rec) => {
                 let a = episode::write_animation(&rec, files, &format!("{FILES}/"), "demo.png")?;
                 page.figures(&[a.img("demonstration", 320)]);
+                track::demonstration_section(
+                    &mut page,
+                    &rec,
+                    dir,
+                    files,
+                    &format!("{FILES}/"),
+                    "demo-tracked.png",
+                )?;
             }
             Err(e) => page.note(&format!(
                 "The demonstration {} does not open here: {e}",

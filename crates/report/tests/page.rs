@@ -9,8 +9,9 @@ use dreamitate_embed::pipeline::StepReward;
 use dreamitate_imitate::agent::RolloutRecord;
 use dreamitate_imitate::learn::IterationRecord;
 use dreamitate_imitate::robot::Verdict;
-use dreamitate_pipeline::stages::MARKER;
-use dreamitate_pipeline::{StageRecord, Stages, TaskPlan, artefacts};
+use dreamitate_imitate::tracked::{TrackLog, TrackedObject, TrackedStatus, TrackedStep};
+use dreamitate_pipeline::figures::LearnFigures;
+use dreamitate_pipeline::{Stages, TaskPlan, artefacts};
 use dreamitate_report::html::{Img, Page};
 use dreamitate_report::quickstart::{self, EVALUATION_FILE, RUN_DIR, stage};
 use dreamitate_report::{PAGE, browser, links};
@@ -27,8 +28,79 @@ fn verdict(success: bool, offset_mm: f64) -> Verdict {
     }
 }
 
+/// A learning run's spec on `demo`, for a run folder written by the run crate's own writer.
+fn learn_spec(demo: &Path) -> dreamitate_imitate::run::RunSpec {
+    use dreamitate_embed::state::StateConfig;
+    use dreamitate_imitate::agent::Starts;
+    use dreamitate_imitate::learn::LearnConfig;
+    use dreamitate_imitate::run::{PerceptionKind, RunSpec};
+    use dreamitate_imitate::state::Tracking;
+    RunSpec {
+        task: TaskKind::BlockOnBlock,
+        demo: demo.to_owned(),
+        view: 0,
+        perception: PerceptionKind::Detector,
+        detector: None,
+        embedding: None,
+        state: StateConfig::default(),
+        tracking: Tracking::HoldLast,
+        start_radius: 0.1,
+        starts: Starts::Random,
+        learn: LearnConfig::default(),
+        options: None,
+        appearance_components: None,
+        start_xy: None,
+        blob_colours: None,
+    }
+}
+
+/// A controller of zero actions for [`learn_spec`]'s run folders.
+fn controller() -> dreamitate_pilqr::LinearGaussianController {
+    dreamitate_pilqr::LinearGaussianController::from_mean_actions(
+        &nalgebra::DMatrix::zeros(5, 4),
+        3,
+        0.1,
+    )
+    .unwrap()
+}
+
+/// A track of `demo`'s task objects at its frames `frames` through view 0's recorded camera, a
+/// stand-in for what φ's tracker made of them (the recordings here are camera-only, so the
+/// centroids are made up: each object 0.9 m ahead of the camera, moving 1 cm per step): the
+/// second object coasted over the steps `coast`, re-acquired at the step after.
+fn track_over(demo: &Recording, frames: &[usize], coast: std::ops::Range<usize>) -> TrackLog {
+    let labels = demo.meta().labels.clone();
+    let camera = *demo.camera(0).unwrap();
+    TrackLog {
+        labels: labels.clone(),
+        steps: frames
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| TrackedStep {
+                frame: i,
+                camera,
+                objects: (0..labels.len())
+                    .map(|o| TrackedObject {
+                        status: match (o, coast.contains(&k), k == coast.end) {
+                            (1, true, _) => TrackedStatus::Coasted,
+                            (1, _, true) => TrackedStatus::Reacquired,
+                            _ => TrackedStatus::Detected,
+                        },
+                        centroid: Some(camera.pose.transform_point([
+                            0.08 * o as f64 - 0.04,
+                            0.01 * k as f64 - 0.05,
+                            0.9,
+                        ])),
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
 /// A quickstart folder: the pipeline's stages for real (tiny detector), the learn and reward
-/// stages' files as their writers type them.
+/// stages' files as their writers type them: the run folder by the run crate's `save_run`,
+/// the learn stage's record by the stage runner with the learn stage's figures type.
 fn quickstart_fixture(out: &Path) -> TaskPlan {
     let mut plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
     plan.set_detector_steps(4).unwrap();
@@ -68,35 +140,47 @@ fn quickstart_fixture(out: &Path) -> TaskPlan {
             records: Vec::new(),
         })
         .collect();
-    io::write_json(&run.join(dreamitate_imitate::run::ITERATIONS_FILE), &its).unwrap();
+    dreamitate_imitate::run::save_run(&run, &learn_spec(demo.dir()), &controller(), &its).unwrap();
+    // What the controller saw: here the demonstration's frames stand in for it.
+    let shown: Vec<usize> = (0..demo.num_frames().min(12)).collect();
+    let frames: Vec<_> = shown
+        .iter()
+        .map(|&i| demo.frame(0, i).unwrap().into_parts().0)
+        .collect();
     let rollouts = vec![
         RolloutRecord {
             start: 1,
             verdict: Some(verdict(true, 4.0)),
             tracked_frames: 0,
+            track: Some(track_over(&demo, &shown, 0..0)),
         },
         RolloutRecord {
             start: 2,
             verdict: Some(verdict(false, 23.5)),
             tracked_frames: 3,
+            track: Some(track_over(&demo, &shown, 4..7)),
         },
     ];
     io::write_json(&run.join(EVALUATION_FILE), &rollouts).unwrap();
-    // What the controller saw: here the demonstration's frames stand in for it.
-    let frames: Vec<_> = (0..demo.num_frames().min(12))
-        .map(|i| demo.frame(0, i).unwrap().into_parts().0)
-        .collect();
-    quickstart::write_rollouts(&run, &[frames.clone(), frames], 10.0).unwrap();
-    io::write_json(
-        &out.join(stage::LEARN).join(MARKER),
-        &StageRecord {
-            name: stage::LEARN.into(),
-            seconds: 3.0,
-            figures: serde_json::json!({"iterations": 3, "samples": 15, "starts": 2,
-                "successes": 1, "success_rate": 0.5}),
-            skipped: false,
-        },
+    track_over(
+        &demo,
+        &dreamitate_report::anim::pick(demo.num_frames(), 20),
+        5..8,
     )
+    .save(&run.join(dreamitate_imitate::run::DEMO_TRACK_FILE))
+    .unwrap();
+    quickstart::write_rollouts(&run, &[frames.clone(), frames], 10.0).unwrap();
+    st.run(stage::LEARN, "learn with PILQR", |_| {
+        Ok(LearnFigures {
+            iterations: 3,
+            samples: 15,
+            starts: 2,
+            successes: 1,
+            success_rate: 0.5,
+            per_iteration: "0: 10.000, 0/15; 1: 7.000, 5/15; 2: 4.000, 10/15".into(),
+            perception: dreamitate_imitate::run::PerceptionKind::Detector,
+        })
+    })
     .unwrap();
     std::fs::write(out.join("report.md"), "# report\n").unwrap();
     plan
@@ -285,9 +369,17 @@ fn the_quickstart_page_links_only_files_in_its_folder_and_loads_in_a_browser() {
         "bank.png",
         "dreamed.png",
         "detections.png",
+        "tracked.png",
+        "test-1-tracked.png",
+        "test-0-tracked.png",
     ] {
         assert!(html.contains(&format!("report-files/{f}")), "{f}");
     }
+    // The demonstration's track: 3 of its 20 steps coasted, one re-acquired, all shown.
+    assert!(
+        html.contains("4 of 20 shown frames banded"),
+        "tracked demonstration"
+    );
     // The demonstration's animation holds every view of each shown frame.
     let demo = Recording::open(out.join("demo/episode")).unwrap();
     let anim = std::fs::File::open(out.join("report-files/demo.png")).unwrap();
@@ -344,11 +436,14 @@ fn experiment_fixture(out: &Path) {
     let plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
     let mut st = Stages::new(out.join("artefacts"));
     let demo = artefacts::demo(&mut st, &plan).unwrap();
-    let frames: Vec<_> = dreamitate_report::anim::pick(demo.num_frames(), 40)
-        .into_iter()
-        .map(|i| demo.frame(0, i).unwrap().into_parts().0)
+    let picked = dreamitate_report::anim::pick(demo.num_frames(), 40);
+    let frames: Vec<_> = picked
+        .iter()
+        .map(|&i| demo.frame(0, i).unwrap().into_parts().0)
         .collect();
-    let sheet = dreamitate_imitate::sheet::contact_sheet(&frames, 7).unwrap();
+    let sheet =
+        dreamitate_imitate::sheet::contact_sheet(&frames, dreamitate_imitate::run::SHEET_COLUMNS)
+            .unwrap();
     let methods = ["ours", "ours_spatial", "blob"];
     let mut runs = Vec::new();
     for (m, method) in methods.iter().enumerate() {
@@ -371,6 +466,7 @@ fn experiment_fixture(out: &Path) {
                     start: k,
                     verdict: Some(verdict(k != 0 || success, 6.5)),
                     tracked_frames: 0,
+                    track: None,
                 })
                 .collect();
             io::write_json(
@@ -379,6 +475,18 @@ fn experiment_fixture(out: &Path) {
             )
             .unwrap();
             io::write_rgb_png(&dir.join("rollouts/heldout-0.png"), &sheet).unwrap();
+            // Its record as `write_rendered_rollouts` keeps it, the track included.
+            io::write_json(
+                &dir.join("rollouts")
+                    .join(dreamitate_imitate::run::rendered_record_file(0)),
+                &RolloutRecord {
+                    start: 0,
+                    verdict: Some(verdict(success, 6.5)),
+                    tracked_frames: 3,
+                    track: Some(track_over(&demo, &picked, 10..13)),
+                },
+            )
+            .unwrap();
             runs.push(run);
         }
     }
@@ -445,11 +553,17 @@ fn a_ten_seed_experiment_page_weighs_under_20_mb_and_loads_under_2_s() {
     let worst = html.find("ours-d0-s0").unwrap();
     let best = html.find("ours-d0-s1").unwrap();
     assert!(worst < best);
-    // Each run's thumbnail leads to its full sheet.
+    // Each run's rollout (the worst animated) leads to its full sheet.
     assert!(html.contains(
         "<a href=\"runs/ours-d0-s0/rollouts/heldout-0.png\"><img class=\"px\" \
          src=\"report-files/rollout-ours-d0-s0.png\""
     ));
+    let animated = html.matches("steps banded: coast or re-acquired").count();
+    println!("10-seed experiment page: {animated} of 30 rollouts animated");
+    assert!(
+        animated >= 3,
+        "every failure and a success per method: {animated}"
+    );
     let bytes = page_weight(&page);
     println!("10-seed experiment page: {bytes} bytes with every linked file");
     assert!(bytes < 20_000_000, "{bytes} bytes");
@@ -463,40 +577,15 @@ fn a_ten_seed_experiment_page_weighs_under_20_mb_and_loads_under_2_s() {
 /// `evaluate` then adds to it.
 #[test]
 fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
-    use dreamitate_embed::state::StateConfig;
-    use dreamitate_imitate::agent::Starts;
-    use dreamitate_imitate::learn::LearnConfig;
-    use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run};
-    use dreamitate_imitate::state::Tracking;
+    use dreamitate_imitate::run::save_run;
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("runs");
     let plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
     let mut st = Stages::new(out.join("artefacts"));
     let demo = artefacts::demo(&mut st, &plan).unwrap();
     let run = out.join("learn");
-    let spec = RunSpec {
-        task: TaskKind::BlockOnBlock,
-        demo: demo.dir().to_owned(),
-        view: 0,
-        perception: PerceptionKind::Detector,
-        detector: None,
-        embedding: None,
-        state: StateConfig::default(),
-        tracking: Tracking::HoldLast,
-        start_radius: 0.1,
-        starts: Starts::Random,
-        learn: LearnConfig::default(),
-        options: None,
-        appearance_components: None,
-        start_xy: None,
-        blob_colours: None,
-    };
-    let controller = dreamitate_pilqr::LinearGaussianController::from_mean_actions(
-        &nalgebra::DMatrix::zeros(5, 4),
-        3,
-        0.1,
-    )
-    .unwrap();
+    let spec = learn_spec(demo.dir());
+    let controller = controller();
     let its: Vec<IterationRecord> = (0..4)
         .map(|i| IterationRecord {
             iteration: i,
@@ -521,11 +610,13 @@ fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
             start: 4,
             verdict: Some(verdict(true, 3.0)),
             tracked_frames: 0,
+            track: None,
         },
         RolloutRecord {
             start: 7,
             verdict: Some(verdict(false, 41.0)),
             tracked_frames: 2,
+            track: None,
         },
     ];
     io::write_json(
@@ -534,14 +625,35 @@ fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
             "rollouts": rollouts}),
     )
     .unwrap();
-    let frames: Vec<_> = (0..demo.num_frames().min(10))
-        .map(|i| demo.frame(0, i).unwrap().into_parts().0)
+    let shown: Vec<usize> = (0..demo.num_frames().min(10)).collect();
+    let frames: Vec<_> = shown
+        .iter()
+        .map(|&i| demo.frame(0, i).unwrap().into_parts().0)
         .collect();
-    io::write_rgb_png(
-        &run.join("rollouts/heldout-0.png"),
-        &dreamitate_imitate::sheet::contact_sheet(&frames, 5).unwrap(),
+    for i in 0..2 {
+        io::write_rgb_png(
+            &run.join(format!("rollouts/heldout-{i}.png")),
+            &dreamitate_imitate::sheet::contact_sheet(
+                &frames,
+                dreamitate_imitate::run::SHEET_COLUMNS,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    }
+    // Rollout 1 kept its track (rollout 0 is from before rollouts did): animated.
+    io::write_json(
+        &run.join("rollouts")
+            .join(dreamitate_imitate::run::rendered_record_file(1)),
+        &RolloutRecord {
+            track: Some(track_over(&demo, &shown, 3..5)),
+            ..rollouts[1].clone()
+        },
     )
     .unwrap();
+    track_over(&demo, &shown, 0..0)
+        .save(&run.join(dreamitate_imitate::run::DEMO_TRACK_FILE))
+        .unwrap();
     // The run folder moved with its inputs: the demonstration is still found.
     let moved = tmp.path().join("moved");
     std::fs::rename(&out, &moved).unwrap();
@@ -556,9 +668,19 @@ fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
     let failed = html.find("41.0 mm").unwrap();
     let passed = html.find("3.0 mm").unwrap();
     assert!(failed < passed, "failures first");
-    for f in ["report-files/demo.png", "rollouts/heldout-0.png"] {
+    for f in [
+        "report-files/demo.png",
+        "report-files/demo-tracked.png",
+        "rollouts/heldout-0.png",
+        "report-files/heldout-1.png",
+    ] {
         assert!(html.contains(f), "{f}");
     }
+    assert!(
+        html.contains("held-out rollout 1 (FAILED, placement error 41.0 mm)")
+            && html.contains("3 of 10 steps banded"),
+        "rollout 1 animated with its track: 2 coasted steps, 1 re-acquired"
+    );
     assert!(!html.contains("does not open here"));
     // `experiment` writes the bare list: read as well.
     io::write_json(
@@ -569,4 +691,60 @@ fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
     let html = std::fs::read_to_string(dreamitate_report::run::write(&run).unwrap()).unwrap();
     assert!(html.contains("1 of 2 held-out starts succeeded"));
     check_in_chromium(&page, "run-fixture.png");
+}
+
+/// `detector eval --report`'s page: a tiny detector (the pipeline's first-round stage at a few
+/// steps) evaluated on a recorded episode with ground truth.
+#[test]
+fn a_detector_evaluation_page_shows_ap_curves_and_the_worst_frames_first() {
+    use dreamitate_detect::{Detector, eval};
+    use dreamitate_sim::record::{RecordConfig, record_demo};
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("det");
+    let mut plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
+    plan.set_detector_steps(4).unwrap();
+    plan.detector_max_minutes = None;
+    let mut st = Stages::new(out.join("artefacts"));
+    let model = artefacts::first_detector(&mut st, &plan).unwrap();
+    let episode = out.join("trial");
+    let rec = RecordConfig {
+        views: 1,
+        fps: Some(2.0),
+        overwrite: true,
+        ..RecordConfig::default()
+    };
+    record_demo(
+        TaskKind::BlockOnBlock,
+        &dreamitate_sim::env::EnvConfig::default(),
+        1,
+        &rec,
+        &episode,
+        &|_, _| {},
+    )
+    .unwrap();
+    let detector = Detector::load(&model).unwrap();
+    let set = eval::from_episodes(&detector, &[episode.as_path()]).unwrap();
+    let report = set.evaluate().unwrap();
+    let dir = out.join("eval");
+    let page =
+        dreamitate_report::detector::write(&dir, &model, &[episode.as_path()], &set, &report)
+            .unwrap();
+    assert_eq!(page, dir.join(PAGE));
+    assert_eq!(
+        links::broken_links(&page).unwrap(),
+        Vec::<(String, String)>::new()
+    );
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.contains("box AP50") && html.contains("mask AP50"));
+    assert!(html.matches("<svg").count() >= 2, "box and mask curves");
+    assert!(html.contains("recall (0-1)") && html.contains("precision (0-1)"));
+    assert!(html.contains("report-files/frames.png") && html.contains("worst first"));
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("| all |"), "{md}");
+    println!(
+        "detector evaluation page: {} frames, {} bytes loaded",
+        set.images.len(),
+        page_weight(&page)
+    );
+    check_in_chromium(&page, "detector-eval-fixture.png");
 }
