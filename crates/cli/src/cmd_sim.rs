@@ -106,11 +106,21 @@ pub struct WorldArgs {
     urdf: Option<PathBuf>,
     /// Tip link of the URDF's chain (default: the deepest leaf): the tool centre point, or the
     /// flange that `--tool-offset` mounts the gripper on.
-    #[arg(long, visible_alias = "tcp-link", value_name = "LINK", requires = "urdf")]
+    #[arg(
+        long,
+        visible_alias = "tcp-link",
+        value_name = "LINK",
+        requires = "urdf"
+    )]
     tip: Option<String>,
     /// For a URDF that ends at the flange: mount the built-in gripper there with its tool
     /// centre point at X,Y,Z metres in the flange (tip link) frame, e.g. `0,0,0.115`.
-    #[arg(long, value_name = "X,Y,Z", requires = "urdf", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        requires = "urdf",
+        allow_hyphen_values = true
+    )]
     tool_offset: Option<ToolOffset>,
 }
 
