@@ -5,7 +5,7 @@ use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, episode_view};
 use crate::state::{Grip, PhiModel};
 use crate::tracked::TrackLog;
-use dreamitate_core::{Camera, Episode, SensorInfo};
+use dreamitate_core::{Camera, Episode, EpisodeMeta, SensorInfo};
 use dreamitate_embed::state::BlockKind;
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
@@ -134,17 +134,7 @@ impl Demonstration {
             .position(|s| s.holding.is_none())
             .and_then(|k| k.checked_sub(1))
             .filter(|_| meta.steps.first().is_some_and(|s| s.holding.is_some()));
-        let start_xy = meta.frames.first().and_then(|f| {
-            labels
-                .iter()
-                .map(|l| {
-                    f.objects
-                        .iter()
-                        .find(|o| &o.label == l)
-                        .map(|o| [o.pose.translation[0], o.pose.translation[1]])
-                })
-                .collect::<Option<Vec<_>>>()
-        });
+        let start_xy = start_xy(meta, labels);
         Ok(Self {
             dir: dir.to_owned(),
             task: meta.task.clone(),
@@ -180,6 +170,24 @@ pub fn resample(m: &DMatrix<f64>, rows: usize) -> DMatrix<f64> {
         let hi = (lo + 1).min(n - 1);
         let w = s - lo as f64;
         m[(lo, c)] * (1.0 - w) + m[(hi, c)] * w
+    })
+}
+
+/// The objects' starting places on the table (x, y in metres), in `labels`' order, from the
+/// first frame's recorded poses where the episode has them (a camera-only recording has none):
+/// the simulated robot starts its rollouts around them. Used by every caller that builds a
+/// simulated robot for a demonstration, so they start from the same places.
+pub fn start_xy(meta: &EpisodeMeta, labels: &[String]) -> Option<Vec<[f64; 2]>> {
+    meta.frames.first().and_then(|f| {
+        labels
+            .iter()
+            .map(|l| {
+                f.objects
+                    .iter()
+                    .find(|o| &o.label == l)
+                    .map(|o| [o.pose.translation[0], o.pose.translation[1]])
+            })
+            .collect::<Option<Vec<_>>>()
     })
 }
 

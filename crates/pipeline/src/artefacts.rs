@@ -29,7 +29,7 @@ use dreamitate_dream::{
     load_backgrounds, paint_out,
 };
 use dreamitate_embed::blob::BlobColour;
-use dreamitate_embed::model::EmbeddingKind;
+use dreamitate_embed::model::{Embedding, EmbeddingKind};
 use dreamitate_embed::perception::{Perception, best_of};
 use dreamitate_embed::pipeline::collect_tubes;
 use dreamitate_embed::tube::CropConfig;
@@ -749,53 +749,16 @@ fn tcn(
     let out = model_dir(stages, name);
     let progress = stages.progress();
     stages.run(name, title, |_| {
-        let labels = match kind {
-            EmbeddingKind::ObjectTubes => demo.labels().to_vec(),
-            EmbeddingKind::FrameWide => Vec::new(),
-        };
         let detected = detector
             .map(|d| Ok::<_, PipelineError>(Detected(Arc::new(Detector::load(d)?))))
             .transpose()?;
-        let crop = CropConfig::default();
-        let tubes = collect_tubes(
-            std::slice::from_ref(demo),
+        let trained = train_embedding(
+            demo,
+            detected,
             kind,
-            &labels,
-            &crop,
+            plan.embed_steps,
+            plan.seed,
             0.5,
-            &mut |_| match &detected {
-                Some(d) => Ok(Box::new(d.clone()) as Box<dyn Perception>),
-                None => Err(dreamitate_embed::EmbedError::Config(
-                    "object tubes need the detector".into(),
-                )),
-            },
-        )?;
-        let held_view = demo.num_views().saturating_sub(1);
-        let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
-            .into_iter()
-            .partition(|t| demo.num_views() > 1 && t.view == held_view);
-        if train_tubes.is_empty() {
-            return Err(PipelineError::Invalid(
-                "no training tubes: nothing was detected in the demonstration".into(),
-            ));
-        }
-        let config = dreamitate_embed::train::TrainConfig {
-            steps: plan.embed_steps,
-            seed: plan.seed,
-            ..Default::default()
-        };
-        let trained = dreamitate_embed::train::train(
-            &train_tubes,
-            &heldout,
-            kind,
-            labels,
-            dreamitate_embed::net::NetConfig::default(),
-            crop,
-            &config,
-            match kind {
-                EmbeddingKind::ObjectTubes => "detector",
-                EmbeddingKind::FrameWide => "frame",
-            },
             &mut |step, loss| {
                 progress.update(
                     name,
@@ -815,11 +778,88 @@ fn tcn(
             final_loss: s.final_loss,
             train_order_accuracy: s.train_order_accuracy,
             heldout_order_accuracy: s.heldout_order_accuracy,
-            heldout_view: held_view,
-            tubes: train_tubes.len() + heldout.len(),
+            heldout_view: trained.heldout_view,
+            tubes: trained.tubes,
         })
     })?;
     Ok(out)
+}
+
+/// A time-contrastive embedding and what it was trained on.
+pub struct TrainedEmbedding {
+    pub embedding: Embedding,
+    /// The demonstration's view held out to measure time ordering (its last, when it has
+    /// several; with one view nothing is held out).
+    pub heldout_view: usize,
+    /// Tubes cut from the demonstration, trained on and held out.
+    pub tubes: usize,
+}
+
+/// Trains a time-contrastive embedding on `demo` as the pipeline's embedding stages do, for
+/// every caller that trains one (the stages, the Python module): object tubes from the
+/// detections of `detected` scoring at least `min_score` (frame-wide tubes need no detector),
+/// the last view held out when there are several. `on_step` sees each step's loss and may stop
+/// the training.
+pub fn train_embedding(
+    demo: &Recording,
+    detected: Option<Detected>,
+    kind: EmbeddingKind,
+    steps: usize,
+    seed: u64,
+    min_score: f32,
+    on_step: &mut dyn FnMut(usize, f32) -> ControlFlow<()>,
+) -> Result<TrainedEmbedding> {
+    let labels = match kind {
+        EmbeddingKind::ObjectTubes => demo.labels().to_vec(),
+        EmbeddingKind::FrameWide => Vec::new(),
+    };
+    let crop = CropConfig::default();
+    let tubes = collect_tubes(
+        std::slice::from_ref(demo),
+        kind,
+        &labels,
+        &crop,
+        min_score,
+        &mut |_| match &detected {
+            Some(d) => Ok(Box::new(d.clone()) as Box<dyn Perception>),
+            None => Err(dreamitate_embed::EmbedError::Config(
+                "object tubes need the detector".into(),
+            )),
+        },
+    )?;
+    let heldout_view = demo.num_views().saturating_sub(1);
+    let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
+        .into_iter()
+        .partition(|t| demo.num_views() > 1 && t.view == heldout_view);
+    if train_tubes.is_empty() {
+        return Err(PipelineError::Invalid(
+            "no training tubes: nothing was detected in the demonstration".into(),
+        ));
+    }
+    let config = dreamitate_embed::train::TrainConfig {
+        steps,
+        seed,
+        ..Default::default()
+    };
+    let trained = dreamitate_embed::train::train(
+        &train_tubes,
+        &heldout,
+        kind,
+        labels,
+        dreamitate_embed::net::NetConfig::default(),
+        crop,
+        &config,
+        match kind {
+            EmbeddingKind::ObjectTubes => "detector",
+            EmbeddingKind::FrameWide => "frame",
+        },
+        on_step,
+    )?;
+    Ok(TrainedEmbedding {
+        embedding: trained.embedding,
+        heldout_view,
+        tubes: train_tubes.len() + heldout.len(),
+    })
 }
 
 /// The object time-contrastive embedding of `demo`, on the tubes `detector` finds in it.

@@ -80,17 +80,7 @@ impl Setup {
         let steps = Task::new(kind, &options)
             .map_err(PyValueError::new_err)?
             .steps;
-        let centres = meta.frames.first().and_then(|f| {
-            meta.labels
-                .iter()
-                .map(|l| {
-                    f.objects
-                        .iter()
-                        .find(|o| &o.label == l)
-                        .map(|o| [o.pose.translation[0], o.pose.translation[1]])
-                })
-                .collect::<Option<Vec<_>>>()
-        });
+        let centres = dreamitate_imitate::demo::start_xy(meta, &meta.labels);
         Ok(Self {
             kind,
             config: EnvConfig {

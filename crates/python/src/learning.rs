@@ -19,10 +19,7 @@ use dreamitate_detect::{
 };
 use dreamitate_dream::{Dreamer, load_backgrounds};
 use dreamitate_embed::model::EmbeddingKind;
-use dreamitate_embed::perception::Perception;
-use dreamitate_embed::pipeline::collect_tubes;
 use dreamitate_embed::state::StateConfig;
-use dreamitate_embed::tube::CropConfig;
 use dreamitate_imitate::ImitateError;
 use dreamitate_imitate::agent::{RobotFactory, Starts, held_out_start, run_mean};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn as learn_loop};
@@ -217,41 +214,13 @@ pub fn train_embedding(
         let staged =
             io::StagedDir::create(&out, io::Existing::replace_if(overwrite)).map_err(msg)?;
         let demo = Recording::open(&demo_dir).map_err(msg)?;
-        let labels = demo.labels().to_vec();
-        let crop = CropConfig::default();
-        let kind = EmbeddingKind::ObjectTubes;
-        let tubes = collect_tubes(
-            std::slice::from_ref(&demo),
-            kind,
-            &labels,
-            &crop,
-            min_score,
-            &mut |_| Ok(Box::new(detected.clone()) as Box<dyn Perception>),
-        )
-        .map_err(msg)?;
-        let held_view = demo.num_views().saturating_sub(1);
-        let (heldout, train_tubes): (Vec<_>, Vec<_>) = tubes
-            .into_iter()
-            .partition(|t| demo.num_views() > 1 && t.view == held_view);
-        if train_tubes.is_empty() {
-            return Err(
-                "no training tubes: the detector found nothing in the demonstration".into(),
-            );
-        }
-        let config = dreamitate_embed::train::TrainConfig {
+        let trained = dreamitate_pipeline::artefacts::train_embedding(
+            &demo,
+            Some(detected),
+            EmbeddingKind::ObjectTubes,
             steps,
             seed,
-            ..Default::default()
-        };
-        let trained = dreamitate_embed::train::train(
-            &train_tubes,
-            &heldout,
-            kind,
-            labels,
-            dreamitate_embed::net::NetConfig::default(),
-            crop,
-            &config,
-            "detector",
+            min_score,
             &mut |step, _| {
                 hook.progress("train_embedding", step as u64 + 1, Some(steps as u64));
                 if hook.stopped() {
@@ -272,7 +241,7 @@ pub fn train_embedding(
             final_loss: s.final_loss,
             train_order_accuracy: s.train_order_accuracy,
             heldout_order_accuracy: s.heldout_order_accuracy,
-            tubes: train_tubes.len() + heldout.len(),
+            tubes: trained.tubes,
             seconds: s.seconds,
         })
     })
