@@ -78,13 +78,20 @@ def test_ctrl_c_stops_a_training_cleanly(scene, tmp_path):
             timers.append(threading.Timer(0.2, interrupt))
             timers[0].start()
 
+    # Python's Ctrl-C handler, as an interactive session has it: a process started in the
+    # background by a non-interactive shell (as CI runners do) inherits SIGINT ignored, and
+    # Python then installs no handler, so the signal would never reach the work.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
+            # Far more steps than the signal needs, but bounded: a stop that is missed fails
+            # the test in minutes instead of hanging it.
             dreamitate.train_detector(
-                bank, bg.episode, tmp_path / "det", steps=100_000, batch_size=2,
+                bank, bg.episode, tmp_path / "det", steps=3_000, batch_size=2,
                 progress=report,
             )
     finally:
+        signal.signal(signal.SIGINT, previous)
         for t in timers:
             t.cancel()
     # It ran, then stopped within two steps of the signal (the step under way, and the
