@@ -2,10 +2,10 @@
 
 Builds the scene of `crates/sim/src/bench.rs` (table, five 5 cm cubes, a bowl of 13 boxes, a
 7-link arm of a box and capsules with a box gripper), renders RGB, depth and segmentation from
-the same default view (eye (0.8, 0, 0.6), looking at the table centre, 50 degree vertical field
-of view) with the software TinyRenderer, and prints frames per second as median, min and max of
-several runs after a warm-up, like the Rust benchmark. TinyRenderer is single-threaded, so this
-is a one-core figure.
+the same default view (eye (0.8, 0, 0.6), looking at the table centre, 30 degree vertical field
+of view, as `views::default_view` has for 4:3 images) with the software TinyRenderer, and
+prints frames per second as median, min and max of several runs after a warm-up, like the Rust
+benchmark. TinyRenderer is single-threaded, so this is a one-core figure.
 
 Optional and never needed by tests or CI: `pip install pybullet`, then
 `python3 bench/reference/pybullet_render.py [--frames N] [--runs R]`.
@@ -77,8 +77,10 @@ def main():
     p.connect(p.DIRECT)
     build_scene()
     view = p.computeViewMatrix([0.8, 0.0, 0.6], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-    for w, h in [(160, 120), (320, 240)]:
-        proj = p.computeProjectionMatrixFOV(50.0, w / h, 0.01, 10.0)
+    for w, h in [(160, 120), (320, 240), (640, 480)]:
+        # 640x480 takes a quarter of the frames per run, as `bench render` does.
+        frames = max(2, args.frames // 4) if w * h > 320 * 240 else args.frames
+        proj = p.computeProjectionMatrixFOV(30.0, w / h, 0.01, 10.0)
 
         def render():
             return p.getCameraImage(w, h, view, proj, renderer=p.ER_TINY_RENDERER)
@@ -87,12 +89,12 @@ def main():
         rates = []
         for _ in range(args.runs):
             t = time.perf_counter()
-            for _ in range(args.frames):
+            for _ in range(frames):
                 render()
-            rates.append(args.frames / (time.perf_counter() - t))
+            rates.append(frames / (time.perf_counter() - t))
         print(f"pybullet TinyRenderer {w}x{h}, 1 core: median {statistics.median(rates):.1f} "
               f"min {min(rates):.1f} max {max(rates):.1f} fps over {args.runs} runs "
-              f"of {args.frames} frames")
+              f"of {frames} frames")
     p.disconnect()
 
 

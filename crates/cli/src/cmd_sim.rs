@@ -9,7 +9,8 @@ use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::record::{self, Policy, RecordConfig};
 use dreamitate_sim::robot::{Robot, ToolOffset, ToolSpec};
 use dreamitate_sim::sensor::SensorModel;
-use dreamitate_sim::tasks::{BlackOutSetting, TaskKind, TaskOptions};
+use dreamitate_sim::surfaces::SceneStyle;
+use dreamitate_sim::tasks::{BlackOutSetting, Occlusion, TaskKind, TaskOptions};
 use dreamitate_sim::world::{EffectorKind, PhysicsConfig};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -94,6 +95,12 @@ pub struct WorldArgs {
     /// left out), or `none`.
     #[arg(long, value_name = "COUNT[,MAX_SIZE]|none")]
     blackout: Option<BlackOutSetting>,
+    /// `partial` (the paper's occluders), `full`: a moving screen also hides the carried
+    /// object completely from the default camera for 7 observations in the middle of the carry
+    /// (4–10), in every episode, or `full-late`: the same screen hides the placement
+    /// (observations 14–20: descent, release and the settled end).
+    #[arg(long, default_value = "partial")]
+    occlusion: Occlusion,
     /// Change an object's colour: LABEL=R,G,B with linear RGB in 0..1 (repeatable), e.g.
     /// `--colour ring=0.1,0.7,0.1`.
     #[arg(long = "colour", value_name = "LABEL=R,G,B")]
@@ -130,6 +137,10 @@ pub struct OutputArgs {
     /// Number of camera views: the default view plus random views around it.
     #[arg(long, default_value_t = 1)]
     views: usize,
+    /// Record through the fixed rig of N cameras instead (1-3: the default view, then side
+    /// views from the table's left and right), whose states `learn --cameras N` fuses.
+    #[arg(long, value_name = "N", conflicts_with = "views")]
+    cameras: Option<usize>,
     /// Image width in pixels.
     #[arg(long, default_value_t = 160)]
     width: u32,
@@ -158,6 +169,13 @@ pub struct OutputArgs {
     /// recorder of compressed ROS images does. Left out, the colour stays lossless.
     #[arg(long, value_name = "Q", value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: Option<u8>,
+    /// What surrounds the objects: `flat` (the default, on which the imitation figures are
+    /// measured) gives the plain speckled table and an empty background; `textured` puts a
+    /// bundled photograph (wood, gravel, grass) on the table and another (brick, gravel, wood)
+    /// on a wall behind it, and draws the light's direction and intensity, all from --seed:
+    /// record the background episode with the demonstration's seed.
+    #[arg(long, default_value = "flat", value_name = "flat|textured")]
+    scene: SceneStyle,
 }
 
 #[derive(Debug, Args)]
@@ -244,6 +262,7 @@ impl WorldArgs {
                 Switch::On => Some(true),
                 Switch::Off => Some(false),
             },
+            occlusion: self.occlusion,
             ..TaskOptions::default()
         };
         if let Some(b) = self.blackout {
@@ -300,7 +319,11 @@ impl OutputArgs {
             );
         }
         Ok(RecordConfig {
-            views: self.views,
+            views: self.cameras.unwrap_or(self.views),
+            layout: match self.cameras {
+                Some(_) => dreamitate_sim::views::ViewLayout::Fixed,
+                None => dreamitate_sim::views::ViewLayout::Random,
+            },
             width: self.width,
             height: self.height,
             fps,
@@ -308,6 +331,7 @@ impl OutputArgs {
             camera_only: self.camera_only,
             sensor: self.sensor,
             jpeg_quality: self.jpeg_quality,
+            scene: self.scene,
             ..RecordConfig::default()
         })
     }

@@ -6,7 +6,8 @@ use dreamitate_core::{SensorInfo, SensorModel};
 use dreamitate_detect::Budget;
 use dreamitate_dream::DreamConfig;
 use dreamitate_sim::env::EnvConfig;
-use dreamitate_sim::tasks::{BlackOut, TaskKind, TaskOptions};
+use dreamitate_sim::surfaces::SceneStyle;
+use dreamitate_sim::tasks::{BlackOut, Occlusion, TaskKind, TaskOptions};
 use dreamitate_sim::world::EffectorKind;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -47,6 +48,10 @@ pub struct Recipe {
     /// Black-out patches in the demonstration's frames.
     #[serde(default)]
     pub blackout: Option<BlackOut>,
+    /// Partial occlusion (the paper's), or `full` / `full-late`: a moving screen hides the
+    /// carried object completely from the default camera mid-carry / over the placement.
+    #[serde(default, skip_serializing_if = "Occlusion::is_partial")]
+    pub occlusion: Occlusion,
     /// How the detector's training images are dreamed; omitted keys take the library's
     /// defaults.
     #[serde(default)]
@@ -122,6 +127,9 @@ pub struct TaskPlan {
     /// The sensor model the recordings' images pass through (ideal: the renderer's exact
     /// images); the learner's rollouts see through the demonstration's, so both match.
     pub sensor: SensorInfo,
+    /// The table, wall and light of the recordings (flat: the plain scene the imitation
+    /// figures are measured on; textured: photographs and a seeded light, drawn from `seed`).
+    pub scene: SceneStyle,
 }
 
 impl TaskPlan {
@@ -142,6 +150,7 @@ impl TaskPlan {
                 model: SensorModel::Ideal,
                 jpeg_quality: None,
             },
+            scene: SceneStyle::Flat,
         })
     }
 
@@ -169,6 +178,7 @@ impl TaskPlan {
             effector,
             options: TaskOptions {
                 blackout: self.recipe.blackout,
+                occlusion: self.recipe.occlusion,
                 ..TaskOptions::default()
             },
             ..EnvConfig::default()
@@ -220,6 +230,19 @@ mod tests {
         assert_eq!(bob.recipe.dream.held_labels, ["red_cube"]);
         assert_eq!(bib.recipe.dream.held_labels, ["red_cube"]);
         assert_eq!(rot.recipe.dream.held_labels, ["ring"]);
+    }
+
+    #[test]
+    fn a_recipe_names_its_occlusion_and_the_scene_takes_it() {
+        let text = "task = \"block-in-bowl\"\ndemonstrator = \"robot\"\nocclusion = \"full\"\n";
+        let mut plan = TaskPlan::for_task(TaskKind::BlockInBowl, 0).unwrap();
+        assert_eq!(plan.recipe.occlusion, Occlusion::Partial);
+        plan.recipe = Recipe::parse("mine", text).unwrap();
+        assert_eq!(
+            plan.scene(EffectorKind::Robot).options.occlusion,
+            Occlusion::Full
+        );
+        assert!(Recipe::parse("mine", &text.replace("full", "most")).is_err());
     }
 
     #[test]

@@ -9,6 +9,7 @@
 
 use crate::render::{Appearance, Renderer, Texture};
 use crate::sensor::{Sensor, SensorError, SensorInfo, SensorModel};
+use crate::surfaces::SceneStyle;
 use crate::views::default_view;
 use dreamitate_core::bench::{Figure, rate_per_s};
 use rapier3d::math::{Pose, Rot3, Vector};
@@ -170,25 +171,37 @@ pub fn standard_scene() -> (ColliderSet, HashMap<ColliderHandle, Appearance>) {
     (set, looks)
 }
 
-/// Render rates of the standard scene at 160×120 and 320×240: on one core (a one-thread rayon
-/// pool, the figure the target and the PyBullet reference are about), then on every core
-/// of the global pool when there is more than one; the same on one core with the RealSense
-/// sensor model applied to every frame (what a recording with `--sensor realsense` costs); plus
-/// the cost of the amodal boxes of the six task objects. `quick` takes fewer frames and runs
-/// (for smoke tests).
+/// Seed of the textured scene the benchmark renders (table, wall and light of
+/// [`SceneStyle::Textured`]).
+pub const TEXTURED_SEED: u64 = 0;
+
+/// Render rates of the standard scene at 160×120, 320×240 and 640×480: on one core (a
+/// one-thread rayon pool, the figure the target and the PyBullet reference are about),
+/// then on every core of the global pool when there is more than one; the same on one core with
+/// the RealSense sensor model applied to every frame (what a recording with `--sensor
+/// realsense` costs); the textured scene ([`SceneStyle::Textured`], seed [`TEXTURED_SEED`]) on
+/// one core without and with the sensor; plus the cost of the amodal boxes of the six task
+/// objects. 640×480 takes a quarter of the frames per run, so a run lasts about as long as at
+/// 320×240. `quick` takes fewer frames and runs (for smoke tests).
 pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
     let (colliders, looks) = standard_scene();
-    let renderer = Renderer::default();
-    let (frames, warmup, runs) = if quick { (10, 1, 3) } else { (200, 1, 7) };
+    let flat = Renderer::default();
+    let textured = flat.styled(SceneStyle::Textured, TEXTURED_SEED);
+    let (base_frames, warmup, runs) = if quick { (8, 1, 3) } else { (200, 1, 7) };
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .map_err(|source| BenchError::Pool { threads: 1, source })?;
     let all = rayon::current_num_threads();
     let mut figures = Vec::new();
-    for (w, h) in [(160u32, 120u32), (320, 240)] {
+    for (w, h) in [(160u32, 120u32), (320, 240), (640, 480)] {
+        let frames = if w * h > 320 * 240 {
+            (base_frames / 4).max(2)
+        } else {
+            base_frames
+        };
         let camera = default_view(w, h);
-        let measure = |label: String| {
+        let measure = |label: String, renderer: &Renderer| {
             rate_per_s(label, "fps", frames as f64, warmup, runs, || {
                 for _ in 0..frames {
                     black_box(renderer.render(&camera, &colliders, &looks));
@@ -196,41 +209,47 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
             })
         };
         figures.push(one.install(|| {
-            measure(format!(
-                "render {w}x{h}, 1 core (ref. PyBullet TinyRenderer)"
-            ))
+            measure(
+                format!("render {w}x{h}, 1 core (ref. PyBullet TinyRenderer)"),
+                &flat,
+            )
         }));
         if all > 1 {
-            figures.push(measure(format!("render {w}x{h}, {all} cores")));
+            figures.push(measure(format!("render {w}x{h}, {all} cores"), &flat));
         }
+        figures
+            .push(one.install(|| measure(format!("render {w}x{h} textured, 1 core"), &textured)));
         let realsense = SensorInfo {
             model: SensorModel::RealSense,
             jpeg_quality: None,
         };
-        let mut sensor = Sensor::new(realsense, 0, 0)?;
-        let mut failed = None;
-        figures.push(one.install(|| {
-            rate_per_s(
-                format!("render {w}x{h} + realsense sensor, 1 core"),
-                "fps",
-                frames as f64,
-                warmup,
-                runs,
-                || {
-                    for i in 0..frames {
-                        let mut frame = renderer.render(&camera, &colliders, &looks).frame;
-                        if let Err(e) = sensor.apply(&camera, &mut frame, i as u64) {
-                            failed = Some(e);
+        for (scene, renderer) in [("", &flat), (" textured", &textured)] {
+            let mut sensor = Sensor::new(realsense, 0, 0)?;
+            let mut failed = None;
+            figures.push(one.install(|| {
+                rate_per_s(
+                    format!("render {w}x{h}{scene} + realsense sensor, 1 core"),
+                    "fps",
+                    frames as f64,
+                    warmup,
+                    runs,
+                    || {
+                        for i in 0..frames {
+                            let mut frame = renderer.render(&camera, &colliders, &looks).frame;
+                            if let Err(e) = sensor.apply(&camera, &mut frame, i as u64) {
+                                failed = Some(e);
+                            }
+                            black_box(frame);
                         }
-                        black_box(frame);
-                    }
-                },
-            )
-        }));
-        if let Some(e) = failed {
-            return Err(e.into());
+                    },
+                )
+            }));
+            if let Some(e) = failed {
+                return Err(e.into());
+            }
         }
     }
+    let frames = base_frames;
     let camera = default_view(160, 120);
     let ids: Vec<u16> = (FIRST_CUBE_ID..FIRST_CUBE_ID + 5)
         .chain([BOWL_ID])
@@ -244,7 +263,7 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
             runs,
             || {
                 for _ in 0..frames {
-                    black_box(renderer.silhouettes(&camera, &colliders, &looks, &ids));
+                    black_box(flat.silhouettes(&camera, &colliders, &looks, &ids));
                 }
             },
         )
@@ -274,8 +293,12 @@ mod tests {
     #[test]
     fn quick_figures_are_positive_rates() {
         let figs = figures(true).unwrap();
-        assert!(figs.len() >= 5);
+        assert!(figs.len() >= 13);
         assert!(figs.iter().any(|f| f.name.contains("realsense")));
+        assert!(
+            figs.iter()
+                .any(|f| f.name.contains("640x480 textured + realsense"))
+        );
         for f in figs {
             assert!(f.median > 0.0 && f.median.is_finite(), "{f:?}");
             assert_eq!(f.runs, 3);

@@ -144,8 +144,13 @@ impl Env {
         for (spec, pose) in &start.extras {
             world.add_object(spec.clone(), pose);
         }
+        if let Some(s) = &start.screen {
+            world.add_screen(s.spec.clone(), s.target, s.eye, s.window, s.side)?;
+        }
         world.wait(0.25, observer);
         world.grasp(self.task.held, self.task.carry_height(), observer)?;
+        // The screen's schedule counts from the first step, as the episode's steps do.
+        world.start_screens();
         self.t0 = world.time();
         self.start_tcp = world.robot_state().ee_pose;
         self.world = world;

@@ -7,6 +7,7 @@
 //! - [`objects`]: cubes, bowl, ring, tower, distractors as rapier colliders.
 //! - [`world`]: the table, the arm (kinematic links) or floating hand, the grasp primitive.
 //! - [`tasks`]: block-on-block, block-in-bowl, ring-on-tower: starts and success tests.
+//! - [`screen`]: the moving screen that hides one object completely from one camera.
 //! - [`env`](mod@env): the rollout API (reset to a seed, step with `[dx, dy, dz, dyaw]`, observe).
 //! - [`demo`]: the scripted demonstrator, its success-rate evaluation and scripted mistakes
 //!   (wrong executions the success tests reject).
@@ -14,6 +15,8 @@
 //!   a mistake, a learned controller), and background episodes.
 //! - [`render`], [`views`], [`bench`](mod@bench): the camera, its placements, the render benchmark.
 //! - [`sensor`]: the errors of a real RGB-D sensor (RealSense, Kinect) applied after rendering.
+//! - [`surfaces`]: the table and back wall textured with bundled photographs, and the light,
+//!   drawn per episode (`--scene textured`).
 //! - [`calibration`]: a checkerboard held by the arm, drawn into rendered views, and
 //!   recordings of it for hand-eye calibration.
 //!
@@ -24,6 +27,7 @@ pub mod bench;
 pub mod calibration;
 pub mod render;
 pub mod sensor;
+pub mod surfaces;
 pub mod views;
 
 pub mod demo;
@@ -32,5 +36,6 @@ pub mod ik;
 pub mod objects;
 pub mod record;
 pub mod robot;
+pub mod screen;
 pub mod tasks;
 pub mod world;

@@ -275,6 +275,12 @@ impl ObjectShape {
         }
     }
 
+    /// Radius of a sphere about [`ObjectShape::volume_centre`] that holds the whole object
+    /// (the upright footprint cylinder's corner): what a screen must cover to hide it.
+    pub fn bounding_radius(&self) -> f64 {
+        self.footprint_radius().hypot(self.height() / 2.0)
+    }
+
     /// Every length multiplied by `s`.
     pub fn scaled(&self, s: f64) -> ObjectShape {
         match *self {

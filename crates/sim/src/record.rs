@@ -14,8 +14,9 @@ use crate::env::{Env, EnvConfig};
 use crate::objects::Role;
 use crate::render::{Renderer, black_out_patches};
 use crate::sensor::{Sensor, SensorError, SensorInfo, SensorModel};
+use crate::surfaces::SceneStyle;
 use crate::tasks::{Task, TaskKind};
-use crate::views::{default_view, random_views};
+use crate::views::{MAX_FIXED_VIEWS, ViewLayout, default_view, fixed_views, random_views};
 use crate::world::{EffectorKind, SimError, World};
 use dreamitate_core::{
     Camera, CoreError, EpisodeMeta, EpisodeWriter, FrameRecord, ObjectRecord, Pose, StepRecord,
@@ -66,8 +67,11 @@ pub const MAX_EMPTY_FRAMES: usize = 1000;
 /// Camera and frame settings of a recording.
 #[derive(Debug, Clone)]
 pub struct RecordConfig {
-    /// Number of views: the default view, then random views around it.
+    /// Number of views: the default view, then random views around it (or fixed side views,
+    /// see `layout`).
     pub views: usize,
+    /// Where the views after the default one stand.
+    pub layout: ViewLayout,
     pub width: u32,
     pub height: u32,
     /// Frames per simulated second; `None` records one frame per control step.
@@ -90,12 +94,16 @@ pub struct RecordConfig {
     /// one would record a second of the empty table with a real camera. Only
     /// [`record_background`] reads it.
     pub empty_frames: usize,
+    /// The table, wall and light ([`crate::surfaces`]), drawn from the episode's seed: a
+    /// background episode and a demonstration of one seed show the same scene.
+    pub scene: SceneStyle,
 }
 
 impl Default for RecordConfig {
     fn default() -> Self {
         Self {
             views: 1,
+            layout: ViewLayout::Random,
             width: 160,
             height: 120,
             fps: None,
@@ -105,6 +113,7 @@ impl Default for RecordConfig {
             sensor: SensorModel::Ideal,
             jpeg_quality: None,
             empty_frames: 1,
+            scene: SceneStyle::Flat,
         }
     }
 }
@@ -114,6 +123,12 @@ impl RecordConfig {
         if self.views == 0 || self.views > 64 {
             return Err(RecordError::Config(format!(
                 "views must be within 1..=64, got {}",
+                self.views
+            )));
+        }
+        if self.layout == ViewLayout::Fixed && self.views > MAX_FIXED_VIEWS {
+            return Err(RecordError::Config(format!(
+                "the fixed rig has at most {MAX_FIXED_VIEWS} views, got {}",
                 self.views
             )));
         }
@@ -159,7 +174,8 @@ impl RecordConfig {
             .collect()
     }
 
-    /// The default view and `views - 1` random views around it (seeded).
+    /// The default view and `views - 1` random views around it (seeded), or the fixed rig's
+    /// side views.
     pub fn cameras(&self, seed: u64) -> Vec<ViewMeta> {
         let main = default_view(self.width, self.height);
         let sensor = Some(self.sensor_info());
@@ -168,12 +184,19 @@ impl RecordConfig {
             camera: main,
             sensor,
         }];
-        for (k, c) in random_views(&main, self.views - 1, seed)
-            .into_iter()
-            .enumerate()
-        {
+        let (others, name) = match self.layout {
+            ViewLayout::Random => (random_views(&main, self.views - 1, seed), "random"),
+            // `check` keeps the count within the rig; an unchecked one gets the whole rig.
+            ViewLayout::Fixed => (
+                fixed_views(self.width, self.height, self.views.min(MAX_FIXED_VIEWS))
+                    .map(|v| v[1..].to_vec())
+                    .unwrap_or_default(),
+                "side",
+            ),
+        };
+        for (k, c) in others.into_iter().enumerate() {
             views.push(ViewMeta {
-                name: format!("random-{}", k + 1),
+                name: format!("{name}-{}", k + 1),
                 camera: c,
                 sensor,
             });
@@ -427,11 +450,12 @@ pub fn record_policy(
     let t0 = env.episode_start_time();
     let total = task.steps as f64 / control_hz;
     let n_timed = (total * frame_rate + 1e-9).floor() as usize; // frames at 0..n_timed-1 periods
+    let renderer = rec.renderer.styled(rec.scene, seed);
     let mut sink = FrameSink {
         writer: &writer,
         camera_only: rec.camera_only,
         cameras,
-        renderer: &rec.renderer,
+        renderer: &renderer,
         sensors: rec.sensors(seed)?,
         blackout: task.blackout,
         rng: ChaCha8Rng::seed_from_u64(seed ^ 0x000B_1AC0_u64),
@@ -535,11 +559,18 @@ fn extras(
         serde_json::to_value(task.blackout).unwrap_or(serde_json::Value::Null),
     );
     m.insert("distractors".into(), (task.distractors as u64).into());
+    if !task.occlusion.is_partial() {
+        m.insert("occlusion".into(), task.occlusion.name().into());
+    }
     m.insert(
         "objects".into(),
         serde_json::to_value(&task.objects).unwrap_or(serde_json::Value::Null),
     );
     m.insert("views".into(), (rec.views as u64).into());
+    // Absent: the flat scene, as in every episode recorded before scenes had a style.
+    if rec.scene != SceneStyle::Flat {
+        m.insert("scene".into(), rec.scene.to_string().into());
+    }
     m
 }
 
@@ -566,11 +597,12 @@ pub fn record_background(
     let views = rec.cameras(seed);
     let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
     let writer = EpisodeWriter::create(out, views, rec.overwrite)?;
+    let renderer = rec.renderer.styled(rec.scene, seed);
     let mut sink = FrameSink {
         writer: &writer,
         camera_only: rec.camera_only,
         cameras,
-        renderer: &rec.renderer,
+        renderer: &renderer,
         sensors: rec.sensors(seed)?,
         blackout: None,
         rng: ChaCha8Rng::seed_from_u64(seed),
@@ -688,6 +720,31 @@ mod tests {
             height: 48,
             ..RecordConfig::default()
         }
+    }
+
+    #[test]
+    fn the_fixed_layout_records_the_rig_and_refuses_more_views_than_it_has() {
+        let rig = RecordConfig {
+            layout: ViewLayout::Fixed,
+            ..small(3)
+        };
+        assert!(rig.check().is_ok());
+        let views = rig.cameras(7);
+        let names: Vec<&str> = views.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["default", "side-1", "side-2"]);
+        let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+        assert_eq!(cameras, fixed_views(64, 48, 3).unwrap());
+        // The rig does not depend on the episode's seed; random views do.
+        assert_eq!(rig.cameras(8), views);
+        assert_ne!(small(3).cameras(7)[1].camera, views[1].camera);
+        assert!(
+            RecordConfig {
+                layout: ViewLayout::Fixed,
+                ..small(MAX_FIXED_VIEWS + 1)
+            }
+            .check()
+            .is_err()
+        );
     }
 
     fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
@@ -983,6 +1040,41 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `scene: Textured` changes the colour images (photographs, light) but not the ground
+    /// truth, is drawn from the seed (two recordings of one seed match), and the demonstration
+    /// names it in its extras.
+    #[test]
+    fn a_textured_scene_changes_the_colour_only() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = EnvConfig::default();
+        let record = |name: &str, scene| {
+            let dir = tmp.path().join(name);
+            let rec = RecordConfig { scene, ..small(1) };
+            record_background(TaskKind::BlockOnBlock, &cfg, 5, 1, &rec, &dir, &|_, _| {}).unwrap();
+            Episode::open(&dir).unwrap()
+        };
+        let flat = record("flat", SceneStyle::Flat);
+        let tex = record("tex", SceneStyle::Textured);
+        let again = record("again", SceneStyle::Textured);
+        for f in 0..flat.num_frames() {
+            assert_eq!(flat.instance(0, f).unwrap(), tex.instance(0, f).unwrap());
+            assert_ne!(
+                flat.frame(0, f).unwrap().rgb(),
+                tex.frame(0, f).unwrap().rgb()
+            );
+            assert_eq!(tex.frame(0, f).unwrap(), again.frame(0, f).unwrap());
+        }
+        let dir = tmp.path().join("demo");
+        let rec = RecordConfig {
+            scene: SceneStyle::Textured,
+            ..small(1)
+        };
+        record_demo(TaskKind::BlockOnBlock, &cfg, 5, &rec, &dir, &|_, _| {}).unwrap();
+        let demo = Episode::open(&dir).unwrap();
+        assert_eq!(demo.meta().extra["scene"], "textured");
+        assert!(!flat.meta().extra.contains_key("scene"));
     }
 
     #[test]

@@ -60,11 +60,22 @@ pub enum Texture {
     /// Per-cell brightness noise: each 5 mm cell scales the base colour by a factor drawn
     /// uniformly from `1 ± amount`, the same for a given `seed` and cell.
     Speckle { amount: f32, seed: u64 },
+    /// A bundled photograph ([`crate::surfaces::photos`], by index) projected onto the face
+    /// along its dominant local axis, one repeat `tile` metres wide, repeated mirrored, shifted
+    /// by `offset` repeats, each channel times `gain`. An index past the bundle shows the base
+    /// colour.
+    Photo {
+        photo: u8,
+        tile: f32,
+        offset: [f32; 2],
+        gain: [f32; 3],
+    },
 }
 
 impl Texture {
-    /// The surface colour (linear RGB) at `p`, a point in the collider's local frame.
-    fn albedo(&self, base: [f32; 3], p: Vector) -> [f32; 3] {
+    /// The surface colour (linear RGB) at `p`, a point in the collider's local frame on a face
+    /// whose normal is `n` (same frame), seen by a pixel `footprint` metres wide there.
+    fn albedo(&self, base: [f32; 3], p: Vector, n: Vector, footprint: f32) -> [f32; 3] {
         match *self {
             Texture::Plain => base,
             Texture::Checker { cell, colour } => {
@@ -97,6 +108,34 @@ impl Texture {
                 let u = (h >> 40) as f32 / (1u64 << 24) as f32;
                 let factor = (1.0 + amount * (2.0 * u - 1.0)).max(0.0);
                 base.map(|c| c * factor)
+            }
+            Texture::Photo {
+                photo,
+                tile,
+                offset,
+                gain,
+            } => {
+                let Some(img) = crate::surfaces::photos().get(photo as usize) else {
+                    return base;
+                };
+                if !(tile > 0.0 && tile.is_finite()) {
+                    return base;
+                }
+                // Planar projection along the face's dominant axis: exact on the faces of a
+                // box (the table) and on a plane (the wall), which is all it is used for.
+                let a = n.abs();
+                let (s, t) = if a.z >= a.x && a.z >= a.y {
+                    (p.x, p.y)
+                } else if a.x >= a.y {
+                    (p.y, -p.z)
+                } else {
+                    (p.x, -p.z)
+                };
+                let inv = 1.0 / tile;
+                let u = s * inv + offset[0];
+                let v = t * inv * img.aspect() + offset[1];
+                let texel = img.sample(u, v, footprint * inv * img.width() as f32);
+                [0, 1, 2].map(|k| texel[k] * gain[k])
             }
         }
     }
@@ -146,6 +185,71 @@ pub struct Renderer {
     pub background: [f32; 3],
     /// Hits farther than this (metres along the optical axis) count as misses.
     pub max_depth: f32,
+    /// Photographs on the table and a back wall ([`crate::surfaces`]); `None`: the colliders'
+    /// own appearances and no wall.
+    #[serde(default)]
+    pub surfaces: Option<Surfaces>,
+}
+
+/// The textured surroundings of a scene: what [`crate::surfaces::SceneStyle::Textured`] adds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Surfaces {
+    /// Every collider of this instance shows `table` instead of its own texture. The instance
+    /// image is unchanged: only the colour is.
+    pub table_id: u16,
+    pub table: Texture,
+    pub wall: Option<Wall>,
+}
+
+/// An infinite plane seen where it is nearer than every collider: the wall behind the table.
+/// It is no physics object and no instance (id 0 in the instance image), but a real camera sees
+/// it, so it has depth like any surface.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Wall {
+    /// A point of the plane and its normal, world frame.
+    pub point: [f32; 3],
+    pub normal: [f32; 3],
+    /// What the wall shows; a procedural texture takes mid-grey as its base colour.
+    pub texture: Texture,
+}
+
+/// A [`Wall`] prepared for one frame: the plane's terms in a pixel's ray coefficients.
+struct WallPlane {
+    normal: Vector,
+    /// `n · (point − eye)`: the ray `eye + t·d` meets the plane at `t = num / (n · d)`.
+    num: f32,
+    /// `n · forward`, `n · right`, `n · down`, so `n · d = nf + a·nr + b·nd`.
+    nf: f32,
+    nr: f32,
+    nd: f32,
+    /// How the wall looks: instance 0, mid-grey under the texture.
+    look: Appearance,
+}
+
+impl WallPlane {
+    fn new(wall: &Wall, view: &View) -> Self {
+        let normal = normalised(Vector::from(wall.normal));
+        let w = &view.world;
+        Self {
+            normal,
+            num: normal.dot(Vector::from(wall.point) - w.origin),
+            nf: normal.dot(w.forward),
+            nr: normal.dot(w.right),
+            nd: normal.dot(w.down),
+            look: Appearance {
+                instance_id: 0,
+                colour: [0.5; 3],
+                texture: wall.texture,
+            },
+        }
+    }
+
+    /// The depth at which pixel ray `(a, b)` meets the plane, if in front of the camera.
+    #[inline(always)]
+    fn depth(&self, a: f32, b: f32) -> Option<f32> {
+        let t = self.num / (self.nf + a * self.nr + b * self.nd);
+        (t > 0.0 && t.is_finite()).then_some(t)
+    }
 }
 
 impl Default for Renderer {
@@ -157,6 +261,7 @@ impl Default for Renderer {
             ambient: 0.3,
             background: [0.55, 0.6, 0.65],
             max_depth: 10.0,
+            surfaces: None,
         }
     }
 }
@@ -179,7 +284,18 @@ impl Renderer {
         colliders: &ColliderSet,
         appearance: &HashMap<ColliderHandle, Appearance>,
     ) -> Rendered {
-        let scene = Scene::new(camera, colliders, appearance, |_| true, self.max_depth);
+        let mut scene = Scene::new(camera, colliders, appearance, |_| true, self.max_depth);
+        if let Some(s) = &self.surfaces {
+            for item in &mut scene.items {
+                if item.appearance.instance_id == s.table_id {
+                    item.appearance.texture = s.table;
+                }
+            }
+        }
+        let wall = self
+            .surfaces
+            .and_then(|s| s.wall)
+            .map(|w| WallPlane::new(&w, &scene.view));
         let (width, height) = (scene.view.width, scene.view.height);
         let (w, h) = (width as usize, height as usize);
         let mut rgb = RgbImage::new(width, height);
@@ -195,6 +311,7 @@ impl Renderer {
                 .collect();
             let lut = srgb_lut();
             let background = self.background.map(|c| encode_srgb(lut, c));
+            let inv_fx = scene.view.inv_fx;
             let rgb_buf: &mut [u8] = &mut rgb;
             rgb_buf
                 .par_chunks_mut(3 * w)
@@ -204,12 +321,34 @@ impl Renderer {
                 .for_each(|(y, ((rgb_row, depth_row), id_row))| {
                     for x in 0..w {
                         let px = &mut rgb_row[3 * x..3 * x + 3];
-                        match scene.trace(x as u32, y as u32) {
+                        let hit = scene.trace(x as u32, y as u32);
+                        // The wall where it is nearer than the nearest collider.
+                        let on_wall = wall.as_ref().and_then(|wall| {
+                            let (a, b) = scene.view.pixel(x as u32, y as u32);
+                            let t = wall.depth(a, b)?;
+                            let nearer = hit.as_ref().map_or(self.max_depth, |h| h.depth);
+                            (t < nearer).then(|| (wall, t, scene.view.world.ray(a, b)))
+                        });
+                        if let Some((wall, t, ray)) = on_wall {
+                            depth_row[x] = t;
+                            let colour =
+                                self.shade(&wall.look, &ray, t, wall.normal, light, t * inv_fx);
+                            px.copy_from_slice(&colour.map(|c| encode_srgb(lut, c)));
+                            continue;
+                        }
+                        match hit {
                             Some(hit) => {
                                 let item = &scene.items[hit.item];
                                 depth_row[x] = hit.depth;
                                 id_row[x] = item.appearance.instance_id;
-                                let colour = self.shade(item, &hit, local_light[hit.item]);
+                                let colour = self.shade(
+                                    &item.appearance,
+                                    &hit.ray,
+                                    hit.depth,
+                                    hit.normal,
+                                    local_light[hit.item],
+                                    hit.depth * inv_fx,
+                                );
                                 px.copy_from_slice(&colour.map(|c| encode_srgb(lut, c)));
                             }
                             None => px.copy_from_slice(&background),
@@ -255,22 +394,31 @@ impl Renderer {
             .collect()
     }
 
-    /// Lambertian shading of a hit, linear RGB; everything in the collider's frame, where the
-    /// texture lives too (`light` is the light direction in that frame).
+    /// Lambertian shading of a hit at `depth` along `ray` on a face of outward `normal` that
+    /// looks like `app`, linear RGB; everything in the surface's frame, where the texture lives
+    /// too (`light` is the light direction in that frame). `footprint`: the pixel's width at
+    /// the hit, metres.
     #[inline(always)]
-    fn shade(&self, item: &Item<'_>, hit: &Hit, light: Vector) -> [f32; 3] {
+    fn shade(
+        &self,
+        app: &Appearance,
+        ray: &Ray,
+        depth: f32,
+        normal: Vector,
+        light: Vector,
+        footprint: f32,
+    ) -> [f32; 3] {
         // Normals face the viewer: a ray that starts inside a shape sees its inner side lit.
-        let n = if hit.normal.dot(hit.ray.dir) > 0.0 {
-            -hit.normal
+        let n = if normal.dot(ray.dir) > 0.0 {
+            -normal
         } else {
-            hit.normal
+            normal
         };
-        let app = &item.appearance;
         let albedo = match app.texture {
             Texture::Plain => app.colour,
             texture => {
-                let local = hit.ray.point_at(hit.depth) - n * TEXTURE_INSET;
-                texture.albedo(app.colour, local)
+                let local = ray.point_at(depth) - n * TEXTURE_INSET;
+                texture.albedo(app.colour, local, n, footprint)
             }
         };
         let intensity = self.ambient + self.light * n.dot(light).max(0.0);
@@ -1011,10 +1159,13 @@ mod tests {
         };
         let base = [0.0, 0.0, 0.0];
         let d = Vector::ONE * FRAC_1_SQRT_3;
-        assert_eq!(stripes.albedo(base, d * 0.005), base);
-        assert_eq!(stripes.albedo(base, d * 0.015), [1.0; 3]);
-        assert_eq!(stripes.albedo(base, d * -0.005), [1.0; 3]);
-        assert_eq!(stripes.albedo(base, Vector::new(0.015, -0.015, 0.0)), base);
+        assert_eq!(stripes.albedo(base, d * 0.005, Vector::Z, 0.0), base);
+        assert_eq!(stripes.albedo(base, d * 0.015, Vector::Z, 0.0), [1.0; 3]);
+        assert_eq!(stripes.albedo(base, d * -0.005, Vector::Z, 0.0), [1.0; 3]);
+        assert_eq!(
+            stripes.albedo(base, Vector::new(0.015, -0.015, 0.0), Vector::Z, 0.0),
+            base
+        );
     }
 
     #[test]
@@ -1173,6 +1324,109 @@ mod tests {
         let r = Renderer::default().render(&broken, &set, &looks);
         assert!(r.frame.depth().as_raw().iter().all(|&d| d == 0.0));
         assert!(r.instance.as_raw().iter().all(|&id| id == 0));
+    }
+
+    /// The textured scene of `seed` under the flat scene's light, so only the photographs
+    /// differ from the flat render.
+    fn textured_only(seed: u64) -> Renderer {
+        let styled = Renderer::default().styled(crate::surfaces::SceneStyle::Textured, seed);
+        Renderer {
+            surfaces: styled.surfaces,
+            ..Renderer::default()
+        }
+    }
+
+    #[test]
+    fn photographs_change_the_table_and_wall_only() {
+        let (set, looks) = crate::bench::standard_scene();
+        let cam = crate::views::default_view(160, 120);
+        let flat = Renderer::default().render(&cam, &set, &looks);
+        for seed in [0, 1, 2] {
+            let tex = textured_only(seed).render(&cam, &set, &looks);
+            // Ground truth is untouched: the wall is no instance, the table keeps its id.
+            assert_eq!(tex.instance, flat.instance, "seed {seed}");
+            let (mut table, mut table_changed, mut wall) = (0, 0, 0);
+            for (i, &id) in flat.instance.as_raw().iter().enumerate() {
+                let (x, y) = ((i % 160) as u32, (i / 160) as u32);
+                let (a, b) = (
+                    flat.frame.rgb().get_pixel(x, y),
+                    tex.frame.rgb().get_pixel(x, y),
+                );
+                let (da, db) = (flat.frame.depth().get(x, y), tex.frame.depth().get(x, y));
+                match id {
+                    crate::bench::TABLE_ID => {
+                        table += 1;
+                        table_changed += usize::from(a != b);
+                        assert_eq!(da, db);
+                    }
+                    // Where nothing was hit, the wall is seen: a depth beyond the table.
+                    0 => {
+                        assert!(db > 1.4 && db < 3.0, "({x},{y}): {db}");
+                        wall += usize::from(a != b);
+                    }
+                    // Objects covering the table are exactly as before.
+                    _ => assert_eq!((a, da), (b, db), "seed {seed} ({x},{y}) id {id}"),
+                }
+            }
+            assert!(table > 5000, "{table}");
+            assert!(table_changed * 10 > table * 9, "{table_changed} of {table}");
+            assert!(wall > 100, "{wall}");
+        }
+    }
+
+    #[test]
+    fn textured_frames_are_seeded_and_vary_within_the_light_ranges() {
+        use crate::surfaces::{
+            AMBIENT_INTENSITY, LIGHT_ELEVATION_DEG, LIGHT_INTENSITY, SceneStyle,
+        };
+        let (set, looks) = crate::bench::standard_scene();
+        let cam = crate::views::default_view(160, 120);
+        let render = |seed| {
+            Renderer::default()
+                .styled(SceneStyle::Textured, seed)
+                .render(&cam, &set, &looks)
+        };
+        let a = render(3);
+        assert_eq!(a, render(3));
+        assert_ne!(a.frame.rgb(), render(4).frame.rgb());
+        // The light on a plain upward face (albedo 0.5): ambient + light · sin(elevation),
+        // within the ranges the module documents, and spread over most of them.
+        let mut cube = ColliderSet::new();
+        let mut cube_looks = HashMap::new();
+        add(
+            &mut cube,
+            &mut cube_looks,
+            ColliderBuilder::cuboid(0.2, 0.2, 0.05),
+            Some(look(7)),
+        );
+        let lo = AMBIENT_INTENSITY.0 + LIGHT_INTENSITY.0 * LIGHT_ELEVATION_DEG.0.to_radians().sin();
+        let hi = AMBIENT_INTENSITY.1 + LIGHT_INTENSITY.1;
+        let decode = srgb_decode_lut();
+        let (mut least, mut most) = (f32::INFINITY, f32::NEG_INFINITY);
+        for seed in 0..40 {
+            let r = Renderer::default().styled(SceneStyle::Textured, seed);
+            let shown = r.render(&top_down(), &cube, &cube_looks);
+            assert_eq!(shown.instance.get(32, 24), 7);
+            let level = shown.frame.rgb().get_pixel(32, 24).0[1];
+            let intensity = decode[level as usize] / 0.5;
+            let l = normalised(Vector::from(r.light_dir));
+            let want = r.ambient + r.light * l.z.max(0.0);
+            // One 8-bit level of sRGB near mid-grey is about 1 % in linear light.
+            assert!(
+                (intensity - want).abs() < 0.02 * want,
+                "seed {seed}: {intensity} vs {want}"
+            );
+            assert!(
+                intensity > lo - 0.02 && intensity < hi + 0.02,
+                "seed {seed}: {intensity}"
+            );
+            least = least.min(intensity);
+            most = most.max(intensity);
+        }
+        assert!(
+            most - least > 0.5 * (hi - lo),
+            "{least}..{most} of {lo}..{hi}"
+        );
     }
 
     #[test]

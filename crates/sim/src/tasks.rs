@@ -6,6 +6,8 @@
 
 use crate::objects::{ObjectShape, ObjectSpec, Role};
 use crate::render::Texture;
+use crate::screen::{SCREEN_HALF_THICKNESS, ScreenWindow, screen_half_side};
+use crate::views::DEFAULT_EYE;
 use crate::world::{World, wrap_angle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -111,6 +113,82 @@ impl std::str::FromStr for BlackOutSetting {
     }
 }
 
+/// How completely the task's world hides its objects from the default camera.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Occlusion {
+    /// Objects are at most partly hidden: by the occluder panels (where they are on), the
+    /// arm, each other.
+    #[default]
+    Partial,
+    /// Beyond the paper: besides the partial occluders, a moving screen (see
+    /// [`crate::screen`]) hides the carried object completely from the default camera in the
+    /// middle of the carry ([`FULL_OCCLUSION_WINDOW`]), in the demonstration and in every
+    /// rollout.
+    Full,
+    /// As [`Occlusion::Full`], but the screen hides the placement instead
+    /// ([`LATE_OCCLUSION_WINDOW`]): the descent, the release and the settled end state.
+    FullLate,
+}
+
+impl Occlusion {
+    pub const ALL: [Occlusion; 3] = [Occlusion::Partial, Occlusion::Full, Occlusion::FullLate];
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Occlusion::Partial => "partial",
+            Occlusion::Full => "full",
+            Occlusion::FullLate => "full-late",
+        }
+    }
+
+    /// When the screen hides the carried object; `None` without a screen.
+    pub fn window(&self) -> Option<ScreenWindow> {
+        match self {
+            Occlusion::Partial => None,
+            Occlusion::Full => Some(FULL_OCCLUSION_WINDOW),
+            Occlusion::FullLate => Some(LATE_OCCLUSION_WINDOW),
+        }
+    }
+
+    pub fn is_partial(&self) -> bool {
+        *self == Occlusion::Partial
+    }
+}
+
+impl std::fmt::Display for Occlusion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Occlusion {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Occlusion::ALL
+            .into_iter()
+            .find(|o| o.name() == s)
+            .ok_or_else(|| format!("unknown occlusion '{s}' (partial, full or full-late)"))
+    }
+}
+
+/// The observations (control-step boundaries) during which the full occlusion's screen hides
+/// the carried object: 7 in a row, in the middle of the demonstrator's 13-step carry, where the
+/// object moves fastest (about 70 % of its way), so a held estimate is far off by the end.
+pub const FULL_OCCLUSION_WINDOW: ScreenWindow = ScreenWindow { first: 4, last: 10 };
+
+/// The placement's full occlusion: from observation 14 (the last step of the carry) through
+/// the descent, the release at step 17 and the 2 s of settling (4 control periods) after the
+/// last step, so observations 14–20, the settled end state included, show none of the object.
+pub const LATE_OCCLUSION_WINDOW: ScreenWindow = ScreenWindow {
+    first: 14,
+    last: 24,
+};
+
+/// Label of the full occlusion's screen in instance maps (an occluder, so everything that
+/// treats `occluder_` objects as clutter treats it alike).
+pub const SCREEN_LABEL: &str = "occluder_screen";
+
 /// Choices that vary a task without changing what success means.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TaskOptions {
@@ -123,6 +201,9 @@ pub struct TaskOptions {
     pub distractors: usize,
     /// Per-label changes of colour, texture or size.
     pub overrides: BTreeMap<String, ObjectOverride>,
+    /// Partial (the paper's) or full occlusion of the carried object.
+    #[serde(default, skip_serializing_if = "Occlusion::is_partial")]
+    pub occlusion: Occlusion,
 }
 
 impl Default for TaskOptions {
@@ -132,6 +213,7 @@ impl Default for TaskOptions {
             blackout: None,
             distractors: 2,
             overrides: BTreeMap::new(),
+            occlusion: Occlusion::Partial,
         }
     }
 }
@@ -170,6 +252,7 @@ pub struct Task {
     pub occluders: bool,
     pub blackout: Option<BlackOut>,
     pub distractors: usize,
+    pub occlusion: Occlusion,
 }
 
 /// Where everything starts in one seeded episode.
@@ -179,6 +262,21 @@ pub struct Start {
     pub poses: Vec<Isometry3<f64>>,
     /// Distractors and occluders with their poses.
     pub extras: Vec<(ObjectSpec, Isometry3<f64>)>,
+    /// The full occlusion's screen, where the task has one.
+    pub screen: Option<ScreenStart>,
+}
+
+/// The moving screen of one episode: the panel, what it hides from which eye, when, and from
+/// which side it comes (drawn from the seed).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScreenStart {
+    pub spec: ObjectSpec,
+    /// Index of the task object it hides.
+    pub target: usize,
+    pub eye: [f64; 3],
+    pub window: ScreenWindow,
+    /// +1 or −1 (see [`crate::world::World::add_screen`]).
+    pub side: f64,
 }
 
 /// Part of the table where task objects may start (inside the arm's workspace).
@@ -321,6 +419,7 @@ impl Task {
             occluders: options.occluders.unwrap_or(kind == TaskKind::BlockInBowl),
             blackout: options.blackout,
             distractors: options.distractors,
+            occlusion: options.occlusion,
         })
     }
 
@@ -454,7 +553,35 @@ impl Task {
                 ));
             }
         }
-        Start { poses, extras }
+        // Drawn last, so every other choice of a start is the same with or without it.
+        let screen = self.occlusion.window().map(|window| {
+            let held = &self.objects[self.held];
+            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let half = screen_half_side(held.shape.bounding_radius());
+            ScreenStart {
+                spec: ObjectSpec::new(
+                    SCREEN_LABEL,
+                    ObjectShape::Box {
+                        half: [SCREEN_HALF_THICKNESS, half, half],
+                    },
+                    [0.3, 0.32, 0.36],
+                )
+                .with_texture(Texture::Checker {
+                    cell: 0.02,
+                    colour: [0.5, 0.5, 0.55],
+                })
+                .with_role(Role::Occluder),
+                target: self.held,
+                eye: DEFAULT_EYE,
+                window,
+                side,
+            }
+        });
+        Start {
+            poses,
+            extras,
+            screen,
+        }
     }
 
     /// Height the held object's origin is carried at: clear of every other task object.
@@ -756,6 +883,41 @@ mod tests {
             p
         });
         assert!(!on_top.success, "{}", on_top.detail);
+    }
+
+    #[test]
+    fn full_occlusion_adds_a_seeded_screen_and_changes_nothing_else_of_a_start() {
+        assert_eq!("full".parse::<Occlusion>(), Ok(Occlusion::Full));
+        assert_eq!("partial".parse::<Occlusion>(), Ok(Occlusion::Partial));
+        assert!(
+            "half"
+                .parse::<Occlusion>()
+                .unwrap_err()
+                .contains("full-late")
+        );
+        let full = TaskOptions {
+            occlusion: Occlusion::Full,
+            ..TaskOptions::default()
+        };
+        let with = Task::new(TaskKind::BlockInBowl, &full).unwrap();
+        let without = Task::new(TaskKind::BlockInBowl, &TaskOptions::default()).unwrap();
+        let mut sides = Vec::new();
+        for seed in 0..20 {
+            let (a, b) = (with.sample_start(seed), without.sample_start(seed));
+            assert_eq!(a.poses, b.poses);
+            assert_eq!(a.extras.len(), b.extras.len());
+            assert!(b.screen.is_none());
+            let s = a.screen.expect("full occlusion has a screen");
+            assert_eq!((s.target, s.window), (with.held, FULL_OCCLUSION_WINDOW));
+            assert_eq!(s.spec.label, SCREEN_LABEL);
+            sides.push(s.side);
+            assert_eq!(Some(s), with.sample_start(seed).screen);
+        }
+        // It comes from either side, by the seed.
+        assert!(sides.contains(&1.0) && sides.contains(&-1.0), "{sides:?}");
+        // The default options serialise as before the setting existed.
+        let json = serde_json::to_string(&TaskOptions::default()).unwrap();
+        assert!(!json.contains("occlusion"), "{json}");
     }
 
     #[test]

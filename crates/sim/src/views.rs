@@ -1,4 +1,5 @@
-//! Camera placement: the named default view and seeded random views around it.
+//! Camera placement: the named default view, seeded random views around it, and fixed side
+//! views for a several-camera rig.
 //!
 //! The default view stands in front of the table (on +x, facing the arm whose base is behind the
 //! table at about x = -0.5) and above it, aimed at the table centre, as in the paper's setup. Its
@@ -7,11 +8,16 @@
 //! ~17×19 px. It zooms rather than moving closer, which keeps the perspective and the occluder
 //! panels' geometry (placed for this eye, see [`crate::tasks`]) as they were with the 50° field
 //! the view had before. Random views perturb that viewpoint on a sphere around the table centre
-//! for multi-view data while always aiming at the table.
+//! for multi-view data while always aiming at the table. The fixed side views look at the table
+//! from its left and right (the default view turned ±90° about the vertical through the table
+//! centre): a panel placed between the default camera and an object (see [`crate::tasks`]) is
+//! seen edge-on from there, so a rig of the default and side cameras still sees what the panel
+//! hides from the default one.
 
 use dreamitate_core::{Camera, Intrinsics, Pose};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 /// Centre of the table top, which every view aims at.
 pub const TABLE_CENTRE: [f64; 3] = [0.0, 0.0, 0.0];
@@ -50,6 +56,53 @@ pub fn default_view(width: u32, height: u32) -> Camera {
         pose: Pose::look_at(DEFAULT_EYE, TABLE_CENTRE, [0.0, 0.0, 1.0]),
         depth_scale: DEPTH_SCALE,
     }
+}
+
+/// How the views after the default one are placed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViewLayout {
+    /// Seeded random views around the default one ([`random_views`]): multi-view data for the
+    /// time-contrastive embedding.
+    #[default]
+    Random,
+    /// The default view and up to [`MAX_FIXED_VIEWS`]` - 1` fixed side views ([`fixed_views`]):
+    /// a rig whose cameras stay put from episode to episode, whose states are fused.
+    Fixed,
+}
+
+/// Most cameras of the fixed rig: the default view and one side view on each side.
+pub const MAX_FIXED_VIEWS: usize = 3;
+
+/// Azimuth of the side views from the default view's, degrees (left, then right).
+const SIDE_AZIMUTH_DEG: [f64; 2] = [90.0, -90.0];
+
+/// The fixed rig of `count` cameras (1..=[`MAX_FIXED_VIEWS`]): the default view, then side
+/// views from the table's left (+y) and right (−y), at the default view's distance and
+/// elevation, aimed at the table centre, with its intrinsics and depth scale. `None` for a
+/// count outside that range.
+pub fn fixed_views(width: u32, height: u32, count: usize) -> Option<Vec<Camera>> {
+    if !(1..=MAX_FIXED_VIEWS).contains(&count) {
+        return None;
+    }
+    let main = default_view(width, height);
+    let offset = [0, 1, 2].map(|i| DEFAULT_EYE[i] - TABLE_CENTRE[i]);
+    let azimuth = offset[1].atan2(offset[0]);
+    let mut views = vec![main];
+    for d in SIDE_AZIMUTH_DEG.iter().take(count - 1) {
+        let az = azimuth + d.to_radians();
+        let (r, z) = (offset[0].hypot(offset[1]), offset[2]);
+        let eye = [
+            TABLE_CENTRE[0] + r * az.cos(),
+            TABLE_CENTRE[1] + r * az.sin(),
+            TABLE_CENTRE[2] + z,
+        ];
+        views.push(Camera {
+            pose: Pose::look_at(eye, TABLE_CENTRE, [0.0, 0.0, 1.0]),
+            ..main
+        });
+    }
+    Some(views)
 }
 
 /// `count` seeded perturbations of `around`'s viewpoint: azimuth within ±30°, elevation within
@@ -214,6 +267,42 @@ mod tests {
         // The views really differ from one another and from the base.
         assert!(a.windows(2).all(|w| w[0].pose != w[1].pose));
         assert!(a.iter().all(|c| c.pose != base.pose));
+    }
+
+    #[test]
+    fn fixed_side_views_see_every_start_and_see_past_the_panels() {
+        assert!(fixed_views(160, 120, 0).is_none());
+        assert!(fixed_views(160, 120, MAX_FIXED_VIEWS + 1).is_none());
+        let rig = fixed_views(160, 120, 3).unwrap();
+        assert_eq!(rig[0], default_view(160, 120));
+        assert_eq!(fixed_views(160, 120, 2).unwrap(), rig[..2]);
+        // Left and right of the table, at the default view's height, mirror images of each
+        // other across the x–z plane.
+        let [l, r] = [rig[1].pose.translation, rig[2].pose.translation];
+        assert!(l[1] > 0.7 && r[1] < -0.7, "{l:?} {r:?}");
+        assert!((l[2] - DEFAULT_EYE[2]).abs() < 1e-9 && (l[0] - r[0]).abs() < 1e-9);
+        assert!((l[1] + r[1]).abs() < 1e-9);
+        for kind in TaskKind::ALL {
+            let region = start_region(kind);
+            for cam in &rig[1..] {
+                // The whole region and the gripper at its highest stay in frame, if nearer the
+                // border than in the default view (measured 4.7–5.5 px for every task, side).
+                let m = margin(cam, &region);
+                assert!(m >= 4.0, "{kind:?}: side view {m:.1} px from the border");
+            }
+        }
+        // An occluder panel (2 cm thick along x, 7 cm wide, 12 cm tall) 13 cm in front of an
+        // object hides it from the default view; from a side view its thin edge faces the
+        // camera and the object's centre stays far from the panel's image.
+        let object = [0.0, 0.0, 0.025];
+        let panel = [0.13, 0.0, 0.06];
+        let px = |cam: &Camera, p| cam.project_world(p).unwrap();
+        let (o, p) = (px(&rig[0], object), px(&rig[0], panel));
+        assert!((o[0] - p[0]).abs() < 1.0, "{o:?} {p:?}");
+        for cam in &rig[1..] {
+            let (o, p) = (px(cam, object), px(cam, panel));
+            assert!((o[0] - p[0]).abs() > 15.0, "{o:?} {p:?}");
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@ use crate::ik::{self, IkConfig};
 use crate::objects::{ObjectShape, ObjectSpec, Role, from_pose, to_pose, z_up};
 use crate::render::{Appearance, Rendered, Renderer, Silhouette, Texture};
 use crate::robot::{Geom, Robot};
+use crate::screen::{PARK_OFFSET, SCREEN_DISTANCE, ScreenWindow, screen_pose};
 use dreamitate_core::Camera;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::prelude::*;
@@ -186,6 +187,24 @@ pub struct World {
     gap: f64,
     held: Option<Held>,
     next_id: u16,
+    /// Screens the world moves itself (see [`crate::screen`]).
+    screens: Vec<ScreenState>,
+    /// World time at which the screens' schedules start (the episode's first step); `None`
+    /// keeps them where their schedule has them before it, parked or in place.
+    screen_epoch: Option<f64>,
+}
+
+/// A screen in the world: which object it is, whom it hides from whom, and when.
+#[derive(Debug, Clone, Copy)]
+struct ScreenState {
+    /// Index of the screen's own object.
+    index: usize,
+    /// Index of the object it hides.
+    target: usize,
+    eye: [f64; 3],
+    window: ScreenWindow,
+    /// +1 or −1: the side of the line of sight it slides in from is `-side`.
+    side: f64,
 }
 
 fn robot_groups() -> InteractionGroups {
@@ -284,6 +303,8 @@ impl World {
             gap: GRIPPER_OPEN,
             held: None,
             next_id: FIRST_OBJECT_ID,
+            screens: Vec::new(),
+            screen_epoch: None,
         };
         // Table.
         let table = w
@@ -532,6 +553,78 @@ impl World {
         self.objects.len() - 1
     }
 
+    /// Adds a screen (see [`crate::screen`]): `spec`'s shape is the panel, which the world then
+    /// moves at every physics step onto the line of sight from `eye` to object `target`'s
+    /// volume centre during `window` (counted from [`World::start_screens`]), parked sideways
+    /// before and after, entering from the side `-side` and leaving towards `side`. The
+    /// panel touches nothing (it is seen, never felt), so it changes no physics.
+    pub fn add_screen(
+        &mut self,
+        spec: ObjectSpec,
+        target: usize,
+        eye: [f64; 3],
+        window: ScreenWindow,
+        side: f64,
+    ) -> Result<usize, SimError> {
+        if target >= self.objects.len() {
+            return Err(SimError::Config(format!(
+                "a screen for object {target}, but the world has {} objects",
+                self.objects.len()
+            )));
+        }
+        let mut state = ScreenState {
+            index: self.objects.len(),
+            target,
+            eye,
+            window,
+            side: side.signum(),
+        };
+        let pose = self.screen_target_pose(&state, self.object_pose(target), self.time);
+        let body = self
+            .physics
+            .insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(&pose)));
+        let collider = self.physics.insert_collider(
+            ColliderBuilder::new(spec.shape.shared_shape())
+                .collision_groups(InteractionGroups::none())
+                .solver_groups(InteractionGroups::none()),
+            Some(body),
+        );
+        let id = self.next_id;
+        self.next_id += 1;
+        self.appearance.insert(collider, spec.appearance(id));
+        self.instances.insert(id, spec.label.clone());
+        self.objects.push(Object {
+            spec,
+            body,
+            collider,
+            instance_id: id,
+        });
+        state.index = self.objects.len() - 1;
+        self.screens.push(state);
+        Ok(state.index)
+    }
+
+    /// Starts the screens' schedules now (the episode's first step begins).
+    pub fn start_screens(&mut self) {
+        self.screen_epoch = Some(self.time);
+    }
+
+    /// Where a screen should be at world time `time` with its target at `target_pose`.
+    fn screen_target_pose(
+        &self,
+        s: &ScreenState,
+        target_pose: Isometry3<f64>,
+        time: f64,
+    ) -> Isometry3<f64> {
+        let c = self.objects[s.target].spec.shape.volume_centre();
+        let centre = target_pose * nalgebra::Point3::new(c[0], c[1], c[2]);
+        let period = 1.0 / self.config.control_hz;
+        // Before the schedule starts, the screen is where its schedule begins.
+        let t = self.screen_epoch.map_or(f64::NEG_INFINITY, |e| time - e);
+        let lateral = s.window.lateral_fraction(t, period) * s.side * PARK_OFFSET;
+        screen_pose(s.eye, centre.coords.into(), SCREEN_DISTANCE, lateral)
+    }
+
     /// World pose of an object.
     pub fn object_pose(&self, index: usize) -> Isometry3<f64> {
         from_pose(self.physics.bodies[self.objects[index].body].position())
@@ -678,9 +771,23 @@ impl World {
             for (h, p) in self.effector_poses(q.clone(), &tcp, g) {
                 self.physics.bodies[h].set_next_kinematic_position(to_pose(&p));
             }
-            if let Some(held) = &self.held {
-                let p = tcp * held.tcp_from_object;
-                let body = self.objects[held.index].body;
+            let held_next = self
+                .held
+                .as_ref()
+                .map(|held| (held.index, tcp * held.tcp_from_object));
+            if let Some((index, p)) = held_next {
+                let body = self.objects[index].body;
+                self.physics.bodies[body].set_next_kinematic_position(to_pose(&p));
+            }
+            // Each screen goes where its target will be after this step.
+            for k in 0..self.screens.len() {
+                let s = self.screens[k];
+                let target_pose = match held_next {
+                    Some((index, p)) if index == s.target => p,
+                    _ => self.object_pose(s.target),
+                };
+                let p = self.screen_target_pose(&s, target_pose, self.time + self.dt());
+                let body = self.objects[s.index].body;
                 self.physics.bodies[body].set_next_kinematic_position(to_pose(&p));
             }
             self.physics.step();
