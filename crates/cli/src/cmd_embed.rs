@@ -284,7 +284,7 @@ impl StateArgs {
             spatial: self.parts.contains(&Part::Spatial),
             centroid: self.centroid.config(),
             min_score,
-            tracking: self.tracking.tracker(perception, min_score)?,
+            tracking: self.tracking.tracking(perception, min_score)?,
         })
     }
 }
@@ -715,7 +715,11 @@ mod tests {
                 .state
                 .config(gt, 0.3)
                 .unwrap();
-        assert!(!spatial.appearance && spatial.spatial && spatial.tracking.is_none());
+        assert!(
+            !spatial.appearance
+                && spatial.spatial
+                && spatial.tracking == dreamitate_embed::track::Tracking::HoldLast
+        );
         assert_eq!(spatial.min_score, 0.3);
     }
 }

@@ -27,6 +27,12 @@ pub struct LearnArgs {
     /// Where object masks come from: gt (simulator segmentation), blob or detector.
     #[arg(long, default_value = "gt")]
     perception: PerceptionKind,
+    /// Measure φ through the demonstration's first N cameras (as recorded by `sim demo
+    /// --cameras N`), each object fused from the views that see it, weighted by how much of
+    /// it each sees, with the same perception in every view; the rollouts look through the
+    /// same cameras.
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=64))]
+    cameras: u64,
     /// Detector model directory (for --perception detector).
     #[arg(long)]
     detector: Option<PathBuf>,
@@ -156,15 +162,16 @@ impl LearnArgs {
             task: self.task,
             demo: self.demo.clone(),
             view: 0,
+            fused_views: (1..self.cameras as usize).collect(),
             perception: self.perception,
             detector: self.detector.clone(),
             embedding: self.embedding.clone(),
             state: StateConfig {
                 appearance: self.embedding.is_some(),
                 min_score: self.min_score,
+                tracking: self.tracking.tracking(self.perception, self.min_score)?,
                 ..StateConfig::default()
             },
-            tracking: self.tracking.tracking(self.perception, self.min_score)?,
             start_radius: self.start_radius,
             starts: if self.fixed_start {
                 Starts::Fixed(self.seed)

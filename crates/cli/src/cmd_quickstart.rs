@@ -559,14 +559,15 @@ fn learn_with(
     dir: &Path,
     perception: dreamitate_imitate::run::PerceptionKind,
 ) -> anyhow::Result<LearnFigures> {
+    use dreamitate_embed::track::Tracking;
     use dreamitate_imitate::agent::{Split, Starts, evaluate_split_rendered};
     use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
     use dreamitate_imitate::run::{RunSpec, save_run, setup, tracker_for};
-    use dreamitate_imitate::state::Tracking;
     let spec = RunSpec {
         task: TASK,
         demo: p.demo.clone(),
         view: 0,
+        fused_views: Vec::new(),
         perception,
         detector: Some(p.detector.clone()),
         // φ is the detector's centroids alone (`experiment`'s ours-spatial), which measured
@@ -577,9 +578,9 @@ fn learn_with(
         embedding: None,
         state: StateConfig {
             appearance: false,
+            tracking: Tracking::Kalman(tracker_for(perception)),
             ..StateConfig::default()
         },
-        tracking: Tracking::Kalman(tracker_for(perception)),
         start_radius: 0.10,
         starts: Starts::Random,
         learn: LearnConfig {

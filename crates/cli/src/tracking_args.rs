@@ -2,9 +2,8 @@
 //! `embed discriminate`, `reward`, `learn`, `experiment`), so a flag means the same in each.
 
 use clap::{Args, ValueEnum};
-use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
+use dreamitate_embed::track::{ScoreWeighting, TrackerConfig, Tracking};
 use dreamitate_imitate::run::{PerceptionKind, tracker_for};
-use dreamitate_imitate::state::Tracking;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum TrackingArg {
@@ -86,13 +85,9 @@ pub struct TrackingArgs {
 }
 
 impl TrackingArgs {
-    /// The tracker the flags describe for `perception` with detections counted from
-    /// `min_score`; `None` for `--tracking hold`.
-    pub fn tracker(
-        &self,
-        perception: PerceptionKind,
-        min_score: f32,
-    ) -> anyhow::Result<Option<TrackerConfig>> {
+    /// The tracking the flags describe for `perception` with detections counted from
+    /// `min_score`.
+    pub fn tracking(&self, perception: PerceptionKind, min_score: f32) -> anyhow::Result<Tracking> {
         anyhow::ensure!(
             self.gate.is_finite() && self.gate >= 0.0,
             "--gate must be ≥ 0 metres, got {}",
@@ -109,10 +104,10 @@ impl TrackingArgs {
             );
         }
         if self.tracking == TrackingArg::Hold {
-            return Ok(None);
+            return Ok(Tracking::HoldLast);
         }
         let base = tracker_for(perception);
-        Ok(Some(TrackerConfig {
+        Ok(Tracking::Kalman(TrackerConfig {
             max_coast: self.max_coast,
             gate_m: (self.gate > 0.0).then_some(self.gate),
             reacquire_after: self.reacquire_after,
@@ -126,13 +121,6 @@ impl TrackingArgs {
             )?,
             ..base
         }))
-    }
-
-    /// [`Self::tracker`] as the learner's setting.
-    pub fn tracking(&self, perception: PerceptionKind, min_score: f32) -> anyhow::Result<Tracking> {
-        Ok(self
-            .tracker(perception, min_score)?
-            .map_or(Tracking::HoldLast, Tracking::Kalman))
     }
 }
 
@@ -189,7 +177,10 @@ mod tests {
             PerceptionKind::Detector,
         ] {
             let min = dreamitate_embed::state::StateConfig::default().min_score;
-            assert_eq!(flags(&[]).tracker(p, min).unwrap(), Some(tracker_for(p)));
+            assert_eq!(
+                flags(&[]).tracking(p, min).unwrap(),
+                Tracking::Kalman(tracker_for(p))
+            );
         }
         assert_eq!(
             flags(&["--tracking", "hold"])
@@ -201,8 +192,8 @@ mod tests {
 
     #[test]
     fn gate_zero_accepts_every_detection_and_bad_values_are_refused() {
-        let t = flags(&["--gate", "0"]).tracker(PerceptionKind::Gt, 0.5);
-        assert_eq!(t.unwrap().unwrap().gate_m, None);
+        let t = flags(&["--gate", "0"]).tracking(PerceptionKind::Gt, 0.5);
+        assert_eq!(t.unwrap().kalman().map(|c| c.gate_m), Some(None));
         for bad in [
             &["--gate=-1"][..],
             &["--gate", "nan"],
@@ -210,7 +201,7 @@ mod tests {
             &["--measurement-std", "0"],
         ] {
             assert!(
-                flags(bad).tracker(PerceptionKind::Gt, 0.5).is_err(),
+                flags(bad).tracking(PerceptionKind::Gt, 0.5).is_err(),
                 "{bad:?}"
             );
         }

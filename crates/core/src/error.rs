@@ -20,6 +20,12 @@ pub enum CoreError {
         #[source]
         source: image::ImageError,
     },
+    #[error("{}: cannot encode the animation ({source})", path.display())]
+    Animation {
+        path: PathBuf,
+        #[source]
+        source: png::EncodingError,
+    },
     #[error("{}: invalid JSON ({source})", path.display())]
     Json {
         path: PathBuf,

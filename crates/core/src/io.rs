@@ -130,6 +130,133 @@ pub fn read_rgb_png(path: &Path) -> Result<RgbImage> {
     }
 }
 
+/// Writes `frames` (all one size) as a looping animated PNG (APNG), each frame shown
+/// `delay_ms`, atomically: lossless, so a 160×120 frame keeps every pixel a person looks for,
+/// and every browser plays it in an `<img>` (a still viewer shows the first frame).
+pub fn write_apng(path: &Path, frames: &[RgbImage], delay_ms: u16) -> Result<()> {
+    let first = frames
+        .first()
+        .ok_or_else(|| CoreError::invalid(path, "an animation needs at least one frame"))?;
+    let (w, h) = first.dimensions();
+    if let Some((i, f)) = frames
+        .iter()
+        .enumerate()
+        .find(|(_, f)| f.dimensions() != (w, h))
+    {
+        return Err(CoreError::invalid(
+            path,
+            format!(
+                "frame {i} is {}x{}, the first {w}x{h}: an animation's frames must be one size",
+                f.width(),
+                f.height()
+            ),
+        ));
+    }
+    let n = u32::try_from(frames.len())
+        .map_err(|_| CoreError::invalid(path, "too many frames for one animation"))?;
+    let encode = || -> std::result::Result<Vec<u8>, png::EncodingError> {
+        let mut out = Vec::new();
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        // Pages weigh mostly these files: the better ratio is worth its time.
+        enc.set_compression(png::Compression::Balanced);
+        enc.set_animated(n, 0)?;
+        enc.set_frame_delay(delay_ms.max(1), 1000)?;
+        let mut writer = enc.write_header()?;
+        for f in frames {
+            writer.write_image_data(f.as_raw())?;
+        }
+        writer.finish()?;
+        Ok(out)
+    };
+    let bytes = encode().map_err(|source| CoreError::Animation {
+        path: path.to_owned(),
+        source,
+    })?;
+    write_atomic(path, &bytes)
+}
+
+/// The frames of an animated PNG written by [`write_apng`] (every frame full size; a still
+/// PNG is one frame) and its first frame's delay in milliseconds.
+pub fn read_apng(path: &Path) -> Result<(Vec<RgbImage>, u16)> {
+    let bad = |e: String| CoreError::invalid(path, e);
+    let file = fs::File::open(path).map_err(|e| CoreError::io(path, e))?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(|e| bad(e.to_string()))?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    let n = reader
+        .info()
+        .animation_control()
+        .map_or(1, |a| a.num_frames as usize);
+    let delay = reader.info().frame_control().map_or(100, |f| {
+        let den = if f.delay_den == 0 { 100 } else { f.delay_den };
+        (u32::from(f.delay_num) * 1000 / u32::from(den)).clamp(1, 60_000) as u16
+    });
+    let mut buf = vec![
+        0;
+        reader
+            .output_buffer_size()
+            .ok_or_else(|| bad("too large".into()))?
+    ];
+    let mut frames = Vec::with_capacity(n);
+    for _ in 0..n {
+        let out = reader
+            .next_frame(&mut buf)
+            .map_err(|e| bad(e.to_string()))?;
+        if (out.width, out.height) != (w, h) || out.color_type != png::ColorType::Rgb {
+            return Err(bad("not an animation of full RGB frames".into()));
+        }
+        let img = RgbImage::from_raw(w, h, buf[..out.buffer_size()].to_vec())
+            .ok_or_else(|| bad("a frame of the wrong size".into()))?;
+        frames.push(img);
+    }
+    Ok((frames, delay))
+}
+
+/// A safetensors file with its header's keys in sorted order, the tensor data untouched.
+///
+/// burn's writer hands the file's `__metadata__` (format, producer, version) to safetensors as
+/// a hash map, so the order of those keys in the header, and with it the file's bytes, differs
+/// from run to run though the tensors are equal; sorted, the same training gives the same
+/// file (the detector's and the embedding's weights both pass through here). The tensors' entries keep their offsets into the data, so the data is copied as is.
+pub fn sort_safetensors_header(bytes: Vec<u8>) -> std::result::Result<Vec<u8>, String> {
+    use serde_json::{Map, Value};
+    let truncated = || "a truncated safetensors header".to_string();
+    let len: [u8; 8] = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .ok_or_else(truncated)?;
+    let end = usize::try_from(u64::from_le_bytes(len))
+        .ok()
+        .and_then(|n| n.checked_add(8))
+        .filter(|&e| e <= bytes.len())
+        .ok_or_else(truncated)?;
+    let header: Map<String, Value> =
+        serde_json::from_slice(&bytes[8..end]).map_err(|e| e.to_string())?;
+    // Inserted in sorted order: sorted whether the map keeps insertion order or sorts.
+    fn sorted(map: Map<String, Value>) -> Map<String, Value> {
+        let mut entries: Vec<(String, Value)> = map.into_iter().collect();
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        entries
+            .into_iter()
+            .map(|(k, v)| match v {
+                Value::Object(m) => (k, Value::Object(sorted(m))),
+                v => (k, v),
+            })
+            .collect()
+    }
+    let mut text = serde_json::to_vec(&sorted(header)).map_err(|e| e.to_string())?;
+    // The data stays aligned to 8 bytes, as the safetensors writer pads it.
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - end);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[end..]);
+    Ok(out)
+}
+
 pub fn write_rgba_png(path: &Path, img: &image::RgbaImage) -> Result<()> {
     encode_png(path, img)
 }
@@ -536,6 +663,62 @@ pub fn check_output_apart(out: &Path, inputs: &[&Path]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The header's keys come out sorted with the data untouched; a cut file is refused, not
+    /// read past its end.
+    #[test]
+    fn a_safetensors_header_is_sorted_and_a_cut_one_refused() {
+        let header = br#"{"__metadata__":{"version":"1","format":"pt"},"b":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}"#;
+        let mut file = (header.len() as u64).to_le_bytes().to_vec();
+        file.extend_from_slice(header);
+        file.extend_from_slice(&1.5f32.to_le_bytes());
+        let sorted = sort_safetensors_header(file.clone()).unwrap();
+        let n = u64::from_le_bytes(sorted[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0);
+        let text = std::str::from_utf8(&sorted[8..8 + n]).unwrap();
+        assert!(
+            text.find("\"format\"").unwrap() < text.find("\"version\"").unwrap(),
+            "{text}"
+        );
+        assert_eq!(&sorted[8 + n..], &1.5f32.to_le_bytes());
+        assert_eq!(sort_safetensors_header(sorted.clone()).unwrap(), sorted);
+        assert!(sort_safetensors_header(file[..6].to_vec()).is_err());
+        assert!(sort_safetensors_header(file[..20].to_vec()).is_err());
+    }
+
+    #[test]
+    fn an_apng_decodes_with_every_frame() {
+        let dir = tempfile::tempdir().unwrap();
+        let frames: Vec<RgbImage> = (0..4u8)
+            .map(|k| RgbImage::from_pixel(8, 6, image::Rgb([k * 60, 0, 255 - k * 60])))
+            .collect();
+        let path = dir.path().join("a.png");
+        write_apng(&path, &frames, 120).unwrap();
+        let file = std::fs::File::open(&path).unwrap();
+        let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+            .read_info()
+            .unwrap();
+        assert_eq!(reader.info().animation_control().unwrap().num_frames, 4);
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let mut seen = Vec::new();
+        while let Ok(out) = reader.next_frame(&mut buf) {
+            seen.push(buf[..out.buffer_size()].to_vec());
+        }
+        assert_eq!(seen.len(), 4);
+        assert_eq!(&seen[3][..3], &[180, 0, 75]);
+        assert_eq!(read_apng(&path).unwrap(), (frames, 120));
+    }
+
+    #[test]
+    fn frames_of_two_sizes_are_refused_and_nothing_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        let frames = [RgbImage::new(8, 6), RgbImage::new(4, 6)];
+        let e = write_apng(&path, &frames, 100).unwrap_err().to_string();
+        assert!(e.contains("frame 1 is 4x6"), "{e}");
+        assert!(!path.exists());
+        assert!(write_apng(&path, &[], 100).is_err());
+    }
 
     #[test]
     fn truncated_png_names_the_file() {

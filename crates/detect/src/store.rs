@@ -113,14 +113,14 @@ fn load_into(net: &mut Net, bytes: Vec<u8>) -> Result<(), String> {
     Ok(())
 }
 
-/// Serialises the network's weights as safetensors bytes.
+/// Serialises the network's weights as safetensors bytes, the same bytes for the same
+/// weights (see [`io::sort_safetensors_header`]).
 pub fn weights_bytes(net: &Net) -> Result<Vec<u8>, DetectError> {
+    let bad = |e: String| DetectError::Setup(format!("cannot serialise weights: {e}"));
     let mut store = SafetensorsStore::from_bytes(None);
-    net.save_into(&mut store)
-        .map_err(|e| DetectError::Setup(format!("cannot serialise weights: {e}")))?;
-    store
-        .get_bytes()
-        .map_err(|e| DetectError::Setup(format!("cannot serialise weights: {e}")))
+    net.save_into(&mut store).map_err(|e| bad(e.to_string()))?;
+    let bytes = store.get_bytes().map_err(|e| bad(e.to_string()))?;
+    io::sort_safetensors_header(bytes).map_err(bad)
 }
 
 /// Reads `config.json` and `train.json` of a checkpoint.
@@ -268,4 +268,44 @@ pub fn completion(dir: &Path) -> Result<Completion, DetectError> {
             total_steps: state.total_steps,
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Saves of the same weights are byte for byte the same (before the header was sorted,
+    /// the metadata's order changed between saves), with the header's keys sorted, and load
+    /// back to the same weights.
+    #[test]
+    fn saves_of_the_same_weights_are_byte_identical_and_load_back_equal() {
+        let device = crate::device();
+        let config = ModelConfig::new(vec!["a".into(), "b".into()], 32, 24);
+        let net = Net::new(&config, 7, &device);
+        let first = weights_bytes(&net).unwrap();
+        for _ in 0..8 {
+            assert!(weights_bytes(&net).unwrap() == first, "a save differs");
+        }
+        let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0);
+        let header: serde_json::Value = serde_json::from_slice(&first[8..8 + n]).unwrap();
+        let keys = |v: &serde_json::Value| -> Vec<String> {
+            v.as_object().unwrap().keys().cloned().collect()
+        };
+        assert_eq!(
+            keys(&header["__metadata__"]),
+            ["format", "producer", "version"]
+        );
+        // In the file itself (a parsed map may sort its keys), the metadata's keys in order.
+        let text = std::str::from_utf8(&first[8..8 + n]).unwrap();
+        let at: Vec<usize> = ["\"format\"", "\"producer\"", "\"version\""]
+            .iter()
+            .map(|k| text.find(k).unwrap())
+            .collect();
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{text}");
+        let back = net_from_bytes(first.clone(), &config, &device).unwrap();
+        assert!(weights_bytes(&back).unwrap() == first);
+        let tensors = engine::read_tensors(&first).unwrap();
+        assert!(tensors.len() > 4, "{} tensors", tensors.len());
+    }
 }

@@ -16,6 +16,8 @@
 //! - [`state`]: φ(x) with per-object "carried over" flags; [`reward`]: Eq. 1;
 //!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves (PNG or SVG, drawn by
 //!   the workspace's plotting crate).
+//! - [`fuse`]: one object's centroid fused from several fixed cameras, weighted by how much of
+//!   the object each one sees.
 //! - [`track`]: a constant-velocity Kalman track per object's centroid with a gate against
 //!   false detections, used by the state builder and by the imitation crate's rollouts.
 //! - [`discriminate`]: the paper's reward experiments: how clearly a reward separates a
@@ -26,6 +28,7 @@ pub mod blob;
 pub mod centroid;
 pub mod discriminate;
 pub mod error;
+pub mod fuse;
 pub mod measure;
 pub mod model;
 pub mod net;

@@ -107,6 +107,8 @@ impl Embedding {
             .save_into(&mut store)
             .map_err(|e| model_err(&weights, e))?;
         let bytes = store.get_bytes().map_err(|e| model_err(&weights, e))?;
+        // The same weights give the same file (burn's header order varies between saves).
+        let bytes = io::sort_safetensors_header(bytes).map_err(|e| model_err(&weights, e))?;
         io::write_atomic(&weights, &bytes)?;
         io::write_json(&dir.join(CONFIG_FILE), &self.config)?;
         Ok(())
@@ -226,5 +228,43 @@ impl AppearanceEncoder for Embedding {
 
     fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>> {
         embed_with(&self.net, crops, self.config.crop.size, &self.device)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Saves of the same weights write the same bytes (burn's header order varied between
+    /// saves before it was sorted), and the saved model loads back to them.
+    #[test]
+    fn saves_of_the_same_embedding_are_byte_identical() {
+        let net = NetConfig::default();
+        let embedding = Embedding::new(
+            EmbeddingConfig {
+                format_version: EMBEDDING_FORMAT_VERSION,
+                kind: EmbeddingKind::ObjectTubes,
+                net,
+                crop: CropConfig::default(),
+                labels: vec!["red".into(), "blue".into()],
+                triplet: TripletConfig::default(),
+                training: Default::default(),
+            },
+            net.init(&Device::flex(), 0).unwrap(),
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let weights = |k: usize| {
+            let d = dir.path().join(format!("m{k}"));
+            embedding.save(&d).unwrap();
+            std::fs::read(d.join(WEIGHTS_FILE)).unwrap()
+        };
+        let first = weights(0);
+        for k in 1..6 {
+            assert!(weights(k) == first, "save {k} differs");
+        }
+        let back = Embedding::load(&dir.path().join("m0")).unwrap();
+        let again = dir.path().join("again");
+        back.save(&again).unwrap();
+        assert!(std::fs::read(again.join(WEIGHTS_FILE)).unwrap() == first);
     }
 }

@@ -11,7 +11,7 @@ pub use crate::centroid::CentroidSource;
 use crate::centroid::{CentroidConfig, object_centroid, spatial_offsets};
 use crate::error::{EmbedError, Result};
 use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
-use crate::track::{CentroidTrack, TrackStatus, TrackerConfig};
+use crate::track::{CentroidTrack, TrackStatus, Tracking};
 use crate::tube::{Crop, CropConfig, crop, frame_box};
 use dreamitate_core::{Camera, Frame, Recording};
 use serde::{Deserialize, Serialize};
@@ -130,15 +130,12 @@ pub struct StateConfig {
     /// part, appearance included) and a missed object's centroid coasts on its track. The
     /// detector returns one detection per label and, when it loses an object, puts that label
     /// on something else (Ring-on-Tower: the ring's label on another object from the frame
-    /// where the ring settles on the tower). `None`: the paper's rule, the best detection
+    /// where the ring settles on the tower). [`Tracking::HoldLast`]: the paper's rule, the best detection
     /// taken and a missed object's last estimate kept. Used by [`StateBuilder::update`] and
-    /// [`episode_states`]; [`StateBuilder::estimate`] is one frame and has no memory.
-    #[serde(default = "default_tracking")]
-    pub tracking: Option<TrackerConfig>,
-}
-
-fn default_tracking() -> Option<TrackerConfig> {
-    Some(TrackerConfig::default())
+    /// [`episode_states`], and by the imitation crate's φ; [`StateBuilder::estimate`] is one
+    /// frame and has no memory. Left out of a file, the default Kalman track.
+    #[serde(default)]
+    pub tracking: Tracking,
 }
 
 impl Default for StateConfig {
@@ -148,7 +145,7 @@ impl Default for StateConfig {
             spatial: true,
             centroid: CentroidConfig::default(),
             min_score: 0.5,
-            tracking: default_tracking(),
+            tracking: Tracking::default(),
         }
     }
 }
@@ -182,7 +179,8 @@ impl<'a> StateBuilder<'a> {
         let track = || {
             config
                 .tracking
-                .map(CentroidTrack::new::<EmbedError>)
+                .kalman()
+                .map(|&c| CentroidTrack::new::<EmbedError>(c))
                 .transpose()
         };
         if labels.is_empty() {
@@ -293,7 +291,7 @@ impl<'a> StateBuilder<'a> {
         camera: &Camera,
         observations: &[ObjectObservation],
     ) -> Result<Vec<Option<ObjectEstimate>>> {
-        let centroids = self.config.spatial || self.config.tracking.is_some();
+        let centroids = self.config.spatial || self.config.tracking.kalman().is_some();
         self.estimate_with(frame, camera, observations, centroids)
     }
 
@@ -451,7 +449,8 @@ pub fn episode_states(
         let mut track = builder
             .config
             .tracking
-            .map(CentroidTrack::new::<EmbedError>)
+            .kalman()
+            .map(|&c| CentroidTrack::new::<EmbedError>(c))
             .transpose()?;
         let mut last: Option<ObjectEstimate> = None;
         for f in 0..n {
@@ -600,7 +599,7 @@ mod tests {
         });
         let labels = vec!["a".to_string(), "b".to_string()];
         let paper = StateConfig {
-            tracking: None,
+            tracking: Tracking::HoldLast,
             ..config()
         };
         let mut b = StateBuilder::new(labels, paper, Some(&enc)).unwrap();
@@ -661,7 +660,7 @@ mod tests {
             states.push(b.update(&far, &cam, &[obs("a", 4), obs("b", 6)]).unwrap());
             states
         };
-        let tracked = run(Some(TrackerConfig::default()));
+        let tracked = run(Tracking::default());
         let (before, after) = (&tracked[2], &tracked[3]);
         assert_eq!(after.missing, vec![false, true]);
         assert_eq!(after.blocks[1], before.blocks[1], "b's appearance is kept");
@@ -669,7 +668,7 @@ mod tests {
             .map(|a| (after.blocks[2].values[a] - before.blocks[2].values[a]).abs())
             .fold(0.0, f64::max);
         assert!(moved < 1e-3, "b's offset moved by {moved} m");
-        let paper = run(None);
+        let paper = run(Tracking::HoldLast);
         assert_eq!(paper[3].missing, vec![false, false]);
         assert_ne!(paper[3].blocks[1], paper[2].blocks[1]);
         assert!(paper[3].blocks[2].values[0] < paper[2].blocks[2].values[0] - 0.3);
@@ -725,5 +724,33 @@ mod tests {
             .unwrap();
         assert_eq!(s2.missing, vec![true, true]);
         assert_eq!(s.blocks, s2.blocks);
+    }
+
+    /// State settings as earlier builds wrote them (the tracking field `null`, a bare tracker,
+    /// or left out) load as what they meant, and the current form round-trips.
+    #[test]
+    fn state_settings_of_earlier_builds_load() {
+        let current = serde_json::to_value(StateConfig::default()).unwrap();
+        let with = |tracking: Option<serde_json::Value>| {
+            let mut v = current.clone();
+            let map = v.as_object_mut().unwrap();
+            match tracking {
+                Some(t) => map.insert("tracking".into(), t),
+                None => map.remove("tracking"),
+            };
+            serde_json::from_value::<StateConfig>(v).unwrap().tracking
+        };
+        assert_eq!(with(Some(serde_json::Value::Null)), Tracking::HoldLast);
+        let bare = serde_json::to_value(TrackerConfig {
+            max_coast: 2,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        assert_eq!(with(Some(bare)).kalman().map(|c| c.max_coast), Some(2));
+        assert_eq!(with(None), Tracking::Kalman(TrackerConfig::default()));
+        assert_eq!(
+            serde_json::from_value::<StateConfig>(current).unwrap(),
+            StateConfig::default()
+        );
     }
 }

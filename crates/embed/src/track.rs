@@ -125,6 +125,78 @@ impl TrackerConfig {
     }
 }
 
+/// How φ bridges a missed or implausible detection: the one tracking setting of every
+/// consumer of φ (embed's [`crate::state::StateBuilder`], the imitation crate's rollouts and
+/// every command-line tool).
+///
+/// Written as `{"kind": "hold_last"}` or `{"kind": "kalman", <the tracker's fields>}`. Files
+/// written before the setting had one definition are read too: embed's state settings held
+/// `null` for the paper's rule and a bare [`TrackerConfig`] for the Kalman track.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "StoredTracking")]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum Tracking {
+    /// The paper's rule: the best detection of each frame taken, a missed object's last
+    /// estimate kept.
+    HoldLast,
+    /// A constant-velocity Kalman track per object (see the module notes), which gates
+    /// detections and extrapolates through gaps.
+    Kalman(TrackerConfig),
+}
+
+impl Tracking {
+    /// The Kalman track's settings; `None` for the paper's rule.
+    pub fn kalman(&self) -> Option<&TrackerConfig> {
+        match self {
+            Tracking::HoldLast => None,
+            Tracking::Kalman(c) => Some(c),
+        }
+    }
+
+    /// Checks the Kalman track's settings ([`TrackerConfig::validate`]).
+    pub fn validate(&self) -> Result<()> {
+        self.kalman().map_or(Ok(()), TrackerConfig::validate)
+    }
+}
+
+impl Default for Tracking {
+    /// The Kalman track with the default settings (what a state setting without the field
+    /// always meant).
+    fn default() -> Self {
+        Tracking::Kalman(TrackerConfig::default())
+    }
+}
+
+/// Every form a [`Tracking`] has been written in: the tagged form (an object with a `kind`),
+/// and embed's earlier `Option<TrackerConfig>` (`null`, or a tracker's fields without a
+/// `kind`). Read through a JSON value rather than an untagged enum so that a bad field in
+/// either form is reported as itself, not as "matched no variant".
+#[derive(Deserialize)]
+#[serde(transparent)]
+struct StoredTracking(serde_json::Value);
+
+/// The tagged form, [`Tracking`]'s own derive without the fallback.
+#[derive(Deserialize)]
+#[serde(remote = "Tracking", rename_all = "snake_case", tag = "kind")]
+enum TaggedTracking {
+    HoldLast,
+    Kalman(TrackerConfig),
+}
+
+impl TryFrom<StoredTracking> for Tracking {
+    type Error = serde_json::Error;
+
+    fn try_from(StoredTracking(v): StoredTracking) -> std::result::Result<Self, Self::Error> {
+        if v.is_null() {
+            Ok(Tracking::HoldLast)
+        } else if v.get("kind").is_some() {
+            TaggedTracking::deserialize(v)
+        } else {
+            TrackerConfig::deserialize(v).map(Tracking::Kalman)
+        }
+    }
+}
+
 /// Where a track's estimate for this frame came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind", content = "frames")]
@@ -351,6 +423,57 @@ impl CentroidTrack {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tagged form round-trips; the forms embed's state settings were written in before
+    /// (`null`, a bare tracker) still load as what they meant; a bad field is named.
+    #[test]
+    fn tracking_reads_every_form_it_was_written_in() {
+        let detector = TrackerConfig {
+            measurement_std: 0.02,
+            carried_std: Some(0.003),
+            score_weighting: Some(ScoreWeighting {
+                floor: 0.2,
+                full: 0.5,
+            }),
+            ..TrackerConfig::default()
+        };
+        for t in [Tracking::HoldLast, Tracking::Kalman(detector)] {
+            let text = serde_json::to_string(&t).unwrap();
+            assert_eq!(
+                serde_json::from_str::<Tracking>(&text).unwrap(),
+                t,
+                "{text}"
+            );
+        }
+        assert_eq!(
+            serde_json::to_string(&Tracking::HoldLast).unwrap(),
+            r#"{"kind":"hold_last"}"#
+        );
+        let read = |s: &str| serde_json::from_str::<Tracking>(s);
+        assert_eq!(read("null").unwrap(), Tracking::HoldLast);
+        let old = r#"{"measurement_std":0.02,"acceleration_std":0.01,"max_coast":5,
+            "gate_m":0.08,"reacquire_after":3,"score_weighting":{"floor":0.2,"full":0.5},
+            "carried_std":0.003}"#;
+        assert_eq!(read(old).unwrap(), Tracking::Kalman(detector));
+        // Written before the optional fields existed: their defaults.
+        let older = r#"{"measurement_std":0.005,"acceleration_std":0.01,"max_coast":5}"#;
+        assert_eq!(
+            read(older).unwrap(),
+            Tracking::Kalman(TrackerConfig {
+                gate_m: None,
+                ..TrackerConfig::default()
+            })
+        );
+        let e = read(r#"{"kind":"kalman","measurement_std":"x"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("invalid type"), "{e}");
+        let e = read(r#"{"kind":"hold"}"#).unwrap_err().to_string();
+        assert!(
+            e.contains("unknown variant") && e.contains("hold_last"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn bad_noise_levels_are_refused() {

@@ -10,6 +10,7 @@ use dreamitate_embed::perception::GroundTruth;
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::Tracking;
 use std::path::Path;
 
 const W: u32 = 64;
@@ -118,7 +119,7 @@ fn spatial_config() -> StateConfig {
             ..Default::default()
         },
         min_score: 0.5,
-        tracking: None,
+        tracking: Tracking::HoldLast,
     }
 }
 

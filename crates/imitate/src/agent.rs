@@ -214,7 +214,7 @@ impl ImitationAgent {
         let f = self.shared.phi.observe(
             &mut live.tracker,
             self.shared.source.as_ref(),
-            view,
+            &obs.views,
             Some(Grip::of(&obs.arm)),
         )?;
         if let Some(track) = live.track.as_mut() {

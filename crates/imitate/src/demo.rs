@@ -16,11 +16,12 @@ pub struct Demonstration {
     pub dir: PathBuf,
     /// Task name as recorded (`block-on-block`, …).
     pub task: String,
-    /// The camera of the view φ was measured in; rollouts must look through the same one.
-    pub camera: Camera,
-    /// The sensor that view's images came from, where the recording says: a simulated robot
-    /// sees its rollouts through the same sensor model, so demonstration and rollouts are
-    /// equally noisy.
+    /// The cameras of the views φ was measured in, the main view first (several are fused per
+    /// object); rollouts must look through the same ones.
+    pub cameras: Vec<Camera>,
+    /// The sensor the main view's images came from, where the recording says: a simulated
+    /// robot sees its rollouts through the same sensor model, so demonstration and rollouts
+    /// are equally noisy.
     pub sensor: Option<SensorInfo>,
     /// φ at each control step 0..=steps (the frame each action was chosen from, then the last
     /// frame after the release settled), one row per step.
@@ -44,20 +45,31 @@ fn demo_err(dir: &Path, message: impl Into<String>) -> ImitateError {
 }
 
 impl Demonstration {
-    /// Reads the episode in `dir` and measures φ in `view` with `source`.
+    /// Reads the episode in `dir` and measures φ with `source` in `views`, the main view
+    /// first, fused per object where there are several (the same perception in every view).
     pub fn load(
         dir: &Path,
-        view: usize,
+        views: &[usize],
         model: &PhiModel,
         source: &dyn ObjectSource,
     ) -> Result<Self> {
         let episode = Episode::open(dir)?;
         let meta = episode.meta();
-        if view >= episode.num_views() {
+        let Some(&main) = views.first() else {
+            return Err(demo_err(dir, "needs at least one view to measure φ in"));
+        };
+        if let Some(v) = views.iter().find(|&&v| v >= episode.num_views()) {
             return Err(demo_err(
                 dir,
-                format!("has {} views, not view {view}", episode.num_views()),
+                format!("has {} views, not view {v}", episode.num_views()),
             ));
+        }
+        if views
+            .iter()
+            .enumerate()
+            .any(|(i, v)| views[..i].contains(v))
+        {
+            return Err(demo_err(dir, format!("views {views:?} repeat a view")));
         }
         let labels = &model.config().labels;
         if &meta.labels != labels {
@@ -94,7 +106,10 @@ impl Demonstration {
         // gaps; a demonstration in which an object never appears is still an error.
         let mut leading = 0usize;
         for &i in &step_frames {
-            let v = episode_view(&episode, view, i)?;
+            let v = views
+                .iter()
+                .map(|&view| episode_view(&episode, view, i))
+                .collect::<Result<Vec<_>>>()?;
             // The demonstrator's tool (or hand) at this frame's step moves what it carries,
             // as the arm's proprioception does in rollouts.
             let grip = meta.steps.get(meta.frames[i].step).map(|s| Grip {
@@ -109,7 +124,7 @@ impl Demonstration {
                 }
                 Err(e) => return Err(e),
             };
-            track.push(i, v.camera, &f);
+            track.push(i, v[0].camera, &f);
             if kinds.is_empty() {
                 kinds = f
                     .state
@@ -138,8 +153,11 @@ impl Demonstration {
         Ok(Self {
             dir: dir.to_owned(),
             task: meta.task.clone(),
-            camera: *episode.camera(view)?,
-            sensor: meta.views.get(view).and_then(|v| v.sensor),
+            cameras: views
+                .iter()
+                .map(|&v| episode.camera(v).copied())
+                .collect::<std::result::Result<_, _>>()?,
+            sensor: meta.views.get(main).and_then(|v| v.sensor),
             phi,
             phi_kinds: kinds,
             release_step,

@@ -5,7 +5,7 @@
 use crate::demo::Demonstration;
 use crate::error::{ImitateError, Result};
 use crate::perceive::{ObjectSource, SegmentationTruth};
-use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
+use crate::state::{PhiConfig, PhiModel, StateLayout};
 use dreamitate_embed::state::{BlockKind, CentroidSource, StateConfig};
 use dreamitate_embed::track::TrackStatus;
 use dreamitate_pilqr::SampleList;
@@ -106,10 +106,9 @@ pub fn model_error(
 /// on the one video every method shares. Needs an episode with instance images (simulated).
 pub fn demonstration_spatial_error(
     dir: &Path,
-    view: usize,
+    views: &[usize],
     labels: &[String],
     state: &StateConfig,
-    tracking: Tracking,
     source: &dyn ObjectSource,
 ) -> Result<Vec<f64>> {
     let model = PhiModel::new(
@@ -120,13 +119,12 @@ pub fn demonstration_spatial_error(
                 spatial: true,
                 ..state.clone()
             },
-            tracking,
             frame_wide: false,
         },
         None,
     )?;
-    let seen = Demonstration::load(dir, view, &model, source)?;
-    let truth = Demonstration::load(dir, view, &model, &SegmentationTruth)?;
+    let seen = Demonstration::load(dir, views, &model, source)?;
+    let truth = Demonstration::load(dir, views, &model, &SegmentationTruth)?;
     if seen.phi.shape() != truth.phi.shape() {
         return Err(ImitateError::Config(format!(
             "φ measured with the perception ({:?}) and with the segmentation ({:?}) differ in shape",

@@ -360,6 +360,53 @@ mod tests {
     }
 
     #[test]
+    fn a_rig_of_fixed_cameras_adds_views_and_leaves_the_main_one_as_it_was() {
+        let rig = dreamitate_sim::views::fixed_views(160, 120, 3).unwrap();
+        let realsense = SensorInfo {
+            model: SensorModel::RealSense,
+            jpeg_quality: None,
+        };
+        let mut one = SimRobot::new(
+            TaskKind::BlockInBowl,
+            EnvConfig::default(),
+            rig[..1].to_vec(),
+            None,
+        )
+        .unwrap()
+        .with_sensor(realsense)
+        .unwrap();
+        let mut three = SimRobot::new(TaskKind::BlockInBowl, EnvConfig::default(), rig, None)
+            .unwrap()
+            .with_sensor(realsense)
+            .unwrap();
+        one.reset(3).unwrap();
+        three.reset(3).unwrap();
+        let (a, b) = (one.observe().unwrap(), three.observe().unwrap());
+        assert_eq!(b.views.len(), 3);
+        // The main view's frame and segmentation, sensor noise included, are bit-identical
+        // with and without the side cameras; the side views show the scene differently.
+        assert_eq!(a.views[0], b.views[0]);
+        assert_ne!(b.views[1].frame, b.views[0].frame);
+        assert_ne!(b.views[2].frame, b.views[1].frame);
+        for v in &b.views {
+            let seg = v.segmentation.as_ref().unwrap();
+            for l in ["bowl", "red_cube"] {
+                let id = seg
+                    .labels
+                    .iter()
+                    .find(|(_, n)| *n == l)
+                    .map(|(&i, _)| i)
+                    .unwrap();
+                assert!(
+                    !seg.image.mask_of(id).is_empty(),
+                    "{l} unseen by {:?}",
+                    v.camera
+                );
+            }
+        }
+    }
+
+    #[test]
     fn rollouts_see_through_the_demonstrations_sensor_seeded_by_the_start() {
         let ideal = first_frame(&mut robot(None), 0);
         assert_eq!(

@@ -14,8 +14,8 @@ use crate::perceive::{Detected, ObjectSource, SegmentationTruth};
 use crate::reduce::PhiReduction;
 use crate::robot::{Robot, SimRobot, StartRegion};
 use crate::sheet::contact_sheet;
-use crate::state::{PhiConfig, PhiModel, StateLayout, Tracking};
-use dreamitate_core::{Episode, io};
+use crate::state::{PhiConfig, PhiModel, StateLayout};
+use dreamitate_core::{Episode, RgbImage, io};
 use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
@@ -119,18 +119,28 @@ pub fn tracker_for(perception: PerceptionKind) -> TrackerConfig {
 }
 
 /// Everything a run was set up with (`run.json`).
+///
+/// φ's tracking setting is `state.tracking`. A `run.json` written before that was the one
+/// setting also has a `tracking` beside `state`, the setting the run's φ was measured with
+/// (`state.tracking` was then unused): reading such a file takes it (see the `Deserialize`
+/// impl).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(remote = "Self")]
 pub struct RunSpec {
     pub task: TaskKind,
     pub demo: PathBuf,
     /// View of the demonstration that φ is measured in.
     pub view: usize,
+    /// Other views of the demonstration fused with `view`'s per object (a fixed rig of
+    /// several cameras, see `dreamitate_embed::fuse`); the rollouts look through the same
+    /// cameras. Empty: one camera.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fused_views: Vec<usize>,
     pub perception: PerceptionKind,
     pub detector: Option<PathBuf>,
     /// Appearance embedding; without one φ is spatial only.
     pub embedding: Option<PathBuf>,
     pub state: StateConfig,
-    pub tracking: Tracking,
     /// Starts lie within this radius of the demonstration's (metres).
     pub start_radius: f64,
     /// Learn from one start (the paper's protocol) or from a new start per rollout.
@@ -156,6 +166,31 @@ pub struct RunSpec {
     pub appearance_components: Option<usize>,
 }
 
+impl Serialize for RunSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        RunSpec::serialize(self, s)
+    }
+}
+
+impl<'de> Deserialize<'de> for RunSpec {
+    /// The derived reading, after a top-level `tracking` of an earlier build (the setting
+    /// its φ used) has replaced `state.tracking`.
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error;
+        let mut v = serde_json::Value::deserialize(d)?;
+        if let Some(map) = v.as_object_mut()
+            && let Some(tracking) = map.remove("tracking")
+        {
+            let state = map
+                .get_mut("state")
+                .and_then(serde_json::Value::as_object_mut)
+                .ok_or_else(|| D::Error::missing_field("state"))?;
+            state.insert("tracking".into(), tracking);
+        }
+        RunSpec::deserialize(v).map_err(D::Error::custom)
+    }
+}
+
 /// The scene options a simulated episode was recorded with (`episode.json`'s `extra`), the
 /// defaults for what it does not record.
 pub fn task_options_of(episode: &Episode) -> TaskOptions {
@@ -166,6 +201,13 @@ pub fn task_options_of(episode: &Episode) -> TaskOptions {
     }
     if let Some(b) = extra.get("occluders").and_then(|v| v.as_bool()) {
         o.occluders = Some(b);
+    }
+    if let Some(occlusion) = extra
+        .get("occlusion")
+        .and_then(|v| v.as_str())
+        .and_then(|v| v.parse().ok())
+    {
+        o.occlusion = occlusion;
     }
     if let Some(b) = extra
         .get("blackout")
@@ -234,15 +276,21 @@ pub fn demonstration_perception_error(spec: &RunSpec) -> Result<Vec<f64>> {
     let source = source_of(spec, &episode)?;
     crate::diagnose::demonstration_spatial_error(
         &spec.demo,
-        spec.view,
+        &spec.views(),
         &episode.meta().labels,
         &spec.state,
-        spec.tracking,
         source.as_ref(),
     )
 }
 
 impl RunSpec {
+    /// The demonstration's views φ is measured in: `view`, then the fused ones.
+    pub fn views(&self) -> Vec<usize> {
+        std::iter::once(self.view)
+            .chain(self.fused_views.iter().copied())
+            .collect()
+    }
+
     /// The input paths the run reads: demonstration, detector, embedding.
     fn paths_mut(&mut self) -> impl Iterator<Item = &mut PathBuf> {
         std::iter::once(&mut self.demo)
@@ -349,7 +397,6 @@ pub fn setup_with_robots(
         PhiConfig {
             labels,
             state,
-            tracking: spec.tracking,
             frame_wide,
         },
         encoder,
@@ -362,7 +409,7 @@ pub fn setup_with_robots(
         ..EnvConfig::default()
     };
     let source = source_of(spec, &episode)?;
-    let mut demo = Demonstration::load(&spec.demo, spec.view, &phi, source.as_ref())?;
+    let mut demo = Demonstration::load(&spec.demo, &spec.views(), &phi, source.as_ref())?;
     let reduction = spec
         .appearance_components
         .filter(|_| demo.phi_kinds.contains(&BlockKind::Appearance))
@@ -386,7 +433,7 @@ pub fn setup_with_robots(
             centres,
             radius: spec.start_radius,
         });
-    let cameras = vec![demo.camera];
+    let cameras = demo.cameras.clone();
     let sensor = demo.sensor;
     let kind = spec.task;
     let sim = move || -> Result<Box<dyn Robot>> {
@@ -471,9 +518,45 @@ pub const DEMO_TRACK_FILE: &str = "demonstration-track.json";
 pub const SHEET_COLUMNS: usize = 7;
 
 /// The tracked file of rendered rollout `i` under [`ROLLOUTS_DIR`]: its record with the
-/// tracked state of every step, beside its sheet `heldout-<i>.png`.
+/// tracked state of every step, beside its sheet [`rendered_sheet_file`].
 pub fn rendered_record_file(i: usize) -> String {
     format!("heldout-{i}.json")
+}
+
+/// The contact sheet of rendered rollout `i` under [`ROLLOUTS_DIR`]: one tile per step,
+/// [`SHEET_COLUMNS`] to a row, for a person to look at.
+pub fn rendered_sheet_file(i: usize) -> String {
+    format!("heldout-{i}.png")
+}
+
+/// The frames of rendered rollout `i` under [`ROLLOUTS_DIR`], one per step as the sheet shows
+/// them, as an animated PNG: what a page animates (with the track of
+/// [`rendered_record_file`] drawn over them), so it reads the frames instead of cutting the
+/// sheet back into them.
+pub fn rendered_frames_file(i: usize) -> String {
+    format!("heldout-{i}.apng")
+}
+
+/// Writes rendered rollout `i` of a run folder `dir` as [`write_rendered_rollouts`] does: its
+/// contact sheet, its frames and its record. Returns the sheet's path.
+pub fn save_rendered_rollout(
+    dir: &Path,
+    i: usize,
+    frames: &[RgbImage],
+    record: &RolloutRecord,
+) -> Result<PathBuf> {
+    let out = dir.join(ROLLOUTS_DIR);
+    let sheet = contact_sheet(frames, SHEET_COLUMNS).ok_or_else(|| ImitateError::Run {
+        path: out.clone(),
+        message: "a rollout recorded no frames of one size".into(),
+    })?;
+    let path = out.join(rendered_sheet_file(i));
+    io::write_rgb_png(&path, &sheet)?;
+    // Each frame one control step of the simulated robot; a page times them itself.
+    let step_ms = (1e3 / EnvConfig::default().physics.control_hz).round() as u16;
+    io::write_apng(&out.join(rendered_frames_file(i)), frames, step_ms)?;
+    io::write_json(&out.join(rendered_record_file(i)), record)?;
+    Ok(path)
 }
 
 /// Writes what φ's tracker made of the demonstration (its centroids and their status per
@@ -484,10 +567,11 @@ pub fn save_demonstration_track(dir: &Path, demo: &Demonstration) -> Result<()> 
 }
 
 /// Runs `ctrl`'s mean from `count` held-out starts of evaluation seed `seed` with the first
-/// view recorded, and writes each as a contact sheet `rollouts/heldout-<i>.png` (one tile
-/// per step, what the controller saw, [`SHEET_COLUMNS`] to a row) with its record, the
-/// tracked state included, as [`rendered_record_file`]. Returns the sheets written and the
-/// rollouts' records.
+/// view recorded, and writes each ([`save_rendered_rollout`]) as a contact sheet
+/// `rollouts/heldout-<i>.png` (one tile per step, what the controller saw, [`SHEET_COLUMNS`]
+/// to a row), its frames ([`rendered_frames_file`]) and its record, the tracked state
+/// included, as [`rendered_record_file`]. Returns the sheets written and the rollouts'
+/// records.
 pub fn write_rendered_rollouts(
     dir: &Path,
     agent: &ImitationAgent,
@@ -495,17 +579,10 @@ pub fn write_rendered_rollouts(
     count: usize,
     seed: u64,
 ) -> Result<Vec<(PathBuf, RolloutRecord)>> {
-    let out = dir.join(ROLLOUTS_DIR);
     let mut written = Vec::with_capacity(count);
     for i in 0..count {
         let (record, frames) = run_mean_rendered(agent, ctrl, held_out_start(seed, i as u64))?;
-        let sheet = contact_sheet(&frames, SHEET_COLUMNS).ok_or_else(|| ImitateError::Run {
-            path: out.clone(),
-            message: "a rollout recorded no frames of one size".into(),
-        })?;
-        let path = out.join(format!("heldout-{i}.png"));
-        io::write_rgb_png(&path, &sheet)?;
-        io::write_json(&out.join(rendered_record_file(i)), &record)?;
+        let path = save_rendered_rollout(dir, i, &frames, &record)?;
         written.push((path, record));
     }
     Ok(written)
@@ -532,6 +609,7 @@ pub fn load_run(dir: &Path) -> Result<(RunSpec, LinearGaussianController)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dreamitate_embed::track::Tracking;
     use nalgebra::{DMatrix, DVector};
 
     fn spec() -> RunSpec {
@@ -539,11 +617,14 @@ mod tests {
             task: TaskKind::BlockOnBlock,
             demo: PathBuf::from("demo"),
             view: 0,
+            fused_views: Vec::new(),
             perception: PerceptionKind::Gt,
             detector: None,
             embedding: None,
-            state: StateConfig::default(),
-            tracking: Tracking::HoldLast,
+            state: StateConfig {
+                tracking: Tracking::HoldLast,
+                ..StateConfig::default()
+            },
             start_radius: 0.1,
             starts: Starts::Random,
             learn: LearnConfig::default(),
@@ -632,6 +713,29 @@ mod tests {
         assert!(e.contains(CONTROLLER_FILE), "{e}");
         let missing = load_run(dir.path()).unwrap_err().to_string();
         assert!(missing.contains("not a learning run"), "{missing}");
+    }
+
+    /// A `run.json` of an experiment written when the tracking setting was held twice (a
+    /// `tracking` beside `state`, and an unused `state.tracking` with other values) loads
+    /// with the setting its φ was measured with, and is written back with one.
+    #[test]
+    fn a_run_with_two_tracking_settings_loads_the_one_its_phi_used() {
+        let old = include_str!("../tests/data/run-before-one-tracking-setting.json");
+        let spec: RunSpec = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            spec.state.tracking,
+            Tracking::Kalman(tracker_for(PerceptionKind::Detector))
+        );
+        assert_eq!(spec.perception, PerceptionKind::Detector);
+        let json = serde_json::to_value(&spec).unwrap();
+        assert!(json.get("tracking").is_none(), "{json}");
+        assert_eq!(json["state"]["tracking"]["kind"], "kalman");
+        assert_eq!(serde_json::from_value::<RunSpec>(json).unwrap(), spec);
+        // The old field without a `state` to put it in is an error naming what is missing.
+        let e = serde_json::from_str::<RunSpec>(r#"{"tracking":{"kind":"hold_last"}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing field `state`"), "{e}");
     }
 
     #[cfg(unix)]

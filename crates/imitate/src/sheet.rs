@@ -30,54 +30,9 @@ pub fn contact_sheet(frames: &[RgbImage], cols: usize) -> Option<RgbImage> {
     Some(sheet)
 }
 
-/// The `count` frames of `width` × `height` pixels that [`contact_sheet`] tiled `cols` to a
-/// row into `sheet`, cut out again (a page animates a rendered rollout from its sheet);
-/// `None` where the sheet is not of the size those frames make.
-pub fn sheet_tiles(
-    sheet: &RgbImage,
-    count: usize,
-    width: u32,
-    height: u32,
-    cols: usize,
-) -> Option<Vec<RgbImage>> {
-    if count == 0 || cols == 0 {
-        return None;
-    }
-    let cols = cols.min(count) as u32;
-    let rows = count.div_ceil(cols as usize) as u32;
-    if sheet.dimensions()
-        != (
-            cols * width + (cols + 1) * GAP,
-            rows * height + (rows + 1) * GAP,
-        )
-    {
-        return None;
-    }
-    Some(
-        (0..count as u32)
-            .map(|i| {
-                let (c, r) = (i % cols, i / cols);
-                let (x0, y0) = (GAP + c * (width + GAP), GAP + r * (height + GAP));
-                RgbImage::from_fn(width, height, |x, y| *sheet.get_pixel(x0 + x, y0 + y))
-            })
-            .collect(),
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tiles_cut_from_a_sheet_are_the_frames_and_a_wrong_size_is_refused() {
-        let frames: Vec<RgbImage> = (0..5u8)
-            .map(|i| RgbImage::from_fn(3, 2, |x, y| Rgb([i * 40, x as u8, y as u8])))
-            .collect();
-        let s = contact_sheet(&frames, 3).unwrap();
-        assert_eq!(sheet_tiles(&s, 5, 3, 2, 3).unwrap(), frames);
-        assert!(sheet_tiles(&s, 7, 3, 2, 3).is_none());
-        assert!(sheet_tiles(&s, 5, 4, 2, 3).is_none());
-    }
 
     #[test]
     fn tiles_in_time_order_and_rejects_mixed_sizes() {

@@ -10,13 +10,14 @@
 use crate::error::{ImitateError, Result};
 use crate::perceive::ObjectSource;
 use crate::robot::{ArmState, View};
+use dreamitate_embed::fuse::{ViewCentroid, from_world, fuse, to_world};
 use dreamitate_embed::model::Embedding;
 use dreamitate_embed::perception::{ObjectObservation, best_of};
 use dreamitate_embed::state::{
     AppearanceEncoder, BlockKind, CentroidSource, ObjectEstimate, State, StateBuilder, StateConfig,
     frame_state,
 };
-use dreamitate_embed::track::{CentroidTrack, TrackStatus, TrackerConfig};
+use dreamitate_embed::track::{CentroidTrack, TrackStatus, TrackerConfig, Tracking};
 use dreamitate_sim::world::wrap_angle;
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
@@ -89,23 +90,12 @@ pub fn tool_pose(arm: &ArmState) -> [f64; 4] {
     [p[0], p[1], p[2], arm.ee_yaw]
 }
 
-/// What bridges a missed detection.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
-pub enum Tracking {
-    /// The paper's rule: keep the last estimate.
-    HoldLast,
-    /// Constant-velocity Kalman filter on each centroid.
-    Kalman(TrackerConfig),
-}
-
-/// Settings of φ: which objects, which parts, how gaps are bridged.
+/// Settings of φ: which objects, which parts, how gaps are bridged (`state.tracking`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PhiConfig {
     /// Task objects in task order (the first is the anchor).
     pub labels: Vec<String>,
     pub state: StateConfig,
-    pub tracking: Tracking,
     /// The frame-wide baseline: φ is the encoder's embedding of the whole frame, with no
     /// objects, masks or centroids (the paper's TCN comparison).
     #[serde(default)]
@@ -120,9 +110,9 @@ impl PhiConfig {
             labels,
             state: StateConfig {
                 appearance: false,
+                tracking: Tracking::Kalman(tracker),
                 ..StateConfig::default()
             },
-            tracking: Tracking::Kalman(tracker),
             frame_wide: false,
         }
     }
@@ -239,9 +229,7 @@ impl PhiModel {
         } else {
             model.builder()?;
         }
-        if let Tracking::Kalman(t) = model.config.tracking {
-            t.validate()?;
-        }
+        model.config.state.tracking.validate()?;
         Ok(model)
     }
 
@@ -261,7 +249,7 @@ impl PhiModel {
     /// Fresh memory for a new episode.
     pub fn tracker(&self) -> Result<PhiTracker> {
         let n = self.config.labels.len();
-        let cfg = match self.config.tracking {
+        let cfg = match self.config.state.tracking {
             Tracking::Kalman(c) => c,
             Tracking::HoldLast => TrackerConfig::default(),
         };
@@ -278,16 +266,101 @@ impl PhiModel {
         })
     }
 
+    /// This frame's estimate and score of each object from every view: with one view exactly
+    /// what the state builder measures in it; with several, each object's centroid fused in
+    /// the world frame from the views that measured it ([`dreamitate_embed::fuse`]) and
+    /// expressed as φ expresses centroids (the main view's camera frame where φ is in the
+    /// camera frame). The appearance is the main view's crop's where it has one, the one
+    /// expected alike in demonstration and rollouts, else that of the view seeing most of the
+    /// object; the score is the best contributing view's.
+    fn measure<'a>(
+        &self,
+        builder: &StateBuilder<'_>,
+        views: &[View],
+        observations: &'a [Vec<ObjectObservation>],
+        min_score: f32,
+    ) -> Result<(Vec<Option<ObjectEstimate>>, Vec<f32>)> {
+        let labels = &self.config.labels;
+        let best = |obs: &'a [ObjectObservation], l: &str| best_of(obs, l, min_score);
+        if let ([view], [obs]) = (views, observations) {
+            let estimates = builder.estimate(&view.frame, &view.camera, obs)?;
+            let scores = labels
+                .iter()
+                .map(|l| best(obs, l).map_or(0.0, |o| o.score))
+                .collect();
+            return Ok((estimates, scores));
+        }
+        let main = views.first().ok_or_else(no_view)?;
+        let frame = self.config.state.centroid.frame;
+        let per_view: Vec<Vec<Option<ObjectEstimate>>> = views
+            .iter()
+            .zip(observations)
+            .map(|(v, obs)| builder.estimate(&v.frame, &v.camera, obs))
+            .collect::<std::result::Result<_, _>>()?;
+        let mut estimates = Vec::with_capacity(labels.len());
+        let mut scores = Vec::with_capacity(labels.len());
+        for (i, l) in labels.iter().enumerate() {
+            // Per view: its estimate of the object and the observation it came from.
+            let seen: Vec<Option<(&ObjectEstimate, &ObjectObservation)>> = per_view
+                .iter()
+                .zip(observations)
+                .map(|(est, obs)| est[i].as_ref().zip(best(obs, l)))
+                .collect();
+            let centroids: Vec<Option<ViewCentroid>> = seen
+                .iter()
+                .zip(views)
+                .map(|(s, v)| {
+                    let (e, o) = (*s)?;
+                    let (c, source) = e.centroid.zip(e.centroid_source)?;
+                    Some(ViewCentroid {
+                        centroid: to_world(c, frame, &v.camera),
+                        pixels: o.mask.area(),
+                        score: o.score,
+                        source,
+                    })
+                })
+                .collect();
+            let fused = fuse(&centroids);
+            let weight = |o: &ObjectObservation| o.mask.area() as f64 * f64::from(o.score);
+            let appearance = seen[0].and_then(|(e, _)| e.appearance.clone()).or_else(|| {
+                seen.iter()
+                    .flatten()
+                    .filter(|(e, _)| e.appearance.is_some())
+                    .max_by(|a, b| weight(a.1).total_cmp(&weight(b.1)))
+                    .and_then(|(e, _)| e.appearance.clone())
+            });
+            let found = seen.iter().flatten().map(|(_, o)| o.score);
+            scores.push(fused.map_or_else(|| found.fold(0.0, f32::max), |f| f.score));
+            estimates.push(seen.iter().any(Option::is_some).then(|| ObjectEstimate {
+                appearance,
+                centroid: fused.map(|f| from_world(f.centroid, frame, &main.camera)),
+                centroid_source: fused.map(|f| f.source),
+            }));
+        }
+        Ok((estimates, scores))
+    }
+
     /// φ of the next frame: this frame's estimates where measured, the tracker's otherwise.
-    /// `grip` is the arm at this frame where known: a Kalman track with
-    /// [`TrackerConfig::carried_std`] then moves the carried object with the tool.
+    /// `views` are the cameras' frames at this moment, the main view (whose camera frame φ's
+    /// centroids are in where φ is in the camera frame, and whose image the frame-wide
+    /// baseline embeds) first, with each view's `observations`; several views are fused per
+    /// object ([`dreamitate_embed::fuse`]). `grip` is the arm at this frame where known: a Kalman
+    /// track with [`TrackerConfig::carried_std`] then moves the carried object with the tool.
     pub fn step(
         &self,
         tracker: &mut PhiTracker,
-        view: &View,
-        observations: &[ObjectObservation],
+        views: &[View],
+        observations: &[Vec<ObjectObservation>],
         grip: Option<Grip>,
     ) -> Result<PhiFrame> {
+        let view = views.first().ok_or_else(no_view)?;
+        if observations.len() != views.len() {
+            return Err(ImitateError::Config(format!(
+                "{} views but observations of {}",
+                views.len(),
+                observations.len()
+            )));
+        }
         if self.config.frame_wide
             && let Some(enc) = &self.encoder
         {
@@ -304,7 +377,7 @@ impl PhiModel {
         let appearance = self.config.state.appearance;
         // With score weighting the tracker, not a threshold, judges detections between the
         // floor and full trust (see `ScoreWeighting`); it can only where it tracks centroids.
-        let weighting = match self.config.tracking {
+        let weighting = match self.config.state.tracking {
             Tracking::Kalman(TrackerConfig {
                 score_weighting: Some(w),
                 ..
@@ -318,13 +391,7 @@ impl PhiModel {
             min_score,
             ..self.config.state.clone()
         })?;
-        let mut estimates = builder.estimate(&view.frame, &view.camera, observations)?;
-        let mut scores: Vec<f32> = self
-            .config
-            .labels
-            .iter()
-            .map(|l| best_of(observations, l, min_score).map_or(0.0, |o| o.score))
-            .collect();
+        let (mut estimates, mut scores) = self.measure(&builder, views, observations, min_score)?;
         // Beyond the paper: an object not measured yet this episode is acquired from its best
         // detection whatever the score. Held-out starts put objects where a detector trained
         // on dreamed data may score them below `min_score` in the first frame, and without a
@@ -334,12 +401,11 @@ impl PhiModel {
             !tracker.acquired[i] && e.as_ref().is_none_or(|e| e.centroid.is_none())
         };
         if estimates.iter().enumerate().any(|(i, e)| unacquired(i, e)) {
-            let relaxed = self
-                .builder_with(StateConfig {
-                    min_score: 0.0,
-                    ..self.config.state.clone()
-                })?
-                .estimate(&view.frame, &view.camera, observations)?;
+            let relaxed_builder = self.builder_with(StateConfig {
+                min_score: 0.0,
+                ..self.config.state.clone()
+            })?;
+            let (relaxed, _) = self.measure(&relaxed_builder, views, observations, 0.0)?;
             for (i, r) in relaxed.into_iter().enumerate() {
                 if unacquired(i, &estimates[i]) {
                     estimates[i] = r;
@@ -375,7 +441,7 @@ impl PhiModel {
             let (centroid, st) = if !spatial {
                 (None, TrackStatus::Measured)
             } else {
-                let (c, st) = match self.config.tracking {
+                let (c, st) = match self.config.state.tracking {
                     Tracking::Kalman(_) => tracker.tracks[i]
                         .step_carried(measured, scores[i], carried[i])
                         .ok_or_else(never)?,
@@ -428,28 +494,182 @@ impl PhiModel {
         })
     }
 
-    /// φ of a view straight from a source (what one rollout step does; the frame-wide
-    /// baseline never asks the source), with the arm at that frame where known (see
-    /// [`Self::step`]).
+    /// φ of the views of one moment straight from a source, the same perception in every
+    /// view (what one rollout step does; the frame-wide baseline never asks the source), with
+    /// the arm at that frame where known (see [`Self::step`]).
     pub fn observe(
         &self,
         tracker: &mut PhiTracker,
         source: &dyn ObjectSource,
-        view: &View,
+        views: &[View],
         grip: Option<Grip>,
     ) -> Result<PhiFrame> {
         let obs = if self.config.frame_wide {
-            Vec::new()
+            vec![Vec::new(); views.len()]
         } else {
-            source.observe(view)?
+            views
+                .iter()
+                .map(|v| source.observe(v))
+                .collect::<Result<_>>()?
         };
-        self.step(tracker, view, &obs, grip)
+        self.step(tracker, views, &obs, grip)
     }
+}
+
+fn no_view() -> ImitateError {
+    ImitateError::Robot("no camera view to perceive".into())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perceive::SegmentationTruth;
+    use crate::robot::Segmentation;
+    use dreamitate_sim::objects::{ObjectShape, ObjectSpec, Role};
+    use dreamitate_sim::render::Renderer;
+    use dreamitate_sim::views::fixed_views;
+    use dreamitate_sim::world::{EffectorKind, PhysicsConfig, World};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+    const LABELS: [&str; 2] = ["blue_cube", "red_cube"];
+
+    /// Two 5 cm cubes on the table and, where `panel`, a tall panel 13 cm in front of the red
+    /// one (towards the default camera) that hides it completely from that camera; with the
+    /// red cube's true centre.
+    fn scene(panel: bool) -> (World, [f64; 3]) {
+        let mut world = World::new(EffectorKind::Hand, PhysicsConfig::default()).unwrap();
+        let cube = ObjectShape::Box { half: [0.025; 3] };
+        let at = |x: f64, y: f64, z: f64| {
+            Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::identity())
+        };
+        world.add_object(
+            ObjectSpec::new(LABELS[0], cube.clone(), [0.1, 0.2, 0.9]),
+            &at(0.0, -0.1, 0.025),
+        );
+        world.add_object(
+            ObjectSpec::new(LABELS[1], cube, [0.9, 0.1, 0.1]),
+            &at(0.05, 0.1, 0.025),
+        );
+        if panel {
+            let shape = ObjectShape::Box {
+                half: [0.01, 0.06, 0.1],
+            };
+            world.add_object(
+                ObjectSpec::new("occluder_0", shape, [0.35, 0.35, 0.4]).with_role(Role::Occluder),
+                &at(0.18, 0.1, 0.1),
+            );
+        }
+        (world, [0.05, 0.1, 0.025])
+    }
+
+    fn views(world: &World, n: usize) -> Vec<View> {
+        fixed_views(160, 120, n)
+            .unwrap()
+            .into_iter()
+            .map(|camera| {
+                let r = world.render(&Renderer::default(), &camera);
+                View {
+                    camera,
+                    frame: r.frame,
+                    segmentation: Some(Segmentation {
+                        image: r.instance,
+                        labels: world.instances().clone(),
+                    }),
+                }
+            })
+            .collect()
+    }
+
+    fn model() -> PhiModel {
+        let labels = LABELS.map(String::from).to_vec();
+        PhiModel::new(
+            PhiConfig::spatial_only(labels, TrackerConfig::default()),
+            None,
+        )
+        .unwrap()
+    }
+
+    fn observe(model: &PhiModel, views: &[View], obs: &[Vec<ObjectObservation>]) -> PhiFrame {
+        let mut tracker = model.tracker().unwrap();
+        model.step(&mut tracker, views, obs, None).unwrap()
+    }
+
+    fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+        (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+    }
+
+    #[test]
+    fn side_cameras_measure_an_object_the_panel_hides_from_the_main_one() {
+        let (world, red) = scene(true);
+        let all = views(&world, 3);
+        let obs: Vec<Vec<ObjectObservation>> = all
+            .iter()
+            .map(|v| SegmentationTruth.observe(v).unwrap())
+            .collect();
+        let sees_red = |o: &[ObjectObservation]| o.iter().any(|o| o.label == LABELS[1]);
+        // The main camera sees no pixel of the red cube: alone it has no state at all.
+        assert!(!sees_red(&obs[0]));
+        assert!(sees_red(&obs[1]) && sees_red(&obs[2]));
+        let m = model();
+        let mut tracker = m.tracker().unwrap();
+        let alone = m.step(&mut tracker, &all[..1], &obs[..1], None);
+        assert!(
+            matches!(alone, Err(ImitateError::NeverObserved { ref label }) if label == LABELS[1])
+        );
+        // Fused from the side views, the hidden cube's centroid is within 5 mm of its true
+        // centre (measured 1.2 mm), as good as the main camera measures it without the panel
+        // (2.6 mm).
+        let fused = observe(&m, &all, &obs);
+        let e = distance(fused.measured[1].unwrap(), red);
+        let (clear, _) = scene(false);
+        let main = views(&clear, 1);
+        let open = observe(&m, &main, &[SegmentationTruth.observe(&main[0]).unwrap()]);
+        let e_open = distance(open.measured[1].unwrap(), red);
+        assert!(
+            e < 0.005,
+            "fused {e:.4} m off (unoccluded main view {e_open:.4} m)"
+        );
+        // φ's spatial part is the red cube's offset from the blue one, in the world frame.
+        let blue = fused.measured[0].unwrap();
+        let off = &fused.state.blocks[0].values;
+        let want = [0, 1, 2].map(|k| red[k] - blue[k]);
+        assert!(
+            (0..3).all(|k| (off[k] - want[k]).abs() < 0.006),
+            "{off:?} vs {want:?}"
+        );
+    }
+
+    #[test]
+    fn one_camera_and_blind_extra_cameras_give_the_single_view_state_bit_for_bit() {
+        let (world, _) = scene(false);
+        let all = views(&world, 3);
+        let main_obs = SegmentationTruth.observe(&all[0]).unwrap();
+        let m = model();
+        let one = observe(&m, &all[..1], std::slice::from_ref(&main_obs));
+        // The one-camera measurement is the state builder's, untouched.
+        let builder = m.builder().unwrap();
+        let direct = builder
+            .estimate(&all[0].frame, &all[0].camera, &main_obs)
+            .unwrap();
+        for (k, d) in direct.iter().enumerate() {
+            assert_eq!(one.measured[k], d.as_ref().and_then(|d| d.centroid));
+            assert!(one.measured[k].is_some());
+        }
+        // Side cameras that see nothing change nothing, to the last bit.
+        let blind = observe(&m, &all, &[main_obs, Vec::new(), Vec::new()]);
+        assert_eq!(blind, one);
+        // Side cameras that see the objects do change the measurement.
+        let obs: Vec<_> = all
+            .iter()
+            .map(|v| SegmentationTruth.observe(v).unwrap())
+            .collect();
+        let fused = observe(&m, &all, &obs);
+        assert_ne!(fused.measured, one.measured);
+        // Mismatched inputs are refused.
+        let mut tracker = m.tracker().unwrap();
+        assert!(m.step(&mut tracker, &all, &obs[..1], None).is_err());
+        assert!(m.step(&mut tracker, &[], &[], None).is_err());
+    }
 
     fn tracker_at(centres: &[[f64; 3]]) -> PhiTracker {
         let model = PhiModel::new(

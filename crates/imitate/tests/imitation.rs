@@ -5,7 +5,7 @@
 use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::{BlockKind, StateConfig};
-use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
+use dreamitate_embed::track::{ScoreWeighting, TrackerConfig, Tracking};
 use dreamitate_imitate::agent::{Starts, evaluate};
 use dreamitate_imitate::demo::Demonstration;
 use dreamitate_imitate::diagnose::demonstration_spatial_error;
@@ -15,7 +15,6 @@ use dreamitate_imitate::robot::View;
 use dreamitate_imitate::run::{
     PerceptionKind, RunSpec, Setup, demonstration_perception_error, setup,
 };
-use dreamitate_imitate::state::Tracking;
 use dreamitate_imitate::state::{PhiConfig, PhiModel};
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_sim::env::EnvConfig;
@@ -29,14 +28,15 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         task: TaskKind::BlockOnBlock,
         demo: demo.to_owned(),
         view: 0,
+        fused_views: Vec::new(),
         perception: PerceptionKind::Gt,
         detector: None,
         embedding: None,
         state: StateConfig {
             appearance: false,
+            tracking: Tracking::Kalman(TrackerConfig::default()),
             ..StateConfig::default()
         },
-        tracking: Tracking::Kalman(TrackerConfig::default()),
         start_radius: 0.10,
         starts: Starts::Fixed(3),
         learn,
@@ -214,7 +214,7 @@ fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
         hidden,
         calls: 0.into(),
     };
-    let d = Demonstration::load(&demo, 0, &model, &late(2)).unwrap();
+    let d = Demonstration::load(&demo, &[0], &model, &late(2)).unwrap();
     assert_eq!(d.phi.nrows(), s.demo.phi.nrows());
     // The two hidden steps take step 2's φ; later steps are measured (the Kalman filter
     // started two steps late, so they agree with the full measurement within 5 mm).
@@ -222,7 +222,7 @@ fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
     assert_eq!(d.phi.row(1), d.phi.row(2));
     let gap = (d.phi.row(8) - s.demo.phi.row(8)).norm();
     assert!(gap < 0.005, "{gap}");
-    assert!(Demonstration::load(&demo, 0, &model, &late(usize::MAX)).is_err());
+    assert!(Demonstration::load(&demo, &[0], &model, &late(usize::MAX)).is_err());
 }
 
 /// Ground truth that loses the carried cube after the first `seen` frames it is asked about.
@@ -259,8 +259,7 @@ fn the_perception_error_is_zero_for_the_segmentation_and_grows_where_an_object_i
         seen: 6,
         calls: 0.into(),
     };
-    let e = demonstration_spatial_error(&demo, 0, &labels, &truth.state, truth.tracking, &lost)
-        .unwrap();
+    let e = demonstration_spatial_error(&demo, &[0], &labels, &truth.state, &lost).unwrap();
     assert!(e[..6].iter().all(|&x| x == 0.0), "{e:?}");
     assert!(e[steps - 1] > 0.03, "{e:?}");
 }
@@ -301,7 +300,11 @@ fn score_weighting_keeps_a_weakly_detected_carried_cube() {
             score_weighting,
             ..TrackerConfig::default()
         });
-        demonstration_spatial_error(&demo, 0, &labels, &truth.state, tracking, &weak()).unwrap()
+        let state = StateConfig {
+            tracking,
+            ..truth.state.clone()
+        };
+        demonstration_spatial_error(&demo, &[0], &labels, &state, &weak()).unwrap()
     };
     // The 0.5 threshold alone makes the weak detections misses: centimetres off by the end.
     let thresholded = error(None);

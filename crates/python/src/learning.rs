@@ -20,6 +20,7 @@ use dreamitate_detect::{
 use dreamitate_dream::{Dreamer, load_backgrounds};
 use dreamitate_embed::model::EmbeddingKind;
 use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::Tracking;
 use dreamitate_imitate::ImitateError;
 use dreamitate_imitate::agent::{RobotFactory, Starts, held_out_start, run_mean};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn as learn_loop};
@@ -28,7 +29,6 @@ use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, RunSpec, load_run, save_demonstration_track, save_run,
     setup_with_robots, tracker_for, write_rendered_rollouts,
 };
-use dreamitate_imitate::state::Tracking;
 use dreamitate_sim::tasks::TaskKind;
 use numpy::IntoPyArray;
 use numpy::ndarray::Array1;
@@ -411,15 +411,16 @@ pub fn learn(
         task,
         demo: demo.clone(),
         view: 0,
+        fused_views: Vec::new(),
         perception,
         detector: detector.clone(),
         embedding: embedding.clone(),
         state: StateConfig {
             appearance: embedding.is_some(),
             min_score,
+            tracking: Tracking::Kalman(tracker_for(perception)),
             ..StateConfig::default()
         },
-        tracking: Tracking::Kalman(tracker_for(perception)),
         start_radius,
         starts: if fixed_start {
             Starts::Fixed(seed)

@@ -12,6 +12,7 @@ use dreamitate_embed::perception::{GroundTruth, Perception};
 use dreamitate_embed::pipeline::{states_of_episode, step_rewards};
 use dreamitate_embed::reward::RewardConfig;
 use dreamitate_embed::state::{FrameState, StateConfig};
+use dreamitate_embed::track::Tracking;
 use dreamitate_imitate::perceive::Detected;
 use dreamitate_imitate::run::{PerceptionKind, tracker_for};
 use numpy::IntoPyArray;
@@ -199,7 +200,7 @@ pub fn states(
             let config = StateConfig {
                 appearance: emb.is_some(),
                 min_score,
-                tracking: Some(tracker_for(kind)),
+                tracking: Tracking::Kalman(tracker_for(kind)),
                 ..StateConfig::default()
             };
             let states = states_of_episode(

@@ -81,7 +81,7 @@ pub fn write_animation(
         frames.push(anim::side_by_side(&refs, 4));
     }
     let seconds = span_s(rec);
-    anim::write_apng(&files.join(name), &frames, delay_ms(seconds, picks.len()))?;
+    dreamitate_core::io::write_apng(&files.join(name), &frames, delay_ms(seconds, picks.len()))?;
     Ok(EpisodeAnimation {
         src: format!("{prefix}{name}"),
         frames_shown: picks.len(),

@@ -48,12 +48,6 @@ pub enum ReportError {
     Dream(#[from] dreamitate_dream::DreamError),
     #[error(transparent)]
     Pipeline(#[from] dreamitate_pipeline::PipelineError),
-    #[error("encoding the animation {}: {source}", path.display())]
-    Png {
-        path: PathBuf,
-        #[source]
-        source: png::EncodingError,
-    },
     #[error("{}: {what}", path.display())]
     Input { path: PathBuf, what: String },
 }

@@ -70,7 +70,7 @@ pub fn write_rollouts(run_dir: &Path, rollouts: &[Vec<RgbImage>], control_hz: f6
         let picks = anim::pick(frames.len(), MAX_FRAMES);
         let shown: Vec<RgbImage> = picks.iter().map(|&k| frames[k].clone()).collect();
         let step = frames.len().max(1) as f64 / shown.len().max(1) as f64;
-        anim::write_apng(
+        dreamitate_core::io::write_apng(
             &run_dir.join(rollout_file(i)),
             &shown,
             (f64::from(delay) * step).round().min(2000.0) as u16,
@@ -391,7 +391,7 @@ fn detections_section(
         frames.push(img);
     }
     let delay = episode::delay_ms(episode::span_s(demo), picks.len());
-    anim::write_apng(&files.join("detections.png"), &frames, delay)?;
+    dreamitate_core::io::write_apng(&files.join("detections.png"), &frames, delay)?;
     let w = frames.first().map_or(160, |f| f.width());
     page.figures(&[Img {
         src: format!("{prefix}detections.png"),
@@ -502,7 +502,7 @@ fn rollouts_section(
         .iter()
         .map(|&i| demo.frame(0, i).map(|f| f.into_parts().0))
         .collect::<dreamitate_core::Result<Vec<_>>>()?;
-    anim::write_apng(
+    dreamitate_core::io::write_apng(
         &files.join("demo-view0.png"),
         &frames,
         episode::delay_ms(demo_anim.seconds, picks.len()),

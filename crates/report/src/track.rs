@@ -10,10 +10,9 @@
 use crate::anim::{self, MAX_FRAMES};
 use crate::html::{Img, Page};
 use crate::{ReportError, Result};
-use dreamitate_core::{Recording, RgbImage};
+use dreamitate_core::{Recording, RgbImage, io};
 use dreamitate_detect::overlay::{draw_text, label_colours};
 use dreamitate_imitate::agent::RolloutRecord;
-use dreamitate_imitate::sheet::sheet_tiles;
 use dreamitate_imitate::tracked::{TrackLog, TrackedStatus, TrackedStep};
 use std::path::Path;
 
@@ -179,7 +178,7 @@ pub fn write_animation(
         })
         .collect();
     let per_shown = f64::from(delay_ms) * frames.len() as f64 / drawn.len().max(1) as f64;
-    anim::write_apng(path, &drawn, per_shown.round().clamp(1.0, 2000.0) as u16)?;
+    io::write_apng(path, &drawn, per_shown.round().clamp(1.0, 2000.0) as u16)?;
     Ok(Tracked {
         shown: drawn.len(),
         steps: log.steps.len(),
@@ -188,10 +187,12 @@ pub fn write_animation(
     })
 }
 
-/// A rendered rollout of a run folder (`rollouts/heldout-<i>.png`, a contact sheet, and its
-/// record `rollouts/heldout-<i>.json` with the tracked state) as an animation with the track
-/// drawn, `files/name`, at `delay_ms` per step and at most `max_frames` frames. `None` where the run has no record with a
-/// track for it (a run from before rollouts kept theirs) or the sheet is not of its frames.
+/// A rendered rollout of a run folder (its frames `rollouts/heldout-<i>.apng` and its record
+/// `rollouts/heldout-<i>.json` with the tracked state, as
+/// [`dreamitate_imitate::run::save_rendered_rollout`] writes them) as an animation with the
+/// track drawn, `files/name`, at `delay_ms` per step and at most `max_frames` frames. `None`
+/// where the run has no frames or no record with a track for it (a run from before rollouts
+/// kept theirs: the page shows its contact sheet), or the frames are not the track's steps.
 pub fn rollout_animation(
     run_dir: &Path,
     i: usize,
@@ -200,29 +201,23 @@ pub fn rollout_animation(
     delay_ms: u16,
     max_frames: usize,
 ) -> Result<Option<(Tracked, RolloutRecord)>> {
-    use dreamitate_imitate::run::{ROLLOUTS_DIR, SHEET_COLUMNS, rendered_record_file};
+    use dreamitate_imitate::run::{ROLLOUTS_DIR, rendered_frames_file, rendered_record_file};
     let dir = run_dir.join(ROLLOUTS_DIR);
-    let (sheet, record) = (
-        dir.join(format!("heldout-{i}.png")),
+    let (frames, record) = (
+        dir.join(rendered_frames_file(i)),
         dir.join(rendered_record_file(i)),
     );
-    if !(sheet.is_file() && record.is_file()) {
+    if !(frames.is_file() && record.is_file()) {
         return Ok(None);
     }
     let r: RolloutRecord = crate::read(&record)?;
     let Some(log) = r.track.as_ref() else {
         return Ok(None);
     };
-    let Some(first) = log.steps.first() else {
+    let (frames, _) = io::read_apng(&frames)?;
+    if frames.len() != log.steps.len() {
         return Ok(None);
-    };
-    let img = image::open(&sheet)
-        .map_err(|e| ReportError::input(&sheet, e.to_string()))?
-        .to_rgb8();
-    let k = first.camera.intrinsics;
-    let Some(frames) = sheet_tiles(&img, log.steps.len(), k.width, k.height, SHEET_COLUMNS) else {
-        return Ok(None);
-    };
+    }
     let t = write_animation(&files.join(name), &frames, log, delay_ms, max_frames)?;
     Ok(Some((t, r)))
 }
@@ -242,7 +237,7 @@ pub fn over_animation(
     files: &Path,
     name: &str,
 ) -> Result<Option<String>> {
-    let (mut frames, delay) = read_apng(animation)?;
+    let (mut frames, delay) = io::read_apng(animation)?;
     let picks = anim::pick(log.steps.len(), MAX_FRAMES);
     if picks.len() != frames.len() {
         return Ok(None);
@@ -250,46 +245,8 @@ pub fn over_animation(
     for (img, &k) in frames.iter_mut().zip(&picks) {
         draw_step(img, log, k);
     }
-    anim::write_apng(&files.join(name), &frames, delay)?;
+    io::write_apng(&files.join(name), &frames, delay)?;
     Ok(Some(name.to_string()))
-}
-
-/// The frames of an animated PNG written by [`anim::write_apng`] (every frame full size) and
-/// its first frame's delay, milliseconds.
-pub fn read_apng(path: &Path) -> Result<(Vec<RgbImage>, u16)> {
-    let bad = |e: String| ReportError::input(path, e);
-    let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .map_err(|e| bad(e.to_string()))?;
-    let (w, h) = (reader.info().width, reader.info().height);
-    let n = reader
-        .info()
-        .animation_control()
-        .map_or(1, |a| a.num_frames as usize);
-    let delay = reader.info().frame_control().map_or(100, |f| {
-        let den = if f.delay_den == 0 { 100 } else { f.delay_den };
-        (u32::from(f.delay_num) * 1000 / u32::from(den)).clamp(1, 60_000) as u16
-    });
-    let mut buf = vec![
-        0;
-        reader
-            .output_buffer_size()
-            .ok_or_else(|| bad("too large".into()))?
-    ];
-    let mut frames = Vec::with_capacity(n);
-    for _ in 0..n {
-        let out = reader
-            .next_frame(&mut buf)
-            .map_err(|e| bad(e.to_string()))?;
-        if (out.width, out.height) != (w, h) || out.color_type != png::ColorType::Rgb {
-            return Err(bad("not an animation of full RGB frames".into()));
-        }
-        let img = RgbImage::from_raw(w, h, buf[..out.buffer_size()].to_vec())
-            .ok_or_else(|| bad("a frame of the wrong size".into()))?;
-        frames.push(img);
-    }
-    Ok((frames, delay))
 }
 
 /// Caption text shared by every tracked animation.
@@ -417,7 +374,7 @@ mod tests {
         let path = dir.path().join("t.png");
         let t = write_animation(&path, &frames, &l, 100, MAX_FRAMES).unwrap();
         assert_eq!((t.shown, t.steps, t.banded), (6, 6, 4));
-        let (drawn, delay) = read_apng(&path).unwrap();
+        let (drawn, delay) = io::read_apng(&path).unwrap();
         assert_eq!((drawn.len(), delay), (6, 100));
         // Sample the band's right end, past the label text.
         let band: Vec<[u8; 3]> = drawn.iter().map(|f| f.get_pixel(158, 118).0).collect();
@@ -436,6 +393,6 @@ mod tests {
             (3, 1),
             "steps 0, 2 and 5 shown: step 2 coasted"
         );
-        assert_eq!(read_apng(&path).unwrap().1, 200);
+        assert_eq!(io::read_apng(&path).unwrap().1, 200);
     }
 }

@@ -31,19 +31,22 @@ fn verdict(success: bool, offset_mm: f64) -> Verdict {
 /// A learning run's spec on `demo`, for a run folder written by the run crate's own writer.
 fn learn_spec(demo: &Path) -> dreamitate_imitate::run::RunSpec {
     use dreamitate_embed::state::StateConfig;
+    use dreamitate_embed::track::Tracking;
     use dreamitate_imitate::agent::Starts;
     use dreamitate_imitate::learn::LearnConfig;
     use dreamitate_imitate::run::{PerceptionKind, RunSpec};
-    use dreamitate_imitate::state::Tracking;
     RunSpec {
         task: TaskKind::BlockOnBlock,
         demo: demo.to_owned(),
         view: 0,
+        fused_views: Vec::new(),
         perception: PerceptionKind::Detector,
         detector: None,
         embedding: None,
-        state: StateConfig::default(),
-        tracking: Tracking::HoldLast,
+        state: StateConfig {
+            tracking: Tracking::HoldLast,
+            ..StateConfig::default()
+        },
         start_radius: 0.1,
         starts: Starts::Random,
         learn: LearnConfig::default(),
@@ -441,9 +444,6 @@ fn experiment_fixture(out: &Path) {
         .iter()
         .map(|&i| demo.frame(0, i).unwrap().into_parts().0)
         .collect();
-    let sheet =
-        dreamitate_imitate::sheet::contact_sheet(&frames, dreamitate_imitate::run::SHEET_COLUMNS)
-            .unwrap();
     let methods = ["ours", "ours_spatial", "blob"];
     let mut runs = Vec::new();
     for (m, method) in methods.iter().enumerate() {
@@ -474,11 +474,12 @@ fn experiment_fixture(out: &Path) {
                 &evaluation,
             )
             .unwrap();
-            io::write_rgb_png(&dir.join("rollouts/heldout-0.png"), &sheet).unwrap();
-            // Its record as `write_rendered_rollouts` keeps it, the track included.
-            io::write_json(
-                &dir.join("rollouts")
-                    .join(dreamitate_imitate::run::rendered_record_file(0)),
+            // Sheet, frames and record as `write_rendered_rollouts` keeps them, the track
+            // included.
+            dreamitate_imitate::run::save_rendered_rollout(
+                &dir,
+                0,
+                &frames,
                 &RolloutRecord {
                     start: 0,
                     verdict: Some(verdict(success, 6.5)),
@@ -630,21 +631,18 @@ fn a_learning_run_page_shows_its_updates_and_its_failures_first() {
         .iter()
         .map(|&i| demo.frame(0, i).unwrap().into_parts().0)
         .collect();
-    for i in 0..2 {
-        io::write_rgb_png(
-            &run.join(format!("rollouts/heldout-{i}.png")),
-            &dreamitate_imitate::sheet::contact_sheet(
-                &frames,
-                dreamitate_imitate::run::SHEET_COLUMNS,
-            )
+    // Rollout 0 is from before rollouts kept their frames and track: its sheet alone.
+    io::write_rgb_png(
+        &run.join("rollouts/heldout-0.png"),
+        &dreamitate_imitate::sheet::contact_sheet(&frames, dreamitate_imitate::run::SHEET_COLUMNS)
             .unwrap(),
-        )
-        .unwrap();
-    }
-    // Rollout 1 kept its track (rollout 0 is from before rollouts did): animated.
-    io::write_json(
-        &run.join("rollouts")
-            .join(dreamitate_imitate::run::rendered_record_file(1)),
+    )
+    .unwrap();
+    // Rollout 1 as `learn` writes it, its track kept: animated.
+    dreamitate_imitate::run::save_rendered_rollout(
+        &run,
+        1,
+        &frames,
         &RolloutRecord {
             track: Some(track_over(&demo, &shown, 3..5)),
             ..rollouts[1].clone()

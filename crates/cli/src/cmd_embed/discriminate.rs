@@ -205,7 +205,7 @@ pub fn run(a: DiscriminateArgs) -> anyhow::Result<()> {
             appearance,
             spatial,
             min_score: a.min_score,
-            tracking: a.tracking.tracker(perception, a.min_score)?,
+            tracking: a.tracking.tracking(perception, a.min_score)?,
             ..StateConfig::default()
         })
     };
