@@ -397,6 +397,11 @@ pub struct RunArgs {
     /// Accept a model whose training stopped before its last step.
     #[arg(long)]
     allow_incomplete: bool,
+    /// Up to this many detections per label and frame: the strongest peak and then the next
+    /// local maxima of the label's heat map outside the boxes already taken (where else the
+    /// detector sees that label). 1 is what every pipeline stage reads.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    candidates: u32,
 }
 
 fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
@@ -427,7 +432,11 @@ fn run_cmd(a: RunArgs) -> anyhow::Result<()> {
     let bar = crate::progress::bar(ep.num_frames() as u64, "detecting");
     for i in 0..ep.num_frames() {
         let frame = ep.frame(a.view, i)?;
-        let mut dets = detector.detect(&frame);
+        let mut dets = if a.candidates > 1 {
+            detector.candidates(&frame, a.candidates as usize).concat()
+        } else {
+            detector.detect(&frame)
+        };
         // A detector over several tasks' objects reports only this episode's task labels.
         dets.retain(|d| task_labels.contains(&d.label));
         if let Some(dir) = &overlay {

@@ -110,6 +110,48 @@ impl Detector {
         if frames.is_empty() {
             return Vec::new();
         }
+        let raw = RawOutput::from(self.net.forward(self.input(frames)));
+        frames
+            .iter()
+            .enumerate()
+            .map(|(b, f)| self.decode(&raw, b, f.width(), f.height()))
+            .collect()
+    }
+
+    /// Up to `per_label` detections of every label in one frame, best first: the label's
+    /// strongest peak (what [`Detector::detect`] returns) and then the next local maxima of its
+    /// centre heat map whose centre lies outside every box already taken. Each label is one
+    /// object, so at most one candidate is right; the others say where else the detector sees
+    /// that label, which a caller that must not mistake the object for something else (the
+    /// pipeline's clutter stage, where a white arm scored as the bowl and the bowl itself was
+    /// then cut out as "not an object") needs to know. The result is in label order.
+    pub fn candidates(&self, frame: &Frame, per_label: usize) -> Vec<Vec<Detection>> {
+        let c = &self.config;
+        let raw = RawOutput::from(self.net.forward(self.input(std::slice::from_ref(frame))));
+        (0..c.labels.len())
+            .map(|l| {
+                let mut taken: Vec<Detection> = Vec::new();
+                for peak in local_maxima(self.heat(&raw, 0, l), c.head_size()[1]) {
+                    if taken.len() >= per_label {
+                        break;
+                    }
+                    let d = self.detection_at(&raw, 0, l, peak, frame.width(), frame.height());
+                    let [x, y] = d.bbox.centre();
+                    let inside = |t: &Detection| {
+                        let b = &t.bbox;
+                        x >= b.x && x <= b.x1() && y >= b.y && y <= b.y1()
+                    };
+                    if !taken.iter().any(inside) {
+                        taken.push(d);
+                    }
+                }
+                taken
+            })
+            .collect()
+    }
+
+    /// The network input of a batch of frames, each resized to the input size.
+    fn input(&self, frames: &[Frame]) -> Tensor<4> {
         let c = &self.config;
         let mut input = Vec::with_capacity(
             frames.len() * c.in_channels() * (c.input_width * c.input_height) as usize,
@@ -117,7 +159,7 @@ impl Detector {
         for f in frames {
             input.extend(encode_input(c, f));
         }
-        let x = Tensor::<4>::from_data(
+        Tensor::<4>::from_data(
             TensorData::new(
                 input,
                 [
@@ -128,17 +170,43 @@ impl Detector {
                 ],
             ),
             &self.device,
-        );
-        let raw = RawOutput::from(self.net.forward(x));
-        frames
-            .iter()
-            .enumerate()
-            .map(|(b, f)| self.decode(&raw, b, f.width(), f.height()))
-            .collect()
+        )
+    }
+
+    /// Label `l`'s centre heat-map logits of batch item `b`.
+    fn heat<'a>(&self, raw: &'a RawOutput, b: usize, l: usize) -> &'a [f32] {
+        let k = self.config.labels.len();
+        let [hh, wh] = self.config.head_size();
+        let cell = hh * wh;
+        &raw.heat[(b * k + l) * cell..(b * k + l + 1) * cell]
     }
 
     /// Reads the peak, the box at the peak and the mask of every label of batch item `b`.
     fn decode(&self, raw: &RawOutput, b: usize, width: u32, height: u32) -> Vec<Detection> {
+        (0..self.config.labels.len())
+            .map(|l| {
+                let (peak, _) = self.heat(raw, b, l).iter().copied().enumerate().fold(
+                    (0, f32::NEG_INFINITY),
+                    |best, cur| {
+                        if cur.1 > best.1 { cur } else { best }
+                    },
+                );
+                self.detection_at(raw, b, l, peak, width, height)
+            })
+            .collect()
+    }
+
+    /// Label `l`'s detection at heat-map cell `peak` of batch item `b`: its score, the box
+    /// regressed there and the label's mask inside that box, in a `width` × `height` frame.
+    fn detection_at(
+        &self,
+        raw: &RawOutput,
+        b: usize,
+        l: usize,
+        peak: usize,
+        width: u32,
+        height: u32,
+    ) -> Detection {
         let c = &self.config;
         let k = c.labels.len();
         let [hh, wh] = c.head_size();
@@ -147,36 +215,48 @@ impl Detector {
         let sx = width as f32 / c.input_width as f32;
         let sy = height as f32 / c.input_height as f32;
         let stride = c.head_stride as f32;
-        (0..k)
-            .map(|l| {
-                let heat = &raw.heat[(b * k + l) * cell..(b * k + l + 1) * cell];
-                let (peak, logit) =
-                    heat.iter()
-                        .copied()
-                        .enumerate()
-                        .fold((0, f32::NEG_INFINITY), |best, cur| {
-                            if cur.1 > best.1 { cur } else { best }
-                        });
-                let (ix, iy) = ((peak % wh) as f32, (peak / wh) as f32);
-                let at = |ch: usize| {
-                    raw.boxes[(b * BOX_CHANNELS * k + BOX_CHANNELS * l + ch) * cell + peak]
-                };
-                let cx = (ix + at(0)) * stride * sx;
-                let cy = (iy + at(1)) * stride * sy;
-                let bw = at(2).clamp(-4.0, 6.0).exp() * stride * sx;
-                let bh = at(3).clamp(-4.0, 6.0).exp() * stride * sy;
-                let bbox = BBox::new(cx - 0.5 * bw, cy - 0.5 * bh, bw, bh).clip(width, height);
-                let logits = &raw.mask[(b * k + l) * hm * wm..(b * k + l + 1) * hm * wm];
-                let mask = upsample_mask(logits, wm, hm, width, height, &bbox);
-                Detection {
-                    label: c.labels[l].clone(),
-                    score: 1.0 / (1.0 + (-logit).exp()),
-                    bbox,
-                    mask,
-                }
-            })
-            .collect()
+        let logit = self.heat(raw, b, l)[peak];
+        let (ix, iy) = ((peak % wh) as f32, (peak / wh) as f32);
+        let at =
+            |ch: usize| raw.boxes[(b * BOX_CHANNELS * k + BOX_CHANNELS * l + ch) * cell + peak];
+        let cx = (ix + at(0)) * stride * sx;
+        let cy = (iy + at(1)) * stride * sy;
+        let bw = at(2).clamp(-4.0, 6.0).exp() * stride * sx;
+        let bh = at(3).clamp(-4.0, 6.0).exp() * stride * sy;
+        let bbox = BBox::new(cx - 0.5 * bw, cy - 0.5 * bh, bw, bh).clip(width, height);
+        let logits = &raw.mask[(b * k + l) * hm * wm..(b * k + l + 1) * hm * wm];
+        let mask = upsample_mask(logits, wm, hm, width, height, &bbox);
+        Detection {
+            label: c.labels[l].clone(),
+            score: 1.0 / (1.0 + (-logit).exp()),
+            bbox,
+            mask,
+        }
     }
+}
+
+/// Cells of a row-major heat map `width` cells wide that are at least as high as their eight
+/// neighbours, highest first (ties by cell index, so the order is deterministic).
+fn local_maxima(heat: &[f32], width: usize) -> Vec<usize> {
+    let height = heat.len() / width.max(1);
+    let mut peaks: Vec<usize> = (0..width * height)
+        .filter(|&i| {
+            let (x, y) = ((i % width) as isize, (i / width) as isize);
+            (-1..=1).all(|dy| {
+                (-1..=1).all(|dx| {
+                    let (nx, ny) = (x + dx, y + dy);
+                    (dx, dy) == (0, 0)
+                        || nx < 0
+                        || ny < 0
+                        || nx >= width as isize
+                        || ny >= height as isize
+                        || heat[(ny as usize) * width + nx as usize] <= heat[i]
+                })
+            })
+        })
+        .collect();
+    peaks.sort_by(|&a, &b| heat[b].total_cmp(&heat[a]).then(a.cmp(&b)));
+    peaks
 }
 
 /// Network outputs copied to host memory.
@@ -231,4 +311,65 @@ fn upsample_mask(
         }
     }
     mask
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_maxima_are_the_peaks_highest_first() {
+        // A 5 × 3 heat map with peaks 0.9 at (1, 1) and 0.7 at (4, 0); the 0.8 beside the 0.9
+        // is a shoulder, not a peak, and no other cell is as high as all its neighbours.
+        #[rustfmt::skip]
+        let heat = [
+            0.1, 0.2, 0.1, 0.3, 0.7,
+            0.2, 0.9, 0.8, 0.2, 0.1,
+            0.0, 0.1, 0.1, 0.2, 0.1,
+        ];
+        let peaks = local_maxima(&heat, 5);
+        assert_eq!(peaks, vec![6, 4]);
+        // Equal neighbours count as peaks, in cell order.
+        assert_eq!(local_maxima(&[0.5, 0.5], 2), vec![0, 1]);
+        assert!(local_maxima(&[], 4).is_empty());
+    }
+
+    #[test]
+    fn the_first_candidate_is_the_detection_and_the_others_lie_outside_its_box() {
+        use dreamitate_core::{DepthImage, Rgb, RgbImage};
+        // An untrained network over a patterned frame: many peaks, none meaningful, which is
+        // all the rule needs.
+        let config = ModelConfig::new(vec!["a".into(), "b".into()], 64, 48);
+        let device = crate::device();
+        let detector = Detector::from_net(config.clone(), &Net::new(&config, 7, &device));
+        let rgb = RgbImage::from_fn(96, 72, |x, y| {
+            Rgb([
+                (x * 9 % 256) as u8,
+                (y * 13 % 256) as u8,
+                ((x + y) * 5 % 256) as u8,
+            ])
+        });
+        let frame = Frame::new(rgb, DepthImage::new(96, 72)).unwrap();
+        let one = detector.detect(&frame);
+        let many = detector.candidates(&frame, 4);
+        assert_eq!(many.len(), 2);
+        assert!(many.iter().any(|c| c.len() > 1), "no second peak to check");
+        for (d, c) in one.iter().zip(&many) {
+            assert!(!c.is_empty() && c.len() <= 4);
+            assert_eq!(
+                (&c[0].label, c[0].score, c[0].bbox),
+                (&d.label, d.score, d.bbox)
+            );
+            assert_eq!(c[0].mask, d.mask);
+            for (k, later) in c.iter().enumerate().skip(1) {
+                assert!(later.score <= c[k - 1].score);
+                let [x, y] = later.bbox.centre();
+                for earlier in &c[..k] {
+                    let b = &earlier.bbox;
+                    assert!(!(x >= b.x && x <= b.x1() && y >= b.y && y <= b.y1()));
+                }
+            }
+        }
+        assert_eq!(detector.candidates(&frame, 1)[0].len(), 1);
+    }
 }

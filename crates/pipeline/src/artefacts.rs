@@ -17,7 +17,7 @@ use crate::figures::{
 };
 use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, TaskPlan, check_cap};
 use crate::stages::Stages;
-use dreamitate_core::{Mask, Recording, io};
+use dreamitate_core::{BBox, Mask, Recording, io};
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
     Budget, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start, TrainConfig,
@@ -30,7 +30,7 @@ use dreamitate_dream::{
 };
 use dreamitate_embed::blob::BlobColour;
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
-use dreamitate_embed::perception::{Perception, best_of};
+use dreamitate_embed::perception::Perception;
 use dreamitate_embed::pipeline::collect_tubes;
 use dreamitate_embed::tube::CropConfig;
 use dreamitate_imitate::perceive::Detected;
@@ -78,6 +78,27 @@ pub const EMPTY_FRAMES: usize = 5;
 /// a frame where a task object has no such detection gives no clutter (its object could be
 /// cut out as a distractor and taught as "not an object").
 pub const CLUTTER_MIN_SCORE: f32 = 0.5;
+/// Detections per label the clutter stage weighs in each frame (the strongest peak and the
+/// next ones, see `Detector::candidates`).
+const CLUTTER_CANDIDATES: usize = 3;
+/// A detection of an object the effector never carries is that object where its box's centre
+/// lies within this share of the larger box's width (and height) of the centre of the object's
+/// rest box (the camera is fixed, so a resting object keeps its place in the image): a
+/// detection elsewhere is something else. On Block-in-Bowl the bank-only detector scored the
+/// white arm as the bowl (0.6-0.9, 20-90 px from the bowl) in most demonstration frames, and
+/// the bowl itself, left unexplained, was cut out as clutter and taught as "not an object"
+/// (the second round then found the bowl in 0-25 of 81 frames). The bowl's own boxes vary in
+/// size with its partial masks (18-38 px wide) but their centres by 4 px. Centroids would not
+/// do: the bank-only masks bleed onto the panel in front of the bowl, which moves the bowl's
+/// centroid onto the panel (13 cm) in some frames and not others. A place, not an overlap: the
+/// boxes of an arm moving a few pixels a frame overlap each other's widely.
+const REST_MAX_SHIFT: f32 = 0.25;
+/// A detection of a resting object at its rest counts from this score up (elsewhere the
+/// clutter stage's [`CLUTTER_MIN_SCORE`] holds): where the object stands is known, so a weaker
+/// detection there is still it. The bank-only detectors score the bowl 0.37-0.45 at its rest
+/// once the arm reaches over it (and the arm 0.6-0.8 above it); their weakest peaks elsewhere
+/// are 0.2-0.3.
+const REST_MIN_SCORE: f32 = 0.35;
 /// Explained objects are grown by this many pixels before the rest of the foreground is cut,
 /// so their anti-aliased rims stay with them.
 const EXPLAINED_MARGIN: u8 = 2;
@@ -113,6 +134,7 @@ fn camera_only(plan: &TaskPlan, views: usize, fps: Option<f64>) -> RecordConfig 
         camera_only: true,
         sensor: plan.sensor.model,
         jpeg_quality: plan.sensor.jpeg_quality,
+        scene: plan.scene,
         ..RecordConfig::default()
     }
 }
@@ -399,6 +421,7 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
                 .map_err(|e| PipelineError::Invalid(format!("{}: {e}", out_scenes.display())))?;
             let mut cut = CutCounts::default();
             let total: usize = recordings.iter().map(|r| r.num_frames()).sum();
+            let carried = &plan.recipe.dream.held_labels;
             for (k, rec) in recordings.iter().enumerate() {
                 if rec.camera(0)? != bg.camera(0)? {
                     return Err(PipelineError::Invalid(format!(
@@ -407,12 +430,16 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
                         rec.dir().display()
                     )));
                 }
+                let rests = rest_boxes(&detector, rec, carried)?;
                 for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
                     let frame = rec.frame(0, f)?;
-                    let Some(explained) = explained_objects(&detector, &frame, rec.labels()) else {
+                    let Some((explained, elsewhere)) =
+                        explained_objects(&detector, &frame, rec.labels(), &rests)?
+                    else {
                         cut.skipped_frames += 1;
                         continue;
                     };
+                    cut.elsewhere += elsewhere;
                     cut.frames += 1;
                     let painted = paint_out(&frame, &empty, &explained)?;
                     io::write_rgb_png(
@@ -450,6 +477,7 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
                 clutter: cut.clutter,
                 distractors: cut.holders + cut.clutter,
                 scenes: cut.scenes,
+                elsewhere: Some(cut.elsewhere),
             })
         },
     )?;
@@ -463,22 +491,149 @@ struct CutCounts {
     holders: usize,
     clutter: usize,
     scenes: usize,
+    elsewhere: usize,
 }
 
-/// The union of the task objects' detected masks in `frame`, each grown by a small margin, or
-/// `None` where some task object has no confident detection.
+/// Where each task object that the effector never carries (not among `carried`) rests in
+/// `rec`'s image. Such an object stands where it stood at the start, so its rest is one of the
+/// places of its candidate detections (scoring at least [`REST_MIN_SCORE`]) in the first
+/// frame: the one with the most evidence over the frames the clutter stage reads (the sum over
+/// frames of the best score of a candidate at that place, [`same_place`]), with the union of
+/// those candidates' boxes (the image region the object takes up). Evidence from the first
+/// frame on matters: on Block-in-Bowl the arm, taken for the bowl, waits above the bowl for
+/// longer than one bank-only detector sees the bowl confidently. An object without a
+/// candidate in the first frame has no rest, and every frame then counts it as not found.
+fn rest_boxes(
+    detector: &Detected,
+    rec: &Recording,
+    carried: &[String],
+) -> Result<Vec<(String, Rest)>> {
+    let labels = detector.0.labels().to_vec();
+    let resting: Vec<usize> = (0..labels.len())
+        .filter(|&l| rec.labels().contains(&labels[l]) && !carried.contains(&labels[l]))
+        .collect();
+    // Per resting label: (frame, box, score) of every candidate that may be it.
+    let mut seen: Vec<Vec<(usize, BBox, f32)>> = vec![Vec::new(); labels.len()];
+    if !resting.is_empty() {
+        for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
+            let candidates = detector.0.candidates(&rec.frame(0, f)?, CLUTTER_CANDIDATES);
+            for &l in &resting {
+                seen[l].extend(
+                    candidates[l]
+                        .iter()
+                        .filter(|d| d.score >= REST_MIN_SCORE && has_area(&d.bbox))
+                        .map(|d| (f, d.bbox, d.score)),
+                );
+            }
+        }
+    }
+    Ok(resting
+        .into_iter()
+        .filter_map(|l| Some((labels[l].clone(), densest(&seen[l], 0)?)))
+        .collect())
+}
+
+/// A resting object's place in the image (see [`rest_boxes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rest {
+    /// The box of the first frame that the evidence agrees with.
+    at: BBox,
+    /// The union of the boxes at that place.
+    region: BBox,
+}
+
+/// Of the boxes of frame `first` among `seen` (frame, box, score), the one with the most
+/// evidence: the sum over frames of the best score of a box at the same place
+/// ([`same_place`]), ties broken by the earlier entry, with the union of those boxes; `None`
+/// where frame `first` has no box.
+fn densest(seen: &[(usize, BBox, f32)], first: usize) -> Option<Rest> {
+    let mut best: Option<(Rest, f64)> = None;
+    for (_, b, _) in seen.iter().filter(|s| s.0 == first) {
+        let members: Vec<&(usize, BBox, f32)> =
+            seen.iter().filter(|(_, o, _)| same_place(b, o)).collect();
+        let mut per_frame: Vec<(usize, f32)> = members.iter().map(|m| (m.0, m.2)).collect();
+        // Highest score first within a frame, so that dedup keeps each frame's best.
+        per_frame.sort_by(|x, y| x.0.cmp(&y.0).then(y.1.total_cmp(&x.1)));
+        per_frame.dedup_by_key(|m| m.0);
+        let evidence: f64 = per_frame.iter().map(|m| f64::from(m.1)).sum();
+        let region = members.iter().fold(*b, |u, m| union_box(&u, &m.1));
+        if best.is_none_or(|(_, e)| evidence > e) {
+            best = Some((Rest { at: *b, region }, evidence));
+        }
+    }
+    best.map(|(r, _)| r)
+}
+
+/// Whether two boxes' centres lie within [`REST_MAX_SHIFT`] of the larger one's size of each
+/// other, along both image axes.
+fn same_place(a: &BBox, b: &BBox) -> bool {
+    let ([ax, ay], [bx, by]) = (a.centre(), b.centre());
+    (ax - bx).abs() <= REST_MAX_SHIFT * a.w.max(b.w)
+        && (ay - by).abs() <= REST_MAX_SHIFT * a.h.max(b.h)
+}
+
+fn union_box(a: &BBox, b: &BBox) -> BBox {
+    let (x0, y0) = (a.x.min(b.x), a.y.min(b.y));
+    BBox::new(x0, y0, a.x1().max(b.x1()) - x0, a.y1().max(b.y1()) - y0)
+}
+
+fn has_area(b: &BBox) -> bool {
+    b.is_finite() && b.w > 0.0 && b.h > 0.0
+}
+
+/// The pixels of `b` in a `width` × `height` frame.
+fn box_mask(b: &BBox, width: u32, height: u32) -> Mask {
+    let (x0, y0, x1, y1) = (b.x.floor(), b.y.floor(), b.x1().ceil(), b.y1().ceil());
+    Mask::from_fn(width, height, |x, y| {
+        let (x, y) = (x as f32, y as f32);
+        x >= x0 && x < x1 && y >= y0 && y < y1
+    })
+}
+
+/// What explains the task objects in `frame`: the union of their chosen detections' masks,
+/// each grown by a small margin, and boxes (a resting object's whole rest region), with how
+/// many confident detections of a resting object lay away from its rest (`rests`) and were
+/// left to be cut as distractors; `None` where some task object has no confident detection
+/// (a resting object: none at its rest scoring [`REST_MIN_SCORE`]). The boxes join the masks because a bank-only mask
+/// covers only part of a partly hidden object, and the rest of it would otherwise be cut as
+/// "not an object".
 fn explained_objects(
     detector: &Detected,
     frame: &dreamitate_core::Frame,
     labels: &[String],
-) -> Option<Mask> {
-    let seen = detector.observations(frame);
-    let mut explained = Mask::new(frame.width(), frame.height());
+    rests: &[(String, Rest)],
+) -> Result<Option<(Mask, usize)>> {
+    let candidates = detector.0.candidates(frame, CLUTTER_CANDIDATES);
+    let (w, h) = (frame.width(), frame.height());
+    let mut explained = Mask::new(w, h);
+    let mut elsewhere = 0;
     for label in labels {
-        let o = best_of(&seen, label, CLUTTER_MIN_SCORE)?;
-        explained = explained.union(&dilate(&o.mask, EXPLAINED_MARGIN)).ok()?;
+        let Some(l) = detector.0.labels().iter().position(|x| x == label) else {
+            return Ok(None);
+        };
+        let with_area = candidates[l].iter().filter(|d| has_area(&d.bbox));
+        let (chosen, region) = match rests.iter().find(|(r, _)| r == label) {
+            Some((_, rest)) => {
+                let (at, away): (Vec<_>, Vec<_>) =
+                    with_area.partition(|d| same_place(&d.bbox, &rest.at));
+                elsewhere += away.iter().filter(|d| d.score >= CLUTTER_MIN_SCORE).count();
+                let at = at.into_iter().find(|d| d.score >= REST_MIN_SCORE);
+                (at, at.map(|_| rest.region))
+            }
+            None => {
+                let best = with_area.into_iter().find(|d| d.score >= CLUTTER_MIN_SCORE);
+                (best, best.map(|d| d.bbox))
+            }
+        };
+        let (Some(o), Some(region)) = (chosen, region) else {
+            return Ok(None);
+        };
+        explained = explained
+            .union(&dilate(&o.mask, EXPLAINED_MARGIN))
+            .and_then(|m| m.union(&box_mask(&region, w, h)))
+            .map_err(|e| PipelineError::Invalid(format!("explained objects: {e}")))?;
     }
-    Some(explained)
+    Ok(Some((explained, elsewhere)))
 }
 
 /// Where the second round's backgrounds come from: the empty scene and the clutter stage's
@@ -993,5 +1148,38 @@ mod tests {
             let iou = dreamitate_dream::iou_against_ground_truth(&truth, 0, &found).unwrap();
             assert!(iou.min > 0.9, "{task:?}: {iou:?}");
         }
+    }
+
+    #[test]
+    fn a_resting_object_is_where_it_stood_at_the_start_not_where_it_scores_highest() {
+        // Block-in-Bowl's first round, as measured with detector seed 1: the bowl's own boxes
+        // near (104, 44), 18-36 px wide with its partial masks, scoring 0.55 in the first 8
+        // frames and 0.4 once the arm reaches over it; the white arm, scored higher as the
+        // bowl in every frame, moves 3 px a frame from (59, 5) and then waits above the bowl
+        // for the last 12 frames.
+        let sizes = [(30.0, 27.0), (25.0, 21.0), (18.0, 17.0)];
+        let bowl = (0..24).map(|k| {
+            let (w, h) = sizes[k % 3];
+            let score = if k < 8 { 0.55 } else { 0.4 };
+            (k, BBox::new(119.0 - w / 2.0, 57.0 - h / 2.0, w, h), score)
+        });
+        let arm = (0..24).map(|k| {
+            let x = 59.0 + 3.0 * k.min(12) as f32;
+            (k, BBox::new(x, 5.0, 33.0, 27.0), 0.7)
+        });
+        let seen: Vec<(usize, BBox, f32)> = arm.chain(bowl).collect();
+        let rest = densest(&seen, 0).unwrap();
+        assert_eq!(rest.at, BBox::new(104.0, 43.5, 30.0, 27.0));
+        // The region is the union of the bowl's boxes alone.
+        assert_eq!(rest.region, BBox::new(104.0, 43.5, 30.0, 27.0));
+        assert!(seen[..24].iter().all(|s| !same_place(&s.1, &rest.at)));
+        assert!(seen[24..].iter().all(|s| same_place(&s.1, &rest.at)));
+        // From frame 20 on alone the arm's wait outweighs the bowl (4 × 0.7 against 4 × 0.4):
+        // evidence decides among the first frame's places, not the first frame alone.
+        let late: Vec<_> = seen.iter().filter(|s| s.0 >= 20).copied().collect();
+        assert!(!same_place(&densest(&late, 20).unwrap().at, &rest.at));
+        // Without a candidate in the first frame there is no rest.
+        assert_eq!(densest(&seen, 1000), None);
+        assert_eq!(densest(&[], 0), None);
     }
 }

@@ -135,6 +135,11 @@ pub struct ClutterFigures {
     pub distractors: usize,
     /// Painted-out scenes written.
     pub scenes: usize,
+    /// Confident detections of an object the effector never carries that lay away from where
+    /// it rests (the arm scored as the bowl): left in the foreground and cut as distractors
+    /// (`None` in figures of builds before the rule).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub elsewhere: Option<usize>,
 }
 
 /// The re-dreaming loop on the demonstration.
