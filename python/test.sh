@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Builds the Python package into a virtual environment and runs its tests.
 #
-# The venv (target/python-venv) gets maturin, pytest, numpy and gymnasium from the package
-# index once; the wheel is built by maturin in release mode into the workspace's target/, so
-# after `cargo build --release --workspace` (or `cargo test --release --workspace`) only the
-# bindings crate is compiled again. Usage: python/test.sh [pytest arguments]
+# The venv (target/python-venv) gets maturin, pytest, numpy, gymnasium and ray (the sweep
+# runner's engine, test_sweep.py) from the package index once; the wheel is built by maturin in
+# release mode into the workspace's target/, so after `cargo build --release --workspace` (or
+# `cargo test --release --workspace`) only the bindings crate is compiled again. The sweep's
+# test runs the `dreamitate` binary, built here too (DREAMITATE_BIN names it).
+# Usage: python/test.sh [pytest arguments]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,7 +20,10 @@ if [ ! -x "$venv/bin/python" ]; then
     "$python" -m venv "$venv"
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
-    "maturin>=1.9,<2" "pytest>=7" "numpy>=1.21" "gymnasium>=1.0"
+    "maturin>=1.9,<2" "pytest>=7" "numpy>=1.21" "gymnasium>=1.0" "ray>=2.9,<3"
+
+cargo build --release --quiet -p dreamitate
+export DREAMITATE_BIN="$PWD/target/release/dreamitate"
 
 wheels=target/python-wheels
 rm -rf "$wheels"
