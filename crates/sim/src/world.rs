@@ -540,6 +540,17 @@ impl World {
                 .restitution(0.0),
             Some(body),
         );
+        self.register(spec, body, collider)
+    }
+
+    /// Gives object `spec`, built as `body` and `collider`, the next instance id and its
+    /// appearance; its index among the world's objects.
+    fn register(
+        &mut self,
+        spec: ObjectSpec,
+        body: RigidBodyHandle,
+        collider: ColliderHandle,
+    ) -> usize {
         let id = self.next_id;
         self.next_id += 1;
         self.appearance.insert(collider, spec.appearance(id));
@@ -589,17 +600,7 @@ impl World {
                 .solver_groups(InteractionGroups::none()),
             Some(body),
         );
-        let id = self.next_id;
-        self.next_id += 1;
-        self.appearance.insert(collider, spec.appearance(id));
-        self.instances.insert(id, spec.label.clone());
-        self.objects.push(Object {
-            spec,
-            body,
-            collider,
-            instance_id: id,
-        });
-        state.index = self.objects.len() - 1;
+        state.index = self.register(spec, body, collider);
         self.screens.push(state);
         Ok(state.index)
     }
