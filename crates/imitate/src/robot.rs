@@ -25,6 +25,7 @@ use dreamitate_core::{Camera, Frame, InstanceImage, SensorInfo, SensorModel};
 use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::render::{Renderer, black_out_patches};
 use dreamitate_sim::sensor::Sensor;
+use dreamitate_sim::surfaces::SceneStyle;
 use dreamitate_sim::tasks::TaskKind;
 use dreamitate_sim::world::yaw_of;
 use nalgebra::Point3;
@@ -187,6 +188,14 @@ impl SimRobot {
             sensors: Vec::new(),
             frames_seen: 0,
         })
+    }
+
+    /// This robot's cameras looking at the room a demonstration was recorded in: `style`'s
+    /// photographs and light as drawn for the demonstration's `seed` (the same table and
+    /// light in every rollout, as a person sets up one room; flat leaves the renderer as is).
+    pub fn with_scene(mut self, style: SceneStyle, seed: u64) -> Self {
+        self.renderer = Renderer::default().styled(style, seed);
+        self
     }
 
     /// This robot with its cameras' images passed through `sensor` (the demonstration's, so

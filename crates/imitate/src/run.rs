@@ -24,6 +24,7 @@ use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_pilqr::cost::SumCost;
 use dreamitate_sim::env::{Env, EnvConfig};
+use dreamitate_sim::surfaces::SceneStyle;
 use dreamitate_sim::tasks::{TaskKind, TaskOptions};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -216,6 +217,19 @@ pub fn task_options_of(episode: &Episode) -> TaskOptions {
         o.blackout = b;
     }
     o
+}
+
+/// The scene a simulated episode was recorded in (`episode.json`'s `extra.scene`, flat where
+/// absent) and the seed its photographs and light were drawn from.
+pub fn scene_of(episode: &Episode) -> (SceneStyle, u64) {
+    let meta = episode.meta();
+    let style = meta
+        .extra
+        .get("scene")
+        .and_then(|v| v.as_str())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(SceneStyle::Flat);
+    (style, meta.seed.unwrap_or(0))
 }
 
 /// A ready-to-run imitation problem.
@@ -435,9 +449,11 @@ pub fn setup_with_robots(
         });
     let cameras = demo.cameras.clone();
     let sensor = demo.sensor;
+    let (scene, scene_seed) = scene_of(&episode);
     let kind = spec.task;
     let sim = move || -> Result<Box<dyn Robot>> {
-        let robot = SimRobot::new(kind, env_config.clone(), cameras.clone(), region.clone())?;
+        let robot = SimRobot::new(kind, env_config.clone(), cameras.clone(), region.clone())?
+            .with_scene(scene, scene_seed);
         Ok(Box::new(match sensor {
             Some(s) => robot.with_sensor(s)?,
             None => robot,

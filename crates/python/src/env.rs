@@ -10,8 +10,9 @@ use crate::arrays;
 use crate::err;
 use dreamitate_core::{Camera, Episode, SensorInfo};
 use dreamitate_imitate::robot::{ArmState, Observation, Robot, SimRobot, StartRegion, Verdict};
-use dreamitate_imitate::run::task_options_of;
+use dreamitate_imitate::run::{scene_of, task_options_of};
 use dreamitate_sim::env::{EnvConfig, MAX_STEP_TRANSLATION, MAX_STEP_YAW};
+use dreamitate_sim::surfaces::SceneStyle;
 use dreamitate_sim::tasks::{Task, TaskKind, TaskOptions};
 use dreamitate_sim::views::default_view;
 use numpy::ndarray::{Array1, Array2, Array3, Array4, Axis};
@@ -36,6 +37,8 @@ struct Setup {
     region: Option<StartRegion>,
     /// The sensor model images pass through (the demonstration's); `None`: ideal.
     sensor: Option<SensorInfo>,
+    /// The room the demonstration was recorded in (its scene and that scene's seed).
+    scene: (SceneStyle, u64),
 }
 
 impl Setup {
@@ -63,6 +66,7 @@ impl Setup {
             steps,
             region: None,
             sensor: None,
+            scene: (SceneStyle::Flat, 0),
         })
     }
 
@@ -91,6 +95,7 @@ impl Setup {
             steps,
             region: centres.map(|centres| StartRegion { centres, radius }),
             sensor: meta.views.first().and_then(|v| v.sensor),
+            scene: scene_of(&episode),
         })
     }
 
@@ -101,7 +106,8 @@ impl Setup {
             vec![self.camera],
             self.region.clone(),
         )
-        .map_err(err)?;
+        .map_err(err)?
+        .with_scene(self.scene.0, self.scene.1);
         match self.sensor {
             Some(s) => r.with_sensor(s).map_err(err),
             None => Ok(r),
