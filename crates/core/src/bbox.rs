@@ -101,11 +101,37 @@ impl BBox {
             .iter()
             .all(|v| v.is_finite())
     }
+
+    /// Finite with a positive width and height: a box there is something to crop or measure
+    /// in (a detection clipped at the image border can have none).
+    pub fn has_area(&self) -> bool {
+        self.is_finite() && self.w > 0.0 && self.h > 0.0
+    }
+
+    /// The smallest box holding both.
+    pub fn union(&self, other: &BBox) -> BBox {
+        BBox::from_corners(
+            self.x.min(other.x),
+            self.y.min(other.y),
+            self.x1().max(other.x1()),
+            self.y1().max(other.y1()),
+        )
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn union_holds_both_and_area_needs_a_finite_positive_size() {
+        let u = BBox::new(1.0, 2.0, 3.0, 4.0).union(&BBox::new(0.0, 5.0, 2.0, 2.0));
+        assert_eq!(u, BBox::new(0.0, 2.0, 4.0, 5.0));
+        assert!(u.has_area());
+        // A detection's box clipped to nothing at the image border is a miss.
+        assert!(!BBox::new(1.0, 1.0, 0.0, 3.0).has_area());
+        assert!(!BBox::new(f32::NAN, 1.0, 2.0, 3.0).has_area());
+    }
 
     #[test]
     fn iou_of_known_boxes() {

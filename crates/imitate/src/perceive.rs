@@ -9,7 +9,7 @@ use crate::error::{ImitateError, Result};
 use crate::robot::{Segmentation, View};
 use dreamitate_core::Episode;
 use dreamitate_core::{FrameRef, ObjectObservation, Perception};
-use dreamitate_detect::{Detection, Detector};
+use dreamitate_detect::Detector;
 use std::sync::Arc;
 
 /// A source of object observations for one live view of the robot's camera. `Sync`, so
@@ -66,7 +66,11 @@ impl Detected {
 
     /// The detections of `frame` that have a box, as observations.
     pub fn observations(&self, frame: &dreamitate_core::Frame) -> Vec<ObjectObservation> {
-        self.0.detect(frame).into_iter().filter(has_area).collect()
+        self.0
+            .detect(frame)
+            .into_iter()
+            .filter(|d| d.bbox.has_area())
+            .collect()
     }
 }
 
@@ -80,11 +84,6 @@ impl Perception for Detected {
     ) -> dreamitate_core::Result<Vec<ObjectObservation>> {
         Ok(self.observations(frame))
     }
-}
-
-fn has_area(d: &Detection) -> bool {
-    let b = &d.bbox;
-    [b.x, b.y, b.w, b.h].iter().all(|v| v.is_finite()) && b.w > 0.0 && b.h > 0.0
 }
 
 /// One recorded frame of an episode as a [`View`]: the frame, its camera and, where the
@@ -101,31 +100,4 @@ pub fn episode_view(episode: &Episode, view: usize, index: usize) -> Result<View
         frame,
         segmentation,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use dreamitate_core::{BBox, Mask};
-
-    fn detection(w: f32, h: f32) -> Detection {
-        Detection {
-            label: "red_cube".into(),
-            score: 0.3,
-            bbox: BBox {
-                x: 160.2,
-                y: 50.7,
-                w,
-                h,
-            },
-            mask: Mask::new(160, 120),
-        }
-    }
-
-    #[test]
-    fn a_box_clipped_to_nothing_is_a_miss() {
-        assert!(has_area(&detection(9.0, 11.0)));
-        assert!(!has_area(&detection(0.0, 11.5)));
-        assert!(!has_area(&detection(4.0, f32::NAN)));
-    }
 }

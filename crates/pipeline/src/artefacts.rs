@@ -521,7 +521,7 @@ fn rest_boxes(
                 seen[l].extend(
                     candidates[l]
                         .iter()
-                        .filter(|d| d.score >= REST_MIN_SCORE && has_area(&d.bbox))
+                        .filter(|d| d.score >= REST_MIN_SCORE && d.bbox.has_area())
                         .map(|d| (f, d.bbox, d.score)),
                 );
             }
@@ -556,7 +556,7 @@ fn densest(seen: &[(usize, BBox, f32)], first: usize) -> Option<Rest> {
         per_frame.sort_by(|x, y| x.0.cmp(&y.0).then(y.1.total_cmp(&x.1)));
         per_frame.dedup_by_key(|m| m.0);
         let evidence: f64 = per_frame.iter().map(|m| f64::from(m.1)).sum();
-        let region = members.iter().fold(*b, |u, m| union_box(&u, &m.1));
+        let region = members.iter().fold(*b, |u, m| u.union(&m.1));
         if best.is_none_or(|(_, e)| evidence > e) {
             best = Some((Rest { at: *b, region }, evidence));
         }
@@ -570,15 +570,6 @@ fn same_place(a: &BBox, b: &BBox) -> bool {
     let ([ax, ay], [bx, by]) = (a.centre(), b.centre());
     (ax - bx).abs() <= REST_MAX_SHIFT * a.w.max(b.w)
         && (ay - by).abs() <= REST_MAX_SHIFT * a.h.max(b.h)
-}
-
-fn union_box(a: &BBox, b: &BBox) -> BBox {
-    let (x0, y0) = (a.x.min(b.x), a.y.min(b.y));
-    BBox::new(x0, y0, a.x1().max(b.x1()) - x0, a.y1().max(b.y1()) - y0)
-}
-
-fn has_area(b: &BBox) -> bool {
-    b.is_finite() && b.w > 0.0 && b.h > 0.0
 }
 
 /// The pixels of `b` in a `width` × `height` frame.
@@ -611,7 +602,7 @@ fn explained_objects(
         let Some(l) = detector.0.labels().iter().position(|x| x == label) else {
             return Ok(None);
         };
-        let with_area = candidates[l].iter().filter(|d| has_area(&d.bbox));
+        let with_area = candidates[l].iter().filter(|d| d.bbox.has_area());
         let (chosen, region) = match rests.iter().find(|(r, _)| r == label) {
             Some((_, rest)) => {
                 let (at, away): (Vec<_>, Vec<_>) =
