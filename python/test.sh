@@ -22,7 +22,10 @@ fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
     "maturin>=1.9,<2" "pytest>=7" "numpy>=1.21" "gymnasium>=1.0" "ray>=2.9,<3"
 
-cargo build --release --quiet -p dreamitate
+# The whole workspace's test build, which makes the binary as a dependency of its tests: after
+# the README's `cargo test --release --workspace` it compiles nothing. (`cargo build -p
+# dreamitate` would unify features for that package alone and recompile half the tree.)
+cargo test --release --quiet --workspace --no-run
 export DREAMITATE_BIN="$PWD/target/release/dreamitate"
 
 wheels=target/python-wheels
