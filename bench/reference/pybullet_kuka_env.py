@@ -3,7 +3,8 @@ environments, in one process on this machine.
 
 Each configuration steps its environment with seeded random actions for --steps steps per run
 (resetting where an episode ends, resets included in the time), after one warm-up run, and
-prints steps per second as median, min and max over --runs runs, then the ratios.
+prints steps per second as median, min and max over --runs runs, then the ratios. The runs
+of the configurations are interleaved, so a changing machine load affects them alike.
 
 What a step is differs, so both the environments' own step and a step of equal simulated
 time are measured:
@@ -37,27 +38,49 @@ def kuka_classes():
     pkg = types.ModuleType("pybullet_envs")
     pkg.__path__ = list(spec.submodule_search_locations)
     sys.modules["pybullet_envs"] = pkg
+    import pybullet
     from pybullet_envs.bullet.kukaCamGymEnv import KukaCamGymEnv
     from pybullet_envs.bullet.kukaGymEnv import KukaGymEnv
 
+    # Every instance talks to PyBullet's default client, so the first one to be collected
+    # disconnects it and the others' `__del__` would print "Not connected" tracebacks.
+    def disconnect_once(_env):
+        if pybullet.isConnected():
+            pybullet.disconnect()
+
+    KukaGymEnv.__del__ = disconnect_once
+    KukaCamGymEnv.__del__ = disconnect_once
     return KukaGymEnv, KukaCamGymEnv
 
 
-def rate(make, steps, runs):
-    """Steps per second of the environment `make()` returns: (median, min, max)."""
-    env, reset, step, sample = make()
-    rng = np.random.default_rng(0)
-    out = []
+def timed_run(env, steps, rng):
+    """Seconds that `steps` steps of the made environment `env` take (resets included)."""
+    _, reset, step, sample = env
+    reset()
+    t = time.perf_counter()
+    for _ in range(steps):
+        if step(sample(rng)):
+            reset()
+    return time.perf_counter() - t
+
+
+def rates(configs, steps_of, runs):
+    """Steps per second of every configuration: {name: (median, min, max)}.
+
+    The runs are interleaved (run r of every configuration before run r + 1 of any), so that
+    a load that changes while the script runs affects every configuration alike; the first
+    round warms up and is not counted."""
+    envs = {name: make() for name, make in configs}
+    rngs = {name: np.random.default_rng(0) for name, _ in configs}
+    out = {name: [] for name, _ in configs}
     for r in range(runs + 1):
-        reset()
-        t = time.perf_counter()
-        for _ in range(steps):
-            if step(sample(rng)):
-                reset()
-        dt = time.perf_counter() - t
-        if r > 0:  # the first run warms up
-            out.append(steps / dt)
-    return statistics.median(out), min(out), max(out)
+        for name, _ in configs:
+            dt = timed_run(envs[name], steps_of(name), rngs[name])
+            if r > 0:
+                out[name].append(steps_of(name) / dt)
+        if r > 0:
+            print(f"round {r} of {runs} done", flush=True)
+    return {name: (statistics.median(v), min(v), max(v)) for name, v in out.items()}
 
 
 def dreamitate_env(width, height):
@@ -126,14 +149,17 @@ def main():
         ("pybullet KukaCamGymEnv 341x256 RGBA, actionRepeat 120 = 0.5 s/step",
          kuka(kuka_cam, 120)),
     ]
+    cpus = os.cpu_count()
+
+    def steps_of(name):
+        # A vector step advances every sub-environment: as many vector steps as make the
+        # same number of environment steps.
+        return max(1, args.steps // cpus) if "vector" in name else args.steps
+
     results = {}
-    for name, make in configs:
-        steps = args.steps
+    for name, (med, lo, hi) in rates(configs, steps_of, args.runs).items():
         if "vector" in name:
-            steps = max(1, args.steps // os.cpu_count())
-        med, lo, hi = rate(make, steps, args.runs)
-        if "vector" in name:
-            med, lo, hi = (v * os.cpu_count() for v in (med, lo, hi))
+            med, lo, hi = (v * cpus for v in (med, lo, hi))
         results[name] = med
         print(f"{name}: {med:.1f} steps/s (min {lo:.1f}, max {hi:.1f})", flush=True)
     names = list(results)
