@@ -1,6 +1,7 @@
 """Type stubs of the native module (crates/python)."""
 
 from os import PathLike
+from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, Optional, Sequence, TypedDict, Union
 
 import numpy as np
@@ -350,29 +351,62 @@ def reward(
 ) -> Reward:
     """R = −α·½‖Δ‖² − β·√(‖Δ‖² + γ) per control step, Δ = φ(trial) − φ(demonstration)."""
 
-class DetectorTraining:
-    path: str
-    steps: int
+class DetectorRound:
+    """One training round, as its stage's ``stage.json`` records it."""
+
+    name: str  # "detector-bank" (the bank alone) or "detector" (with the clutter)
+    path: Path  # the round's model folder
+    steps: int  # the step of the checkpoint the folder holds
+    planned_steps: int
+    cut_short: bool  # max_minutes stopped it at its last checkpoint
     first_loss: float
     last_loss: float
     seconds: float
+    backgrounds: int  # images dreamed over: the empty scene + painted-out scenes
+
+class Redream:
+    """The re-dreaming loop on the demonstration."""
+
+    path: Path
+    rounds: int
+    crops: int
+    confident_frames_before: Optional[dict[str, int]]
+    confident_frames_after: dict[str, int]
+    frames: Optional[int]
+
+class DetectorTraining:
+    """The pipeline's detector rounds: ``path`` is the detector they end with."""
+
+    path: Path
     labels: list[str]
+    rounds: list[DetectorRound]
+    holder_crops: int  # distractors that touched a task object (arm, hand)
+    clutter_crops: int  # every distractor cut from the demonstration
+    clutter_frames: int
+    skipped_frames: int
+    scenes: int  # painted-out demonstration frames
+    redream: Optional[Redream]
 
 def train_detector(
+    demo: _Folder,
+    background: _Folder,
     bank: _Folder,
-    backgrounds: Union[_Folder, Sequence[_Folder]],
     out: _Path,
     *,
-    steps: int = 300,
+    task: Optional[str] = None,
+    steps: int = 2400,
     seed: int = 0,
-    batch_size: Optional[int] = None,
-    background_frames: Sequence[int] = (0,),
-    view: int = 0,
-    config: Optional[_Path] = None,
+    max_minutes: Optional[float] = None,
+    extra_demos: int = 0,
+    redream_rounds: int = 0,
+    redream_steps: int = 200,
+    recipe: Optional[_Path] = None,
     overwrite: bool = False,
     progress: Optional[Progress] = None,
 ) -> DetectorTraining:
-    """Trains the detector on images dreamed on the fly; stops cleanly on Ctrl-C."""
+    """The pipeline's detector rounds (bank alone, clutter from ``demo``, the second round,
+    optional re-dreaming), as ``dreamitate quickstart`` trains them; stops cleanly on
+    Ctrl-C."""
 
 class EmbeddingTraining:
     path: str

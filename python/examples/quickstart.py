@@ -2,8 +2,8 @@
 
 Every stage is the Rust library's (the same code as the `dreamitate` command line); this
 script only strings them together, with small budgets so that it finishes in a few minutes on
-a laptop (the command line's `dreamitate quickstart` uses larger ones and two detector
-rounds). Run it from a checkout after `python/test.sh` (or `pip install ./python`):
+a laptop (the command line's `dreamitate quickstart` uses larger ones). Run it from a
+checkout after `python/test.sh` (or `pip install ./python`):
 
     target/python-venv/bin/python python/examples/quickstart.py --out runs/py-quickstart
 
@@ -66,13 +66,17 @@ def main():
     data = dreamitate.dream(bank, bg.episode, a.out / "dreamed", count=16, seed=a.seed)
     print(f"   {data.images} images, {data.annotations} annotations: {data.annotations_file}")
 
-    print(f"5. train the detector ({a.detector_steps} steps on dreamed images)")
+    print(f"5. train the detector ({a.detector_steps} steps on dreamed images, in the "
+          "pipeline's two rounds: the bank alone, then with the demonstration's clutter)")
     det_run = dreamitate.train_detector(
-        bank, bg.episode, a.out / "detector", steps=a.detector_steps, seed=a.seed,
+        demo, bg.episode, bank, a.out / "detector", steps=a.detector_steps, seed=a.seed,
         progress=bar,
     )
-    print(f"   loss {det_run.first_loss:.3f} -> {det_run.last_loss:.3f} "
-          f"in {det_run.seconds:.0f} s")
+    for r in det_run.rounds:
+        print(f"   {r.name}: {r.steps} steps, loss {r.first_loss:.3f} -> {r.last_loss:.3f} "
+              f"in {r.seconds:.0f} s")
+    print(f"   {det_run.clutter_crops} distractor crops from {det_run.clutter_frames} "
+          "demonstration frames")
     detector = dreamitate.Detector.load(det_run.path)
 
     print(f"6. train the object embedding ({a.embedding_steps} steps)")

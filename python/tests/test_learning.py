@@ -25,22 +25,63 @@ def listing(d):
     return sorted(os.listdir(d))
 
 
-def test_train_detector_reports_progress_and_loads(scene, tmp_path):
+def test_train_detector_runs_the_pipelines_rounds(scene, demo_dir, tmp_path):
+    """The command line's detector stages at a tiny budget: too few steps for a confident
+    detector (so no clutter is cut and re-dreaming finds nothing to crop), but every round
+    runs, in order, and each figure has the value the budget and the inputs give."""
     bg, bank = scene
     calls = []
+    out = tmp_path / "det"
     t = dreamitate.train_detector(
-        bank, bg.episode, tmp_path / "det", steps=4, batch_size=2, seed=1,
-        progress=lambda *c: calls.append(c),
+        demo_dir, bg.episode, bank, out, steps=6, seed=1, redream_rounds=1,
+        redream_steps=2, progress=lambda *c: calls.append(c),
     )
-    assert t.steps == 4 and t.labels == ["blue_cube", "red_cube"]
-    assert np.isfinite(t.first_loss) and np.isfinite(t.last_loss) and t.seconds > 0
-    assert [c[1] for c in calls] == [1, 2, 3, 4]
-    assert all(c[0] == "train_detector" and c[2] == 4 for c in calls)
+    # 6 steps split as `quickstart --detector-steps` splits them: a third on the bank alone.
+    assert [(r.name, r.steps, r.planned_steps, r.cut_short) for r in t.rounds] == [
+        ("detector-bank", 2, 2, False),
+        ("detector", 4, 4, False),
+    ]
+    for r in t.rounds:
+        assert np.isfinite(r.first_loss) and np.isfinite(r.last_loss) and r.seconds > 0
+        assert dreamitate.Detector.load(r.path, finished_only=True).labels == t.labels
+    assert t.labels == ["blue_cube", "red_cube"]
+    # Progress per step of each round, the stages in the pipeline's order.
+    order = ["detector-bank", "clutter", "detector", "redream"]
+    stages = [c[0] for c in calls]
+    assert stages == sorted(stages, key=order.index)
+    assert set(stages) >= {"detector-bank", "detector"}
+    assert [c[1:] for c in calls if c[0] == "detector-bank"] == [(1, 2), (2, 2)]
+    assert [c[1:] for c in calls if c[0] == "detector"] == [(k, 4) for k in range(1, 5)]
+    # The clutter stage reads every other demonstration frame of view 0; the second round
+    # dreams over the empty scene and each painted-out frame.
+    demo = dreamitate.Episode.open(demo_dir)
+    assert t.clutter_frames + t.skipped_frames == (demo.num_frames + 1) // 2
+    assert t.clutter_crops >= t.holder_crops >= 0
+    assert t.rounds[1].backgrounds == 1 + t.scenes
+    # Re-dreaming ran on the second round's detector, over every frame of view 0.
+    assert t.redream is not None and t.redream.rounds == 1
+    assert t.redream.frames == demo.num_frames
+    assert sorted(t.redream.confident_frames_after) == t.labels
+    assert t.path == t.redream.path == out / "redream" / "model"
+    # One folder per stage, each complete.
+    assert listing(out) == ["clutter", "detector", "detector-bank", "redream"]
+    assert all(os.path.exists(out / d / "stage.json") for d in listing(out))
+    # The model folder is the detector the figures were measured on: it finds each object
+    # confidently (score >= 0.5, the loop's threshold) in as many frames as re-dreaming counted.
     det = dreamitate.Detector.load(t.path, finished_only=True)
-    assert det.labels == t.labels and det.input_size == (160, 120)
+    confident = dict.fromkeys(t.labels, 0)
+    for i in range(demo.num_frames):
+        found = det(demo.frame(i)["rgb"])
+        assert sorted(d.label for d in found) == t.labels
+        assert all(d.mask.shape == (120, 160) for d in found)
+        for d in found:
+            confident[d.label] += d.score >= 0.5
+    assert confident == t.redream.confident_frames_after
 
 
-def test_a_callback_raising_keyboard_interrupt_stops_training_without_output(scene, tmp_path):
+def test_a_callback_raising_keyboard_interrupt_stops_training_without_output(
+    scene, demo_dir, tmp_path
+):
     bg, bank = scene
     seen = []
 
@@ -52,7 +93,7 @@ def test_a_callback_raising_keyboard_interrupt_stops_training_without_output(sce
     before = listing(tmp_path)
     with pytest.raises(KeyboardInterrupt):
         dreamitate.train_detector(
-            bank, bg.episode, tmp_path / "det", steps=500, batch_size=2, progress=stop_at_3
+            demo_dir, bg.episode, bank, tmp_path / "det", steps=1_500, progress=stop_at_3
         )
     # Stopped at the next step: the callback is not called after it raised.
     assert seen == [1, 2, 3]
@@ -60,7 +101,7 @@ def test_a_callback_raising_keyboard_interrupt_stops_training_without_output(sce
     assert listing(tmp_path) == before
 
 
-def test_ctrl_c_stops_a_training_cleanly(scene, tmp_path):
+def test_ctrl_c_stops_a_training_cleanly(scene, demo_dir, tmp_path):
     """A real SIGINT (what Ctrl-C sends) while the work runs on Rust threads."""
     bg, bank = scene
     steps = []
@@ -87,8 +128,7 @@ def test_ctrl_c_stops_a_training_cleanly(scene, tmp_path):
             # Far more steps than the signal needs, but bounded: a stop that is missed fails
             # the test in minutes instead of hanging it.
             dreamitate.train_detector(
-                bank, bg.episode, tmp_path / "det", steps=3_000, batch_size=2,
-                progress=report,
+                demo_dir, bg.episode, bank, tmp_path / "det", steps=3_000, progress=report
             )
     finally:
         signal.signal(signal.SIGINT, previous)
@@ -101,15 +141,25 @@ def test_ctrl_c_stops_a_training_cleanly(scene, tmp_path):
     assert listing(tmp_path) == []
 
 
-def test_train_detector_errors(scene, tmp_path):
+def test_train_detector_errors(scene, demo_dir, tmp_path):
     bg, bank = scene
-    with pytest.raises(FileNotFoundError):
-        dreamitate.train_detector(tmp_path / "no-bank", bg.episode, tmp_path / "d")
+    with pytest.raises(FileNotFoundError, match="object bank .*no-bank does not exist"):
+        dreamitate.train_detector(demo_dir, bg.episode, tmp_path / "no-bank", tmp_path / "d")
+    with pytest.raises(FileNotFoundError, match="demonstration"):
+        dreamitate.train_detector(tmp_path / "no-demo", bg.episode, bank, tmp_path / "d")
     with pytest.raises(ValueError, match="steps"):
-        dreamitate.train_detector(bank, bg.episode, tmp_path / "d", steps=0)
+        dreamitate.train_detector(demo_dir, bg.episode, bank, tmp_path / "d", steps=1)
+    with pytest.raises(ValueError, match="max_minutes"):
+        dreamitate.train_detector(demo_dir, bg.episode, bank, tmp_path / "d", max_minutes=0)
+    with pytest.raises(ValueError):
+        dreamitate.train_detector(demo_dir, bg.episode, bank, tmp_path / "d", task="no-such")
     (tmp_path / "taken").mkdir()
     with pytest.raises(FileExistsError):
-        dreamitate.train_detector(bank, bg.episode, tmp_path / "taken", steps=1)
+        dreamitate.train_detector(demo_dir, bg.episode, bank, tmp_path / "taken", steps=2)
+    # A folder that is no bank fails in the work, by name, and leaves nothing.
+    with pytest.raises(DreamitateError, match="bank"):
+        dreamitate.train_detector(demo_dir, bg.episode, tmp_path / "taken", tmp_path / "d")
+    assert listing(tmp_path) == ["taken"]
 
 
 def test_train_embedding_stops_on_keyboard_interrupt(demo_dir, tmp_path):

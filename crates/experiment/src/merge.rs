@@ -205,16 +205,21 @@ struct Results<'a> {
     runs: &'a [RunResult],
 }
 
+/// One row per run and iteration, and one for its held-out starts. `detector_seed` is the
+/// detector instance the run perceived through, empty for methods that use none, so that a
+/// table or plot can group the runs by detector as the report's per-detector figures do.
 fn results_csv(runs: &[RunResult]) -> String {
     let mut s = String::from(
-        "method,seed,iteration,success_rate,mean_cost,model_error_spatial,tracked_fraction\n",
+        "method,seed,detector_seed,iteration,success_rate,mean_cost,model_error_spatial,\
+         tracked_fraction\n",
     );
     let num = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
     for r in runs {
+        let detector = r.detector_seed.map_or(String::new(), |k| k.to_string());
         for i in 0..r.success.len() {
             let _ = writeln!(
                 s,
-                "{},{},{i},{},{},{},{}",
+                "{},{},{detector},{i},{},{},{},{}",
                 r.method.name(),
                 r.seed,
                 r.success[i],
@@ -225,7 +230,7 @@ fn results_csv(runs: &[RunResult]) -> String {
         }
         let _ = writeln!(
             s,
-            "{},{},heldout,{},,,{}",
+            "{},{},{detector},heldout,{},,,{}",
             r.method.name(),
             r.seed,
             r.heldout_success,
@@ -567,8 +572,20 @@ mod tests {
         assert!(rep.contains("detector lost the bowl"));
         assert!(rep.contains("| detector | 300.0 |  |"), "{rep}");
         let csv = results_csv(results.runs);
-        assert!(csv.contains("ours,1,1,1,5,,0\n"), "{csv}");
-        assert!(csv.contains("ours,0,heldout,1,,,0.1\n"), "{csv}");
+        assert!(
+            csv.starts_with("method,seed,detector_seed,iteration,success_rate,"),
+            "{csv}"
+        );
+        // Runs without a detector seed leave its column empty.
+        assert!(csv.contains("ours,1,,1,1,5,,0\n"), "{csv}");
+        assert!(csv.contains("ours,0,,heldout,1,,,0.1\n"), "{csv}");
+        let seeded = RunResult {
+            detector_seed: Some(3),
+            ..run_result(Method::Ours, 4, vec![0.5], 1.0)
+        };
+        let csv = results_csv(&[seeded]);
+        assert!(csv.contains("\nours,4,3,0,0.5,"), "{csv}");
+        assert!(csv.ends_with("\nours,4,3,heldout,1,,,0.1\n"), "{csv}");
     }
 
     #[test]

@@ -41,6 +41,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Stage names.
 pub mod stage {
@@ -125,7 +126,7 @@ pub fn model_dir(stages: &Stages, name: &str) -> PathBuf {
     stages.dir(name).join("model")
 }
 
-/// What a real camera and robot give, through the plan's sensor model.
+/// What a real camera and robot give, through the plan's sensor model, in the plan's room.
 fn camera_only(plan: &TaskPlan, views: usize, fps: Option<f64>) -> RecordConfig {
     RecordConfig {
         views,
@@ -340,10 +341,112 @@ fn detector_figures(run: &DetectorRun, cap: Option<f64>, backgrounds: usize) -> 
     }
 }
 
-/// The detector's first round: dreamed from the bank alone over the empty scene (nothing is
-/// held: there are no holder crops yet). Returns its model folder.
+/// What the detector's rounds are made from, every input named, so that the pipeline's stages
+/// (which record them under the same root) and a caller with its own recordings (the Python
+/// module) run the same rounds on them.
+#[derive(Clone, Copy)]
+pub struct DetectorInputs<'a> {
+    /// The demonstration; its view 0 must be the background episode's camera.
+    pub demo: &'a Recording,
+    /// The background episode: the empty scene, then the objects apart (the last
+    /// `PLACEMENTS` frames, as [`background`] records it).
+    pub background: &'a Recording,
+    /// The object bank's folder (the [`bank`] stage's).
+    pub bank: &'a Path,
+    /// Set from another thread to stop the rounds at their next training step or frame (the
+    /// Python module's Ctrl-C), failing with [`PipelineError::Stopped`]; the re-dreaming
+    /// round sees it only once its fine-tuning ends. The command line passes none.
+    pub stop: Option<&'a AtomicBool>,
+}
+
+/// What [`detector_rounds`] made: each round's model folder and figures (its `stage.json`'s).
+#[derive(Debug, Clone)]
+pub struct DetectorRounds {
+    pub first: PathBuf,
+    pub first_figures: DetectorFigures,
+    /// The bank with the demonstration's distractors, and the painted-out scenes.
+    pub clutter_bank: PathBuf,
+    pub scenes: PathBuf,
+    pub clutter_figures: ClutterFigures,
+    pub second: PathBuf,
+    pub second_figures: DetectorFigures,
+    /// The re-dreaming round's model and figures, where the plan asks for rounds.
+    pub redream: Option<(PathBuf, RedreamFigures)>,
+    /// The detector the rounds end with: the re-dreamed one where it ran, else the second
+    /// round's.
+    pub model: PathBuf,
+}
+
+fn stopped(stop: Option<&AtomicBool>) -> bool {
+    stop.is_some_and(|s| s.load(Ordering::SeqCst))
+}
+
+/// The detector's rounds, from the bank to the refined detector: the first round on the bank
+/// alone ([`first_round`]), the clutter cut from the demonstration ([`clutter_round`]), the
+/// second round with it ([`second_round`]) and, where `plan.redream_rounds` asks for it, the
+/// re-dreaming loop ([`redream_round`]), each a stage under `stages`' root (its folder, its
+/// `stage.json`; complete ones are kept). The one implementation of the detector stages:
+/// [`refined_detector`] calls it on the pipeline's recordings, the Python module on a user's.
+pub fn detector_rounds(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    inputs: &DetectorInputs,
+) -> Result<DetectorRounds> {
+    let first = first_round(stages, plan, inputs.background, inputs.bank, inputs.stop)?;
+    let (clutter_bank, scenes) = clutter_round(stages, plan, inputs, &first)?;
+    let second = second_round(
+        stages,
+        plan,
+        inputs.background,
+        &first,
+        &clutter_bank,
+        &scenes,
+        inputs.stop,
+    )?;
+    let redream = if plan.redream_rounds == 0 {
+        None
+    } else {
+        let out = redream_round(stages, plan, inputs, &second, &clutter_bank, &scenes)?;
+        Some((out, figures_of(stages, stage::REDREAM)?))
+    };
+    Ok(DetectorRounds {
+        first_figures: figures_of(stages, stage::FIRST_DETECTOR)?,
+        clutter_figures: figures_of(stages, stage::CLUTTER)?,
+        second_figures: figures_of(stages, stage::DETECTOR)?,
+        model: redream
+            .as_ref()
+            .map_or_else(|| second.clone(), |r| r.0.clone()),
+        first,
+        clutter_bank,
+        scenes,
+        second,
+        redream,
+    })
+}
+
+/// The figures of stage `name`, which ran or was found complete.
+fn figures_of<F: serde::de::DeserializeOwned>(stages: &Stages, name: &str) -> Result<F> {
+    stages.figures(name)?.ok_or_else(|| PipelineError::Figures {
+        stage: name.to_string(),
+        reason: "the stage has not run".into(),
+    })
+}
+
+/// The detector's first round on the pipeline's own background and bank ([`first_round`]).
 pub fn first_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let bg = background(stages, plan)?;
+    first_round(stages, plan, &bg, &bank_dir, None)
+}
+
+/// The detector's first round: dreamed from the bank alone over the empty scene (nothing is
+/// held: there are no holder crops yet). Returns its model folder.
+pub fn first_round(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    bg: &Recording,
+    bank_dir: &Path,
+    stop: Option<&AtomicBool>,
+) -> Result<PathBuf> {
     let bank_dir = bank(stages, plan)?;
     let out = model_dir(stages, stage::FIRST_DETECTOR);
     let progress = stages.progress();
@@ -359,13 +462,14 @@ pub fn first_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
             let cap = remaining_cap(plan, 0.0)?;
             let run = train_round(
                 plan,
-                ObjectBank::load(&bank_dir)?,
+                ObjectBank::load(bank_dir)?,
                 backgrounds,
                 config,
                 Budget::Steps(plan.first_round_steps),
                 None,
                 &out,
                 cap,
+                stop,
                 progress,
             )?;
             Ok(detector_figures(&run, cap, 1))
@@ -385,6 +489,28 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
     let demo = demo(stages, plan)?;
     let bg = background(stages, plan)?;
     let bank_dir = bank(stages, plan)?;
+    let inputs = DetectorInputs {
+        demo: &demo,
+        background: &bg,
+        bank: &bank_dir,
+        stop: None,
+    };
+    clutter_round(stages, plan, &inputs, &first)
+}
+
+/// The clutter stage ([`clutter`]) on `inputs`, cut with the first round's detector `first`.
+pub fn clutter_round(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    inputs: &DetectorInputs,
+    first: &Path,
+) -> Result<(PathBuf, PathBuf)> {
+    let DetectorInputs {
+        demo,
+        background: bg,
+        bank: bank_dir,
+        stop,
+    } = *inputs;
     let first = first_detector(stages, plan)?;
     let out_bank = stages.dir(stage::CLUTTER).join("bank");
     let out_scenes = stages.dir(stage::CLUTTER).join("scenes");
@@ -393,18 +519,21 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
         stage::CLUTTER,
         "distractors and scenes from the demonstration",
         |dir| {
-            let detector = Detected(Arc::new(Detector::load(&first)?));
-            let mut bank = ObjectBank::load(&bank_dir)?;
+            let detector = Detected(Arc::new(Detector::load(first)?));
+            let mut bank = ObjectBank::load(bank_dir)?;
             let empty = bg.frame(0, 0)?;
             // The foreground is found against the model of all empty frames (noise-aware);
             // painting out takes one real frame of the empty scene.
-            let empty_model = background_of(&bg, 0, &empty_frames(&bg))?;
+            let empty_model = background_of(bg, 0, &empty_frames(bg))?;
             let mut recordings = vec![demo.clone()];
             for k in 0..plan.extra_demos {
                 let effector = if k % 2 == 0 {
                     EffectorKind::Robot
                 } else {
                     EffectorKind::Hand
+                if stopped(stop) {
+                    return Err(PipelineError::Stopped);
+                }
                 };
                 let ep_dir = dir.join(format!("extra-{k}"));
                 record::record_demo(
@@ -431,6 +560,9 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
                     )));
                 }
                 let rests = rest_boxes(&detector, rec, carried)?;
+                    if stopped(stop) {
+                        return Err(PipelineError::Stopped);
+                    }
                 for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
                     let frame = rec.frame(0, f)?;
                     let Some((explained, elsewhere)) =
@@ -651,11 +783,25 @@ fn second_round_backgrounds(
 pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let bg = background(stages, plan)?;
     let first = first_detector(stages, plan)?;
+    second_round(stages, plan, &bg, &first, &bank_dir, &scenes, None)
+}
+
+/// The detector's second round ([`detector`]): fine-tuned from `first` on the bank with
+/// distractors `bank_dir`, over `bg`'s empty scene and the painted-out `scenes`.
+pub fn second_round(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    bg: &Recording,
+    first: &Path,
+    bank_dir: &Path,
+    scenes: &Path,
+    stop: Option<&AtomicBool>,
+) -> Result<PathBuf> {
     let (bank_dir, scenes) = clutter(stages, plan)?;
     let spent = stages
         .figures::<DetectorFigures>(stage::FIRST_DETECTOR)?
         .map_or(0.0, |f| f.train_seconds);
-    let sources = second_round_backgrounds(stages, &bg, &scenes)?;
+    let sources = second_round_backgrounds(stages, bg, scenes)?;
     let out = model_dir(stages, stage::DETECTOR);
     let progress = stages.progress();
     stages.run(
@@ -665,7 +811,7 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
             let backgrounds = load_backgrounds(&sources, &[0], 0, true)?;
             let n_backgrounds = backgrounds.len();
             let cap = remaining_cap(plan, spent)?;
-            let bank = ObjectBank::load(&bank_dir)?;
+            let bank = ObjectBank::load(bank_dir)?;
             let holders = bank.distractors().filter(|c| c.label == HOLDER).count();
             let run = train_round(
                 plan,
@@ -673,9 +819,10 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
                 backgrounds,
                 plan.recipe.dream.clone(),
                 plan.detector_budget,
-                Some(&first),
+                Some(first),
                 &out,
                 cap,
+                stop,
                 progress,
             )?;
             Detector::load(&out)?;
@@ -699,14 +846,29 @@ pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
 /// once every frame is covered). The loop reads the recording alone, no ground truth. With no
 /// rounds it is [`detector`] itself. Returns the model folder.
 pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
-    let model = detector(stages, plan)?;
-    if plan.redream_rounds == 0 {
-        return Ok(model);
-    }
     let demo = demo(stages, plan)?;
     let bg = background(stages, plan)?;
-    let (bank_dir, scenes) = clutter(stages, plan)?;
-    let sources = second_round_backgrounds(stages, &bg, &scenes)?;
+    let bank_dir = bank(stages, plan)?;
+    let inputs = DetectorInputs {
+        demo: &demo,
+        background: &bg,
+        bank: &bank_dir,
+        stop: None,
+    };
+    Ok(detector_rounds(stages, plan, &inputs)?.model)
+}
+
+/// The re-dreaming stage ([`refined_detector`]) on `inputs`' demonstration, from the second
+/// round's `model`, the bank with distractors `bank_dir` and the painted-out `scenes`.
+pub fn redream_round(
+    stages: &mut Stages,
+    plan: &TaskPlan,
+    inputs: &DetectorInputs,
+    model: &Path,
+    bank_dir: &Path,
+    scenes: &Path,
+) -> Result<PathBuf> {
+    let sources = second_round_backgrounds(stages, inputs.background, scenes)?;
     let out = model_dir(stages, stage::REDREAM);
     let progress = stages.progress();
     stages.run(
@@ -728,12 +890,15 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
                 },
                 dream: plan.recipe.dream.clone(),
                 seed: plan.detector_seed,
+            if stopped(inputs.stop) {
+                return Err(PipelineError::Stopped);
+            }
             };
             let report = refine(
-                &model,
-                &demo,
+                model,
+                inputs.demo,
                 None,
-                ObjectBank::load(&bank_dir)?,
+                ObjectBank::load(bank_dir)?,
                 load_backgrounds(&sources, &[0], 0, true)?,
                 &config,
                 &out,
@@ -746,6 +911,9 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
                     );
                 },
             )?;
+            if stopped(inputs.stop) {
+                return Err(PipelineError::Stopped);
+            }
             progress.finish(stage::REDREAM);
             io::write_json(&out.join("redream.json"), &report)?;
             let confident = |cov: &[dreamitate_detect::refine::Coverage]| {
@@ -776,6 +944,7 @@ fn train_round(
     fine_tune: Option<&Path>,
     out: &Path,
     max_minutes: Option<f64>,
+    stop: Option<&AtomicBool>,
     progress: &dyn crate::progress::Progress,
 ) -> Result<DetectorRun> {
     let (w, h) = ModelConfig::stride_size(backgrounds[0].width(), backgrounds[0].height());
@@ -797,9 +966,18 @@ fn train_round(
         .and_then(|p| p.file_name())
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "detector".into());
-    let run = train_detector(&source, model, cfg, out, fine_tune, max_minutes, &mut |p| {
-        progress.update(&name, p.step, p.total_steps, Some(f64::from(p.loss)));
-    })?;
+    let run = train_detector(
+        &source,
+        model,
+        cfg,
+        out,
+        fine_tune,
+        max_minutes,
+        stop,
+        &mut |p| {
+            progress.update(&name, p.step, p.total_steps, Some(f64::from(p.loss)));
+        },
+    )?;
     progress.finish(&name);
     if run.cut_short {
         tracing::warn!(
@@ -829,13 +1007,16 @@ pub(crate) struct DetectorRun {
 /// `fine_tune`'s weights), stopping the run at its last checkpoint once its training time, over
 /// every session of the run, passes `max_minutes`. The detector crate's step budget has no
 /// deadline, and its time budget would make the step count depend on the machine's load,
-/// which a step budget exists to avoid.
+/// which a step budget exists to avoid. A set `stop` ends the run at its next step with
+/// [`PipelineError::Stopped`].
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn train_detector(
     source: &dyn SampleSource,
     model: ModelConfig,
     cfg: TrainConfig,
     out: &Path,
     fine_tune: Option<&Path>,
+    stop: Option<&AtomicBool>,
     max_minutes: Option<f64>,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<DetectorRun> {
@@ -850,8 +1031,13 @@ pub(crate) fn train_detector(
     } else {
         Start::Fresh
     };
+    let mut halted = false;
     let mut stopped_at = None;
     let report = dreamitate_detect::train(source, model, cfg, out, start, &mut |p| {
+        if stopped(stop) {
+            halted = true;
+            return ControlFlow::Break(());
+        }
         on_step(p);
         // Not at the planned last step: its checkpoint is written after this call.
         let over = max_minutes.is_some_and(|m| p.elapsed_s >= m * 60.0);
@@ -860,6 +1046,9 @@ pub(crate) fn train_detector(
             return ControlFlow::Break(());
         }
         ControlFlow::Continue(())
+    if halted {
+        return Err(PipelineError::Stopped);
+    }
     })?;
     if !out.join("train.json").exists() {
         return Err(PipelineError::Invalid(format!(
@@ -1045,7 +1234,16 @@ mod tests {
             checkpoint_every: 5,
             ..TrainConfig::default()
         };
-        train_detector(&source, model, cfg, out, None, max_minutes, &mut |_| {})
+        train_detector(
+            &source,
+            model,
+            cfg,
+            out,
+            None,
+            max_minutes,
+            None,
+            &mut |_| {},
+        )
     }
 
     #[test]

@@ -48,6 +48,9 @@ pub enum PipelineError {
     /// Settings or inputs that cannot work, said in words.
     #[error("{0}")]
     Invalid(String),
+    /// The caller's stop flag was set (see [`crate::artefacts::DetectorInputs::stop`]).
+    #[error("stopped by the caller")]
+    Stopped,
     /// A failure of a caller's own stage run through [`crate::Stages`].
     #[error("{0}")]
     Other(Box<dyn std::error::Error + Send + Sync>),

@@ -1,7 +1,7 @@
-//! The learning stages from Python: `train_detector` (dreamed images from a bank, as
-//! `dreamitate detector train` trains), `train_embedding` (the object time-contrastive network
-//! on the detector's tubes, as the pipeline's embedding stage trains it), `learn` and
-//! `evaluate` (the imitation loop of `dreamitate learn` / `evaluate`, on the simulator or on a
+//! The learning stages from Python: `train_detector` (the pipeline's detector rounds,
+//! [`dreamitate_pipeline::artefacts::detector_rounds`], as `dreamitate quickstart` and
+//! `experiment` train the detector), `train_embedding` (the object time-contrastive network on
+//! the detector's tubes, as the pipeline's embedding stage trains it), `learn` and `evaluate` (the imitation loop of `dreamitate learn` / `evaluate`, on the simulator or on a
 //! robot written in Python).
 //!
 //! Each runs through [`crate::work::run`]: progress goes to the caller's callback, Ctrl-C or
@@ -9,15 +9,11 @@
 //! staging folder that appears at its destination only once complete, so a stopped stage
 //! leaves nothing behind.
 
-use crate::bank::{background_dirs, bank_dir, dream_config};
+use crate::bank::bank_dir;
 use crate::robot::{PyRobotSource, python_factory};
 use crate::work::{self, Hook, Stopped};
 use crate::{existing_path, must_not_exist};
 use dreamitate_core::{Recording, io};
-use dreamitate_detect::{
-    Budget, DreamSource, ModelConfig, SampleSource, Start, TrainConfig as DetectTrainConfig,
-};
-use dreamitate_dream::{Dreamer, load_backgrounds};
 use dreamitate_embed::model::EmbeddingKind;
 use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::track::Tracking;
@@ -29,12 +25,16 @@ use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, RunSpec, load_run, save_demonstration_track, save_run,
     setup_with_robots, tracker_for, write_rendered_rollouts,
 };
+use dreamitate_pipeline::artefacts::{self, DetectorInputs, stage};
+use dreamitate_pipeline::figures::DetectorFigures;
+use dreamitate_pipeline::{Recipe, Stages, TaskPlan};
 use dreamitate_sim::tasks::TaskKind;
 use numpy::IntoPyArray;
 use numpy::ndarray::Array1;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -47,26 +47,35 @@ fn msg(e: impl std::fmt::Display) -> String {
     e.to_string()
 }
 
-/// What `train_detector` trained.
+/// One training round of `train_detector`, as its stage's `stage.json` records it.
 #[pyclass(module = "dreamitate", frozen, get_all)]
-pub struct DetectorTraining {
-    /// The model folder (``Detector.load`` reads it).
+pub struct DetectorRound {
+    /// The stage: ``"detector-bank"`` (the bank alone over the empty scene) or ``"detector"``
+    /// (fine-tuned with the demonstration's clutter).
+    name: String,
+    /// The round's model folder.
     path: PathBuf,
+    /// The step of the checkpoint the model folder holds, and the steps planned.
     steps: u64,
+    planned_steps: u64,
+    /// The time cap (``max_minutes``) stopped the round at its last checkpoint.
+    cut_short: bool,
     /// Mean loss over the first and the last tenth of the steps.
     first_loss: f32,
     last_loss: f32,
     seconds: f64,
-    labels: Vec<String>,
+    /// Background images dreamed over (the empty scene, plus the painted-out scenes).
+    backgrounds: usize,
 }
 
 #[pymethods]
-impl DetectorTraining {
+impl DetectorRound {
     fn __repr__(&self) -> String {
         format!(
-            "DetectorTraining(path='{}', steps={}, loss {:.3} -> {:.3}, {:.1} s)",
-            self.path.display(),
+            "DetectorRound('{}', steps={}/{}, loss {:.3} -> {:.3}, {:.1} s)",
+            self.name,
             self.steps,
+            self.planned_steps,
             self.first_loss,
             self.last_loss,
             self.seconds
@@ -74,83 +83,256 @@ impl DetectorTraining {
     }
 }
 
-/// Trains the instance detector for ``steps`` optimiser steps on images dreamed on the fly
-/// from ``bank`` (an :class:`ObjectBank` or its folder) over ``backgrounds`` (episodes, image
-/// folders or PNG files), as ``dreamitate detector train`` does, and writes the model folder
-/// ``out``. Every random choice follows ``seed``. ``progress(stage, done, total)`` is called
-/// after each step; a Ctrl-C or an exception from it stops the training at the next step and
-/// leaves no model folder.
+impl DetectorRound {
+    fn of(name: &str, path: PathBuf, f: &DetectorFigures) -> Self {
+        Self {
+            name: name.to_string(),
+            path,
+            steps: f.steps,
+            planned_steps: f.planned_steps,
+            cut_short: f.cut_short,
+            first_loss: f.first_loss,
+            last_loss: f.last_loss,
+            seconds: f.train_seconds,
+            backgrounds: f.backgrounds,
+        }
+    }
+}
+
+/// The re-dreaming loop of `train_detector`.
+#[pyclass(module = "dreamitate", frozen, get_all)]
+pub struct Redream {
+    /// The refined model folder.
+    path: PathBuf,
+    rounds: usize,
+    /// Crops cut into the bank over every round.
+    crops: usize,
+    /// Label → frames of view 0 with a confident detection, before the first round (``None``:
+    /// no round ran, every frame was covered) and after the last.
+    confident_frames_before: Option<BTreeMap<String, usize>>,
+    confident_frames_after: BTreeMap<String, usize>,
+    /// Frames of view 0 the coverage counts.
+    frames: Option<usize>,
+}
+
+#[pymethods]
+impl Redream {
+    fn __repr__(&self) -> String {
+        format!(
+            "Redream(rounds={}, crops={}, confident frames {:?} -> {:?})",
+            self.rounds, self.crops, self.confident_frames_before, self.confident_frames_after
+        )
+    }
+}
+
+/// What `train_detector` trained.
+#[pyclass(module = "dreamitate", frozen, get_all)]
+pub struct DetectorTraining {
+    /// The detector the rounds end with (``Detector.load`` reads it): the re-dreamed one where
+    /// ``redream_rounds`` asked for it, else the second round's.
+    path: PathBuf,
+    labels: Vec<String>,
+    /// The two training rounds, first on the bank alone, then with the clutter.
+    rounds: Vec<Py<DetectorRound>>,
+    /// Distractor crops cut from the demonstration: touching a task object (the arm or hand
+    /// holding it) and elsewhere; ``clutter_crops`` is their sum.
+    holder_crops: usize,
+    clutter_crops: usize,
+    /// Demonstration frames cut (every task object found confidently) and skipped.
+    clutter_frames: usize,
+    skipped_frames: usize,
+    /// Painted-out demonstration frames the second round dreams over.
+    scenes: usize,
+    redream: Option<Py<Redream>>,
+}
+
+#[pymethods]
+impl DetectorTraining {
+    fn __repr__(&self, py: Python<'_>) -> String {
+        let steps: Vec<u64> = self.rounds.iter().map(|r| r.borrow(py).steps).collect();
+        format!(
+            "DetectorTraining(path='{}', round steps {:?}, clutter crops {}, redream {})",
+            self.path.display(),
+            steps,
+            self.clutter_crops,
+            self.redream.is_some()
+        )
+    }
+}
+
+/// The pipeline's progress reports, handed on to the caller's callback.
+struct HookProgress<'h>(&'h Hook);
+
+impl dreamitate_pipeline::Progress for HookProgress<'_> {
+    fn update(&self, what: &str, done: u64, total: Option<u64>, _loss: Option<f64>) {
+        self.0.progress(what, done, total);
+    }
+
+    fn finish(&self, _what: &str) {}
+}
+
+/// Trains the instance detector as the command line's pipeline does, in its rounds (the same
+/// code as ``dreamitate quickstart``'s detector stages): a first round on
+/// images dreamed from ``bank`` (an :class:`ObjectBank` or its folder) over the empty scene of
+/// ``background`` (the episode :func:`record_background` writes, or its folder); then, with
+/// that detector, the clutter the demonstration ``demo`` (an :class:`Episode` or its folder,
+/// view 0 the background's camera) shows besides the task objects is cut into the bank as
+/// distractors and its frames, objects painted out, become backgrounds; a second round
+/// fine-tunes on those; ``redream_rounds`` rounds of re-dreaming (``redream_steps`` steps
+/// each) follow where the detector loses an object along the demonstration. ``steps`` is the
+/// budget of both rounds (a third for the first, as ``quickstart --detector-steps``);
+/// ``max_minutes`` caps their training time (``None``: no cap). The recipe is ``task``'s
+/// (default: the demonstration's task) or the TOML file ``recipe``. Every random choice
+/// follows ``seed``, so the same inputs give the command line's detector. Writes ``out``
+/// (one folder per stage). ``progress(stage, done, total)`` is called per step (stages
+/// ``"detector-bank"``, ``"clutter"``, ``"detector"``, ``"redream"``); a Ctrl-C or an
+/// exception from it stops the work at the next step (the re-dreaming loop at its end) and
+/// leaves no folder.
 #[pyfunction]
 #[pyo3(signature = (
-    bank, backgrounds, out, *, steps = 300, seed = 0, batch_size = None,
-    background_frames = vec![0], view = 0, config = None, overwrite = false, progress = None
+    demo, background, bank, out, *, task = None, steps = 2_400, seed = 0, max_minutes = None,
+    extra_demos = 0, redream_rounds = 0, redream_steps = 200, recipe = None, overwrite = false,
+    progress = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn train_detector(
     py: Python<'_>,
+    demo: &Bound<'_, PyAny>,
+    background: &Bound<'_, PyAny>,
     bank: &Bound<'_, PyAny>,
-    backgrounds: &Bound<'_, PyAny>,
     out: PathBuf,
+    task: Option<&str>,
     steps: u64,
     seed: u64,
-    batch_size: Option<usize>,
-    background_frames: Vec<usize>,
-    view: usize,
-    config: Option<PathBuf>,
+    max_minutes: Option<f64>,
+    extra_demos: usize,
+    redream_rounds: usize,
+    redream_steps: u64,
+    recipe: Option<PathBuf>,
     overwrite: bool,
     progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<DetectorTraining> {
+    let demo_dir = existing_path(demo, "demonstration")?;
+    let background_dir = existing_path(background, "background episode")?;
     let bank = bank_dir(bank)?;
-    let backgrounds = background_dirs(backgrounds)?;
-    let dream = dream_config(config)?;
+    let task: Option<TaskKind> = task
+        .map(|t| t.parse().map_err(PyValueError::new_err))
+        .transpose()?;
+    if let Some(r) = &recipe {
+        crate::must_exist(r, "recipe")?;
+    }
     must_not_exist(&out, overwrite)?;
-    if steps == 0 || batch_size == Some(0) {
+    if steps < 2 {
         return Err(PyValueError::new_err(
-            "steps and batch_size must be at least 1",
+            "steps must be at least 2 (one per round)",
         ));
     }
-    work::run(py, progress, |hook| -> WorkResult<_> {
-        let mut inputs = vec![bank.as_path()];
-        inputs.extend(backgrounds.iter().map(PathBuf::as_path));
+    if redream_rounds > 0 && redream_steps == 0 {
+        return Err(PyValueError::new_err("redream_steps must be at least 1"));
+    }
+    if max_minutes.is_some_and(|m| !(m.is_finite() && m > 0.0)) {
+        return Err(PyValueError::new_err(
+            "max_minutes must be a positive number of minutes (or None: no cap)",
+        ));
+    }
+    let trained = work::run(py, progress, |hook| -> WorkResult<_> {
+        let inputs = [demo_dir.as_path(), background_dir.as_path(), bank.as_path()];
         io::check_output_apart(&out, &inputs).map_err(msg)?;
+        let demo = Recording::open(&demo_dir).map_err(msg)?;
+        let background = Recording::open(&background_dir).map_err(msg)?;
+        let task = match task {
+            Some(t) => t,
+            None => demo
+                .meta()
+                .task
+                .parse()
+                .map_err(|e| format!("the demonstration's task: {e}; name it with task="))?,
+        };
+        let mut plan = TaskPlan::for_task(task, seed).map_err(msg)?;
+        if let Some(r) = &recipe {
+            plan.recipe = Recipe::load(r).map_err(msg)?;
+        }
+        plan.set_detector_steps(steps).map_err(msg)?;
+        plan.detector_max_minutes = max_minutes;
+        plan.extra_demos = extra_demos;
+        plan.redream_rounds = redream_rounds;
+        plan.redream_steps = redream_steps;
         let staged =
             io::StagedDir::create(&out, io::Existing::replace_if(overwrite)).map_err(msg)?;
-        let b = dreamitate_dream::ObjectBank::load(&bank).map_err(msg)?;
-        let frames =
-            load_backgrounds(&backgrounds, &background_frames, view, false).map_err(msg)?;
-        let (w, h) = ModelConfig::stride_size(frames[0].width(), frames[0].height());
-        let source = DreamSource::new(Dreamer::new(b, frames, dream, seed).map_err(msg)?);
-        let labels = SampleSource::labels(&source).to_vec();
-        let model = ModelConfig::new(labels.clone(), w, h);
-        let defaults = DetectTrainConfig::default();
-        let cfg = DetectTrainConfig {
-            budget: Budget::Steps(steps),
-            seed,
-            batch_size: batch_size.unwrap_or(defaults.batch_size),
-            ..defaults
-        };
-        let report =
-            dreamitate_detect::train(&source, model, cfg, staged.path(), Start::Fresh, &mut |p| {
-                hook.progress("train_detector", p.step, p.total_steps);
-                if hook.stopped() {
-                    ControlFlow::Break(())
-                } else {
-                    ControlFlow::Continue(())
-                }
-            })
-            .map_err(msg)?;
+        let reports = HookProgress(hook);
+        let mut stages = Stages::with_progress(staged.path(), &reports);
+        let rounds = artefacts::detector_rounds(
+            &mut stages,
+            &plan,
+            &DetectorInputs {
+                demo: &demo,
+                background: &background,
+                bank: &bank,
+                stop: Some(hook.stop_flag()),
+            },
+        )
+        .map_err(msg)?;
         if hook.stopped() {
             return Err(msg(Stopped));
         }
+        let labels = dreamitate_detect::store::read_config(&rounds.model)
+            .map_err(msg)?
+            .0
+            .labels;
+        // The folders once the staging folder is `out`.
+        let placed = |p: &std::path::Path| -> WorkResult<PathBuf> {
+            p.strip_prefix(staged.path())
+                .map(|rel| out.join(rel))
+                .map_err(|_| format!("{} is outside the output folder", p.display()))
+        };
+        let placed_rounds = (
+            placed(&rounds.first)?,
+            placed(&rounds.second)?,
+            placed(&rounds.model)?,
+            rounds
+                .redream
+                .as_ref()
+                .map(|(p, _)| placed(p))
+                .transpose()?,
+        );
         staged.commit().map_err(msg)?;
-        Ok(DetectorTraining {
-            path: out.clone(),
-            steps: report.steps,
-            first_loss: report.first_loss,
-            last_loss: report.last_loss,
-            seconds: report.elapsed_s,
-            labels,
-        })
+        Ok((rounds, placed_rounds, labels))
+    })?;
+    let (rounds, (first, second, model, redream_dir), labels) = trained;
+    let c = &rounds.clutter_figures;
+    let redream = match (rounds.redream, redream_dir) {
+        (Some((_, f)), Some(path)) => Some(Py::new(
+            py,
+            Redream {
+                path,
+                rounds: f.rounds,
+                crops: f.crops,
+                confident_frames_before: f.confident_frames_before.map(|v| v.into_iter().collect()),
+                confident_frames_after: f.confident_frames_after.into_iter().collect(),
+                frames: f.frames,
+            },
+        )?),
+        _ => None,
+    };
+    Ok(DetectorTraining {
+        path: model,
+        labels,
+        rounds: vec![
+            Py::new(
+                py,
+                DetectorRound::of(stage::FIRST_DETECTOR, first, &rounds.first_figures),
+            )?,
+            Py::new(
+                py,
+                DetectorRound::of(stage::DETECTOR, second, &rounds.second_figures),
+            )?,
+        ],
+        holder_crops: c.holders,
+        clutter_crops: c.distractors,
+        clutter_frames: c.frames,
+        skipped_frames: c.skipped_frames,
+        scenes: c.scenes,
+        redream,
     })
 }
 

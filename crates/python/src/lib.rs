@@ -109,6 +109,8 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(phi::states, m)?)?;
     m.add_function(wrap_pyfunction!(phi::reward, m)?)?;
     m.add_class::<learning::DetectorTraining>()?;
+    m.add_class::<learning::DetectorRound>()?;
+    m.add_class::<learning::Redream>()?;
     m.add_class::<learning::EmbeddingTraining>()?;
     m.add_class::<learning::Iteration>()?;
     m.add_class::<learning::LearnResult>()?;

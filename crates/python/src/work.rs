@@ -41,6 +41,11 @@ impl Hook {
         self.stop.load(Ordering::SeqCst)
     }
 
+    /// The stop flag itself, for library work that checks it between its own steps.
+    pub fn stop_flag(&self) -> &AtomicBool {
+        &self.stop
+    }
+
     /// Reports progress (dropped silently once the caller has gone).
     pub fn progress(&self, stage: &str, done: u64, total: Option<u64>) {
         let _ = self.updates.send(Update {
