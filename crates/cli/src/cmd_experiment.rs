@@ -118,6 +118,15 @@ pub struct ExperimentArgs {
     /// OUT/artefacts are reused as they are: give another --out for another sensor.
     #[arg(long, default_value = "ideal", value_name = "ideal|realsense|kinect")]
     sensor: dreamitate_core::SensorModel,
+    /// The room the recordings and the rollouts are seen in: `flat` (the plain table) or
+    /// `textured` (bundled photographs on the table and a back wall, and a light drawn from
+    /// the plan's seed, 0): the demonstration,
+    /// background, object frames, the truth method's copy, every run's training rollouts and
+    /// its held-out starts all in that one room. A given --demo keeps its own room, and
+    /// artefacts already under OUT/artefacts are reused as they are: give another --out for
+    /// another scene.
+    #[arg(long, default_value = "flat", value_name = "flat|textured")]
+    scene: dreamitate_sim::surfaces::SceneStyle,
     /// How often the dreamed images of a detector trained here show the task's carried
     /// object held from above by the arm or the hand (default: the task's plan, 0.4; see
     /// `DreamConfig::held_probability`).
@@ -203,6 +212,7 @@ fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
     plan.extra_demos = a.extra_demos;
     plan.redream_rounds = a.redream_rounds;
     plan.sensor.model = a.sensor;
+    plan.scene = a.scene;
     plan.detector_max_minutes = a.detector_max_minutes;
     if let Some(p) = a.held_probability {
         plan.recipe.dream.held_probability = p;

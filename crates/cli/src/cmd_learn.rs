@@ -181,6 +181,7 @@ impl LearnArgs {
             learn,
             options: None,
             appearance_components: self.appearance_components,
+            scene: None,
             start_xy: None,
             blob_colours: None,
         })

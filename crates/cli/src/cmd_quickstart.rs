@@ -28,6 +28,7 @@ use dreamitate_pipeline::{StageRecord, Stages, TaskPlan, plan, time_table};
 use dreamitate_sim::demo::{Mistake, MistakePolicy};
 use dreamitate_sim::env::{Env, EnvConfig};
 use dreamitate_sim::record::{self, Policy, RecordConfig};
+use dreamitate_sim::surfaces::SceneStyle;
 use dreamitate_sim::tasks::TaskKind;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -96,6 +97,12 @@ pub struct QuickstartArgs {
     /// published depth and colour errors are applied after rendering (`sim demo --help`).
     #[arg(long, default_value = "ideal", value_name = "ideal|realsense|kinect")]
     sensor: SensorModel,
+    /// The room every recording and rollout is seen in: `flat` (the plain speckled table) or
+    /// `textured` (a bundled photograph on the table and another on a wall behind it, and the
+    /// light's direction and intensity, all drawn from --seed): the demonstration, background, trials, learning rollouts and test
+    /// starts are all seen in that one room (`sim demo --help`).
+    #[arg(long, default_value = "flat", value_name = "flat|textured")]
+    scene: SceneStyle,
 }
 
 const TASK: TaskKind = TaskKind::BlockOnBlock;
@@ -144,6 +151,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     plan.extra_demos = a.extra_demos;
     plan.redream_rounds = a.redream_rounds;
     plan.sensor.model = a.sensor;
+    plan.scene = a.scene;
     let bars = progress::Bars::default();
     let mut st = Stages::with_progress(&a.out, &bars);
     let demo = artefacts::demo(&mut st, &plan)?;
@@ -165,7 +173,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         trial_wrong: trial_dir.join("wrong"),
     };
     st.run(TRIALS, "record a correct and a wrong trial", |_| {
-        staged(stage_trials(&paths, a.seed, a.sensor))
+        staged(stage_trials(&paths, &plan))
     })?;
     st.run(EVAL, "evaluate the detector", |dir| {
         staged(stage_eval(&paths, dir))
@@ -174,7 +182,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
         staged(stage_reward(&paths, dir))
     })?;
     st.run(LEARN, "learn with PILQR", |dir| {
-        staged(stage_learn(&paths, &a, dir))
+        staged(stage_learn(&paths, &a, &plan, dir))
     })?;
     let report = render_report(&a, st.records(), total.elapsed().as_secs_f64())?;
     io::write_atomic(&a.out.join("report.md"), report.as_bytes())?;
@@ -207,12 +215,12 @@ fn stage_bank_eval(
         &EnvConfig::default(),
         plan.seed,
         background.num_frames() - empty,
-        &RecordConfig {
+        &plan.in_room(RecordConfig {
             overwrite: true,
             sensor: plan.sensor.model,
             empty_frames: empty,
             ..RecordConfig::default()
-        },
+        }),
         &truth_dir,
         &|_, _| {},
     )?;
@@ -257,6 +265,14 @@ struct Settings {
     samples: usize,
     eval_starts: usize,
     sensor: SensorModel,
+    /// Left out when flat, so the file of a flat folder is the one the builds before the
+    /// setting wrote (and theirs resume as flat).
+    #[serde(default, skip_serializing_if = "is_flat")]
+    scene: SceneStyle,
+}
+
+fn is_flat(s: &SceneStyle) -> bool {
+    *s == SceneStyle::Flat
 }
 
 /// Settings files from before the version field (version 1): the same flags, the sensor
@@ -291,6 +307,7 @@ impl Settings {
             samples: a.samples,
             eval_starts: a.eval_starts,
             sensor: a.sensor,
+            scene: a.scene,
         }
     }
 
@@ -331,13 +348,20 @@ impl Settings {
             samples: old.samples,
             eval_starts: old.eval_starts,
             sensor: old.sensor.unwrap_or(SensorModel::Ideal),
+            scene: SceneStyle::Flat,
         }
     }
 
-    /// Each flag whose value differs from `kept`'s, as `--flag now (the folder's: kept)`.
+    /// Each flag whose value differs from `kept`'s, as `--flag now (the folder's: kept)`; a
+    /// setting left out of the file (the flat scene) reads as its default.
     fn differences(&self, kept: &Self) -> anyhow::Result<Vec<String>> {
-        let now = serde_json::to_value(self)?;
-        let kept = serde_json::to_value(kept)?;
+        let full = |s: &Self| -> anyhow::Result<serde_json::Value> {
+            let mut v = serde_json::to_value(s)?;
+            v["scene"] = serde_json::to_value(s.scene)?;
+            Ok(v)
+        };
+        let now = full(self)?;
+        let kept = full(kept)?;
         Ok(now
             .as_object()
             .into_iter()
@@ -380,15 +404,16 @@ fn check_settings(a: &QuickstartArgs) -> anyhow::Result<()> {
 
 /// The correct trial is a second demonstration from another start and the wrong one the
 /// simulator's "beside" mistake from the same start; two views each, so the detector is also
-/// evaluated on a view it never saw dreamed backgrounds of.
-fn stage_trials(p: &Paths, seed: u64, sensor: SensorModel) -> anyhow::Result<TrialsFigures> {
+/// evaluated on a view it never saw dreamed backgrounds of. Both in the demonstration's room.
+fn stage_trials(p: &Paths, plan: &TaskPlan) -> anyhow::Result<TrialsFigures> {
     let cfg = EnvConfig::default();
-    let rec = RecordConfig {
+    let seed = plan.seed;
+    let rec = plan.in_room(RecordConfig {
         views: 2,
         overwrite: true,
-        sensor,
+        sensor: plan.sensor.model,
         ..RecordConfig::default()
-    };
+    });
     // The reward check compares the two, so each must have done what it was recorded for.
     let ok = record::record_demo(TASK, &cfg, seed + 1, &rec, &p.trial_ok, &|_, _| {})?
         .expect_success(true)
@@ -548,52 +573,33 @@ fn stage_reward(p: &Paths, dir: &Path) -> anyhow::Result<RewardFigures> {
 
 // Imitation with PILQR, perception in the loop.
 
-/// Learns with the detector in the loop, the method's only perception.
-fn stage_learn(p: &Paths, a: &QuickstartArgs, dir: &Path) -> anyhow::Result<LearnFigures> {
-    learn_with(p, a, dir, dreamitate_imitate::run::PerceptionKind::Detector)
+/// Learns with the detector in the loop, the method's only perception, in the recordings' room.
+fn stage_learn(
+    p: &Paths,
+    a: &QuickstartArgs,
+    plan: &TaskPlan,
+    dir: &Path,
+) -> anyhow::Result<LearnFigures> {
+    learn_with(
+        p,
+        a,
+        plan,
+        dir,
+        dreamitate_imitate::run::PerceptionKind::Detector,
+    )
 }
 
 fn learn_with(
     p: &Paths,
     a: &QuickstartArgs,
+    plan: &TaskPlan,
     dir: &Path,
     perception: dreamitate_imitate::run::PerceptionKind,
 ) -> anyhow::Result<LearnFigures> {
-    use dreamitate_embed::track::Tracking;
-    use dreamitate_imitate::agent::{Split, Starts, evaluate_split_rendered};
-    use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
-    use dreamitate_imitate::run::{RunSpec, save_run, setup, tracker_for};
-    let spec = RunSpec {
-        task: TASK,
-        demo: p.demo.clone(),
-        view: 0,
-        fused_views: Vec::new(),
-        perception,
-        detector: Some(p.detector.clone()),
-        // φ is the detector's centroids alone (`experiment`'s ours-spatial), which measured
-        // better than ours with the appearance entries on Block-on-Block, the quickstart's
-        // task (the pipeline's artefacts, 10 seeds, 3 updates, both with carried tracking: 86 ± 21
-        // against 68 ± 34 %): the appearance entries are the part of φ fifteen rollouts
-        // predict worst. The embedding still gives the reward curves above.
-        embedding: None,
-        state: StateConfig {
-            appearance: false,
-            tracking: Tracking::Kalman(tracker_for(perception)),
-            ..StateConfig::default()
-        },
-        start_radius: 0.10,
-        starts: Starts::Random,
-        learn: LearnConfig {
-            iterations: a.iterations,
-            samples: a.samples,
-            seed: a.seed,
-            ..LearnConfig::default()
-        },
-        options: Some(EnvConfig::default().options),
-        appearance_components: None,
-        start_xy: p.start_xy.clone(),
-        blob_colours: None,
-    };
+    use dreamitate_imitate::agent::{Split, evaluate_split_rendered};
+    use dreamitate_imitate::learn::{IterationRecord, learn};
+    use dreamitate_imitate::run::{save_run, setup};
+    let spec = learn_spec(p, a, plan, perception);
     let mut s = setup(&spec)?;
     let cfg = &spec.learn;
     let (cost, init) = s.problem(cfg, a.seed)?;
@@ -634,6 +640,52 @@ fn learn_with(
         per_iteration: per_iteration.join("; "),
         perception,
     })
+}
+
+/// The learning run of the quickstart: the detector (or `perception`) in the loop, in the
+/// recordings' room.
+fn learn_spec(
+    p: &Paths,
+    a: &QuickstartArgs,
+    plan: &TaskPlan,
+    perception: dreamitate_imitate::run::PerceptionKind,
+) -> dreamitate_imitate::run::RunSpec {
+    use dreamitate_embed::track::Tracking;
+    use dreamitate_imitate::agent::Starts;
+    use dreamitate_imitate::learn::LearnConfig;
+    use dreamitate_imitate::run::{RunSpec, tracker_for};
+    RunSpec {
+        task: TASK,
+        demo: p.demo.clone(),
+        view: 0,
+        fused_views: Vec::new(),
+        perception,
+        detector: Some(p.detector.clone()),
+        // φ is the detector's centroids alone (`experiment`'s ours-spatial), which measured
+        // better than ours with the appearance entries on Block-on-Block, the quickstart's
+        // task (the pipeline's artefacts, 10 seeds, 3 updates, both with carried tracking: 86 ± 21
+        // against 68 ± 34 %): the appearance entries are the part of φ fifteen rollouts
+        // predict worst. The embedding still gives the reward curves above.
+        embedding: None,
+        state: StateConfig {
+            appearance: false,
+            tracking: Tracking::Kalman(tracker_for(perception)),
+            ..StateConfig::default()
+        },
+        start_radius: 0.10,
+        starts: Starts::Random,
+        learn: LearnConfig {
+            iterations: a.iterations,
+            samples: a.samples,
+            seed: a.seed,
+            ..LearnConfig::default()
+        },
+        options: Some(EnvConfig::default().options),
+        appearance_components: None,
+        scene: plan.room(),
+        start_xy: p.start_xy.clone(),
+        blob_colours: None,
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -680,8 +732,12 @@ fn render_report(
     let mut r = String::new();
     let _ = writeln!(
         r,
-        "# dreamitate quickstart: Block-on-Block (seed {})\n",
-        a.seed
+        "# dreamitate quickstart: Block-on-Block (seed {}{})\n",
+        a.seed,
+        match a.scene {
+            SceneStyle::Flat => "",
+            SceneStyle::Textured => ", textured room",
+        }
     );
     let (table, sum) = time_table(records, "from an earlier run (--resume)");
     let _ = writeln!(
@@ -917,6 +973,7 @@ mod tests {
             samples: 1,
             eval_starts: 1,
             sensor: SensorModel::Ideal,
+            scene: SceneStyle::Flat,
         }
     }
 
@@ -1200,6 +1257,87 @@ mod tests {
         let e = Settings::read(&path).unwrap_err().to_string();
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(e.contains("unknown field `camera`"), "{e}");
+    }
+
+    /// A textured quickstart keeps its scene in its settings (a flat one writes the file of
+    /// the builds before the setting), records its trials in the demonstration's room (the
+    /// table photograph and light of the demonstration's seed, not the trials' own) and
+    /// learns in that room; a flat one's learning run names no room, as before.
+    #[test]
+    fn a_textured_quickstart_records_its_trials_and_learns_in_the_demonstrations_room() {
+        use dreamitate_imitate::run::{PerceptionKind, Room, scene_of};
+        use dreamitate_sim::world::TABLE_ID;
+        let dir = settings_dir("room");
+        let textured = QuickstartArgs {
+            out: dir.clone(),
+            scene: SceneStyle::Textured,
+            ..args()
+        };
+        check_settings(&textured).unwrap();
+        let kept: serde_json::Value = io::read_json(&dir.join(SETTINGS)).unwrap();
+        assert_eq!(kept["scene"], "textured");
+        let e = check_settings(&QuickstartArgs {
+            out: dir.clone(),
+            ..args()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(r#"--scene "flat" (the folder's: "textured")"#),
+            "{e}"
+        );
+        let mut plan = TaskPlan::for_task(TASK, textured.seed).unwrap();
+        plan.scene = textured.scene;
+        let paths = Paths {
+            demo: dir.join("demo"),
+            start_xy: None,
+            detector: dir.join("detector"),
+            embedding: dir.join("embedding"),
+            trial_ok: dir.join("correct"),
+            trial_wrong: dir.join("wrong"),
+        };
+        stage_trials(&paths, &plan).unwrap();
+        // The demonstration's room: a recording of its seed in the textured scene.
+        let rec = RecordConfig {
+            scene: SceneStyle::Textured,
+            ..RecordConfig::default()
+        };
+        let env = EnvConfig::default();
+        record::record_demo(TASK, &env, plan.seed, &rec, &paths.demo, &|_, _| {}).unwrap();
+        let demo = Episode::open(&paths.demo).unwrap();
+        let (demo_rgb, demo_mask) = (demo.frame(0, 0).unwrap(), demo.instance(0, 0).unwrap());
+        let demo_mask = demo_mask.unwrap();
+        for trial in [&paths.trial_ok, &paths.trial_wrong] {
+            let ep = Episode::open(trial).unwrap();
+            assert_eq!(ep.meta().seed, Some(plan.seed + 1));
+            assert_eq!(scene_of(&ep), (SceneStyle::Textured, plan.seed));
+            let (rgb, mask) = (ep.frame(0, 0).unwrap(), ep.instance(0, 0).unwrap().unwrap());
+            let (mut both, mut same) = (0usize, 0usize);
+            for y in 0..rgb.height() {
+                for x in 0..rgb.width() {
+                    if mask.get(x, y) == TABLE_ID && demo_mask.get(x, y) == TABLE_ID {
+                        both += 1;
+                        same += usize::from(
+                            rgb.rgb().get_pixel(x, y) == demo_rgb.rgb().get_pixel(x, y),
+                        );
+                    }
+                }
+            }
+            assert!(
+                both > 1000 && same as f64 > 0.99 * both as f64,
+                "{same} of {both}"
+            );
+        }
+        let spec = learn_spec(&paths, &textured, &plan, PerceptionKind::Detector);
+        let room = Room {
+            style: SceneStyle::Textured,
+            seed: plan.seed,
+        };
+        assert_eq!(spec.scene, Some(room));
+        plan.scene = SceneStyle::Flat;
+        let flat = learn_spec(&paths, &args(), &plan, PerceptionKind::Detector);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(flat.scene, None);
     }
 
     #[test]

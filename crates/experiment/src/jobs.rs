@@ -29,8 +29,8 @@ use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate_split};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{
-    EVALUATION_FILE, PerceptionKind, RunSpec, demonstration_perception_error, save_run, setup,
-    write_rendered_rollouts,
+    EVALUATION_FILE, PerceptionKind, Room, RunSpec, demonstration_perception_error, save_run,
+    setup, write_rendered_rollouts,
 };
 use dreamitate_pipeline::{Progress, StageRecord, Stages, TaskPlan, artefacts, plan as recipe};
 use dreamitate_sim::tasks::TaskOptions;
@@ -315,6 +315,10 @@ pub struct Inputs {
     /// The trials' scene options (distractors, occluders, black-out), when built here; a
     /// given demonstration's own otherwise.
     pub options: Option<TaskOptions>,
+    /// The room the runs' rollouts are seen in, when built here and textured (a camera-only
+    /// demonstration keeps no record of it); a given demonstration's own otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<Room>,
     /// The blob baseline's colours, from the object bank, when built here; a given
     /// demonstration's record of its objects otherwise.
     pub blob_colours: Option<Vec<BlobColour>>,
@@ -360,6 +364,7 @@ fn shared(cfg: &ExperimentConfig, stages: &mut Stages) -> Result<Inputs> {
                 demo_truth: truth,
                 start_xy: artefacts::demo_start_xy(stages)?,
                 options: Some(cfg.plan.scene(cfg.plan.recipe.demonstrator).options),
+                scene: cfg.plan.room(),
                 blob_colours: colours,
                 ..Inputs::default()
             }
@@ -456,14 +461,14 @@ fn record_truth_copy(plan: &TaskPlan, out: &Path) -> Result<()> {
         plan.task(),
         &plan.scene(plan.recipe.demonstrator),
         plan.seed,
-        &RecordConfig {
+        &plan.in_room(RecordConfig {
             views: recipe::DEMO_VIEWS,
             fps: Some(recipe::DEMO_FPS),
             overwrite: true,
             sensor: plan.sensor.model,
             jpeg_quality: plan.sensor.jpeg_quality,
             ..RecordConfig::default()
-        },
+        }),
         out,
         &|_, _| {},
     )?;
@@ -642,6 +647,7 @@ fn spec_of(
         starts: Starts::Random,
         learn,
         options: inputs.options.clone(),
+        scene: inputs.scene,
         appearance_components: (r.appearance_components > 0).then_some(r.appearance_components),
         start_xy: inputs.start_xy.clone(),
         blob_colours: inputs.blob_colours.clone(),
@@ -745,6 +751,8 @@ fn one_run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dreamitate_imitate::agent::HELD_OUT_BIT;
+    use dreamitate_imitate::robot::Robot;
 
     #[test]
     fn a_failed_runs_record_reads_back_with_its_nans() {
@@ -768,5 +776,139 @@ mod tests {
             "ours-spatial-d2-s4"
         );
         assert_eq!(run_name(Method::Blob, None, 4), "blob-s4");
+    }
+
+    /// Of the pixels where both frames show the table (`truth`'s instance image and the
+    /// rollout's segmentation), the fraction with the same colour in `frame` and the rollout.
+    fn same_table_colour(
+        robot: &mut dyn Robot,
+        frame: &dreamitate_core::Frame,
+        truth: &dreamitate_core::InstanceImage,
+    ) -> f64 {
+        use dreamitate_sim::world::TABLE_ID;
+        robot.reset(HELD_OUT_BIT | 11).unwrap();
+        let view = robot.observe().unwrap().views.remove(0);
+        let seg = view.segmentation.expect("the simulator segments its views");
+        let (mut both, mut same) = (0usize, 0usize);
+        for y in 0..frame.height() {
+            for x in 0..frame.width() {
+                if seg.image.get(x, y) == TABLE_ID && truth.get(x, y) == TABLE_ID {
+                    both += 1;
+                    same += usize::from(
+                        view.frame.rgb().get_pixel(x, y) == frame.rgb().get_pixel(x, y),
+                    );
+                }
+            }
+        }
+        assert!(both > 1000, "{both} table pixels in both frames");
+        same as f64 / both as f64
+    }
+
+    /// A textured experiment records its demonstration and background camera-only (no record
+    /// of the room in them) and still hands the room to its runs: a run's rollouts show the
+    /// demonstration's table photograph under its light; the flat plan's runs name no room,
+    /// as before.
+    #[test]
+    fn a_textured_experiments_runs_roll_out_in_the_demonstrations_room() {
+        use dreamitate_embed::track::Tracking;
+        use dreamitate_imitate::agent::Split;
+        use dreamitate_imitate::run::{Room, scene_of, setup_with_robots};
+        use dreamitate_sim::surfaces::SceneStyle;
+        use dreamitate_sim::tasks::TaskKind;
+        let tmp = tempfile::tempdir().unwrap();
+        let mut plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
+        plan.scene = SceneStyle::Textured;
+        let tracking = Tracking::HoldLast;
+        let cfg = ExperimentConfig {
+            task: TaskKind::BlockOnBlock,
+            methods: vec![Method::Blob],
+            seeds: 1,
+            detector_seeds: 0,
+            iterations: 1,
+            samples: 3,
+            eval_starts: 1,
+            split: Split::Validation,
+            demo: None,
+            detector: None,
+            embedding: None,
+            frame_embedding: None,
+            plan,
+            runs: crate::config::RunSettings {
+                appearance_weight: 0.01,
+                appearance_components: 2,
+                min_score: 0.5,
+                final_weight: LearnConfig::default().final_weight,
+                tracking: crate::config::TrackingByPerception {
+                    detector: tracking,
+                    segmentation: tracking,
+                    blob: tracking,
+                },
+                fused_views: Vec::new(),
+            },
+            out: tmp.path().to_owned(),
+        };
+        let mut stages = Stages::new(tmp.path().join("artefacts"));
+        let inputs = shared(&cfg, &mut stages).unwrap();
+        let spec = spec_of(&cfg, &inputs, Method::Blob, None, 0).unwrap();
+        let room = Room {
+            style: SceneStyle::Textured,
+            seed: 0,
+        };
+        assert_eq!(spec.scene, Some(room));
+        let demo = dreamitate_core::Episode::open(&inputs.demo).unwrap();
+        assert_eq!(scene_of(&demo).0, SceneStyle::Flat, "camera-only");
+        // The truth method's copy is the demonstration's pixels, and knows its room.
+        let truth = dreamitate_core::Episode::open(&inputs.demo_truth).unwrap();
+        assert_eq!(scene_of(&truth), (room.style, room.seed));
+        let first = demo.frame(0, 0).unwrap();
+        assert_eq!(first, truth.frame(0, 0).unwrap());
+        let mask = truth.instance(0, 0).unwrap().unwrap();
+        // The bank's background episode (its empty table) was recorded in the same room.
+        let bg_dir = stages.dir(artefacts::stage::BACKGROUND).join("episode");
+        let empty = dreamitate_core::Episode::open(&bg_dir)
+            .unwrap()
+            .frame(0, 0)
+            .unwrap();
+        let (mut table, mut same) = (0usize, 0usize);
+        for y in 0..first.height() {
+            for x in 0..first.width() {
+                if mask.get(x, y) == dreamitate_sim::world::TABLE_ID {
+                    table += 1;
+                    same += usize::from(empty.rgb().get_pixel(x, y) == first.rgb().get_pixel(x, y));
+                }
+            }
+        }
+        assert!(same as f64 > 0.95 * table as f64, "{same} of {table}");
+        let robot_of = |spec: &RunSpec| {
+            let mut made = None;
+            setup_with_robots(spec, |sim| {
+                made = Some(sim().unwrap());
+                sim
+            })
+            .unwrap();
+            made.expect("the setup asks for its robots")
+        };
+        let in_the_room = same_table_colour(&mut *robot_of(&spec), &first, &mask);
+        assert!(in_the_room > 0.99, "{in_the_room}");
+        // The flat plan's spec names no room (its run.json is an earlier build's) and reads
+        // the camera-only demonstration's: flat, not this table.
+        let flat_cfg = ExperimentConfig {
+            plan: TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap(),
+            ..cfg.clone()
+        };
+        let flat = spec_of(
+            &flat_cfg,
+            &Inputs {
+                scene: flat_cfg.plan.room(),
+                ..inputs
+            },
+            Method::Blob,
+            None,
+            0,
+        )
+        .unwrap();
+        assert_eq!(flat.scene, None);
+        let flat_table = same_table_colour(&mut *robot_of(&flat), &first, &mask);
+        assert!(flat_table < 0.2, "{flat_table}");
     }
 }

@@ -165,6 +165,21 @@ pub struct RunSpec {
     /// [`crate::reduce`]); `None` keeps them all (the paper's state).
     #[serde(default)]
     pub appearance_components: Option<usize>,
+    /// The room the rollouts are seen in; `None` takes the demonstration's record of it
+    /// ([`scene_of`]), which a camera-only recording does not keep (it reads as flat): a
+    /// pipeline that recorded a textured demonstration camera-only names its room here, so
+    /// trials are set up in the room the demonstration was recorded in. Left out of `run.json`
+    /// when `None`, as every run written before the field was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<Room>,
+}
+
+/// A simulated room: the scene style and the seed its photographs and light are drawn from
+/// (`dreamitate_sim::surfaces`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Room {
+    pub style: SceneStyle,
+    pub seed: u64,
 }
 
 impl Serialize for RunSpec {
@@ -220,7 +235,8 @@ pub fn task_options_of(episode: &Episode) -> TaskOptions {
 }
 
 /// The scene a simulated episode was recorded in (`episode.json`'s `extra.scene`, flat where
-/// absent) and the seed its photographs and light were drawn from.
+/// absent) and the seed its photographs and light were drawn from (`extra.scene_seed` where
+/// it was recorded in another episode's room, else its own seed).
 pub fn scene_of(episode: &Episode) -> (SceneStyle, u64) {
     let meta = episode.meta();
     let style = meta
@@ -229,7 +245,8 @@ pub fn scene_of(episode: &Episode) -> (SceneStyle, u64) {
         .and_then(|v| v.as_str())
         .and_then(|v| v.parse().ok())
         .unwrap_or(SceneStyle::Flat);
-    (style, meta.seed.unwrap_or(0))
+    let seed = meta.extra.get("scene_seed").and_then(|v| v.as_u64());
+    (style, seed.or(meta.seed).unwrap_or(0))
 }
 
 /// A ready-to-run imitation problem.
@@ -449,7 +466,9 @@ pub fn setup_with_robots(
         });
     let cameras = demo.cameras.clone();
     let sensor = demo.sensor;
-    let (scene, scene_seed) = scene_of(&episode);
+    let (scene, scene_seed) = spec
+        .scene
+        .map_or_else(|| scene_of(&episode), |r| (r.style, r.seed));
     let kind = spec.task;
     let sim = move || -> Result<Box<dyn Robot>> {
         let robot = SimRobot::new(kind, env_config.clone(), cameras.clone(), region.clone())?
@@ -646,6 +665,7 @@ mod tests {
             learn: LearnConfig::default(),
             options: None,
             appearance_components: None,
+            scene: None,
             start_xy: None,
             blob_colours: None,
         }
@@ -752,6 +772,35 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing field `state`"), "{e}");
+    }
+
+    /// A `run.json` written before runs named their room loads without one (the
+    /// demonstration's record, flat for a camera-only one), and a run without a room writes
+    /// no `scene` key, so its file is the one an earlier build wrote; a named room reads back.
+    #[test]
+    fn a_run_without_a_room_takes_the_demonstrations_and_a_named_one_reads_back() {
+        let old = include_str!("../tests/data/run-before-one-tracking-setting.json");
+        assert!(!old.contains("\"scene\""));
+        let spec: RunSpec = serde_json::from_str(old).unwrap();
+        assert_eq!(spec.scene, None);
+        let json = serde_json::to_value(&spec).unwrap();
+        assert!(json.get("scene").is_none(), "{json}");
+        let textured = RunSpec {
+            scene: Some(Room {
+                style: SceneStyle::Textured,
+                seed: 7,
+            }),
+            ..spec
+        };
+        let json = serde_json::to_value(&textured).unwrap();
+        assert_eq!(
+            json["scene"],
+            serde_json::json!({"style": "textured", "seed": 7})
+        );
+        assert_eq!(serde_json::from_value::<RunSpec>(json).unwrap(), textured);
+        let bad = serde_json::json!({"style": "shiny", "seed": 7});
+        let e = serde_json::from_value::<Room>(bad).unwrap_err().to_string();
+        assert!(e.contains("shiny"), "{e}");
     }
 
     #[cfg(unix)]

@@ -42,6 +42,7 @@ fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
         learn,
         options: None,
         appearance_components: None,
+        scene: None,
         start_xy: None,
         blob_colours: None,
     }

@@ -3,8 +3,13 @@
 //! so the learner's rollouts are perceived in the scene its detector was trained for.
 
 use dreamitate_core::Episode;
+use dreamitate_embed::blob::colours_from_meta;
+use dreamitate_embed::state::StateConfig;
+use dreamitate_embed::track::Tracking;
+use dreamitate_imitate::agent::Starts;
+use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::robot::{Robot, SimRobot};
-use dreamitate_imitate::run::scene_of;
+use dreamitate_imitate::run::{PerceptionKind, Room, RunSpec, scene_of, setup_with_robots};
 use dreamitate_sim::env::EnvConfig;
 use dreamitate_sim::record::{RecordConfig, record_demo};
 use dreamitate_sim::surfaces::SceneStyle;
@@ -12,7 +17,7 @@ use dreamitate_sim::tasks::TaskKind;
 use dreamitate_sim::world::TABLE_ID;
 
 /// Of the pixels where both frames show the table, the fraction with the same colour.
-fn same_table_colour(robot: &mut SimRobot, episode: &Episode) -> f64 {
+fn same_table_colour(robot: &mut dyn Robot, episode: &Episode) -> f64 {
     robot.reset(11).unwrap();
     let view = robot.observe().unwrap().views.remove(0);
     let seg = view.segmentation.expect("the simulator segments its views");
@@ -74,4 +79,73 @@ fn rollouts_see_the_table_and_light_of_a_textured_demonstration() {
         flat < 0.2 && other_room < 0.5,
         "flat {flat}, other room {other_room}"
     );
+}
+
+/// The robot a run of `spec` rolls out on (what learning and the held-out evaluation use).
+fn robot_of(spec: &RunSpec) -> Box<dyn Robot> {
+    let mut made = None;
+    setup_with_robots(spec, |sim| {
+        made = Some(sim().unwrap());
+        sim
+    })
+    .unwrap();
+    made.expect("the setup asks for its robots")
+}
+
+#[test]
+fn a_camera_only_textured_demonstration_hands_its_room_over_through_the_run_spec() {
+    let dir = tempfile::tempdir().unwrap();
+    let seed = 5;
+    let rec = RecordConfig {
+        scene: SceneStyle::Textured,
+        ..RecordConfig::default()
+    };
+    let record = |name: &str, camera_only: bool| {
+        let out = dir.path().join(name);
+        let rec = RecordConfig {
+            camera_only,
+            ..rec.clone()
+        };
+        let env = EnvConfig::default();
+        record_demo(TaskKind::BlockOnBlock, &env, seed, &rec, &out, &|_, _| {}).unwrap();
+        Episode::open(&out).unwrap()
+    };
+    // What the pipeline records (no ground truth, so no record of the room) and, for the
+    // table's mask alone, the same recording with its ground truth: the same pixels.
+    let camera_only = record("camera-only", true);
+    let truth = record("truth", false);
+    assert_eq!(camera_only.frame(0, 0).unwrap(), truth.frame(0, 0).unwrap());
+    assert_eq!(scene_of(&camera_only).0, SceneStyle::Flat);
+    let labels = truth.meta().labels.clone();
+    let spec = |scene: Option<Room>| RunSpec {
+        task: TaskKind::BlockOnBlock,
+        demo: dir.path().join("camera-only"),
+        view: 0,
+        fused_views: Vec::new(),
+        perception: PerceptionKind::Blob,
+        detector: None,
+        embedding: None,
+        state: StateConfig {
+            tracking: Tracking::HoldLast,
+            ..StateConfig::default()
+        },
+        start_radius: 0.1,
+        starts: Starts::Random,
+        learn: LearnConfig::default(),
+        options: None,
+        appearance_components: None,
+        scene,
+        start_xy: None,
+        blob_colours: Some(colours_from_meta(truth.meta(), &labels).unwrap()),
+    };
+    let room = Room {
+        style: SceneStyle::Textured,
+        seed,
+    };
+    let in_the_room = same_table_colour(&mut *robot_of(&spec(Some(room))), &truth);
+    // A spec without a room (every run.json before the field) reads the camera-only
+    // demonstration's: none, the flat table.
+    let flat = same_table_colour(&mut *robot_of(&spec(None)), &truth);
+    assert!(in_the_room > 0.99, "{in_the_room}");
+    assert!(flat < 0.2, "{flat}");
 }

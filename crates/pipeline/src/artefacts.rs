@@ -128,16 +128,15 @@ pub fn model_dir(stages: &Stages, name: &str) -> PathBuf {
 
 /// What a real camera and robot give, through the plan's sensor model, in the plan's room.
 fn camera_only(plan: &TaskPlan, views: usize, fps: Option<f64>) -> RecordConfig {
-    RecordConfig {
+    plan.in_room(RecordConfig {
         views,
         fps,
         overwrite: true,
         camera_only: true,
         sensor: plan.sensor.model,
         jpeg_quality: plan.sensor.jpeg_quality,
-        scene: plan.scene,
         ..RecordConfig::default()
-    }
+    })
 }
 
 /// Records the demonstration camera-only (several views, dense frames) and opens it.
@@ -435,6 +434,7 @@ fn figures_of<F: serde::de::DeserializeOwned>(stages: &Stages, name: &str) -> Re
 /// The detector's first round on the pipeline's own background and bank ([`first_round`]).
 pub fn first_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let bg = background(stages, plan)?;
+    let bank_dir = bank(stages, plan)?;
     first_round(stages, plan, &bg, &bank_dir, None)
 }
 
@@ -447,7 +447,6 @@ pub fn first_round(
     bank_dir: &Path,
     stop: Option<&AtomicBool>,
 ) -> Result<PathBuf> {
-    let bank_dir = bank(stages, plan)?;
     let out = model_dir(stages, stage::FIRST_DETECTOR);
     let progress = stages.progress();
     stages.run(
@@ -469,8 +468,8 @@ pub fn first_round(
                 None,
                 &out,
                 cap,
-                stop,
                 progress,
+                stop,
             )?;
             Ok(detector_figures(&run, cap, 1))
         },
@@ -489,6 +488,7 @@ pub fn clutter(stages: &mut Stages, plan: &TaskPlan) -> Result<(PathBuf, PathBuf
     let demo = demo(stages, plan)?;
     let bg = background(stages, plan)?;
     let bank_dir = bank(stages, plan)?;
+    let first = first_detector(stages, plan)?;
     let inputs = DetectorInputs {
         demo: &demo,
         background: &bg,
@@ -511,7 +511,6 @@ pub fn clutter_round(
         bank: bank_dir,
         stop,
     } = *inputs;
-    let first = first_detector(stages, plan)?;
     let out_bank = stages.dir(stage::CLUTTER).join("bank");
     let out_scenes = stages.dir(stage::CLUTTER).join("scenes");
     let progress = stages.progress();
@@ -531,10 +530,10 @@ pub fn clutter_round(
                     EffectorKind::Robot
                 } else {
                     EffectorKind::Hand
+                };
                 if stopped(stop) {
                     return Err(PipelineError::Stopped);
                 }
-                };
                 let ep_dir = dir.join(format!("extra-{k}"));
                 record::record_demo(
                     plan.task(),
@@ -560,10 +559,10 @@ pub fn clutter_round(
                     )));
                 }
                 let rests = rest_boxes(&detector, rec, carried)?;
+                for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
                     if stopped(stop) {
                         return Err(PipelineError::Stopped);
                     }
-                for f in (0..rec.num_frames()).step_by(SCENE_EVERY) {
                     let frame = rec.frame(0, f)?;
                     let Some((explained, elsewhere)) =
                         explained_objects(&detector, &frame, rec.labels(), &rests)?
@@ -783,6 +782,7 @@ fn second_round_backgrounds(
 pub fn detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
     let bg = background(stages, plan)?;
     let first = first_detector(stages, plan)?;
+    let (bank_dir, scenes) = clutter(stages, plan)?;
     second_round(stages, plan, &bg, &first, &bank_dir, &scenes, None)
 }
 
@@ -797,7 +797,6 @@ pub fn second_round(
     scenes: &Path,
     stop: Option<&AtomicBool>,
 ) -> Result<PathBuf> {
-    let (bank_dir, scenes) = clutter(stages, plan)?;
     let spent = stages
         .figures::<DetectorFigures>(stage::FIRST_DETECTOR)?
         .map_or(0.0, |f| f.train_seconds);
@@ -822,8 +821,8 @@ pub fn second_round(
                 Some(first),
                 &out,
                 cap,
-                stop,
                 progress,
+                stop,
             )?;
             Detector::load(&out)?;
             Ok(DetectorFigures {
@@ -890,10 +889,10 @@ pub fn redream_round(
                 },
                 dream: plan.recipe.dream.clone(),
                 seed: plan.detector_seed,
+            };
             if stopped(inputs.stop) {
                 return Err(PipelineError::Stopped);
             }
-            };
             let report = refine(
                 model,
                 inputs.demo,
@@ -911,10 +910,10 @@ pub fn redream_round(
                     );
                 },
             )?;
+            progress.finish(stage::REDREAM);
             if stopped(inputs.stop) {
                 return Err(PipelineError::Stopped);
             }
-            progress.finish(stage::REDREAM);
             io::write_json(&out.join("redream.json"), &report)?;
             let confident = |cov: &[dreamitate_detect::refine::Coverage]| {
                 cov.iter()
@@ -944,8 +943,8 @@ fn train_round(
     fine_tune: Option<&Path>,
     out: &Path,
     max_minutes: Option<f64>,
-    stop: Option<&AtomicBool>,
     progress: &dyn crate::progress::Progress,
+    stop: Option<&AtomicBool>,
 ) -> Result<DetectorRun> {
     let (w, h) = ModelConfig::stride_size(backgrounds[0].width(), backgrounds[0].height());
     let dreamer = Dreamer::new(bank, backgrounds, config, plan.detector_seed)?;
@@ -1016,8 +1015,8 @@ pub(crate) fn train_detector(
     cfg: TrainConfig,
     out: &Path,
     fine_tune: Option<&Path>,
-    stop: Option<&AtomicBool>,
     max_minutes: Option<f64>,
+    stop: Option<&AtomicBool>,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<DetectorRun> {
     if let Some(m) = max_minutes {
@@ -1031,14 +1030,14 @@ pub(crate) fn train_detector(
     } else {
         Start::Fresh
     };
-    let mut halted = false;
     let mut stopped_at = None;
+    let mut halted = false;
     let report = dreamitate_detect::train(source, model, cfg, out, start, &mut |p| {
+        on_step(p);
         if stopped(stop) {
             halted = true;
             return ControlFlow::Break(());
         }
-        on_step(p);
         // Not at the planned last step: its checkpoint is written after this call.
         let over = max_minutes.is_some_and(|m| p.elapsed_s >= m * 60.0);
         if over && p.total_steps != Some(p.step) {
@@ -1046,10 +1045,10 @@ pub(crate) fn train_detector(
             return ControlFlow::Break(());
         }
         ControlFlow::Continue(())
+    })?;
     if halted {
         return Err(PipelineError::Stopped);
     }
-    })?;
     if !out.join("train.json").exists() {
         return Err(PipelineError::Invalid(format!(
             "the detector's {}-minute cap stopped its training at step {} before its first \

@@ -5,7 +5,9 @@ use crate::error::{PipelineError, Result};
 use dreamitate_core::{SensorInfo, SensorModel};
 use dreamitate_detect::Budget;
 use dreamitate_dream::DreamConfig;
+use dreamitate_imitate::run::Room;
 use dreamitate_sim::env::EnvConfig;
+use dreamitate_sim::record::RecordConfig;
 use dreamitate_sim::surfaces::SceneStyle;
 use dreamitate_sim::tasks::{BlackOut, Occlusion, TaskKind, TaskOptions};
 use dreamitate_sim::world::EffectorKind;
@@ -170,6 +172,30 @@ impl TaskPlan {
         self.first_round_steps = first;
         self.detector_budget = Budget::Steps(total - first);
         Ok(())
+    }
+
+    /// `rec` recording in the plan's room: its scene style, with the table, wall and light
+    /// drawn from the plan's seed whatever the episode's own (a trial, an extra demonstration
+    /// of another seed), as every recording of one session is made at one table. Flat leaves
+    /// the pixels as they were.
+    pub fn in_room(&self, rec: RecordConfig) -> RecordConfig {
+        RecordConfig {
+            scene: self.scene,
+            scene_seed: Some(self.seed),
+            ..rec
+        }
+    }
+
+    /// The room a learner's rollouts are seen in, for its [`RunSpec`]'s `scene`: the
+    /// recordings' room where they are textured (a camera-only demonstration keeps no record
+    /// of it), `None` for flat, so a flat run's `run.json` is written as before.
+    ///
+    /// [`RunSpec`]: dreamitate_imitate::run::RunSpec
+    pub fn room(&self) -> Option<Room> {
+        (self.scene != SceneStyle::Flat).then_some(Room {
+            style: self.scene,
+            seed: self.seed,
+        })
     }
 
     /// The simulated scene a demonstrator of `effector` acts in.

@@ -617,6 +617,7 @@ pub fn learn(
         },
         options: None,
         appearance_components: None,
+        scene: None,
         start_xy: None,
         blob_colours: None,
     };

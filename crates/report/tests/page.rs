@@ -52,6 +52,7 @@ fn learn_spec(demo: &Path) -> dreamitate_imitate::run::RunSpec {
         learn: LearnConfig::default(),
         options: None,
         appearance_components: None,
+        scene: None,
         start_xy: None,
         blob_colours: None,
     }

@@ -97,6 +97,11 @@ pub struct RecordConfig {
     /// The table, wall and light ([`crate::surfaces`]), drawn from the episode's seed: a
     /// background episode and a demonstration of one seed show the same scene.
     pub scene: SceneStyle,
+    /// Draw the table, wall and light from this seed instead of the episode's: recordings of
+    /// other seeds (a trial, another demonstration) in the room of one, as a person records
+    /// every episode of a session at one table under one lamp. Recorded in `episode.json`'s
+    /// `extra.scene_seed` beside a textured scene, so the rollouts can set the room up again.
+    pub scene_seed: Option<u64>,
 }
 
 impl Default for RecordConfig {
@@ -114,11 +119,19 @@ impl Default for RecordConfig {
             jpeg_quality: None,
             empty_frames: 1,
             scene: SceneStyle::Flat,
+            scene_seed: None,
         }
     }
 }
 
 impl RecordConfig {
+    /// The renderer dressed in the scene of an episode of `seed` ([`Self::scene_seed`]'s room
+    /// where one is given).
+    fn room(&self, seed: u64) -> Renderer {
+        self.renderer
+            .styled(self.scene, self.scene_seed.unwrap_or(seed))
+    }
+
     fn check(&self) -> Result<(), RecordError> {
         if self.views == 0 || self.views > 64 {
             return Err(RecordError::Config(format!(
@@ -450,7 +463,7 @@ pub fn record_policy(
     let t0 = env.episode_start_time();
     let total = task.steps as f64 / control_hz;
     let n_timed = (total * frame_rate + 1e-9).floor() as usize; // frames at 0..n_timed-1 periods
-    let renderer = rec.renderer.styled(rec.scene, seed);
+    let renderer = rec.room(seed);
     let mut sink = FrameSink {
         writer: &writer,
         camera_only: rec.camera_only,
@@ -570,6 +583,9 @@ fn extras(
     // Absent: the flat scene, as in every episode recorded before scenes had a style.
     if rec.scene != SceneStyle::Flat {
         m.insert("scene".into(), rec.scene.to_string().into());
+        if let Some(seed) = rec.scene_seed {
+            m.insert("scene_seed".into(), seed.into());
+        }
     }
     m
 }
@@ -597,7 +613,7 @@ pub fn record_background(
     let views = rec.cameras(seed);
     let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
     let writer = EpisodeWriter::create(out, views, rec.overwrite)?;
-    let renderer = rec.renderer.styled(rec.scene, seed);
+    let renderer = rec.room(seed);
     let mut sink = FrameSink {
         writer: &writer,
         camera_only: rec.camera_only,
