@@ -82,6 +82,12 @@ pub struct TrackingArgs {
     /// `off` keeps the hard threshold (default: the perception's; only the detector scores).
     #[arg(long, value_name = "SCORE|off")]
     pub score_floor: Option<ScoreFloor>,
+    /// An object measured from fewer visible pixels than this fraction of the most it showed
+    /// earlier in the episode is taken for hidden and its track bridges the frame (a sliver
+    /// left beside an occluder has a centroid far from the object's); default: every
+    /// measurement counts.
+    #[arg(long, value_name = "FRACTION")]
+    pub min_visible_fraction: Option<f64>,
 }
 
 impl TrackingArgs {
@@ -103,7 +109,18 @@ impl TrackingArgs {
                 "--measurement-std must be > 0 metres, got {m}"
             );
         }
+        if let Some(f) = self.min_visible_fraction {
+            anyhow::ensure!(
+                f.is_finite() && f > 0.0 && f <= 1.0,
+                "--min-visible-fraction must lie in (0, 1], got {f}"
+            );
+        }
         if self.tracking == TrackingArg::Hold {
+            anyhow::ensure!(
+                self.min_visible_fraction.is_none(),
+                "--min-visible-fraction needs --tracking kalman: the last estimate is kept \
+                 only where an object is missed"
+            );
             return Ok(Tracking::HoldLast);
         }
         let base = tracker_for(perception);
@@ -113,6 +130,7 @@ impl TrackingArgs {
             reacquire_after: self.reacquire_after,
             measurement_std: self.measurement_std.unwrap_or(base.measurement_std),
             carried_std: self.carried_std.map_or(base.carried_std, |c| c.0),
+            min_visible_fraction: self.min_visible_fraction,
             score_weighting: score_weighting(
                 perception,
                 base.score_weighting,
@@ -194,10 +212,18 @@ mod tests {
     fn gate_zero_accepts_every_detection_and_bad_values_are_refused() {
         let t = flags(&["--gate", "0"]).tracking(PerceptionKind::Gt, 0.5);
         assert_eq!(t.unwrap().kalman().map(|c| c.gate_m), Some(None));
+        let t = flags(&["--min-visible-fraction", "0.5"]).tracking(PerceptionKind::Gt, 0.5);
+        assert_eq!(
+            t.unwrap().kalman().map(|c| c.min_visible_fraction),
+            Some(Some(0.5))
+        );
         for bad in [
             &["--gate=-1"][..],
             &["--gate", "nan"],
             &["--reacquire-after", "0"],
+            &["--min-visible-fraction", "0"],
+            &["--min-visible-fraction", "1.5"],
+            &["--tracking", "hold", "--min-visible-fraction", "0.5"],
             &["--measurement-std", "0"],
         ] {
             assert!(

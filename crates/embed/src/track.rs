@@ -47,6 +47,18 @@ pub struct TrackerConfig {
     /// velocity model, carried or not.
     #[serde(default)]
     pub carried_std: Option<f64>,
+    /// An object measured from fewer visible pixels than this fraction of the most it showed
+    /// earlier in the episode is taken for hidden: the measurement is a miss and the track
+    /// bridges it. A sliver's centroid is not the object's: on Block-in-Bowl with the
+    /// placement hidden (`--occlusion full-late`) the screen that hides the cube also covers
+    /// the bowl below it, down to 3 of its 467 pixels after the release, and the
+    /// segmentation's centroid of those 3 lay 97 mm off the bowl along the camera ray in the
+    /// demonstration (31–60 mm, median, in the learned controllers' rollouts); φ, the cube's
+    /// offset from the bowl, then ended as far off in the steps the cost weighs most. `None`
+    /// (the default, and what files without the field mean) keeps every measurement; 0.5
+    /// lifted that task from 84 to 94 % on the validation starts (docs/DESIGN.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_visible_fraction: Option<f64>,
 }
 
 /// Detections between `floor` and `full` are measurements with less trust instead of misses.
@@ -99,6 +111,7 @@ impl Default for TrackerConfig {
             reacquire_after: default_reacquire(),
             score_weighting: None,
             carried_std: None,
+            min_visible_fraction: None,
         }
     }
 }
@@ -111,6 +124,9 @@ impl TrackerConfig {
             && self.gate_m.is_none_or(ok)
             && self.carried_std.is_none_or(ok)
             && self.reacquire_after > 0
+            && self
+                .min_visible_fraction
+                .is_none_or(|f| f.is_finite() && f > 0.0 && f <= 1.0)
             && self.score_weighting.is_none_or(|w| {
                 w.floor.is_finite() && w.floor > 0.0 && w.full.is_finite() && w.full >= w.floor
             })
@@ -119,7 +135,8 @@ impl TrackerConfig {
         } else {
             Err(EmbedError::Config(format!(
                 "tracker noise levels and gate must be finite and > 0, reacquire_after > 0, \
-                 score weighting 0 < floor <= full, carried std > 0: {self:?}"
+                 score weighting 0 < floor <= full, carried std > 0, 0 < min visible fraction \
+                 <= 1: {self:?}"
             )))
         }
     }
@@ -717,6 +734,7 @@ mod tests {
             reacquire_after: default_reacquire(),
             score_weighting: None,
             carried_std: None,
+            min_visible_fraction: None,
         })
         .unwrap();
         let mut held = [0.0; 3];

@@ -181,6 +181,9 @@ pub struct PhiTracker {
     acquired: Vec<bool>,
     /// The arm at the last frame, where the caller reported it.
     last_grip: Option<Grip>,
+    /// Per object, the most visible pixels (summed over the views) it showed this episode
+    /// (see [`TrackerConfig::min_visible_fraction`]).
+    most_pixels: Vec<usize>,
 }
 
 impl PhiTracker {
@@ -263,6 +266,7 @@ impl PhiModel {
             appearance: vec![None; n],
             acquired: vec![false; n],
             last_grip: None,
+            most_pixels: vec![0; n],
         })
     }
 
@@ -431,6 +435,12 @@ impl PhiModel {
         let mut centroids = Vec::with_capacity(estimates.len());
         let carried = tracker.carried(grip);
         tracker.last_grip = grip;
+        let min_visible = self
+            .config
+            .state
+            .tracking
+            .kalman()
+            .and_then(|c| c.min_visible_fraction);
         for (i, e) in estimates.into_iter().enumerate() {
             let label = &self.config.labels[i];
             let never = || ImitateError::NeverObserved {
@@ -438,12 +448,21 @@ impl PhiModel {
             };
             let measured = e.as_ref().and_then(|e| e.centroid);
             let measured_source = e.as_ref().and_then(|e| e.centroid_source);
+            let pixels: usize = observations
+                .iter()
+                .filter_map(|obs| best_of(obs, label, min_score))
+                .map(|o| o.mask.area())
+                .sum();
+            let sliver = min_visible.is_some_and(|f| {
+                measured.is_some() && (pixels as f64) < f * tracker.most_pixels[i] as f64
+            });
+            tracker.most_pixels[i] = tracker.most_pixels[i].max(pixels);
             let (centroid, st) = if !spatial {
                 (None, TrackStatus::Measured)
             } else {
                 let (c, st) = match self.config.state.tracking {
                     Tracking::Kalman(_) => tracker.tracks[i]
-                        .step_carried(measured, scores[i], carried[i])
+                        .step_carried(measured.filter(|_| !sliver), scores[i], carried[i])
                         .ok_or_else(never)?,
                     Tracking::HoldLast => {
                         if let Some(c) = measured {
@@ -465,7 +484,10 @@ impl PhiModel {
             }
             // A weak detection the track rejected is a false one: its crop's appearance too.
             let weak_rejected = weighting.is_some_and(|w| scores[i] < w.full && !accepted);
-            let app_now = e.and_then(|e| e.appearance).filter(|_| !weak_rejected);
+            // A sliver's crop shows as little of the object as its centroid does.
+            let app_now = e
+                .and_then(|e| e.appearance)
+                .filter(|_| !weak_rejected && !sliver);
             let app_missing = appearance && app_now.is_none();
             if let Some(a) = app_now {
                 tracker.appearance[i] = Some(a);

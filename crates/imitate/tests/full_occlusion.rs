@@ -18,11 +18,14 @@ use dreamitate_sim::views::default_view;
 use nalgebra::Point3;
 
 /// The cube's centre per observation, and per tracking the centroid φ gives it, with the
-/// number of the cube's visible pixels.
+/// number of the cube's visible pixels; the same centres of the anchor (the bowl).
 struct Tracked {
     truth: Vec<[f64; 3]>,
     phi: Vec<Vec<[f64; 3]>>,
     pixels: Vec<usize>,
+    anchor_truth: Vec<[f64; 3]>,
+    anchor_phi: Vec<Vec<[f64; 3]>>,
+    anchor_pixels: Vec<usize>,
 }
 
 fn with(occlusion: Occlusion) -> EnvConfig {
@@ -36,12 +39,13 @@ fn with(occlusion: Occlusion) -> EnvConfig {
 }
 
 fn run(
+    task: TaskKind,
     occlusion: Occlusion,
     seed: u64,
     policy: &dyn Fn(&Env) -> [f64; 4],
     trackings: &[Tracking],
 ) -> Tracked {
-    let mut env = Env::new(TaskKind::BlockInBowl, with(occlusion)).unwrap();
+    let mut env = Env::new(task, with(occlusion)).unwrap();
     env.reset(seed).unwrap();
     let labels = env.task().labels();
     let held = env.task().held;
@@ -60,15 +64,24 @@ fn run(
         truth: Vec::new(),
         phi: vec![Vec::new(); trackings.len()],
         pixels: Vec::new(),
+        anchor_truth: Vec::new(),
+        anchor_phi: vec![Vec::new(); trackings.len()],
+        anchor_pixels: Vec::new(),
+    };
+    let centre = |world: &dreamitate_sim::world::World, i: usize| {
+        let c = world.objects()[i].spec.shape.volume_centre();
+        let p = world.object_pose(i) * Point3::new(c[0], c[1], c[2]);
+        [p.x, p.y, p.z]
     };
     loop {
         let world = env.world();
         let r = world.render(&renderer, &camera);
         let id = world.objects()[held].instance_id;
         out.pixels.push(r.instance.mask_of(id).area());
-        let c = world.objects()[held].spec.shape.volume_centre();
-        let p = world.object_pose(held) * Point3::new(c[0], c[1], c[2]);
-        out.truth.push([p.x, p.y, p.z]);
+        out.truth.push(centre(world, held));
+        out.anchor_pixels
+            .push(r.instance.mask_of(world.objects()[0].instance_id).area());
+        out.anchor_truth.push(centre(world, 0));
         let view = View {
             camera,
             frame: r.frame,
@@ -93,6 +106,7 @@ fn run(
                 )
                 .unwrap();
             out.phi[k].push(f.centroids[held].expect("a spatial state has centroids"));
+            out.anchor_phi[k].push(f.centroids[0].expect("a spatial state has centroids"));
         }
         if env.done() {
             return out;
@@ -120,12 +134,14 @@ fn hidden_errors(e: &Tracked, hidden: std::ops::RangeInclusive<usize>) -> Vec<f6
 }
 
 /// The carried-object track (the tool's displacement moves the hidden cube; 3 mm of slip per
-/// step), the constant-velocity track (the segmentation perception's default), and the paper's
-/// rule (no tracking: the last estimate is kept).
+/// step; an object showing less than half its earlier pixels taken for hidden), the
+/// constant-velocity track (the segmentation perception's default), and the paper's rule (no
+/// tracking: the last estimate is kept).
 fn trackings() -> [Tracking; 3] {
     [
         Tracking::Kalman(TrackerConfig {
             carried_std: Some(0.003),
+            min_visible_fraction: Some(0.5),
             ..tracker_for(PerceptionKind::Gt)
         }),
         Tracking::Kalman(TrackerConfig {
@@ -153,7 +169,13 @@ fn the_tracker_carries_the_fully_hidden_cube_through_the_gap() {
         ("demonstration", 0, &demo as &dyn Fn(&Env) -> [f64; 4]),
         ("rollout", 17, &wander),
     ] {
-        let e = run(Occlusion::Full, seed, policy, &trackings());
+        let e = run(
+            TaskKind::BlockInBowl,
+            Occlusion::Full,
+            seed,
+            policy,
+            &trackings(),
+        );
         assert!(
             e.pixels[w.first..=w.last].iter().all(|&p| p == 0),
             "{name}: {:?}",
@@ -202,27 +224,69 @@ fn a_recorded_demonstration_hands_its_full_occlusion_to_the_rollouts() {
 }
 
 #[test]
-fn a_hidden_placement_leaves_the_tracks_at_the_release() {
+fn a_hidden_placement_leaves_the_cube_at_the_release_and_the_bowl_where_it_was_seen() {
     // Observations 14–20: the last carry step, the descent, the release at step 17 and the
     // settled end. The gripper lets go, so no track is moved with the tool after the release.
+    // The screen covers most of the bowl too: what it leaves of it is not taken for the bowl.
     let demo = |e: &Env| dreamitate_sim::demo::scripted_action(e);
-    let e = run(Occlusion::FullLate, 0, &demo, &trackings());
+    let e = run(
+        TaskKind::BlockInBowl,
+        Occlusion::FullLate,
+        0,
+        &demo,
+        &trackings(),
+    );
     assert!(e.pixels[14..=20].iter().all(|&p| p == 0), "{:?}", e.pixels);
+    let most = e.anchor_pixels[..14].iter().copied().max().unwrap_or(0);
+    eprintln!("bowl pixels {:?}", e.anchor_pixels);
     let err = hidden_errors(&e, 14..=20);
     let (phi, truth) = (e.phi[0][20], e.truth[20]);
     let xy = (phi[0] - truth[0]).hypot(phi[1] - truth[1]);
+    let anchor: Vec<Vec<f64>> = e
+        .anchor_phi
+        .iter()
+        .map(|a| {
+            (0..a.len())
+                .map(|k| dist(a[k], e.anchor_truth[k]))
+                .collect()
+        })
+        .collect();
+    // The cube's offset from the bowl, φ's spatial part, against the true one.
+    let offset = |p: [f64; 3], q: [f64; 3]| [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+    let off_err: Vec<f64> = (0..e.truth.len())
+        .map(|k| {
+            let phi = offset(e.phi[0][k], e.anchor_phi[0][k]);
+            let truth = offset(e.truth[k], e.anchor_truth[k]);
+            (phi[0] - truth[0]).hypot(phi[1] - truth[1])
+        })
+        .collect();
     eprintln!(
         "placement hidden: largest error carried {:.1} mm (at the end {:.1} mm across, {:.1} mm \
-         high), constant velocity {:.1} mm, hold {:.1} mm",
+         high), constant velocity {:.1} mm, hold {:.1} mm; bowl error per step (carried) {:?} mm; \
+         φ's offset error across {:?} mm",
         err[0] * 1e3,
         xy * 1e3,
         (phi[2] - truth[2]) * 1e3,
         err[1] * 1e3,
-        err[2] * 1e3
+        err[2] * 1e3,
+        anchor[0]
+            .iter()
+            .map(|v| (v * 1e3).round())
+            .collect::<Vec<_>>(),
+        off_err
+            .iter()
+            .map(|v| (v * 1e3).round())
+            .collect::<Vec<_>>(),
     );
-    // Measured (seed 0): the carried track ends 7.3 mm across and 49 mm above the settled
-    // cube (where it was let go, above the bowl's floor); the constant-velocity track is 81 mm
-    // off at worst, the held estimate (from before the descent) 76 mm.
+    // Measured (seed 0): the bowl shows 153, 107, 90 and 90 of its 467 pixels over the descent
+    // and 3 after the release. Taking those for the bowl put it 40–49 mm off over the descent
+    // (taking only the 3 pixels for slivers: 97 mm after the release); taking none, the track
+    // stays within 6 mm of it and φ's offset of the cube from it within 7 mm across. The cube's
+    // own track still ends where it was let go: 7.3 mm across, 49 mm above where it settles.
+    assert!(most > 300 && e.anchor_pixels[14..=20].iter().all(|&p| p * 2 < most));
+    let worst = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    assert!(worst(&anchor[0]) < 0.012, "bowl {:?}", anchor[0]);
+    assert!(worst(&off_err) < 0.012, "offset {off_err:?}");
     assert!(xy < 0.015, "carried track {xy} m across");
     assert!(
         (0.03..0.06).contains(&(phi[2] - truth[2])),
