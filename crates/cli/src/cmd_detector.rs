@@ -8,7 +8,7 @@ use dreamitate_detect::eval::{self, EvalSet};
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
     Budget, DatasetSource, Detector, DreamSource, MaskLoss, ModelConfig, Start, TrainConfig,
-    overlay, store, train,
+    Trainer, overlay, store, train,
 };
 use dreamitate_dream::{Dataset, DreamConfig, Dreamer, ObjectBank, load_backgrounds};
 use std::ops::ControlFlow;
@@ -100,6 +100,21 @@ pub struct OptimArgs {
     /// Most black-out patches per training image (default: the library's augmentation).
     #[arg(long)]
     black_outs: Option<u32>,
+    /// What runs the training steps: `engine`, the CPU training engine (fastest on CPU
+    /// cores), or `burn`, burn's autodiff on the burn network, on the GPU in a build with
+    /// `--features cuda` and on the CPU backend otherwise. Both write the same model files;
+    /// a resumed run keeps the trainer it started with.
+    #[arg(long, value_enum, default_value_t = TrainerArg::Engine)]
+    trainer: TrainerArg,
+}
+
+/// [`Trainer`] on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TrainerArg {
+    /// The CPU training engine.
+    Engine,
+    /// Burn's autodiff, on the GPU with `--features cuda`.
+    Burn,
 }
 
 /// [`MaskLoss`] on the command line.
@@ -129,6 +144,10 @@ impl OptimArgs {
                 Some(MaskLossArg::WholeImage) => MaskLoss::WholeImage,
                 Some(MaskLossArg::PerObject) => MaskLoss::PerObject,
                 None => defaults.mask_loss,
+            },
+            trainer: match self.trainer {
+                TrainerArg::Engine => Trainer::Engine,
+                TrainerArg::Burn => Trainer::Burn,
             },
             ..defaults
         }

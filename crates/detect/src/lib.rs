@@ -8,7 +8,8 @@
 //! * [`train`]: AdamW with warm-up and cosine decay, on-line augmentation ([`data`]), budgets in
 //!   steps or minutes, checkpoints and exact `--resume` ([`store`] for the directory layout);
 //!   the steps run on [`engine`], the graph's forward and backward passes over [`kernels`],
-//!   with the loss of [`loss`];
+//!   with the loss of [`loss`]; or, selected by [`Trainer`], on the burn network with burn's
+//!   autodiff ([`burn_train`]), the way to train on a GPU;
 //! * [`sources`]: training data from the dreaming stream (default) or a dreamed COCO dataset;
 //! * [`infer`]: [`Detector::load`] / [`Detector::detect`] / [`Detector::detect_batch`];
 //! * [`eval`]: COCO box and mask AP per label against episodes' ground truth;
@@ -17,6 +18,7 @@
 //! * [`overlay`]: pictures of detections; [`bench`]: the `detect` benchmark stage.
 
 pub mod bench;
+pub mod burn_train;
 pub mod data;
 pub mod engine;
 pub mod error;
@@ -33,6 +35,7 @@ pub mod store;
 pub mod synthetic;
 pub mod train;
 
+pub use burn_train::Trainer;
 pub use data::{Augment, SampleObject, SampleSource, TrainSample};
 pub use error::DetectError;
 pub use infer::Detector;
@@ -41,8 +44,9 @@ pub use sources::{DatasetSource, DreamSource};
 pub use train::{Budget, MaskLoss, Progress, Start, TrainConfig, TrainReport, train};
 
 /// The device the network runs inference on: the pure-Rust flex CPU backend, or with the
-/// `cuda` feature the first NVIDIA GPU. Training runs on the CPU [`engine`] either way (that
-/// is what makes a detector in minutes on two cores; a GPU would need burn's autodiff back).
+/// `cuda` feature the first NVIDIA GPU. Training runs on the CPU [`engine`] by default (that
+/// is what makes a detector in minutes on two cores); [`Trainer::Burn`] trains on this device
+/// with burn's autodiff.
 pub fn device() -> burn::tensor::Device {
     #[cfg(feature = "cuda")]
     {

@@ -1,7 +1,8 @@
 //! Training: AdamW with warm-up and cosine decay, on-line augmentation, a budget in steps or
 //! minutes, checkpoints that a run can be resumed from exactly. The steps run on the
-//! hand-written [`engine`](crate::engine) (the reason is there); the model it writes is the
-//! burn network's.
+//! hand-written [`engine`](crate::engine) (the reason is there), or with [`Trainer::Burn`] on
+//! burn's autodiff ([`burn_train`](crate::burn_train)); the model it writes is the burn
+//! network's.
 //!
 //! # Exact resume
 //!
@@ -21,11 +22,12 @@
 //! directory is written next to its destination and renamed into place, so a killed run leaves
 //! the previous checkpoint or the new one, never a mix.
 
+use crate::burn_train::Trainer;
 use crate::data::{Augment, SampleSource, Targets, encode_input, encode_targets};
 use crate::engine::{AdamW, Engine, Params};
 use crate::error::DetectError;
 use crate::kernels::Maps;
-use crate::loss::{self, loss_and_grad};
+use crate::loss::{self, LossValue, loss_and_grad};
 use crate::model::{ModelConfig, Net};
 use crate::store;
 use dreamitate_core::io;
@@ -86,6 +88,10 @@ pub struct TrainConfig {
     /// Runs stored before the field existed used [`MaskLoss::WholeImage`].
     #[serde(default = "whole_image_mask_loss")]
     pub mask_loss: MaskLoss,
+    /// What runs the steps. Not written for the engine, so engine runs' `train.json` stays as
+    /// it was; runs stored before the field existed ran on the engine.
+    #[serde(default, skip_serializing_if = "Trainer::is_engine")]
+    pub trainer: Trainer,
 }
 
 impl Default for TrainConfig {
@@ -100,6 +106,7 @@ impl Default for TrainConfig {
             seed: 0,
             augment: Augment::default(),
             mask_loss: MaskLoss::PerObject,
+            trainer: Trainer::Engine,
         }
     }
 }
@@ -163,9 +170,9 @@ pub struct TrainReport {
 }
 
 /// One batch ready for the network: inputs and dense targets, flattened.
-struct Batch {
-    size: usize,
-    input: Vec<f32>,
+pub(crate) struct Batch {
+    pub(crate) size: usize,
+    pub(crate) input: Vec<f32>,
     heat: Vec<f32>,
     peak: Vec<f32>,
     boxes: Vec<f32>,
@@ -176,7 +183,7 @@ struct Batch {
 }
 
 impl Batch {
-    fn targets(&self) -> loss::Targets<'_> {
+    pub(crate) fn targets(&self) -> loss::Targets<'_> {
         loss::Targets {
             heat: &self.heat,
             peak: &self.peak,
@@ -189,7 +196,7 @@ impl Batch {
     }
 }
 
-fn make_batch(
+pub(crate) fn make_batch(
     source: &dyn SampleSource,
     config: &ModelConfig,
     train: &TrainConfig,
@@ -255,11 +262,11 @@ pub const MAX_BATCH: usize = 256;
 /// AdamW's epsilon.
 const ADAM_EPSILON: f32 = 1e-8;
 
-fn optimizer(config: &TrainConfig, params: &Params) -> AdamW {
+pub(crate) fn optimizer(config: &TrainConfig, params: &Params) -> AdamW {
     AdamW::new(params, config.weight_decay, ADAM_EPSILON)
 }
 
-fn check(config: &TrainConfig) -> Result<(), DetectError> {
+pub(crate) fn check(config: &TrainConfig) -> Result<(), DetectError> {
     if config.batch_size == 0 {
         return Err(DetectError::Setup("batch size must be positive".into()));
     }
@@ -284,6 +291,56 @@ fn check(config: &TrainConfig) -> Result<(), DetectError> {
     Ok(())
 }
 
+/// What runs one training step: the engine on its own buffers, or burn's autodiff
+/// ([`Trainer`]). Everything else of a run (setup, resume, budgets, progress, checkpoints)
+/// is [`train`]'s, the same for both.
+pub(crate) trait Steps {
+    /// One step on `batch` at learning rate `lr` (`step` counts the steps before it): the
+    /// forward pass, the loss and its gradient, the backward pass, batch norm's running
+    /// statistics and AdamW. A non-finite loss is an error.
+    fn step(&mut self, batch: Batch, lr: f64, step: u64) -> Result<LossValue, DetectError>;
+    /// The weights, running statistics and optimizer as a checkpoint stores them.
+    fn checkpoint(&self) -> Result<(Params, AdamW), DetectError>;
+}
+
+/// The engine's steps: its forward and backward passes on [`Params`], its AdamW.
+struct EngineSteps {
+    engine: Engine,
+    model: ModelConfig,
+    mask_loss: MaskLoss,
+    params: Params,
+    optim: AdamW,
+}
+
+impl Steps for EngineSteps {
+    fn step(&mut self, mut batch: Batch, lr: f64, step: u64) -> Result<LossValue, DetectError> {
+        let m = &self.model;
+        let input = Maps::new(
+            std::mem::take(&mut batch.input),
+            batch.size,
+            m.in_channels(),
+            m.input_height as usize,
+            m.input_width as usize,
+        );
+        let (output, tape) = self.engine.forward(&self.params, input);
+        let (l, d_output) = loss_and_grad(&output, &batch.targets(), self.mask_loss);
+        if !l.total.is_finite() {
+            return Err(DetectError::NonFiniteLoss {
+                step,
+                value: l.total,
+            });
+        }
+        let grads = self.engine.backward(&self.params, &tape, d_output);
+        self.engine.update_running_stats(&mut self.params, &tape);
+        self.optim.step(lr, &mut self.params, &grads);
+        Ok(l)
+    }
+
+    fn checkpoint(&self) -> Result<(Params, AdamW), DetectError> {
+        Ok((self.params.clone(), self.optim.clone()))
+    }
+}
+
 /// Trains a detector on `source` and writes it to `out`.
 ///
 /// With [`Start::Resume`], `model` and `train` are taken from the checkpoint in `out` (the
@@ -298,11 +355,19 @@ pub fn train(
     start: Start<'_>,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<TrainReport, DetectError> {
+    // A resumed run keeps the trainer of its checkpoint (a missing or bad one is reported
+    // where the checkpoint is read).
+    let trainer = match start {
+        Start::Resume => {
+            store::read_train_state(out).map_or(train.trainer, |(_, s)| s.config.trainer)
+        }
+        _ => train.trainer,
+    };
     // The output is claimed for the whole run, so a second training to it fails at once
     // instead of interleaving its checkpoints with this one's.
     let mut claim = Some(io::OutputLock::acquire(out, io::Existing::Replace)?);
     let device = crate::device();
-    let (model, mut state, mut params, mut optim) = match start {
+    let (model, mut state, net, params, optim) = match start {
         Start::Resume => {
             let (saved_model, saved_state) = store::read_train_state(out)?;
             if saved_model.labels != source.labels() {
@@ -320,7 +385,7 @@ pub fn train(
             let mut optim = optimizer(&saved_state.config, &params);
             let (m, v) = store::read_optimizer(out, &optim.moment_1)?;
             (optim.moment_1, optim.moment_2, optim.time) = (m, v, saved_state.step);
-            (saved_model, saved_state, params, optim)
+            (saved_model, saved_state, net, params, optim)
         }
         Start::Fresh | Start::FineTune(_) => {
             check(&train)?;
@@ -359,7 +424,7 @@ pub fn train(
             };
             let params = Params::from_net(&net)?;
             let optim = optimizer(&train, &params);
-            (model, state, params, optim)
+            (model, state, net, params, optim)
         }
     };
     let train = state.config.clone();
@@ -372,7 +437,22 @@ pub fn train(
             elapsed_s: state.elapsed_s,
         });
     }
-    let engine = Engine::new(&model);
+    let mut steps: Box<dyn Steps> = match trainer {
+        Trainer::Engine => Box::new(EngineSteps {
+            engine: Engine::new(&model),
+            model: model.clone(),
+            mask_loss: train.mask_loss,
+            params,
+            optim,
+        }),
+        Trainer::Burn => Box::new(crate::burn_train::BurnSteps::new(
+            &net,
+            &model,
+            &optim,
+            train.mask_loss,
+        )?),
+    };
+    drop(net);
     let session_start = Instant::now();
     let elapsed_before = state.elapsed_s;
     let mut losses: Vec<f32> = Vec::new();
@@ -402,26 +482,12 @@ pub fn train(
             {
                 break;
             }
-            let mut batch = rx
+            let batch = rx
                 .recv()
                 .map_err(|_| DetectError::Source("the data thread stopped".into()))??;
             let lr = learning_rate(&train, step, state.total_steps);
-            let input = Maps::new(
-                std::mem::take(&mut batch.input),
-                batch.size,
-                model.in_channels(),
-                model.input_height as usize,
-                model.input_width as usize,
-            );
-            let (output, tape) = engine.forward(&params, input);
-            let (l, d_output) = loss_and_grad(&output, &batch.targets(), train.mask_loss);
+            let l = steps.step(batch, lr, step)?;
             let value = l.total;
-            if !value.is_finite() {
-                return Err(DetectError::NonFiniteLoss { step, value });
-            }
-            let grads = engine.backward(&params, &tape, d_output);
-            engine.update_running_stats(&mut params, &tape);
-            optim.step(lr, &mut params, &grads);
             step += 1;
             losses.push(value);
             block.push(value);
@@ -464,6 +530,7 @@ pub fn train(
                     .loss_history
                     .push(block.iter().sum::<f32>() / block.len() as f32);
                 block.clear();
+                let (params, optim) = steps.checkpoint()?;
                 if let Some(tensor) = params.first_non_finite() {
                     return Err(DetectError::NonFiniteWeights {
                         step,
