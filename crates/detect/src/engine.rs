@@ -248,12 +248,25 @@ fn conv_shape(kind: LayerKind) -> ConvShape {
 fn accumulate(slot: &mut Option<Rc<Maps>>, g: Rc<Maps>) {
     *slot = Some(match slot.take() {
         None => g,
-        Some(prev) => Rc::new(prev.add(&g)),
+        // In place when nothing else holds the earlier sum: `prev + g` either way.
+        Some(mut prev) => match Rc::get_mut(&mut prev) {
+            Some(p) => {
+                p.add_assign(&g);
+                prev
+            }
+            None => Rc::new(prev.add(&g)),
+        },
     });
+}
+
+/// The maps of a gradient, moved out when this is its only holder.
+fn owned(g: Rc<Maps>) -> Maps {
+    Rc::try_unwrap(g).unwrap_or_else(|shared| (*shared).clone())
 }
 
 impl Engine {
     pub fn new(config: &ModelConfig) -> Self {
+        kernels::retain_freed_memory();
         let graph = Graph::of(config);
         let n = graph.ops().len();
         let mut read_backward = vec![false; n];
@@ -430,7 +443,7 @@ impl Engine {
                             Kept::Block(bn),
                         ) => {
                             let (dz, dgamma, dbeta) =
-                                kernels::bn_relu_backward(bn, p.weight(gamma), &g);
+                                kernels::bn_relu_backward(bn, p.weight(gamma), owned(g));
                             let c = kernels::conv_backward(
                                 input,
                                 p.weight(weight),

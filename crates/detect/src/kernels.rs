@@ -62,6 +62,19 @@ impl Maps {
         Maps::new(data, self.b, self.c, self.h, self.w)
     }
 
+    /// `self += other`, element by element: [`Self::add`] without a new buffer.
+    pub fn add_assign(&mut self, other: &Maps) {
+        assert_eq!(
+            self.shape(),
+            other.shape(),
+            "adding maps of different shapes"
+        );
+        self.data
+            .iter_mut()
+            .zip(&other.data)
+            .for_each(|(a, b)| *a += b);
+    }
+
     pub fn shape(&self) -> [usize; 4] {
         [self.b, self.c, self.h, self.w]
     }
@@ -239,6 +252,31 @@ fn col2im(col: &[f32], s: &ConvShape, h: usize, w: usize, dx: &mut [f32]) {
     }
 }
 
+/// Keeps memory the allocator is given back for reuse instead of returning it to the system.
+///
+/// Why: a training step allocates and frees some forty buffers of one to four megabytes (maps,
+/// batch-norm tapes, gradients). glibc hands freed memory at the top of its heaps back to the
+/// kernel (and maps the largest requests afresh every time), so each step faulted the same
+/// pages in again: about half a million page faults in 40 steps, ~13 % of the step's CPU
+/// time. With the trim and mmap thresholds raised the pages stay mapped and are reused; the
+/// process keeps its peak heap, which a training run reaches in its first step anyway.
+/// Arithmetic is unaffected. Other allocators manage their own memory: nothing to do there.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            // SAFETY: mallopt(3) only sets allocator tunables; any value is accepted or
+            // refused (a zero return), never undefined behaviour. 32 MiB is glibc's largest
+            // mmap threshold on 64-bit targets.
+            unsafe {
+                libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+                libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            }
+        });
+    }
+}
+
 thread_local! {
     /// Each worker thread's im2col buffers, kept between calls: a fresh multi-megabyte `Vec`
     /// per image and layer went to the system allocator and back every step, and the page
@@ -300,11 +338,11 @@ pub struct ConvGrads {
     pub input: Option<Maps>,
 }
 
-/// One image's share of [`ConvGrads`].
+/// One image's share of [`ConvGrads`] that is summed over the batch (its input gradient is
+/// written in place).
 struct ImageGrads {
     dw: Vec<f32>,
     db: Vec<f32>,
-    dx: Option<Vec<f32>>,
 }
 
 pub fn conv_backward(
@@ -322,11 +360,24 @@ pub fn conv_backward(
     );
     let n = ho * wo;
     let kk = s.cin * s.k * s.k;
+    // Each image's input gradient goes straight into its slice of the batch's: gathering
+    // per-image vectors and concatenating them copied every input gradient once more.
+    let mut input = if need_input {
+        vec![0.0; x.data.len()]
+    } else {
+        Vec::new()
+    };
+    let dx_slices: Vec<Option<&mut [f32]>> = if need_input {
+        input.chunks_mut(x.image_len()).map(Some).collect()
+    } else {
+        (0..x.b).map(|_| None).collect()
+    };
     let per_image: Vec<ImageGrads> = x
         .data
         .par_chunks(x.image_len())
         .zip(dy.data.par_chunks(s.cout * n))
-        .map(|(xi, dyi)| {
+        .zip(dx_slices)
+        .map(|((xi, dyi), dx)| {
             with_columns(kk * n, |col, dcol| {
                 let col: &[f32] = if s.is_pointwise() {
                     xi
@@ -338,35 +389,29 @@ pub fn conv_backward(
                 let mut dw = vec![0.0; s.weight_len()];
                 matmul(s.cout, kk, n, &mut dw, dyi, (n, 1), col, (1, n));
                 let db: Vec<f32> = dyi.chunks(n).map(|r| r.iter().sum()).collect();
-                let dx = need_input.then(|| {
-                    // dcol = Wᵀ · dY_i
-                    matmul(kk, n, s.cout, dcol, weight, (1, kk), dyi, (n, 1));
+                if let Some(dx) = dx {
+                    // dcol = Wᵀ · dY_i; a 1×1 convolution's columns are its input.
                     if s.is_pointwise() {
-                        dcol.to_vec()
+                        matmul(kk, n, s.cout, dx, weight, (1, kk), dyi, (n, 1));
                     } else {
-                        let mut dx = vec![0.0; x.image_len()];
-                        col2im(dcol, s, x.h, x.w, &mut dx);
-                        dx
+                        matmul(kk, n, s.cout, dcol, weight, (1, kk), dyi, (n, 1));
+                        col2im(dcol, s, x.h, x.w, dx);
                     }
-                });
-                ImageGrads { dw, db, dx }
+                }
+                ImageGrads { dw, db }
             })
         })
         .collect();
     let mut weight_grad = vec![0.0; s.weight_len()];
     let mut bias_grad = vec![0.0; s.cout];
-    let mut input = need_input.then(|| Vec::with_capacity(x.data.len()));
-    for ImageGrads { dw, db, dx } in per_image {
+    for ImageGrads { dw, db } in per_image {
         weight_grad.iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
         bias_grad.iter_mut().zip(&db).for_each(|(a, b)| *a += b);
-        if let (Some(all), Some(dx)) = (input.as_mut(), dx) {
-            all.extend(dx);
-        }
     }
     ConvGrads {
         weight: weight_grad,
         bias: bias_grad,
-        input: input.map(|d| Maps::new(d, x.b, x.c, x.h, x.w)),
+        input: need_input.then(|| Maps::new(input, x.b, x.c, x.h, x.w)),
     }
 }
 
@@ -385,24 +430,63 @@ pub struct BnTape {
     pub var: Vec<f32>,
 }
 
-/// Per-channel sums over batch and space of `f(channel, plane offset, j)` for every plane
-/// element `j`, image by image in order.
-fn channel_sums(m: &Maps, f: impl Fn(usize, usize, usize) -> f64 + Sync) -> Vec<f64> {
+/// Channels whose sums [`channel_sums`] runs side by side.
+const SUM_LANES: usize = 4;
+
+/// Per-channel sums over batch and space of each of the `N` terms `f(channel, plane offset,
+/// j)` for every plane element `j`, element by element in order within an image, then image
+/// by image in order.
+///
+/// Why side by side: each sum is a chain of dependent `f64` additions (their order is part of
+/// the trained weights, so they cannot be reassociated into SIMD lanes), which runs at the
+/// adder's latency; `SUM_LANES` channels and `N` terms summed in the same loop are independent
+/// chains the CPU overlaps, each still added in exactly the order of a plain loop.
+fn channel_sums<const N: usize>(
+    m: &Maps,
+    f: impl Fn(usize, usize, usize) -> [f64; N] + Sync,
+) -> [Vec<f64>; N] {
     let hw = m.h * m.w;
-    let per_image: Vec<Vec<f64>> = (0..m.b)
+    let per_image: Vec<Vec<[f64; N]>> = (0..m.b)
         .into_par_iter()
         .map(|b| {
-            (0..m.c)
-                .map(|c| {
-                    let base = (b * m.c + c) * hw;
-                    (0..hw).map(|j| f(c, base, j)).sum()
-                })
-                .collect()
+            let mut sums = vec![[-0.0; N]; m.c];
+            for (group, out) in sums.chunks_mut(SUM_LANES).enumerate() {
+                let c0 = group * SUM_LANES;
+                let mut acc = [[-0.0f64; N]; SUM_LANES];
+                let lanes = out.len();
+                let bases: [usize; SUM_LANES] =
+                    std::array::from_fn(|q| (b * m.c + c0 + q.min(lanes - 1)) * hw);
+                if lanes == SUM_LANES {
+                    for j in 0..hw {
+                        for q in 0..SUM_LANES {
+                            let v = f(c0 + q, bases[q], j);
+                            for t in 0..N {
+                                acc[q][t] += v[t];
+                            }
+                        }
+                    }
+                } else {
+                    for (q, a) in acc.iter_mut().enumerate().take(lanes) {
+                        for j in 0..hw {
+                            let v = f(c0 + q, bases[q], j);
+                            for t in 0..N {
+                                a[t] += v[t];
+                            }
+                        }
+                    }
+                }
+                out.copy_from_slice(&acc[..lanes]);
+            }
+            sums
         })
         .collect();
-    let mut sums = vec![0.0; m.c];
+    let mut sums: [Vec<f64>; N] = std::array::from_fn(|_| vec![0.0; m.c]);
     for img in per_image {
-        sums.iter_mut().zip(img).for_each(|(s, v)| *s += v);
+        for (c, v) in img.iter().enumerate() {
+            for t in 0..N {
+                sums[t][c] += v[t];
+            }
+        }
     }
     sums
 }
@@ -412,17 +496,13 @@ pub fn bn_relu_forward(z: &Maps, gamma: &[f32], beta: &[f32]) -> BnTape {
     let count = (z.b * z.h * z.w) as f64;
     let hw = z.h * z.w;
     let v = &z.data;
-    let mean: Vec<f64> = channel_sums(z, |_, base, j| f64::from(v[base + j]))
-        .into_iter()
-        .map(|s| s / count)
-        .collect();
-    let var: Vec<f64> = channel_sums(z, |c, base, j| {
+    let [mean] = channel_sums(z, |_, base, j| [f64::from(v[base + j])]);
+    let mean: Vec<f64> = mean.into_iter().map(|s| s / count).collect();
+    let [var] = channel_sums(z, |c, base, j| {
         let d = f64::from(v[base + j]) - mean[c];
-        d * d
-    })
-    .into_iter()
-    .map(|s| s / count)
-    .collect();
+        [d * d]
+    });
+    let var: Vec<f64> = var.into_iter().map(|s| s / count).collect();
     let inv_std: Vec<f32> = var
         .iter()
         .map(|v| (1.0 / (v + BN_EPSILON).sqrt()) as f32)
@@ -452,14 +532,15 @@ pub fn bn_relu_forward(z: &Maps, gamma: &[f32], beta: &[f32]) -> BnTape {
     }
 }
 
-/// Gradients of batch norm + ReLU: of the input, of gamma and of beta.
-pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: &Maps) -> (Maps, Vec<f32>, Vec<f32>) {
+/// Gradients of batch norm + ReLU: of the input, of gamma and of beta. The output gradient
+/// is taken by value: its buffer becomes the input gradient.
+pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: Maps) -> (Maps, Vec<f32>, Vec<f32>) {
     let m = &tape.xhat;
     assert_eq!(dout.shape(), m.shape(), "batch-norm gradient shape");
     let hw = m.h * m.w;
     let count = (m.b * hw) as f32;
     // The gradient through the ReLU: zero where the output was clipped.
-    let mut g = dout.clone();
+    let mut g = dout;
     g.data
         .par_chunks_mut(hw)
         .zip(tape.out.data.par_chunks(hw))
@@ -469,14 +550,14 @@ pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: &Maps) -> (Maps, Vec
                 .for_each(|(g, &o)| *g = if o > 0.0 { *g } else { 0.0 })
         });
     let (gd, xd) = (&g.data, &m.data);
-    let dbeta: Vec<f32> = channel_sums(m, |_, base, j| f64::from(gd[base + j]))
-        .into_iter()
-        .map(|v| v as f32)
-        .collect();
-    let dgamma: Vec<f32> = channel_sums(m, |_, base, j| f64::from(gd[base + j] * xd[base + j]))
-        .into_iter()
-        .map(|v| v as f32)
-        .collect();
+    let [dbeta, dgamma] = channel_sums(m, |_, base, j| {
+        [
+            f64::from(gd[base + j]),
+            f64::from(gd[base + j] * xd[base + j]),
+        ]
+    });
+    let narrow = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|v| v as f32).collect() };
+    let (dbeta, dgamma) = (narrow(dbeta), narrow(dgamma));
     g.data
         .par_chunks_mut(hw)
         .zip(m.data.par_chunks(hw))
@@ -623,4 +704,105 @@ pub fn pixel_unshuffle(y: &Maps, r: usize) -> Maps {
         x.data[low] = y.data[high];
     }
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_maps(b: usize, c: usize, h: usize, w: usize, rng: &mut ChaCha8Rng) -> Maps {
+        let data = (0..b * c * h * w)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        Maps::new(data, b, c, h, w)
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The side-by-side channel sums are, to the bit, the plain loop they replaced: each
+    /// channel's terms added one after another within an image, then the images in order; with
+    /// a channel count that leaves a partial group of lanes.
+    #[test]
+    fn channel_sums_add_in_the_plain_order() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let m = random_maps(3, 6, 5, 7, &mut rng);
+        let hw = m.h * m.w;
+        let term = |c: usize, base: usize, j: usize| {
+            let v = f64::from(m.data[base + j]);
+            [v, v * v * (c + 1) as f64]
+        };
+        let [first, second] = channel_sums(&m, term);
+        for c in 0..m.c {
+            let mut plain = [0.0f64; 2];
+            for b in 0..m.b {
+                let base = (b * m.c + c) * hw;
+                for (t, total) in plain.iter_mut().enumerate() {
+                    let image: f64 = (0..hw).map(|j| term(c, base, j)[t]).sum();
+                    *total += image;
+                }
+            }
+            assert_eq!(first[c].to_bits(), plain[0].to_bits(), "channel {c}");
+            assert_eq!(second[c].to_bits(), plain[1].to_bits(), "channel {c}");
+        }
+    }
+
+    /// The convolution's gradients, with the input gradient written in place, are to the bit
+    /// those of the straightforward per-image form (im2col, the two products, col2im into a
+    /// fresh image, then the batch sums in image order), for strided, dilated and 1×1 shapes.
+    #[test]
+    fn conv_backward_equals_the_per_image_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let shapes = [
+            (3, 2, 1, 3, 5, 11, 9),
+            (3, 1, 2, 4, 4, 10, 8),
+            (1, 1, 1, 6, 3, 7, 5),
+        ];
+        for (k, stride, dilation, cin, cout, h, w) in shapes {
+            let s = ConvShape {
+                cin,
+                cout,
+                k,
+                stride,
+                dilation,
+            };
+            let x = random_maps(3, cin, h, w, &mut rng);
+            let (ho, wo) = s.out_size(h, w);
+            let dy = random_maps(3, cout, ho, wo, &mut rng);
+            let weight: Vec<f32> = (0..s.weight_len())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let got = conv_backward(&x, &weight, &dy, &s, true);
+            let (n, kk) = (ho * wo, cin * k * k);
+            let (mut dw, mut db, mut dx) = (vec![0.0; s.weight_len()], vec![0.0; cout], vec![]);
+            for (xi, dyi) in x.data.chunks(x.image_len()).zip(dy.data.chunks(cout * n)) {
+                let mut col = vec![0.0; kk * n];
+                im2col(xi, &s, h, w, &mut col);
+                let col = if s.is_pointwise() { xi.to_vec() } else { col };
+                let mut dwi = vec![0.0; s.weight_len()];
+                matmul(cout, kk, n, &mut dwi, dyi, (n, 1), &col, (1, n));
+                let dbi: Vec<f32> = dyi.chunks(n).map(|r| r.iter().sum()).collect();
+                let mut dcol = vec![0.0; kk * n];
+                matmul(kk, n, cout, &mut dcol, &weight, (1, kk), dyi, (n, 1));
+                let mut dxi = vec![0.0; x.image_len()];
+                if s.is_pointwise() {
+                    dxi = dcol;
+                } else {
+                    col2im(&dcol, &s, h, w, &mut dxi);
+                }
+                dw.iter_mut().zip(&dwi).for_each(|(a, b)| *a += b);
+                db.iter_mut().zip(&dbi).for_each(|(a, b)| *a += b);
+                dx.extend(dxi);
+            }
+            let what = format!("k {k}, stride {stride}, dilation {dilation}");
+            assert_eq!(bits(&got.weight), bits(&dw), "weight, {what}");
+            assert_eq!(bits(&got.bias), bits(&db), "bias, {what}");
+            let input = got.input.expect("the input gradient was asked for");
+            assert_eq!(bits(&input.data), bits(&dx), "input, {what}");
+            assert!(conv_backward(&x, &weight, &dy, &s, false).input.is_none());
+        }
+    }
 }
