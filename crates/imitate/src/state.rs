@@ -448,15 +448,17 @@ impl PhiModel {
             };
             let measured = e.as_ref().and_then(|e| e.centroid);
             let measured_source = e.as_ref().and_then(|e| e.centroid_source);
-            let pixels: usize = observations
-                .iter()
-                .filter_map(|obs| best_of(obs, label, min_score))
-                .map(|o| o.mask.area())
-                .sum();
+            // Only with the rule on: the pixel count is a second pass over the observations.
             let sliver = min_visible.is_some_and(|f| {
-                measured.is_some() && (pixels as f64) < f * tracker.most_pixels[i] as f64
+                let pixels: usize = observations
+                    .iter()
+                    .filter_map(|obs| best_of(obs, label, min_score))
+                    .map(|o| o.mask.area())
+                    .sum();
+                let most = tracker.most_pixels[i];
+                tracker.most_pixels[i] = most.max(pixels);
+                measured.is_some() && (pixels as f64) < f * most as f64
             });
-            tracker.most_pixels[i] = tracker.most_pixels[i].max(pixels);
             let (centroid, st) = if !spatial {
                 (None, TrackStatus::Measured)
             } else {
