@@ -114,6 +114,11 @@ impl Augment {
     }
 
     /// Applies the augmentation to a sample with a generator seeded from `(seed, index)`.
+    ///
+    /// Written over the raw rows with each output column's and row's source looked up once
+    /// (the per-pixel accessors and closures cost more than the arithmetic); the random draws
+    /// and every value are those of the per-pixel form, which a test keeps as the reference,
+    /// since every trained detector depends on them to the bit.
     pub fn apply(&self, sample: &TrainSample, seed: u64, index: u64) -> TrainSample {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let (w, h) = (sample.frame.width(), sample.frame.height());
@@ -132,44 +137,52 @@ impl Augment {
         };
         // The output is the source flipped, then shifted by (dx, dy): output pixel (x, y) shows
         // source pixel (unflip(x - dx), y - dy); outside the source, edges are replicated.
-        let unflip = |x: i64| if flip { w as i64 - 1 - x } else { x };
-        let src = |x: u32, y: u32| -> (u32, u32) {
-            let sx = unflip(x as i64 - dx);
-            let sy = y as i64 - dy;
-            (
-                sx.clamp(0, w as i64 - 1) as u32,
-                sy.clamp(0, h as i64 - 1) as u32,
-            )
+        // Each axis as a table: the source coordinate (clamped) and whether it was inside.
+        let axis = |n: u32, shift: i64, flip: bool| -> Vec<(usize, bool)> {
+            (0..n as i64)
+                .map(|o| {
+                    let s = o - shift;
+                    let s = if flip { n as i64 - 1 - s } else { s };
+                    (s.clamp(0, n as i64 - 1) as usize, s >= 0 && s < n as i64)
+                })
+                .collect()
         };
-        let inside = |x: u32, y: u32| -> bool {
-            let sx = unflip(x as i64 - dx);
-            let sy = y as i64 - dy;
-            sx >= 0 && sy >= 0 && sx < w as i64 && sy < h as i64
-        };
+        let cols = axis(w, dx, flip);
+        let rows = axis(h, dy, false);
         let gains: [f32; 3] =
             std::array::from_fn(|_| 1.0 + self.gain * (2.0 * rng.random::<f32>() - 1.0));
         let bias = self.bias * (2.0 * rng.random::<f32>() - 1.0);
         let noise = self.noise;
-        let rgb_in = sample.frame.rgb();
+        let (wu, hu) = (w as usize, h as usize);
+        let rgb_in = sample.frame.rgb().as_raw();
+        let depth_in = sample.frame.depth().as_raw();
         let mut rgb = RgbImage::new(w, h);
         let mut depth = DepthImage::new(w, h);
-        for y in 0..h {
-            for x in 0..w {
-                let (sx, sy) = src(x, y);
-                let p = rgb_in.get_pixel(sx, sy).0;
-                let mut q = [0u8; 3];
-                for c in 0..3 {
-                    let n = if noise > 0.0 {
-                        noise * (rng.random::<f32>() + rng.random::<f32>() - 1.0) * 1.7
-                    } else {
-                        0.0
-                    };
-                    q[c] = (p[c] as f32 * gains[c] + bias + n)
-                        .round()
-                        .clamp(0.0, 255.0) as u8;
+        {
+            let rgb_out: &mut [u8] = &mut rgb;
+            let depth_out = depth.as_raw_mut();
+            // A row's noise draws, two per colour value in pixel order, taken in one call: the
+            // generator's words in the order single draws would take them.
+            let mut draws = vec![0u32; if noise > 0.0 { 6 * wu } else { 0 }];
+            for (y, &(sy, _)) in rows.iter().enumerate() {
+                let src_rgb = &rgb_in[3 * sy * wu..][..3 * wu];
+                let src_depth = &depth_in[sy * wu..][..wu];
+                let out_rgb = &mut rgb_out[3 * y * wu..][..3 * wu];
+                let out_depth = &mut depth_out[y * wu..][..wu];
+                rng.fill(&mut draws[..]);
+                for (x, &(sx, _)) in cols.iter().enumerate() {
+                    let p = &src_rgb[3 * sx..3 * sx + 3];
+                    for c in 0..3 {
+                        let n = if noise > 0.0 {
+                            let d = &draws[6 * x + 2 * c..][..2];
+                            noise * (unit_f32(d[0]) + unit_f32(d[1]) - 1.0) * 1.7
+                        } else {
+                            0.0
+                        };
+                        out_rgb[3 * x + c] = round_to_u8(p[c] as f32 * gains[c] + bias + n);
+                    }
+                    out_depth[x] = src_depth[sx];
                 }
-                rgb.put_pixel(x, y, dreamitate_core::Rgb(q));
-                depth.set(x, y, sample.frame.depth().get(sx, sy));
             }
         }
         // Occluding bars: long thin rectangles of one colour, nearer than the scene.
@@ -178,7 +191,7 @@ impl Augment {
         } else {
             0
         };
-        let mut hidden = Mask::new(w, h);
+        let mut hidden = vec![false; wu * hu];
         for _ in 0..n_bars {
             let (bw, bh) = if rng.random::<bool>() {
                 (
@@ -194,12 +207,18 @@ impl Augment {
             let x0 = rng.random_range(-0.5 * bw..w as f32 - 0.5 * bw);
             let y0 = rng.random_range(-0.5 * bh..h as f32 - 0.5 * bh);
             let colour: [u8; 3] = std::array::from_fn(|_| rng.random_range(20..235));
-            for y in (y0.max(0.0) as u32)..((y0 + bh).min(h as f32) as u32) {
-                for x in (x0.max(0.0) as u32)..((x0 + bw).min(w as f32) as u32) {
-                    rgb.put_pixel(x, y, dreamitate_core::Rgb(colour));
-                    let d = depth.get(x, y);
-                    depth.set(x, y, if d > 0.1 { d - 0.1 } else { d });
-                    hidden.set(x, y, true);
+            let xs = (x0.max(0.0) as usize)..((x0 + bw).min(w as f32) as usize);
+            let rgb_out: &mut [u8] = &mut rgb;
+            let depth_out = depth.as_raw_mut();
+            for y in (y0.max(0.0) as usize)..((y0 + bh).min(h as f32) as usize) {
+                let row = y * wu;
+                for x in xs.clone() {
+                    rgb_out[3 * (row + x)..3 * (row + x) + 3].copy_from_slice(&colour);
+                    let d = &mut depth_out[row + x];
+                    if *d > 0.1 {
+                        *d -= 0.1;
+                    }
+                    hidden[row + x] = true;
                 }
             }
         }
@@ -218,12 +237,21 @@ impl Augment {
             .iter()
             .map(|o| {
                 let m = &o.visible_mask;
-                let visible_mask = Mask::from_fn(w, h, |x, y| {
-                    inside(x, y) && !hidden.get(x, y) && {
-                        let (sx, sy) = src(x, y);
-                        m.get(sx, sy)
+                let (mw, raw) = (m.width() as usize, m.as_raw());
+                let mut visible = vec![0u8; wu * hu];
+                for (y, &(sy, y_inside)) in rows.iter().enumerate() {
+                    if !y_inside {
+                        continue;
                     }
-                });
+                    let src = &raw[sy * mw..];
+                    let out = &mut visible[y * wu..][..wu];
+                    let hid = &hidden[y * wu..][..wu];
+                    for ((v, &(sx, x_inside)), &hid) in out.iter_mut().zip(&cols).zip(hid) {
+                        *v = u8::from(x_inside && !hid && src[sx] != 0);
+                    }
+                }
+                let visible_mask =
+                    Mask::from_raw(w, h, visible).expect("sizes agree by construction");
                 let before = m.area().max(1) as f32;
                 let kept = visible_mask.area() as f32 / before;
                 let b = o.amodal_bbox;
@@ -239,6 +267,23 @@ impl Augment {
             .collect();
         TrainSample { frame, objects }
     }
+}
+
+/// The `f32` in `[0, 1)` that `rng.random::<f32>()` makes of the generator's next word (its
+/// top 24 bits, scaled by 2⁻²⁴), for words drawn in bulk; the augmentation's reference test
+/// fails if the library's conversion ever differs.
+fn unit_f32(word: u32) -> f32 {
+    (1.0 / (1u32 << 24) as f32) * ((word >> 8) as f32)
+}
+
+/// `x.round().clamp(0.0, 255.0) as u8` without the `roundf` call (a library call per colour
+/// value on targets without SSE4.1): clamping first changes nothing (both end at 0 below zero
+/// and at 255 above 255, and NaN still gives 0), and within `[0, 255]` the integer part is
+/// exact, so rounding half away from zero is a comparison of the fraction with one half.
+fn round_to_u8(x: f32) -> u8 {
+    let x = x.clamp(0.0, 255.0);
+    let whole = x as u32;
+    (whole + u32::from(x - whole as f32 >= 0.5)) as u8
 }
 
 /// Normalised network input of one frame, `[C, H, W]` row-major, resized to the model's input
@@ -442,6 +487,201 @@ pub fn encode_targets(config: &ModelConfig, sample: &TrainSample) -> Targets {
 mod tests {
     use super::*;
     use crate::synthetic::Synthetic;
+
+    /// The per-pixel form [`Augment::apply`] replaced, kept as its reference: the same draws
+    /// in the same order, pixel by pixel through the image accessors.
+    fn apply_reference(aug: &Augment, sample: &TrainSample, seed: u64, index: u64) -> TrainSample {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let (w, h) = (sample.frame.width(), sample.frame.height());
+        let flip = rng.random::<f32>() < aug.flip;
+        let max_dx = (aug.shift * w as f32).round() as i64;
+        let max_dy = (aug.shift * h as f32).round() as i64;
+        let dx = if max_dx > 0 {
+            rng.random_range(-max_dx..=max_dx)
+        } else {
+            0
+        };
+        let dy = if max_dy > 0 {
+            rng.random_range(-max_dy..=max_dy)
+        } else {
+            0
+        };
+        // The output is the source flipped, then shifted by (dx, dy): output pixel (x, y) shows
+        // source pixel (unflip(x - dx), y - dy); outside the source, edges are replicated.
+        let unflip = |x: i64| if flip { w as i64 - 1 - x } else { x };
+        let src = |x: u32, y: u32| -> (u32, u32) {
+            let sx = unflip(x as i64 - dx);
+            let sy = y as i64 - dy;
+            (
+                sx.clamp(0, w as i64 - 1) as u32,
+                sy.clamp(0, h as i64 - 1) as u32,
+            )
+        };
+        let inside = |x: u32, y: u32| -> bool {
+            let sx = unflip(x as i64 - dx);
+            let sy = y as i64 - dy;
+            sx >= 0 && sy >= 0 && sx < w as i64 && sy < h as i64
+        };
+        let gains: [f32; 3] =
+            std::array::from_fn(|_| 1.0 + aug.gain * (2.0 * rng.random::<f32>() - 1.0));
+        let bias = aug.bias * (2.0 * rng.random::<f32>() - 1.0);
+        let noise = aug.noise;
+        let rgb_in = sample.frame.rgb();
+        let mut rgb = RgbImage::new(w, h);
+        let mut depth = DepthImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (sx, sy) = src(x, y);
+                let p = rgb_in.get_pixel(sx, sy).0;
+                let mut q = [0u8; 3];
+                for c in 0..3 {
+                    let n = if noise > 0.0 {
+                        noise * (rng.random::<f32>() + rng.random::<f32>() - 1.0) * 1.7
+                    } else {
+                        0.0
+                    };
+                    q[c] = (p[c] as f32 * gains[c] + bias + n)
+                        .round()
+                        .clamp(0.0, 255.0) as u8;
+                }
+                rgb.put_pixel(x, y, dreamitate_core::Rgb(q));
+                depth.set(x, y, sample.frame.depth().get(sx, sy));
+            }
+        }
+        // Occluding bars: long thin rectangles of one colour, nearer than the scene.
+        let n_bars = if aug.occluders > 0 {
+            rng.random_range(0..=aug.occluders)
+        } else {
+            0
+        };
+        let mut hidden = Mask::new(w, h);
+        for _ in 0..n_bars {
+            let (bw, bh) = if rng.random::<bool>() {
+                (
+                    rng.random_range(0.05..0.15) * w as f32,
+                    rng.random_range(0.2..0.7) * h as f32,
+                )
+            } else {
+                (
+                    rng.random_range(0.2..0.7) * w as f32,
+                    rng.random_range(0.05..0.15) * h as f32,
+                )
+            };
+            let x0 = rng.random_range(-0.5 * bw..w as f32 - 0.5 * bw);
+            let y0 = rng.random_range(-0.5 * bh..h as f32 - 0.5 * bh);
+            let colour: [u8; 3] = std::array::from_fn(|_| rng.random_range(20..235));
+            for y in (y0.max(0.0) as u32)..((y0 + bh).min(h as f32) as u32) {
+                for x in (x0.max(0.0) as u32)..((x0 + bw).min(w as f32) as u32) {
+                    rgb.put_pixel(x, y, dreamitate_core::Rgb(colour));
+                    let d = depth.get(x, y);
+                    depth.set(x, y, if d > 0.1 { d - 0.1 } else { d });
+                    hidden.set(x, y, true);
+                }
+            }
+        }
+        // Black-out patches after everything else, so that a configuration without them draws
+        // the same random numbers as before they existed (old runs resume exactly).
+        let n_black = if aug.black_outs > 0 && aug.black_out_size > 0.0 {
+            rng.random_range(0..=aug.black_outs)
+        } else {
+            0
+        };
+        let side = ((aug.black_out_size * w as f32).round() as u32).clamp(1, w.min(h).max(1));
+        black_out_rects(&mut rgb, n_black as usize, side, |r| rng.random_range(r));
+        let frame = Frame::new(rgb, depth).expect("sizes agree by construction");
+        let objects = sample
+            .objects
+            .iter()
+            .map(|o| {
+                let m = &o.visible_mask;
+                let visible_mask = Mask::from_fn(w, h, |x, y| {
+                    inside(x, y) && !hidden.get(x, y) && {
+                        let (sx, sy) = src(x, y);
+                        m.get(sx, sy)
+                    }
+                });
+                let before = m.area().max(1) as f32;
+                let kept = visible_mask.area() as f32 / before;
+                let b = o.amodal_bbox;
+                let x0 = if flip { w as f32 - b.x1() } else { b.x } + dx as f32;
+                let amodal_bbox = BBox::new(x0, b.y + dy as f32, b.w, b.h);
+                SampleObject {
+                    label: o.label,
+                    amodal_bbox,
+                    visible_mask,
+                    occluded_fraction: 1.0 - (1.0 - o.occluded_fraction) * kept.min(1.0),
+                }
+            })
+            .collect();
+        TrainSample { frame, objects }
+    }
+
+    /// The row-wise augmentation is, to the bit, the per-pixel form it replaced (pixels,
+    /// depth, masks, boxes and occlusion), for the defaults, forced flips and shifts, bars
+    /// and black-outs at their most, no noise, and masks of objects cut by the image border.
+    #[test]
+    fn augmentation_equals_the_per_pixel_reference() {
+        let src = Synthetic::new(3, 48, 32, 4).unwrap();
+        let variants = [
+            Augment::default(),
+            Augment {
+                flip: 1.0,
+                shift: 0.3,
+                occluders: 6,
+                black_outs: 8,
+                black_out_size: 0.3,
+                ..Augment::default()
+            },
+            Augment {
+                noise: 0.0,
+                bias: 200.0,
+                gain: 0.9,
+                ..Augment::default()
+            },
+            Augment::none(),
+        ];
+        let mut samples = 0;
+        for (v, aug) in variants.iter().enumerate() {
+            for i in 0..25 {
+                let s = src.sample(i).unwrap();
+                let got = aug.apply(&s, 3 + v as u64, i);
+                let want = apply_reference(aug, &s, 3 + v as u64, i);
+                assert_eq!(got.frame, want.frame, "frame, variant {v}, sample {i}");
+                assert_eq!(got.objects.len(), want.objects.len());
+                for (g, w) in got.objects.iter().zip(&want.objects) {
+                    assert_eq!(g.visible_mask, w.visible_mask, "variant {v}, sample {i}");
+                    assert_eq!(g.amodal_bbox, w.amodal_bbox);
+                    assert_eq!(g.occluded_fraction.to_bits(), w.occluded_fraction.to_bits());
+                }
+                samples += usize::from(!got.objects.is_empty());
+            }
+        }
+        assert!(samples > 50, "only {samples} samples had objects");
+    }
+
+    /// The rounding shortcut is `round().clamp(0, 255) as u8` on every float from −300 to
+    /// 300 in steps of 1/1024 (every half included) and on the extremes.
+    #[test]
+    fn round_to_u8_rounds_as_the_library_does() {
+        let plain = |x: f32| x.round().clamp(0.0, 255.0) as u8;
+        let mut x = -300.0f32;
+        while x <= 300.0 {
+            for v in [x, x.next_up(), x.next_down()] {
+                assert_eq!(round_to_u8(v), plain(v), "{v}");
+            }
+            x += 1.0 / 1024.0;
+        }
+        for v in [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.49999997,
+            254.5,
+            1e30,
+        ] {
+            assert_eq!(round_to_u8(v), plain(v), "{v}");
+        }
+    }
 
     #[test]
     fn augmentation_moves_masks_and_boxes_together_and_is_seeded() {

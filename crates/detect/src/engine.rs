@@ -450,6 +450,7 @@ impl Engine {
                                 &dz,
                                 &shape,
                                 need_input,
+                                false,
                             );
                             weight_grads[weight.index()] = c.weight;
                             weight_grads[gamma.index()] = dgamma;
@@ -463,6 +464,7 @@ impl Engine {
                                 &g,
                                 &shape,
                                 need_input,
+                                true,
                             );
                             weight_grads[weight.index()] = c.weight;
                             weight_grads[bias.index()] = c.bias;

@@ -14,6 +14,7 @@
 //! number of threads.
 
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// A batch of feature maps, `[b, c, h, w]` in row-major order.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,7 +56,7 @@ impl Maps {
         );
         let data = self
             .data
-            .iter()
+            .par_iter()
             .zip(&other.data)
             .map(|(a, b)| a + b)
             .collect();
@@ -70,7 +71,7 @@ impl Maps {
             "adding maps of different shapes"
         );
         self.data
-            .iter_mut()
+            .par_iter_mut()
             .zip(&other.data)
             .for_each(|(a, b)| *a += b);
     }
@@ -91,6 +92,27 @@ fn matmul(
     k: usize,
     dst: &mut [f32],
     lhs: &[f32],
+    lhs_strides: (usize, usize),
+    rhs: &[f32],
+    rhs_strides: (usize, usize),
+) {
+    // SAFETY: an initialised `f32` is a valid `MaybeUninit<f32>`, and `matmul_into` only
+    // writes initialised values.
+    let dst = unsafe { &mut *(dst as *mut [f32] as *mut [MaybeUninit<f32>]) };
+    matmul_into(m, n, k, dst, lhs, lhs_strides, rhs, rhs_strides);
+}
+
+/// [`matmul`] into a destination that need not be initialised: the product overwrites
+/// `dst[..m·n]` without reading it (the GEMM's `alpha` is 0 and it is told not to read `dst`),
+/// so output buffers are not zeroed first only to be overwritten. Every one of the `m·n`
+/// elements is written.
+#[allow(clippy::too_many_arguments)]
+fn matmul_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [MaybeUninit<f32>],
+    lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: &[f32],
     (rhs_rs, rhs_cs): (usize, usize),
@@ -100,7 +122,7 @@ fn matmul(
     }
     assert!(dst.len() >= m * n, "matmul: destination too small");
     if k == 0 {
-        dst[..m * n].fill(0.0);
+        dst[..m * n].fill(MaybeUninit::new(0.0));
         return;
     }
     assert!(
@@ -112,13 +134,14 @@ fn matmul(
         "matmul: right operand too small"
     );
     // SAFETY: the asserts above bound every index the GEMM touches: dst is m×n row-major,
-    // lhs and rhs are read at i·rs + j·cs for i, j below their extents.
+    // lhs and rhs are read at i·rs + j·cs for i, j below their extents. With `read_dst`
+    // false the GEMM stores into dst without loading it, so its contents may be uninitialised.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.as_mut_ptr().cast::<f32>(),
             1,
             n as isize,
             false,
@@ -136,6 +159,31 @@ fn matmul(
             gemm::Parallelism::None,
         );
     }
+}
+
+/// A buffer of `len` values, each written once by `fill` before anything reads it: saves the
+/// zeroing pass of `vec![0.0; len]` over output buffers that are overwritten whole anyway (a
+/// step's forward pass writes some thirty of them, 1–4 MB each).
+///
+/// # Safety
+///
+/// `fill` must write every element of the slice it is given.
+unsafe fn written(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: the caller's `fill` initialised all `len` elements.
+    unsafe { v.set_len(len) };
+    v
+}
+
+/// A slice of `MaybeUninit` viewed as the values it holds.
+///
+/// # Safety
+///
+/// Every element must have been written.
+unsafe fn assume_written(v: &mut [MaybeUninit<f32>]) -> &mut [f32] {
+    // SAFETY: the caller guarantees every element is initialised; the layouts are the same.
+    unsafe { &mut *(v as *mut [MaybeUninit<f32>] as *mut [f32]) }
 }
 
 /// A convolution's shape: square kernel of side `k` (1 or 3), stride, dilation, and the
@@ -185,6 +233,15 @@ fn tap_range(s: &ConvShape, tap: usize, input: usize, output: usize) -> (isize, 
 
 /// Unfolds one image `[cin, h, w]` into `col[(ci·k + ky)·k + kx][oy·wo + ox]`.
 fn im2col(x: &[f32], s: &ConvShape, h: usize, w: usize, col: &mut [f32]) {
+    if s.stride == 1 && s.out_size(h, w) == (h, w) {
+        im2col_same(x, s, h, w, col)
+    } else {
+        im2col_rows(x, s, h, w, col)
+    }
+}
+
+/// [`im2col`] row by row: any stride.
+fn im2col_rows(x: &[f32], s: &ConvShape, h: usize, w: usize, col: &mut [f32]) {
     let (ho, wo) = s.out_size(h, w);
     let n = ho * wo;
     for ci in 0..s.cin {
@@ -211,6 +268,40 @@ fn im2col(x: &[f32], s: &ConvShape, h: usize, w: usize, col: &mut [f32]) {
                             *v = src[ix];
                         }
                     }
+                }
+            }
+        }
+    }
+}
+
+/// [`im2col`] of a stride-1 convolution that keeps the map's size: there a tap's row is the
+/// input plane shifted by a constant offset, so the rows inside the image are one contiguous
+/// copy, after which the columns that read the padding (which the copy filled with the
+/// neighbouring row's ends) are zeroed. Row by row that was a library call per 20–160 values.
+fn im2col_same(x: &[f32], s: &ConvShape, h: usize, w: usize, col: &mut [f32]) {
+    let n = h * w;
+    for ci in 0..s.cin {
+        let plane = &x[ci * n..][..n];
+        for ky in 0..s.k {
+            let (y0, ylo, yhi) = tap_range(s, ky, h, h);
+            for kx in 0..s.k {
+                let (x0, xlo, xhi) = tap_range(s, kx, w, w);
+                let row = &mut col[((ci * s.k + ky) * s.k + kx) * n..][..n];
+                if ylo >= yhi || xlo >= xhi {
+                    row.fill(0.0);
+                    continue;
+                }
+                row[..ylo * w].fill(0.0);
+                row[yhi * w..].fill(0.0);
+                // Output (oy, ox) reads input (oy + y0, ox + x0): from output index
+                // ylo·w + xlo to (yhi − 1)·w + xhi − 1 every index reads its own plus a fixed
+                // offset, all inside the plane.
+                let (first, last) = (ylo * w + xlo, (yhi - 1) * w + xhi);
+                let from = ((ylo as isize + y0) * w as isize + xlo as isize + x0) as usize;
+                row[first..last].copy_from_slice(&plane[from..from + (last - first)]);
+                for out in row[ylo * w..yhi * w].chunks_exact_mut(w) {
+                    out[..xlo].fill(0.0);
+                    out[xhi..].fill(0.0);
                 }
             }
         }
@@ -305,29 +396,34 @@ pub fn conv_forward(x: &Maps, weight: &[f32], bias: Option<&[f32]>, s: &ConvShap
     let (ho, wo) = s.out_size(x.h, x.w);
     let n = ho * wo;
     let kk = s.cin * s.k * s.k;
-    let mut y = Maps::zeros(x.b, s.cout, ho, wo);
-    y.data
-        .par_chunks_mut(s.cout * n)
-        .zip(x.data.par_chunks(x.image_len()))
-        .for_each(|(yi, xi)| {
-            // A 1×1 convolution reads its input as the columns and needs no scratch.
-            let scratch = if s.is_pointwise() { 0 } else { kk * n };
-            with_columns(scratch, |col, _| {
-                let col: &[f32] = if s.is_pointwise() {
-                    xi
-                } else {
-                    im2col(xi, s, x.h, x.w, col);
-                    col
-                };
-                matmul(s.cout, n, kk, yi, weight, (kk, 1), col, (n, 1));
-            });
-            if let Some(bias) = bias {
-                for (row, b) in yi.chunks_mut(n).zip(bias) {
-                    row.iter_mut().for_each(|v| *v += b);
+    let fill = |y: &mut [MaybeUninit<f32>]| {
+        y.par_chunks_mut(s.cout * n)
+            .zip(x.data.par_chunks(x.image_len()))
+            .for_each(|(yi, xi)| {
+                // A 1×1 convolution reads its input as the columns and needs no scratch.
+                let scratch = if s.is_pointwise() { 0 } else { kk * n };
+                with_columns(scratch, |col, _| {
+                    let col: &[f32] = if s.is_pointwise() {
+                        xi
+                    } else {
+                        im2col(xi, s, x.h, x.w, col);
+                        col
+                    };
+                    matmul_into(s.cout, n, kk, yi, weight, (kk, 1), col, (n, 1));
+                });
+                if let Some(bias) = bias {
+                    // SAFETY: the product above wrote all of `yi` (cout·n elements).
+                    let yi = unsafe { assume_written(yi) };
+                    for (row, b) in yi.chunks_mut(n).zip(bias) {
+                        row.iter_mut().for_each(|v| *v += b);
+                    }
                 }
-            }
-        });
-    y
+            })
+    };
+    // SAFETY: every image's chunk of cout·n values is written whole by its product (an
+    // image count of zero writes nothing and has nothing to write).
+    let data = unsafe { written(x.b * s.cout * n, fill) };
+    Maps::new(data, x.b, s.cout, ho, wo)
 }
 
 /// Gradients of a convolution: of the weight, of the bias (when it has one) and, when asked,
@@ -345,12 +441,16 @@ struct ImageGrads {
     db: Vec<f32>,
 }
 
+/// `need_bias`: whether the bias gradient is wanted (a convolution followed by batch norm has
+/// no bias, and summing its output gradient per channel is then wasted work); without it
+/// [`ConvGrads::bias`] is empty.
 pub fn conv_backward(
     x: &Maps,
     weight: &[f32],
     dy: &Maps,
     s: &ConvShape,
     need_input: bool,
+    need_bias: bool,
 ) -> ConvGrads {
     let (ho, wo) = s.out_size(x.h, x.w);
     assert_eq!(
@@ -361,14 +461,16 @@ pub fn conv_backward(
     let n = ho * wo;
     let kk = s.cin * s.k * s.k;
     // Each image's input gradient goes straight into its slice of the batch's: gathering
-    // per-image vectors and concatenating them copied every input gradient once more.
-    let mut input = if need_input {
-        vec![0.0; x.data.len()]
-    } else {
-        Vec::new()
-    };
-    let dx_slices: Vec<Option<&mut [f32]>> = if need_input {
-        input.chunks_mut(x.image_len()).map(Some).collect()
+    // per-image vectors and concatenating them copied every input gradient once more. The
+    // slices are zeroed by their own tasks (in parallel, where col2im then adds into them),
+    // and a 1×1 convolution's is overwritten by its product without being zeroed at all.
+    let len = if need_input { x.data.len() } else { 0 };
+    let mut input: Vec<f32> = Vec::with_capacity(len);
+    let dx_slices: Vec<Option<&mut [MaybeUninit<f32>]>> = if need_input {
+        input.spare_capacity_mut()[..len]
+            .chunks_mut(x.image_len())
+            .map(Some)
+            .collect()
     } else {
         (0..x.b).map(|_| None).collect()
     };
@@ -386,24 +488,37 @@ pub fn conv_backward(
                     col
                 };
                 // dW_i = dY_i · col_iᵀ
-                let mut dw = vec![0.0; s.weight_len()];
-                matmul(s.cout, kk, n, &mut dw, dyi, (n, 1), col, (1, n));
-                let db: Vec<f32> = dyi.chunks(n).map(|r| r.iter().sum()).collect();
+                // SAFETY: the product writes all cout·kk elements of the weight's gradient.
+                let dw = unsafe {
+                    written(s.weight_len(), |dw| {
+                        matmul_into(s.cout, kk, n, dw, dyi, (n, 1), col, (1, n))
+                    })
+                };
+                let db: Vec<f32> = if need_bias {
+                    dyi.chunks(n).map(|r| r.iter().sum()).collect()
+                } else {
+                    Vec::new()
+                };
                 if let Some(dx) = dx {
                     // dcol = Wᵀ · dY_i; a 1×1 convolution's columns are its input.
                     if s.is_pointwise() {
-                        matmul(kk, n, s.cout, dx, weight, (1, kk), dyi, (n, 1));
+                        matmul_into(kk, n, s.cout, dx, weight, (1, kk), dyi, (n, 1));
                     } else {
                         matmul(kk, n, s.cout, dcol, weight, (1, kk), dyi, (n, 1));
-                        col2im(dcol, s, x.h, x.w, dx);
+                        dx.fill(MaybeUninit::new(0.0));
+                        // SAFETY: just zeroed.
+                        col2im(dcol, s, x.h, x.w, unsafe { assume_written(dx) });
                     }
                 }
                 ImageGrads { dw, db }
             })
         })
         .collect();
+    // SAFETY: every image's slice of the input gradient (kk·n = cin·h·w values for a 1×1
+    // convolution, all of them zeroed otherwise) was written above; `len` is 0 without it.
+    unsafe { input.set_len(len) };
     let mut weight_grad = vec![0.0; s.weight_len()];
-    let mut bias_grad = vec![0.0; s.cout];
+    let mut bias_grad = vec![0.0; if need_bias { s.cout } else { 0 }];
     for ImageGrads { dw, db } in per_image {
         weight_grad.iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
         bias_grad.iter_mut().zip(&db).for_each(|(a, b)| *a += b);
@@ -508,24 +623,34 @@ pub fn bn_relu_forward(z: &Maps, gamma: &[f32], beta: &[f32]) -> BnTape {
         .map(|v| (1.0 / (v + BN_EPSILON).sqrt()) as f32)
         .collect();
     let mean32: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
-    let mut xhat = Maps::zeros(z.b, z.c, z.h, z.w);
-    let mut out = Maps::zeros(z.b, z.c, z.h, z.w);
-    xhat.data
-        .par_chunks_mut(hw)
-        .zip(out.data.par_chunks_mut(hw))
-        .zip(z.data.par_chunks(hw))
-        .enumerate()
-        .for_each(|(plane, ((xh, o), zi))| {
-            let c = plane % z.c;
-            let (m, s, g, b) = (mean32[c], inv_std[c], gamma[c], beta[c]);
-            for ((xh, o), &v) in xh.iter_mut().zip(o.iter_mut()).zip(zi) {
-                *xh = (v - m) * s;
-                *o = (*xh * g + b).max(0.0);
-            }
-        });
+    let len = z.data.len();
+    let mut out = Vec::new();
+    let fill = |xhat: &mut [MaybeUninit<f32>]| {
+        let fill_out = |out: &mut [MaybeUninit<f32>]| {
+            xhat.par_chunks_mut(hw)
+                .zip(out.par_chunks_mut(hw))
+                .zip(z.data.par_chunks(hw))
+                .enumerate()
+                .for_each(|(plane, ((xh, o), zi))| {
+                    let c = plane % z.c;
+                    let (m, s, g, b) = (mean32[c], inv_std[c], gamma[c], beta[c]);
+                    for ((xh, o), &v) in xh.iter_mut().zip(o.iter_mut()).zip(zi) {
+                        let normalised = (v - m) * s;
+                        xh.write(normalised);
+                        o.write((normalised * g + b).max(0.0));
+                    }
+                })
+        };
+        // SAFETY: the planes of `out`, as those of `xhat`, pair with the planes of `z`, which
+        // cover all `len` elements, and every element of each is written.
+        out = unsafe { written(len, fill_out) };
+    };
+    // SAFETY: as above, for `xhat`.
+    let xhat = unsafe { written(len, fill) };
+    let shape = |data| Maps::new(data, z.b, z.c, z.h, z.w);
     BnTape {
-        xhat,
-        out,
+        xhat: shape(xhat),
+        out: shape(out),
         inv_std,
         mean: mean32,
         var: var.iter().map(|&v| v as f32).collect(),
@@ -575,13 +700,22 @@ pub fn bn_relu_backward(tape: &BnTape, gamma: &[f32], dout: Maps) -> (Maps, Vec<
 
 /// A new `[b, c, h, w]` map whose every plane is `fill(out plane, source plane)` of `src`'s
 /// planes, in parallel (the shape of every resize and its gradient).
+///
+/// Each output plane starts at zero, zeroed by its own task rather than on the calling thread
+/// before the parallel part.
 fn map_planes(src: &Maps, h: usize, w: usize, fill: impl Fn(&mut [f32], &[f32]) + Sync) -> Maps {
-    let mut out = Maps::zeros(src.b, src.c, h, w);
-    out.data
-        .par_chunks_mut(h * w)
-        .zip(src.data.par_chunks(src.h * src.w))
-        .for_each(|(o, s)| fill(o, s));
-    out
+    let planes = |out: &mut [MaybeUninit<f32>]| {
+        out.par_chunks_mut(h * w)
+            .zip(src.data.par_chunks(src.h * src.w))
+            .for_each(|(o, s)| {
+                o.fill(MaybeUninit::new(0.0));
+                // SAFETY: just zeroed.
+                fill(unsafe { assume_written(o) }, s)
+            })
+    };
+    // SAFETY: the b·c planes of h·w values pair with the source's b·c planes, each zeroed.
+    let data = unsafe { written(src.b * src.c * h * w, planes) };
+    Maps::new(data, src.b, src.c, h, w)
 }
 
 /// Nearest-neighbour source index of every output coordinate, as burn's `interpolate`
@@ -750,6 +884,36 @@ mod tests {
         }
     }
 
+    /// The contiguous unfolding of stride-1 convolutions is, to the bit, the row-by-row
+    /// one, for 3×3 kernels at dilations 1–3 (a tap wholly in the padding included) and 1×1.
+    #[test]
+    fn im2col_same_equals_the_row_by_row_unfolding() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for (k, dilation, h, w) in [
+            (3, 1, 9, 11),
+            (3, 2, 12, 10),
+            (3, 3, 4, 5),
+            (3, 3, 3, 5),
+            (1, 1, 6, 7),
+        ] {
+            let s = ConvShape {
+                cin: 3,
+                cout: 2,
+                k,
+                stride: 1,
+                dilation,
+            };
+            assert_eq!(s.out_size(h, w), (h, w));
+            let x = random_maps(1, 3, h, w, &mut rng);
+            let len = 3 * k * k * h * w;
+            // Garbage first, so a value the unfolding fails to write shows.
+            let (mut fast, mut plain) = (vec![f32::NAN; len], vec![f32::NAN; len]);
+            im2col_same(&x.data, &s, h, w, &mut fast);
+            im2col_rows(&x.data, &s, h, w, &mut plain);
+            assert_eq!(bits(&fast), bits(&plain), "k {k}, dilation {dilation}");
+        }
+    }
+
     /// The convolution's gradients, with the input gradient written in place, are to the bit
     /// those of the straightforward per-image form (im2col, the two products, col2im into a
     /// fresh image, then the batch sums in image order), for strided, dilated and 1×1 shapes.
@@ -775,7 +939,7 @@ mod tests {
             let weight: Vec<f32> = (0..s.weight_len())
                 .map(|_| rng.random_range(-1.0..1.0))
                 .collect();
-            let got = conv_backward(&x, &weight, &dy, &s, true);
+            let got = conv_backward(&x, &weight, &dy, &s, true, true);
             let (n, kk) = (ho * wo, cin * k * k);
             let (mut dw, mut db, mut dx) = (vec![0.0; s.weight_len()], vec![0.0; cout], vec![]);
             for (xi, dyi) in x.data.chunks(x.image_len()).zip(dy.data.chunks(cout * n)) {
@@ -802,7 +966,9 @@ mod tests {
             assert_eq!(bits(&got.bias), bits(&db), "bias, {what}");
             let input = got.input.expect("the input gradient was asked for");
             assert_eq!(bits(&input.data), bits(&dx), "input, {what}");
-            assert!(conv_backward(&x, &weight, &dy, &s, false).input.is_none());
+            let without = conv_backward(&x, &weight, &dy, &s, false, false);
+            assert!(without.input.is_none() && without.bias.is_empty());
+            assert_eq!(bits(&without.weight), bits(&dw), "weight alone, {what}");
         }
     }
 }
