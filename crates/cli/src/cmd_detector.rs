@@ -11,6 +11,7 @@ use dreamitate_detect::{
     Trainer, overlay, store, train,
 };
 use dreamitate_dream::{Dataset, DreamConfig, Dreamer, ObjectBank, load_backgrounds};
+use dreamitate_sim::tasks::TaskKind;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
@@ -36,6 +37,16 @@ pub enum DetectorCommand {
     /// Example: dreamitate detector refine --model runs/det --episode runs/demo --bank runs/bank
     /// --backgrounds runs/bg --out runs/det2
     Refine(RefineArgs),
+    /// Re-dreaming measured out of sample: the pipeline's re-dreaming loop on a demonstration
+    /// and a control fine-tuned the same steps from the same weights, with the same seeds and
+    /// dreaming but without the new crops; the base, re-dreamed and control detectors are
+    /// evaluated on held-out episodes with ground truth (recall at the loop's threshold, box and
+    /// mask AP50, amodal IoU by hidden fraction). Writes both models, a JSON report and a table.
+    ///
+    /// Example: dreamitate detector redream-check --task block-in-bowl --model runs/det
+    /// --demo runs/demo --bank runs/clutter/bank --backgrounds runs/bg runs/clutter/scenes
+    /// --held-out runs/eval1 runs/eval2 --out runs/check
+    RedreamCheck(RedreamCheckArgs),
 }
 
 /// Where dreamed images come from and how they look.
@@ -575,11 +586,128 @@ fn refine_cmd(a: RefineArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[derive(Debug, clap::Args)]
+pub struct RedreamCheckArgs {
+    /// Task whose recipe gives the dreaming settings (its held objects and holders).
+    #[arg(long)]
+    task: TaskKind,
+    /// The trained detector (read only).
+    #[arg(long)]
+    model: PathBuf,
+    /// The demonstration the loop cuts its crops from, read without ground truth (camera-only
+    /// is enough).
+    #[arg(long)]
+    demo: PathBuf,
+    /// The bank the detector was trained on (the pipeline's: the clutter stage's bank, with the
+    /// demonstration's distractors).
+    #[arg(long)]
+    bank: PathBuf,
+    /// Backgrounds to dream on, frame 0 of view 0 of each episode or PNG folder (the
+    /// pipeline's: the background episode and the clutter stage's painted-out scenes).
+    #[arg(long, num_args = 1.., required = true)]
+    backgrounds: Vec<PathBuf>,
+    /// Episodes recorded apart from the demonstration, with ground truth; every view of each
+    /// is evaluated.
+    #[arg(long, num_args = 1.., required = true)]
+    held_out: Vec<PathBuf>,
+    /// Output folder (must not exist or be empty): redreamed/, control/, redream-check.json,
+    /// redream-check.txt.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the loop's and the control's dreaming and training (the pipeline uses the
+    /// detector's seed).
+    #[arg(long, default_value_t = 0)]
+    detector_seed: u64,
+    /// Most re-dreaming rounds.
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
+    /// Fine-tuning steps per round (default: the pipeline's).
+    #[arg(long)]
+    steps: Option<u64>,
+}
+
+fn redream_check_cmd(a: RedreamCheckArgs) -> anyhow::Result<()> {
+    use dreamitate_detect::redream_check::{self, CheckInputs, Phase};
+    if a.rounds == 0 {
+        bail!("--rounds 0 re-dreams nothing: give at least 1");
+    }
+    if a.steps == Some(0) {
+        bail!("--steps 0 fine-tunes nothing: give at least 1");
+    }
+    let mut inputs: Vec<&Path> = vec![&a.model, &a.demo, &a.bank];
+    inputs.extend(a.backgrounds.iter().map(PathBuf::as_path));
+    inputs.extend(a.held_out.iter().map(PathBuf::as_path));
+    io::check_output_apart(&a.out, &inputs)?;
+    if a.out.exists()
+        && std::fs::read_dir(&a.out)
+            .with_context(|| format!("reading {}", a.out.display()))?
+            .next()
+            .is_some()
+    {
+        bail!(
+            "{} is not empty: give a new folder for the check",
+            a.out.display()
+        );
+    }
+    let mut plan = dreamitate_pipeline::TaskPlan::for_task(a.task, 0)?;
+    plan.detector_seed = a.detector_seed;
+    plan.redream_rounds = a.rounds;
+    if let Some(s) = a.steps {
+        plan.redream_steps = s;
+    }
+    let config = dreamitate_pipeline::artefacts::redream_config(&plan);
+    let demo = dreamitate_core::Recording::open(&a.demo)
+        .with_context(|| format!("opening the demonstration {}", a.demo.display()))?;
+    let bank = ObjectBank::load(&a.bank)?;
+    let backgrounds = load_backgrounds(&a.backgrounds, &[0], 0, true)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // One bar per fine-tuning round, and a line whenever the check moves on.
+    let mut bar: Option<crate::progress::TrainingBar> = None;
+    let mut last = String::new();
+    let mut on_phase = |p: Phase| {
+        let (what, step) = match p {
+            Phase::Redream(r, s) => (format!("re-dreaming round {}", r + 1), Some(s)),
+            Phase::Control(r, s) => (format!("control round {}", r + 1), Some(s)),
+            Phase::Evaluating(name) => {
+                (format!("evaluating {name} on the held-out episodes"), None)
+            }
+        };
+        if what != last {
+            if let Some(b) = bar.take() {
+                b.finish();
+            }
+            eprintln!("{what} …");
+            bar = step.map(|_| crate::progress::TrainingBar::new("fine-tuning"));
+            last = what;
+        }
+        if let (Some(b), Some(s)) = (&bar, step) {
+            b.step(s.step, s.total_steps, f64::from(s.loss));
+        }
+    };
+    let report = redream_check::redream_check(
+        CheckInputs {
+            model: &a.model,
+            demo: &demo,
+            bank,
+            backgrounds,
+            held_out: &a.held_out,
+        },
+        &config,
+        &a.out,
+        &mut on_phase,
+    )
+    .context("the re-dreaming check failed")?;
+    print!("{}", redream_check::format_table(&report));
+    println!("{}", a.out.join(redream_check::REPORT_JSON).display());
+    Ok(())
+}
+
 pub fn run(command: DetectorCommand) -> anyhow::Result<()> {
     match command {
         DetectorCommand::Train(a) => train_cmd(a),
         DetectorCommand::Eval(a) => eval_cmd(a),
         DetectorCommand::Run(a) => run_cmd(a),
         DetectorCommand::Refine(a) => refine_cmd(a),
+        DetectorCommand::RedreamCheck(a) => redream_check_cmd(a),
     }
 }

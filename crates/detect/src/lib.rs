@@ -15,6 +15,8 @@
 //! * [`eval`]: COCO box and mask AP per label against episodes' ground truth;
 //! * [`refine`]: the paper's re-dreaming loop (crop the last confident view of an object the
 //!   detector lost, add it to the bank, dream, fine-tune, repeat);
+//! * [`redream_check`]: that loop measured on held-out episodes against a control fine-tuned
+//!   the same steps without the new crops;
 //! * [`overlay`]: pictures of detections; [`bench`]: the `detect` benchmark stage.
 
 pub mod bench;
@@ -29,6 +31,7 @@ pub mod kernels;
 pub mod loss;
 pub mod model;
 pub mod overlay;
+pub mod redream_check;
 pub mod refine;
 pub mod sources;
 pub mod store;

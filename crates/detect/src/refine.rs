@@ -14,7 +14,7 @@ use crate::error::DetectError;
 use crate::infer::Detector;
 use crate::sources::DreamSource;
 use crate::store;
-use crate::train::{Progress, Start, TrainConfig, train};
+use crate::train::{Budget, Progress, Start, TrainConfig, TrainReport, train};
 use dreamitate_core::{BBox, Episode, Recording};
 use dreamitate_dream::{CropSource, DreamConfig, Dreamer, ObjectBank};
 use serde::{Deserialize, Serialize};
@@ -58,6 +58,10 @@ pub struct Round {
     pub coverage: Vec<Coverage>,
     /// `(label, frame)` of every crop added.
     pub crops: Vec<(String, usize)>,
+    /// Fine-tuning steps the round trained (0 where it added no crop and so stopped the loop):
+    /// what a control run ([`control`]) must match. Reports of older builds read 0.
+    #[serde(default)]
+    pub steps: u64,
 }
 
 /// What the loop did; `final_coverage` is measured with the refined model.
@@ -208,32 +212,15 @@ pub fn refine(
         rounds.push(Round {
             coverage: cov,
             crops: crops.clone(),
+            steps: 0,
         });
         if crops.is_empty() {
             break;
         }
-        let dreamer = Dreamer::new(
-            bank.clone(),
-            backgrounds.clone(),
-            config.dream.clone(),
-            config.seed.wrapping_add(round as u64 + 1),
-        )
-        .map_err(|e| DetectError::Source(e.to_string()))?;
-        let source = DreamSource::new(dreamer);
-        let mut train_cfg = config.train.clone();
-        train_cfg.seed = train_cfg.seed.wrapping_add(round as u64 + 1);
-        let (model_cfg, _) = store::read_config(&current)?;
-        train(
-            &source,
-            model_cfg,
-            train_cfg,
-            out,
-            Start::FineTune(&current),
-            &mut |p| {
-                progress(round, p);
-                ControlFlow::Continue(())
-            },
-        )?;
+        let trained = fine_tune_round(&bank, &backgrounds, config, round, &current, out, progress)?;
+        if let Some(r) = rounds.last_mut() {
+            r.steps = trained.steps;
+        }
         current = out.to_owned();
         detector = Detector::load(&current)?;
         detections = run(&detector);
@@ -248,6 +235,78 @@ pub fn refine(
         rounds,
         final_coverage: task_coverage(&detections),
     })
+}
+
+/// Round `round`'s fine-tuning of the loop: images dreamed from `bank` over `backgrounds` with
+/// the dreaming seed `config.seed + round + 1`, training seed `config.train.seed + round + 1`,
+/// from the weights in `current`, into `out`. The one implementation the loop and its
+/// [`control`] share, so the two differ in the bank alone.
+fn fine_tune_round(
+    bank: &ObjectBank,
+    backgrounds: &[dreamitate_core::Frame],
+    config: &RefineConfig,
+    round: usize,
+    current: &Path,
+    out: &Path,
+    progress: &mut dyn FnMut(usize, &Progress),
+) -> Result<TrainReport, DetectError> {
+    let dreamer = Dreamer::new(
+        bank.clone(),
+        backgrounds.to_vec(),
+        config.dream.clone(),
+        config.seed.wrapping_add(round as u64 + 1),
+    )
+    .map_err(|e| DetectError::Source(e.to_string()))?;
+    let source = DreamSource::new(dreamer);
+    let mut train_cfg = config.train.clone();
+    train_cfg.seed = train_cfg.seed.wrapping_add(round as u64 + 1);
+    let (model_cfg, _) = store::read_config(current)?;
+    train(
+        &source,
+        model_cfg,
+        train_cfg,
+        out,
+        Start::FineTune(current),
+        &mut |p| {
+            progress(round, p);
+            ControlFlow::Continue(())
+        },
+    )
+}
+
+/// The control of a re-dreaming run: the rounds that `report` fine-tuned, run again from the
+/// same weights (`model`) with the same steps, seeds and dreaming settings, on `bank` as it
+/// was before the loop, without the crops the loop cut. Whatever the re-dreamed detector
+/// gains over this one comes from the new crops, not from the extra training. Writes the
+/// model to `out` (the input model where the loop fine-tuned nothing) and returns the steps
+/// each round trained.
+pub fn control(
+    model: &Path,
+    report: &RefineReport,
+    bank: &ObjectBank,
+    backgrounds: &[dreamitate_core::Frame],
+    config: &RefineConfig,
+    out: &Path,
+    progress: &mut dyn FnMut(usize, &Progress),
+) -> Result<Vec<u64>, DetectError> {
+    let mut current = model.to_owned();
+    let mut steps = Vec::new();
+    for (round, r) in report.rounds.iter().enumerate() {
+        if r.crops.is_empty() {
+            // The loop stopped here without training.
+            break;
+        }
+        let mut cfg = config.clone();
+        // The loop's round trained `r.steps`; a budget in minutes would not repeat them.
+        cfg.train.budget = Budget::Steps(r.steps);
+        let trained = fine_tune_round(bank, backgrounds, &cfg, round, &current, out, progress)?;
+        steps.push(trained.steps);
+        current = out.to_owned();
+    }
+    if current.as_path() != out {
+        Detector::load(model)?.save(out)?;
+    }
+    Ok(steps)
 }
 
 /// Per label, the ground-truth amodal box (clipped) and visible area of frame `index`, where

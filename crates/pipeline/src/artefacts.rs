@@ -857,6 +857,29 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf>
     Ok(detector_rounds(stages, plan, &inputs)?.model)
 }
 
+/// The re-dreaming loop's settings in the pipeline: the clutter stage's score threshold,
+/// `plan.redream_rounds` rounds of `plan.redream_steps` steps at a quarter of the training's
+/// learning rate, the recipe's dreaming, the detector's seed. One definition, so that the
+/// stage and its out-of-sample check (`detector redream-check`) run the same loop.
+pub fn redream_config(plan: &TaskPlan) -> RefineConfig {
+    let defaults = TrainConfig::default();
+    RefineConfig {
+        threshold: CLUTTER_MIN_SCORE,
+        rounds: plan.redream_rounds,
+        crops_per_label: 2,
+        view: 0,
+        train: TrainConfig {
+            budget: Budget::Steps(plan.redream_steps),
+            warmup_steps: 20,
+            learning_rate: defaults.learning_rate / 4.0,
+            seed: plan.detector_seed,
+            ..defaults
+        },
+        dream: plan.recipe.dream.clone(),
+        seed: plan.detector_seed,
+    }
+}
+
 /// The re-dreaming stage ([`refined_detector`]) on `inputs`' demonstration, from the second
 /// round's `model`, the bank with distractors `bank_dir` and the painted-out `scenes`.
 pub fn redream_round(
@@ -874,22 +897,7 @@ pub fn redream_round(
         stage::REDREAM,
         "re-dream where the detector loses an object",
         |_| {
-            let defaults = TrainConfig::default();
-            let config = RefineConfig {
-                threshold: CLUTTER_MIN_SCORE,
-                rounds: plan.redream_rounds,
-                crops_per_label: 2,
-                view: 0,
-                train: TrainConfig {
-                    budget: Budget::Steps(plan.redream_steps),
-                    warmup_steps: 20,
-                    learning_rate: defaults.learning_rate / 4.0,
-                    seed: plan.detector_seed,
-                    ..defaults
-                },
-                dream: plan.recipe.dream.clone(),
-                seed: plan.detector_seed,
-            };
+            let config = redream_config(plan);
             if stopped(inputs.stop) {
                 return Err(PipelineError::Stopped);
             }
