@@ -155,7 +155,7 @@ pub fn run(a: QuickstartArgs) -> anyhow::Result<()> {
     let bars = progress::Bars::default();
     let mut st = Stages::with_progress(&a.out, &bars);
     let demo = artefacts::demo(&mut st, &plan)?;
-    let detector = artefacts::refined_detector(&mut st, &plan)?;
+    let detector = artefacts::refined_detector(&mut st, &plan, &demo)?;
     let background = artefacts::background(&mut st, &plan)?;
     let clicks = artefacts::clicks(&st)?;
     st.run(

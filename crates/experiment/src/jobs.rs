@@ -381,9 +381,10 @@ fn shared(cfg: &ExperimentConfig, stages: &mut Stages) -> Result<Inputs> {
     Ok(inputs)
 }
 
-/// Detector seed `seed`'s detector and object embedding, in a folder of its own (the
-/// recordings in it are the shared ones again: recording is deterministic); its stage records
-/// go into `stages` under `detector-seed-K/`.
+/// Detector seed `seed`'s detector and object embedding, in a folder of its own, trained on
+/// the experiment's demonstration `demo` (the background and object frames in it are the
+/// shared ones again: recording is deterministic); its stage records go into `stages` under
+/// `detector-seed-K/`.
 fn detector_instance(
     cfg: &ExperimentConfig,
     seed: Option<u64>,
@@ -406,15 +407,13 @@ fn detector_instance(
         detector_seed: k,
         ..cfg.plan.clone()
     };
-    let detector = artefacts::refined_detector(&mut own, &plan)?;
+    // The experiment's demonstration (a given --demo, or the one recorded into the artefacts),
+    // not one the detector's folder would record for itself.
+    let demo = Recording::open(demo)?;
+    let detector = artefacts::refined_detector(&mut own, &plan, &demo)?;
     let embedding = match (&cfg.embedding, ours) {
         (Some(e), _) => Some(e.clone()),
-        (None, true) => Some(artefacts::embedding(
-            &mut own,
-            &plan,
-            &Recording::open(demo)?,
-            &detector,
-        )?),
+        (None, true) => Some(artefacts::embedding(&mut own, &plan, &demo, &detector)?),
         (None, false) => None,
     };
     stages.absorb(own, &format!("detector-seed-{k}/"));

@@ -843,13 +843,13 @@ pub fn second_round(
 /// detection is cut into the bank, images are dreamed with it and the detector is fine-tuned
 /// (`plan.redream_rounds` rounds of `plan.redream_steps` steps at most; the loop stops early
 /// once every frame is covered). The loop reads the recording alone, no ground truth. With no
-/// rounds it is [`detector`] itself. Returns the model folder.
-pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan) -> Result<PathBuf> {
-    let demo = demo(stages, plan)?;
+/// rounds it is [`detector`] itself. `demo` is the demonstration the clutter and the
+/// re-dreaming read: the plan's own ([`demo`]) or one a user gave. Returns the model folder.
+pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan, demo: &Recording) -> Result<PathBuf> {
     let bg = background(stages, plan)?;
     let bank_dir = bank(stages, plan)?;
     let inputs = DetectorInputs {
-        demo: &demo,
+        demo,
         background: &bg,
         bank: &bank_dir,
         stop: None,
