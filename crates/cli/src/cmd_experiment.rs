@@ -18,6 +18,7 @@ use dreamitate_experiment::{
 use dreamitate_imitate::agent::Split;
 use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::run::PerceptionKind;
+use dreamitate_pilqr::algorithm::{Method as Optimizer, Schedule};
 use dreamitate_pipeline::{TaskPlan, plan as recipe};
 use dreamitate_sim::tasks::{BlackOutSetting, Occlusion, TaskKind};
 use std::path::PathBuf;
@@ -158,6 +159,22 @@ pub struct ExperimentArgs {
     /// object's fall) relative to the others, GPS's final-step ramp.
     #[arg(long, default_value_t = LearnConfig::default().final_weight)]
     final_weight: f64,
+    /// Trajectory optimiser of every run: pilqr (the default), lqr or pi2 (`learn --method`).
+    #[arg(long, value_parser = crate::cmd_learn::parse_method)]
+    optimizer: Option<Optimizer>,
+    /// Per-step KL bound of every run at the first and last step (`learn --kl-step`; default
+    /// the learner's, 100 50).
+    #[arg(long, num_args = 2, value_names = ["START", "END"])]
+    kl_step: Option<Vec<f64>>,
+    /// Initial exploration variance per action entry of every run (`learn --init-var`).
+    #[arg(long)]
+    init_var: Option<f64>,
+    /// Sets one field of every run's learner settings (as stored in a run's `run.json`
+    /// under `learn`), by its dotted path and a JSON value, e.g.
+    /// `hyper.dynamics.prior.strength=10`; repeat for several. Applied after the flags above;
+    /// an unknown path or a value of the wrong type is an error.
+    #[arg(long, value_name = "PATH=JSON")]
+    learner_set: Vec<String>,
     /// Output folder: results.json, results.csv, success.png, cost.png, report.md, runs/,
     /// artefacts/, jobs/ (each job's completion marker). Shared by every job of a sweep.
     #[arg(long)]
@@ -224,6 +241,50 @@ fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
     Ok(plan)
 }
 
+/// The learner's settings the command line changes from the defaults.
+fn learner(a: &ExperimentArgs) -> anyhow::Result<LearnConfig> {
+    let mut learn = LearnConfig::default();
+    if let Some(m) = a.optimizer {
+        learn.hyper.method = m;
+    }
+    if let Some(k) = &a.kl_step {
+        learn.hyper.kl_step = Schedule {
+            start: k[0],
+            end: k[1],
+        };
+    }
+    if let Some(v) = a.init_var {
+        learn.init.init_var = v;
+    }
+    if a.learner_set.is_empty() {
+        return Ok(learn);
+    }
+    let mut value = serde_json::to_value(&learn)?;
+    for set in &a.learner_set {
+        set_field(&mut value, set).with_context(|| format!("--learner-set {set}"))?;
+    }
+    serde_json::from_value(value).context("--learner-set: the settings no longer parse")
+}
+
+/// Sets the field at `PATH` of `PATH=JSON` in `value` to the JSON value; the field must exist,
+/// so a mistyped path is an error instead of a setting that silently does nothing.
+fn set_field(value: &mut serde_json::Value, set: &str) -> anyhow::Result<()> {
+    let (path, json) = set
+        .split_once('=')
+        .ok_or_else(|| anyhow::anyhow!("expected PATH=JSON"))?;
+    let new: serde_json::Value =
+        serde_json::from_str(json).with_context(|| format!("'{json}' is not JSON"))?;
+    let mut at = value;
+    for key in path.split('.') {
+        at = at
+            .as_object_mut()
+            .and_then(|m| m.get_mut(key))
+            .ok_or_else(|| anyhow::anyhow!("no field '{key}' in '{path}'"))?;
+    }
+    *at = new;
+    Ok(())
+}
+
 /// The experiment the arguments describe, checked before anything is written.
 fn config(a: &ExperimentArgs) -> anyhow::Result<ExperimentConfig> {
     if a.cameras > 1 && a.demo.is_none() {
@@ -254,6 +315,7 @@ fn config(a: &ExperimentArgs) -> anyhow::Result<ExperimentConfig> {
             appearance_components: a.appearance_components,
             min_score: a.min_score,
             final_weight: a.final_weight,
+            learn: learner(a)?,
             tracking: TrackingByPerception {
                 detector: tracking(PerceptionKind::Detector)?,
                 segmentation: tracking(PerceptionKind::Gt)?,
@@ -370,6 +432,51 @@ mod tests {
         for bad in ["0", "-3", "inf", "NaN", "soon"] {
             assert!(recipe::parse_cap(bad).is_err(), "{bad}");
             assert!(parse(&["--detector-max-minutes", bad]).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn learner_flags_set_the_runs_learner() {
+        let learn = |args: &[&str]| {
+            let mut argv = vec!["experiment", "--task", "block-on-block", "--out", "x"];
+            argv.extend(args);
+            let a = <ExperimentCli as clap::Parser>::try_parse_from(argv)
+                .map_err(|e| e.to_string())?
+                .args;
+            learner(&a).map_err(|e| e.to_string())
+        };
+        assert_eq!(learn(&[]), Ok(LearnConfig::default()));
+        let l = learn(&[
+            "--optimizer",
+            "lqr",
+            "--kl-step",
+            "30",
+            "15",
+            "--init-var",
+            "1e-4",
+            "--learner-set",
+            "hyper.dynamics.prior.strength=10",
+            "--learner-set",
+            "action_penalty=0.5",
+        ])
+        .unwrap();
+        assert_eq!(l.hyper.method, Optimizer::Lqr);
+        assert_eq!((l.hyper.kl_step.start, l.hyper.kl_step.end), (30.0, 15.0));
+        assert_eq!(l.init.init_var, 1e-4);
+        assert_eq!(
+            l.hyper.dynamics.prior.as_ref().map(|p| p.strength),
+            Some(10.0)
+        );
+        assert_eq!(l.action_penalty, 0.5);
+        // Everything not named keeps its default.
+        assert_eq!(l.reward, LearnConfig::default().reward);
+        for bad in [
+            "hyper.dynamics.prior.strenght=10",
+            "hyper.dynamics.prior.strength",
+            "hyper.dynamics.prior.strength=ten",
+            "hyper.dynamics.prior.strength=\"ten\"",
+        ] {
+            assert!(learn(&["--learner-set", bad]).is_err(), "{bad}");
         }
     }
 }

@@ -110,7 +110,7 @@ pub struct LearnArgs {
     overwrite: bool,
 }
 
-fn parse_method(s: &str) -> Result<Method, String> {
+pub(crate) fn parse_method(s: &str) -> Result<Method, String> {
     match s {
         "pilqr" => Ok(Method::Pilqr),
         "lqr" => Ok(Method::Lqr),

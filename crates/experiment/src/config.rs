@@ -4,6 +4,7 @@
 use crate::error::{ExperimentError, Result};
 use dreamitate_embed::track::Tracking;
 use dreamitate_imitate::agent::Split;
+use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::run::PerceptionKind;
 use dreamitate_pipeline::TaskPlan;
 use dreamitate_sim::tasks::TaskKind;
@@ -108,6 +109,9 @@ pub struct RunSettings {
     pub min_score: f32,
     /// Weight of the imitation cost's last steps relative to the others.
     pub final_weight: f64,
+    /// The learner's other settings (optimiser, KL bound, initial controller, …); every run
+    /// takes its iterations, rollouts, seed and `final_weight` from the experiment instead.
+    pub learn: LearnConfig,
     pub tracking: TrackingByPerception,
     /// Other views of the demonstration fused with view 0 per object (a fixed rig of several
     /// cameras); empty: one camera.

@@ -618,7 +618,7 @@ fn spec_of(
         samples: cfg.samples,
         seed,
         final_weight: r.final_weight,
-        ..LearnConfig::default()
+        ..r.learn.clone()
     };
     learn
         .reward
@@ -837,6 +837,7 @@ mod tests {
                 appearance_components: 2,
                 min_score: 0.5,
                 final_weight: LearnConfig::default().final_weight,
+                learn: LearnConfig::default(),
                 tracking: crate::config::TrackingByPerception {
                     detector: tracking,
                     segmentation: tracking,

@@ -42,6 +42,7 @@ fn tiny(out: PathBuf) -> ExperimentConfig {
             appearance_components: 2,
             min_score: 0.5,
             final_weight: LearnConfig::default().final_weight,
+            learn: LearnConfig::default(),
             tracking: TrackingByPerception {
                 detector: kalman(PerceptionKind::Detector),
                 segmentation: kalman(PerceptionKind::Gt),
