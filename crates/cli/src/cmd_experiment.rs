@@ -34,7 +34,13 @@ pub struct ExperimentArgs {
     /// Task: block-on-block, block-in-bowl or ring-on-tower.
     #[arg(long)]
     task: TaskKind,
-    /// Methods to compare: ours, ours-spatial, tcn, blob, truth.
+    /// Methods to compare: ours, ours-spatial, tcn, blob, truth. tcn is the frame-wide
+    /// time-contrastive baseline: one network embeds the whole frame, letterboxed to a side at
+    /// which the objects (the bank's median box) span as many pixels as in ours' object crops,
+    /// through a strided stem; it is trained on 100 views of the demonstration (its cameras,
+    /// each seen through seeded random zooms, turns and shifts), and its state is the
+    /// embedding's leading --appearance-components along the demonstration, weighed by
+    /// --frame-weight.
     #[arg(
         long,
         value_delimiter = ',',
@@ -151,6 +157,11 @@ pub struct ExperimentArgs {
     /// 32 per object, the paper's state).
     #[arg(long, default_value_t = 2)]
     appearance_components: usize,
+    /// Weight of the frame-wide embedding's entries in the cost of the method tcn (its
+    /// leading --appearance-components, reduced as ours' appearance; its state has nothing
+    /// else, so the weight sets imitation against the action cost).
+    #[arg(long, default_value_t = 1.0)]
+    frame_weight: f64,
     /// Detections scoring below this count as missed (ours), or, with the tracker's score
     /// floor, are weighed by score.
     #[arg(long, default_value_t = 0.5)]
@@ -313,6 +324,7 @@ fn config(a: &ExperimentArgs) -> anyhow::Result<ExperimentConfig> {
         runs: RunSettings {
             appearance_weight: a.appearance_weight,
             appearance_components: a.appearance_components,
+            frame_weight: a.frame_weight,
             min_score: a.min_score,
             final_weight: a.final_weight,
             learn: learner(a)?,

@@ -9,6 +9,7 @@
 
 use crate::centroid::CentroidConfig;
 use crate::error::{EmbedError, Result};
+use crate::frame::FrameFit;
 use crate::model::{EMBEDDING_FORMAT_VERSION, Embedding, EmbeddingConfig, EmbeddingKind};
 use crate::net::{NetConfig, triplet_loss};
 use crate::perception::{FrameRef, ObjectObservation, Perception};
@@ -76,6 +77,7 @@ pub fn figures(detector: Option<&dyn Perception>) -> Result<Vec<Figure>> {
             kind: EmbeddingKind::ObjectTubes,
             net: net_cfg,
             crop: crop_cfg,
+            frame_fit: FrameFit::Stretch,
             labels: vec!["red".into(), "blue".into()],
             triplet: TripletConfig::default(),
             training: Default::default(),

@@ -13,6 +13,8 @@
 //!   simulated episode's true positions.
 //! - [`tube`], [`net`], [`triplet`], [`train`], [`model`]: crops, the two-stream network with its
 //!   spatial soft-argmax, triplet sampling and training, the saved model.
+//! - [`frame`]: the frame-wide baseline's input size and its random views of the
+//!   demonstration.
 //! - [`state`]: φ(x) with per-object "carried over" flags; [`reward`]: Eq. 1;
 //!   [`pipeline`]: the same over whole episodes; [`plot`]: reward curves (PNG or SVG, drawn by
 //!   the workspace's plotting crate).
@@ -28,6 +30,7 @@ pub mod blob;
 pub mod centroid;
 pub mod discriminate;
 pub mod error;
+pub mod frame;
 pub mod fuse;
 pub mod measure;
 pub mod model;

@@ -2,6 +2,7 @@
 //! cut its crops) beside `model.safetensors` (the weights), so a model directory explains itself.
 
 use crate::error::{EmbedError, Result};
+use crate::frame::FrameFit;
 use crate::net::{NetConfig, TcnNet};
 use crate::state::AppearanceEncoder;
 use crate::triplet::TripletConfig;
@@ -28,6 +29,11 @@ pub enum EmbeddingKind {
     FrameWide,
 }
 
+/// Whether a count is 0 (a field left out of files where it is).
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 /// How training went, kept with the model for the record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct TrainingSummary {
@@ -35,6 +41,10 @@ pub struct TrainingSummary {
     pub batch: usize,
     pub seed: u64,
     pub tubes: usize,
+    /// Views of the tubes trained on (0: the tubes as they are, and left out of the file as
+    /// before views existed; see [`crate::frame`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub views: usize,
     pub crops: usize,
     pub seconds: f64,
     /// Mean loss over the first and the last tenth of the steps.
@@ -54,6 +64,10 @@ pub struct EmbeddingConfig {
     pub kind: EmbeddingKind,
     pub net: NetConfig,
     pub crop: CropConfig,
+    /// How a frame-wide model fits a whole frame into its input (files of earlier builds:
+    /// stretched; an object model's file leaves it out, as before the field existed).
+    #[serde(default, skip_serializing_if = "FrameFit::is_stretch")]
+    pub frame_fit: FrameFit,
     /// Task objects in task order (the first is the anchor); empty for frame-wide models.
     pub labels: Vec<String>,
     pub triplet: TripletConfig,
@@ -226,6 +240,10 @@ impl AppearanceEncoder for Embedding {
         &self.config.crop
     }
 
+    fn frame_fit(&self) -> FrameFit {
+        self.config.frame_fit
+    }
+
     fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>> {
         embed_with(&self.net, crops, self.config.crop.size, &self.device)
     }
@@ -246,6 +264,7 @@ mod tests {
                 kind: EmbeddingKind::ObjectTubes,
                 net,
                 crop: CropConfig::default(),
+                frame_fit: FrameFit::Stretch,
                 labels: vec!["red".into(), "blue".into()],
                 triplet: TripletConfig::default(),
                 training: Default::default(),

@@ -44,6 +44,51 @@ pub struct NetConfig {
     /// Scale the concatenated embedding to unit length: bounds squared distances to [0, 4], so
     /// the triplet margin of 2.0 is meaningful and cannot be met by inflating the embedding.
     pub normalize: bool,
+    /// Early downsampling before the streams' convolutions, for a large input (the
+    /// frame-wide baseline's whole frame); `None` (object crops, files of earlier builds):
+    /// the streams start at the input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stem: Option<Stem>,
+}
+
+/// A strided stem, as the paper's Inception starts (stride-2 convolutions and pooling before
+/// its main layers): each stream first maps non-overlapping `stride × stride` patches to a few
+/// channels, then max-pools 3×3 with stride 2. Why: the frame-wide baseline sees the whole
+/// frame at a size where the objects span as many pixels as in an object crop (a ~330 px
+/// side, 47× a crop's pixels), where the streams' layers alone would cost tens of times an
+/// object crop's step; the patch layer touches each input pixel once and the layers after it
+/// run at about a crop's side, while small objects still reach them (max-pooling keeps the
+/// strongest response of a patch, not an average that washes a small object out).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stem {
+    /// Kernel side and stride of the patch convolution.
+    pub stride: usize,
+    /// Output channels of the RGB and depth patch convolutions.
+    pub rgb_channels: usize,
+    pub depth_channels: usize,
+}
+
+impl Stem {
+    /// Side the streams' layers start at (about the object crops' input).
+    pub const TARGET_SIDE: usize = 48;
+
+    /// The stem that brings an `input_size` input to about [`Stem::TARGET_SIDE`] (patch
+    /// stride ⌈side / (2·48)⌉, then the pool's 2); `None` where the input is no larger than
+    /// twice that, so object crops keep the plain network.
+    pub fn for_input(input_size: usize) -> Option<Stem> {
+        let stride = input_size.div_ceil(2 * Self::TARGET_SIDE);
+        (stride > 1).then_some(Stem {
+            stride,
+            rgb_channels: 8,
+            depth_channels: 4,
+        })
+    }
+
+    /// Side after the patch convolution and the pool, `None` when nothing is left.
+    fn out_side(&self, n: usize) -> Option<usize> {
+        let n = (n >= self.stride).then(|| n / self.stride)?;
+        (n >= 3).then(|| (n - 3) / 2 + 1)
+    }
 }
 
 impl Default for NetConfig {
@@ -56,6 +101,7 @@ impl Default for NetConfig {
             depth_dim: 16,
             softmax_temperature: 1.0,
             normalize: true,
+            stem: None,
         }
     }
 }
@@ -68,10 +114,16 @@ impl NetConfig {
     /// Feature-map sides after each stream's convolutions, checked to be non-empty.
     fn map_sides(&self) -> Result<(usize, usize)> {
         let conv = |n: usize, k: usize, s: usize| (n >= k).then(|| (n - k) / s + 1);
-        let rgb = conv(self.input_size, 5, 2)
+        let start = match self.stem {
+            Some(stem) => stem.out_side(self.input_size),
+            None => Some(self.input_size),
+        };
+        let rgb = start
+            .and_then(|n| conv(n, 5, 2))
             .and_then(|n| conv(n, 3, 2))
             .and_then(|n| conv(n, 3, 1));
-        let depth = conv(self.input_size, 5, 2)
+        let depth = start
+            .and_then(|n| conv(n, 5, 2))
             .and_then(|n| conv(n, 3, 1))
             .and_then(|n| conv(n, 3, 1))
             .and_then(|n| conv(n, 3, 2));
@@ -87,7 +139,11 @@ impl NetConfig {
     pub fn validate(&self) -> Result<()> {
         self.map_sides()?;
         let chans = self.rgb_channels.iter().chain(&self.depth_channels);
+        let stem_ok = self
+            .stem
+            .is_none_or(|s| s.stride > 0 && s.rgb_channels > 0 && s.depth_channels > 0);
         if chans.copied().any(|c| c == 0)
+            || !stem_ok
             || self.rgb_dim == 0
             || self.depth_dim == 0
             || !crate::positive(self.softmax_temperature as f64)
@@ -111,12 +167,22 @@ impl NetConfig {
         };
         let [r0, r1, r2] = self.rgb_channels;
         let [d0, d1, d2] = self.depth_channels;
+        let (rgb_in, depth_in) = self
+            .stem
+            .map_or((3, 1), |s| (s.rgb_channels, s.depth_channels));
         let net = TcnNet {
-            rgb1: conv(3, r0, 5, 2),
+            rgb_stem: self
+                .stem
+                .map(|s| conv(3, s.rgb_channels, s.stride, s.stride)),
+            depth_stem: self
+                .stem
+                .map(|s| conv(1, s.depth_channels, s.stride, s.stride)),
+            stem_pool: MaxPool2dConfig::new([3, 3]).with_strides([2, 2]).init(),
+            rgb1: conv(rgb_in, r0, 5, 2),
             rgb2: conv(r0, r1, 3, 2),
             rgb3: conv(r1, r2, 3, 1),
             rgb_fc: LinearConfig::new(3 * r2, self.rgb_dim).init(device),
-            depth1: conv(1, d0, 5, 2),
+            depth1: conv(depth_in, d0, 5, 2),
             depth2: conv(d0, d1, 3, 1),
             depth3: conv(d1, d2, 3, 1),
             depth_pool: MaxPool2dConfig::new([3, 3]).with_strides([2, 2]).init(),
@@ -165,6 +231,11 @@ impl ModuleMapper for SeededInit {
 /// every object's crops).
 #[derive(Module, Debug)]
 pub struct TcnNet {
+    /// The strided stem ([`Stem`]; `None` for object crops, which then draw and store the
+    /// same weights as before the stem existed).
+    rgb_stem: Option<Conv2d>,
+    depth_stem: Option<Conv2d>,
+    stem_pool: MaxPool2d,
     rgb1: Conv2d,
     rgb2: Conv2d,
     rgb3: Conv2d,
@@ -181,6 +252,11 @@ pub struct TcnNet {
 impl TcnNet {
     /// `rgb`: [B, 3, S, S], `depth`: [B, 1, S, S] → embeddings [B, rgb_dim + depth_dim].
     pub fn forward(&self, rgb: Tensor<4>, depth: Tensor<4>) -> Tensor<2> {
+        let stem = |conv: &Option<Conv2d>, x: Tensor<4>| match conv {
+            Some(c) => self.stem_pool.forward(relu(c.forward(x))),
+            None => x,
+        };
+        let (rgb, depth) = (stem(&self.rgb_stem, rgb), stem(&self.depth_stem, depth));
         let x = relu(self.rgb1.forward(rgb));
         let x = relu(self.rgb2.forward(x));
         let x = relu(self.rgb3.forward(x));
@@ -297,6 +373,57 @@ mod tests {
         assert!(
             NetConfig {
                 input_size: 10,
+                ..cfg
+            }
+            .validate()
+            .is_err()
+        );
+    }
+
+    /// The stem brings a frame-sized input to about an object crop's side, and object crops
+    /// keep the plain network.
+    #[test]
+    fn the_stem_brings_a_frame_to_a_crops_side() {
+        assert_eq!(Stem::for_input(48), None);
+        assert_eq!(Stem::for_input(96), None);
+        let stem = Stem::for_input(329).unwrap();
+        assert_eq!(stem.stride, 4);
+        // 329 / 4 = 82 patches, pooled 3/2 → 40; the RGB stream then 18, 8, 6.
+        assert_eq!(stem.out_side(329), Some(40));
+        let cfg = NetConfig {
+            input_size: 329,
+            stem: Some(stem),
+            ..NetConfig::default()
+        };
+        assert_eq!(cfg.map_sides().unwrap(), (6, 6));
+        let device = Device::flex();
+        let s = cfg.input_size;
+        let rgb = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..2 * 3 * s * s).map(|i| (i % 5) as f32 / 5.0).collect(),
+                [2, 3, s, s],
+            ),
+            &device,
+        );
+        let depth = Tensor::<4>::zeros([2, 1, s, s], &device);
+        let e = cfg.init(&device, 1).unwrap().forward(rgb, depth);
+        assert_eq!(e.dims(), [2, 32]);
+        // Too small for the stem, or a stem with no channels: refused.
+        assert!(
+            NetConfig {
+                input_size: 40,
+                ..cfg
+            }
+            .validate()
+            .is_err()
+        );
+        let empty = Stem {
+            rgb_channels: 0,
+            ..stem
+        };
+        assert!(
+            NetConfig {
+                stem: Some(empty),
                 ..cfg
             }
             .validate()

@@ -10,9 +10,10 @@
 pub use crate::centroid::CentroidSource;
 use crate::centroid::{CentroidConfig, object_centroid, spatial_offsets};
 use crate::error::{EmbedError, Result};
+use crate::frame::FrameFit;
 use crate::perception::{FrameRef, ObjectObservation, Perception, best_of};
 use crate::track::{CentroidTrack, TrackStatus, Tracking};
-use crate::tube::{Crop, CropConfig, crop, frame_box};
+use crate::tube::{Crop, CropConfig, crop};
 use dreamitate_core::{Camera, Frame, Recording};
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +23,10 @@ pub trait AppearanceEncoder {
     fn crop_config(&self) -> &CropConfig;
     /// One embedding per crop, in order.
     fn embed(&self, crops: &[Crop]) -> Result<Vec<Vec<f32>>>;
+    /// How a whole frame is fitted into the input (frame-wide encoders).
+    fn frame_fit(&self) -> FrameFit {
+        FrameFit::Stretch
+    }
 }
 
 /// What a block of φ measures; per-kind reward weights and the learner's appearance
@@ -497,7 +502,7 @@ pub fn episode_states(
 
 /// φ of the frame-wide baseline: the embedding of the whole frame, one block.
 pub fn frame_state(frame: &Frame, encoder: &dyn AppearanceEncoder) -> Result<State> {
-    let full = frame_box(frame.width(), frame.height());
+    let full = encoder.frame_fit().frame_box(frame.width(), frame.height());
     let cfg = CropConfig {
         padding: 0.0,
         ..*encoder.crop_config()

@@ -2,12 +2,13 @@
 //! tubes for the frame-wide baseline), each view's tube separately.
 
 use crate::error::{EmbedError, Result};
+use crate::frame::{FrameFit, View, ViewRange, random_views, warp_crop};
 use crate::model::{
     EMBEDDING_FORMAT_VERSION, Embedding, EmbeddingConfig, EmbeddingKind, TrainingSummary,
     batch_tensors, embed_with,
 };
 use crate::net::{NetConfig, TcnNet, triplet_loss};
-use crate::triplet::{TripletConfig, TripletSampler, time_order_accuracy};
+use crate::triplet::{Triplet, TripletConfig, TripletSampler, time_order_accuracy};
 use crate::tube::{Crop, CropConfig, Tube};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
@@ -28,6 +29,13 @@ pub struct TrainConfig {
     pub triplet: TripletConfig,
     /// Triplets drawn to measure time-ordering accuracy after training.
     pub eval_samples: usize,
+    /// Train on this many views of the tubes ([`crate::frame::random_views`]: each tube as it
+    /// is, then random warps of it; the frame-wide baseline's 100 views of the
+    /// demonstration); 0 trains on the tubes as they are.
+    #[serde(default)]
+    pub views: usize,
+    #[serde(default)]
+    pub view_range: ViewRange,
 }
 
 impl Default for TrainConfig {
@@ -39,6 +47,8 @@ impl Default for TrainConfig {
             seed: 0,
             triplet: TripletConfig::default(),
             eval_samples: 2000,
+            views: 0,
+            view_range: ViewRange::default(),
         }
     }
 }
@@ -82,8 +92,18 @@ pub fn train(
         input_size: crop.size,
         ..net_config
     };
+    // Without views each tube is sampled as it is; with them a triplet's tube index is a view.
+    let views: Vec<View> = if config.views == 0 {
+        Vec::new()
+    } else {
+        random_views(tubes.len(), config.views, &config.view_range, config.seed)?
+    };
     let sampler = TripletSampler::new(
-        tubes.iter().map(|t| t.frames.clone()).collect(),
+        if views.is_empty() {
+            tubes.iter().map(|t| t.frames.clone()).collect()
+        } else {
+            views.iter().map(|v| tubes[v.tube].frames.clone()).collect()
+        },
         config.triplet,
     )?;
     let start = Instant::now();
@@ -95,10 +115,31 @@ pub fn train(
     let b = config.batch.max(1);
     for step in 0..config.steps {
         let triplets: Vec<_> = (0..b).map(|_| sampler.sample(&mut rng)).collect();
-        let mut crops: Vec<&Crop> = Vec::with_capacity(3 * b);
-        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.anchor]));
-        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.positive]));
-        crops.extend(triplets.iter().map(|t| &tubes[t.tube].crops[t.negative]));
+        let picks: [fn(&Triplet) -> usize; 3] = [
+            |t: &Triplet| t.anchor,
+            |t: &Triplet| t.positive,
+            |t: &Triplet| t.negative,
+        ];
+        let warped: Vec<Crop> = if views.is_empty() {
+            Vec::new()
+        } else {
+            picks
+                .iter()
+                .flat_map(|pick| triplets.iter().map(move |t| (t, pick(t))))
+                .map(|(t, i)| {
+                    let v = &views[t.tube];
+                    warp_crop(&tubes[v.tube].crops[i], crop.size, &v.warp)
+                })
+                .collect::<Result<_>>()?
+        };
+        let crops: Vec<&Crop> = if views.is_empty() {
+            picks
+                .iter()
+                .flat_map(|pick| triplets.iter().map(move |t| &tubes[t.tube].crops[pick(t)]))
+                .collect()
+        } else {
+            warped.iter().collect()
+        };
         let (rgb, depth) = batch_tensors(&crops, crop.size, &device)?;
         let e = net.forward(rgb, depth);
         let loss = triplet_loss(
@@ -127,6 +168,10 @@ pub fn train(
             kind,
             net: net_config,
             crop,
+            frame_fit: match kind {
+                EmbeddingKind::FrameWide => FrameFit::Letterbox,
+                EmbeddingKind::ObjectTubes => FrameFit::Stretch,
+            },
             labels,
             triplet: config.triplet,
             training: TrainingSummary {
@@ -134,6 +179,7 @@ pub fn train(
                 batch: b,
                 seed: config.seed,
                 tubes: tubes.len(),
+                views: views.len(),
                 crops: tubes.iter().map(|t| t.crops.len()).sum(),
                 seconds,
                 first_loss: mean(&losses[..tenth.min(losses.len())]),
@@ -388,5 +434,76 @@ mod tests {
             (o.kind, o.net, o.crop, &o.labels)
         );
         assert_eq!(l.training.steps, o.training.steps);
+    }
+
+    /// The frame-wide baseline's training: a large input through the strided stem, trained on
+    /// random warps of its views, still learns to order a held-out view's frames in time.
+    #[test]
+    fn the_frame_wide_network_learns_through_its_stem_and_views() {
+        use crate::net::Stem;
+        let crop = CropConfig {
+            size: 128,
+            padding: 0.0,
+            ..Default::default()
+        };
+        let net = NetConfig {
+            rgb_channels: [8, 16, 16],
+            depth_channels: [8, 8, 8],
+            input_size: crop.size,
+            stem: Stem::for_input(crop.size),
+            ..Default::default()
+        };
+        assert_eq!(net.stem.map(|s| s.stride), Some(2));
+        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
+        let heldout = vec![synthetic_tube(30, 2, crop.size)];
+        let cfg = TrainConfig {
+            steps: 80,
+            batch: 8,
+            learning_rate: 3e-3,
+            seed: 5,
+            eval_samples: 1000,
+            views: 10,
+            ..Default::default()
+        };
+        let untrained = net.init(&Device::flex(), cfg.seed).unwrap();
+        let before = net_order_accuracy(&untrained, &Device::flex(), crop.size, &heldout, &cfg)
+            .unwrap()
+            .unwrap();
+        let out = train(
+            &train_tubes,
+            &heldout,
+            EmbeddingKind::FrameWide,
+            Vec::new(),
+            net,
+            crop,
+            &cfg,
+            "frame",
+            &mut |_, _| ControlFlow::Continue(()),
+        )
+        .unwrap();
+        let s = &out.embedding.config.training;
+        assert_eq!(s.views, 10);
+        assert_eq!(out.embedding.config.frame_fit, FrameFit::Letterbox);
+        let after = s.heldout_order_accuracy.unwrap();
+        assert!(
+            after > 0.8 && after > before + 0.15,
+            "held-out order accuracy {before} → {after}"
+        );
+        // Fewer views than tubes cannot be dealt round them.
+        let bad = TrainConfig { views: 1, ..cfg };
+        let err = train(
+            &train_tubes,
+            &[],
+            EmbeddingKind::FrameWide,
+            Vec::new(),
+            net,
+            crop,
+            &bad,
+            "frame",
+            &mut |_, _| ControlFlow::Continue(()),
+        )
+        .map(|_| ())
+        .unwrap_err();
+        assert!(err.to_string().contains("cannot cover"), "{err}");
     }
 }

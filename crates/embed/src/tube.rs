@@ -6,6 +6,7 @@
 //! and 0 ("no reading") must stay distinguishable from a real depth.
 
 use crate::error::{EmbedError, Result};
+use crate::frame::FrameFit;
 use crate::perception::{FrameRef, Perception, best_of};
 use dreamitate_core::{BBox, Frame, Recording};
 use serde::{Deserialize, Serialize};
@@ -185,7 +186,9 @@ pub fn object_tubes(
     Ok(tubes)
 }
 
-/// Whole-frame "tubes" (one per view) for the frame-wide TCN baseline.
+/// Whole-frame "tubes" (one per view) for the frame-wide TCN baseline, each frame letterboxed
+/// into the square input ([`FrameFit::Letterbox`]: one scale both ways, as the trained model
+/// records).
 pub fn frame_tubes(episode: &Recording, config: &CropConfig) -> Result<Vec<Tube>> {
     let mut tubes = Vec::new();
     let cfg = CropConfig {
@@ -194,7 +197,7 @@ pub fn frame_tubes(episode: &Recording, config: &CropConfig) -> Result<Vec<Tube>
     };
     for view in 0..episode.num_views() {
         let k = episode.camera(view)?.intrinsics;
-        let full = frame_box(k.width, k.height);
+        let full = FrameFit::Letterbox.frame_box(k.width, k.height);
         let mut t = Tube {
             label: "frame".into(),
             view,
@@ -209,11 +212,6 @@ pub fn frame_tubes(episode: &Recording, config: &CropConfig) -> Result<Vec<Tube>
         tubes.push(t);
     }
     Ok(tubes)
-}
-
-/// The box covering a whole `width × height` frame.
-pub fn frame_box(width: u32, height: u32) -> BBox {
-    BBox::new(0.0, 0.0, width as f32, height as f32)
 }
 
 #[cfg(test)]

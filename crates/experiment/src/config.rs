@@ -20,7 +20,9 @@ pub enum Method {
     /// The detector and 3D centroids, without the embedding's appearance entries (the state
     /// truth and blob have).
     OursSpatial,
-    /// The frame-wide time-contrastive embedding (the paper's TCN baseline).
+    /// The frame-wide time-contrastive embedding (the paper's TCN baseline): whole frames at
+    /// the object crops' scale, 100 warped views of the demonstration, the embedding reduced
+    /// to its leading components as ours' appearance (`pipeline::artefacts::frame_embedding`).
     Tcn,
     /// Colour blobs and 3D centroids (the paper's colour baseline).
     Blob,
@@ -103,8 +105,13 @@ impl TrackingByPerception {
 pub struct RunSettings {
     /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
     pub appearance_weight: f64,
-    /// Principal components of φ's appearance entries kept in the state (ours; 0 keeps all).
+    /// Principal components of φ's appearance entries kept in the state (ours, and the
+    /// frame-wide TCN's embedding, reduced the same way; 0 keeps all).
     pub appearance_components: usize,
+    /// Weight of the frame-wide TCN's embedding entries in its cost (the method `tcn`): its φ
+    /// has no spatial entries, so the weight sets the imitation cost against the learner's
+    /// action cost.
+    pub frame_weight: f64,
     /// Detections scoring below this count as missed (ours).
     pub min_score: f32,
     /// Weight of the imitation cost's last steps relative to the others.

@@ -624,6 +624,14 @@ fn spec_of(
         .reward
         .block_weights
         .insert(BlockKind::Appearance, r.appearance_weight);
+    // The frame-wide baseline's embedding (its leading components, as ours' appearance):
+    // its own weight, since its φ has no spatial entries to weigh it against.
+    if method == Method::Tcn {
+        learn
+            .reward
+            .block_weights
+            .insert(BlockKind::Frame, r.frame_weight);
+    }
     Ok(RunSpec {
         task: cfg.task,
         demo: if method == Method::Truth {
@@ -768,6 +776,58 @@ mod tests {
         assert!(back.success[1].is_nan());
     }
 
+    /// The frame-wide TCN's embedding gets its own weight and the reduction ours' appearance
+    /// gets; the other methods' rewards have no frame weight, as before it existed.
+    #[test]
+    fn the_frame_wide_baseline_is_weighted_and_reduced_as_ours_appearance() {
+        use dreamitate_embed::track::Tracking;
+        use dreamitate_imitate::agent::Split;
+        use dreamitate_sim::tasks::TaskKind;
+        let tracking = Tracking::HoldLast;
+        let cfg = ExperimentConfig {
+            task: TaskKind::BlockOnBlock,
+            methods: vec![Method::Tcn, Method::Blob],
+            seeds: 1,
+            detector_seeds: 0,
+            iterations: 1,
+            samples: 3,
+            eval_starts: 1,
+            split: Split::Validation,
+            demo: None,
+            detector: None,
+            embedding: None,
+            frame_embedding: None,
+            plan: TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap(),
+            runs: crate::config::RunSettings {
+                appearance_weight: 0.01,
+                appearance_components: 2,
+                frame_weight: 0.3,
+                min_score: 0.5,
+                final_weight: LearnConfig::default().final_weight,
+                learn: LearnConfig::default(),
+                tracking: crate::config::TrackingByPerception {
+                    detector: tracking,
+                    segmentation: tracking,
+                    blob: tracking,
+                },
+                fused_views: Vec::new(),
+            },
+            out: PathBuf::from("exp"),
+        };
+        let inputs = Inputs {
+            frame_embedding: Some(PathBuf::from("frame-embedding")),
+            ..Inputs::default()
+        };
+        let tcn = spec_of(&cfg, &inputs, Method::Tcn, None, 0).unwrap();
+        assert_eq!(tcn.learn.reward.weight(BlockKind::Frame), 0.3);
+        assert_eq!(tcn.appearance_components, Some(2));
+        let blob = spec_of(&cfg, &inputs, Method::Blob, None, 0).unwrap();
+        assert_eq!(
+            blob.learn.reward.block_weights.keys().collect::<Vec<_>>(),
+            [&BlockKind::Appearance]
+        );
+    }
+
     #[test]
     fn run_folders_name_the_detector_seed_when_there_is_one() {
         assert_eq!(
@@ -835,6 +895,7 @@ mod tests {
             runs: crate::config::RunSettings {
                 appearance_weight: 0.01,
                 appearance_components: 2,
+                frame_weight: 1.0,
                 min_score: 0.5,
                 final_weight: LearnConfig::default().final_weight,
                 learn: LearnConfig::default(),

@@ -40,6 +40,7 @@ fn tiny(out: PathBuf) -> ExperimentConfig {
         runs: RunSettings {
             appearance_weight: 0.01,
             appearance_components: 2,
+            frame_weight: 1.0,
             min_score: 0.5,
             final_weight: LearnConfig::default().final_weight,
             learn: LearnConfig::default(),

@@ -8,13 +8,18 @@
 //! rose from 30 ± 16 % to 70–100 %. The demonstration's appearance changes along a few
 //! directions (the time-contrastive embedding orders time), which a handful of components
 //! keep for the cost.
+//!
+//! The frame-wide TCN baseline's φ (one frame embedding, [`BlockKind::Frame`]) is reduced the
+//! same way, so the baseline gets the same treatment of its time-contrastive features as the
+//! method (issue "fair baselines").
 
 use crate::error::{ImitateError, Result};
 use dreamitate_embed::state::BlockKind;
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-/// φ' = [the non-appearance entries as they are, Wᵀ(a − μ)] with a φ's appearance entries,
-/// μ their mean along the demonstration and W its leading principal directions.
+/// φ' = [the other entries as they are, Wᵀ(a − μ)] with a φ's embedding entries (the objects'
+/// appearance, or the frame-wide embedding), μ their mean along the demonstration and W its
+/// leading principal directions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PhiReduction {
     /// Indices of φ's entries that pass through, in order.
@@ -27,9 +32,18 @@ pub struct PhiReduction {
     kinds: Vec<BlockKind>,
 }
 
+/// The kind of φ's time-contrastive embedding entries, where it has some: the objects'
+/// appearance, else the frame-wide baseline's frame embedding.
+pub fn embedding_kind(kinds: &[BlockKind]) -> Option<BlockKind> {
+    [BlockKind::Appearance, BlockKind::Frame]
+        .into_iter()
+        .find(|k| kinds.contains(k))
+}
+
 impl PhiReduction {
     /// Fits the projection on the demonstration's φ (one row per step) whose entries have
-    /// `kinds`, keeping `components` appearance directions (at most the number of entries).
+    /// `kinds`, keeping `components` directions of its embedding entries (at most the number
+    /// of entries; see [`embedding_kind`]); the reduced entries keep their kind.
     pub fn fit(phi: &DMatrix<f64>, kinds: &[BlockKind], components: usize) -> Result<Self> {
         if phi.ncols() != kinds.len() || phi.nrows() < 2 {
             return Err(ImitateError::Config(format!(
@@ -39,12 +53,14 @@ impl PhiReduction {
                 phi.ncols()
             )));
         }
-        let appearance: Vec<usize> = (0..kinds.len())
-            .filter(|&i| kinds[i] == BlockKind::Appearance)
-            .collect();
-        let keep: Vec<usize> = (0..kinds.len())
-            .filter(|&i| kinds[i] != BlockKind::Appearance)
-            .collect();
+        let reduced = embedding_kind(kinds).unwrap_or(BlockKind::Appearance);
+        if kinds.contains(&BlockKind::Appearance) && kinds.contains(&BlockKind::Frame) {
+            return Err(ImitateError::Config(
+                "φ holds both object appearance and a frame embedding: reduce one".into(),
+            ));
+        }
+        let appearance: Vec<usize> = (0..kinds.len()).filter(|&i| kinds[i] == reduced).collect();
+        let keep: Vec<usize> = (0..kinds.len()).filter(|&i| kinds[i] != reduced).collect();
         let k = components.min(appearance.len());
         let a = DMatrix::from_fn(phi.nrows(), appearance.len(), |r, c| {
             phi[(r, appearance[c])]
@@ -62,7 +78,7 @@ impl PhiReduction {
         let kinds = keep
             .iter()
             .map(|&i| kinds[i])
-            .chain(std::iter::repeat_n(BlockKind::Appearance, k))
+            .chain(std::iter::repeat_n(reduced, k))
             .collect();
         Ok(Self {
             keep,
@@ -126,5 +142,33 @@ mod tests {
             assert!((out[(r, 1)].abs() - want.abs()).abs() < 1e-9, "{out}");
         }
         assert!(PhiReduction::fit(&phi, &kinds[..3], 1).is_err());
+    }
+
+    #[test]
+    fn the_frame_embedding_is_reduced_as_the_objects_appearance_is() {
+        use BlockKind::{Appearance, Frame, Spatial};
+        // Four 3-d frame embeddings: (t, 2t, 0) plus a small wobble along (0, 0, 1), uncorrelated
+        // with t.
+        let phi = DMatrix::from_row_slice(
+            4,
+            3,
+            &[0.0, 0.0, 0.1, 1.0, 2.0, -0.1, 2.0, 4.0, -0.1, 3.0, 6.0, 0.1],
+        );
+        let frame = PhiReduction::fit(&phi, &[Frame; 3], 1).unwrap();
+        assert_eq!(frame.kinds(), &[Frame]);
+        let out = frame.apply_rows(&phi);
+        // The leading direction is (1, 2, 0)/√5; row r lies (r − 1.5)·√5 along it from the
+        // mean, up to the sign.
+        for r in 0..4 {
+            let want = (r as f64 - 1.5) * 5f64.sqrt();
+            assert!((out[(r, 0)].abs() - want.abs()).abs() < 1e-9, "{out}");
+        }
+        // Exactly what the same numbers give as object appearance.
+        let app = PhiReduction::fit(&phi, &[Appearance; 3], 1).unwrap();
+        assert_eq!(app.apply_rows(&phi), out);
+        assert_eq!(embedding_kind(&[Spatial, Frame]), Some(Frame));
+        assert_eq!(embedding_kind(&[Appearance, Spatial]), Some(Appearance));
+        assert_eq!(embedding_kind(&[Spatial]), None);
+        assert!(PhiReduction::fit(&phi, &[Frame, Appearance, Spatial], 1).is_err());
     }
 }

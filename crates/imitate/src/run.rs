@@ -19,7 +19,7 @@ use dreamitate_core::{Episode, RgbImage, io};
 use dreamitate_detect::Detector;
 use dreamitate_embed::blob::{BlobColour, BlobConfig, ColourBlobs, colours_from_meta};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
-use dreamitate_embed::state::{BlockKind, StateConfig};
+use dreamitate_embed::state::StateConfig;
 use dreamitate_embed::track::{ScoreWeighting, TrackerConfig};
 use dreamitate_pilqr::LinearGaussianController;
 use dreamitate_pilqr::cost::SumCost;
@@ -162,7 +162,8 @@ pub struct RunSpec {
     #[serde(default)]
     pub blob_colours: Option<Vec<BlobColour>>,
     /// Keep only this many principal components of φ's appearance entries (see
-    /// [`crate::reduce`]); `None` keeps them all (the paper's state).
+    /// [`crate::reduce`]), or of the frame-wide baseline's frame embedding; `None` keeps them
+    /// all (the paper's state).
     #[serde(default)]
     pub appearance_components: Option<usize>,
     /// The room the rollouts are seen in; `None` takes the demonstration's record of it
@@ -443,7 +444,7 @@ pub fn setup_with_robots(
     let mut demo = Demonstration::load(&spec.demo, &spec.views(), &phi, source.as_ref())?;
     let reduction = spec
         .appearance_components
-        .filter(|_| demo.phi_kinds.contains(&BlockKind::Appearance))
+        .filter(|_| crate::reduce::embedding_kind(&demo.phi_kinds).is_some())
         .map(|k| PhiReduction::fit(&demo.phi, &demo.phi_kinds, k))
         .transpose()?;
     if let Some(r) = &reduction {

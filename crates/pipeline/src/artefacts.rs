@@ -29,7 +29,9 @@ use dreamitate_dream::{
     load_backgrounds, paint_out,
 };
 use dreamitate_embed::blob::BlobColour;
+use dreamitate_embed::frame::{FRAME_VIEWS, FrameInput, frame_input_side, median_object_side};
 use dreamitate_embed::model::{Embedding, EmbeddingKind};
+use dreamitate_embed::net::{NetConfig, Stem};
 use dreamitate_embed::perception::Perception;
 use dreamitate_embed::pipeline::collect_tubes;
 use dreamitate_embed::tube::CropConfig;
@@ -1075,14 +1077,16 @@ pub(crate) fn train_detector(
 }
 
 /// Trains a time-contrastive network on `demo` (object tubes from the detector's boxes along
-/// the demonstration, as in the paper, or whole frames for the frame-wide baseline), holding
-/// out the last view to measure time ordering on a view it never saw; returns the model folder.
+/// the demonstration, as in the paper, or whole frames at `frame` for the frame-wide
+/// baseline), holding out the last view to measure time ordering on a view it never saw;
+/// returns the model folder.
 fn tcn(
     stages: &mut Stages,
     plan: &TaskPlan,
     demo: &Recording,
     detector: Option<&Path>,
     kind: EmbeddingKind,
+    frame: Option<FrameInput>,
 ) -> Result<PathBuf> {
     let (name, title) = match kind {
         EmbeddingKind::ObjectTubes => (stage::EMBEDDING, "train the object embedding"),
@@ -1094,10 +1098,11 @@ fn tcn(
         let detected = detector
             .map(|d| Ok::<_, PipelineError>(Detected(Arc::new(Detector::load(d)?))))
             .transpose()?;
-        let trained = train_embedding(
+        let trained = train_tcn(
             demo,
             detected,
             kind,
+            frame,
             plan.embed_steps,
             plan.seed,
             0.5,
@@ -1141,7 +1146,8 @@ pub struct TrainedEmbedding {
 /// every caller that trains one (the stages, the Python module): object tubes from the
 /// detections of `detected` scoring at least `min_score` (frame-wide tubes need no detector),
 /// the last view held out when there are several. `on_step` sees each step's loss and may stop
-/// the training.
+/// the training. The frame-wide embedding also needs its input size and views: its stage
+/// ([`frame_embedding`]) gives them.
 pub fn train_embedding(
     demo: &Recording,
     detected: Option<Detected>,
@@ -1151,11 +1157,46 @@ pub fn train_embedding(
     min_score: f32,
     on_step: &mut dyn FnMut(usize, f32) -> ControlFlow<()>,
 ) -> Result<TrainedEmbedding> {
+    train_tcn(demo, detected, kind, None, steps, seed, min_score, on_step)
+}
+
+/// [`train_embedding`] with the frame-wide embedding's input (`frame`: its letterboxed
+/// input's side, through the strided stem of [`Stem::for_input`], and its views).
+#[allow(clippy::too_many_arguments)]
+fn train_tcn(
+    demo: &Recording,
+    detected: Option<Detected>,
+    kind: EmbeddingKind,
+    frame: Option<FrameInput>,
+    steps: usize,
+    seed: u64,
+    min_score: f32,
+    on_step: &mut dyn FnMut(usize, f32) -> ControlFlow<()>,
+) -> Result<TrainedEmbedding> {
     let labels = match kind {
         EmbeddingKind::ObjectTubes => demo.labels().to_vec(),
         EmbeddingKind::FrameWide => Vec::new(),
     };
-    let crop = CropConfig::default();
+    let (crop, net, views) = match (kind, frame) {
+        (EmbeddingKind::ObjectTubes, _) => (CropConfig::default(), NetConfig::default(), 0),
+        (EmbeddingKind::FrameWide, Some(f)) => (
+            CropConfig {
+                size: f.side,
+                padding: 0.0,
+                ..CropConfig::default()
+            },
+            NetConfig {
+                stem: Stem::for_input(f.side),
+                ..NetConfig::default()
+            },
+            f.views,
+        ),
+        (EmbeddingKind::FrameWide, None) => {
+            return Err(PipelineError::Invalid(
+                "the frame-wide embedding needs its input size and views".into(),
+            ));
+        }
+    };
     let tubes = collect_tubes(
         std::slice::from_ref(demo),
         kind,
@@ -1181,6 +1222,7 @@ pub fn train_embedding(
     let config = dreamitate_embed::train::TrainConfig {
         steps,
         seed,
+        views,
         ..Default::default()
     };
     let trained = dreamitate_embed::train::train(
@@ -1188,7 +1230,7 @@ pub fn train_embedding(
         &heldout,
         kind,
         labels,
-        dreamitate_embed::net::NetConfig::default(),
+        net,
         crop,
         &config,
         match kind {
@@ -1217,12 +1259,42 @@ pub fn embedding(
         demo,
         Some(detector),
         EmbeddingKind::ObjectTubes,
+        None,
     )
 }
 
-/// The frame-wide time-contrastive embedding of `demo` (the TCN baseline).
+/// The frame-wide time-contrastive embedding of `demo` (the TCN baseline), trained as the
+/// paper's on many views of the demonstration (its cameras through random warps:
+/// [`dreamitate_embed::frame`]) at an input where the objects span as many pixels as in the
+/// object crops: their size is the object bank's boxes (background subtraction, what the
+/// crops of the method are cut around), not the detector's, so the baseline needs none.
 pub fn frame_embedding(stages: &mut Stages, plan: &TaskPlan, demo: &Recording) -> Result<PathBuf> {
-    tcn(stages, plan, demo, None, EmbeddingKind::FrameWide)
+    let bank = ObjectBank::load(&bank(stages, plan)?)?;
+    let boxes: Vec<BBox> = bank
+        .crops()
+        .iter()
+        .filter(|c| !c.distractor)
+        .map(|c| c.bbox)
+        .collect();
+    let k = demo.camera(0)?.intrinsics;
+    let side = frame_input_side(
+        k.width,
+        k.height,
+        median_object_side(&boxes)?,
+        &CropConfig::default(),
+    )?;
+    let frame = FrameInput {
+        side,
+        views: FRAME_VIEWS,
+    };
+    tcn(
+        stages,
+        plan,
+        demo,
+        None,
+        EmbeddingKind::FrameWide,
+        Some(frame),
+    )
 }
 
 #[cfg(test)]
