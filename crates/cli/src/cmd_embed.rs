@@ -204,6 +204,11 @@ pub struct CentroidArgs {
     /// Express centroids in the camera frame instead of the world frame.
     #[arg(long)]
     pub camera_frame: bool,
+    /// Bring each side of the amodal box in to the visible mask's edge where the depth behind
+    /// that edge falls away by more than this (metres): nothing hides the object there
+    /// (`CentroidConfig::open_side_margin_m`). Default: the box as the detector gives it.
+    #[arg(long, value_name = "METRES")]
+    pub open_side_margin: Option<f64>,
 }
 
 /// `PushBack::AUTO`'s near quantile and narrow-top fraction, the flags' defaults.
@@ -248,6 +253,7 @@ impl CentroidArgs {
                     narrow_top: self.narrow_top,
                 },
             },
+            open_side_margin_m: self.open_side_margin,
             ..CentroidConfig::default()
         }
     }

@@ -670,6 +670,10 @@ fn learn_spec(
         state: StateConfig {
             appearance: false,
             tracking: Tracking::Kalman(tracker_for(perception)),
+            centroid: dreamitate_experiment::jobs::textured_centroid(
+                plan.room().is_some(),
+                perception,
+            ),
             ..StateConfig::default()
         },
         start_radius: 0.10,
@@ -1334,10 +1338,13 @@ mod tests {
             seed: plan.seed,
         };
         assert_eq!(spec.scene, Some(room));
+        // The detector's boxes are brought in to the mask in the textured room only.
+        assert!(spec.state.centroid.open_side_margin_m.is_some());
         plan.scene = SceneStyle::Flat;
         let flat = learn_spec(&paths, &args(), &plan, PerceptionKind::Detector);
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(flat.scene, None);
+        assert_eq!(flat.state.centroid.open_side_margin_m, None);
     }
 
     #[test]

@@ -66,6 +66,17 @@ pub struct CentroidConfig {
     pub push_back: PushBack,
     /// Fewer valid pixels than this counts as "no estimate" (a sliver of a mask is noise).
     pub min_pixels: usize,
+    /// With a margin (metres): before [`CentroidEstimator::AmodalRay`] reads the amodal box,
+    /// each of its sides that lies beyond the visible mask where the mask borders something
+    /// farther than the object by more than the margin is brought in to the mask's edge
+    /// (see [`tighten_open_sides`]). An object is hidden only by what lies in front of it, so
+    /// where the depth behind the mask's edge falls away nothing hides it and the amodal box
+    /// has no reason to extend past what is seen. A detector's box of an unoccluded cube on a
+    /// photographed table is a few pixels too large (Block-on-Block's placed cube in the
+    /// textured room: 17 × 21 px against 15 × 18 seen), which the upright box turns into a
+    /// centroid 8 mm too deep. `None` (the default) reads the box as it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub open_side_margin_m: Option<f64>,
 }
 
 fn fixed() -> PushBack {
@@ -93,6 +104,7 @@ impl Default for CentroidConfig {
             // fixed 2 cm (the upright box's extent follows the detector's box).
             push_back: PushBack::AUTO,
             min_pixels: 4,
+            open_side_margin_m: None,
         }
     }
 }
@@ -105,6 +117,13 @@ impl CentroidConfig {
         {
             return Err(EmbedError::Config(format!(
                 "trimmed-mean fraction must be in [0, 0.5), got {trim}"
+            )));
+        }
+        if let Some(m) = self.open_side_margin_m
+            && !positive(m)
+        {
+            return Err(EmbedError::Config(format!(
+                "open_side_margin_m must be > 0, got {m}"
             )));
         }
         if !positive(self.max_depth_deviation_m) || !self.surface_offset_m.is_finite() {
@@ -392,6 +411,13 @@ pub fn centroid(
     }
     let mut depths: Vec<f64> = samples.iter().map(|s| s.2).collect();
     let med = median(&mut depths);
+    let tightened = match (config.open_side_margin_m, amodal) {
+        (Some(margin), Some(b)) if b.is_finite() && !b.is_empty() => {
+            Some(tighten_open_sides(mask, b, depth, margin))
+        }
+        _ => None,
+    };
+    let amodal = tightened.as_ref().or(amodal);
     if let (CentroidEstimator::AmodalRay, Some(b)) = (config.estimator, amodal)
         && b.is_finite()
         && !b.is_empty()
@@ -526,6 +552,118 @@ pub fn centroid(
         };
     }
     Ok(Some(c))
+}
+
+/// The margin [`CentroidConfig::open_side_margin_m`] takes where the pipeline turns it on (a
+/// detector in a textured room): a 5 cm cube's edge stands 3-10 cm in front of the table or
+/// wall behind it in the simulated views, while its own faces change depth by under 1 cm a
+/// pixel, so 1.5 cm tells the two apart.
+pub const OPEN_SIDE_MARGIN_M: f64 = 0.015;
+
+/// How far past the mask's last pixel of a row or column [`tighten_open_sides`] looks for the
+/// object's continuation (a detector's mask, predicted at half resolution, can stop a pixel
+/// short of the object's edge) and then for what lies behind it.
+const OPEN_SIDE_REACH_PX: i64 = 2;
+/// Share of a side's rows (or columns) that must look past the object onto something farther
+/// for the side to count as open: a few rows meeting an occluder (a finger beside a held cube)
+/// keep the side closed.
+const OPEN_SIDE_SHARE: f64 = 0.9;
+
+/// `amodal` with each side that the visible mask shows unoccluded brought in to the mask's
+/// edge: for the left side, every row of the mask is followed from its leftmost pixel outward
+/// over up to [`OPEN_SIDE_REACH_PX`] pixels whose depth stays within `margin` of that pixel's
+/// (the object continuing past a short mask), and the pixel beyond is looked at. Where it lies
+/// farther than the object by more than `margin` (or has no depth, or is off the image) the
+/// row ends at the reached pixel; where it is still at the object's depth below the object in
+/// the image, a surface the object stands on, the column ends at the mask's own pixel; where
+/// it is nearer (an occluder), or at the object's depth on another side (something standing
+/// on it), the line may hide more of the object. A side whose rows end in at least
+/// [`OPEN_SIDE_SHARE`] of the cases without an occluder is open, and a box side beyond its
+/// outermost row end moves in to it; a side the mask meets at an occluder keeps the box's
+/// side. Sides only move inwards, and never past the
+/// box's centre line on their axis' other side, so an occluded object keeps its amodal extent.
+pub fn tighten_open_sides(mask: &Mask, amodal: &BBox, depth: &DepthImage, margin: f64) -> BBox {
+    let (w, h) = (mask.width() as i64, mask.height() as i64);
+    let d = |x: i64, y: i64| -> Option<f64> {
+        if x < 0 || y < 0 || x >= w || y >= h {
+            return None;
+        }
+        let v = depth.get(x as u32, y as u32) as f64;
+        (v.is_finite() && v > 0.0).then_some(v)
+    };
+    let on = |x: i64, y: i64| x >= 0 && y >= 0 && x < w && y < h && mask.get(x as u32, y as u32);
+    // For a side scanned along lines `line` (rows for left/right, columns for top/bottom) in
+    // direction `step` across them: the reached edge per line where the line looks past the
+    // object, or None for the side where too few lines do.
+    let side = |horizontal: bool, outward: i64| -> Option<i64> {
+        let (lines, across) = if horizontal { (h, w) } else { (w, h) };
+        let at = |line: i64, c: i64| if horizontal { (c, line) } else { (line, c) };
+        let mut seen = 0usize;
+        let mut open = 0usize;
+        let mut edge: Option<i64> = None;
+        for line in 0..lines {
+            let mut cells = (0..across).filter(|&c| {
+                let (x, y) = at(line, c);
+                on(x, y)
+            });
+            let first = if outward < 0 {
+                cells.next()
+            } else {
+                cells.next_back()
+            };
+            let Some(start) = first else { continue };
+            let (x, y) = at(line, start);
+            let Some(inside) = d(x, y) else { continue };
+            seen += 1;
+            let mut c = start;
+            for _ in 0..OPEN_SIDE_REACH_PX {
+                let (x, y) = at(line, c + outward);
+                match d(x, y) {
+                    Some(v) if (v - inside).abs() <= margin => c += outward,
+                    _ => break,
+                }
+            }
+            let (x, y) = at(line, c + outward);
+            match d(x, y) {
+                // Something in front of the object: it may hide more of it.
+                Some(v) if v < inside - margin => {}
+                // A surface touching the object's image bottom at its depth is what it
+                // stands on (the cube under a placed one) and hides nothing: the object ends
+                // where its mask does. Touching any other side, it can hide the object (the
+                // placed cube over the lower one's top face): the side stays closed.
+                Some(v) if v <= inside + margin => {
+                    if !horizontal && outward > 0 {
+                        open += 1;
+                        c = start;
+                    }
+                }
+                _ => open += 1,
+            }
+            edge = Some(match edge {
+                None => c,
+                Some(e) if outward < 0 => e.min(c),
+                Some(e) => e.max(c),
+            });
+        }
+        (seen > 0 && open as f64 >= OPEN_SIDE_SHARE * seen as f64)
+            .then_some(edge)
+            .flatten()
+    };
+    let [cx, cy] = amodal.centre();
+    let (mut x0, mut y0, mut x1, mut y1) = (amodal.x, amodal.y, amodal.x1(), amodal.y1());
+    if let Some(e) = side(true, -1) {
+        x0 = x0.max(e as f32).min(cx);
+    }
+    if let Some(e) = side(true, 1) {
+        x1 = x1.min(e as f32 + 1.0).max(cx);
+    }
+    if let Some(e) = side(false, -1) {
+        y0 = y0.max(e as f32).min(cy);
+    }
+    if let Some(e) = side(false, 1) {
+        y1 = y1.min(e as f32 + 1.0).max(cy);
+    }
+    BBox::from_corners(x0, y0, x1, y1)
 }
 
 /// Which pixels an object's centroid was measured from.
@@ -1012,5 +1150,119 @@ mod tests {
     fn offsets_are_relative_to_the_anchor() {
         let o = spatial_offsets([1.0, 2.0, 3.0], &[[1.5, 2.0, 2.0], [0.0, 0.0, 0.0]]);
         assert_eq!(o, vec![0.5, 0.0, -1.0, -1.0, -2.0, -3.0]);
+    }
+
+    /// A 10 × 10 px object at 0.9 m (rows 20-29, columns 30-39) on a background at `bg`,
+    /// with `paint` setting other pixels (an occluder or a touching surface).
+    fn square_on(bg: f32, paint: impl Fn(u32, u32) -> Option<f32>) -> (Mask, DepthImage) {
+        let inside = |x: u32, y: u32| (30..40).contains(&x) && (20..30).contains(&y);
+        let mut depth = DepthImage::new(64, 48);
+        for y in 0..48 {
+            for x in 0..64 {
+                let v = if inside(x, y) {
+                    0.9
+                } else {
+                    paint(x, y).unwrap_or(bg)
+                };
+                depth.set(x, y, v);
+            }
+        }
+        (Mask::from_fn(64, 48, inside), depth)
+    }
+
+    #[test]
+    fn open_sides_come_in_to_the_mask_and_occluded_ones_keep_the_box() {
+        // A box 3 px too large on every side.
+        let inflated = BBox::new(27.0, 17.0, 16.0, 16.0);
+        // Nothing but far table around: every side comes in to the mask's 10 × 10.
+        let (mask, depth) = square_on(1.1, |_, _| None);
+        let b = tighten_open_sides(&mask, &inflated, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!([b.x, b.y, b.w, b.h], [30.0, 20.0, 10.0, 10.0]);
+        // A gripper in front above the object (rows 14-19, 5 cm nearer): the top side keeps
+        // the box's, the others come in.
+        let (mask, depth) = square_on(1.1, |_, y| (14..20).contains(&y).then_some(0.85));
+        let b = tighten_open_sides(&mask, &inflated, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!([b.x, b.y, b.x1(), b.y1()], [30.0, 17.0, 40.0, 30.0]);
+        // The cube it stands on below (rows 30-39 at its depth): the bottom ends at the mask.
+        let (mask, depth) = square_on(1.1, |x, y| {
+            ((30..40).contains(&x) && (30..40).contains(&y)).then_some(0.905)
+        });
+        let b = tighten_open_sides(&mask, &inflated, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!([b.x, b.y, b.x1(), b.y1()], [30.0, 20.0, 40.0, 30.0]);
+        // A cube standing on it (rows 10-19 at its depth) may hide its top face: kept.
+        let (mask, depth) = square_on(1.1, |x, y| {
+            ((30..40).contains(&x) && (10..20).contains(&y)).then_some(0.9)
+        });
+        let b = tighten_open_sides(&mask, &inflated, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!([b.x, b.y, b.x1(), b.y1()], [30.0, 17.0, 40.0, 30.0]);
+        // A box already inside the mask is never grown.
+        let small = BBox::new(31.0, 21.0, 8.0, 8.0);
+        let (mask, depth) = square_on(1.1, |_, _| None);
+        let b = tighten_open_sides(&mask, &small, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!([b.x, b.y, b.w, b.h], [31.0, 21.0, 8.0, 8.0]);
+    }
+
+    #[test]
+    fn a_mask_a_pixel_short_of_the_object_reaches_its_edge() {
+        // The object spans columns 30-41 at the same depth but the mask stops at 39.
+        let (mask, depth) = square_on(1.1, |x, y| {
+            ((40..42).contains(&x) && (20..30).contains(&y)).then_some(0.9)
+        });
+        let inflated = BBox::new(27.0, 17.0, 18.0, 16.0);
+        let b = tighten_open_sides(&mask, &inflated, &depth, OPEN_SIDE_MARGIN_M);
+        assert_eq!(b.x1(), 42.0);
+    }
+
+    #[test]
+    fn tightening_is_off_by_default_and_takes_a_positive_margin() {
+        let cfg = CentroidConfig::default();
+        assert_eq!(cfg.open_side_margin_m, None);
+        // A saved configuration without the field loads as before, and the default writes
+        // none, so runs that leave it off keep their files byte for byte.
+        let json = serde_json::to_value(cfg).unwrap();
+        assert!(json.get("open_side_margin_m").is_none(), "{json}");
+        assert_eq!(serde_json::from_value::<CentroidConfig>(json).unwrap(), cfg);
+        for bad in [0.0, -0.01, f64::NAN] {
+            let c = CentroidConfig {
+                open_side_margin_m: Some(bad),
+                ..cfg
+            };
+            assert!(c.validate().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_tightened_box_moves_an_unoccluded_cubes_centroid_onto_its_centre() {
+        let cam = camera();
+        // A square patch seen against a far background, its box 3 px too large on the right
+        // and bottom: the centre ray is off and the upright box too deep without tightening.
+        let (mask, depth) = plane_patch(&cam, 20, 15, 10, 0.8, 2.0);
+        let exact = BBox::new(20.0, 15.0, 10.0, 10.0);
+        let inflated = BBox::new(20.0, 15.0, 13.0, 13.0);
+        let cfg = CentroidConfig::default();
+        let on = CentroidConfig {
+            open_side_margin_m: Some(OPEN_SIDE_MARGIN_M),
+            ..cfg
+        };
+        let at = |b: &BBox, c: &CentroidConfig| {
+            centroid(&mask, Some(b), &depth, &cam, c).unwrap().unwrap()
+        };
+        let truth = at(&exact, &cfg);
+        let dist = |p: [f64; 3]| {
+            (0..3)
+                .map(|a| (p[a] - truth[a]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        assert!(
+            dist(at(&inflated, &cfg)) > 0.005,
+            "{}",
+            dist(at(&inflated, &cfg))
+        );
+        assert!(
+            dist(at(&inflated, &on)) < 1e-9,
+            "{}",
+            dist(at(&inflated, &on))
+        );
     }
 }

@@ -25,6 +25,7 @@ use crate::merge::{Merged, merge};
 use dreamitate_core::stats::median;
 use dreamitate_core::{Recording, io};
 use dreamitate_embed::blob::BlobColour;
+use dreamitate_embed::centroid::{CentroidConfig, OPEN_SIDE_MARGIN_M};
 use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_imitate::agent::{RolloutRecord, Starts, evaluate_split};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
@@ -647,6 +648,7 @@ fn spec_of(
             appearance: method == Method::Ours,
             min_score: r.min_score,
             tracking: r.tracking.of(perception),
+            centroid: textured_centroid(inputs.scene.is_some(), perception),
             ..StateConfig::default()
         },
         embedding,
@@ -659,6 +661,19 @@ fn spec_of(
         start_xy: inputs.start_xy.clone(),
         blob_colours: inputs.blob_colours.clone(),
     })
+}
+
+/// The centroid settings of a run: a detector in a textured room has its amodal boxes brought
+/// in to the mask where nothing hides the object
+/// ([`CentroidConfig::open_side_margin_m`]: its boxes of an unoccluded cube on a photographed
+/// table are a few pixels too large, and the placed cube's centroid 8 mm too deep); the flat
+/// room and the other perceptions keep the default, so their runs are as before.
+pub fn textured_centroid(textured: bool, perception: PerceptionKind) -> CentroidConfig {
+    CentroidConfig {
+        open_side_margin_m: (textured && perception == PerceptionKind::Detector)
+            .then_some(OPEN_SIDE_MARGIN_M),
+        ..CentroidConfig::default()
+    }
 }
 
 fn tracked_fraction(records: &[RolloutRecord], steps: usize, objects: usize) -> f64 {
@@ -971,5 +986,38 @@ mod tests {
         assert_eq!(flat.scene, None);
         let flat_table = same_table_colour(&mut *robot_of(&flat), &first, &mask);
         assert!(flat_table < 0.2, "{flat_table}");
+    }
+
+    /// Only a detector's runs in a textured room bring their boxes in to the mask; a flat room
+    /// and the segmentation and blob perceptions keep the default centroid settings, so their
+    /// run.json and rollouts are an earlier build's.
+    #[test]
+    fn only_a_detector_in_a_textured_room_tightens_its_boxes() {
+        use dreamitate_embed::centroid::CentroidConfig;
+        for p in [
+            PerceptionKind::Detector,
+            PerceptionKind::Gt,
+            PerceptionKind::Blob,
+        ] {
+            assert_eq!(
+                textured_centroid(false, p),
+                CentroidConfig::default(),
+                "{p:?}"
+            );
+        }
+        assert_eq!(
+            textured_centroid(true, PerceptionKind::Gt),
+            CentroidConfig::default()
+        );
+        let on = textured_centroid(true, PerceptionKind::Detector);
+        assert_eq!(on.open_side_margin_m, Some(OPEN_SIDE_MARGIN_M));
+        assert!(on.validate().is_ok());
+        assert_eq!(
+            CentroidConfig {
+                open_side_margin_m: None,
+                ..on
+            },
+            CentroidConfig::default()
+        );
     }
 }
