@@ -207,3 +207,35 @@ fn jobs_run_apart_and_merged_give_the_one_machine_results() {
         .count();
     assert_eq!(runs, 2);
 }
+
+/// A given demonstration is the one a detector job reads: the detector's folder records no
+/// demonstration of its own (it did once, from the plan, and so ignored `--demo`), and its
+/// clutter is cut from the given one.
+#[test]
+fn a_detector_job_reads_the_given_demonstration() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A demonstration recorded elsewhere, as a user's `--demo` would be.
+    let source = tiny(tmp.path().join("source"));
+    run_job(&source, "artefacts", &Silent).unwrap();
+    let demo = tmp.path().join("source/artefacts/demo/episode");
+    assert!(demo.join("episode.json").exists());
+
+    let cfg = ExperimentConfig {
+        demo: Some(demo),
+        ..tiny(tmp.path().join("exp"))
+    };
+    run_job(&cfg, "artefacts", &Silent).unwrap();
+    run_job(&cfg, "detector-d0", &Silent).unwrap();
+    let root = tmp.path().join("exp/artefacts");
+    assert!(
+        !root.join("demo").exists(),
+        "the given demonstration is not recorded again"
+    );
+    let own = root.join("detector-seed-0");
+    assert!(
+        !own.join("demo").exists(),
+        "the detector recorded its own demonstration"
+    );
+    assert!(own.join("clutter/stage.json").exists());
+    assert!(own.join("detector/stage.json").exists());
+}
