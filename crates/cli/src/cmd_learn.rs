@@ -5,6 +5,7 @@ use crate::tracking_args::TrackingArgs;
 use anyhow::Context;
 use clap::Args;
 use dreamitate_core::io;
+use dreamitate_embed::centroid::CentroidConfig;
 use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
@@ -91,6 +92,14 @@ pub struct LearnArgs {
     /// demonstration) instead of all of them.
     #[arg(long)]
     appearance_components: Option<usize>,
+    /// Bring each side of a detection's amodal box in to its visible mask where the depth
+    /// behind the mask's edge falls away by more than this (metres): nothing hides the object
+    /// there, and a detector's boxes of unoccluded objects on a textured table come out a few
+    /// pixels too large, which moves their centroids deeper (docs/DESIGN.md). `experiment` and
+    /// the quickstart use 0.015 in a textured room. Default: the boxes as the detector gives
+    /// them.
+    #[arg(long, value_name = "METRES")]
+    open_side_margin: Option<f64>,
     /// Trajectory optimiser: pilqr, lqr or pi2.
     #[arg(long, value_parser = parse_method)]
     method: Option<Method>,
@@ -121,6 +130,12 @@ pub(crate) fn parse_method(s: &str) -> Result<Method, String> {
 
 impl LearnArgs {
     fn spec(&self) -> anyhow::Result<RunSpec> {
+        if let Some(m) = self.open_side_margin {
+            anyhow::ensure!(
+                m.is_finite() && m > 0.0,
+                "--open-side-margin must be a distance > 0 in metres, got {m}"
+            );
+        }
         let mut learn = LearnConfig {
             iterations: self.iterations,
             samples: self.samples,
@@ -170,6 +185,10 @@ impl LearnArgs {
                 appearance: self.embedding.is_some(),
                 min_score: self.min_score,
                 tracking: self.tracking.tracking(self.perception, self.min_score)?,
+                centroid: CentroidConfig {
+                    open_side_margin_m: self.open_side_margin,
+                    ..CentroidConfig::default()
+                },
                 ..StateConfig::default()
             },
             start_radius: self.start_radius,
@@ -247,4 +266,35 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     // The run's page (`dreamitate view RUN`); `evaluate` writes it again with its rollouts.
     println!("{}", dreamitate_report::run::write(&args.out)?.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(clap::Parser)]
+    struct LearnCli {
+        #[command(flatten)]
+        args: LearnArgs,
+    }
+
+    #[test]
+    fn the_open_side_margin_reaches_the_runs_centroids_and_must_be_positive() {
+        let spec = |extra: &[&str]| {
+            let mut argv = vec!["learn", "--task", "block-on-block", "--demo", "d"];
+            argv.extend(["--out", "o"]);
+            argv.extend(extra);
+            let a = <LearnCli as clap::Parser>::try_parse_from(argv)
+                .map_err(|e| e.to_string())?
+                .args;
+            a.spec()
+                .map(|s| s.state.centroid.open_side_margin_m)
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(spec(&[]), Ok(None));
+        assert_eq!(spec(&["--open-side-margin", "0.015"]), Ok(Some(0.015)));
+        for bad in ["0", "-0.01", "NaN", "far"] {
+            assert!(spec(&["--open-side-margin", bad]).is_err(), "{bad}");
+        }
+    }
 }
