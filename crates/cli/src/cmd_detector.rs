@@ -660,6 +660,7 @@ fn redream_check_cmd(a: RedreamCheckArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening the demonstration {}", a.demo.display()))?;
     let bank = ObjectBank::load(&a.bank)?;
     let backgrounds = load_backgrounds(&a.backgrounds, &[0], 0, true)?;
+    let made_out = !a.out.exists();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     // One bar per fine-tuning round, and a line whenever the check moves on.
     let mut bar: Option<crate::progress::TrainingBar> = None;
@@ -695,8 +696,26 @@ fn redream_check_cmd(a: RedreamCheckArgs) -> anyhow::Result<()> {
         &config,
         &a.out,
         &mut on_phase,
-    )
-    .context("the re-dreaming check failed")?;
+    );
+    let report = match report {
+        Ok(r) => r,
+        Err(e) => {
+            // A failed check leaves no half-written folder behind (it was new or empty).
+            if made_out {
+                let _ = std::fs::remove_dir_all(&a.out);
+            } else if let Ok(entries) = std::fs::read_dir(&a.out) {
+                for entry in entries.flatten() {
+                    let path = entry.path();
+                    let _ = if path.is_dir() {
+                        std::fs::remove_dir_all(&path)
+                    } else {
+                        std::fs::remove_file(&path)
+                    };
+                }
+            }
+            return Err(anyhow::Error::new(e).context("the re-dreaming check failed"));
+        }
+    };
     print!("{}", redream_check::format_table(&report));
     println!("{}", a.out.join(redream_check::REPORT_JSON).display());
     Ok(())
