@@ -3,90 +3,22 @@
 //! new crops (its weights are those of that fine-tuning done by hand), and the three detectors
 //! are evaluated on a held-out episode, never on the demonstration.
 //!
-//! The episodes are those of `refine_loop.rs`: the demo scene's red block sliding across the
+//! The episodes are `support`'s, as in `refine_loop.rs`: the demo scene's red block sliding across the
 //! table while its colour drifts to yellow, which the detector finds early and then loses.
 
-use dreamitate_core::{
-    BBox, Camera, EpisodeMeta, EpisodeWriter, FrameRecord, InstanceImage, Intrinsics, Mask,
-    ObjectRecord, Pose, Rgb, ViewMeta,
-};
+mod support;
+
 use dreamitate_detect::redream_check::{
     CONTROL_DIR, CheckInputs, REDREAMED_DIR, REPORT_JSON, REPORT_TABLE, figures_of, redream_check,
 };
 use dreamitate_detect::refine::RefineConfig;
 use dreamitate_detect::*;
-use dreamitate_dream::{DreamConfig, Dreamer, bench::demo_bank, bench::demo_scene};
+use dreamitate_dream::{Dreamer, bench::demo_bank};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use support::{H, W, dream_config, write_drift_episode};
 
-const W: u32 = 64;
-const H: u32 = 48;
 const FRAMES: usize = 10;
-
-fn dream_config() -> DreamConfig {
-    DreamConfig {
-        min_objects: 1,
-        scale: [0.85, 1.15],
-        rotation_deg: [-15.0, 15.0],
-        ..DreamConfig::default()
-    }
-}
-
-/// Frame `i`: the red block moved right by `start + i` pixels, its colour `i / (FRAMES - 1)` of
-/// the way to yellow; the ground truth is the moved mask.
-fn write_episode(dir: &Path, start: u32) {
-    let (background, objects, masks) = demo_scene(W, H);
-    let (_, block) = &masks[0];
-    let view = ViewMeta {
-        name: "default".into(),
-        camera: Camera {
-            intrinsics: Intrinsics::from_fov_y(W, H, 60.0),
-            pose: Pose::IDENTITY,
-            depth_scale: 0.001,
-        },
-        sensor: None,
-    };
-    let writer = EpisodeWriter::create(dir, vec![view], false).unwrap();
-    let labels: Vec<String> = masks.iter().map(|(l, _)| l.clone()).collect();
-    let mut meta = EpisodeMeta::new("drift", labels.clone(), vec![]);
-    for (id, label) in (1u16..).zip(&labels) {
-        meta.instances.insert(id, label.clone());
-    }
-    for i in 0..FRAMES {
-        let t = i as f32 / (FRAMES - 1) as f32;
-        let dx = start + i as u32;
-        let (mut rgb, mut depth) = background.clone().into_parts();
-        let moved = Mask::from_fn(W, H, |x, y| x >= dx && block.get(x - dx, y));
-        let mut inst = InstanceImage::new(W, H);
-        for (x, y) in moved.pixels() {
-            let p = objects.rgb().get_pixel(x - dx, y).0;
-            let shade = p[0] as f32 / 200.0;
-            let target = [220.0, 200.0, 40.0].map(|c: f32| c * shade);
-            let px = std::array::from_fn(|c| {
-                (p[c] as f32 * (1.0 - t) + target[c] * t)
-                    .round()
-                    .clamp(0.0, 255.0) as u8
-            });
-            rgb.put_pixel(x, y, Rgb(px));
-            depth.set(x, y, objects.depth().get(x - dx, y));
-            inst.set(x, y, 1);
-        }
-        let frame = dreamitate_core::Frame::new(rgb, depth).unwrap();
-        writer.write_frame(0, i, &frame, Some(&inst)).unwrap();
-        let b = moved.bbox().unwrap();
-        meta.frames.push(FrameRecord {
-            time: i as f64,
-            step: 0,
-            objects: vec![ObjectRecord {
-                label: labels[0].clone(),
-                instance_id: 1,
-                pose: Pose::IDENTITY,
-                amodal_bbox: vec![Some(BBox::new(b.x, b.y, b.w, b.h))],
-            }],
-        });
-    }
-    writer.finish(meta).unwrap();
-}
 
 fn weights(dir: &Path) -> Vec<u8> {
     std::fs::read(dir.join("model.safetensors")).unwrap()
@@ -103,8 +35,8 @@ fn the_control_fine_tunes_the_same_steps_and_seeds_without_the_new_crops() {
     let tmp = tempfile::tempdir().unwrap();
     let demo_dir = tmp.path().join("demo");
     let held_dir = tmp.path().join("held-out");
-    write_episode(&demo_dir, 0);
-    write_episode(&held_dir, 3);
+    write_drift_episode(&demo_dir, FRAMES, 0);
+    write_drift_episode(&held_dir, FRAMES, 3);
 
     let (bank, background) = demo_bank(W, H).unwrap();
     let source = DreamSource::new(

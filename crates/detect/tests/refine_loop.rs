@@ -7,93 +7,21 @@
 //! as the colour drifts; the loop cuts the block from the last confident frame, adds it to the
 //! bank, dreams, fine-tunes, and the block is then found in more frames.
 
-use dreamitate_core::{
-    BBox, Camera, EpisodeMeta, EpisodeWriter, FrameRecord, InstanceImage, Intrinsics, Mask,
-    ObjectRecord, Pose, Rgb, ViewMeta,
-};
+mod support;
+
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::*;
-use dreamitate_dream::{DreamConfig, Dreamer, bench::demo_bank, bench::demo_scene};
+use dreamitate_dream::{Dreamer, bench::demo_bank};
 use std::ops::ControlFlow;
-use std::path::Path;
+use support::{H, W, dream_config, write_drift_episode};
 
-const W: u32 = 64;
-const H: u32 = 48;
 const FRAMES: usize = 12;
-
-fn dream_config() -> DreamConfig {
-    // Sizes and turns near the episode's own, so a short run gets the box size right.
-    DreamConfig {
-        min_objects: 1,
-        scale: [0.85, 1.15],
-        rotation_deg: [-15.0, 15.0],
-        ..DreamConfig::default()
-    }
-}
-
-/// Frame `i`: the red block moved right by `i` pixels, its colour `i / (FRAMES - 1)` of the way
-/// to yellow; the ground truth is the moved mask.
-fn write_episode(dir: &Path) {
-    let (background, objects, masks) = demo_scene(W, H);
-    let (_, block) = &masks[0];
-    let view = ViewMeta {
-        name: "default".into(),
-        camera: Camera {
-            intrinsics: Intrinsics::from_fov_y(W, H, 60.0),
-            pose: Pose::IDENTITY,
-            depth_scale: 0.001,
-        },
-        sensor: None,
-    };
-    let writer = EpisodeWriter::create(dir, vec![view], false).unwrap();
-    let labels: Vec<String> = masks.iter().map(|(l, _)| l.clone()).collect();
-    let mut meta = EpisodeMeta::new("drift", labels.clone(), vec![]);
-    // Every label has an instance id; only the red block's shows in the images.
-    for (id, label) in (1u16..).zip(&labels) {
-        meta.instances.insert(id, label.clone());
-    }
-    for i in 0..FRAMES {
-        let t = i as f32 / (FRAMES - 1) as f32;
-        let dx = i as u32;
-        let (mut rgb, mut depth) = background.clone().into_parts();
-        let moved = Mask::from_fn(W, H, |x, y| x >= dx && block.get(x - dx, y));
-        let mut inst = InstanceImage::new(W, H);
-        for (x, y) in moved.pixels() {
-            let p = objects.rgb().get_pixel(x - dx, y).0;
-            // Red (200, 40, 40) drifts to yellow (220, 200, 40), keeping the shading.
-            let shade = p[0] as f32 / 200.0;
-            let target = [220.0, 200.0, 40.0].map(|c: f32| c * shade);
-            let px = std::array::from_fn(|c| {
-                (p[c] as f32 * (1.0 - t) + target[c] * t)
-                    .round()
-                    .clamp(0.0, 255.0) as u8
-            });
-            rgb.put_pixel(x, y, Rgb(px));
-            depth.set(x, y, objects.depth().get(x - dx, y));
-            inst.set(x, y, 1);
-        }
-        let frame = dreamitate_core::Frame::new(rgb, depth).unwrap();
-        writer.write_frame(0, i, &frame, Some(&inst)).unwrap();
-        let b = moved.bbox().unwrap();
-        meta.frames.push(FrameRecord {
-            time: i as f64,
-            step: 0,
-            objects: vec![ObjectRecord {
-                label: labels[0].clone(),
-                instance_id: 1,
-                pose: Pose::IDENTITY,
-                amodal_bbox: vec![Some(BBox::new(b.x, b.y, b.w, b.h))],
-            }],
-        });
-    }
-    writer.finish(meta).unwrap();
-}
 
 #[test]
 fn one_round_of_re_dreaming_regains_recall() {
     let tmp = tempfile::tempdir().unwrap();
     let episode = tmp.path().join("episode");
-    write_episode(&episode);
+    write_drift_episode(&episode, FRAMES, 0);
 
     let (bank, background) = demo_bank(W, H).unwrap();
     let source = DreamSource::new(
