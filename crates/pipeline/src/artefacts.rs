@@ -373,9 +373,16 @@ pub struct DetectorRounds {
     pub second_figures: DetectorFigures,
     /// The re-dreaming round's model and figures, where the plan asks for rounds.
     pub redream: Option<(PathBuf, RedreamFigures)>,
+}
+
+impl DetectorRounds {
     /// The detector the rounds end with: the re-dreamed one where it ran, else the second
     /// round's.
-    pub model: PathBuf,
+    pub fn model(&self) -> &Path {
+        self.redream
+            .as_ref()
+            .map_or(&self.second, |(model, _)| model)
+    }
 }
 
 fn stopped(stop: Option<&AtomicBool>) -> bool {
@@ -414,9 +421,6 @@ pub fn detector_rounds(
         first_figures: figures_of(stages, stage::FIRST_DETECTOR)?,
         clutter_figures: figures_of(stages, stage::CLUTTER)?,
         second_figures: figures_of(stages, stage::DETECTOR)?,
-        model: redream
-            .as_ref()
-            .map_or_else(|| second.clone(), |r| r.0.clone()),
         first,
         clutter_bank,
         scenes,
@@ -856,7 +860,9 @@ pub fn refined_detector(stages: &mut Stages, plan: &TaskPlan, demo: &Recording) 
         bank: &bank_dir,
         stop: None,
     };
-    Ok(detector_rounds(stages, plan, &inputs)?.model)
+    Ok(detector_rounds(stages, plan, &inputs)?
+        .model()
+        .to_path_buf())
 }
 
 /// The re-dreaming loop's settings in the pipeline: the clutter stage's score threshold,

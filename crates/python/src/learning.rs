@@ -275,7 +275,7 @@ pub fn train_detector(
         if hook.stopped() {
             return Err(msg(Stopped));
         }
-        let labels = dreamitate_detect::store::read_config(&rounds.model)
+        let labels = dreamitate_detect::store::read_config(rounds.model())
             .map_err(msg)?
             .0
             .labels;
@@ -288,7 +288,7 @@ pub fn train_detector(
         let placed_rounds = (
             placed(&rounds.first)?,
             placed(&rounds.second)?,
-            placed(&rounds.model)?,
+            placed(rounds.model())?,
             rounds
                 .redream
                 .as_ref()
