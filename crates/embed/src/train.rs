@@ -373,6 +373,58 @@ mod tests {
         assert_eq!(seen, [0, 1, 2]);
     }
 
+    /// The learning tests' budget but for the steps (and views).
+    fn learning_test_config() -> TrainConfig {
+        TrainConfig {
+            batch: 8,
+            learning_rate: 3e-3,
+            seed: 5,
+            eval_samples: 1000,
+            ..Default::default()
+        }
+    }
+
+    /// Trains `net` on two synthetic views' tubes and checks that it learns to order a third,
+    /// held-out view's frames in time: accuracy above 0.8 and 0.15 above the untrained
+    /// network's. Returns the training's output and the held-out tubes.
+    fn trains_to_order_heldout_frames(
+        kind: EmbeddingKind,
+        labels: Vec<String>,
+        net: NetConfig,
+        crop: CropConfig,
+        cfg: &TrainConfig,
+    ) -> (Trained, Vec<Tube>) {
+        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
+        let heldout = vec![synthetic_tube(30, 2, crop.size)];
+        let untrained = net.init(&Device::flex(), cfg.seed).unwrap();
+        let before = net_order_accuracy(&untrained, &Device::flex(), crop.size, &heldout, cfg)
+            .unwrap()
+            .unwrap();
+        let out = train(
+            &train_tubes,
+            &heldout,
+            kind,
+            labels,
+            net,
+            crop,
+            cfg,
+            "synthetic",
+            &mut |_, _| ControlFlow::Continue(()),
+        )
+        .unwrap();
+        let after = out
+            .embedding
+            .config
+            .training
+            .heldout_order_accuracy
+            .unwrap();
+        assert!(
+            after > 0.8 && after > before + 0.15,
+            "held-out order accuracy {before} → {after}"
+        );
+        (out, heldout)
+    }
+
     #[test]
     fn short_training_lowers_loss_and_orders_heldout_frames() {
         let crop = CropConfig {
@@ -384,39 +436,19 @@ mod tests {
             depth_channels: [8, 8, 8],
             ..Default::default()
         };
-        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
-        let heldout = vec![synthetic_tube(30, 2, crop.size)];
         let cfg = TrainConfig {
             steps: 120,
-            batch: 8,
-            learning_rate: 3e-3,
-            seed: 5,
-            eval_samples: 1000,
-            ..Default::default()
+            ..learning_test_config()
         };
-        let untrained = net.init(&Device::flex(), cfg.seed).unwrap();
-        let before = net_order_accuracy(&untrained, &Device::flex(), crop.size, &heldout, &cfg)
-            .unwrap()
-            .unwrap();
-        let out = train(
-            &train_tubes,
-            &heldout,
+        let (out, heldout) = trains_to_order_heldout_frames(
             EmbeddingKind::ObjectTubes,
             vec!["obj".into()],
             net,
             crop,
             &cfg,
-            "synthetic",
-            &mut |_, _| ControlFlow::Continue(()),
-        )
-        .unwrap();
+        );
         let s = &out.embedding.config.training;
         assert!(s.final_loss < 0.7 * s.first_loss, "{s:?}");
-        let after = s.heldout_order_accuracy.unwrap();
-        assert!(
-            after > 0.8 && after > before + 0.15,
-            "held-out order accuracy {before} → {after}"
-        );
 
         // The saved model embeds exactly like the trained one.
         let tmp = tempfile::tempdir().unwrap();
@@ -454,42 +486,18 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(net.stem.map(|s| s.stride), Some(2));
-        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
-        let heldout = vec![synthetic_tube(30, 2, crop.size)];
         let cfg = TrainConfig {
             steps: 80,
-            batch: 8,
-            learning_rate: 3e-3,
-            seed: 5,
-            eval_samples: 1000,
             views: 10,
-            ..Default::default()
+            ..learning_test_config()
         };
-        let untrained = net.init(&Device::flex(), cfg.seed).unwrap();
-        let before = net_order_accuracy(&untrained, &Device::flex(), crop.size, &heldout, &cfg)
-            .unwrap()
-            .unwrap();
-        let out = train(
-            &train_tubes,
-            &heldout,
-            EmbeddingKind::FrameWide,
-            Vec::new(),
-            net,
-            crop,
-            &cfg,
-            "frame",
-            &mut |_, _| ControlFlow::Continue(()),
-        )
-        .unwrap();
+        let (out, _) =
+            trains_to_order_heldout_frames(EmbeddingKind::FrameWide, Vec::new(), net, crop, &cfg);
         let s = &out.embedding.config.training;
         assert_eq!(s.views, 10);
         assert_eq!(out.embedding.config.frame_fit, FrameFit::Letterbox);
-        let after = s.heldout_order_accuracy.unwrap();
-        assert!(
-            after > 0.8 && after > before + 0.15,
-            "held-out order accuracy {before} → {after}"
-        );
         // Fewer views than tubes cannot be dealt round them.
+        let train_tubes: Vec<Tube> = (0..2).map(|v| synthetic_tube(30, v, crop.size)).collect();
         let bad = TrainConfig { views: 1, ..cfg };
         let err = train(
             &train_tubes,
