@@ -37,21 +37,10 @@ impl Figure {
 
 /// Runs `work` `warmup` times unmeasured, then `runs` times, and reports each run's wall time
 /// in milliseconds.
-pub fn time_ms(
-    name: impl Into<String>,
-    warmup: usize,
-    runs: usize,
-    mut work: impl FnMut(),
-) -> Figure {
-    for _ in 0..warmup {
-        work();
-    }
-    let values: Vec<f64> = (0..runs)
-        .map(|_| {
-            let t = Instant::now();
-            work();
-            t.elapsed().as_secs_f64() * 1e3
-        })
+pub fn time_ms(name: impl Into<String>, warmup: usize, runs: usize, work: impl FnMut()) -> Figure {
+    let values: Vec<f64> = wall_seconds(warmup, runs, work)
+        .iter()
+        .map(|s| s * 1e3)
         .collect();
     Figure::from_values(name, "ms", &values)
 }
@@ -63,19 +52,27 @@ pub fn rate_per_s(
     items: f64,
     warmup: usize,
     runs: usize,
-    mut work: impl FnMut(),
+    work: impl FnMut(),
 ) -> Figure {
+    let values: Vec<f64> = wall_seconds(warmup, runs, work)
+        .iter()
+        .map(|s| items / s)
+        .collect();
+    Figure::from_values(name, unit, &values)
+}
+
+/// Each of `runs` measured runs' wall time in seconds, after `warmup` unmeasured ones.
+fn wall_seconds(warmup: usize, runs: usize, mut work: impl FnMut()) -> Vec<f64> {
     for _ in 0..warmup {
         work();
     }
-    let values: Vec<f64> = (0..runs)
+    (0..runs)
         .map(|_| {
             let t = Instant::now();
             work();
-            items / t.elapsed().as_secs_f64()
+            t.elapsed().as_secs_f64()
         })
-        .collect();
-    Figure::from_values(name, unit, &values)
+        .collect()
 }
 
 #[cfg(test)]
