@@ -120,6 +120,14 @@ pub struct ExperimentArgs {
     /// Rounds of re-dreaming on the demonstration after each detector's training (0: none).
     #[arg(long, default_value_t = 0)]
     redream_rounds: usize,
+    /// The clutter stage's rule for an object the effector never carries (a bowl, a tower) in
+    /// a demonstration frame where the first-round detector loses it at its rest: `skip` the
+    /// frame, or take the object to `stays` where it rests and cut the frame's scene and crops
+    /// (docs/DESIGN.md, "A resting object lost under the arm"). Default: the task's recipe's.
+    /// Artefacts already under OUT/artefacts are reused as they are: give another --out for
+    /// another rule.
+    #[arg(long, value_name = "skip|stays")]
+    lost_rest: Option<dreamitate_pipeline::plan::LostRest>,
     /// The camera the recordings and the rollouts are seen through: ideal, realsense or
     /// kinect (the published error models, `sim demo --help`). Artefacts already under
     /// OUT/artefacts are reused as they are: give another --out for another sensor.
@@ -239,6 +247,9 @@ fn plan(a: &ExperimentArgs) -> anyhow::Result<TaskPlan> {
     plan.embed_steps = a.embed_steps;
     plan.extra_demos = a.extra_demos;
     plan.redream_rounds = a.redream_rounds;
+    if let Some(rule) = a.lost_rest {
+        plan.recipe.lost_rest = rule;
+    }
     plan.sensor.model = a.sensor;
     plan.scene = a.scene;
     plan.detector_max_minutes = a.detector_max_minutes;

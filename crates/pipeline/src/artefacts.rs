@@ -15,13 +15,13 @@ use crate::figures::{
     BackgroundFigures, BankFigures, ClutterFigures, DemoFigures, DetectorFigures, EmbeddingFigures,
     RedreamFigures,
 };
-use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, TaskPlan, check_cap};
+use crate::plan::{DEMO_FPS, DEMO_VIEWS, EXTRA_DEMO_SEED, LostRest, TaskPlan, check_cap};
 use crate::stages::Stages;
 use dreamitate_core::{BBox, Mask, Recording, io};
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::{
-    Budget, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start, TrainConfig,
-    TrainReport,
+    Budget, Detection, Detector, DreamSource, ModelConfig, Progress, SampleSource, Start,
+    TrainConfig, TrainReport,
 };
 use dreamitate_dream::segment::components;
 use dreamitate_dream::{
@@ -570,9 +570,15 @@ pub fn clutter_round(
                         return Err(PipelineError::Stopped);
                     }
                     let frame = rec.frame(0, f)?;
-                    let Some((explained, elsewhere)) =
-                        explained_objects(&detector, &frame, rec.labels(), &rests)?
-                    else {
+                    let labels = rec.labels();
+                    let found = explained_objects(
+                        &detector,
+                        &frame,
+                        labels,
+                        &rests,
+                        plan.recipe.lost_rest,
+                    )?;
+                    let Some((explained, elsewhere)) = found else {
                         cut.skipped_frames += 1;
                         continue;
                     };
@@ -722,14 +728,16 @@ fn box_mask(b: &BBox, width: u32, height: u32) -> Mask {
 /// each grown by a small margin, and boxes (a resting object's whole rest region), with how
 /// many confident detections of a resting object lay away from its rest (`rests`) and were
 /// left to be cut as distractors; `None` where some task object has no confident detection
-/// (a resting object: none at its rest scoring [`REST_MIN_SCORE`]). The boxes join the masks because a bank-only mask
-/// covers only part of a partly hidden object, and the rest of it would otherwise be cut as
-/// "not an object".
+/// (a resting object: none at its rest scoring [`REST_MIN_SCORE`], unless `lost_rest` says it
+/// stays there, when its rest region alone explains it). The boxes join the masks because a
+/// bank-only mask covers only part of a partly hidden object, and the rest of it would
+/// otherwise be cut as "not an object".
 fn explained_objects(
     detector: &Detected,
     frame: &dreamitate_core::Frame,
     labels: &[String],
     rests: &[(String, Rest)],
+    lost_rest: LostRest,
 ) -> Result<Option<(Mask, usize)>> {
     let candidates = detector.0.candidates(frame, CLUTTER_CANDIDATES);
     let (w, h) = (frame.width(), frame.height());
@@ -739,29 +747,72 @@ fn explained_objects(
         let Some(l) = detector.0.labels().iter().position(|x| x == label) else {
             return Ok(None);
         };
-        let with_area = candidates[l].iter().filter(|d| d.bbox.has_area());
-        let (chosen, region) = match rests.iter().find(|(r, _)| r == label) {
-            Some((_, rest)) => {
-                let (at, away): (Vec<_>, Vec<_>) =
-                    with_area.partition(|d| same_place(&d.bbox, &rest.at));
-                elsewhere += away.iter().filter(|d| d.score >= CLUTTER_MIN_SCORE).count();
-                let at = at.into_iter().find(|d| d.score >= REST_MIN_SCORE);
-                (at, at.map(|_| rest.region))
-            }
-            None => {
-                let best = with_area.into_iter().find(|d| d.score >= CLUTTER_MIN_SCORE);
-                (best, best.map(|d| d.bbox))
-            }
-        };
-        let (Some(o), Some(region)) = (chosen, region) else {
+        let rest = rests.iter().find(|(r, _)| r == label).map(|(_, rest)| rest);
+        let Some(Explanation {
+            detection,
+            region,
+            away,
+        }) = explain_label(&candidates[l], rest, lost_rest)
+        else {
             return Ok(None);
         };
-        explained = explained
-            .union(&dilate(&o.mask, EXPLAINED_MARGIN))
-            .and_then(|m| m.union(&box_mask(&region, w, h)))
+        elsewhere += away;
+        let region = box_mask(&region, w, h);
+        let with_mask = match detection {
+            Some(o) => dilate(&o.mask, EXPLAINED_MARGIN).union(&region),
+            None => Ok(region),
+        };
+        explained = with_mask
+            .and_then(|m| explained.union(&m))
             .map_err(|e| PipelineError::Invalid(format!("explained objects: {e}")))?;
     }
     Ok(Some((explained, elsewhere)))
+}
+
+/// What explains one task object in a frame ([`explain_label`]).
+#[derive(Debug)]
+struct Explanation<'a> {
+    /// The detection whose mask it takes; `None` for a resting object that stays at its rest
+    /// undetected ([`LostRest::Stays`]).
+    detection: Option<&'a Detection>,
+    /// The image region taken as the object's: the detection's box, or a resting object's
+    /// whole rest region.
+    region: BBox,
+    /// Confident candidates of a resting object away from its rest (left to be cut).
+    away: usize,
+}
+
+/// The object of one label among its `candidates` (best first): a carried object's best
+/// candidate scoring [`CLUTTER_MIN_SCORE`]; a resting object's best candidate at its `rest`
+/// scoring [`REST_MIN_SCORE`], or with none, the rest region alone where `lost_rest` says the
+/// object stays. `None`: the object is not found and the frame gives nothing.
+fn explain_label<'a>(
+    candidates: &'a [Detection],
+    rest: Option<&Rest>,
+    lost_rest: LostRest,
+) -> Option<Explanation<'a>> {
+    let with_area = candidates.iter().filter(|d| d.bbox.has_area());
+    match rest {
+        Some(rest) => {
+            let (at, away): (Vec<_>, Vec<_>) =
+                with_area.partition(|d| same_place(&d.bbox, &rest.at));
+            let away = away.iter().filter(|d| d.score >= CLUTTER_MIN_SCORE).count();
+            let detection = at.into_iter().find(|d| d.score >= REST_MIN_SCORE);
+            (detection.is_some() || lost_rest == LostRest::Stays).then_some(Explanation {
+                detection,
+                region: rest.region,
+                away,
+            })
+        }
+        None => with_area
+            .into_iter()
+            .find(|d| d.score >= CLUTTER_MIN_SCORE)
+            .map(|d| Explanation {
+                detection: Some(d),
+                region: d.bbox,
+                away: 0,
+            }),
+    }
 }
 
 /// Where the second round's backgrounds come from: the empty scene and the clutter stage's
@@ -1455,5 +1506,39 @@ mod tests {
         // Without a candidate in the first frame there is no rest.
         assert_eq!(densest(&seen, 1000), None);
         assert_eq!(densest(&[], 0), None);
+    }
+
+    #[test]
+    fn a_resting_object_lost_under_the_arm_stays_at_its_rest_only_when_asked() {
+        let det = |x: f32, y: f32, score: f32| Detection {
+            label: "bowl".into(),
+            score,
+            bbox: BBox::new(x, y, 30.0, 27.0),
+            mask: Mask::new(160, 120),
+        };
+        let rest = Rest {
+            at: BBox::new(104.0, 43.5, 30.0, 27.0),
+            region: BBox::new(102.0, 42.0, 34.0, 30.0),
+        };
+        // Block-in-Bowl's first round with the arm over the bowl: the arm scored as the bowl
+        // away from the rest, the bowl's own box at its rest under REST_MIN_SCORE.
+        let lost = [det(60.0, 5.0, 0.8), det(105.0, 44.0, 0.3)];
+        assert!(explain_label(&lost, Some(&rest), LostRest::Skip).is_none());
+        let stays = explain_label(&lost, Some(&rest), LostRest::Stays).unwrap();
+        assert!(stays.detection.is_none());
+        assert_eq!((stays.region, stays.away), (rest.region, 1));
+        // Found at its rest, both rules take the detection and the rest region.
+        let found = [det(60.0, 5.0, 0.8), det(105.0, 44.0, 0.5)];
+        for rule in [LostRest::Skip, LostRest::Stays] {
+            let e = explain_label(&found, Some(&rest), rule).unwrap();
+            assert_eq!(e.detection.map(|d| d.score), Some(0.5));
+            assert_eq!((e.region, e.away), (rest.region, 1));
+        }
+        // A carried object (no rest) needs a confident candidate under either rule.
+        for rule in [LostRest::Skip, LostRest::Stays] {
+            assert!(explain_label(&lost[1..], None, rule).is_none());
+            let e = explain_label(&found, None, rule).unwrap();
+            assert_eq!((e.region, e.away), (found[0].bbox, 0));
+        }
     }
 }

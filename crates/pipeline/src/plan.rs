@@ -58,6 +58,10 @@ pub struct Recipe {
     /// defaults.
     #[serde(default)]
     pub dream: DreamConfig,
+    /// What the clutter stage takes an object the effector never carries to be in a
+    /// demonstration frame where the first-round detector loses it at its rest.
+    #[serde(default, skip_serializing_if = "LostRest::is_skip")]
+    pub lost_rest: LostRest,
 }
 
 impl Recipe {
@@ -132,6 +136,40 @@ pub struct TaskPlan {
     /// The table, wall and light of the recordings (flat: the plain scene the imitation
     /// figures are measured on; textured: photographs and a seeded light, drawn from `seed`).
     pub scene: SceneStyle,
+}
+
+/// The clutter stage's rule for a task object the effector never carries, in a frame where
+/// the first-round detector has no confident candidate at the object's rest (see
+/// `artefacts::clutter`). Such frames are where the arm reaches over the object: a bank-only
+/// detector loses a bowl under the arm, and skipping those frames leaves the second round
+/// without the arm's crops and scenes of the placement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LostRest {
+    /// The frame gives nothing (the rule every reported detector was trained with).
+    #[default]
+    Skip,
+    /// The object still stands at its rest: the rest's region explains it, and the frame
+    /// gives its scene and crops.
+    Stays,
+}
+
+impl LostRest {
+    fn is_skip(&self) -> bool {
+        *self == Self::Skip
+    }
+}
+
+impl std::str::FromStr for LostRest {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "skip" => Ok(Self::Skip),
+            "stays" => Ok(Self::Stays),
+            _ => Err(format!("unknown rule '{s}' (choices: skip, stays)")),
+        }
+    }
 }
 
 impl TaskPlan {
@@ -269,6 +307,25 @@ mod tests {
             Occlusion::Full
         );
         assert!(Recipe::parse("mine", &text.replace("full", "most")).is_err());
+    }
+
+    #[test]
+    fn a_recipe_names_its_lost_rest_rule_and_only_block_in_bowl_keeps_a_lost_bowl() {
+        for task in TaskKind::ALL {
+            let rule = Recipe::builtin(task).unwrap().lost_rest;
+            let measured = task == TaskKind::BlockInBowl;
+            assert_eq!(rule == LostRest::Stays, measured, "{task:?}");
+        }
+        let text = "task = \"block-in-bowl\"\ndemonstrator = \"robot\"\nlost_rest = \"stays\"\n";
+        assert_eq!(
+            Recipe::parse("mine", text).unwrap().lost_rest,
+            LostRest::Stays
+        );
+        assert!(Recipe::parse("mine", &text.replace("stays", "stay")).is_err());
+        assert_eq!("skip".parse::<LostRest>(), Ok(LostRest::Skip));
+        assert_eq!("stays".parse::<LostRest>(), Ok(LostRest::Stays));
+        let err = "stay".parse::<LostRest>().unwrap_err();
+        assert!(err.contains("skip, stays"), "{err}");
     }
 
     #[test]
