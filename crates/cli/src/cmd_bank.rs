@@ -39,6 +39,10 @@ pub enum BankCommand {
     /// Dreamed images are pasted on empty-scene backgrounds, so without these the detector
     /// never learns that the arm, the hand or the clutter of a demonstration is not an object.
     ///
+    /// Reads the simulator's ground truth: for evaluation and tests only (a real recording has
+    /// none, and no pipeline stage reads it). From a demonstration's pixels alone,
+    /// `detector train --demo` cuts the same kinds of distractors as the pipeline does.
+    ///
     /// Example: dreamitate bank distractors --bank runs/bank --episodes runs/demo300 runs/demo301
     /// --every 2 --out runs/bank-d
     Distractors(DistractorArgs),
@@ -48,9 +52,56 @@ pub enum BankCommand {
     /// Dreaming on them puts the arm or hand in its working poses, the distractors and the
     /// occluder panels behind every dreamed object, none of it labelled.
     ///
+    /// Reads the simulator's ground truth: for evaluation and tests only (a real recording has
+    /// none, and no pipeline stage reads it). `detector train --demo` paints the objects out
+    /// where its first round detects them instead, as the pipeline does.
+    ///
     /// Example: dreamitate bank scenes --episodes runs/demo300 runs/demo301 --empty runs/bg
     /// --out runs/scenes
     Scenes(ScenesArgs),
+    /// The pipeline's clutter stage by hand, without ground truth: in every other frame of a
+    /// demonstration (camera-only is enough) where a detector finds every task object, the
+    /// foreground against the empty scene that it does not explain is cut into the bank as
+    /// unlabelled distractors (`holder` where it touches an object, `clutter` elsewhere; every
+    /// 4th frame), and the frame with the detected objects painted out by the empty scene is
+    /// written as a background.
+    ///
+    /// The detector is the one trained on the bank alone (`detector train` without --demo);
+    /// `detector train --demo` runs this stage itself between its two rounds. Writes
+    /// OUT/clutter/bank (the bank with the distractors), OUT/clutter/scenes and
+    /// OUT/clutter/stage.json (the counts); OUT appears when complete.
+    ///
+    /// Example: dreamitate bank clutter --episode runs/demo --background runs/bg --bank
+    /// runs/bank --detector runs/det --out runs/clutter
+    Clutter(ClutterArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ClutterArgs {
+    /// The demonstration, read without ground truth; its view 0 must be the background
+    /// episode's camera.
+    #[arg(long)]
+    episode: PathBuf,
+    /// The background episode: the empty scene, then the objects apart in its last 4 frames
+    /// (as `sim background` records it).
+    #[arg(long)]
+    background: PathBuf,
+    /// The object bank (it is not changed; the grown one goes to OUT/clutter/bank).
+    #[arg(long)]
+    bank: PathBuf,
+    /// The detector that explains the task objects (trained on the bank alone).
+    #[arg(long)]
+    detector: PathBuf,
+    /// The task whose recipe says which objects the effector carries (the others are looked
+    /// for where they rest). Default: the demonstration's task.
+    #[arg(long)]
+    task: Option<dreamitate_sim::tasks::TaskKind>,
+    /// Output folder (refused if it exists, unless --overwrite).
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace an existing --out (only once the new one is complete).
+    #[arg(long)]
+    overwrite: bool,
 }
 
 #[derive(Debug, Args)]
@@ -345,7 +396,78 @@ pub fn run(command: BankCommand) -> anyhow::Result<()> {
         BankCommand::Merge(a) => merge(a),
         BankCommand::Distractors(a) => distractors(a),
         BankCommand::Scenes(a) => scenes(a),
+        BankCommand::Clutter(a) => clutter(a),
     }
+}
+
+/// `bank clutter`: [`dreamitate_pipeline::artefacts::clutter_round`], the pipeline's own
+/// stage, on a user's recordings and detector.
+fn clutter(a: ClutterArgs) -> anyhow::Result<()> {
+    use dreamitate_pipeline::artefacts::{self, DetectorInputs};
+    use dreamitate_pipeline::{Stages, TaskPlan};
+    let inputs = [
+        a.episode.as_path(),
+        a.background.as_path(),
+        a.bank.as_path(),
+        a.detector.as_path(),
+    ];
+    io::check_output_apart(&a.out, &inputs)?;
+    let demo = dreamitate_core::Recording::open(&a.episode)
+        .with_context(|| format!("opening the demonstration {}", a.episode.display()))?;
+    let background = dreamitate_core::Recording::open(&a.background)
+        .with_context(|| format!("opening the background episode {}", a.background.display()))?;
+    let bank = ObjectBank::load(&a.bank)?;
+    let detector = dreamitate_detect::store::read_config(&a.detector)
+        .with_context(|| format!("reading the detector {}", a.detector.display()))?
+        .0;
+    for label in demo.labels() {
+        for (what, labels) in [("bank", bank.labels()), ("detector", &detector.labels[..])] {
+            if !labels.contains(label) {
+                bail!(
+                    "the {what} has no '{label}', a task object of the demonstration (its \
+                     labels: {})",
+                    labels.join(", ")
+                );
+            }
+        }
+    }
+    let task =
+        match a.task {
+            Some(t) => t,
+            None => demo.meta().task.parse().map_err(|e| {
+                anyhow::anyhow!("the demonstration's task: {e}; name it with --task")
+            })?,
+        };
+    let plan = TaskPlan::for_task(task, 0)?;
+    let staged = io::StagedDir::create(&a.out, io::Existing::replace_if(a.overwrite))?;
+    let bars = crate::progress::Bars::default();
+    let mut stages = Stages::with_progress(staged.path(), &bars);
+    artefacts::clutter_round(
+        &mut stages,
+        &plan,
+        &DetectorInputs {
+            demo: &demo,
+            background: &background,
+            bank: &a.bank,
+            stop: None,
+        },
+        &a.detector,
+    )?;
+    let cut: dreamitate_pipeline::figures::ClutterFigures = stages
+        .figures(artefacts::stage::CLUTTER)?
+        .context("the clutter stage left no figures")?;
+    staged.commit()?;
+    println!(
+        "{} distractor crop(s) ({} holding an object), {} scene(s) from {} frame(s); {} \
+         skipped (a task object not found): {}",
+        cut.distractors,
+        cut.holders,
+        cut.scenes,
+        cut.frames + cut.skipped_frames,
+        cut.skipped_frames,
+        a.out.join(artefacts::stage::CLUTTER).display()
+    );
+    Ok(())
 }
 
 fn scenes(a: ScenesArgs) -> anyhow::Result<()> {

@@ -17,10 +17,16 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, Subcommand)]
 pub enum DetectorCommand {
-    /// Train a detector on dreamed images (dreamed on the fly by default, or a dataset).
+    /// Train a detector on dreamed images (dreamed on the fly by default, or a dataset); with
+    /// --demo, in the pipeline's two rounds with the demonstration's clutter.
     ///
-    /// Example: dreamitate detector train --bank runs/bank --backgrounds runs/bg --out runs/det
-    /// --minutes 8
+    /// Without --demo the dreamed images show the bank's objects over the empty scene alone,
+    /// so the detector never sees an arm, a hand or clutter and takes them for objects in a
+    /// demonstration; --demo teaches it, from the demonstration's own pixels, what is not an
+    /// object.
+    ///
+    /// Example: dreamitate detector train --bank runs/bank --backgrounds runs/bg
+    /// --demo runs/demo --steps 2400 --out runs/det (the detector: runs/det/detector/model)
     Train(TrainArgs),
     /// Box and mask AP per label against the episodes' ground truth (prints a table).
     ///
@@ -184,9 +190,32 @@ pub struct TrainArgs {
     /// Budget in wall-clock minutes.
     #[arg(long, conflicts_with = "steps")]
     minutes: Option<f64>,
-    /// Budget in optimizer steps (default 2000).
+    /// Budget in optimizer steps (default 2000; with --demo, both rounds together, default
+    /// 2400 as the pipeline's, a third of them in the first round).
     #[arg(long)]
     steps: Option<u64>,
+    /// Train as the pipeline's detector stages do, from this demonstration (read without
+    /// ground truth: a camera-only recording is enough; its view 0 must be the background
+    /// episode's camera): a first round on the bank alone over the empty scene; then, in each
+    /// demonstration frame where that detector finds every task object, the foreground it does
+    /// not explain (the arm or hand, other objects) is cut into the bank as unlabelled
+    /// distractors and the frame with the objects painted out becomes a background; a second
+    /// round, fine-tuned from the first, dreams with them and the recipe's held objects.
+    /// --backgrounds is then the one background episode (`sim background`: the empty scene,
+    /// then the objects apart in its last 4 frames) and --out a folder:
+    /// OUT/detector/model is the detector, OUT/detector-bank/model the first round's,
+    /// OUT/clutter/bank the bank with the distractors and OUT/clutter/scenes the backgrounds
+    /// (what `detector redream-check` takes).
+    #[arg(long, conflicts_with_all = [
+        "data", "minutes", "resume", "width", "height", "depth", "head_stride", "mask_stride",
+        "dream_config", "background_frames", "background_view", "batch", "lr",
+        "checkpoint_every", "mask_loss", "black_outs", "trainer",
+    ])]
+    demo: Option<PathBuf>,
+    /// With --demo: the task whose recipe gives the second round's dreaming (the carried
+    /// objects and what holds them). Default: the demonstration's task.
+    #[arg(long, requires = "demo")]
+    task: Option<TaskKind>,
     /// Continue the interrupted run in --out exactly where its last checkpoint left it.
     #[arg(long)]
     resume: bool,
@@ -242,7 +271,11 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
     let mut inputs = vec![a.dream.bank.as_path()];
     inputs.extend(a.dream.backgrounds.iter().map(PathBuf::as_path));
     inputs.extend(a.data.as_deref());
+    inputs.extend(a.demo.as_deref());
     io::check_output_apart(&a.out, &inputs)?;
+    if let Some(demo) = &a.demo {
+        return train_rounds(&a, demo);
+    }
     let budget = match (a.minutes, a.steps) {
         (Some(m), _) => Budget::Minutes(m),
         (None, Some(s)) => Budget::Steps(s),
@@ -288,6 +321,107 @@ fn train_cmd(a: TrainArgs) -> anyhow::Result<()> {
         report.elapsed_s / 60.0,
         report.first_loss,
         report.last_loss
+    );
+    Ok(())
+}
+
+/// `detector train --demo`: the pipeline's detector rounds
+/// ([`dreamitate_pipeline::artefacts::detector_rounds`], the one implementation the pipeline's
+/// stages and the Python module call) on a user's recordings, into a folder that appears when
+/// complete. No re-dreaming, no extra demonstrations and no time cap: the pipeline's defaults,
+/// so that the same inputs, steps and seed give the pipeline's detector.
+fn train_rounds(a: &TrainArgs, demo_dir: &Path) -> anyhow::Result<()> {
+    use dreamitate_pipeline::artefacts::{self, DetectorInputs};
+    use dreamitate_pipeline::plan::DETECTOR_STEPS;
+    use dreamitate_pipeline::{Stages, TaskPlan};
+    let [background_dir] = a.dream.backgrounds.as_slice() else {
+        bail!(
+            "with --demo, --backgrounds takes one background episode (the empty scene, then \
+             the objects apart), not {}",
+            a.dream.backgrounds.len()
+        );
+    };
+    let demo = dreamitate_core::Recording::open(demo_dir)
+        .with_context(|| format!("opening the demonstration {}", demo_dir.display()))?;
+    let background = dreamitate_core::Recording::open(background_dir).with_context(|| {
+        format!(
+            "opening the background episode {}",
+            background_dir.display()
+        )
+    })?;
+    // Checked before any training: the bank is read again by the rounds.
+    let bank = ObjectBank::load(&a.dream.bank)?;
+    if let Some(missing) = demo.labels().iter().find(|l| !bank.labels().contains(l)) {
+        bail!(
+            "the bank {} has no '{missing}', a task object of the demonstration (the bank's \
+             labels: {})",
+            a.dream.bank.display(),
+            bank.labels().join(", ")
+        );
+    }
+    let task =
+        match a.task {
+            Some(t) => t,
+            None => demo.meta().task.parse().map_err(|e| {
+                anyhow::anyhow!("the demonstration's task: {e}; name it with --task")
+            })?,
+        };
+    let mut plan = TaskPlan::for_task(task, 0)?;
+    plan.detector_seed = a.optim.seed;
+    plan.set_detector_steps(a.steps.unwrap_or(DETECTOR_STEPS))?;
+    plan.detector_max_minutes = None;
+    let staged = io::StagedDir::create(&a.out, io::Existing::replace_if(a.overwrite))?;
+    let bars = crate::progress::Bars::default();
+    let mut stages = Stages::with_progress(staged.path(), &bars);
+    let rounds = artefacts::detector_rounds(
+        &mut stages,
+        &plan,
+        &DetectorInputs {
+            demo: &demo,
+            background: &background,
+            bank: &a.dream.bank,
+            stop: None,
+        },
+    )?;
+    // The detector's folder once the staging folder is --out.
+    let model = rounds
+        .model()
+        .strip_prefix(staged.path())
+        .map(|rel| a.out.join(rel))
+        .with_context(|| format!("{} is outside --out", rounds.model().display()))?;
+    staged.commit()?;
+    let (first, cut, second) = (
+        &rounds.first_figures,
+        &rounds.clutter_figures,
+        &rounds.second_figures,
+    );
+    println!(
+        "first round (bank alone): {} steps in {:.1} min",
+        first.steps,
+        first.train_seconds / 60.0
+    );
+    println!(
+        "clutter: {} distractor crops ({} holding an object), {} scenes from {} frames; {} \
+         frames skipped (a task object not found)",
+        cut.distractors,
+        cut.holders,
+        cut.scenes,
+        cut.frames + cut.skipped_frames,
+        cut.skipped_frames
+    );
+    if cut.scenes == 0 {
+        tracing::warn!(
+            "the first round found the task objects in no demonstration frame: the second \
+             round had no clutter to learn from (give more --steps)"
+        );
+    }
+    println!(
+        "model {}: second round {} steps in {:.1} min, loss {:.3} -> {:.3}",
+        model.display(),
+        second.steps,
+        second.train_seconds / 60.0,
+        second.first_loss,
+        second.last_loss
     );
     Ok(())
 }
