@@ -9,11 +9,17 @@ benchmark. TinyRenderer is single-threaded, so this is a one-core figure.
 
 Optional and never needed by tests or CI: `pip install pybullet`, then
 `python3 bench/reference/pybullet_render.py [--frames N] [--runs R]`.
+
+With `--serve` it measures on request instead, which is how `dreamitate bench render` runs it
+in the same run as its own figures, alternating with them: it reads lines `WIDTH HEIGHT FRAMES`
+on standard input and answers each with one line, the frames per second of one run of FRAMES
+frames at that size (after one warm-up frame when the size is new).
 """
 
 import argparse
 import math
 import statistics
+import sys
 import time
 
 import pybullet as p
@@ -68,15 +74,42 @@ def build_scene():
         box([0.01, 0.006, 0.03], [0.03, 0.05 + side * 0.045, 0.195], [0.2, 0.2, 0.2])
 
 
+VIEW_EYE = [0.8, 0.0, 0.6]
+
+
+def serve(view):
+    """Answers `WIDTH HEIGHT FRAMES` lines with the frames per second of one run."""
+    warm = set()
+    for line in sys.stdin:
+        fields = line.split()
+        if not fields:
+            continue
+        w, h, frames = (int(v) for v in fields)
+        proj = p.computeProjectionMatrixFOV(30.0, w / h, 0.01, 10.0)
+        if (w, h) not in warm:
+            p.getCameraImage(w, h, view, proj, renderer=p.ER_TINY_RENDERER)
+            warm.add((w, h))
+        t = time.perf_counter()
+        for _ in range(frames):
+            p.getCameraImage(w, h, view, proj, renderer=p.ER_TINY_RENDERER)
+        print(f"{frames / (time.perf_counter() - t):.6f}", flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200, help="frames per run")
     parser.add_argument("--runs", type=int, default=7, help="measured runs")
+    parser.add_argument("--serve", action="store_true",
+                        help="measure runs requested on standard input (see above)")
     args = parser.parse_args()
 
     p.connect(p.DIRECT)
     build_scene()
-    view = p.computeViewMatrix([0.8, 0.0, 0.6], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    view = p.computeViewMatrix(VIEW_EYE, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    if args.serve:
+        serve(view)
+        p.disconnect()
+        return
     for w, h in [(160, 120), (320, 240), (640, 480)]:
         # 640x480 takes a quarter of the frames per run, as `bench render` does.
         frames = max(2, args.frames // 4) if w * h > 320 * 240 else args.frames

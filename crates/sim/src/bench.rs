@@ -4,8 +4,9 @@
 //! measures the renderer alone and stays comparable as the tasks evolve: a table, five 5 cm
 //! cubes, a bowl made of 13 convex parts, and a 7-link arm of boxes and capsules with a gripper,
 //! seen from the default view. The reference is PyBullet's TinyRenderer on the same scene and
-//! view (`bench/reference/pybullet_render.py`, optional, run by hand): it renders RGB, depth and
-//! segmentation on one core, like the figures here.
+//! view (`bench/reference/pybullet_render.py`, optional): it renders RGB, depth and segmentation
+//! on one core. `dreamitate bench render` runs it beside ours, repetition by repetition, through
+//! the [`Reference`] callback of [`target_figures`].
 
 use crate::render::{Appearance, Renderer, Texture};
 use crate::sensor::{Sensor, SensorError, SensorInfo, SensorModel};
@@ -16,6 +17,7 @@ use rapier3d::math::{Pose, Rot3, Vector};
 use rapier3d::prelude::{ColliderBuilder, ColliderHandle, ColliderSet, SharedShape};
 use std::collections::HashMap;
 use std::hint::black_box;
+use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
@@ -26,6 +28,8 @@ pub enum BenchError {
     },
     #[error(transparent)]
     Sensor(#[from] SensorError),
+    #[error("the reference renderer could not be measured: {0}")]
+    Reference(String),
 }
 
 /// Instance ids of the standard scene.
@@ -175,15 +179,114 @@ pub fn standard_scene() -> (ColliderSet, HashMap<ColliderHandle, Appearance>) {
 /// [`SceneStyle::Textured`]).
 pub const TEXTURED_SEED: u64 = 0;
 
-/// Render rates of the standard scene at 160×120, 320×240 and 640×480: on one core (a
-/// one-thread rayon pool, the figure the target and the PyBullet reference are about),
-/// then on every core of the global pool when there is more than one; the same on one core with
-/// the RealSense sensor model applied to every frame (what a recording with `--sensor
-/// realsense` costs); the textured scene ([`SceneStyle::Textured`], seed [`TEXTURED_SEED`]) on
-/// one core without and with the sensor; plus the cost of the amodal boxes of the six task
-/// objects. 640×480 takes a quarter of the frames per run, so a run lasts about as long as at
-/// 320×240. `quick` takes fewer frames and runs (for smoke tests).
-pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
+/// The resolutions the figures are taken at.
+pub const RESOLUTIONS: [(u32, u32); 3] = [(160, 120), (320, 240), (640, 480)];
+
+/// A renderer measured in the same run as ours, run by run: frames per second of one run of
+/// `frames` frames at `width`×`height`, or why it could not be measured.
+pub type Reference<'a> = &'a mut dyn FnMut(u32, u32, usize) -> Result<f64, String>;
+
+/// Frames per run at `w`×`h`: 640×480 takes a quarter of the frames, so a run lasts about as
+/// long as at 320×240.
+fn frames_at(base: usize, w: u32, h: u32) -> usize {
+    if w * h > 320 * 240 {
+        (base / 4).max(2)
+    } else {
+        base
+    }
+}
+
+/// The figures the renderer's speed target is about, at 160×120, 320×240 and 640×480: the
+/// standard scene rendered with the RealSense sensor model applied to every frame (what a
+/// recording with `--sensor realsense` costs) on a one-thread and on a two-thread rayon pool,
+/// and, when `reference` is given, PyBullet's TinyRenderer on the same scene and view in the
+/// same run. Every repetition measures ours on one thread, ours on two and the reference one
+/// after the other, so a change of the machine's load between repetitions hits all three
+/// alike; the ratios (ours / reference, two threads / one) are taken per repetition and
+/// summarised like the rates. `quick` takes fewer frames and runs (for smoke tests).
+pub fn target_figures(
+    quick: bool,
+    mut reference: Option<Reference<'_>>,
+) -> Result<Vec<Figure>, BenchError> {
+    let (colliders, looks) = standard_scene();
+    let renderer = Renderer::default();
+    let (base_frames, runs) = if quick { (8, 3) } else { (200, 7) };
+    let pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|source| BenchError::Pool { threads, source })
+    };
+    let (one, two) = (pool(1)?, pool(2)?);
+    let realsense = SensorInfo {
+        model: SensorModel::RealSense,
+        jpeg_quality: None,
+    };
+    let mut figures = Vec::new();
+    for (w, h) in RESOLUTIONS {
+        let frames = frames_at(base_frames, w, h);
+        let camera = default_view(w, h);
+        let mut sensor = Sensor::new(realsense, 0, 0)?;
+        let mut index = 0u64;
+        let mut run = |pool: &rayon::ThreadPool| -> Result<f64, BenchError> {
+            pool.install(|| {
+                let t = Instant::now();
+                for _ in 0..frames {
+                    let mut frame = renderer.render(&camera, &colliders, &looks).frame;
+                    sensor.apply(&camera, &mut frame, index)?;
+                    index += 1;
+                    black_box(frame);
+                }
+                Ok(frames as f64 / t.elapsed().as_secs_f64())
+            })
+        };
+        // Warm-up: buffers sized, tables built, pool threads started.
+        run(&one)?;
+        run(&two)?;
+        let (mut ours1, mut ours2, mut theirs) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..runs {
+            ours1.push(run(&one)?);
+            ours2.push(run(&two)?);
+            if let Some(r) = reference.as_mut() {
+                theirs.push(r(w, h, frames).map_err(BenchError::Reference)?);
+            }
+        }
+        let ratio =
+            |a: &[f64], b: &[f64]| -> Vec<f64> { a.iter().zip(b).map(|(x, y)| x / y).collect() };
+        let name = |what: &str| format!("render {w}x{h} + realsense, {what}");
+        figures.push(Figure::from_values(name("1 thread"), "fps", &ours1));
+        figures.push(Figure::from_values(name("2 threads"), "fps", &ours2));
+        figures.push(Figure::from_values(
+            name("2 threads / 1 thread"),
+            "x",
+            &ratio(&ours2, &ours1),
+        ));
+        if !theirs.is_empty() {
+            figures.push(Figure::from_values(
+                format!("PyBullet TinyRenderer {w}x{h}, 1 thread (same run)"),
+                "fps",
+                &theirs,
+            ));
+            figures.push(Figure::from_values(
+                name("1 thread / TinyRenderer"),
+                "x",
+                &ratio(&ours1, &theirs),
+            ));
+            figures.push(Figure::from_values(
+                name("2 threads / TinyRenderer"),
+                "x",
+                &ratio(&ours2, &theirs),
+            ));
+        }
+    }
+    Ok(figures)
+}
+
+/// [`target_figures`] followed by the figures that show where the time goes, on one thread:
+/// the render alone, the textured scene ([`SceneStyle::Textured`], seed [`TEXTURED_SEED`]) with
+/// the sensor, and the amodal boxes of the six task objects.
+pub fn figures(quick: bool, reference: Option<Reference<'_>>) -> Result<Vec<Figure>, BenchError> {
+    let mut figures = target_figures(quick, reference)?;
     let (colliders, looks) = standard_scene();
     let flat = Renderer::default();
     let textured = flat.styled(SceneStyle::Textured, TEXTURED_SEED);
@@ -192,61 +295,49 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
         .num_threads(1)
         .build()
         .map_err(|source| BenchError::Pool { threads: 1, source })?;
-    let all = rayon::current_num_threads();
-    let mut figures = Vec::new();
-    for (w, h) in [(160u32, 120u32), (320, 240), (640, 480)] {
-        let frames = if w * h > 320 * 240 {
-            (base_frames / 4).max(2)
-        } else {
-            base_frames
-        };
+    let realsense = SensorInfo {
+        model: SensorModel::RealSense,
+        jpeg_quality: None,
+    };
+    for (w, h) in RESOLUTIONS {
+        let frames = frames_at(base_frames, w, h);
         let camera = default_view(w, h);
-        let measure = |label: String, renderer: &Renderer| {
-            rate_per_s(label, "fps", frames as f64, warmup, runs, || {
-                for _ in 0..frames {
-                    black_box(renderer.render(&camera, &colliders, &looks));
-                }
-            })
-        };
         figures.push(one.install(|| {
-            measure(
-                format!("render {w}x{h}, 1 core (ref. PyBullet TinyRenderer)"),
-                &flat,
+            rate_per_s(
+                format!("render {w}x{h} (no sensor), 1 thread"),
+                "fps",
+                frames as f64,
+                warmup,
+                runs,
+                || {
+                    for _ in 0..frames {
+                        black_box(flat.render(&camera, &colliders, &looks));
+                    }
+                },
             )
         }));
-        if all > 1 {
-            figures.push(measure(format!("render {w}x{h}, {all} cores"), &flat));
-        }
-        figures
-            .push(one.install(|| measure(format!("render {w}x{h} textured, 1 core"), &textured)));
-        let realsense = SensorInfo {
-            model: SensorModel::RealSense,
-            jpeg_quality: None,
-        };
-        for (scene, renderer) in [("", &flat), (" textured", &textured)] {
-            let mut sensor = Sensor::new(realsense, 0, 0)?;
-            let mut failed = None;
-            figures.push(one.install(|| {
-                rate_per_s(
-                    format!("render {w}x{h}{scene} + realsense sensor, 1 core"),
-                    "fps",
-                    frames as f64,
-                    warmup,
-                    runs,
-                    || {
-                        for i in 0..frames {
-                            let mut frame = renderer.render(&camera, &colliders, &looks).frame;
-                            if let Err(e) = sensor.apply(&camera, &mut frame, i as u64) {
-                                failed = Some(e);
-                            }
-                            black_box(frame);
+        let mut sensor = Sensor::new(realsense, 0, 0)?;
+        let mut failed = None;
+        figures.push(one.install(|| {
+            rate_per_s(
+                format!("render {w}x{h} textured + realsense, 1 thread"),
+                "fps",
+                frames as f64,
+                warmup,
+                runs,
+                || {
+                    for i in 0..frames {
+                        let mut frame = textured.render(&camera, &colliders, &looks).frame;
+                        if let Err(e) = sensor.apply(&camera, &mut frame, i as u64) {
+                            failed = Some(e);
                         }
-                    },
-                )
-            }));
-            if let Some(e) = failed {
-                return Err(e.into());
-            }
+                        black_box(frame);
+                    }
+                },
+            )
+        }));
+        if let Some(e) = failed {
+            return Err(e.into());
         }
     }
     let frames = base_frames;
@@ -256,7 +347,7 @@ pub fn figures(quick: bool) -> Result<Vec<Figure>, BenchError> {
         .collect();
     figures.push(one.install(|| {
         rate_per_s(
-            "amodal silhouettes of 6 objects 160x120, 1 core",
+            "amodal silhouettes of 6 objects 160x120, 1 thread",
             "frames/s",
             frames as f64,
             warmup,
@@ -292,9 +383,11 @@ mod tests {
 
     #[test]
     fn quick_figures_are_positive_rates() {
-        let figs = figures(true).unwrap();
-        assert!(figs.len() >= 13);
-        assert!(figs.iter().any(|f| f.name.contains("realsense")));
+        let figs = figures(true, None).unwrap();
+        // Three target figures and two more per resolution, and the silhouettes.
+        assert_eq!(figs.len(), 3 * 3 + 3 * 2 + 1);
+        assert_eq!(figs[0].name, "render 160x120 + realsense, 1 thread");
+        assert_eq!(figs[7].name, "render 640x480 + realsense, 2 threads");
         assert!(
             figs.iter()
                 .any(|f| f.name.contains("640x480 textured + realsense"))
@@ -303,5 +396,38 @@ mod tests {
             assert!(f.median > 0.0 && f.median.is_finite(), "{f:?}");
             assert_eq!(f.runs, 3);
         }
+    }
+
+    #[test]
+    fn the_reference_runs_between_our_runs_and_gives_the_ratios() {
+        // A stand-in reference that reports 10 fps and records what it was asked for.
+        let mut asked = Vec::new();
+        let mut reference = |w: u32, h: u32, frames: usize| {
+            asked.push((w, h, frames));
+            Ok(10.0)
+        };
+        let figs = target_figures(true, Some(&mut reference)).unwrap();
+        let want: Vec<_> = [(160, 120, 8), (320, 240, 8), (640, 480, 2)]
+            .into_iter()
+            .flat_map(|a| [a; 3])
+            .collect();
+        assert_eq!(asked, want);
+        assert_eq!(figs.len(), 3 * 6);
+        let (ours, theirs, ratio) = (&figs[0], &figs[3], &figs[4]);
+        assert_eq!(theirs.median, 10.0);
+        assert_eq!(
+            ratio.name,
+            "render 160x120 + realsense, 1 thread / TinyRenderer"
+        );
+        // Per-repetition ratios: their median lies within the range of ours / 10.
+        assert!(
+            ratio.median >= ours.min / 10.0 && ratio.median <= ours.max / 10.0,
+            "{ratio:?} {ours:?}"
+        );
+        let mut failing = |_: u32, _: u32, _: usize| Err("no python".to_string());
+        assert!(matches!(
+            target_figures(true, Some(&mut failing)),
+            Err(BenchError::Reference(m)) if m == "no python"
+        ));
     }
 }
