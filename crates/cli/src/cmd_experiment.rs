@@ -18,6 +18,7 @@ use dreamitate_experiment::{
 use dreamitate_imitate::agent::Split;
 use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::run::PerceptionKind;
+use dreamitate_imitate::wide::LocalConfig;
 use dreamitate_pilqr::algorithm::{Method as Optimizer, Schedule};
 use dreamitate_pipeline::{TaskPlan, plan as recipe};
 use dreamitate_sim::tasks::{BlackOutSetting, Occlusion, TaskKind};
@@ -158,6 +159,21 @@ pub struct ExperimentArgs {
     /// --cameras N`).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=3))]
     cameras: u64,
+    /// Starts, training and held-out, put every object within this distance (metres) of its
+    /// place in the demonstration's start: the paper's 10 cm, or wider (up to 0.3), for which
+    /// the simulator's own start distribution is widened to cover it.
+    #[arg(long, default_value_t = 0.10, value_name = "METRES")]
+    start_radius: f64,
+    /// Learn K local controllers, each on the starts within --local-radius of one of K cells
+    /// of the start region (each with --iterations × --samples rollouts), and evaluate the
+    /// global policy distilled from them (guided policy search's supervised step); writes
+    /// each run's locals, the nearest-local comparison and wide.json beside it. Default: one
+    /// controller, as the paper.
+    #[arg(long, value_name = "K")]
+    local_controllers: Option<usize>,
+    /// Radius (metres) of each local controller's starts around its cell's centre.
+    #[arg(long, default_value_t = LocalConfig::default().radius, value_name = "METRES")]
+    local_radius: f64,
     /// Weight of φ's appearance entries in the cost relative to the spatial ones (ours).
     #[arg(long, default_value_t = 0.01)]
     appearance_weight: f64,
@@ -345,6 +361,12 @@ fn config(a: &ExperimentArgs) -> anyhow::Result<ExperimentConfig> {
                 blob: tracking(PerceptionKind::Blob)?,
             },
             fused_views: (1..a.cameras as usize).collect(),
+            start_radius: a.start_radius,
+            local: a.local_controllers.map(|controllers| LocalConfig {
+                controllers,
+                radius: a.local_radius,
+                ..LocalConfig::default()
+            }),
         },
         out: a.out.clone(),
     };

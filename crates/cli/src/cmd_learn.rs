@@ -10,6 +10,7 @@ use dreamitate_embed::state::{BlockKind, StateConfig};
 use dreamitate_imitate::agent::{HELD_OUT_BIT, Starts};
 use dreamitate_imitate::learn::{IterationRecord, LearnConfig, learn};
 use dreamitate_imitate::run::{PerceptionKind, RunSpec, save_run, setup, write_rendered_rollouts};
+use dreamitate_imitate::wide::{LocalConfig, learn_wide, merged_records, save_wide};
 use dreamitate_pilqr::Method;
 use dreamitate_pilqr::algorithm::Schedule;
 use dreamitate_sim::tasks::TaskKind;
@@ -106,6 +107,17 @@ pub struct LearnArgs {
     /// Per-step KL bound at the first and last step.
     #[arg(long, num_args = 2, value_names = ["START", "END"])]
     kl_step: Option<Vec<f64>>,
+    /// Learn K local controllers, each on the starts within --local-radius of one of K cells
+    /// of the --start-radius region (each with --iterations × --samples rollouts), and write
+    /// the global policy distilled from them as the run's controller, each local as
+    /// RUN/local-<i> and RUN/wide.json: one time-varying linear controller serves a wide
+    /// region worse than several local ones, and the distilled policy is again one such
+    /// controller (guided policy search's supervised step). Default: one controller.
+    #[arg(long, value_name = "K")]
+    local_controllers: Option<usize>,
+    /// Radius (metres) of each local controller's starts around its cell's centre.
+    #[arg(long, default_value_t = LocalConfig::default().radius, value_name = "METRES")]
+    local_radius: f64,
     /// Held-out rollouts of the learned controller rendered into RUN/rollouts/ as contact
     /// sheets (one tile per step, the view the controller saw).
     #[arg(long, default_value_t = 2)]
@@ -231,6 +243,31 @@ pub fn run(args: LearnArgs) -> anyhow::Result<()> {
     );
     let bar = crate::progress::bar(cfg.iterations as u64, "learn");
     let (mut tried, mut passed) = (0usize, 0usize);
+    let local = args.local_controllers.map(|controllers| LocalConfig {
+        controllers,
+        radius: args.local_radius,
+        ..LocalConfig::default()
+    });
+    if let Some(local) = &local {
+        local.validate()?;
+        let w = learn_wide(&spec, local, &mut |i, r: &IterationRecord| {
+            eprintln!(
+                "local {i} iteration {}: mean cost {:.4} ± {:.4}, success {}/{}, {:.1} s",
+                r.iteration, r.mean_cost, r.std_cost, r.successes, r.rollouts, r.seconds
+            );
+        })?;
+        let records = merged_records(&w.locals);
+        save_run(staged.path(), &spec, &w.global, &records)?;
+        let summary = save_wide(staged.path(), &s.agent, &w, None)?;
+        eprintln!(
+            "{} local controllers, {} training rollouts; distilled policy's action gap on each \
+             local's start (mean ‖Δu‖ / mean ‖u‖): {:?}",
+            summary.controllers, summary.rollouts, summary.action_gap
+        );
+        staged.commit()?;
+        println!("wrote {}", args.out.display());
+        return Ok(());
+    }
     let (controller, records) =
         learn(&s.agent, cost, init, cfg, &mut |r: &IterationRecord| {
             tried += r.rollouts;

@@ -6,6 +6,7 @@ use dreamitate_embed::track::Tracking;
 use dreamitate_imitate::agent::Split;
 use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::run::PerceptionKind;
+use dreamitate_imitate::wide::LocalConfig;
 use dreamitate_pipeline::TaskPlan;
 use dreamitate_sim::tasks::TaskKind;
 use serde::{Deserialize, Serialize};
@@ -123,6 +124,13 @@ pub struct RunSettings {
     /// Other views of the demonstration fused with view 0 per object (a fixed rig of several
     /// cameras); empty: one camera.
     pub fused_views: Vec<usize>,
+    /// Starts (training and held-out) put every object within this radius of its place in
+    /// the demonstration's start (metres; the paper's 0.10).
+    pub start_radius: f64,
+    /// Learn local controllers over cells of the start region and evaluate the global policy
+    /// distilled from them (`dreamitate_imitate::wide`) instead of one controller; `None`:
+    /// one controller, as the paper.
+    pub local: Option<LocalConfig>,
 }
 
 /// One experiment: the methods, the seeds, the budgets, the artefacts given as paths, and the
@@ -174,6 +182,20 @@ impl ExperimentConfig {
                  --detector)"
                     .into(),
             ));
+        }
+        if !(self.runs.start_radius.is_finite()
+            && self.runs.start_radius > 0.0
+            && self.runs.start_radius <= dreamitate_sim::tasks::MAX_START_RADIUS)
+        {
+            return Err(ExperimentError::Invalid(format!(
+                "--start-radius must be within (0, {}] metres, got {}",
+                dreamitate_sim::tasks::MAX_START_RADIUS,
+                self.runs.start_radius
+            )));
+        }
+        if let Some(l) = &self.runs.local {
+            l.validate()
+                .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
         }
         if self.plan.task() != self.task {
             return Err(ExperimentError::Invalid(format!(

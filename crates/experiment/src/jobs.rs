@@ -33,6 +33,7 @@ use dreamitate_imitate::run::{
     EVALUATION_FILE, PerceptionKind, Room, RunSpec, demonstration_perception_error, save_run,
     setup, write_rendered_rollouts,
 };
+use dreamitate_imitate::wide::{learn_wide, merged_records, save_wide};
 use dreamitate_pipeline::{Progress, StageRecord, Stages, TaskPlan, artefacts, plan as recipe};
 use dreamitate_sim::tasks::TaskOptions;
 use serde::{Deserialize, Serialize};
@@ -652,7 +653,7 @@ fn spec_of(
             ..StateConfig::default()
         },
         embedding,
-        start_radius: 0.10,
+        start_radius: r.start_radius,
         starts: Starts::Random,
         learn,
         options: inputs.options.clone(),
@@ -699,7 +700,6 @@ fn one_run(
     let t0 = Instant::now();
     let spec = spec_of(cfg, inputs, method, det, seed)?;
     let mut s = setup(&spec)?;
-    let (cost, init) = s.problem(&spec.learn, seed)?;
     let objects = if s.layout.phi_kinds.contains(&BlockKind::Spatial) {
         s.demo.start_xy.as_ref().map_or(2, Vec::len)
     } else {
@@ -717,20 +717,38 @@ fn one_run(
         None
     };
     let what = run_name(method, detector_seed, seed);
-    let (controller, records) = learn(
-        &s.agent,
-        cost,
-        init,
-        &spec.learn,
-        &mut |r: &IterationRecord| {
-            progress.update(
-                &what,
-                r.iteration as u64 + 1,
-                Some(cfg.iterations as u64),
-                Some(r.mean_cost),
-            );
-        },
-    )?;
+    let (controller, records) = match &cfg.runs.local {
+        None => {
+            let (cost, init) = s.problem(&spec.learn, seed)?;
+            learn(
+                &s.agent,
+                cost,
+                init,
+                &spec.learn,
+                &mut |r: &IterationRecord| {
+                    progress.update(
+                        &what,
+                        r.iteration as u64 + 1,
+                        Some(cfg.iterations as u64),
+                        Some(r.mean_cost),
+                    );
+                },
+            )?
+        }
+        Some(local) => {
+            let total = (cfg.iterations * local.controllers) as u64;
+            let w = learn_wide(&spec, local, &mut |i, r: &IterationRecord| {
+                progress.update(
+                    &what,
+                    (i * cfg.iterations + r.iteration) as u64 + 1,
+                    Some(total),
+                    Some(r.mean_cost),
+                );
+            })?;
+            save_wide(dir, &s.agent, &w, Some((cfg.eval_starts, cfg.split)))?;
+            (w.global, merged_records(&w.locals))
+        }
+    };
     progress.finish(&what);
     save_run(dir, &spec, &controller, &records)?;
     let heldout = evaluate_split(&s.agent, &controller, cfg.eval_starts, cfg.split)?;
@@ -826,6 +844,8 @@ mod tests {
                     blob: tracking,
                 },
                 fused_views: Vec::new(),
+                start_radius: 0.10,
+                local: None,
             },
             out: PathBuf::from("exp"),
         };
@@ -920,6 +940,8 @@ mod tests {
                     blob: tracking,
                 },
                 fused_views: Vec::new(),
+                start_radius: 0.10,
+                local: None,
             },
             out: tmp.path().to_owned(),
         };

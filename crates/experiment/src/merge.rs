@@ -87,6 +87,7 @@ pub fn merge(cfg: &ExperimentConfig) -> Result<Merged> {
         target: target(cfg.task),
         methods: summaries,
         runs: &runs,
+        start_radius: cfg.runs.start_radius,
     };
     let out = &cfg.out;
     io::write_json(&out.join(RESULTS_FILE), &results)?;
@@ -203,6 +204,9 @@ struct Results<'a> {
     target: f64,
     methods: Vec<MethodSummary>,
     runs: &'a [RunResult],
+    /// How far from the demonstration's the starts lie (metres), for the report's text.
+    #[serde(skip)]
+    start_radius: f64,
 }
 
 /// One row per run and iteration, and one for its held-out starts. `detector_seed` is the
@@ -341,7 +345,7 @@ fn report(r: &Results) -> String {
     let _ = writeln!(
         s,
         "# Imitation experiment: {}\n\nDemonstration `{}`; {} PILQR iterations × {} rollouts \
-         per run, a new start within 10 cm of the demonstration's for every rollout; the final \
+         per run, a new start within {:.0} cm of the demonstration's for every rollout; the final \
          controller's mean is run from {} held-out starts (the same for every run). Success is \
          the simulator's physical test, recorded and never used for learning. Iteration k's \
          column is the success rate of the rollouts of the controller after k updates (mean ± \
@@ -350,6 +354,7 @@ fn report(r: &Results) -> String {
         r.inputs.demo.display(),
         r.iterations,
         r.samples,
+        r.start_radius * 100.0,
         r.eval_starts
     );
     s.push_str(&table(r));
@@ -559,7 +564,13 @@ mod tests {
             target: 0.95,
             methods: vec![s],
             runs: &[a, b, c],
+            start_radius: 0.2,
         };
+        assert!(
+            report(&results).contains("a new start within 20 cm of the demonstration's"),
+            "{}",
+            report(&results)
+        );
         let t = table(&results);
         assert!(
             t.contains(
@@ -649,8 +660,10 @@ mod tests {
             target: 0.95,
             methods,
             runs: &runs,
+            start_radius: 0.1,
         };
         let rep = report(&results);
+        assert!(rep.contains("a new start within 10 cm of"), "{rep}");
         assert!(
             rep.contains("over all of φ (last iteration) is 1.500 with them and 0.300 without"),
             "{rep}"

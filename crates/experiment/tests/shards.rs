@@ -50,6 +50,8 @@ fn tiny(out: PathBuf) -> ExperimentConfig {
                 blob: kalman(PerceptionKind::Blob),
             },
             fused_views: Vec::new(),
+            start_radius: 0.10,
+            local: None,
         },
         out,
     }

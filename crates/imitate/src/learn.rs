@@ -216,6 +216,23 @@ pub fn learn(
     config: &LearnConfig,
     progress: &mut dyn FnMut(&IterationRecord),
 ) -> Result<(LinearGaussianController, Vec<IterationRecord>)> {
+    learn_keeping_samples(agent, cost, controller, config, progress).map(|(c, r, _)| (c, r))
+}
+
+/// [`learn`], also returning every iteration's rollouts (states, actions, noise): what a
+/// global policy is distilled from ([`crate::wide`]). The controller and records are
+/// [`learn`]'s.
+pub fn learn_keeping_samples(
+    agent: &ImitationAgent,
+    cost: SumCost,
+    controller: LinearGaussianController,
+    config: &LearnConfig,
+    progress: &mut dyn FnMut(&IterationRecord),
+) -> Result<(
+    LinearGaussianController,
+    Vec<IterationRecord>,
+    Vec<dreamitate_pilqr::SampleList>,
+)> {
     if config.samples < 2 {
         return Err(ImitateError::Config(
             "PILQR needs at least 2 rollouts per iteration".into(),
@@ -227,7 +244,7 @@ pub fn learn(
     };
     let mut learner = Learner::new(hyper, cost, controller)?;
     let mut records = Vec::with_capacity(config.iterations);
-    let mut previous: Option<dreamitate_pilqr::SampleList> = None;
+    let mut kept = Vec::with_capacity(config.iterations);
     for it in 0..config.iterations {
         let t0 = Instant::now();
         let (samples, rollouts) = rollouts_with_records(
@@ -237,8 +254,8 @@ pub fn learn(
             config.seed,
             it as u64,
         )?;
-        let model_error = previous
-            .as_ref()
+        let model_error = kept
+            .last()
             .map(|prev| model_error(prev, &samples, agent.layout(), learner.params()))
             .transpose()?;
         let stats = learner.iterate(&samples)?;
@@ -259,9 +276,9 @@ pub fn learn(
         };
         progress(&rec);
         records.push(rec);
-        previous = Some(samples);
+        kept.push(samples);
     }
-    Ok((learner.controller().clone(), records))
+    Ok((learner.controller().clone(), records, kept))
 }
 
 #[cfg(test)]

@@ -15,6 +15,8 @@
 //! - [`learn`]: the cost (Eq. 1 plus an action penalty), initial controller, iteration loop.
 //! - [`sheet`]: contact sheets of rendered rollouts.
 //! - [`run`]: a run's files and the wiring from its settings to the simulated robot.
+//! - [`wide`]: wider starts: local controllers over cells of the start region and a global
+//!   policy distilled from them.
 
 pub mod agent;
 pub mod demo;
@@ -28,5 +30,6 @@ pub mod run;
 pub mod sheet;
 pub mod state;
 pub mod tracked;
+pub mod wide;
 
 pub use error::{ImitateError, Result};

@@ -433,7 +433,7 @@ pub fn setup_with_robots(
         },
         encoder,
     )?;
-    let env_config = EnvConfig {
+    let mut env_config = EnvConfig {
         options: spec
             .options
             .clone()
@@ -465,19 +465,28 @@ pub fn setup_with_robots(
             centres,
             radius: spec.start_radius,
         });
+    if let Some(r) = &region {
+        crate::wide::widen_task_starts(spec.task, r, &mut env_config.options)?;
+    }
     let cameras = demo.cameras.clone();
     let sensor = demo.sensor;
     let (scene, scene_seed) = spec
         .scene
         .map_or_else(|| scene_of(&episode), |r| (r.style, r.seed));
     let kind = spec.task;
+    let visible = crate::wide::needs_visible_starts(&env_config.options)
+        .then(|| episode.meta().labels.clone());
     let sim = move || -> Result<Box<dyn Robot>> {
         let robot = SimRobot::new(kind, env_config.clone(), cameras.clone(), region.clone())?
             .with_scene(scene, scene_seed);
-        Ok(Box::new(match sensor {
+        let robot: Box<dyn Robot> = Box::new(match sensor {
             Some(s) => robot.with_sensor(s)?,
             None => robot,
-        }))
+        });
+        Ok(match &visible {
+            Some(labels) => Box::new(crate::wide::VisibleStarts::new(robot, labels.clone())),
+            None => robot,
+        })
     };
     let factory = robots(Box::new(sim));
     let probe = Env::new(kind, EnvConfig::default())?;

@@ -204,7 +204,19 @@ pub struct TaskOptions {
     /// Partial (the paper's) or full occlusion of the carried object.
     #[serde(default, skip_serializing_if = "Occlusion::is_partial")]
     pub occlusion: Occlusion,
+    /// Radius (metres) around nominal within which task objects start; `None` takes the
+    /// paper's 10 cm ([`DEFAULT_START_RADIUS`]). Wider starts are what a learner that covers
+    /// several start regions is measured on; left out of files when `None`, so every earlier
+    /// file reads and writes as before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_radius: Option<f64>,
 }
+
+/// The paper's start region: task objects within 10 cm of nominal.
+pub const DEFAULT_START_RADIUS: f64 = 0.10;
+
+/// Widest start radius a task takes (metres): the table's start area is 26 × 42 cm.
+pub const MAX_START_RADIUS: f64 = 0.3;
 
 impl Default for TaskOptions {
     fn default() -> Self {
@@ -214,6 +226,7 @@ impl Default for TaskOptions {
             distractors: 2,
             overrides: BTreeMap::new(),
             occlusion: Occlusion::Partial,
+            start_radius: None,
         }
     }
 }
@@ -316,6 +329,12 @@ impl Task {
                 options.distractors
             ));
         }
+        let start_radius = options.start_radius.unwrap_or(DEFAULT_START_RADIUS);
+        if !(start_radius.is_finite() && start_radius > 0.0 && start_radius <= MAX_START_RADIUS) {
+            return Err(format!(
+                "start radius must be within (0, {MAX_START_RADIUS}] metres, got {start_radius}"
+            ));
+        }
         let red = [0.8, 0.06, 0.05];
         let blue = [0.05, 0.15, 0.75];
         let (objects, nominal) = match kind {
@@ -414,7 +433,7 @@ impl Task {
             held: 1,
             steps: 20,
             release_steps: 3,
-            start_radius: 0.10,
+            start_radius,
             settle_time: 2.0,
             occluders: options.occluders.unwrap_or(kind == TaskKind::BlockInBowl),
             blackout: options.blackout,
