@@ -400,6 +400,37 @@ pub fn run(command: BankCommand) -> anyhow::Result<()> {
     }
 }
 
+/// The task `demo` shows: `task` where given, else the one its episode names.
+pub(crate) fn task_of(
+    demo: &dreamitate_core::Recording,
+    task: Option<dreamitate_sim::tasks::TaskKind>,
+) -> anyhow::Result<dreamitate_sim::tasks::TaskKind> {
+    match task {
+        Some(t) => Ok(t),
+        None => demo
+            .meta()
+            .task
+            .parse()
+            .map_err(|e| anyhow::anyhow!("the demonstration's task: {e}; name it with --task")),
+    }
+}
+
+/// Refuses `labels` (of the `what`: a bank, a detector) that lack a task object of `demo`,
+/// before any work that needs them.
+pub(crate) fn has_demo_labels(
+    demo: &dreamitate_core::Recording,
+    what: &str,
+    labels: &[String],
+) -> anyhow::Result<()> {
+    match demo.labels().iter().find(|l| !labels.contains(l)) {
+        Some(missing) => bail!(
+            "the {what} has no '{missing}', a task object of the demonstration (its labels: {})",
+            labels.join(", ")
+        ),
+        None => Ok(()),
+    }
+}
+
 /// `bank clutter`: [`dreamitate_pipeline::artefacts::clutter_round`], the pipeline's own
 /// stage, on a user's recordings and detector.
 fn clutter(a: ClutterArgs) -> anyhow::Result<()> {
@@ -420,25 +451,9 @@ fn clutter(a: ClutterArgs) -> anyhow::Result<()> {
     let detector = dreamitate_detect::store::read_config(&a.detector)
         .with_context(|| format!("reading the detector {}", a.detector.display()))?
         .0;
-    for label in demo.labels() {
-        for (what, labels) in [("bank", bank.labels()), ("detector", &detector.labels[..])] {
-            if !labels.contains(label) {
-                bail!(
-                    "the {what} has no '{label}', a task object of the demonstration (its \
-                     labels: {})",
-                    labels.join(", ")
-                );
-            }
-        }
-    }
-    let task =
-        match a.task {
-            Some(t) => t,
-            None => demo.meta().task.parse().map_err(|e| {
-                anyhow::anyhow!("the demonstration's task: {e}; name it with --task")
-            })?,
-        };
-    let plan = TaskPlan::for_task(task, 0)?;
+    has_demo_labels(&demo, "bank", bank.labels())?;
+    has_demo_labels(&demo, "detector", &detector.labels)?;
+    let plan = TaskPlan::for_task(task_of(&demo, a.task)?, 0)?;
     let staged = io::StagedDir::create(&a.out, io::Existing::replace_if(a.overwrite))?;
     let bars = crate::progress::Bars::default();
     let mut stages = Stages::with_progress(staged.path(), &bars);

@@ -351,22 +351,9 @@ fn train_rounds(a: &TrainArgs, demo_dir: &Path) -> anyhow::Result<()> {
     })?;
     // Checked before any training: the bank is read again by the rounds.
     let bank = ObjectBank::load(&a.dream.bank)?;
-    if let Some(missing) = demo.labels().iter().find(|l| !bank.labels().contains(l)) {
-        bail!(
-            "the bank {} has no '{missing}', a task object of the demonstration (the bank's \
-             labels: {})",
-            a.dream.bank.display(),
-            bank.labels().join(", ")
-        );
-    }
-    let task =
-        match a.task {
-            Some(t) => t,
-            None => demo.meta().task.parse().map_err(|e| {
-                anyhow::anyhow!("the demonstration's task: {e}; name it with --task")
-            })?,
-        };
-    let mut plan = TaskPlan::for_task(task, 0)?;
+    let what = format!("bank {}", a.dream.bank.display());
+    crate::cmd_bank::has_demo_labels(&demo, &what, bank.labels())?;
+    let mut plan = TaskPlan::for_task(crate::cmd_bank::task_of(&demo, a.task)?, 0)?;
     plan.detector_seed = a.optim.seed;
     plan.set_detector_steps(a.steps.unwrap_or(DETECTOR_STEPS))?;
     plan.detector_max_minutes = None;
