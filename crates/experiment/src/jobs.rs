@@ -791,6 +791,49 @@ fn one_run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A one-seed, one-iteration Block-on-Block experiment of `methods` with hold-last
+    /// tracking and the given frame weight, for the tests that read its run specs.
+    fn tiny_config(
+        methods: Vec<Method>,
+        plan: TaskPlan,
+        frame_weight: f64,
+        out: PathBuf,
+    ) -> ExperimentConfig {
+        let tracking = dreamitate_embed::track::Tracking::HoldLast;
+        ExperimentConfig {
+            task: dreamitate_sim::tasks::TaskKind::BlockOnBlock,
+            methods,
+            seeds: 1,
+            detector_seeds: 0,
+            iterations: 1,
+            samples: 3,
+            eval_starts: 1,
+            split: dreamitate_imitate::agent::Split::Validation,
+            demo: None,
+            detector: None,
+            embedding: None,
+            frame_embedding: None,
+            plan,
+            runs: crate::config::RunSettings {
+                appearance_weight: 0.01,
+                appearance_components: 2,
+                frame_weight,
+                min_score: 0.5,
+                final_weight: LearnConfig::default().final_weight,
+                learn: LearnConfig::default(),
+                tracking: crate::config::TrackingByPerception {
+                    detector: tracking,
+                    segmentation: tracking,
+                    blob: tracking,
+                },
+                fused_views: Vec::new(),
+                start_radius: 0.10,
+                local: None,
+            },
+            out,
+        }
+    }
     use dreamitate_imitate::agent::HELD_OUT_BIT;
     use dreamitate_imitate::robot::Robot;
 
@@ -813,42 +856,13 @@ mod tests {
     /// gets; the other methods' rewards have no frame weight, as before it existed.
     #[test]
     fn the_frame_wide_baseline_is_weighted_and_reduced_as_ours_appearance() {
-        use dreamitate_embed::track::Tracking;
-        use dreamitate_imitate::agent::Split;
         use dreamitate_sim::tasks::TaskKind;
-        let tracking = Tracking::HoldLast;
-        let cfg = ExperimentConfig {
-            task: TaskKind::BlockOnBlock,
-            methods: vec![Method::Tcn, Method::Blob],
-            seeds: 1,
-            detector_seeds: 0,
-            iterations: 1,
-            samples: 3,
-            eval_starts: 1,
-            split: Split::Validation,
-            demo: None,
-            detector: None,
-            embedding: None,
-            frame_embedding: None,
-            plan: TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap(),
-            runs: crate::config::RunSettings {
-                appearance_weight: 0.01,
-                appearance_components: 2,
-                frame_weight: 0.3,
-                min_score: 0.5,
-                final_weight: LearnConfig::default().final_weight,
-                learn: LearnConfig::default(),
-                tracking: crate::config::TrackingByPerception {
-                    detector: tracking,
-                    segmentation: tracking,
-                    blob: tracking,
-                },
-                fused_views: Vec::new(),
-                start_radius: 0.10,
-                local: None,
-            },
-            out: PathBuf::from("exp"),
-        };
+        let cfg = tiny_config(
+            vec![Method::Tcn, Method::Blob],
+            TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap(),
+            0.3,
+            PathBuf::from("exp"),
+        );
         let inputs = Inputs {
             frame_embedding: Some(PathBuf::from("frame-embedding")),
             ..Inputs::default()
@@ -904,47 +918,13 @@ mod tests {
     /// as before.
     #[test]
     fn a_textured_experiments_runs_roll_out_in_the_demonstrations_room() {
-        use dreamitate_embed::track::Tracking;
-        use dreamitate_imitate::agent::Split;
         use dreamitate_imitate::run::{Room, scene_of, setup_with_robots};
         use dreamitate_sim::surfaces::SceneStyle;
         use dreamitate_sim::tasks::TaskKind;
         let tmp = tempfile::tempdir().unwrap();
         let mut plan = TaskPlan::for_task(TaskKind::BlockOnBlock, 0).unwrap();
         plan.scene = SceneStyle::Textured;
-        let tracking = Tracking::HoldLast;
-        let cfg = ExperimentConfig {
-            task: TaskKind::BlockOnBlock,
-            methods: vec![Method::Blob],
-            seeds: 1,
-            detector_seeds: 0,
-            iterations: 1,
-            samples: 3,
-            eval_starts: 1,
-            split: Split::Validation,
-            demo: None,
-            detector: None,
-            embedding: None,
-            frame_embedding: None,
-            plan,
-            runs: crate::config::RunSettings {
-                appearance_weight: 0.01,
-                appearance_components: 2,
-                frame_weight: 1.0,
-                min_score: 0.5,
-                final_weight: LearnConfig::default().final_weight,
-                learn: LearnConfig::default(),
-                tracking: crate::config::TrackingByPerception {
-                    detector: tracking,
-                    segmentation: tracking,
-                    blob: tracking,
-                },
-                fused_views: Vec::new(),
-                start_radius: 0.10,
-                local: None,
-            },
-            out: tmp.path().to_owned(),
-        };
+        let cfg = tiny_config(vec![Method::Blob], plan, 1.0, tmp.path().to_owned());
         let mut stages = Stages::new(tmp.path().join("artefacts"));
         let inputs = shared(&cfg, &mut stages).unwrap();
         let spec = spec_of(&cfg, &inputs, Method::Blob, None, 0).unwrap();
