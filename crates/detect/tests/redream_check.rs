@@ -13,10 +13,10 @@ use dreamitate_detect::redream_check::{
 };
 use dreamitate_detect::refine::RefineConfig;
 use dreamitate_detect::*;
-use dreamitate_dream::{Dreamer, bench::demo_bank};
+use dreamitate_dream::Dreamer;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use support::{H, W, dream_config, write_drift_episode};
+use support::{Base, base_model, dream_config, train_base, write_drift_episode};
 
 const FRAMES: usize = 10;
 
@@ -38,29 +38,13 @@ fn the_control_fine_tunes_the_same_steps_and_seeds_without_the_new_crops() {
     write_drift_episode(&demo_dir, FRAMES, 0);
     write_drift_episode(&held_dir, FRAMES, 3);
 
-    let (bank, background) = demo_bank(W, H).unwrap();
-    let source = DreamSource::new(
-        Dreamer::new(bank.clone(), vec![background.clone()], dream_config(), 1).unwrap(),
-    );
-    let model = ModelConfig::new(source.labels().to_vec(), W, H);
     let base = tmp.path().join("base");
-    let base_cfg = TrainConfig {
-        budget: Budget::Steps(150),
-        batch_size: 8,
-        warmup_steps: 20,
-        checkpoint_every: 0,
-        seed: 5,
-        ..TrainConfig::default()
-    };
-    train(
-        &source,
-        model.clone(),
-        base_cfg.clone(),
-        &base,
-        Start::Fresh,
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap();
+    let Base {
+        bank,
+        background,
+        train: base_cfg,
+    } = train_base(&base, 150);
+    let model = base_model(&bank);
     let base_detector = Detector::load(&base).unwrap();
     let demo = dreamitate_core::Episode::open(&demo_dir).unwrap();
     let scores: Vec<f32> = (0..FRAMES)

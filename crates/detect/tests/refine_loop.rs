@@ -11,9 +11,7 @@ mod support;
 
 use dreamitate_detect::refine::{RefineConfig, refine};
 use dreamitate_detect::*;
-use dreamitate_dream::{Dreamer, bench::demo_bank};
-use std::ops::ControlFlow;
-use support::{H, W, dream_config, write_drift_episode};
+use support::{Base, dream_config, train_base, write_drift_episode};
 
 const FRAMES: usize = 12;
 
@@ -23,29 +21,12 @@ fn one_round_of_re_dreaming_regains_recall() {
     let episode = tmp.path().join("episode");
     write_drift_episode(&episode, FRAMES, 0);
 
-    let (bank, background) = demo_bank(W, H).unwrap();
-    let source = DreamSource::new(
-        Dreamer::new(bank.clone(), vec![background.clone()], dream_config(), 1).unwrap(),
-    );
-    let model = ModelConfig::new(source.labels().to_vec(), W, H);
     let base = tmp.path().join("base");
-    let train_cfg = TrainConfig {
-        budget: Budget::Steps(300),
-        batch_size: 8,
-        warmup_steps: 20,
-        checkpoint_every: 0,
-        seed: 5,
-        ..TrainConfig::default()
-    };
-    train(
-        &source,
-        model,
-        train_cfg.clone(),
-        &base,
-        Start::Fresh,
-        &mut |_| ControlFlow::Continue(()),
-    )
-    .unwrap();
+    let Base {
+        bank,
+        background,
+        train: train_cfg,
+    } = train_base(&base, 300);
 
     // Scores of the base detector per frame, for the failure messages below.
     let base_detector = Detector::load(&base).unwrap();

@@ -6,7 +6,9 @@ use dreamitate_core::{
     BBox, Camera, EpisodeMeta, EpisodeWriter, FrameRecord, InstanceImage, Intrinsics, Mask,
     ObjectRecord, Pose, Rgb, ViewMeta,
 };
-use dreamitate_dream::{DreamConfig, bench::demo_scene};
+use dreamitate_detect::{Budget, DreamSource, ModelConfig, Start, TrainConfig, train};
+use dreamitate_dream::{DreamConfig, Dreamer, ObjectBank, bench::demo_bank, bench::demo_scene};
+use std::ops::ControlFlow;
 use std::path::Path;
 
 pub const W: u32 = 64;
@@ -79,4 +81,48 @@ pub fn write_drift_episode(dir: &Path, frames: usize, start: u32) {
         });
     }
     writer.finish(meta).unwrap();
+}
+
+/// What the base detector of a re-dreaming test was trained from and with.
+pub struct Base {
+    pub bank: ObjectBank,
+    pub background: dreamitate_core::Frame,
+    pub train: TrainConfig,
+}
+
+/// The base detector's network: `bank`'s labels (the dreamer's categories) at the episodes'
+/// size.
+pub fn base_model(bank: &ObjectBank) -> ModelConfig {
+    ModelConfig::new(bank.labels().to_vec(), W, H)
+}
+
+/// Trains the base detector both re-dreaming tests start from into `dir`: `steps` steps on
+/// images dreamed from the demo bank over its background (dreaming seed 1, training seed 5).
+pub fn train_base(dir: &Path, steps: u64) -> Base {
+    let (bank, background) = demo_bank(W, H).unwrap();
+    let source = DreamSource::new(
+        Dreamer::new(bank.clone(), vec![background.clone()], dream_config(), 1).unwrap(),
+    );
+    let cfg = TrainConfig {
+        budget: Budget::Steps(steps),
+        batch_size: 8,
+        warmup_steps: 20,
+        checkpoint_every: 0,
+        seed: 5,
+        ..TrainConfig::default()
+    };
+    train(
+        &source,
+        base_model(&bank),
+        cfg.clone(),
+        dir,
+        Start::Fresh,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .unwrap();
+    Base {
+        bank,
+        background,
+        train: cfg,
+    }
 }
