@@ -2,6 +2,8 @@
 //! spatial φ: a demonstration is recorded, a hand-built feedback controller and a zero
 //! controller are evaluated from held-out starts, and a short PILQR run must lower the cost.
 
+mod support;
+
 use dreamitate_core::Episode;
 use dreamitate_embed::perception::ObjectObservation;
 use dreamitate_embed::state::{BlockKind, StateConfig};
@@ -12,53 +14,14 @@ use dreamitate_imitate::diagnose::demonstration_spatial_error;
 use dreamitate_imitate::learn::{LearnConfig, imitation_cost, initial_controller, learn};
 use dreamitate_imitate::perceive::{ObjectSource, SegmentationTruth};
 use dreamitate_imitate::robot::View;
-use dreamitate_imitate::run::{
-    PerceptionKind, RunSpec, Setup, demonstration_perception_error, setup,
-};
+use dreamitate_imitate::run::{RunSpec, Setup, demonstration_perception_error, setup};
 use dreamitate_imitate::state::{PhiConfig, PhiModel};
 use dreamitate_pilqr::LinearGaussianController;
-use dreamitate_sim::env::EnvConfig;
-use dreamitate_sim::record::{RecordConfig, record_demo};
-use dreamitate_sim::tasks::TaskKind;
 use nalgebra::{DMatrix, DVector};
 use std::path::Path;
 
 fn spec(demo: &Path, learn: LearnConfig) -> RunSpec {
-    RunSpec {
-        task: TaskKind::BlockOnBlock,
-        demo: demo.to_owned(),
-        view: 0,
-        fused_views: Vec::new(),
-        perception: PerceptionKind::Gt,
-        detector: None,
-        embedding: None,
-        state: StateConfig {
-            appearance: false,
-            tracking: Tracking::Kalman(TrackerConfig::default()),
-            ..StateConfig::default()
-        },
-        start_radius: 0.10,
-        starts: Starts::Fixed(3),
-        learn,
-        options: None,
-        appearance_components: None,
-        scene: None,
-        start_xy: None,
-        blob_colours: None,
-    }
-}
-
-fn record(dir: &Path) {
-    let s = record_demo(
-        TaskKind::BlockOnBlock,
-        &EnvConfig::default(),
-        0,
-        &RecordConfig::default(),
-        dir,
-        &|_, _| {},
-    )
-    .unwrap();
-    assert_eq!(s.success, Some(true));
+    support::spec(demo, 0.10, Starts::Fixed(3), learn)
 }
 
 /// The controller that moves the tool so that the carried object's offset from the anchor
@@ -89,7 +52,7 @@ fn follow_demo(s: &Setup) -> LinearGaussianController {
 fn evaluate_passes_a_good_controller_and_fails_a_zero_one() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
     assert_eq!(s.layout.phi_kinds, vec![BlockKind::Spatial; 3]);
     assert_eq!(s.demo.release_step, Some(17));
@@ -120,7 +83,7 @@ fn evaluate_passes_a_good_controller_and_fails_a_zero_one() {
 fn a_short_pilqr_run_lowers_the_imitation_cost() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let config = LearnConfig {
         iterations: 3,
         samples: 6,
@@ -156,7 +119,7 @@ fn a_short_pilqr_run_lowers_the_imitation_cost() {
 fn two_updates_from_random_starts_succeed_on_held_out_starts() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let config = LearnConfig {
         iterations: 2,
         samples: 15,
@@ -201,7 +164,7 @@ impl ObjectSource for LateTruth {
 fn a_demonstration_whose_objects_appear_late_fills_the_leading_frames() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let s = setup(&spec(&demo, LearnConfig::default())).unwrap();
     let model = PhiModel::new(
         PhiConfig::spatial_only(
@@ -247,7 +210,7 @@ impl ObjectSource for LosesTheCube {
 fn the_perception_error_is_zero_for_the_segmentation_and_grows_where_an_object_is_lost() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let truth = spec(&demo, LearnConfig::default());
     let steps = Episode::open(&demo).unwrap().meta().steps.len();
     let zero = demonstration_perception_error(&truth).unwrap();
@@ -289,7 +252,7 @@ impl ObjectSource for WeakCube {
 fn score_weighting_keeps_a_weakly_detected_carried_cube() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let truth = spec(&demo, LearnConfig::default());
     let labels = vec!["blue_cube".to_string(), "red_cube".to_string()];
     let weak = || WeakCube {

@@ -2,55 +2,18 @@
 //! 20 cm start region reaches past the paper's 10 cm, and the global policy distilled from
 //! two local controllers reproduces each one's actions on its own starts.
 
-use dreamitate_embed::state::StateConfig;
-use dreamitate_embed::track::{TrackerConfig, Tracking};
+mod support;
+
 use dreamitate_imitate::agent::{Split, Starts};
 use dreamitate_imitate::learn::LearnConfig;
 use dreamitate_imitate::robot::Robot;
-use dreamitate_imitate::run::{PerceptionKind, RunSpec, setup_with_robots};
+use dreamitate_imitate::run::{RunSpec, setup_with_robots};
 use dreamitate_imitate::wide::{LocalConfig, action_gap, learn_wide, sample_gap};
-use dreamitate_sim::env::EnvConfig;
-use dreamitate_sim::record::{RecordConfig, record_demo};
-use dreamitate_sim::tasks::TaskKind;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 fn spec(demo: &Path, radius: f64, learn: LearnConfig) -> RunSpec {
-    RunSpec {
-        task: TaskKind::BlockOnBlock,
-        demo: demo.to_owned(),
-        view: 0,
-        fused_views: Vec::new(),
-        perception: PerceptionKind::Gt,
-        detector: None,
-        embedding: None,
-        state: StateConfig {
-            appearance: false,
-            tracking: Tracking::Kalman(TrackerConfig::default()),
-            ..StateConfig::default()
-        },
-        start_radius: radius,
-        starts: Starts::Random,
-        learn,
-        options: None,
-        appearance_components: None,
-        scene: None,
-        start_xy: None,
-        blob_colours: None,
-    }
-}
-
-fn record(dir: &Path) {
-    let s = record_demo(
-        TaskKind::BlockOnBlock,
-        &EnvConfig::default(),
-        0,
-        &RecordConfig::default(),
-        dir,
-        &|_, _| {},
-    )
-    .unwrap();
-    assert_eq!(s.success, Some(true));
+    support::spec(demo, radius, Starts::Random, learn)
 }
 
 /// A robot that notes where each start put the objects (true centres after reset).
@@ -91,7 +54,7 @@ impl Robot for Noting {
 fn a_wide_start_region_reaches_past_ten_centimetres() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let episode = dreamitate_core::Episode::open(&demo).unwrap();
     let reference =
         dreamitate_imitate::demo::start_xy(episode.meta(), &episode.meta().labels).unwrap();
@@ -149,7 +112,7 @@ fn a_wide_start_region_reaches_past_ten_centimetres() {
 fn the_distilled_policy_reproduces_its_local_controllers_on_their_own_starts() {
     let tmp = tempfile::tempdir().unwrap();
     let demo = tmp.path().join("demo");
-    record(&demo);
+    support::record(&demo);
     let learn = LearnConfig {
         iterations: 1,
         samples: 12,
